@@ -1,0 +1,96 @@
+"""Write files and folders under a temporary name, then rename them into place.
+
+A reader (or a rerun after ``kill -9``) sees either the old complete output or the new complete
+output, never a half-written one. Temporary names start with ``.tmp-`` so that a runner can
+sweep the leftovers of a killed process.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import shutil
+import uuid
+from pathlib import Path
+
+TMP_PREFIX = ".tmp-"
+
+
+def tmp_sibling(path: str | Path) -> Path:
+    """A unique temporary path in the same folder as ``path`` (same filesystem, so rename is atomic)."""
+    path = Path(path)
+    return path.with_name(f"{TMP_PREFIX}{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}")
+
+
+@contextlib.contextmanager
+def atomic_path(path: str | Path):
+    """Yield a temporary file path; on success rename it onto ``path``, on error delete it.
+
+    The suffix of ``path`` is kept (``.tmp-x.h5.1234.ab12cd34.h5``) for libraries that pick a
+    format from the extension.
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_sibling(path)
+    tmp = tmp.with_name(tmp.name + path.suffix)
+    try:
+        yield tmp
+        os.replace(tmp, path)
+    finally:
+        if tmp.exists():
+            tmp.unlink()
+
+
+def write_bytes(path: str | Path, data: bytes) -> None:
+    """Atomically write ``data`` to ``path``."""
+    with atomic_path(path) as tmp:
+        with open(tmp, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+
+
+def write_text(path: str | Path, text: str) -> None:
+    """Atomically write UTF-8 ``text`` to ``path``."""
+    write_bytes(path, text.encode("utf-8"))
+
+
+@contextlib.contextmanager
+def atomic_dir(path: str | Path):
+    """Yield a temporary folder; on success it replaces ``path`` whole, on error it is deleted.
+
+    Replacing: the old folder is renamed aside, the new one renamed into place, the old one
+    removed. A crash between the two renames leaves ``path`` missing (never half written), which
+    a rerun treats as "not done".
+    """
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = tmp_sibling(path)
+    tmp.mkdir()
+    try:
+        yield tmp
+        old = None
+        if path.exists():
+            old = tmp_sibling(path)
+            os.replace(path, old)
+        os.replace(tmp, path)
+        if old is not None:
+            shutil.rmtree(old, ignore_errors=True)
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+
+
+def sweep_tmp(root: str | Path) -> int:
+    """Delete leftovers of killed writers (names starting with ``.tmp-``) under ``root``."""
+    n = 0
+    root = Path(root)
+    if not root.exists():
+        return 0
+    for p in sorted(root.rglob(f"{TMP_PREFIX}*"), key=lambda q: len(q.parts), reverse=True):
+        if p.is_dir():
+            shutil.rmtree(p, ignore_errors=True)
+        else:
+            p.unlink(missing_ok=True)
+        n += 1
+    return n

@@ -1,0 +1,165 @@
+"""Camera conventions shared by every part of priorlib.
+
+Written once, here (and in ``docs/conventions.md``):
+
+* Camera frame: OpenCV — x right, y down, z forward (the viewing direction).
+* Pose: ``T_world_cam`` is a 4×4 camera-to-world matrix, ``p_world = T_world_cam @ p_cam``.
+* Intrinsics ``K = [[fx, 0, cx], [0, fy, cy], [0, 0, 1]]``; pixel (u, v) = (column, row) and
+  the centre of pixel (u, v) sits at integer coordinates (u, v), so an image of width W has
+  ``cx = (W - 1) / 2`` when centred (Replica: W = 1200, cx = 599.5).
+* Depth is z-depth in metres (the camera-frame z of the surface point), 0 where nothing is seen.
+* Colours are float in [0, 1] in memory (uint8 0..255 on disk, divided by 255 on load).
+
+Ray convention: the direction of the ray through pixel (u, v) is
+``d_cam = K⁻¹ [u, v, 1]ᵀ`` (z component exactly 1), so the ray parameter t of a hit equals its
+z-depth: ``p_cam = t · d_cam``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = [
+    "intrinsics_from_fov",
+    "look_at",
+    "pixel_grid",
+    "camera_rays",
+    "project",
+    "backproject_depth",
+    "invert_pose",
+]
+
+
+def _check_pose(T: np.ndarray, name: str = "T_world_cam") -> np.ndarray:
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape[-2:] != (4, 4):
+        raise ValueError(f"{name} must have shape (..., 4, 4), got {T.shape}")
+    return T
+
+
+def _check_K(K: np.ndarray) -> np.ndarray:
+    K = np.asarray(K, dtype=np.float64)
+    if K.shape[-2:] != (3, 3):
+        raise ValueError(f"K must have shape (..., 3, 3), got {K.shape}")
+    return K
+
+
+def intrinsics_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
+    """Pinhole intrinsics for a horizontal field of view.
+
+    ``fx = fy = (W / 2) / tan(fov / 2)``, ``cx = (W - 1) / 2``, ``cy = (H - 1) / 2``.
+
+    Returns: (3, 3) float64.
+    """
+    if width <= 0 or height <= 0:
+        raise ValueError(f"image size must be positive, got {width}x{height}")
+    if not 0.0 < fov_deg < 180.0:
+        raise ValueError(f"fov_deg must be in (0, 180), got {fov_deg}")
+    f = 0.5 * width / np.tan(np.deg2rad(fov_deg) / 2.0)
+    return np.array([[f, 0.0, (width - 1) / 2.0], [0.0, f, (height - 1) / 2.0], [0.0, 0.0, 1.0]])
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0)) -> np.ndarray:
+    """OpenCV camera-to-world pose at ``eye`` looking at ``target``.
+
+    z = normalize(target - eye); x = normalize(z × up); y = z × x (points "down", against up).
+    When z is parallel to ``up`` another up vector is used.
+
+    Args:
+        eye: (3,) camera centre in world.  target: (3,) point looked at.  up: (3,) world up.
+    Returns: (4, 4) float64 ``T_world_cam``.
+    """
+    eye = np.asarray(eye, dtype=np.float64).reshape(-1)
+    target = np.asarray(target, dtype=np.float64).reshape(-1)
+    up = np.asarray(up, dtype=np.float64).reshape(-1)
+    if eye.shape != (3,) or target.shape != (3,) or up.shape != (3,):
+        raise ValueError(f"eye, target, up must be (3,), got {eye.shape}, {target.shape}, {up.shape}")
+    z = target - eye
+    n = np.linalg.norm(z)
+    if n < 1e-12:
+        raise ValueError("eye and target coincide")
+    z /= n
+    x = np.cross(z, up)
+    if np.linalg.norm(x) < 1e-8:  # looking straight along up: pick any perpendicular
+        alt = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+        x = np.cross(z, alt)
+    x /= np.linalg.norm(x)
+    y = np.cross(z, x)
+    T = np.eye(4)
+    T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
+    return T
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """Inverse of rigid (..., 4, 4) transforms: [R t]⁻¹ = [Rᵀ −Rᵀt]."""
+    T = _check_pose(T, "T")
+    R = T[..., :3, :3]
+    t = T[..., :3, 3:]
+    out = np.zeros_like(T)
+    Rt = np.swapaxes(R, -1, -2)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3:] = -Rt @ t
+    out[..., 3, 3] = 1.0
+    return out
+
+
+def pixel_grid(width: int, height: int) -> np.ndarray:
+    """Pixel coordinates (u, v) of every pixel, row-major. Returns (H*W, 2) float64."""
+    u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+    return np.stack([u.reshape(-1), v.reshape(-1)], axis=-1)
+
+
+def camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int):
+    """World-frame rays through every pixel centre, row-major.
+
+    Direction ``d_world = R · K⁻¹ [u, v, 1]ᵀ`` (not unit length: its camera-frame z is 1),
+    so the ray parameter of a hit is its z-depth.
+
+    Returns: origins (H*W, 3) float64, directions (H*W, 3) float64.
+    """
+    K = _check_K(K)
+    T = _check_pose(T_world_cam)
+    if K.ndim != 2 or T.ndim != 2:
+        raise ValueError(f"camera_rays takes one camera: K {K.shape}, T {T.shape}")
+    uv = pixel_grid(width, height)
+    pix = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1)
+    d_cam = pix @ np.linalg.inv(K).T
+    d_world = d_cam @ T[:3, :3].T
+    origins = np.broadcast_to(T[:3, 3], d_world.shape).copy()
+    return origins, d_world
+
+
+def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
+    """Project world points into a camera.
+
+    Args: points (N, 3) world; K (3, 3); T_world_cam (4, 4).
+    Returns: uv (N, 2) pixel coordinates, z (N,) camera-frame depth (≤ 0 means behind).
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {points.shape}")
+    K = _check_K(K)
+    T_cw = invert_pose(T_world_cam)
+    p_cam = points @ T_cw[:3, :3].T + T_cw[:3, 3]
+    z = p_cam[:, 2]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uv = (p_cam[:, :2] / z[:, None]) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
+    return uv, z
+
+
+def backproject_depth(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:
+    """World points of the pixels with depth > 0.
+
+    ``p_world = T_world_cam · (z · K⁻¹ [u, v, 1]ᵀ)``.
+
+    Args: depth (H, W) z-depth in metres; K (3, 3); T_world_cam (4, 4).
+    Returns: (M, 3) float64, M = number of pixels with depth > 0, row-major order.
+    """
+    depth = np.asarray(depth)
+    if depth.ndim != 2:
+        raise ValueError(f"depth must be (H, W), got {depth.shape}")
+    H, W = depth.shape
+    origins, dirs = camera_rays(K, T_world_cam, W, H)
+    z = depth.reshape(-1).astype(np.float64)
+    valid = z > 0
+    return origins[valid] + dirs[valid] * z[valid, None]

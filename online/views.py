@@ -1,0 +1,116 @@
+"""A set of rendered (or captured) RGB-D views of one object, and its HDF5 file.
+
+File layout (one file per object, written by the render stage, read by fit and index):
+
+=================  ================  ===========  =======================================
+dataset            shape             dtype        meaning
+=================  ================  ===========  =======================================
+``color``          (N, H, W, 3)      uint8        colour, 0..255 (``/ 255`` → [0, 1])
+``depth``          (N, H, W)         float32      z-depth in metres, 0 where nothing
+``mask``           (N, H, W)         uint8        1 where the object is seen
+``K``              (N, 3, 3)         float64      intrinsics
+``T_world_cam``    (N, 4, 4)         float64      camera-to-world, OpenCV frame
+=================  ================  ===========  =======================================
+
+Images are chunked one view per chunk and gzip-compressed. Attributes: ``schema``
+(``"priorlib.views/1"``), ``backend`` and any extra metadata given to :func:`write_views`.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from online.atomic import atomic_path
+from online.errors import InputError
+
+VIEWS_SCHEMA = "priorlib.views/1"
+
+
+@dataclass
+class ViewSet:
+    """N views of one object, in the scene's world frame (see :mod:`online.camera`)."""
+
+    color: np.ndarray
+    """(N, H, W, 3) float32 in [0, 1]."""
+    depth: np.ndarray
+    """(N, H, W) float32 z-depth in metres, 0 where the object is not seen."""
+    mask: np.ndarray
+    """(N, H, W) bool, True where the object is seen."""
+    K: np.ndarray
+    """(N, 3, 3) float64 intrinsics."""
+    T_world_cam: np.ndarray
+    """(N, 4, 4) float64 camera-to-world poses."""
+    meta: dict = field(default_factory=dict)
+    """Free-form metadata (backend name, timings ...), stored as file attributes."""
+
+    def __post_init__(self) -> None:
+        n = self.color.shape[0] if self.color.ndim == 4 else -1
+        if self.color.ndim != 4 or self.color.shape[-1] != 3:
+            raise ValueError(f"color must be (N, H, W, 3), got {self.color.shape}")
+        H, W = self.color.shape[1:3]
+        if self.depth.shape != (n, H, W):
+            raise ValueError(f"depth must be {(n, H, W)}, got {self.depth.shape}")
+        if self.mask.shape != (n, H, W):
+            raise ValueError(f"mask must be {(n, H, W)}, got {self.mask.shape}")
+        if self.K.shape != (n, 3, 3):
+            raise ValueError(f"K must be {(n, 3, 3)}, got {self.K.shape}")
+        if self.T_world_cam.shape != (n, 4, 4):
+            raise ValueError(f"T_world_cam must be {(n, 4, 4)}, got {self.T_world_cam.shape}")
+
+    @property
+    def n_views(self) -> int:
+        return int(self.color.shape[0])
+
+    @property
+    def hw(self) -> tuple[int, int]:
+        return int(self.color.shape[1]), int(self.color.shape[2])
+
+
+def write_views(path: str | Path, views: ViewSet, compression: int = 4) -> None:
+    """Write ``views`` to an HDF5 file atomically (temporary name, then rename)."""
+    import h5py
+
+    n, H, W = views.depth.shape
+    with atomic_path(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["schema"] = VIEWS_SCHEMA
+            for k, v in views.meta.items():
+                f.attrs[k] = v if isinstance(v, (int, float, str)) else json.dumps(v)
+            color = np.clip(np.round(views.color * 255.0), 0, 255).astype(np.uint8)
+            kw = dict(compression="gzip", compression_opts=compression, shuffle=True)
+            f.create_dataset("color", data=color, chunks=(1, H, W, 3), **kw)
+            f.create_dataset("depth", data=views.depth.astype(np.float32), chunks=(1, H, W), **kw)
+            f.create_dataset("mask", data=views.mask.astype(np.uint8), chunks=(1, H, W), **kw)
+            f.create_dataset("K", data=views.K.astype(np.float64))
+            f.create_dataset("T_world_cam", data=views.T_world_cam.astype(np.float64))
+
+
+def read_views(path: str | Path, indices=None) -> ViewSet:
+    """Read a views file written by :func:`write_views` (optionally only some views)."""
+    import h5py
+
+    path = Path(path)
+    try:
+        f = h5py.File(path, "r")
+    except (OSError, ValueError) as exc:
+        raise InputError(path, f"not a readable HDF5 views file ({exc})") from exc
+    with f:
+        if f.attrs.get("schema") != VIEWS_SCHEMA:
+            raise InputError(path, f"not a priorlib views file (schema {f.attrs.get('schema')!r})")
+        missing = [k for k in ("color", "depth", "mask", "K", "T_world_cam") if k not in f]
+        if missing:
+            raise InputError(path, f"views file lacks datasets {missing}")
+        sel = slice(None) if indices is None else np.asarray(indices)
+        meta = {k: f.attrs[k] for k in f.attrs if k != "schema"}
+        return ViewSet(
+            color=f["color"][sel].astype(np.float32) / 255.0,
+            depth=f["depth"][sel].astype(np.float32),
+            mask=f["mask"][sel].astype(bool),
+            K=f["K"][sel],
+            T_world_cam=f["T_world_cam"][sel],
+            meta=meta,
+        )
