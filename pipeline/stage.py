@@ -84,5 +84,36 @@ class Stage:
         raise NotImplementedError
 
 
-def add_cli_args_default(parser) -> None:  # pragma: no cover - trivial
-    """Stages may define ``add_cli_args(parser)`` / ``cli_overrides(args) -> dict`` classmethods."""
+@dataclass
+class IndexEntry:
+    """One kept object, as handed to a global stage (the index): its info and stage outputs."""
+
+    obj: ObjectInfo
+    """The object."""
+    dirs: dict[str, Path]
+    """Per-object stage name → final output folder (``objects/<id>/<stage>/``)."""
+    records: dict[str, dict]
+    """Per-object stage name → its ``done.json`` (has ``key``, ``digest``, ``summary``)."""
+
+
+class GlobalStage:
+    """Base class of stages over all kept objects at once (the index stage).
+
+    The runner calls ``run(entries, config, out_path, build_meta)`` in the driver process once
+    every per-object stage is done; it is skipped when its content key (its version, config and
+    the digests of all inputs) is unchanged and ``out_path`` exists. ``run`` writes ``out_path``
+    atomically (temporary name, then rename) and returns a JSON-able summary.
+    """
+
+    name: ClassVar[str]
+    """Stage name."""
+    version: ClassVar[int] = 1
+    """Code version; part of the content key."""
+    config_cls: ClassVar[type]
+    """Dataclass config of this stage."""
+    upstream: ClassVar[tuple[str, ...]] = ()
+    """Per-object stages whose outputs it reads."""
+
+    def run(self, entries: list[IndexEntry], config: Any, out_path: Path, build_meta: dict) -> dict:
+        """Write ``out_path`` from the entries; return a summary."""
+        raise NotImplementedError  # pragma: no cover - interface
