@@ -73,7 +73,9 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     target = np.asarray(target, dtype=np.float64).reshape(-1)
     up = np.asarray(up, dtype=np.float64).reshape(-1)
     if eye.shape != (3,) or target.shape != (3,) or up.shape != (3,):
-        raise ValueError(f"eye, target, up must be (3,), got {eye.shape}, {target.shape}, {up.shape}")
+        raise ValueError(
+            f"eye, target, up must be (3,), got {eye.shape}, {target.shape}, {up.shape}"
+        )
     z = target - eye
     n = np.linalg.norm(z)
     if n < 1e-12:
@@ -143,7 +145,9 @@ def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
     p_cam = points @ T_cw[:3, :3].T + T_cw[:3, 3]
     z = p_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
-        uv = (p_cam[:, :2] / z[:, None]) * np.array([K[0, 0], K[1, 1]]) + np.array([K[0, 2], K[1, 2]])
+        uv = (p_cam[:, :2] / z[:, None]) * np.array([K[0, 0], K[1, 1]]) + np.array(
+            [K[0, 2], K[1, 2]]
+        )
     return uv, z
 
 

@@ -37,5 +37,7 @@ def stage(name: str):
     """An instance of the stage named ``name``."""
     spec = PER_OBJECT_STAGES.get(name) or GLOBAL_STAGES.get(name)
     if spec is None:
-        raise KeyError(f"unknown stage {name!r}; known: {list(PER_OBJECT_STAGES) + list(GLOBAL_STAGES)}")
+        raise KeyError(
+            f"unknown stage {name!r}; known: {list(PER_OBJECT_STAGES) + list(GLOBAL_STAGES)}"
+        )
     return load(spec)()

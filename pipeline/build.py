@@ -1,0 +1,108 @@
+"""One run of the pipeline on a work directory: lock, ingest, per-object chains, global stages.
+
+Used by every CLI subcommand (``priorlib clean`` runs up to clean, ``priorlib render`` up to
+render, ``priorlib build`` everything). The run's events are saved as ``WORKDIR/last_run.json``
+(which object's which stage ran, was cached, dropped or failed, and why).
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import time
+from pathlib import Path
+
+from online.atomic import write_text
+from online.errors import InputError
+from pipeline import registry
+from pipeline.dag import BuildResult, prepare_workdir, run_global, tasks_for
+from pipeline.executors import default_workers, executor_for
+from pipeline.ingest import ingest
+from pipeline.lock import WorkdirLock
+from pipeline.workflow import Workflow, save_workflow
+
+SOURCE_FILE = "source.json"
+
+
+def chain_upto(stage: str | None) -> tuple[list[str], list[str]]:
+    """(per-object stages, global stages) to run for a command that ends at ``stage``."""
+    per = list(registry.PER_OBJECT_STAGES)
+    glob = list(registry.GLOBAL_STAGES)
+    if stage is None:
+        return per, glob
+    if stage in per:
+        return per[: per.index(stage) + 1], []
+    if stage in glob:
+        return per, glob[: glob.index(stage) + 1]
+    raise ValueError(f"unknown stage {stage!r}")
+
+
+def recorded_source(workdir: Path) -> Path:
+    """The source a work directory was built from."""
+    p = Path(workdir) / SOURCE_FILE
+    if not p.is_file():
+        raise InputError(
+            workdir, "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
+        )
+    return Path(json.loads(p.read_text())["source"])
+
+
+def run(src: str | Path, workdir: str | Path, wf: Workflow, upto: str | None = None,
+        only: list[str] | None = None, library: str | Path | None = None,
+        progress: bool = True) -> BuildResult:  # fmt: skip
+    """Run the pipeline; see the module docstring. Raises InputError/BusyError."""
+    workdir = Path(workdir).resolve()
+    fresh = not workdir.exists()
+    try:
+        with WorkdirLock(workdir):
+            return _run_locked(Path(src), workdir, wf, upto, only, library, progress)
+    except InputError:
+        if fresh:  # bad input on a new work directory: leave nothing behind
+            shutil.rmtree(workdir, ignore_errors=True)
+        raise
+
+
+def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
+    prepare_workdir(workdir)
+    objects = ingest(src, workdir, wf.ingest)
+    write_text(workdir / SOURCE_FILE, json.dumps({"source": str(Path(src).resolve())}))
+    save_workflow(wf, workdir / "workflow.yaml")
+    per, glob = chain_upto(upto)
+    ex = wf.execution
+    tasks = tasks_for(workdir, objects, per, wf, only, ex.threads_per_worker)
+    result = BuildResult()
+    runner = executor_for(ex.executor, len(tasks), ex.workers, ex.threads_per_worker, ex.scheduler)
+    for events in _progress(runner(tasks), len(tasks), progress, per):
+        result.events.extend(events)
+    result.failed = [e for e in result.events if e["action"] == "failed"]
+    from pipeline.report import write_clean_report
+
+    write_clean_report(workdir, objects, print_table=progress)
+    if glob and not result.failed and not only:
+        out = Path(library) if library else workdir / "library.h5"
+        meta = {"workflow": wf.to_dict(), "source": str(src)}
+        for name in glob:
+            result.global_events.append(
+                run_global(workdir, name, wf.stages[name], objects, out, meta)
+            )
+        result.library = str(out)
+    doc = {"finished": time.strftime("%Y-%m-%d %H:%M:%S"), "upto": upto, "only": only,
+           "workers": default_workers(len(tasks), ex.workers), "executor": ex.executor,
+           "events": result.events, "global_events": result.global_events}  # fmt: skip
+    write_text(workdir / "last_run.json", json.dumps(doc, indent=1))
+    return result
+
+
+def _progress(it, total: int, show: bool, stages: list[str]):
+    if not show or total == 0:
+        yield from it
+        return
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+            TimeElapsedColumn())  # fmt: skip
+    with Progress(*cols, transient=False) as bar:
+        t = bar.add_task(" → ".join(stages), total=total)
+        for events in it:
+            bar.advance(t)
+            yield events

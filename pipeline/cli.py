@@ -1,0 +1,179 @@
+"""``priorlib``: the command line of the offline pipeline.
+
+    priorlib clean SRC -o WORKDIR             ingest + clean (one report per scene)
+    priorlib <stage> WORKDIR [--object ID]    run the pipeline up to <stage>
+    priorlib build SRC -o LIBRARY             every stage, the library at the end
+    priorlib status WORKDIR [--json]          which objects are at which stage, what is stale
+
+Exit codes: 0 success, 1 a stage failed on an object (see the message), 2 bad input (the
+message names the file and the problem), 3 the work directory is busy with another build.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from online.errors import BusyError, InputError, MissingExtraError
+from pipeline import registry
+
+
+def _common(p: argparse.ArgumentParser, src: bool) -> None:
+    if src:
+        p.add_argument("src", type=Path, help="Replica scene folder or folder of mesh files")
+    p.add_argument("--workflow", type=Path, default=None, help="workflow YAML (workflows/*.yaml)")
+    p.add_argument("--object", action="append", dest="objects", metavar="ID",
+                   help="only this object (repeatable)")  # fmt: skip
+    p.add_argument("--executor", choices=["local", "dask"], default=None)
+    p.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (0 = one per core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or tables")
+
+
+def _add_stage_args(p: argparse.ArgumentParser, names) -> None:
+    seen = set()
+    for n in names:
+        st = registry.stage(n)
+        if hasattr(st, "add_cli_args") and type(st).__name__ not in seen:
+            seen.add(type(st).__name__)
+            st.add_cli_args(p)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="priorlib", description=__doc__.split("\n\n")[0],
+                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    per = list(registry.PER_OBJECT_STAGES)
+    p = sub.add_parser("clean", help="ingest a source and clean every object")
+    _common(p, src=True)
+    p.add_argument("-o", "--out", dest="workdir", type=Path, required=True, help="work directory")
+    _add_stage_args(p, ["clean"])
+    p.set_defaults(func=cmd_stage, stage="clean")
+    for name in per[1:] + list(registry.GLOBAL_STAGES):
+        p = sub.add_parser(
+            name, help=f"run the pipeline up to the {name} stage on a work directory"
+        )
+        p.add_argument("workdir", type=Path)
+        _common(p, src=False)
+        if name in registry.GLOBAL_STAGES:
+            p.add_argument(
+                "-o", "--out", dest="library", type=Path, default=None, help="library file"
+            )
+        _add_stage_args(p, [name])
+        p.set_defaults(func=cmd_stage, stage=name)
+    p = sub.add_parser("build", help="run every stage and write the library")
+    _common(p, src=True)
+    p.add_argument(
+        "-o", "--out", dest="library", type=Path, required=True, help="library file (.h5)"
+    )
+    p.add_argument(
+        "--workdir", type=Path, default=None, help="work directory (default: LIBRARY.work)"
+    )
+    _add_stage_args(p, per + list(registry.GLOBAL_STAGES))
+    p.set_defaults(func=cmd_build)
+    p = sub.add_parser("status", help="which objects are at which stage, what is stale and why")
+    p.add_argument("workdir", type=Path)
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_status)
+    for spec in registry.EXTRA_COMMANDS:
+        registry.load(spec)(sub)
+    return parser
+
+
+def _workflow(args, workdir: Path | None):
+    from online.configs import replace
+    from pipeline.workflow import load_workflow
+
+    saved = workdir / "workflow.yaml" if workdir is not None else None
+    if args.workflow is None and saved is not None and saved.is_file():
+        wf = load_workflow(saved)
+    else:
+        wf = load_workflow(args.workflow)
+    wf.execution = replace(wf.execution, executor=args.executor, scheduler=args.scheduler,
+                           workers=args.workers)  # fmt: skip
+    for name, cfg in wf.stages.items():
+        st = registry.stage(name)
+        if hasattr(st, "cli_overrides"):
+            wf.stages[name] = replace(cfg, **st.cli_overrides(args))
+    return wf
+
+
+def _finish(result) -> int:
+    failed = result.failed
+    for e in failed:
+        print(f"priorlib: error: {e['object']} ({e['stage']}): {e['message'].splitlines()[0]}",
+              file=sys.stderr)  # fmt: skip
+    if not failed:
+        return 0
+    return (
+        2
+        if all(": " in e["message"] and "Error" not in e["message"].split(":")[0] for e in failed)
+        else 1
+    )
+
+
+def cmd_stage(args) -> int:
+    from pipeline.build import recorded_source, run
+
+    if args.stage == "clean":
+        src, workdir = args.src, args.workdir
+    else:
+        workdir = args.workdir
+        src = recorded_source(workdir)
+    wf = _workflow(args, workdir)
+    lib = getattr(args, "library", None)
+    result = run(src, workdir, wf, upto=args.stage, only=args.objects, library=lib,
+                 progress=not args.quiet)  # fmt: skip
+    return _finish(result)
+
+
+def cmd_build(args) -> int:
+    from pipeline.build import run
+
+    lib = Path(args.library)
+    workdir = args.workdir or lib.with_name(lib.name + ".work")
+    wf = _workflow(args, workdir)
+    result = run(args.src, workdir, wf, upto=None, only=args.objects, library=lib,
+                 progress=not args.quiet)  # fmt: skip
+    code = _finish(result)
+    if code == 0 and result.library and not args.quiet:
+        print(f"library: {result.library}", file=sys.stderr)
+    return code
+
+
+def cmd_status(args) -> int:
+    from pipeline.report import print_status, status
+
+    if not (Path(args.workdir) / "ingest" / "manifest.json").is_file():
+        raise InputError(args.workdir, "not a priorlib work directory (no ingest/manifest.json)")
+    doc = status(Path(args.workdir))
+    if args.json:
+        print(json.dumps(doc, indent=1, default=str))
+    else:
+        print_status(doc)
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except InputError as exc:
+        print(f"priorlib: error: {exc}", file=sys.stderr)
+        return 2
+    except MissingExtraError as exc:
+        print(f"priorlib: error: {exc}", file=sys.stderr)
+        return 2
+    except BusyError as exc:
+        print(f"priorlib: error: {exc}", file=sys.stderr)
+        return 3
+    except KeyboardInterrupt:
+        print("priorlib: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,251 @@
+"""The DAG runner: ingest, then each object's chain of stages, then the global stages.
+
+Content keys. Each per-object stage output is keyed by
+
+    key = SHA-256(stage name, stage code version, config hash, digests of its inputs)
+
+where an input digest is the ingest digest of the object's raw arrays (for clean) or the
+``digest`` recorded in the upstream stage's ``done.json`` (a SHA-256 over its output files). An
+output whose ``done.json`` carries the same key is up to date and is not redone; so a rerun with
+nothing changed does no stage work, a changed mesh redoes that object's chain, and a changed
+render config redoes render and what follows it, for every object. Because keys use the
+upstream *output* digest, a rerun that reproduces identical bytes stops the cascade there.
+
+Crash safety. A stage writes into a temporary folder that is renamed into
+``objects/<id>/<stage>/`` with its ``done.json`` only once complete; leftovers of a killed build
+(``.tmp-*``) are swept at the next start. A ``kill -9`` at any point loses at most the work in
+flight. A lock (:mod:`pipeline.lock`) refuses a second build on the same work directory.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from online.atomic import atomic_dir, sweep_tmp, write_text
+from online.configs import config_hash, dump_yaml, from_dict, to_dict
+from online.errors import InputError
+from pipeline import registry
+from pipeline.stage import Dropped, IndexEntry, ObjectInfo, StageContext
+
+DONE = "done.json"
+
+
+def object_dir(workdir: Path, obj_id: str, stage: str) -> Path:
+    """Final output folder of one object's stage."""
+    return Path(workdir) / "objects" / obj_id / stage
+
+
+def read_done(path: Path) -> dict | None:
+    """The ``done.json`` record of a stage output folder, or None."""
+    p = Path(path) / DONE
+    if not p.is_file():
+        return None
+    try:
+        return json.loads(p.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def dir_digest(path: Path) -> str:
+    """SHA-256 over the relative names and bytes of every file in a folder but ``done.json``."""
+    h = hashlib.sha256()
+    for p in sorted(Path(path).rglob("*")):
+        if p.is_file() and p.name != DONE:
+            h.update(str(p.relative_to(path)).encode() + b"\0")
+            with open(p, "rb") as f:
+                for chunk in iter(lambda: f.read(1 << 20), b""):
+                    h.update(chunk)
+    return h.hexdigest()
+
+
+def stage_key(name: str, version: int, cfg, inputs: dict[str, str]) -> str:
+    """The content key of a stage output (see the module docstring)."""
+    blob = json.dumps({"stage": name, "version": version, "config": config_hash(cfg),
+                       "inputs": dict(sorted(inputs.items()))}, sort_keys=True)  # fmt: skip
+    return hashlib.sha256(blob.encode()).hexdigest()
+
+
+@dataclass
+class ObjectTask:
+    """One object's chain, as sent to a worker (picklable)."""
+
+    workdir: str
+    obj: dict
+    raw_path: str
+    raw_digest: str
+    stages: list[str]
+    configs: dict[str, dict]
+    threads: int = 0
+
+
+@dataclass
+class Event:
+    """What happened to one object's stage."""
+
+    object: str
+    stage: str
+    action: str  # ran | cached | dropped | failed | blocked
+    seconds: float = 0.0
+    message: str = ""
+
+
+def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str) -> dict[str, str] | None:
+    """Input digests of a stage for an object, or None if an upstream output is missing/dropped."""
+    inputs = {}
+    for up in stage.upstream:
+        if up == "ingest":
+            inputs[up] = raw_digest
+            continue
+        rec = read_done(object_dir(workdir, obj_id, up))
+        if rec is None or rec.get("status") != "ok":
+            return None
+        inputs[up] = rec["digest"]
+    return inputs
+
+
+def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_digest: str,
+              configs: dict) -> Event:  # fmt: skip
+    """Run (or skip, when its key matches) one stage of one object."""
+    inputs = expected_inputs(workdir, obj.id, stage, raw_digest)
+    if inputs is None:
+        return Event(obj.id, stage.name, "blocked", message="upstream output missing or dropped")
+    key = stage_key(stage.name, stage.version, cfg, inputs)
+    final = object_dir(workdir, obj.id, stage.name)
+    rec = read_done(final)
+    if rec is not None and rec.get("key") == key:
+        return Event(obj.id, stage.name, "cached" if rec["status"] == "ok" else "dropped",
+                     message=rec.get("reason", ""))  # fmt: skip
+    in_dirs = {u: (Path(raw_path) if u == "ingest" else object_dir(workdir, obj.id, u))
+               for u in stage.upstream}  # fmt: skip
+    t0 = time.perf_counter()
+    with atomic_dir(final) as tmp:
+        ctx = StageContext(obj=obj, out_dir=tmp, inputs=in_dirs, config=cfg,
+                           workdir=workdir, configs=configs)  # fmt: skip
+        status, reason, summary = "ok", "", {}
+        try:
+            summary = stage.run(ctx) or {}
+        except Dropped as d:
+            status, reason, summary = "dropped", d.reason, d.detail
+            for p in tmp.iterdir():
+                p.unlink() if p.is_file() else None
+        write_text(tmp / "config.yaml", dump_yaml(cfg))
+        digest = dir_digest(tmp)
+        record = {"stage": stage.name, "version": stage.version, "key": key, "inputs": inputs,
+                  "digest": digest, "status": status, "reason": reason, "summary": summary,
+                  "main_output": stage.main_output, "seconds": round(time.perf_counter() - t0, 3),
+                  "finished": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+        write_text(tmp / DONE, json.dumps(record, indent=1, default=str))
+    return Event(obj.id, stage.name, "ran" if status == "ok" else "dropped",
+                 record["seconds"], reason)  # fmt: skip
+
+
+def run_object_chain(task: ObjectTask) -> list[dict]:
+    """Worker entry point: one object's stages in order. Returns events as dicts."""
+    _limit_threads(task.threads)
+    workdir = Path(task.workdir)
+    obj = ObjectInfo(**task.obj)
+    events = []
+    for name in task.stages:
+        stage = registry.stage(name)
+        cfg = from_dict(stage.config_cls, task.configs.get(name), name)
+        try:
+            ev = run_stage(workdir, obj, stage, cfg, task.raw_path, task.raw_digest, task.configs)
+        except InputError as exc:
+            ev = Event(obj.id, name, "failed", message=str(exc))
+        except Exception as exc:  # a stage bug must not kill the other objects' work
+            tb = traceback.format_exc(limit=4)
+            ev = Event(obj.id, name, "failed", message=f"{type(exc).__name__}: {exc}\n{tb}")
+        events.append(asdict(ev))
+        if ev.action in ("dropped", "failed", "blocked"):
+            break
+    return events
+
+
+def _limit_threads(n: int) -> None:
+    if n <= 0:
+        return
+    import os
+    import sys
+
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ.setdefault(var, str(n))
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(n)
+
+
+@dataclass
+class BuildResult:
+    """What a run did."""
+
+    events: list[dict] = field(default_factory=list)
+    global_events: list[dict] = field(default_factory=list)
+    failed: list[dict] = field(default_factory=list)
+    library: str | None = None
+
+    def ran(self, stage: str | None = None) -> list[tuple[str, str]]:
+        """(object, stage) pairs that did work."""
+        return [(e["object"], e["stage"]) for e in self.events + self.global_events
+                if e["action"] == "ran" and (stage is None or e["stage"] == stage)]  # fmt: skip
+
+
+def global_entries(workdir: Path, objects, upstream: tuple[str, ...]) -> list[IndexEntry]:
+    """Kept objects whose every upstream stage output is done and current."""
+    entries = []
+    for o in objects:
+        if not o.keep:
+            continue
+        dirs, recs = {}, {}
+        for st in upstream:
+            d = object_dir(workdir, o.info.id, st)
+            rec = read_done(d)
+            if rec is None or rec.get("status") != "ok":
+                break
+            dirs[st], recs[st] = d, rec
+        else:
+            entries.append(IndexEntry(obj=o.info, dirs=dirs, records=recs))
+    return entries
+
+
+def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_meta: dict) -> dict:
+    """Run (or skip) a global stage such as the index."""
+    stage = registry.stage(name)
+    entries = global_entries(workdir, objects, stage.upstream)
+    inputs = {e.obj.id: {s: r["digest"] for s, r in e.records.items()} for e in entries}
+    key = stage_key(name, stage.version, cfg, {"objects": json.dumps(inputs, sort_keys=True)})
+    rec_path = Path(workdir) / name / DONE
+    rec = json.loads(rec_path.read_text()) if rec_path.is_file() else None
+    if rec and rec.get("key") == key and rec.get("out") == str(out_path) and out_path.is_file():
+        return asdict(Event("*", name, "cached"))
+    t0 = time.perf_counter()
+    summary = stage.run(entries, cfg, out_path, build_meta) or {}
+    rec = {"stage": name, "key": key, "out": str(out_path), "objects": sorted(inputs),
+           "summary": summary, "seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
+    write_text(rec_path, json.dumps(rec, indent=1, default=str))
+    write_text(Path(workdir) / name / "config.yaml", dump_yaml(cfg))
+    return asdict(Event("*", name, "ran", rec["seconds"]))
+
+
+def prepare_workdir(workdir: Path) -> None:
+    """Sweep leftovers of killed builds (call while holding the lock)."""
+    sweep_tmp(Path(workdir) / "objects")
+    sweep_tmp(Path(workdir) / "ingest")
+
+
+def tasks_for(workdir: Path, objects, stages: list[str], wf, only: list[str] | None, threads: int):
+    """The per-object tasks of a run."""
+    ids = {o.info.id for o in objects}
+    if only:
+        missing = sorted(set(only) - ids)
+        if missing:
+            raise InputError(workdir, f"unknown object id(s) {missing}; known: {sorted(ids)}")
+    configs = {n: to_dict(wf.stages[n]) for n in stages}
+    return [
+        ObjectTask(str(workdir), to_dict(o.info), o.path, o.digest, stages, configs, threads)
+        for o in objects
+        if o.keep and (not only or o.info.id in only)
+    ]

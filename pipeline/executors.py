@@ -1,0 +1,84 @@
+"""Run per-object tasks: inline, on a local process pool, or on a dask.distributed cluster.
+
+Every executor runs the same function, :func:`pipeline.dag.run_object_chain`, on the same
+picklable tasks, so a build gives identical outputs whichever executor ran it.
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Callable, Iterator
+
+from pipeline.dag import ObjectTask, run_object_chain
+
+
+def default_workers(n_tasks: int, workers: int) -> int:
+    """``workers`` or one per core, never more than the tasks."""
+    n = workers if workers > 0 else (os.cpu_count() or 1)
+    return max(1, min(n, n_tasks))
+
+
+def run_inline(tasks: list[ObjectTask]) -> Iterator[list[dict]]:
+    """In this process, one after the other."""
+    for t in tasks:
+        yield run_object_chain(t)
+
+
+def _init_worker(threads: int) -> None:
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
+        os.environ[var] = str(threads)
+
+
+def run_local(tasks: list[ObjectTask], workers: int, threads: int) -> Iterator[list[dict]]:
+    """On a pool of ``workers`` spawned processes (spawn: no inherited threads or GPU state)."""
+    import multiprocessing as mp
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    ctx = mp.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
+                             initargs=(threads,)) as pool:  # fmt: skip
+        futures = [pool.submit(run_object_chain, t) for t in tasks]
+        for fut in as_completed(futures):
+            yield fut.result()
+
+
+def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int,
+             threads: int) -> Iterator[list[dict]]:  # fmt: skip
+    """On a dask.distributed cluster at ``scheduler``, or on a LocalCluster started here."""
+    from distributed import Client, LocalCluster, as_completed
+
+    cluster = None
+    if scheduler:
+        client = Client(scheduler)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)  # fmt: skip
+        client = Client(cluster)
+    try:
+        futures = client.map(run_object_chain, tasks, pure=False,
+                             key=[f"priorlib-{t.obj['id']}" for t in tasks])  # fmt: skip
+        for fut in as_completed(futures):
+            yield fut.result()
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+def executor_for(kind: str, n_tasks: int, workers: int, threads: int,
+                 scheduler: str | None) -> Callable[[list[ObjectTask]], Iterator[list[dict]]]:  # fmt: skip
+    """The run function for an executor name (``local`` or ``dask``)."""
+    n = default_workers(n_tasks, workers)
+    thr = threads if threads > 0 else max(1, (os.cpu_count() or 1) // n)
+    if kind == "dask":
+        return lambda ts: run_dask([_with_threads(t, thr) for t in ts], scheduler, n, thr)
+    if kind != "local":
+        raise ValueError(f"unknown executor {kind!r} (local or dask)")
+    if n == 1:
+        return lambda ts: run_inline([_with_threads(t, thr) for t in ts])
+    return lambda ts: run_local([_with_threads(t, thr) for t in ts], n, thr)
+
+
+def _with_threads(t: ObjectTask, n: int) -> ObjectTask:
+    t.threads = n
+    return t

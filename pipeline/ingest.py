@@ -1,0 +1,297 @@
+"""Ingest: a Replica scene folder, or a folder of object meshes → one raw mesh per object.
+
+Output (``WORKDIR/ingest/``): ``<id>.npz`` per object (``vertices`` (V, 3) float32, ``faces``
+(F, 3) int64, ``colors`` (V, 3) uint8) and ``manifest.json`` listing every instance found, with
+its class, whether it goes on to the clean stage (background and class-less instances do not,
+with the reason) and the SHA-256 ``digest`` of its arrays — the clean stage's content key is built
+from that digest, so editing one object's faces redoes only that object.
+
+Replica (``habitat/mesh_semantic.ply`` + ``habitat/info_semantic.json``): faces are split per
+face ``object_id``; quad q becomes triangles (q0, q1, q2) and (q2, q3, q0), ordered as trimesh
+and vMAP order them (all first halves, then all second halves). Object id: ``obj_<instance:04d>``.
+
+Mesh folder (OBJ+MTL, PLY, GLB/GLTF, OFF, STL): one object per file, id = file stem. Colours:
+vertex colours when the file has them; a texture is **sampled to the vertices** at their UV
+coordinates (trimesh ``to_color``); a mesh with neither gets a neutral grey (0.7). Class names come
+from an optional ``classes.json`` (``{"stem": "class name"}``) in the folder, else ``"unknown"``.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from online.atomic import atomic_path, write_text
+from online.configs import config_hash, to_dict
+from online.errors import InputError
+from pipeline.plyio import read_ply, split_quads
+from pipeline.stage import ObjectInfo
+
+VMAP_BACKGROUND_CLASS_IDS = [5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79]
+MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
+
+
+@dataclass
+class IngestConfig:
+    """How sources are read."""
+
+    background_class_ids: list[int] = field(default_factory=lambda: list(VMAP_BACKGROUND_CLASS_IDS))
+    """Replica class ids that are background, not library objects (vMAP's list)."""
+    background_class_names: list[str] = field(default_factory=lambda: ["floor", "wall", "ceiling"])
+    """Class names that are background too (matched case-insensitively)."""
+    default_gray: float = 0.7
+    """Colour given to meshes of a folder source that have neither vertex colours nor texture."""
+
+
+@dataclass
+class IngestedObject:
+    """One instance found in the source."""
+
+    info: ObjectInfo
+    """Its id, class and source."""
+    keep: bool
+    """Whether it goes on to the clean stage."""
+    reason: str = ""
+    """Why not, when ``keep`` is False."""
+    digest: str = ""
+    """SHA-256 of its raw arrays (empty when not kept)."""
+    path: str = ""
+    """Its raw ``.npz`` under ``WORKDIR/ingest`` (empty when not kept)."""
+
+
+def array_digest(*arrays: np.ndarray) -> str:
+    """SHA-256 over dtype, shape and bytes of each array."""
+    h = hashlib.sha256()
+    for a in arrays:
+        a = np.ascontiguousarray(a)
+        h.update(f"{a.dtype.str}{a.shape}".encode())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _check_arrays(path: Path, v: np.ndarray, f: np.ndarray, what: str) -> None:
+    if len(v) == 0 or len(f) == 0:
+        raise InputError(path, f"{what} has no {'vertices' if len(v) == 0 else 'faces'}")
+    if not np.isfinite(v).all():
+        bad = int((~np.isfinite(v)).any(axis=1).sum())
+        raise InputError(path, f"{what} has {bad} vertices with NaN/inf coordinates")
+    if f.min() < 0 or f.max() >= len(v):
+        raise InputError(path, f"{what} has face indices outside [0, {len(v)})")
+
+
+# ---------------------------------------------------------------- Replica
+
+
+def is_replica(src: Path) -> bool:
+    """A Replica scene folder has ``habitat/mesh_semantic.ply``."""
+    return (src / "habitat" / "mesh_semantic.ply").is_file()
+
+
+def _load_info(path: Path) -> dict:
+    if not path.is_file():
+        raise InputError(path, "missing: a Replica scene needs habitat/info_semantic.json")
+    try:
+        info = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"not valid JSON ({exc})") from exc
+    if not isinstance(info, dict) or "objects" not in info:
+        raise InputError(path, "has no 'objects' list")
+    return info
+
+
+def read_replica(src: Path, cfg: IngestConfig):
+    """Split a Replica scene. Yields (IngestedObject, arrays or None)."""
+    ply_path = src / "habitat" / "mesh_semantic.ply"
+    info = _load_info(src / "habitat" / "info_semantic.json")
+    ply = read_ply(ply_path)
+    if "object_id" not in ply.face_props:
+        raise InputError(
+            ply_path, "faces have no 'object_id' property (not a semantic Replica mesh)"
+        )
+    for k in ("x", "y", "z"):
+        if k not in ply.vertex:
+            raise InputError(ply_path, f"vertices have no '{k}' property")
+    if ply.face_array is None or ply.face_array.shape[1] not in (3, 4):
+        raise InputError(ply_path, "faces must all be quads (or all triangles)")
+    V = np.stack([ply.vertex[k] for k in ("x", "y", "z")], 1).astype(np.float32)
+    rgb = [ply.vertex.get(k) for k in ("red", "green", "blue")]
+    C = (np.stack(rgb, 1) if all(c is not None for c in rgb) else np.full((len(V), 3), 178)).astype(
+        np.uint8
+    )
+    F = ply.face_array
+    _check_arrays(ply_path, V, F, "scene mesh")
+    oid = ply.face_props["object_id"].astype(np.int64)
+    tris = split_quads(F) if F.shape[1] == 4 else F
+    tri_oid = np.concatenate([oid, oid]) if F.shape[1] == 4 else oid
+    classes = {int(o["id"]): o for o in info["objects"]}
+    id_to_label = info.get("id_to_label", [])
+    bg_ids = set(cfg.background_class_ids)
+    bg_names = {n.lower() for n in cfg.background_class_names}
+    order = np.argsort(tri_oid, kind="stable")
+    uniq, starts = np.unique(tri_oid[order], return_index=True)
+    bounds = list(starts[1:]) + [len(order)]
+    for iid, s, e in zip(uniq.tolist(), starts, bounds):
+        obj = classes.get(iid)
+        label = id_to_label[iid] if 0 <= iid < len(id_to_label) else (obj or {}).get("class_id", -1)
+        name = (obj or {}).get("class_name", "unknown")
+        oinfo = ObjectInfo(id=f"obj_{iid:04d}", class_name=name, source=f"{ply_path}#{iid}",
+                           instance_id=iid, extra={"class_id": int(label if label is not None else -1)})  # fmt: skip
+        if obj is None or label is None or label < 0:
+            yield IngestedObject(oinfo, False, "no class: instance has no class label"), None
+            continue
+        if int(obj.get("class_id", label)) in bg_ids or name.lower() in bg_names:
+            yield IngestedObject(oinfo, False, f"background: class '{name}'"), None
+            continue
+        tri = tris[np.sort(order[s:e])]
+        used, inv = np.unique(tri.reshape(-1), return_inverse=True)
+        arrays = {
+            "vertices": V[used],
+            "faces": inv.reshape(-1, 3).astype(np.int64),
+            "colors": C[used],
+        }
+        yield IngestedObject(oinfo, True), arrays
+
+
+# ---------------------------------------------------------------- mesh folders
+
+
+def load_mesh_file(path: Path, cfg: IngestConfig) -> dict:
+    """One mesh file → arrays (vertices, faces, colors uint8)."""
+    import trimesh
+
+    try:
+        mesh = trimesh.load(path, force="mesh", process=False)
+    except Exception as exc:  # trimesh raises many types on corrupt files
+        raise InputError(path, f"cannot load mesh ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(mesh, trimesh.Trimesh):
+        raise InputError(path, "file holds no triangle mesh")
+    v = np.asarray(mesh.vertices, np.float64)
+    f = np.asarray(mesh.faces, np.int64)
+    _check_arrays(path, v, f, "mesh")
+    colors = _vertex_colors(mesh, cfg)
+    return {"vertices": v.astype(np.float32), "faces": f, "colors": colors}
+
+
+def _vertex_colors(mesh, cfg: IngestConfig) -> np.ndarray:
+    visual = mesh.visual
+    n = len(mesh.vertices)
+    try:
+        if visual.kind == "texture":
+            visual = visual.to_color()
+        if visual.kind in ("vertex", "face"):
+            vc = np.asarray(visual.vertex_colors)[:, :3]
+            if len(vc) == n:
+                return vc.astype(np.uint8)
+    except Exception:  # a texture that cannot be sampled: fall back to grey
+        pass
+    return np.full((n, 3), round(cfg.default_gray * 255), np.uint8)
+
+
+def read_folder(src: Path, cfg: IngestConfig):
+    """Yield (IngestedObject, arrays) for each mesh file of a folder."""
+    files = sorted(p for p in src.iterdir() if p.suffix.lower() in MESH_SUFFIXES and p.is_file())
+    if not files:
+        raise InputError(
+            src, f"no mesh files ({', '.join(MESH_SUFFIXES)}) and no habitat/mesh_semantic.ply"
+        )
+    names_path = src / "classes.json"
+    names = json.loads(names_path.read_text()) if names_path.is_file() else {}
+    stems = [p.stem for p in files]
+    for p in files:
+        oid = p.stem if stems.count(p.stem) == 1 else f"{p.stem}{p.suffix.replace('.', '_')}"
+        info = ObjectInfo(id=oid, class_name=names.get(p.stem, "unknown"), source=str(p))
+        yield IngestedObject(info, True), load_mesh_file(p, cfg)
+
+
+# ---------------------------------------------------------------- the ingest step
+
+
+def _source_stamp(src: Path) -> dict:
+    files = [src / "habitat" / "mesh_semantic.ply", src / "habitat" / "info_semantic.json"]
+    if not is_replica(src):
+        files = sorted(p for p in src.iterdir() if p.is_file())
+    return {str(p): [p.stat().st_size, p.stat().st_mtime_ns] for p in files if p.exists()}
+
+
+def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[IngestedObject]:
+    """Read the source and write raw per-object meshes; reuse them when the source is unchanged.
+
+    Everything is read and checked before anything is written, so bad input leaves no file.
+    """
+    src, workdir = Path(src).resolve(), Path(workdir)
+    if not src.exists():
+        raise InputError(src, "source does not exist")
+    out = workdir / "ingest"
+    manifest_path = out / "manifest.json"
+    stamp = {"source": str(src), "files": _source_stamp(src) if src.is_dir() else {},
+             "config": config_hash(cfg)}  # fmt: skip
+    if manifest_path.is_file():
+        old = json.loads(manifest_path.read_text())
+        if old.get("stamp") == stamp and all(
+            Path(o["path"]).is_file() for o in old["objects"] if o["keep"]
+        ):
+            return [_from_json(o) for o in old["objects"]]
+    if not src.is_dir():
+        raise InputError(src, "source must be a Replica scene folder or a folder of meshes")
+    reader = read_replica if is_replica(src) else read_folder
+    found = list(reader(src, cfg))
+    if not any(o.keep for o, _ in found):
+        raise InputError(src, "scene holds no objects (only background / class-less instances)")
+    for obj, arrays in found:
+        if arrays is None:
+            continue
+        obj.digest = array_digest(arrays["vertices"], arrays["faces"], arrays["colors"])
+        obj.path = str(out / f"{obj.info.id}.npz")
+        if not _same_digest(obj.path, obj.digest):
+            with atomic_path(obj.path) as tmp:
+                np.savez(tmp, digest=obj.digest, **arrays)
+    kind = "replica" if reader is read_replica else "folder"
+    doc = {"stamp": stamp, "kind": kind, "config": to_dict(cfg),
+           "objects": [_to_json(o) for o, _ in found]}  # fmt: skip
+    write_text(manifest_path, json.dumps(doc, indent=1))
+    return [o for o, _ in found]
+
+
+def _same_digest(path: str, digest: str) -> bool:
+    if not os.path.isfile(path):
+        return False
+    try:
+        with np.load(path) as z:
+            return str(z["digest"]) == digest
+    except Exception:
+        return False
+
+
+def load_raw(path: str | Path) -> dict:
+    """Arrays of one ingested object."""
+    with np.load(path) as z:
+        return {k: z[k] for k in ("vertices", "faces", "colors")}
+
+
+def _to_json(o: IngestedObject) -> dict:
+    return {
+        **to_dict(o.info),
+        "keep": o.keep,
+        "reason": o.reason,
+        "digest": o.digest,
+        "path": o.path,
+    }
+
+
+def _from_json(d: dict) -> IngestedObject:
+    info = ObjectInfo(id=d["id"], class_name=d["class_name"], source=d["source"],
+                      instance_id=d.get("instance_id"), extra=d.get("extra", {}))  # fmt: skip
+    return IngestedObject(info, d["keep"], d["reason"], d["digest"], d["path"])
+
+
+def read_manifest(workdir: str | Path) -> list[IngestedObject] | None:
+    """The objects of the last ingest of ``workdir`` (None before any)."""
+    p = Path(workdir) / "ingest" / "manifest.json"
+    if not p.is_file():
+        return None
+    return [_from_json(o) for o in json.loads(p.read_text())["objects"]]

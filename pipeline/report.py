@@ -1,0 +1,145 @@
+"""Human- and machine-readable reports: the clean report and ``priorlib status``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+from online.atomic import write_text
+from online.configs import from_dict
+from pipeline import registry
+from pipeline.dag import expected_inputs, object_dir, read_done, stage_key
+
+
+def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict:
+    """``WORKDIR/reports/clean_report.json``: every instance, kept or dropped, and why."""
+    rows = []
+    for o in objects:
+        row = {"id": o.info.id, "class_name": o.info.class_name, "instance_id": o.info.instance_id}
+        if not o.keep:
+            row.update(kept=False, reason=o.reason, stage="ingest")
+        else:
+            rec = read_done(object_dir(workdir, o.info.id, "clean"))
+            if rec is None:
+                row.update(kept=None, reason="not cleaned yet", stage="clean")
+            else:
+                s = rec.get("summary", {})
+                row.update(kept=rec["status"] == "ok", reason=rec.get("reason", ""), stage="clean",
+                           n_vertices=s.get("n_vertices"),
+                           outlier_faces_removed=s.get("outlier_faces_removed", 0),
+                           bad_faces_removed=s.get("bad_faces_removed", 0))  # fmt: skip
+        rows.append(row)
+    doc = {"workdir": str(workdir), "n_instances": len(rows),
+           "n_kept": sum(r["kept"] is True for r in rows), "instances": rows}  # fmt: skip
+    write_text(Path(workdir) / "reports" / "clean_report.json", json.dumps(doc, indent=1))
+    if print_table:
+        _print_clean(doc)
+    return doc
+
+
+def _print_clean(doc: dict) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    t = Table(title=f"clean report: {doc['n_kept']} of {doc['n_instances']} instances kept")
+    for c in ("id", "class", "kept", "reason / removed"):
+        t.add_column(c)
+    for r in doc["instances"]:
+        note = r["reason"]
+        if r["kept"]:
+            note = f"{r.get('outlier_faces_removed', 0)} outlier + {r.get('bad_faces_removed', 0)} bad faces removed"
+        kept = {True: "[green]kept", False: "[red]dropped", None: "[yellow]?"}[r["kept"]]
+        t.add_row(r["id"], r["class_name"], kept, note)
+    Console(stderr=True).print(t)
+
+
+def object_status(workdir: Path, o, wf) -> dict:
+    """One instance's state per stage: done / stale (why) / missing / dropped / blocked."""
+    row = {"id": o.info.id, "class_name": o.info.class_name, "kept": o.keep,
+           "reason": o.reason, "stages": {}}  # fmt: skip
+    if not o.keep:
+        return row
+    for name in registry.PER_OBJECT_STAGES:
+        stage = registry.stage(name)
+        d = object_dir(workdir, o.info.id, name)
+        rec = read_done(d)
+        inputs = expected_inputs(workdir, o.info.id, stage, o.digest)
+        st = {"path": None}
+        if rec is None:
+            st["state"] = "missing" if inputs is not None else "blocked"
+        else:
+            cfg = wf.stages.get(name) or from_dict(stage.config_cls, {})
+            key = stage_key(name, stage.version, cfg, inputs) if inputs is not None else None
+            if rec["status"] == "dropped":
+                st["state"] = "dropped"
+                row["kept"], row["reason"] = False, rec["reason"]
+            elif key == rec["key"]:
+                st["state"] = "done"
+            else:
+                st["state"] = "stale"
+                st["why"] = _why_stale(rec, stage, cfg, inputs)
+            if rec.get("main_output"):
+                st["path"] = str(d / rec["main_output"])
+        row["stages"][name] = st
+    return row
+
+
+def _why_stale(rec: dict, stage, cfg, inputs) -> str:
+
+    if inputs is None:
+        return "upstream output missing"
+    if rec.get("version") != stage.version:
+        return f"stage code changed (v{rec.get('version')} → v{stage.version})"
+    changed = [k for k, v in inputs.items() if rec.get("inputs", {}).get(k) != v]
+    if changed:
+        return f"input changed ({', '.join(changed)})"
+    return (
+        "config changed" if stage_key(stage.name, stage.version, cfg, inputs) != rec["key"] else ""
+    )
+
+
+def status(workdir: Path) -> dict:
+    """The status document of a work directory (``priorlib status --json``)."""
+    from pipeline.ingest import read_manifest
+    from pipeline.workflow import load_workflow
+
+    objects = read_manifest(workdir) or []
+    wf_path = Path(workdir) / "workflow.yaml"
+    wf = load_workflow(wf_path if wf_path.is_file() else None)
+    rows = [object_status(workdir, o, wf) for o in objects]
+    doc = {"workdir": str(workdir), "workflow": wf.name, "objects": rows}
+    for name in registry.GLOBAL_STAGES:
+        p = Path(workdir) / name / "done.json"
+        doc[name] = json.loads(p.read_text()) if p.is_file() else None
+    return doc
+
+
+def print_status(doc: dict) -> None:
+    """``priorlib status`` as a table."""
+    from rich.console import Console
+    from rich.table import Table
+
+    names = list(registry.PER_OBJECT_STAGES)
+    t = Table(title=f"{doc['workdir']} ({doc['workflow']})")
+    for c in ["id", "class", *names, "note"]:
+        t.add_column(c)
+    colors = {
+        "done": "green",
+        "stale": "yellow",
+        "missing": "dim",
+        "dropped": "red",
+        "blocked": "dim",
+    }
+    for r in doc["objects"]:
+        cells = []
+        notes = [r["reason"]] if r["reason"] else []
+        for n in names:
+            st = r["stages"].get(n)
+            if st is None:
+                cells.append("-")
+                continue
+            cells.append(f"[{colors[st['state']]}]{st['state']}")
+            if st.get("why"):
+                notes.append(f"{n}: {st['why']}")
+        t.add_row(r["id"], r["class_name"], *cells, "; ".join(notes))
+    Console().print(t)

@@ -1,0 +1,116 @@
+"""Workflow files: which settings every stage of a build uses.
+
+A workflow is a YAML mapping; every top-level key is optional::
+
+    name: demo
+    description: small and fast
+    ingest: {...}           # pipeline.ingest.IngestConfig
+    execution: {...}        # ExecutionConfig below
+    clean: {...}            # one mapping per stage, that stage's config fields
+    render: {...}
+    ...
+
+Unknown keys (top level or inside a stage) are errors that name the file and the key. The
+resolved workflow (every field, defaults filled in) is saved as ``WORKDIR/workflow.yaml`` by each
+build, next to the outputs.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from online.configs import dump_yaml, from_dict, to_dict
+from online.errors import InputError
+from pipeline import registry
+from pipeline.ingest import IngestConfig
+
+
+@dataclass
+class ExecutionConfig:
+    """Where the per-object tasks run."""
+
+    executor: str = "local"
+    """``local`` (a process pool on this machine) or ``dask`` (a dask.distributed cluster)."""
+    workers: int = 0
+    """Local worker processes; 0 = one per CPU core (capped by the number of objects)."""
+    scheduler: str | None = None
+    """Dask scheduler address (``tcp://host:8786``); None with ``dask`` starts a LocalCluster."""
+    threads_per_worker: int = 0
+    """Threads each worker may use (torch, Open3D); 0 = cores / workers."""
+
+
+@dataclass
+class Workflow:
+    """A whole build's settings."""
+
+    name: str = "default"
+    """Name of the workflow."""
+    description: str = ""
+    """What it is for."""
+    ingest: IngestConfig = field(default_factory=IngestConfig)
+    """How the source is read."""
+    execution: ExecutionConfig = field(default_factory=ExecutionConfig)
+    """Where tasks run."""
+    stages: dict[str, Any] = field(default_factory=dict)
+    """Stage name → that stage's config (every registered stage, in run order)."""
+
+    def to_dict(self) -> dict:
+        d = {"name": self.name, "description": self.description,
+             "ingest": to_dict(self.ingest), "execution": to_dict(self.execution)}  # fmt: skip
+        d.update({k: to_dict(v) for k, v in self.stages.items()})
+        return d
+
+
+def stage_names() -> list[str]:
+    """Every stage, per-object ones first, in run order."""
+    return list(registry.PER_OBJECT_STAGES) + list(registry.GLOBAL_STAGES)
+
+
+def workflow_from_dict(data: dict | None, where: str = "workflow") -> Workflow:
+    """Build a :class:`Workflow` from a mapping; raises ``ValueError`` naming unknown keys."""
+    data = dict(data or {})
+    names = stage_names()
+    known = {"name", "description", "ingest", "execution", *names}
+    unknown = sorted(set(data) - known)
+    if unknown:
+        raise ValueError(f"unknown section(s) {unknown} (known: {sorted(known)})")
+    stages = {}
+    for n in names:
+        stages[n] = from_dict(registry.stage(n).config_cls, data.get(n), n)
+    return Workflow(
+        name=str(data.get("name", "default")),
+        description=str(data.get("description", "")),
+        ingest=from_dict(IngestConfig, data.get("ingest"), "ingest"),
+        execution=from_dict(ExecutionConfig, data.get("execution"), "execution"),
+        stages=stages,
+    )
+
+
+def load_workflow(path: str | Path | None) -> Workflow:
+    """Read a workflow YAML file (None → all defaults)."""
+    import yaml
+
+    if path is None:
+        return workflow_from_dict({})
+    path = Path(path)
+    if not path.is_file():
+        raise InputError(path, "workflow file does not exist")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise InputError(path, f"not valid YAML ({exc})") from exc
+    if not isinstance(data, dict):
+        raise InputError(path, "a workflow must be a mapping of sections")
+    try:
+        return workflow_from_dict(data)
+    except (ValueError, TypeError) as exc:
+        raise InputError(path, str(exc)) from exc
+
+
+def save_workflow(wf: Workflow, path: str | Path) -> None:
+    """Write the resolved workflow as YAML (atomically)."""
+    from online.atomic import write_text
+
+    write_text(path, dump_yaml(wf.to_dict()))
