@@ -105,7 +105,8 @@ def _read_binary_element(path, raw, offset, el, endian):
         return ([], None, {k: arr[k].copy() for k in dt.names}), offset + need
     # fixed-size lists (all quads, or all triangles): read the first count and try a structured dtype
     if n == 0:
-        return ([], np.zeros((0, 3), np.int64), {}), offset
+        empty = {p[1]: np.zeros(0, p[2]) for p in props if p[0] == "scalar"}
+        return ([], np.zeros((0, 3), np.int64), empty), offset
     first = [p for p in props]
     cnt_t = np.dtype(endian + lists[0][2])
     # find offset of the list count within a record

@@ -1,0 +1,51 @@
+# priorlib — `make demo` and `make test` work from a clean clone.
+PYTHON ?= python3.11
+VENV   ?= .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+ARCH   := $(shell uname -m)
+
+# torch first, from what lies on this machine's disk: open_clip needs torchvision, and PyPI's
+# torchvision does not load beside the CPU torch 2.13.0 wheel ("operator torchvision::nms does not
+# exist"), so we take the matching pair 2.14.1 / 0.29.1 (x86_64; a CUDA build that also runs on
+# CPU) or 2.9.1 / 0.24.1 (aarch64). See docs/install.md.
+ifeq ($(ARCH),aarch64)
+TORCH := torch==2.9.1 torchvision==0.24.1
+else
+TORCH := torch==2.14.1 torchvision==0.29.1
+endif
+
+.PHONY: setup demo test test-fast lint format bench clean-demo
+
+$(STAMP): pyproject.toml Makefile scripts/system_deps.sh
+	bash scripts/system_deps.sh
+	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
+	$(BIN)/python -m pip install -q --upgrade pip
+	$(BIN)/python -m pip install -q $(TORCH)
+	$(BIN)/python -m pip install -q -e '.[all]'
+	touch $(STAMP)
+
+setup: $(STAMP)
+
+demo: setup
+	$(BIN)/priorlib build assets/demo_scene -o demo_out/library.h5 --workflow workflows/demo.yaml
+	$(BIN)/priorlib status demo_out/library.h5.work
+
+test: setup
+	$(BIN)/python -m pytest -q --timeout 1800
+
+test-fast: setup
+	$(BIN)/python -m pytest -q -m "not slow"
+
+lint: setup
+	$(BIN)/ruff check pipeline online tests benchmarks
+	$(BIN)/ruff format --check pipeline online tests benchmarks
+
+format: setup
+	$(BIN)/ruff format pipeline online tests benchmarks
+
+bench: setup
+	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+
+clean-demo:
+	rm -rf demo_out

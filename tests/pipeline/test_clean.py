@@ -1,0 +1,135 @@
+"""Clean stage on Replica-format scenes, including one written by another tool (plyfile)."""
+
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from pipeline.clean import CleanConfig, clean_arrays, orient_one_side
+from pipeline.stage import Dropped
+from pipeline.synth import make_bin, make_box, make_vase, quad_grid
+
+
+def _write_with_plyfile(path, parts):
+    """Replica's format written by plyfile: vertices x y z + uchar rgb, quads + int object_id."""
+    from plyfile import PlyData, PlyElement
+
+    verts, quads, oids, off = [], [], [], 0
+    for iid, v, q in parts:
+        verts.append(v)
+        quads.append(q + off)
+        oids.append(np.full(len(q), iid))
+        off += len(v)
+    V = np.concatenate(verts)
+    vert = np.empty(
+        len(V),
+        [("x", "f4"), ("y", "f4"), ("z", "f4"), ("red", "u1"), ("green", "u1"), ("blue", "u1")],
+    )
+    vert["x"], vert["y"], vert["z"] = V.T
+    vert["red"], vert["green"], vert["blue"] = 120, 80, 40
+    Q = np.concatenate(quads)
+    face = np.empty(len(Q), [("vertex_indices", "i4", (4,)), ("object_id", "i4")])
+    face["vertex_indices"], face["object_id"] = Q, np.concatenate(oids)
+    path.parent.mkdir(parents=True)
+    PlyData([PlyElement.describe(vert, "vertex"), PlyElement.describe(face, "face")], text=False,
+            byte_order="<").write(str(path))  # fmt: skip
+
+
+@pytest.fixture
+def foreign_scene(tmp_path):
+    g = np.linspace(-2, 2, 9)
+    a, b = np.meshgrid(g, g, indexing="ij")
+    floor = quad_grid(np.stack([b, a, np.zeros_like(a)], -1))
+    vase = make_vase(10, 0.4)
+    box = make_box(8, (0.4, 0.3, 0.3))
+    stray = quad_grid(
+        np.stack(
+            np.meshgrid(np.linspace(0, 0.05, 3), np.linspace(0, 0.05, 3)) + [np.full((3, 3), 2.0)],
+            -1,
+        )
+    )
+    box_v = np.concatenate([box[0] + [1, 0, 0], stray[0] + [1, 0, 0]])
+    box_q = np.concatenate([box[1], stray[1] + len(box[0])])
+    tiny = quad_grid(
+        np.stack(
+            np.meshgrid(np.linspace(0, 0.02, 3), np.linspace(0, 0.02, 3)) + [np.full((3, 3), 0.5)],
+            -1,
+        )
+    )
+    ga, gb = np.meshgrid(np.linspace(0, 0.06, 9), np.linspace(0, 0.04, 9), indexing="ij")
+    tag = quad_grid(np.stack([ga, gb, np.full_like(ga, 0.3)], -1))
+    bin_ = make_bin(10, 0.3)
+    parts = [(1, *floor), (2, vase[0] + [-1, 0, 0], vase[1]), (3, box_v, box_q), (4, *tiny),
+             (5, tag[0] + [0, 1, 0], tag[1]), (6, bin_[0] + [0, -1, 0], bin_[1])]  # fmt: skip
+    scene = tmp_path / "foreign"
+    _write_with_plyfile(scene / "habitat" / "mesh_semantic.ply", parts)
+    info = {"classes": [{"id": 40, "name": "floor"}, {"id": 91, "name": "vase"}],
+            "objects": [{"id": 1, "class_id": 40, "class_name": "floor"},
+                        {"id": 2, "class_id": 91, "class_name": "vase"},
+                        {"id": 3, "class_id": 11, "class_name": "box"},
+                        {"id": 4, "class_id": 3, "class_name": "book"},
+                        {"id": 5, "class_id": 77, "class_name": "tag"},
+                        {"id": 6, "class_id": 7, "class_name": "bin"}],
+            "id_to_label": [-1, 40, 91, 11, 3, 77, 7]}  # fmt: skip
+    (scene / "habitat" / "info_semantic.json").write_text(json.dumps(info))
+    return scene
+
+
+def test_clean_foreign_scene_keeps_exactly_real_objects(foreign_scene, tmp_path, cli):
+    wd = tmp_path / "wd"
+    r = cli("clean", foreign_scene, "-o", wd, "--workers", "1")
+    assert r.returncode == 0, r.stderr
+    rep = json.loads((wd / "reports" / "clean_report.json").read_text())
+    rows = {x["id"]: x for x in rep["instances"]}
+    assert {k for k, x in rows.items() if x["kept"]} == {"obj_0002", "obj_0003", "obj_0006"}
+    assert rows["obj_0001"]["reason"].startswith("background")
+    assert rows["obj_0004"]["reason"].startswith("tiny")
+    assert rows["obj_0005"]["reason"].startswith("flat")
+    # the stray far faces of the box are gone: nothing left near z = 2
+    box = trimesh.load(wd / "objects" / "obj_0003" / "clean" / "mesh.ply", process=False)
+    assert box.vertices[:, 2].max() < 0.35
+    assert rows["obj_0003"]["outlier_faces_removed"] == 8  # 4 stray quads = 8 triangles
+    assert "clean report" in r.stderr  # the printed table
+
+
+def test_clean_mesh_has_outward_normals_and_colours(replica_scene, tmp_path, cli):
+    scene, truth = replica_scene
+    wd = tmp_path / "wd"
+    assert cli("clean", scene, "-o", wd, "--quiet").returncode == 0
+    vase_id = next(i for i, n in truth["objects"].items() if n == "vase")
+    m = trimesh.load(wd / "objects" / f"obj_{vase_id:04d}" / "clean" / "mesh.ply", process=False)
+    axis = m.vertices[:, :2] - m.vertices[:, :2].mean(0)
+    radial = np.einsum("ij,ij->i", axis, m.vertex_normals[:, :2])
+    assert (radial > 0).mean() > 0.95  # outward, as in the source
+    assert m.visual.vertex_colors[:, :3].std() > 1  # colours kept
+
+
+def test_inconsistent_winding_made_consistent_keeping_majority():
+    m = trimesh.creation.icosphere(3)
+    faces = m.faces.copy()
+    flip = np.arange(len(faces)) % 9 == 0  # ~11 % of the faces flipped
+    faces[flip] = faces[flip][:, ::-1]
+    bad = trimesh.Trimesh(m.vertices, faces, process=False)
+    orient_one_side(bad)
+    outward = np.einsum("ij,ij->i", bad.face_normals, bad.triangles_center)
+    assert (outward > 0).all()
+
+
+def test_degenerate_and_duplicate_faces_removed():
+    v = np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0], [2, 2, 0]], float)
+    grid = trimesh.creation.icosphere(2)
+    f = np.array([[0, 1, 2], [0, 1, 2], [1, 3, 2], [0, 0, 1], [0, 1, 4]])
+    vv = np.concatenate([v, grid.vertices + [0.5, 0.5, 0.5]])
+    ff = np.concatenate([f, grid.faces + len(v)])
+    c = np.full((len(vv), 3), 100, np.uint8)
+    mesh, rep = clean_arrays(vv, ff, c, CleanConfig(outlier_distance=2.0))
+    assert rep["bad_faces_removed"] >= 2  # the duplicate and the zero-area face
+    keys = {tuple(sorted(x)) for x in mesh.faces}
+    assert len(keys) == len(mesh.faces)
+
+
+def test_tiny_dropped_before_work():
+    v = np.random.default_rng(0).random((20, 3))
+    with pytest.raises(Dropped, match="tiny"):
+        clean_arrays(v, np.array([[0, 1, 2]]), np.zeros((20, 3), np.uint8), CleanConfig())

@@ -1,0 +1,92 @@
+import json
+
+import numpy as np
+import pytest
+import trimesh
+
+from online.errors import InputError
+from pipeline.ingest import IngestConfig, ingest, load_raw
+
+
+def test_replica_split_matches_vmap_face_order(replica_scene, tmp_path):
+    scene, truth = replica_scene
+    objs = ingest(scene, tmp_path / "wd", IngestConfig())
+    # vMAP's way: trimesh (process=False) + per-face object_id duplicated for both halves
+    m = trimesh.load(scene / "habitat" / "mesh_semantic.ply", process=False)
+    from pipeline.plyio import read_ply
+
+    oid = read_ply(scene / "habitat" / "mesh_semantic.ply").face_props["object_id"]
+    oid2 = np.concatenate([oid, oid])
+    for o in objs:
+        if not o.keep:
+            continue
+        raw = load_raw(o.path)
+        ref = m.faces[oid2 == o.info.instance_id]
+        np.testing.assert_allclose(raw["vertices"][raw["faces"]], m.vertices[ref], atol=1e-6)
+
+
+def test_replica_background_and_classless_not_kept(replica_scene, tmp_path):
+    scene, truth = replica_scene
+    objs = {o.info.instance_id: o for o in ingest(scene, tmp_path / "wd", IngestConfig())}
+    for iid in truth["background"]:
+        assert not objs[iid].keep and objs[iid].reason.startswith("background")
+    for iid in truth["no_class"]:
+        assert not objs[iid].keep and "no class" in objs[iid].reason
+    for iid, name in truth["objects"].items():
+        assert objs[iid].keep and objs[iid].info.class_name == name
+
+
+def test_background_classes_configurable(replica_scene, tmp_path):
+    scene, truth = replica_scene
+    cfg = IngestConfig(background_class_ids=[], background_class_names=["wall"])
+    objs = {o.info.instance_id: o for o in ingest(scene, tmp_path / "wd", cfg)}
+    floor, wall = truth["background"]
+    assert objs[floor].keep and not objs[wall].keep
+
+
+def test_folder_of_meshes_with_texture_and_classes(tmp_path, sample_meshes):
+    src = tmp_path / "meshes"
+    src.mkdir()
+    bunny = trimesh.load(sample_meshes / "bunny.obj", process=False)
+    bunny.visual.vertex_colors = np.tile([200, 30, 30, 255], (len(bunny.vertices), 1))
+    bunny.export(src / "bunny.ply")
+    trimesh.creation.box((0.2, 0.3, 0.1)).export(src / "crate.glb")
+    trimesh.creation.icosphere(2).export(src / "ball.off")
+    textured = sample_meshes / "bunny10k_textured.obj"
+    if textured.exists():
+        for f in sample_meshes.glob("bunny10k_textured*"):
+            (src / f.name).write_bytes(f.read_bytes())
+        for f in sample_meshes.glob("*.png"):
+            (src / f.name).write_bytes(f.read_bytes())
+    (src / "classes.json").write_text(json.dumps({"bunny": "rabbit"}))
+    objs = {o.info.id: o for o in ingest(src, tmp_path / "wd", IngestConfig())}
+    assert {"bunny", "crate", "ball"} <= set(objs)
+    assert objs["bunny"].info.class_name == "rabbit" and objs["crate"].info.class_name == "unknown"
+    raw = load_raw(objs["bunny"].path)
+    assert (raw["colors"] == [200, 30, 30]).all()
+    if "bunny10k_textured" in objs:  # texture sampled to vertex colours: not the grey fallback
+        c = load_raw(objs["bunny10k_textured"].path)["colors"]
+        assert c.std() > 5 and not (c == 178).all()
+
+
+def test_unchanged_source_is_not_reread(replica_scene, tmp_path):
+    scene, _ = replica_scene
+    wd = tmp_path / "wd"
+    a = ingest(scene, wd, IngestConfig())
+    mtimes = {o.path: (wd / "ingest" / f"{o.info.id}.npz").stat().st_mtime_ns for o in a if o.keep}
+    b = ingest(scene, wd, IngestConfig())
+    assert [o.digest for o in a] == [o.digest for o in b]
+    for o in b:
+        if o.keep:
+            assert (wd / "ingest" / f"{o.info.id}.npz").stat().st_mtime_ns == mtimes[o.path]
+
+
+def test_corrupt_mesh_in_folder_names_file(tmp_path):
+    src = tmp_path / "m"
+    src.mkdir()
+    trimesh.creation.box().export(src / "ok.ply")
+    (src / "broken.glb").write_bytes(b"glTF\x02\x00\x00\x00garbage")
+    with pytest.raises(InputError) as e:
+        ingest(src, tmp_path / "wd", IngestConfig())
+    assert "broken.glb" in str(e.value)
+    assert not (tmp_path / "wd" / "ingest").exists()
