@@ -71,7 +71,7 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     ex = wf.execution
     tasks = tasks_for(workdir, objects, per, wf, only, ex.threads_per_worker)
     result = BuildResult()
-    runner = executor_for(ex.executor, len(tasks), ex.workers, ex.threads_per_worker, ex.scheduler)
+    runner = executor_for(ex, len(tasks))
     for events in _progress(runner(tasks), len(tasks), progress, per):
         result.events.extend(events)
     result.failed = [e for e in result.events if e["action"] == "failed"]

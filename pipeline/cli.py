@@ -77,6 +77,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("workdir", type=Path)
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_status)
+    p = sub.add_parser("make-scene", help="write a small Replica-format test scene (with traps)")
+    p.add_argument("out", type=Path)
+    p.add_argument("--objects", type=int, default=4, help="number of real objects")
+    p.add_argument("--resolution", type=int, default=12, help="quads per side of each grid")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--no-traps", action="store_true", help="no tiny/flat/stray/class-less traps")
+    p.set_defaults(func=cmd_make_scene)
     for spec in registry.EXTRA_COMMANDS:
         registry.load(spec)(sub)
     return parser
@@ -153,6 +160,16 @@ def cmd_status(args) -> int:
         print(json.dumps(doc, indent=1, default=str))
     else:
         print_status(doc)
+    return 0
+
+
+def cmd_make_scene(args) -> int:
+    from pipeline.synth import SceneSpec, write_scene
+
+    spec = SceneSpec(n_objects=args.objects, resolution=args.resolution, seed=args.seed,
+                     traps=not args.no_traps)  # fmt: skip
+    truth = write_scene(args.out, spec)
+    print(json.dumps({k: v for k, v in truth.items() if k != "path"}, default=str))
     return 0
 
 

@@ -42,17 +42,40 @@ def run_local(tasks: list[ObjectTask], workers: int, threads: int) -> Iterator[l
             yield fut.result()
 
 
-def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int,
-             threads: int) -> Iterator[list[dict]]:  # fmt: skip
-    """On a dask.distributed cluster at ``scheduler``, or on a LocalCluster started here."""
+def make_jobqueue_cluster(kind: str, options: dict, jobs: int):
+    """A dask-jobqueue cluster (``slurm``, ``pbs``, ``sge``, ``lsf``) asking for ``jobs`` jobs."""
+    from online.errors import require
+
+    jq = require("dask_jobqueue", "cluster", f"the '{kind}' cluster profile")
+    classes = {
+        "slurm": jq.SLURMCluster,
+        "pbs": jq.PBSCluster,
+        "sge": jq.SGECluster,
+        "lsf": jq.LSFCluster,
+    }
+    if kind not in classes:
+        raise ValueError(f"unknown cluster kind {kind!r}; known: {sorted(classes)}")
+    cluster = classes[kind](**options)
+    if jobs > 0:
+        cluster.scale(jobs=jobs)
+    return cluster
+
+
+def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int, threads: int,
+             cluster_kind: str | None = None, cluster_options: dict | None = None,
+             jobs: int = 1) -> Iterator[list[dict]]:  # fmt: skip
+    """On a dask.distributed cluster at ``scheduler``, a jobqueue cluster, or a LocalCluster."""
     from distributed import Client, LocalCluster, as_completed
 
     cluster = None
     if scheduler:
         client = Client(scheduler)
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)  # fmt: skip
+        if cluster_kind:
+            cluster = make_jobqueue_cluster(cluster_kind, cluster_options or {}, jobs)
+        else:
+            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                                   dashboard_address=None)  # fmt: skip
         client = Client(cluster)
     try:
         futures = client.map(run_object_chain, tasks, pure=False,
@@ -65,13 +88,14 @@ def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int,
             cluster.close()
 
 
-def executor_for(kind: str, n_tasks: int, workers: int, threads: int,
-                 scheduler: str | None) -> Callable[[list[ObjectTask]], Iterator[list[dict]]]:  # fmt: skip
-    """The run function for an executor name (``local`` or ``dask``)."""
-    n = default_workers(n_tasks, workers)
-    thr = threads if threads > 0 else max(1, (os.cpu_count() or 1) // n)
+def executor_for(ex, n_tasks: int) -> Callable[[list[ObjectTask]], Iterator[list[dict]]]:
+    """The run function for a :class:`pipeline.workflow.ExecutionConfig`."""
+    kind = ex.executor
+    n = default_workers(n_tasks, ex.workers)
+    thr = ex.threads_per_worker if ex.threads_per_worker > 0 else max(1, (os.cpu_count() or 1) // n)
     if kind == "dask":
-        return lambda ts: run_dask([_with_threads(t, thr) for t in ts], scheduler, n, thr)
+        return lambda ts: run_dask([_with_threads(t, thr) for t in ts], ex.scheduler, n, thr,
+                                   ex.cluster, ex.cluster_options, ex.jobs)  # fmt: skip
     if kind != "local":
         raise ValueError(f"unknown executor {kind!r} (local or dask)")
     if n == 1:

@@ -39,6 +39,12 @@ class ExecutionConfig:
     """Dask scheduler address (``tcp://host:8786``); None with ``dask`` starts a LocalCluster."""
     threads_per_worker: int = 0
     """Threads each worker may use (torch, Open3D); 0 = cores / workers."""
+    cluster: str | None = None
+    """With ``dask`` and no scheduler: ``slurm`` starts a dask-jobqueue SLURMCluster."""
+    cluster_options: dict = field(default_factory=dict)
+    """Keyword arguments of the dask-jobqueue cluster (queue, cores, memory, walltime ...)."""
+    jobs: int = 1
+    """Number of batch jobs the cluster asks for (each runs ``cluster_options.processes`` workers)."""
 
 
 @dataclass
