@@ -13,8 +13,8 @@ Steps for one view (colour ``C`` (H, W, 3) in [0, 1], mask ``M`` (H, W) bool):
 3. Composite: ``I = M · C + (1 − M) · background`` (the neutral background hides the scene).
 4. Resize ``s × s → size × size`` with a separable, antialiased kernel (PIL's convention: output
    pixel i samples input coordinate ``(i + 0.5) · s / size``, the kernel is widened by the scale
-   factor when shrinking), then clip to [0, 1]. Since the crop is square this is exactly the
-   model's own "resize shortest side + centre crop" preprocessing.
+   factor when shrinking; horizontal pass first, each pass clipped to [0, 1]). Since the crop
+   is square this is exactly the model's own "resize shortest side + centre crop" preprocessing.
 5. Normalise per channel: ``(I − mean) / std``, channels first → (3, size, size) float32.
 """
 
@@ -154,8 +154,9 @@ def resize(img: np.ndarray, size: int, interpolation: str = "bicubic") -> np.nda
     if s == size:
         return np.clip(img, 0.0, 1.0)
     w = _weights(s, size, interpolation)  # (size, s)
-    rows = (w @ img.reshape(s, s * 3)).reshape(size, s, 3)  # (size, s, 3)
-    out = np.einsum("js,isc->ijc", w, rows, optimize=True)  # (size, size, 3)
+    # horizontal pass first, clipped, then vertical (PIL's order and clamping)
+    cols = np.clip(np.einsum("js,isc->ijc", w, img, optimize=True), 0.0, 1.0)  # (s, size, 3)
+    out = (w @ cols.reshape(s, size * 3)).reshape(size, size, 3)
     return np.clip(out, 0.0, 1.0).astype(np.float32)
 
 

@@ -7,8 +7,9 @@ is documented in ``docs/library.md`` and pinned by a golden test; in short::
                                    has_embeddings, clip_model, clip_pretrained, embedding_dim,
                                    n_views, preprocess (JSON), crop (JSON), build_config (JSON),
                                    no_embeddings_reason
-    /objects/<id>/          attrs: class_name, source, source_mesh_sha256, instance_id,
-                                   n_views, model_meta (JSON), model_bytes, model_params
+    /objects/<id>/          attrs: class_name, source, source_mesh_sha256, clean_digest,
+                                   instance_id, n_views, model_meta (JSON), model_bytes,
+                                   model_params
         box                 (2, 3) float64   world AABB [min, max] of the model (10 % margin)
         T_world_canonical   (4, 4) float64   canonical (model) frame → world
         views/K             (V, 3, 3) float64
@@ -61,6 +62,7 @@ OBJECT_ATTRS = (
     "class_name",
     "source",
     "source_mesh_sha256",
+    "clean_digest",
     "instance_id",
     "n_views",
     "model_meta",

@@ -43,6 +43,8 @@ class EmbedConfig:
     """Local checkpoint file; when unset, open_clip's cache, then its download."""
     download: bool = True
     """Let open_clip download missing weights (on a connected machine)."""
+    cache_dir: str | None = None
+    """open_clip cache folder (default: the Hugging Face hub cache, ``~/.cache/clip``)."""
     optional: bool = False
     """With no weights to be had, write "no embeddings" instead of failing (demo workflows)."""
     crop: CropConfig = field(default_factory=CropConfig)
@@ -115,6 +117,7 @@ class EmbedStage(Stage):
                 cfg.clip_pretrained,
                 cfg.clip_weights,
                 download=cfg.download,
+                cache_dir=cfg.cache_dir,
                 device=_device(cfg.device),
             )
         except NoWeightsError as exc:

@@ -16,6 +16,7 @@ import json
 import os
 import shutil
 import tempfile
+import warnings
 from pathlib import Path
 
 from online.encoder import META_PREFIX
@@ -63,7 +64,8 @@ def export_onnx(
         torch.backends.mha.set_fastpath_enabled(False)
         raw = tmpdir / "raw" / "model.onnx"
         raw.parent.mkdir()
-        with torch.inference_mode(False), torch.no_grad():
+        with torch.no_grad(), warnings.catch_warnings():
+            warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter
             torch.onnx.export(
                 module, (x,), str(raw), input_names=["image"], output_names=["embedding"],
                 dynamic_axes=dyn, opset_version=opset, dynamo=False,
