@@ -1,0 +1,123 @@
+"""Registration of a library object to an observed one: Open3D FPFH + RANSAC + point-to-plane ICP.
+
+Paper §3.2: FPFH features, RANSAC and point-to-plane ICP from Open3D; a pose is kept when the ICP
+``fitness`` ≥ 0.8 and at least 90 % of the registered object's points, projected into the current
+camera, fall inside the object's mask with a depth not in front of the measured depth by more
+than 2 cm. The recipe and its defaults are Open3D's documented ones (``docs``: voxel v,
+normals radius 2v, FPFH radius 5v, RANSAC distance 1.5v, ICP distance 0.4v).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from online.camera import project
+
+
+@dataclass
+class RegistrationConfig:
+    """Settings of :func:`register` and :func:`reprojection_ratio`."""
+
+    voxel: float = 0.01
+    """Voxel size v (metres) of the down-sampled clouds; radii follow Open3D's recipe."""
+    fitness_min: float = 0.8
+    """Minimum ICP fitness (inlier correspondences / source points) to accept."""
+    mask_ratio_min: float = 0.9
+    """Minimum fraction of reprojected points inside the mask and not in front of the depth."""
+    depth_tolerance: float = 0.02
+    """Tolerance (metres) of the reprojection depth test."""
+    ransac_iterations: int = 100000
+    """RANSAC max iterations."""
+    ransac_confidence: float = 0.999
+    """RANSAC confidence."""
+    fitness_distance: float = 1.0
+    """Fitness is evaluated at this many voxels: the share of source points within that distance
+    of the target after ICP (ICP itself matches at 0.4 v, where two samplings of one surface
+    rarely coincide, so its own fitness understates a perfect alignment)."""
+    seed: int = 0
+    """Open3D random seed (RANSAC is random)."""
+
+
+@dataclass
+class RegistrationResult:
+    """Outcome of one registration attempt."""
+
+    T_target_source: np.ndarray
+    """(4, 4) transform taking source (library object) points into the target (observed) frame."""
+    fitness: float
+    """Share of source points within ``fitness_distance`` voxels of the target."""
+    inlier_rmse: float
+    """RMSE of those inliers (metres)."""
+    accepted: bool
+    """Whether fitness passed (the reprojection test is separate: :func:`reprojection_ratio`)."""
+
+
+def _cloud(points: np.ndarray, voxel: float):
+    import open3d as o3d
+
+    pts = np.asarray(points, dtype=np.float64)
+    if pts.ndim != 2 or pts.shape[1] != 3:
+        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    if len(pts) < 10:
+        raise ValueError(f"need at least 10 points to register, got {len(pts)}")
+    pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel)
+    pc.estimate_normals(o3d.geometry.KDTreeSearchParamHybrid(radius=2 * voxel, max_nn=30))
+    fpfh = o3d.pipelines.registration.compute_fpfh_feature(
+        pc, o3d.geometry.KDTreeSearchParamHybrid(radius=5 * voxel, max_nn=100)
+    )
+    return pc, fpfh
+
+
+def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | None = None):
+    """Register ``source`` (N, 3) onto ``target`` (M, 3): global RANSAC on FPFH, then ICP.
+
+    Returns: :class:`RegistrationResult`.
+    """
+    import open3d as o3d
+
+    cfg = cfg or RegistrationConfig()
+    reg = o3d.pipelines.registration
+    o3d.utility.random.seed(cfg.seed)
+    v = cfg.voxel
+    src, fs = _cloud(source, v)
+    tgt, ft = _cloud(target, v)
+    ransac = reg.registration_ransac_based_on_feature_matching(
+        src, tgt, fs, ft, True, 1.5 * v,
+        reg.TransformationEstimationPointToPoint(False), 3,
+        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
+        reg.RANSACConvergenceCriteria(cfg.ransac_iterations, cfg.ransac_confidence),
+    )  # fmt: skip
+    icp = reg.registration_icp(src, tgt, 0.4 * v, ransac.transformation,
+                               reg.TransformationEstimationPointToPlane())  # fmt: skip
+    T = np.asarray(icp.transformation).copy()
+    ev = reg.evaluate_registration(src, tgt, cfg.fitness_distance * v, icp.transformation)
+    return RegistrationResult(
+        T, float(ev.fitness), float(ev.inlier_rmse), ev.fitness >= cfg.fitness_min
+    )
+
+
+def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
+                       T_world_cam: np.ndarray, tolerance: float = 0.02) -> float:  # fmt: skip
+    """Fraction of points that project inside ``mask`` with z ≥ D(u, v) − tolerance.
+
+    Points behind the camera or outside the image count as failures (they are not where the
+    observation says the object is). Nearest-pixel lookup.
+
+    Args: points_world (N, 3); depth (H, W) metres; mask (H, W) bool; K (3, 3); T_world_cam (4, 4).
+    """
+    depth = np.asarray(depth)
+    mask = np.asarray(mask, bool)
+    if depth.shape != mask.shape or depth.ndim != 2:
+        raise ValueError(f"depth and mask must be the same (H, W), got {depth.shape}, {mask.shape}")
+    if len(points_world) == 0:
+        return 0.0
+    uv, z = project(points_world, K, T_world_cam)
+    H, W = depth.shape
+    u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+    inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    ok = np.zeros(len(z), bool)
+    ui, vi = u[inside], v[inside]
+    ok[inside] = mask[vi, ui] & (z[inside] >= depth[vi, ui] - tolerance)
+    return float(ok.mean())

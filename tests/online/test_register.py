@@ -1,0 +1,63 @@
+"""Registration on a real mesh (pymeshlab's bunny) with Open3D: recovers a known rigid motion."""
+
+import numpy as np
+import pytest
+import trimesh
+
+from online.camera import intrinsics_from_fov, look_at
+from online.register import RegistrationConfig, register, reprojection_ratio
+
+
+def _rot(axis, deg):
+    return trimesh.transformations.rotation_matrix(np.deg2rad(deg), axis)
+
+
+@pytest.fixture
+def bunny(sample_meshes):
+    m = trimesh.load(sample_meshes / "bunny.obj", process=False)
+    m.apply_scale(0.3 / m.extents.max())  # a 30 cm bunny
+    return m
+
+
+def test_register_recovers_known_pose(bunny):
+    """Two different surface samplings, one moved by a known motion: RANSAC + ICP find it."""
+    src = trimesh.sample.sample_surface(bunny, 20000, seed=0)[0]
+    T = _rot([0.3, 1, 0.2], 35)
+    T[:3, 3] = [0.4, -0.2, 0.1]
+    tgt = trimesh.sample.sample_surface(bunny, 20000, seed=1)[0] @ T[:3, :3].T + T[:3, 3]
+    res = register(src, tgt, RegistrationConfig(voxel=0.005))
+    assert res.accepted and res.fitness > 0.8
+    R_err = res.T_target_source[:3, :3] @ T[:3, :3].T
+    angle = np.degrees(np.arccos(np.clip((np.trace(R_err) - 1) / 2, -1, 1)))
+    assert angle < 2.0
+    assert np.linalg.norm(res.T_target_source[:3, 3] - T[:3, 3]) < 0.01
+
+
+def test_reprojection_ratio_true_pose_passes_wrong_pose_fails(bunny):
+    import open3d as o3d
+
+    W = H = 128
+    K = intrinsics_from_fov(W, H, 60)
+    Twc = look_at([0.0, -0.8, 0.3], bunny.bounds.mean(0))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(np.asarray(bunny.vertices, np.float32), np.asarray(bunny.faces, np.uint32))
+    from online.camera import camera_rays
+
+    o, d = camera_rays(K, Twc, W, H)
+    hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
+    t = hit["t_hit"].numpy().reshape(H, W)
+    depth = np.where(np.isfinite(t), t, 0.0)
+    mask = depth > 0
+    pts = trimesh.sample.sample_surface(bunny, 5000, seed=2)[0]
+    assert reprojection_ratio(pts, depth, mask, K, Twc) >= 0.9  # the paper's acceptance
+    shifted = pts + [0.0, -0.15, 0.0]  # 15 cm towards the camera: in front of the measured surface
+    assert reprojection_ratio(shifted, depth, mask, K, Twc) < 0.5
+    with pytest.raises(ValueError, match="same"):
+        reprojection_ratio(pts, depth, mask[:10], K, Twc)
+
+
+def test_unrelated_shapes_are_rejected(bunny):
+    src = trimesh.sample.sample_surface(bunny, 10000, seed=0)[0]
+    box = trimesh.creation.box((0.3, 0.05, 0.3))
+    tgt = trimesh.sample.sample_surface(box, 10000, seed=0)[0]
+    assert not register(src, tgt, RegistrationConfig(voxel=0.005)).accepted
