@@ -1,0 +1,41 @@
+"""The render stage: N views per object (colour, z-depth, mask, K, T_world_cam), one-sided.
+
+Backends (``RenderConfig.backend``): ``raycast`` (Open3D ``RaycastingScene``, the default),
+``mitsuba`` (Mitsuba 3) and ``blender`` (Cycles through ``bpy``). All three use the same cameras
+(:mod:`pipeline.render.cameras`), sample each pixel at its centre, pass through faces seen
+from behind, and produce the same data (see ``docs/render.md`` for the measured agreement).
+Heavy modules are imported only when a backend runs.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from pipeline.render.config import BACKENDS, RenderConfig
+
+__all__ = ["BACKENDS", "RenderConfig", "render_views", "render_object"]
+
+_MODULES = {
+    "raycast": "pipeline.render.raycast",
+    "mitsuba": "pipeline.render.mitsuba_backend",
+    "blender": "pipeline.render.blender_backend",
+}
+
+
+def render_views(mesh, K, T_world_cam, width: int, height: int, cfg: RenderConfig, progress=None):
+    """Render ``mesh`` (a :class:`~pipeline.render.mesh.RenderMesh`) from the given cameras
+    (K (N, 3, 3), T_world_cam (N, 4, 4)) with ``cfg.backend``. Returns a ViewSet.
+
+    ``progress()`` is called after each view. A backend whose package is missing raises
+    :class:`~online.errors.MissingExtraError` naming the extra to install.
+    """
+    module = importlib.import_module(_MODULES[cfg.backend])
+    return module.render_views(mesh, K, T_world_cam, width, height, cfg, progress)
+
+
+def render_object(mesh, cfg: RenderConfig, progress=None):
+    """The ``cfg.views`` seeded cameras around ``mesh`` (:func:`cameras.cameras_for`), rendered."""
+    from pipeline.render.cameras import cameras_for
+
+    K, T = cameras_for(mesh, cfg)
+    return render_views(mesh, K, T, cfg.resolution, cfg.resolution, cfg, progress)
