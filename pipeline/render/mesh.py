@@ -137,9 +137,15 @@ def load_mesh(path: str | Path) -> RenderMesh:
     if not path.is_file():
         raise InputError(path, "mesh file not found")
     try:
-        mesh = trimesh.load(path, process=False, force="mesh")
+        mesh = trimesh.load(path, process=False)  # (force="mesh" would drop stored normals)
+        if isinstance(mesh, trimesh.Scene) and len(mesh.geometry) == 1:
+            mesh = next(iter(mesh.geometry.values()))
+        elif isinstance(mesh, trimesh.Scene) and len(mesh.geometry) > 1:
+            mesh = mesh.to_mesh()
     except Exception as exc:  # trimesh raises many types on corrupt files
         raise InputError(path, f"cannot read mesh ({type(exc).__name__}: {exc})") from exc
+    if isinstance(mesh, trimesh.PointCloud):
+        raise InputError(path, f"mesh has no faces (a point cloud of {len(mesh.vertices)} points)")
     if not isinstance(mesh, trimesh.Trimesh):
         raise InputError(path, f"not a triangle mesh (loaded {type(mesh).__name__})")
     faces = np.asarray(mesh.faces)
