@@ -5,10 +5,11 @@ view embedding of the library, and each object is scored by its best view:
 
     score(o) = max_v ⟨q, e_{o,v}⟩        (q and e L2-normalised, so this is the cosine)
 
-The best object is accepted when its score ≥ ``threshold`` (0.7, the paper's filter). Two
-search backends behind one interface (:class:`VectorIndex`): exact brute-force matrix search
-(default) and an optional HNSW graph (hnswlib, ``priorlib[ann]``) for large libraries; both
-return objects ranked by their best view.
+The best object is accepted when its score ≥ ``threshold`` (0.7, the paper's filter). Search
+backends behind one interface (:class:`VectorIndex`), all returning objects ranked by their
+best view: exact brute-force matrix search (default), a two-stage centroid shortlist with exact
+re-ranking (``auto`` for large libraries), and an HNSW graph over all views (hnswlib,
+``priorlib[ann]``). ``benchmarks/retrieval.py`` compares them.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ __all__ = [
     "VectorIndex",
     "BruteForceIndex",
     "HnswIndex",
+    "CentroidIndex",
     "make_index",
     "Retriever",
 ]
@@ -41,10 +43,12 @@ class RetrievalConfig:
 
     threshold: float = 0.7
     """Accept the best object only if its cosine similarity is at least this (paper: 0.7)."""
-    backend: Literal["auto", "brute", "hnsw"] = "auto"
-    """Search backend; ``auto`` uses HNSW from ``ann_min_vectors`` views on, if hnswlib is installed."""
-    ann_min_vectors: int = 200_000
-    """Number of library views from which ``auto`` switches to the ANN index."""
+    backend: Literal["auto", "brute", "centroid", "hnsw"] = "auto"
+    """Search backend; ``auto``: brute force below ``ann_min_vectors`` views, else ``centroid``."""
+    ann_min_vectors: int = 100_000
+    """Number of library views from which ``auto`` leaves brute force."""
+    shortlist: int = 64
+    """Objects re-ranked exactly by the ``centroid`` backend."""
     top_k: int = 5
     """Objects kept in a match's ranking."""
     hnsw_m: int = 16
@@ -220,18 +224,62 @@ class HnswIndex:
         return scores, objs, views
 
 
+class CentroidIndex:
+    """Two-stage search: shortlist objects by their mean view, then exact best-view re-rank.
+
+    Stage 1 scores each object by ``⟨q, c_o⟩`` with ``c_o`` the normalised mean of its valid
+    views (N dot products instead of N·V); stage 2 computes the exact best-view score of the
+    ``shortlist`` best objects and ranks them. Exact whenever the best object is shortlisted,
+    which it is when an object's views are more alike than different objects are (CLIP). No
+    build step and no extra package.
+    """
+
+    def __init__(
+        self, embeddings: np.ndarray, valid: np.ndarray | None = None, shortlist: int = 64
+    ):
+        valid = _check_emb(embeddings, valid)
+        self.n_objects, self.n_views, self.dim = embeddings.shape
+        self.shortlist = int(shortlist)
+        self._emb = np.ascontiguousarray(embeddings, dtype=np.float16)  # (N, V, D), half memory
+        self._valid = valid
+        c = np.einsum("nvd,nv->nd", self._emb.astype(np.float32), valid.astype(np.float32))
+        norm = np.linalg.norm(c, axis=1, keepdims=True)
+        self._has = norm[:, 0] > 0
+        self._c = np.ascontiguousarray(c / np.maximum(norm, 1e-12), dtype=np.float32)
+
+    def search(self, q: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        q = _check_q(q, self.dim)
+        b = q.shape[0]
+        k = min(k, self.n_objects)
+        cs = q @ self._c.T  # (B, N)
+        cs[:, ~self._has] = -np.inf
+        m = min(max(self.shortlist, k), int(self._has.sum()))
+        scores = np.full((b, k), -np.inf)
+        objs = np.full((b, k), -1, np.int64)
+        views = np.full((b, k), -1, np.int64)
+        if m == 0:
+            return scores, objs, views
+        cand, _ = _top_objects(cs, m)  # (B, m)
+        for i in range(b):
+            sims = self._emb[cand[i]].astype(np.float32) @ q[i]  # (m, V)
+            sims[~self._valid[cand[i]]] = -np.inf
+            best_v = sims.argmax(axis=1)
+            best_s = sims[np.arange(len(cand[i])), best_v]
+            order = np.argsort(-best_s, kind="stable")[:k]
+            n = len(order)
+            scores[i, :n], objs[i, :n], views[i, :n] = best_s[order], cand[i][order], best_v[order]
+        return scores, objs, views
+
+
 def make_index(
     embeddings: np.ndarray, valid: np.ndarray | None, cfg: RetrievalConfig
-) -> BruteForceIndex | HnswIndex:
-    """The backend ``cfg.backend`` asks for (``auto``: HNSW for large libraries if installed)."""
+) -> BruteForceIndex | CentroidIndex | HnswIndex:
+    """The backend ``cfg.backend`` asks for (``auto``: brute force, centroid for large libraries)."""
     if cfg.backend == "hnsw":
         return HnswIndex(embeddings, valid, cfg)
-    if cfg.backend == "auto" and embeddings.shape[0] * embeddings.shape[1] >= cfg.ann_min_vectors:
-        try:
-            import hnswlib  # noqa: F401
-        except ImportError:
-            return BruteForceIndex(embeddings, valid)
-        return HnswIndex(embeddings, valid, cfg)
+    large = embeddings.shape[0] * embeddings.shape[1] >= cfg.ann_min_vectors
+    if cfg.backend == "centroid" or (cfg.backend == "auto" and large):
+        return CentroidIndex(embeddings, valid, cfg.shortlist)
     return BruteForceIndex(embeddings, valid)
 
 

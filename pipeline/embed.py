@@ -78,7 +78,9 @@ def read_embed_output(folder: str | Path) -> tuple[np.ndarray | None, dict]:
     except (OSError, ValueError) as exc:
         raise InputError(path, f"not a readable embeddings file: {exc}") from exc
     if emb.ndim != 2 or emb.shape[1] != int(meta["dim"]) or emb.shape[0] != len(meta["valid"]):
-        raise InputError(path, f"embeddings are {emb.shape}, meta says ({len(meta['valid'])}, {meta['dim']})")
+        raise InputError(
+            path, f"embeddings are {emb.shape}, meta says ({len(meta['valid'])}, {meta['dim']})"
+        )
     return emb, meta
 
 
@@ -95,7 +97,9 @@ class EmbedStage(Stage):
     def add_cli_args(cls, parser) -> None:
         g = parser.add_argument_group("embed")
         g.add_argument("--clip-model", metavar="NAME", help="OpenCLIP model (default ViT-bigG-14)")
-        g.add_argument("--clip-pretrained", metavar="TAG", help="pretrained tag (default: the model's)")
+        g.add_argument(
+            "--clip-pretrained", metavar="TAG", help="pretrained tag (default: the model's)"
+        )
         g.add_argument("--clip-weights", metavar="PATH", help="local OpenCLIP checkpoint file")
 
     @classmethod
@@ -104,7 +108,11 @@ class EmbedStage(Stage):
         tag = getattr(args, "clip_pretrained", None)
         if model is not None and tag is None:
             tag = ""  # a new model means its own default tag, not the workflow's
-        return {"clip_model": model, "clip_pretrained": tag, "clip_weights": getattr(args, "clip_weights", None)}
+        return {
+            "clip_model": model,
+            "clip_pretrained": tag,
+            "clip_weights": getattr(args, "clip_weights", None),
+        }
 
     def run(self, ctx: StageContext) -> dict:
         from pipeline.clip_model import NoWeightsError, load_clip

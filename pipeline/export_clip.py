@@ -57,7 +57,9 @@ def export_onnx(
     x = torch.zeros(batch or 2, 3, s, s)
     dyn = None if batch else {"image": {0: "batch"}, "embedding": {0: "batch"}}
     n_bytes = sum(p.numel() * p.element_size() for p in module.parameters())
-    use_ext = external_data == "always" or (external_data == "auto" and n_bytes > EXTERNAL_DATA_BYTES)
+    use_ext = external_data == "always" or (
+        external_data == "auto" and n_bytes > EXTERNAL_DATA_BYTES
+    )
     fast = torch.backends.mha.get_fastpath_enabled()
     tmpdir = Path(tempfile.mkdtemp(prefix=".tmp-export-", dir=output.parent))
     try:
@@ -67,8 +69,14 @@ def export_onnx(
         with torch.no_grad(), warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)  # the TorchScript exporter
             torch.onnx.export(
-                module, (x,), str(raw), input_names=["image"], output_names=["embedding"],
-                dynamic_axes=dyn, opset_version=opset, dynamo=False,
+                module,
+                (x,),
+                str(raw),
+                input_names=["image"],
+                output_names=["embedding"],
+                dynamic_axes=dyn,
+                opset_version=opset,
+                dynamo=False,
             )
         proto = onnx.load(str(raw))
         meta = {
@@ -85,8 +93,12 @@ def export_onnx(
         data_name = output.name + ".data"
         tmp_onnx = tmpdir / output.name
         onnx.save_model(
-            proto, str(tmp_onnx), save_as_external_data=use_ext, all_tensors_to_one_file=True,
-            location=data_name, size_threshold=1024,
+            proto,
+            str(tmp_onnx),
+            save_as_external_data=use_ext,
+            all_tensors_to_one_file=True,
+            location=data_name,
+            size_threshold=1024,
         )
         if use_ext:
             os.replace(tmpdir / data_name, output.parent / data_name)
@@ -145,6 +157,8 @@ def main(args) -> int:
         print(json.dumps(summary, indent=1))
     else:
         ext = f" + {Path(args.output).name}.data" if summary["external_data"] else ""
-        print(f"wrote {summary['output']}{ext} ({summary['bytes'] / 1e6:.1f} MB, "
-              f"{summary['clip_model']}, dim {summary['dim']}, {summary['image_size']} px)")
+        print(
+            f"wrote {summary['output']}{ext} ({summary['bytes'] / 1e6:.1f} MB, "
+            f"{summary['clip_model']}, dim {summary['dim']}, {summary['image_size']} px)"
+        )
     return 0

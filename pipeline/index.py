@@ -84,7 +84,9 @@ def model_box(meta: dict, clean_meta: dict) -> np.ndarray:
     return np.array([clean_meta["box_min"], clean_meta["box_max"]], np.float64).reshape(2, 3)
 
 
-def read_views_meta(path: Path, crop: CropConfig, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def read_views_meta(
+    path: Path, crop: CropConfig, size: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """``(K (V, 3, 3), T_world_cam (V, 4, 4), thumbnail (size, size, 3) uint8)`` of a views file.
 
     The thumbnail shows the view with the most object pixels.
@@ -112,7 +114,9 @@ class IndexStage(GlobalStage):
     config_cls = IndexConfig
     upstream = ("clean", "render", "fit", "embed")
 
-    def run(self, entries: list[IndexEntry], config: IndexConfig, out_path: Path, build_meta: dict) -> dict:
+    def run(
+        self, entries: list[IndexEntry], config: IndexConfig, out_path: Path, build_meta: dict
+    ) -> dict:
         import h5py
         from tqdm import tqdm
 
@@ -120,8 +124,14 @@ class IndexStage(GlobalStage):
         entries = sorted(entries, key=lambda e: e.obj.id)
         embs = [read_embed_output(e.dirs["embed"]) for e in entries]
         emb_info = _check_embeddings(entries, embs)
-        crop = CropConfig(**{**emb_info["crop"], "background": tuple(emb_info["crop"]["background"])})
-        kw = dict(compression="gzip", compression_opts=config.compression) if config.compression else {}
+        crop = CropConfig(
+            **{**emb_info["crop"], "background": tuple(emb_info["crop"]["background"])}
+        )
+        kw = (
+            dict(compression="gzip", compression_opts=config.compression)
+            if config.compression
+            else {}
+        )
         with atomic_path(out_path) as tmp:
             with h5py.File(tmp, "w", libver=("v110", "v110")) as f:
                 objs = f.create_group("objects")
@@ -161,7 +171,9 @@ def _check_embeddings(entries, embs) -> dict:
                          f"some objects have embeddings and some not ({missing[:5]}): "
                          "rerun the embed stage with the same weights for all")  # fmt: skip
     reasons = {m.get("reason", "") for _, m in embs}
-    info["reason"] = "; ".join(sorted(r for r in reasons if r)) or ("no objects" if not entries else "")
+    info["reason"] = "; ".join(sorted(r for r in reasons if r)) or (
+        "no objects" if not entries else ""
+    )
     info["crop"] = embs[0][1].get("crop") if embs and embs[0][1].get("crop") else _crop_dict()
     info["clip_model"] = embs[0][1].get("clip_model", "") if embs else ""
     return info
@@ -190,7 +202,9 @@ def _write_object(g, e: IndexEntry, config: IndexConfig, crop: CropConfig, kw: d
     a["class_name"] = str(e.obj.class_name)
     a["source"] = str(e.obj.source)
     mesh = clean_dir / "mesh.ply"
-    a["source_mesh_sha256"] = file_sha256(mesh) if mesh.is_file() else str(e.records["clean"]["digest"])
+    a["source_mesh_sha256"] = (
+        file_sha256(mesh) if mesh.is_file() else str(e.records["clean"]["digest"])
+    )
     a["clean_digest"] = str(e.records["clean"].get("digest", ""))
     a["instance_id"] = -1 if e.obj.instance_id is None else int(e.obj.instance_id)
     a["n_views"] = int(K.shape[0])
@@ -216,7 +230,9 @@ def _write_index(f, entries, embs, info: dict, kw: dict) -> int:
         valid[i, : len(ok)] = ok
     g = f.create_group("index")
     chunks = (1, v_max, d) if n and v_max else None
-    g.create_dataset("embeddings", data=mat, chunks=chunks, track_times=False, **(kw if chunks else {}))
+    g.create_dataset(
+        "embeddings", data=mat, chunks=chunks, track_times=False, **(kw if chunks else {})
+    )
     g.create_dataset("valid", data=valid, track_times=False)
     ids = np.array([e.obj.id for e in entries], dtype=object)
     g.create_dataset("object_ids", data=ids, dtype=_str_dtype(), track_times=False)

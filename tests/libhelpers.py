@@ -16,6 +16,7 @@ from online.camera import camera_rays, intrinsics_from_fov, look_at
 from online.views import ViewSet, write_views
 from pipeline.stage import IndexEntry, ObjectInfo, StageContext
 
+
 def sample_dir() -> Path:
     import pymeshlab
 
@@ -86,24 +87,33 @@ def write_clean(d: Path, mesh, obj: ObjectInfo) -> None:
     d.mkdir(parents=True, exist_ok=True)
     mesh.export(d / "mesh.ply", encoding="binary")
     lo, hi = mesh.bounds
-    meta = {"id": obj.id, "class_name": obj.class_name, "box_min": lo.tolist(), "box_max": hi.tolist()}
+    meta = {
+        "id": obj.id,
+        "class_name": obj.class_name,
+        "box_min": lo.tolist(),
+        "box_max": hi.tolist(),
+    }
     (d / "meta.json").write_text(json.dumps(meta))
 
 
 def write_fit(d: Path, mesh, views: ViewSet, seed: int = 0) -> None:
     """A fit-stage-like output: an (unfitted, seeded) object model saved with online.model.store."""
     import torch
+    from online.model.store import save_model
 
     from online.model.config import ModelConfig
     from online.model.field import ObjectModel, box_from_points
-    from online.model.store import save_model
 
     cfg = ModelConfig()
     bmin, bmax = box_from_points(np.asarray(mesh.vertices), cfg)
     torch.manual_seed(seed)
     model = ObjectModel(cfg, bmin, bmax)
     d.mkdir(parents=True, exist_ok=True)
-    save_model(d / "model.safetensors", model, {"K": views.K.tolist(), "T_world_cam": views.T_world_cam.tolist()})
+    save_model(
+        d / "model.safetensors",
+        model,
+        {"K": views.K.tolist(), "T_world_cam": views.T_world_cam.tolist()},
+    )
 
 
 def stage_record(d: Path) -> dict:

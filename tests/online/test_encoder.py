@@ -48,7 +48,10 @@ def test_torch_and_onnxruntime_embeddings_match(tiny, exported):
         assert np.abs(a - b).max() <= 1e-4
         np.testing.assert_allclose(np.linalg.norm(b, axis=1), 1.0, atol=1e-5)
     # different images really give different embeddings (the test model is not degenerate)
-    assert np.abs(enc.embed(_inputs(2, 64, seed=9)) @ enc.embed(_inputs(2, 64, seed=10)).T).max() < 0.999
+    assert (
+        np.abs(enc.embed(_inputs(2, 64, seed=9)) @ enc.embed(_inputs(2, 64, seed=10)).T).max()
+        < 0.999
+    )
 
 
 def test_external_data_and_fixed_batch(tiny, tmp_path):

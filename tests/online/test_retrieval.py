@@ -5,7 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from online.retrieval import BruteForceIndex, HnswIndex, RetrievalConfig, make_index
+from online.retrieval import (
+    BruteForceIndex,
+    CentroidIndex,
+    HnswIndex,
+    RetrievalConfig,
+    make_index,
+)
 
 
 def _unit(x):
@@ -23,7 +29,13 @@ def _naive(emb, valid, q):
     for o in range(emb.shape[0]):
         s = [float(emb[o, j].astype(np.float32) @ q) for j in range(emb.shape[1]) if valid[o, j]]
         if s:
-            best.append((max(s), o, int(np.argmax(np.where(valid[o], emb[o].astype(np.float32) @ q, -np.inf)))))
+            best.append(
+                (
+                    max(s),
+                    o,
+                    int(np.argmax(np.where(valid[o], emb[o].astype(np.float32) @ q, -np.inf))),
+                )
+            )
     return sorted(best, key=lambda t: -t[0])
 
 
@@ -90,10 +102,46 @@ def test_hnsw_agrees_with_brute_force():
     assert (np.diff(sa, axis=1) <= 1e-6).all()  # ranked best first
 
 
+def _clustered(n=300, v=12, d=64, seed=5):
+    """CLIP-like: a common direction, a class direction, an object direction, view noise."""
+    rng = np.random.default_rng(seed)
+    g = _unit(rng.normal(size=d))
+    cls = _unit(rng.normal(size=(10, d)))[rng.integers(0, 10, n)]
+    obj = _unit(rng.normal(size=(n, d)))
+    views = _unit(rng.normal(size=(n, v, d)))
+    e = np.sqrt(0.5) * g + np.sqrt(0.15) * cls[:, None] + np.sqrt(0.2) * obj[:, None]
+    return _unit(e + np.sqrt(0.15) * views).astype(np.float16), (g, cls, obj)  # as stored
+
+
+def test_centroid_shortlist_is_exact_when_exhaustive_and_agrees_on_clustered_data():
+    emb, (g, cls, obj) = _clustered()
+    valid = np.random.default_rng(6).uniform(size=emb.shape[:2]) > 0.2
+    exact = BruteForceIndex(emb, valid)
+    rng = np.random.default_rng(7)
+    o = rng.integers(0, emb.shape[0], 100)
+    new_view = _unit(rng.normal(size=(100, emb.shape[2])))
+    e = np.sqrt(0.5) * g + np.sqrt(0.15) * cls[o] + np.sqrt(0.2) * obj[o]
+    q = _unit(e + np.sqrt(0.15) * new_view)  # unseen views of known objects
+    se, oe, ve = exact.search(q, 5)
+    assert (oe[:, 0] == o).mean() > 0.95 and (se[:, 0] > 0.7).all()
+    full = CentroidIndex(emb, valid, shortlist=emb.shape[0])
+    sf, of, vf = full.search(q, 5)
+    np.testing.assert_allclose(sf, se, atol=1e-5)  # same ranked scores (ties may swap ids)
+    same = np.abs(np.diff(se, axis=1)).min(axis=1) > 1e-5
+    np.testing.assert_array_equal(of[same], oe[same])
+    np.testing.assert_array_equal(vf[same], ve[same])
+    short = CentroidIndex(emb, valid, shortlist=16)
+    ss, os_, vs = short.search(q, 1)
+    assert (os_[:, 0] == oe[:, 0]).mean() >= 0.98
+    ok = os_[:, 0] == oe[:, 0]
+    np.testing.assert_allclose(ss[ok, 0], se[ok, 0], atol=1e-5)
+
+
 def test_make_index_auto_switches_on_size():
     emb = _library(n=20, v=5)
     assert isinstance(make_index(emb, None, RetrievalConfig()), BruteForceIndex)
-    small = RetrievalConfig(ann_min_vectors=50)
+    assert isinstance(make_index(emb, None, RetrievalConfig(ann_min_vectors=50)), CentroidIndex)
+    forced = RetrievalConfig(backend="brute", ann_min_vectors=1)
+    assert isinstance(make_index(emb, None, forced), BruteForceIndex)
     pytest.importorskip("hnswlib")
-    assert isinstance(make_index(emb, None, small), HnswIndex)
-    assert isinstance(make_index(emb, None, RetrievalConfig(backend="brute", ann_min_vectors=1)), BruteForceIndex)
+    assert isinstance(make_index(emb, None, RetrievalConfig(backend="hnsw")), HnswIndex)

@@ -48,7 +48,13 @@ def test_embeds_every_view_like_the_online_query(views_dir, tmp_path):
 
     d, views = views_dir
     summary = _run(d, tmp_path, EmbedConfig(clip_model="test-tiny", batch_size=4))
-    assert summary == {"embeddings": True, "clip_model": "test-tiny", "dim": 32, "views": 6, "empty_views": 1}
+    assert summary == {
+        "embeddings": True,
+        "clip_model": "test-tiny",
+        "dim": 32,
+        "views": 6,
+        "empty_views": 1,
+    }
     emb, meta = read_embed_output(tmp_path)
     assert emb.shape == (6, 32) and emb.dtype == np.float32
     assert meta["valid"] == [True] * 5 + [False]
@@ -112,11 +118,17 @@ def test_cli_flags():
     assert EmbedStage.cli_overrides(a) == {"clip_model": "ViT-B-32", "clip_pretrained": "",
                                            "clip_weights": "/w.bin"}  # fmt: skip
     a = p.parse_args([])
-    assert EmbedStage.cli_overrides(a) == {"clip_model": None, "clip_pretrained": None, "clip_weights": None}
+    assert EmbedStage.cli_overrides(a) == {
+        "clip_model": None,
+        "clip_pretrained": None,
+        "clip_weights": None,
+    }
 
 
 def test_corrupt_embed_output(tmp_path):
-    (tmp_path / "embed.json").write_text(json.dumps({"embeddings": True, "dim": 32, "valid": [True]}))
+    (tmp_path / "embed.json").write_text(
+        json.dumps({"embeddings": True, "dim": 32, "valid": [True]})
+    )
     (tmp_path / "embeddings.npy").write_bytes(b"garbage")
     with pytest.raises(InputError, match="embeddings.npy: not a readable embeddings file"):
         read_embed_output(tmp_path)

@@ -1,0 +1,283 @@
+"""Index stage: the one HDF5 library — golden schema, contents, incremental rebuild, atomicity."""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import shutil
+
+import numpy as np
+import pytest
+
+from online.errors import InputError
+from online.library import INDEX_DATASETS, OBJECT_ATTRS, OBJECT_DATASETS, ROOT_ATTRS, Library
+from pipeline.index import IndexConfig, IndexStage
+
+pytest.importorskip("open_clip")
+pytest.importorskip("online.model.store")
+
+h5py = pytest.importorskip("h5py")
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory):
+    import torch
+
+    torch.set_num_threads(2)
+    from tests.libhelpers import make_objects
+
+    root = tmp_path_factory.mktemp("work")
+    entries = make_objects(root, names={"cow", "bone", "airplane", "bunny"})
+    lib = root / "library.h5"
+    summary = IndexStage().run(
+        entries[:3], IndexConfig(), lib, {"workflow": {"embed": {"clip_model": "test-tiny"}}}
+    )
+    return root, entries, lib, summary
+
+
+def _tree(path):
+    """{name: (kind, dtype, shape)} and {name: attrs} of an HDF5 file."""
+    items, attrs = {}, {}
+    with h5py.File(path, "r") as f:
+        attrs["/"] = dict(f.attrs)
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                items[name] = (
+                    "dataset",
+                    obj.dtype.str if obj.dtype.kind != "O" else "str",
+                    obj.shape,
+                )
+            else:
+                items[name] = ("group", None, None)
+            if obj.attrs:
+                attrs[name] = dict(obj.attrs)
+
+        f.visititems(visit)
+    return items, attrs
+
+
+def test_golden_schema(built):
+    root, entries, lib, summary = built
+    assert summary["objects"] == 3 and summary["embeddings"] is True
+    items, attrs = _tree(lib)
+    ids = ["obj_0000", "obj_0001", "obj_0002"]
+    from online.model.store import load_state
+
+    tensors, _ = load_state(entries[0].dirs["fit"] / "model.safetensors")
+    golden = {"objects": ("group", None, None), "index": ("group", None, None),
+              "index/embeddings": ("dataset", "<f2", (3, 6, 32)),
+              "index/valid": ("dataset", "|b1", (3, 6)),
+              "index/object_ids": ("dataset", "str", (3,))}  # fmt: skip
+    for i in ids:
+        golden.update({
+            f"objects/{i}": ("group", None, None),
+            f"objects/{i}/box": ("dataset", "<f8", (2, 3)),
+            f"objects/{i}/T_world_canonical": ("dataset", "<f8", (4, 4)),
+            f"objects/{i}/views": ("group", None, None),
+            f"objects/{i}/views/K": ("dataset", "<f8", (6, 3, 3)),
+            f"objects/{i}/views/T_world_cam": ("dataset", "<f8", (6, 4, 4)),
+            f"objects/{i}/thumbnail": ("dataset", "|u1", (128, 128, 3)),
+            f"objects/{i}/model": ("group", None, None),
+        })  # fmt: skip
+        for name, t in tensors.items():
+            parts = name.split("/")
+            for j in range(1, len(parts)):
+                golden[f"objects/{i}/model/" + "/".join(parts[:j])] = ("group", None, None)
+            golden[f"objects/{i}/model/{name}"] = ("dataset", t.dtype.str, t.shape)
+    assert items == golden
+    root_attrs = attrs["/"]
+    assert set(root_attrs) == set(ROOT_ATTRS)
+    assert root_attrs["schema"] == "priorlib.library" and root_attrs["schema_version"] == 1
+    assert root_attrs["n_objects"] == 3 and bool(root_attrs["has_embeddings"])
+    assert (root_attrs["clip_model"], root_attrs["embedding_dim"], root_attrs["n_views"]) == (
+        "test-tiny",
+        32,
+        6,
+    )
+    assert json.loads(root_attrs["preprocess"])["size"] == 64
+    assert json.loads(root_attrs["crop"])["margin"] == 0.1
+    assert json.loads(root_attrs["build_config"]) == {
+        "workflow": {"embed": {"clip_model": "test-tiny"}}
+    }
+    assert (
+        isinstance(root_attrs["priorlib_version"], str) and root_attrs["no_embeddings_reason"] == ""
+    )
+    for i in ids:
+        assert set(attrs[f"objects/{i}"]) == set(OBJECT_ATTRS)
+    # the documented constants agree with the file
+    for name, (_, dtype) in OBJECT_DATASETS.items():
+        assert items[f"objects/{ids[0]}/{name}"][1] == np.dtype(dtype).str
+    assert set(INDEX_DATASETS) == {k.split("/")[1] for k in items if k.startswith("index/")}
+
+
+def test_contents_come_from_the_stage_outputs(built):
+    from online.model.store import load_state
+
+    from online.views import read_views
+    from pipeline.embed import read_embed_output
+
+    root, entries, lib, _ = built
+    with Library(lib) as L:
+        assert L.ids == [e.obj.id for e in entries[:3]]
+        for row, e in enumerate(entries[:3]):
+            r = L.info(e.obj.id)
+            views = read_views(e.dirs["render"] / "views.h5")
+            np.testing.assert_array_equal(r.K, views.K)
+            np.testing.assert_array_equal(r.T_world_cam, views.T_world_cam)
+            tensors, meta = load_state(e.dirs["fit"] / "model.safetensors")
+            got, got_meta = L.model_state(e.obj.id)
+            assert sorted(got) == sorted(tensors)
+            for k in tensors:
+                np.testing.assert_array_equal(got[k], tensors[k])
+            assert got_meta == json.loads(json.dumps(meta))
+            model = L.load_model(e.obj.id)
+            np.testing.assert_allclose(r.box, [model.box_min, model.box_max])
+            mesh = (e.dirs["clean"] / "mesh.ply").read_bytes()
+            assert r.source_mesh_sha256 == hashlib.sha256(mesh).hexdigest()
+            assert r.class_name == e.obj.class_name and r.instance_id == e.obj.instance_id
+            np.testing.assert_array_equal(r.T_world_canonical, np.eye(4))
+            emb, emeta = read_embed_output(e.dirs["embed"])
+            np.testing.assert_array_equal(L.embeddings[row], emb.astype(np.float16))
+            assert L.valid[row].tolist() == emeta["valid"]
+            thumb = L.thumbnail(e.obj.id)
+            assert thumb.std() > 10  # a picture, not a flat square
+            assert r.model_params == sum(t.size for t in tensors.values())
+
+
+def _object_data(path, obj_id):
+    out = {}
+    with h5py.File(path, "r") as f:
+        g = f["objects"][obj_id]
+        out["attrs"] = {
+            k: (v.tobytes() if hasattr(v, "tobytes") else v) for k, v in g.attrs.items()
+        }
+
+        def visit(name, obj):
+            if isinstance(obj, h5py.Dataset):
+                out[name] = (
+                    obj.dtype.str,
+                    obj.shape,
+                    obj.chunks,
+                    obj.compression,
+                    obj[()].tobytes(),
+                )
+
+        g.visititems(visit)
+    return out
+
+
+def test_incremental_rebuild_leaves_other_objects_identical(built, tmp_path):
+    root, entries, lib, _ = built
+    lib2 = tmp_path / "library.h5"
+    summary = IndexStage().run(entries, IndexConfig(), lib2, {"workflow": {}})
+    assert summary["objects"] == 4
+    with Library(lib) as a, Library(lib2) as b:
+        assert b.ids == a.ids + ["obj_0003"]
+        np.testing.assert_array_equal(b.embeddings[:3], a.embeddings)
+    for e in entries[:3]:
+        assert _object_data(lib, e.obj.id) == _object_data(lib2, e.obj.id)
+    # and the same inputs give the same file, byte for byte
+    lib3 = tmp_path / "again.h5"
+    IndexStage().run(
+        entries[:3], IndexConfig(), lib3, {"workflow": {"embed": {"clip_model": "test-tiny"}}}
+    )
+    assert lib3.read_bytes() == lib.read_bytes()
+
+
+def test_library_without_embeddings(built, tmp_path):
+    from pipeline.embed import EmbedConfig, EmbedStage
+    from pipeline.stage import IndexEntry, StageContext
+    from tests.libhelpers import stage_record
+
+    _, entries, _, _ = built
+    plain = []
+    for e in entries[:2]:
+        d = tmp_path / e.obj.id / "embed"
+        d.mkdir(parents=True)
+        cfg = EmbedConfig(
+            clip_model="ViT-B-32", download=False, optional=True, cache_dir=str(tmp_path / "c")
+        )
+        EmbedStage().run(StageContext(e.obj, d, {"render": e.dirs["render"]}, cfg, tmp_path))
+        dirs = {**e.dirs, "embed": d}
+        plain.append(IndexEntry(e.obj, dirs, {**e.records, "embed": stage_record(d)}))
+    out = tmp_path / "noemb.h5"
+    summary = IndexStage().run(plain, IndexConfig(), out, {})
+    assert summary["embeddings"] is False
+    with Library(out) as L:
+        assert not L.has_embeddings and len(L) == 2 and "index" not in L._f
+        assert "no weights for OpenCLIP ViT-B-32" in L.attrs["no_embeddings_reason"]
+        with pytest.raises(InputError, match="noemb.h5: library has no embeddings .*oracle mode"):
+            L.embeddings  # noqa: B018
+        from online.retrieval import Retriever
+
+        with pytest.raises(InputError, match="retrieval is not possible"):
+            Retriever(L)
+        assert L.load_model(L.ids[0]) is not None  # oracle mode still has the models
+    # mixing objects with and without embeddings is refused
+    with pytest.raises(InputError, match="some objects have embeddings and some not"):
+        IndexStage().run([entries[2]] + plain, IndexConfig(), tmp_path / "mixed.h5", {})
+    assert not (tmp_path / "mixed.h5").exists()
+
+
+def test_failed_write_leaves_old_library_and_no_temp_files(built, tmp_path):
+    from pipeline.stage import IndexEntry
+
+    _, entries, lib, _ = built
+    out = tmp_path / "lib.h5"
+    shutil.copy(lib, out)
+    before = out.read_bytes()
+    broken = tmp_path / "fit_broken"
+    broken.mkdir()
+    (broken / "model.safetensors").write_bytes(b"\x00" * 100)
+    bad = IndexEntry(entries[3].obj, {**entries[3].dirs, "fit": broken}, entries[3].records)
+    with pytest.raises(InputError, match="model.safetensors"):
+        IndexStage().run(entries[:3] + [bad], IndexConfig(), out, {})
+    assert out.read_bytes() == before
+    assert sorted(os.listdir(tmp_path)) == ["fit_broken", "lib.h5"]
+
+
+def _real_weights():
+    """(model, tag, weights) of real OpenCLIP weights on this machine, or None."""
+    from pipeline.clip_model import default_pretrained, find_cached
+
+    w = os.environ.get("PRIORLIB_CLIP_WEIGHTS")
+    name = os.environ.get("PRIORLIB_CLIP_MODEL", "ViT-B-32")
+    if w and os.path.isfile(w):
+        return name, os.environ.get("PRIORLIB_CLIP_PRETRAINED", ""), w
+    for name in ("ViT-B-32", "MobileCLIP-S1", "ViT-bigG-14"):
+        p = find_cached(name, default_pretrained(name))
+        if p:
+            return name, "", None
+    return None
+
+
+@pytest.mark.slow
+def test_new_view_retrieval_with_real_weights(tmp_path):
+    """A view never rendered for the library must rank the right object first (real CLIP only)."""
+    real = _real_weights()
+    if real is None:
+        pytest.skip("no real OpenCLIP weights here: set PRIORLIB_CLIP_WEIGHTS=/path/to/"
+                    "open_clip_model.safetensors (and PRIORLIB_CLIP_MODEL) or fill open_clip's cache")  # fmt: skip
+    from online.retrieval import Retriever
+    from pipeline.clip_model import load_clip
+    from pipeline.embed import EmbedConfig
+    from tests.libhelpers import SCENE, load_mesh, make_objects, render, ring_poses
+
+    name, tag, weights = real
+    cfg = EmbedConfig(clip_model=name, clip_pretrained=tag, clip_weights=weights, download=False)
+    entries = make_objects(tmp_path, n_views=12, res=224, embed_cfg=cfg)
+    out = tmp_path / "lib.h5"
+    IndexStage().run(entries, IndexConfig(), out, {})
+    model = load_clip(name, tag, weights, download=False)
+    with Library(out) as L:
+        r = Retriever(L)
+        from online.crop import prepare
+
+        for i, (fname, _, centre, hue) in enumerate(SCENE):
+            mesh = load_mesh(fname, centre=centre, hue=hue)
+            v = render(mesh, ring_poses(centre, 0.6, 1, seed=100 + i), res=224)
+            q = model.embed(prepare(v.color[0], v.mask[0], L.crop, L.preprocess)[None])[0]
+            m = r.match_embedding(q)
+            assert m.object_id == f"obj_{i:04d}", (m.ranking, fname)
