@@ -9,7 +9,7 @@ import importlib
 
 PER_OBJECT_STAGES: dict[str, str] = {
     "clean": "pipeline.clean:CleanStage",
-    # "render": "pipeline.render.stage:RenderStage",
+    "render": "pipeline.render.stage:RenderStage",
     # "fit": "pipeline.fit:FitStage",
     # "embed": "pipeline.embed:EmbedStage",
 }

@@ -60,6 +60,8 @@ def object_status(workdir: Path, o, wf) -> dict:
     if not o.keep:
         return row
     for name in registry.PER_OBJECT_STAGES:
+        if row["kept"] is False:  # dropped by an earlier stage: later stages do not apply
+            break
         stage = registry.stage(name)
         d = object_dir(workdir, o.info.id, name)
         rec = read_done(d)
