@@ -1,0 +1,39 @@
+"""Every bundled workflow loads (no unknown keys), and the paper's numbers are the paper's."""
+
+from pathlib import Path
+
+import pytest
+
+from online.errors import InputError
+from pipeline.workflow import load_workflow, workflow_from_dict
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "workflows").glob("*.yaml")), ids=lambda p: p.name)
+def test_bundled_workflows_load(path):
+    wf = load_workflow(path)
+    assert wf.name and set(wf.stages) >= {"clean", "render"}
+
+
+def test_paper_settings():
+    wf = load_workflow(ROOT / "workflows" / "paper.yaml")
+    r = wf.stages["render"]
+    assert (r.views, r.resolution) == (40, 1024)
+    assert wf.stages["clean"].min_vertices == 50
+
+
+def test_bad_values_name_the_file(tmp_path):
+    p = tmp_path / "w.yaml"
+    p.write_text("render:\n  views: many\n")
+    with pytest.raises(InputError, match="render.views"):
+        load_workflow(p)
+    p.write_text("rendr: {}\n")
+    with pytest.raises(InputError, match="rendr"):
+        load_workflow(p)
+
+
+def test_roundtrip_of_resolved_workflow():
+    wf = workflow_from_dict({"render": {"views": 7}})
+    again = workflow_from_dict(wf.to_dict())
+    assert again.to_dict() == wf.to_dict() and again.stages["render"].views == 7

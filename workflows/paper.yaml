@@ -1,0 +1,11 @@
+# The paper's settings (supplementary §3): 40 views at 1024², 500 fitting steps of 9600 rays,
+# AdamW 5e-3 / 3.5e-4, weight decay 0.1, CLIP ViT-bigG-14 (laion2b_s39b_b160k).
+#   priorlib build /data/replica/room_0 -o room_0.h5 --workflow workflows/paper.yaml --clip-weights PATH
+name: paper
+description: the paper's settings (supplementary §3)
+clean:
+  min_vertices: 50
+render:
+  backend: raycast
+  views: 40
+  resolution: 1024
