@@ -15,14 +15,18 @@ else
 TORCH := torch==2.14.1 torchvision==0.29.1
 endif
 
+SHELL := /bin/bash
+.SHELLFLAGS := -o pipefail -c
+# pip's "Location ... is ignored" warnings about this machine's local indexes are noise
+QUIET_PIP := 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
+
 .PHONY: setup demo test test-fast lint format bench clean-demo
 
 $(STAMP): pyproject.toml Makefile scripts/system_deps.sh
 	bash scripts/system_deps.sh
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
-	$(BIN)/python -m pip install -q --upgrade pip
-	$(BIN)/python -m pip install -q $(TORCH)
-	$(BIN)/python -m pip install -q -e '.[all]'
+	$(BIN)/python -m pip install -q $(TORCH) $(QUIET_PIP)
+	$(BIN)/python -m pip install -q -e '.[all]' $(QUIET_PIP)
 	touch $(STAMP)
 
 setup: $(STAMP)
