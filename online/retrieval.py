@@ -231,7 +231,8 @@ class CentroidIndex:
     views (N dot products instead of N·V); stage 2 computes the exact best-view score of the
     ``shortlist`` best objects and ranks them. Exact whenever the best object is shortlisted,
     which it is when an object's views are more alike than different objects are (CLIP). No
-    build step and no extra package.
+    build step and no extra package; holds the embeddings as float32 (N·V·D·4 bytes), like
+    :class:`BruteForceIndex`.
     """
 
     def __init__(
@@ -240,9 +241,9 @@ class CentroidIndex:
         valid = _check_emb(embeddings, valid)
         self.n_objects, self.n_views, self.dim = embeddings.shape
         self.shortlist = int(shortlist)
-        self._emb = np.ascontiguousarray(embeddings, dtype=np.float16)  # (N, V, D), half memory
+        self._emb = np.ascontiguousarray(embeddings, dtype=np.float32)  # (N, V, D)
         self._valid = valid
-        c = np.einsum("nvd,nv->nd", self._emb.astype(np.float32), valid.astype(np.float32))
+        c = np.einsum("nvd,nv->nd", self._emb, valid.astype(np.float32))
         norm = np.linalg.norm(c, axis=1, keepdims=True)
         self._has = norm[:, 0] > 0
         self._c = np.ascontiguousarray(c / np.maximum(norm, 1e-12), dtype=np.float32)
@@ -261,7 +262,7 @@ class CentroidIndex:
             return scores, objs, views
         cand, _ = _top_objects(cs, m)  # (B, m)
         for i in range(b):
-            sims = self._emb[cand[i]].astype(np.float32) @ q[i]  # (m, V)
+            sims = self._emb[cand[i]] @ q[i]  # (m, V)
             sims[~self._valid[cand[i]]] = -np.inf
             best_v = sims.argmax(axis=1)
             best_s = sims[np.arange(len(cand[i])), best_v]

@@ -281,3 +281,58 @@ def test_new_view_retrieval_with_real_weights(tmp_path):
             q = model.embed(prepare(v.color[0], v.mask[0], L.crop, L.preprocess)[None])[0]
             m = r.match_embedding(q)
             assert m.object_id == f"obj_{i:04d}", (m.ranking, fname)
+
+
+def _parser(*registers):
+    import argparse
+
+    p = argparse.ArgumentParser(prog="priorlib")
+    sub = p.add_subparsers(dest="command", required=True)
+    for r in registers:
+        r(sub)
+    return p
+
+
+def test_inspect_lists_exactly_the_objects(built, capsys):
+    from pipeline import inspectcmd
+
+    _, entries, lib, _ = built
+    p = _parser(inspectcmd.register)
+    args = p.parse_args(["inspect", str(lib), "--json"])
+    assert args.func(args) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert [o["id"] for o in doc["objects"]] == [e.obj.id for e in entries[:3]]
+    assert [o["class_name"] for o in doc["objects"]] == ["cow", "bone", "airplane"]
+    assert doc["n_objects"] == 3 and doc["has_embeddings"] and doc["embedding_dim"] == 32
+    assert all(o["views"] == 6 and o["model_params"] > 100_000 for o in doc["objects"])
+    args = p.parse_args(["inspect", str(lib)])
+    assert args.func(args) == 0
+    out = capsys.readouterr().out
+    for word in ("obj_0000", "obj_0002", "airplane", "3 objects", "test-tiny"):
+        assert word in out
+    bad = p.parse_args(["inspect", str(lib.parent / "missing.h5")])
+    with pytest.raises(InputError, match="missing.h5: no such library file"):
+        bad.func(bad)
+
+
+def test_export_clip_command_from_a_library(built, tmp_path, capsys):
+    from online.encoder import OnnxImageEncoder
+    from pipeline import export_clip
+
+    _, _, lib, _ = built
+    p = _parser(export_clip.register)
+    out = tmp_path / "clip.onnx"
+    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(out), "--json"])
+    assert args.func(args) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["clip_model"] == "test-tiny" and summary["dim"] == 32
+    enc = OnnxImageEncoder(out)
+    with Library(lib, expected_dim=enc.dim) as L:
+        from online.retrieval import Retriever
+
+        Retriever(L, enc)  # the exported encoder is accepted by its library
+    args = p.parse_args(
+        ["export-clip", "--library", str(lib), "--clip-model", "ViT-B-32", "-o", str(out)]
+    )
+    with pytest.raises(InputError, match="built with 'test-tiny', not 'ViT-B-32'"):
+        args.func(args)
