@@ -20,7 +20,8 @@ import time
 import numpy as np
 
 from online.camera import project
-from pipeline.render.common import ViewBuffer, check_cameras, local_pose, pixel_dirs_cam
+from pipeline.render import kernels
+from pipeline.render.common import ViewBuffer, check_cameras, local_pose
 from pipeline.render.mesh import RenderMesh
 
 
@@ -33,11 +34,13 @@ class RaycastRenderer:
         self.cfg = cfg
         self.offset = mesh.center
         local = mesh.translated(-self.offset)
-        self.vertices = local.vertices
-        self.faces = local.faces
-        self.colors = local.colors
-        self.normals = local.normals
+        self.hull = _hull_points(local.vertices)  # (P, 3) enough for the image footprint
         self.face_normals = local.face_normals().astype(np.float32)  # (F, 3)
+        self.face_colors = local.colors[local.faces]  # (F, 3, 3) float32
+        shaded = cfg.shading != "unlit"
+        self.face_vnormals = (
+            local.normals[local.faces] if shaded else np.zeros((1, 3, 3), np.float32)
+        )
         self.eps = np.float32(2e-5 * max(mesh.radius, 1e-6))
         self.scene = o3d.t.geometry.RaycastingScene(nthreads=cfg.threads)
         self.scene.add_triangles(
@@ -45,44 +48,54 @@ class RaycastRenderer:
             o3d.core.Tensor(local.faces.astype(np.uint32)),
         )
         self._o3d = o3d
-        self._dirs_cache: dict = {}
+        self.fast = kernels.AVAILABLE  # numba loops; False = plain numpy (same results)
         self.n_rays = 0
         self.cast_seconds = 0.0
 
     def _cast(self, rays: np.ndarray):
+        """Cast (R, 6) float32 rays. Returns t (R,) (inf = miss), prim (R,) int32 (−1), uv (R, 2)."""
         t0 = time.perf_counter()
         ans = self.scene.cast_rays(
             self._o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=self.cfg.threads
         )
-        out = ans["t_hit"].numpy(), ans["primitive_ids"].numpy(), ans["primitive_uvs"].numpy()
+        t = ans["t_hit"].numpy()
+        prim = ans["primitive_ids"].numpy().view(np.int32)  # INVALID_ID = 2³² − 1 reads as −1
+        uv = ans["primitive_uvs"].numpy()
         self.cast_seconds += time.perf_counter() - t0
         self.n_rays += len(rays)
-        return out
+        return t, prim, uv
+
+    def _back(self, prim: np.ndarray, rays: np.ndarray) -> np.ndarray:
+        """Which hits (prim >= 0) of rays (R, 6) see their face from behind: n_f · d > 0.
+
+        Returns (R,) bool."""
+        back = np.empty(len(prim), bool)
+        if self.fast:
+            kernels.back_faces(prim, rays, self.face_normals, back)
+            return back
+        back[:] = False
+        hit = np.flatnonzero(prim >= 0)
+        back[hit] = np.einsum("ij,ij->i", self.face_normals[prim[hit]], rays[hit, 3:]) > 0
+        return back
 
     def trace(self, rays: np.ndarray):
         """First front-face hit of each ray, passing through back faces.
 
         Args: rays (R, 6) float32 origins and directions (local frame).
-        Returns: t (R,) float32 (inf = miss), prim (R,) int64 (-1 = miss), uv (R, 2) float32.
+        Returns: t (R,) float32 (inf = miss), prim (R,) int32 (-1 = miss), uv (R, 2) float32.
         """
         t, prim, uv = self._cast(rays)
-        prim = prim.astype(np.int64)
-        hit = np.flatnonzero(np.isfinite(t))
-        back = hit[np.einsum("ij,ij->i", self.face_normals[prim[hit]], rays[hit, 3:]) > 0]
-        prim[np.isinf(t)] = -1
-        t_acc = np.zeros(len(back), np.float32)
-        idx = back
+        idx = np.flatnonzero(self._back(prim, rays))
+        t_acc = np.zeros(len(idx), np.float32)
         for _ in range(self.cfg.max_passes - 1):
             if len(idx) == 0:
                 break
             t_acc = t_acc + t[idx] + self.eps
-            sub = rays[idx].copy()
+            sub = rays[idx]
             sub[:, :3] += t_acc[:, None] * sub[:, 3:]
             ts, ps, uvs = self._cast(sub)
-            hit = np.isfinite(ts)
-            is_back = np.zeros(len(idx), bool)
-            is_back[hit] = np.einsum("ij,ij->i", self.face_normals[ps[hit]], sub[hit, 3:]) > 0
-            front = hit & ~is_back
+            is_back = self._back(ps, sub)
+            front = (ps >= 0) & ~is_back
             t[idx] = np.where(front, t_acc + ts, np.inf)
             prim[idx] = np.where(front, ps, -1)
             uv[idx[front]] = uvs[front]
@@ -94,12 +107,13 @@ class RaycastRenderer:
 
     def shade(self, prim: np.ndarray, uv: np.ndarray, dirs: np.ndarray, forward: np.ndarray):
         """Colour of front hits: prim (M,), uv (M, 2), dirs (M, 3), forward (3,). Returns (M, 3)."""
-        f = self.faces[prim]  # (M, 3)
-        w = np.stack([1.0 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], axis=1)  # (M, 3)
-        albedo = np.einsum("mk,mkc->mc", w, self.colors[f])
+        u, v = uv[:, 0:1], uv[:, 1:2]
+        fc = self.face_colors[prim]  # (M, 3, 3)
+        albedo = fc[:, 0] * (1.0 - u - v) + fc[:, 1] * u + fc[:, 2] * v
         if self.cfg.shading == "unlit":
             return albedo
-        n = np.einsum("mk,mkc->mc", w, self.normals[f])
+        fn = self.face_vnormals[prim]
+        n = fn[:, 0] * (1.0 - u - v) + fn[:, 1] * u + fn[:, 2] * v
         n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-12)
         cos_l = np.maximum(0.0, -(n @ forward.astype(np.float32)))
         facing = np.einsum("ij,ij->i", n, dirs) < 0
@@ -110,9 +124,10 @@ class RaycastRenderer:
         """Pixel rectangle (u0, u1, v0, v1), end-exclusive, holding every projected vertex.
 
         Triangles project to triangles for a camera in front of all vertices, so no hit can fall
-        outside the projected vertices' bounding box; a camera among the vertices gets the image.
+        outside the bounding box of the projected convex-hull vertices; a camera among the
+        vertices gets the whole image.
         """
-        uv, z = project(self.vertices, K, T_local)
+        uv, z = project(self.hull, K, T_local)
         if (z <= 1e-9).any():
             return 0, width, 0, height
         lo = np.floor(uv.min(axis=0)).astype(int) - 1
@@ -121,33 +136,64 @@ class RaycastRenderer:
         u1, v1 = min(hi[0], width), min(hi[1], height)
         return int(u0), int(max(u1, u0)), int(v0), int(max(v1, v0))
 
+    def rays(self, K: np.ndarray, T_local: np.ndarray, rect) -> np.ndarray:
+        """Rays through the pixel centres of ``rect``, row-major: (h·w, 6) float32.
+
+        ``d(u, v) = R K⁻¹ [u, v, 1]ᵀ = u·a + v·b + c`` with a, b, c the columns of R K⁻¹.
+        """
+        u0, u1, v0, v1 = rect
+        M = T_local[:3, :3] @ np.linalg.inv(K)  # columns a, b, c
+        u = np.arange(u0, u1, dtype=np.float64)[:, None]
+        v = np.arange(v0, v1, dtype=np.float64)[:, None]
+        if self.fast:
+            out = np.empty(((v1 - v0) * (u1 - u0), 6), np.float32)
+            o = np.ascontiguousarray(T_local[:3, 3])
+            a, b, c = (np.ascontiguousarray(M[:, k]) for k in range(3))
+            kernels.make_rays(o, a, b, c, u0, u1, v0, v1, out)
+            return out
+        out = np.empty((v1 - v0, u1 - u0, 6), np.float32)
+        out[..., :3] = T_local[:3, 3]
+        rows = (v * M[:, 1] + M[:, 2]).astype(np.float32)  # (h, 3)
+        cols = (u * M[:, 0]).astype(np.float32)  # (w, 3)
+        np.add(rows[:, None, :], cols[None, :, :], out=out[..., 3:])
+        return out.reshape(-1, 6)
+
     def render_view(self, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int, out):
         """Render one camera into ``out = (color (H, W, 3), depth (H, W), mask (H, W))``.
 
         The outputs must hold the background colour, 0 and False; only hits are written.
         """
-        key = (K.tobytes(), width, height)
-        if key not in self._dirs_cache:
-            d = pixel_dirs_cam(K, width, height).astype(np.float32).reshape(height, width, 3)
-            self._dirs_cache = {key: d}
         T = local_pose(T_world_cam, self.offset)
-        u0, u1, v0, v1 = self.footprint(K, T, width, height)
+        rect = self.footprint(K, T, width, height)
+        u0, u1, v0, v1 = rect
         if u1 <= u0 or v1 <= v0:
             return
-        d_cam = self._dirs_cache[key][v0:v1, u0:u1].reshape(-1, 3)
-        rays = np.empty((len(d_cam), 6), np.float32)
-        rays[:, :3] = T[:3, 3]
-        rays[:, 3:] = d_cam @ T[:3, :3].T.astype(np.float32)
+        rays = self.rays(K, T, rect)
         t, prim, uv = self.trace(rays)
-        hit = prim >= 0
         h, w = v1 - v0, u1 - u0
+        if self.fast:
+            headlight = self.cfg.shading != "unlit"
+            fwd = np.ascontiguousarray(T[:3, 2])
+            kernels.write_hits(t, prim, uv, rays, self.face_colors, self.face_vnormals, fwd,
+                               float(self.cfg.ambient), headlight, u0, v0, w, *out)  # fmt: skip
+            return
+        hit = prim >= 0
         color, depth, mask = (a[v0:v1, u0:u1] for a in out)
         mask[:] = hit.reshape(h, w)
         depth[:] = np.where(hit, t, 0.0).reshape(h, w)
-        rgb = np.empty((len(hit), 3), np.float32)
-        rgb[:] = self.cfg.background
-        rgb[hit] = self.shade(prim[hit], uv[hit], rays[hit, 3:], T[:3, 2])
-        color[:] = rgb.reshape(h, w, 3)
+        idx = np.flatnonzero(hit)
+        rgb = self.shade(prim[idx], uv[idx], rays[idx, 3:], T[:3, 2])
+        color[idx // w, idx % w] = rgb
+
+
+def _hull_points(vertices: np.ndarray) -> np.ndarray:
+    """Vertices of the convex hull (all vertices when the hull is degenerate, e.g. flat)."""
+    from scipy.spatial import ConvexHull, QhullError
+
+    try:
+        return vertices[ConvexHull(vertices).vertices]
+    except (QhullError, ValueError):
+        return vertices
 
 
 def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None):

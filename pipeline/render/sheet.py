@@ -41,14 +41,15 @@ def contact_sheet(views: ViewSet, tile: int = 96, per_row: int = 4, gap: int = 2
     W = per_row * cell_w + (per_row - 1) * 3 * gap
     H = rows * tile + (rows - 1) * gap
     sheet = np.full((H, W, 3), 40, np.uint8)
+    step = max(1, min(views.hw) // (2 * tile))  # subsample first: the sheet is a preview
     for i in range(n):
         r, c = divmod(i, per_row)
         y, x = r * (tile + gap), c * (cell_w + 3 * gap)
-        gray = depth_to_gray(views.depth[i])
+        gray = depth_to_gray(views.depth[i, ::step, ::step])
         parts = (
-            views.color[i],
+            views.color[i, ::step, ::step],
             np.repeat(gray[..., None], 3, axis=2),
-            np.repeat(views.mask[i][..., None].astype(np.float32), 3, axis=2),
+            np.repeat(views.mask[i, ::step, ::step, None].astype(np.float32), 3, axis=2),
         )
         for k, img in enumerate(parts):
             x0 = x + k * (tile + gap)

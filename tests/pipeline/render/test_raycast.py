@@ -98,3 +98,27 @@ def test_headlight_shading_formula(ambient):
     v = raycast.render_views(m, K[None], tilted[None], 16, 16, cfg)
     expect = np.array([0.5, 0.8, 1.0]) * (ambient + (1 - ambient) * 0.5)
     assert np.allclose(v.color[0][v.mask[0]], expect, atol=1e-4)
+
+
+@pytest.mark.parametrize("shading", ["unlit", "headlight"])
+def test_numba_and_numpy_paths_agree(airplane_open, shading):
+    from pipeline.render import kernels
+    from pipeline.render.cameras import cameras_for
+    from pipeline.render.common import ViewBuffer
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba not installed: only the numpy path exists")
+    cfg = small_cfg(views=4, shading=shading)
+    K, T = cameras_for(airplane_open, cfg)
+    out = []
+    for fast in (True, False):
+        r = raycast.RaycastRenderer(airplane_open, cfg)
+        r.fast = fast
+        buf = ViewBuffer(4, 80, 80)
+        for i in range(4):
+            r.render_view(K[i], T[i], 80, 80, (buf.color[i], buf.depth[i], buf.mask[i]))
+        out.append(buf)
+    assert out[0].mask.sum() > 500
+    assert np.array_equal(out[0].mask, out[1].mask)
+    assert np.allclose(out[0].depth, out[1].depth, atol=1e-6)
+    assert np.allclose(out[0].color, out[1].color, atol=1e-4)  # float32 vs float64 sums
