@@ -169,7 +169,9 @@ def embed_views_file(views_path: Path, model, cfg: EmbedConfig) -> tuple[np.ndar
     emb = np.zeros((n, model.dim), np.float32)
     valid = np.zeros(n, bool)
     step = max(1, cfg.batch_size)
-    for i in tqdm(range(0, n, step), desc=f"embed {views_path.parent.parent.name}", leave=False):
+    for i in tqdm(
+        range(0, n, step), desc=f"embed {views_path.parent.parent.name}", leave=False, disable=None
+    ):
         idx = np.arange(i, min(i + step, n))
         v = read_views(views_path, idx)
         x, ok = prepare_batch(v.color, v.mask, cfg.crop, model.preprocess)

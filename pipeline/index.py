@@ -135,7 +135,7 @@ class IndexStage(GlobalStage):
         with atomic_path(out_path) as tmp:
             with h5py.File(tmp, "w", libver=("v110", "v110")) as f:
                 objs = f.create_group("objects")
-                for e in tqdm(entries, desc="index", leave=False):
+                for e in tqdm(entries, desc="index", leave=False, disable=None):
                     _write_object(objs.create_group(e.obj.id), e, config, crop, kw)
                 n_views = _write_index(f, entries, embs, emb_info, kw)
                 _write_root_attrs(f, len(entries), n_views, emb_info, build_meta)

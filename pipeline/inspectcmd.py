@@ -41,7 +41,7 @@ def print_table(doc: dict) -> None:
            if doc["has_embeddings"] else f"none ({doc['no_embeddings_reason']})")  # fmt: skip
     title = (f"{doc['path']}: {doc['n_objects']} objects, {doc['bytes'] / 1e6:.1f} MB, "
              f"schema {doc['schema_version']}, embeddings {emb}")  # fmt: skip
-    t = Table(title=title, title_justify="left")
+    t = Table()
     for col, just in (("id", "left"), ("class", "left"), ("size (m)", "right"),
                       ("views", "right"), ("model", "right")):  # fmt: skip
         t.add_column(col, justify=just)
@@ -49,7 +49,9 @@ def print_table(doc: dict) -> None:
         size = " × ".join(f"{v:.2f}" for v in o["size_m"])
         model = f"{o['model_params'] / 1e3:.0f}k params, {o['model_bytes'] / 1024:.0f} KiB"
         t.add_row(o["id"], o["class_name"], size, str(o["views"]), model)
-    Console(width=max(100, len(title) + 4)).print(t)
+    console = Console()
+    console.print(title, highlight=False, soft_wrap=True)
+    console.print(t)
 
 
 def register(subparsers) -> None:

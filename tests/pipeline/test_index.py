@@ -336,3 +336,89 @@ def test_export_clip_command_from_a_library(built, tmp_path, capsys):
     )
     with pytest.raises(InputError, match="built with 'test-tiny', not 'ViT-B-32'"):
         args.func(args)
+
+
+def _wired() -> str | None:
+    """Why the end-to-end build cannot run yet (None: it can)."""
+    from pipeline import registry
+
+    need = {"render", "fit", "embed"} - set(registry.PER_OBJECT_STAGES)
+    if need or "index" not in registry.GLOBAL_STAGES:
+        return (
+            f"stages not registered yet: {sorted(need | ({'index'} - set(registry.GLOBAL_STAGES)))}"
+        )
+    cmds = " ".join(registry.EXTRA_COMMANDS)
+    if "inspectcmd" not in cmds or "export_clip" not in cmds:
+        return "inspect / export-clip commands not registered yet"
+    return None
+
+
+def _fast_workflow(path):
+    """A workflow small enough for a test: few tiny views, a few fitting steps, the test encoder."""
+    import dataclasses
+
+    import yaml
+
+    from pipeline import registry
+
+    fit_fields = {f.name for f in dataclasses.fields(registry.stage("fit").config_cls)}
+    fit = {k: v for k, v in {"steps": 5, "rays": 256}.items() if k in fit_fields}
+    wf = {"render": {"views": 6, "resolution": 96}, "fit": fit, "embed": {"clip_model": "test-tiny"},
+          "execution": {"workers": 2}}  # fmt: skip
+    path.write_text(yaml.safe_dump(wf))
+    return path
+
+
+@pytest.mark.slow
+def test_build_produces_a_library_and_rebuilds_incrementally(tmp_path, replica_scene, cli):
+    """priorlib build → library; inspect lists exactly the cleaned objects; an object's own render
+    retrieves it with score ≈ 1; adding one mesh refits and re-embeds only that one."""
+    why = _wired()
+    if why:
+        pytest.skip(why)
+    from online.encoder import OnnxImageEncoder
+    from online.retrieval import Retriever
+    from online.views import read_views
+
+    env = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}
+    scene, truth = replica_scene
+    wf = _fast_workflow(tmp_path / "wf.yaml")
+    lib = tmp_path / "lib.h5"
+    cli("build", scene, "-o", lib, "--workflow", wf, "--quiet", check=True, env=env)
+    p = cli("inspect", lib, "--json", check=True, env=env)
+    doc = json.loads(p.stdout)
+    cleaned = sorted(f"obj_{i:04d}" for i in truth["objects"])
+    assert [o["id"] for o in doc["objects"]] == cleaned
+    assert [o["class_name"] for o in doc["objects"]] == [
+        truth["objects"][int(i[4:])] for i in cleaned
+    ]
+    cli("export-clip", "--library", lib, "-o", tmp_path / "clip.onnx", check=True, env=env)
+    work = tmp_path / "lib.h5.work"
+    with Library(lib) as L:
+        r = Retriever(L, OnnxImageEncoder(tmp_path / "clip.onnx"))
+        for oid in L.ids:
+            v = read_views(work / "objects" / oid / "render" / "views.h5", [2])
+            m = r.match(v.color[0], v.mask[0])
+            assert m.object_id == oid and m.score == pytest.approx(1.0, abs=2e-3) and m.view == 2
+
+    # incremental: a folder of meshes, one more mesh, rebuild
+    from tests.libhelpers import load_mesh
+
+    src = tmp_path / "meshes"
+    src.mkdir()
+    load_mesh("cow.obj", centre=(0, 0, 0.2)).export(src / "cow.ply", encoding="binary")
+    load_mesh("bone.ply", centre=(1, 0, 0.2)).export(src / "bone.ply", encoding="binary")
+    lib2 = tmp_path / "meshes.h5"
+    cli("build", src, "-o", lib2, "--workflow", wf, "--quiet", check=True, env=env)
+    before = {oid: _object_data(lib2, oid) for oid in ("bone", "cow")}
+    load_mesh("colored_airplane.ply", centre=(-1, 0, 0.3)).export(
+        src / "airplane.ply", encoding="binary"
+    )
+    cli("build", src, "-o", lib2, "--workflow", wf, "--quiet", check=True, env=env)
+    run = json.loads((tmp_path / "meshes.h5.work" / "last_run.json").read_text())
+    ran = {(e["object"], e["stage"]) for e in run["events"] if e["action"] == "ran"}
+    assert ran == {("airplane", s) for s in ("clean", "render", "fit", "embed")}
+    with Library(lib2) as L:
+        assert L.ids == ["airplane", "bone", "cow"]
+    for oid, data in before.items():
+        assert _object_data(lib2, oid) == data
