@@ -20,14 +20,12 @@ except ImportError:  # pragma: no cover - exercised where numba is missing
 AVAILABLE = numba is not None
 
 
-def _make_rays(o, a, b, c, u0, u1, v0, v1, out):  # pragma: no cover - compiled
-    """out[j] = (o, u·a + v·b + c) for the pixels (u, v) of the rectangle, row-major."""
-    w = u1 - u0
-    for r in range(v1 - v0):
-        v = v0 + r
-        for q in range(w):
-            u = u0 + q
-            j = r * w + q
+def _make_rays(o, a, b, c, rows, start, offsets, out):  # pragma: no cover - compiled
+    """out[j] = (o, u·a + v·b + c) for the pixels (u, v) of the row spans, in order."""
+    for i in range(rows.shape[0]):
+        v = rows[i]
+        for j in range(offsets[i], offsets[i + 1]):
+            u = start[i] + j - offsets[i]
             for k in range(3):
                 out[j, k] = o[k]
                 out[j, 3 + k] = u * a[k] + v * b[k] + c[k]
@@ -48,49 +46,54 @@ def _back_faces(prim, rays, face_normals, back):  # pragma: no cover - compiled
 
 def _write_hits(
     t, prim, uv, rays, face_colors, face_vnormals, forward, ambient, headlight,
-    u0, v0, w, color, depth, mask,
+    rows, start, offsets, color, depth, mask,
 ):  # pragma: no cover - compiled  # fmt: skip
-    """Write mask, depth and colour of every hit of a rectangle of rays into the view arrays.
+    """Write mask, depth and colour of every hit of the row spans' rays into the view arrays.
 
     albedo = (1 − u − v)·c0 + u·c1 + v·c2; headlight: · (a + (1 − a)·max(0, −n·f)·[n·d < 0]).
     """
-    for j in range(prim.shape[0]):
-        p = prim[j]
-        if p < 0:
-            continue
-        y = v0 + j // w
-        x = u0 + j % w
-        mask[y, x] = True
-        depth[y, x] = t[j]
-        bu, bv = uv[j, 0], uv[j, 1]
-        b0 = 1.0 - bu - bv
-        shade = 1.0
-        if headlight:
-            n0 = (
-                b0 * face_vnormals[p, 0, 0]
-                + bu * face_vnormals[p, 1, 0]
-                + bv * face_vnormals[p, 2, 0]
-            )
-            n1 = (
-                b0 * face_vnormals[p, 0, 1]
-                + bu * face_vnormals[p, 1, 1]
-                + bv * face_vnormals[p, 2, 1]
-            )
-            n2 = (
-                b0 * face_vnormals[p, 0, 2]
-                + bu * face_vnormals[p, 1, 2]
-                + bv * face_vnormals[p, 2, 2]
-            )
-            norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
-            if norm < 1e-12:
-                norm = 1e-12
-            cos_l = -(n0 * forward[0] + n1 * forward[1] + n2 * forward[2]) / norm
-            facing = (n0 * rays[j, 3] + n1 * rays[j, 4] + n2 * rays[j, 5]) < 0.0
-            lit = cos_l if (cos_l > 0.0 and facing) else 0.0
-            shade = ambient + (1.0 - ambient) * lit
-        for k in range(3):
-            alb = b0 * face_colors[p, 0, k] + bu * face_colors[p, 1, k] + bv * face_colors[p, 2, k]
-            color[y, x, k] = alb * shade
+    for i in range(rows.shape[0]):
+        y = rows[i]
+        for j in range(offsets[i], offsets[i + 1]):
+            x = start[i] + j - offsets[i]
+            p = prim[j]
+            if p < 0:
+                continue
+            mask[y, x] = True
+            depth[y, x] = t[j]
+            bu, bv = uv[j, 0], uv[j, 1]
+            b0 = 1.0 - bu - bv
+            shade = 1.0
+            if headlight:
+                n0 = (
+                    b0 * face_vnormals[p, 0, 0]
+                    + bu * face_vnormals[p, 1, 0]
+                    + bv * face_vnormals[p, 2, 0]
+                )
+                n1 = (
+                    b0 * face_vnormals[p, 0, 1]
+                    + bu * face_vnormals[p, 1, 1]
+                    + bv * face_vnormals[p, 2, 1]
+                )
+                n2 = (
+                    b0 * face_vnormals[p, 0, 2]
+                    + bu * face_vnormals[p, 1, 2]
+                    + bv * face_vnormals[p, 2, 2]
+                )
+                norm = np.sqrt(n0 * n0 + n1 * n1 + n2 * n2)
+                if norm < 1e-12:
+                    norm = 1e-12
+                cos_l = -(n0 * forward[0] + n1 * forward[1] + n2 * forward[2]) / norm
+                facing = (n0 * rays[j, 3] + n1 * rays[j, 4] + n2 * rays[j, 5]) < 0.0
+                lit = cos_l if (cos_l > 0.0 and facing) else 0.0
+                shade = ambient + (1.0 - ambient) * lit
+            for k in range(3):
+                alb = (
+                    b0 * face_colors[p, 0, k]
+                    + bu * face_colors[p, 1, k]
+                    + bv * face_colors[p, 2, k]
+                )
+                color[y, x, k] = alb * shade
 
 
 if AVAILABLE:

@@ -120,43 +120,34 @@ class RaycastRenderer:
         a = self.cfg.ambient
         return albedo * (a + (1.0 - a) * cos_l * facing)[:, None]
 
-    def footprint(self, K: np.ndarray, T_local: np.ndarray, width: int, height: int):
-        """Pixel rectangle (u0, u1, v0, v1), end-exclusive, holding every projected vertex.
+    def footprint(self, K: np.ndarray, T_local: np.ndarray, width: int, height: int) -> Spans:
+        """Pixel spans (one per image row) that can see the object: inside the 2-D convex hull of
+        the projected convex-hull vertices, widened by one pixel.
 
-        Triangles project to triangles for a camera in front of all vertices, so no hit can fall
-        outside the bounding box of the projected convex-hull vertices; a camera among the
-        vertices gets the whole image.
+        Triangles project to triangles for a camera in front of every vertex, so the object's
+        image lies inside that polygon; a camera among the vertices gets the whole image.
         """
         uv, z = project(self.hull, K, T_local)
-        if (z <= 1e-9).any():
-            return 0, width, 0, height
-        lo = np.floor(uv.min(axis=0)).astype(int) - 1
-        hi = np.ceil(uv.max(axis=0)).astype(int) + 2
-        u0, v0 = np.maximum(lo, 0)
-        u1, v1 = min(hi[0], width), min(hi[1], height)
-        return int(u0), int(max(u1, u0)), int(v0), int(max(v1, v0))
+        if (z <= 1e-9).any() or len(uv) < 3:
+            return Spans.full(width, height)
+        return Spans.of_polygon(uv, width, height)
 
-    def rays(self, K: np.ndarray, T_local: np.ndarray, rect) -> np.ndarray:
-        """Rays through the pixel centres of ``rect``, row-major: (h·w, 6) float32.
+    def rays(self, K: np.ndarray, T_local: np.ndarray, spans: Spans) -> np.ndarray:
+        """Rays through the pixel centres of ``spans``, row by row: (M, 6) float32.
 
         ``d(u, v) = R K⁻¹ [u, v, 1]ᵀ = u·a + v·b + c`` with a, b, c the columns of R K⁻¹.
         """
-        u0, u1, v0, v1 = rect
         M = T_local[:3, :3] @ np.linalg.inv(K)  # columns a, b, c
-        u = np.arange(u0, u1, dtype=np.float64)[:, None]
-        v = np.arange(v0, v1, dtype=np.float64)[:, None]
+        out = np.empty((spans.n_pixels, 6), np.float32)
         if self.fast:
-            out = np.empty(((v1 - v0) * (u1 - u0), 6), np.float32)
             o = np.ascontiguousarray(T_local[:3, 3])
             a, b, c = (np.ascontiguousarray(M[:, k]) for k in range(3))
-            kernels.make_rays(o, a, b, c, u0, u1, v0, v1, out)
+            kernels.make_rays(o, a, b, c, spans.rows, spans.start, spans.offsets, out)
             return out
-        out = np.empty((v1 - v0, u1 - u0, 6), np.float32)
-        out[..., :3] = T_local[:3, 3]
-        rows = (v * M[:, 1] + M[:, 2]).astype(np.float32)  # (h, 3)
-        cols = (u * M[:, 0]).astype(np.float32)  # (w, 3)
-        np.add(rows[:, None, :], cols[None, :, :], out=out[..., 3:])
-        return out.reshape(-1, 6)
+        ys, xs = spans.pixels()
+        out[:, :3] = T_local[:3, 3]
+        out[:, 3:] = xs[:, None] * M[:, 0] + ys[:, None] * M[:, 1] + M[:, 2]
+        return out
 
     def render_view(self, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int, out):
         """Render one camera into ``out = (color (H, W, 3), depth (H, W), mask (H, W))``.
@@ -164,26 +155,86 @@ class RaycastRenderer:
         The outputs must hold the background colour, 0 and False; only hits are written.
         """
         T = local_pose(T_world_cam, self.offset)
-        rect = self.footprint(K, T, width, height)
-        u0, u1, v0, v1 = rect
-        if u1 <= u0 or v1 <= v0:
+        spans = self.footprint(K, T, width, height)
+        if spans.n_pixels == 0:
             return
-        rays = self.rays(K, T, rect)
+        rays = self.rays(K, T, spans)
         t, prim, uv = self.trace(rays)
-        h, w = v1 - v0, u1 - u0
         if self.fast:
             headlight = self.cfg.shading != "unlit"
             fwd = np.ascontiguousarray(T[:3, 2])
             kernels.write_hits(t, prim, uv, rays, self.face_colors, self.face_vnormals, fwd,
-                               float(self.cfg.ambient), headlight, u0, v0, w, *out)  # fmt: skip
+                               float(self.cfg.ambient), headlight, spans.rows, spans.start,
+                               spans.offsets, *out)  # fmt: skip
             return
-        hit = prim >= 0
-        color, depth, mask = (a[v0:v1, u0:u1] for a in out)
-        mask[:] = hit.reshape(h, w)
-        depth[:] = np.where(hit, t, 0.0).reshape(h, w)
-        idx = np.flatnonzero(hit)
-        rgb = self.shade(prim[idx], uv[idx], rays[idx, 3:], T[:3, 2])
-        color[idx // w, idx % w] = rgb
+        color, depth, mask = out
+        ys, xs = spans.pixels()
+        idx = np.flatnonzero(prim >= 0)
+        y, x = ys[idx], xs[idx]
+        mask[y, x] = True
+        depth[y, x] = t[idx]
+        color[y, x] = self.shade(prim[idx], uv[idx], rays[idx, 3:], T[:3, 2])
+
+
+class Spans:
+    """Runs of pixels, one per image row: row ``rows[i]``, columns ``start[i] ≤ u < stop[i]``;
+    pixel j of the concatenation is in run i for ``offsets[i] ≤ j < offsets[i + 1]``."""
+
+    def __init__(self, rows: np.ndarray, start: np.ndarray, stop: np.ndarray):
+        keep = stop > start
+        self.rows = rows[keep].astype(np.int64)  # (n,)
+        self.start = start[keep].astype(np.int64)  # (n,)
+        self.stop = stop[keep].astype(np.int64)  # (n,)
+        self.offsets = np.concatenate([[0], np.cumsum(self.stop - self.start)]).astype(np.int64)
+
+    @property
+    def n_pixels(self) -> int:
+        return int(self.offsets[-1])
+
+    @classmethod
+    def full(cls, width: int, height: int) -> Spans:
+        """Every pixel of the image."""
+        rows = np.arange(height)
+        return cls(rows, np.zeros(height, np.int64), np.full(height, width))
+
+    @classmethod
+    def of_polygon(cls, points: np.ndarray, width: int, height: int, pad: float = 1.0) -> Spans:
+        """Pixel centres within ``pad`` pixels (in u) of the convex hull of ``points`` (P, 2).
+
+        Row v's run is [x_min(v) − pad, x_max(v) + pad] where the hull's edges cross y = v.
+        """
+        from scipy.spatial import ConvexHull, QhullError
+
+        try:
+            poly = points[ConvexHull(points).vertices]  # (Q, 2), in order
+        except (QhullError, ValueError):  # degenerate (all points on a line)
+            poly = points
+        y_lo = max(int(np.floor(poly[:, 1].min() - pad)), 0)
+        y_hi = min(int(np.ceil(poly[:, 1].max() + pad)), height - 1)
+        rows = np.arange(y_lo, y_hi + 1, dtype=np.float64)
+        if len(rows) == 0:
+            return cls(np.zeros(0), np.zeros(0), np.zeros(0))
+        p, q = poly, np.roll(poly, -1, axis=0)
+        # x where each edge crosses each row (clamped to the edge's own y range)
+        dy = q[:, 1] - p[:, 1]
+        s = np.clip((rows[:, None] - p[:, 1]) / np.where(np.abs(dy) < 1e-12, 1e-12, dy), 0, 1)
+        x = p[:, 0] + s * (q[:, 0] - p[:, 0])  # (rows, edges)
+        y = p[:, 1] + s * dy
+        near = np.abs(y - rows[:, None]) <= pad  # edges reaching this row (± pad)
+        x_min = np.where(near, x, np.inf).min(axis=1)
+        x_max = np.where(near, x, -np.inf).max(axis=1)
+        start = np.clip(np.floor(x_min - pad), 0, width)
+        stop = np.clip(np.floor(x_max + pad) + 1, 0, width)
+        ok = np.isfinite(x_min)
+        start, stop = np.where(ok, start, 0), np.where(ok, stop, 0)
+        return cls(rows.astype(np.int64), start.astype(np.int64), stop.astype(np.int64))
+
+    def pixels(self) -> tuple[np.ndarray, np.ndarray]:
+        """Row and column of every pixel, in order: ys (M,), xs (M,) int64."""
+        lens = self.stop - self.start
+        ys = np.repeat(self.rows, lens)
+        xs = np.arange(self.n_pixels) - np.repeat(self.offsets[:-1] - self.start, lens)
+        return ys, xs
 
 
 def _hull_points(vertices: np.ndarray) -> np.ndarray:

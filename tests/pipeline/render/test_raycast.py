@@ -122,3 +122,20 @@ def test_numba_and_numpy_paths_agree(airplane_open, shading):
     assert np.array_equal(out[0].mask, out[1].mask)
     assert np.allclose(out[0].depth, out[1].depth, atol=1e-6)
     assert np.allclose(out[0].color, out[1].color, atol=1e-4)  # float32 vs float64 sums
+
+
+def test_spans_cover_every_pixel_centre_inside_the_polygon():
+    from scipy.spatial import Delaunay
+
+    rng = np.random.default_rng(4)
+    for _ in range(5):
+        pts = rng.uniform(-20, 90, size=(12, 2))  # partly outside a 64×48 image
+        spans = raycast.Spans.of_polygon(pts, 64, 48)
+        ys, xs = spans.pixels()
+        got = np.zeros((48, 64), bool)
+        got[ys, xs] = True
+        u, v = np.meshgrid(np.arange(64), np.arange(48))
+        inside = Delaunay(pts).find_simplex(np.stack([u.ravel(), v.ravel()], 1)) >= 0
+        inside = inside.reshape(48, 64)
+        assert (got >= inside).all()  # conservative
+        assert got.sum() <= inside.sum() + 2 * 3 * (48 + 64)  # ... by about a pixel per side
