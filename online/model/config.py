@@ -1,0 +1,137 @@
+"""Configs of the neural object model (:class:`ModelConfig`) and of its fitting (:class:`FitConfig`).
+
+Defaults are the paper's (supplementary §3.1–3.2) where it gives a number, tiny-cuda-nn's
+hash-grid defaults otherwise (see ``docs/model.md``).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+Backend = Literal["auto", "torch", "cpu", "cuda"]
+
+
+@dataclass
+class ModelConfig:
+    """Architecture of one object model: two hash grids (shape, appearance) and two MLP heads."""
+
+    n_levels: int = 16
+    """Hash-grid levels L (per grid)."""
+    n_features: int = 2
+    """Features per level F (per grid); a grid outputs L·F features."""
+    log2_table_size: int = 11
+    """log2 of the entries per level T: 16 × 2 × 2^11 = 65,536 parameters per grid (paper: ~65k)."""
+    base_resolution: int = 4
+    """Coarsest level resolution N_min. Not tiny-cuda-nn's 16: with 2^11 entries a 16³ level is
+    already hashed, and fits then get stuck with the whole box occupied; 4 keeps the 4 coarsest
+    levels dense (collision-free), see docs/model.md."""
+    per_level_scale: float = 1.4
+    """Growth b between levels: scale_l = N_min · b^l − 1 (finest ≈ 4 · 1.4^15 ≈ 620)."""
+    hidden: int = 32
+    """Width of the MLP hidden layers."""
+    occ_layers: int = 1
+    """Hidden layers of the occupancy head (shape features → logit)."""
+    color_layers: int = 1
+    """Hidden layers of the colour head ([appearance, shape] features → RGB)."""
+    color_uses_shape: bool = True
+    """Feed the shape features to the colour head too (not only the appearance features)."""
+    box_margin: float = 0.1
+    """Margin added to the box extent: box = centre ± (1 + margin) · half extent (paper: 10 %)."""
+    box_min_pad: float = 0.01
+    """At least this much (metres) on each side of the box, so that flat objects get a volume."""
+    occ_logit_scale: float = 10.0
+    """o = sigmoid(scale · MLP_occ(h_s)) (vMAP / UNISURF multiply the raw output by 10): makes
+    the occupancy move fast enough at the paper's small MLP learning rate."""
+    occ_bias_init: float = -3.0
+    """Initial bias of the occupancy logit: o ≈ sigmoid(−3) ≈ 0.05 everywhere at start, so that
+    the transmittance of eq. (1) is not saturated (with o = 0.5 on 24 samples the mask-loss
+    gradient would be ~0.5^23)."""
+    init_scale: float = 1e-4
+    """Hash-table entries start uniform in ±init_scale (tiny-cuda-nn)."""
+
+    def __post_init__(self) -> None:
+        if self.n_levels < 1 or self.n_features < 1 or not 1 <= self.log2_table_size <= 24:
+            raise ValueError(
+                f"bad grid size: levels {self.n_levels}, features {self.n_features}, "
+                f"log2 table {self.log2_table_size}"
+            )
+        if self.per_level_scale < 1.0 or self.base_resolution < 2:
+            raise ValueError(
+                f"per_level_scale must be ≥ 1 and base_resolution ≥ 2, got "
+                f"{self.per_level_scale}, {self.base_resolution}"
+            )
+        if self.hidden < 1 or self.occ_layers < 0 or self.color_layers < 0:
+            raise ValueError(f"bad MLP size: hidden {self.hidden}, layers {self.occ_layers}/{self.color_layers}")
+
+
+@dataclass
+class FitConfig:
+    """Fitting one (or K stacked) object model(s) to RGB-D views (paper: library fitting)."""
+
+    steps: int = 500
+    """Optimisation steps (paper: 500 for library objects)."""
+    rays: int = 9600
+    """Rays per step and object, drawn from all views (paper: 9600)."""
+    masked_fraction: float = 0.75
+    """Share of the rays drawn among object pixels (mask 1); the others among box pixels with mask 0."""
+    n_surface: int = 13
+    """Points per object ray drawn from N(D(u), σ) (paper: 13)."""
+    n_near: int = 1
+    """Points per object ray drawn uniformly between the box entry and D(u) − 3σ (paper: 1)."""
+    n_free: int = 24
+    """Points per mask-0 ray, stratified uniformly in the box (paper: 24, as for synthesized views)."""
+    sigma: float = 0.05 / 3.0
+    """σ of the surface samples in metres (paper: 3σ = 5 cm on Replica)."""
+    lr_grid: float = 5e-3
+    """AdamW learning rate of the hash grids (paper)."""
+    lr_mlp: float = 3.5e-4
+    """AdamW learning rate of the MLP heads (paper)."""
+    weight_decay: float = 0.1
+    """AdamW weight decay of all parameters (paper)."""
+    w_color: float = 5.0
+    """Weight of the colour loss (eq. 4; vMAP's default)."""
+    w_depth: float = 1.0
+    """Weight of the depth loss (eq. 5; vMAP's default)."""
+    w_mask: float = 10.0
+    """Weight of the mask loss (eq. 6; vMAP's default)."""
+    var_eps: float = 1e-4
+    """Added to sqrt(V̂) in eq. 5 (the variance itself is detached, as in vMAP)."""
+    holdout_views: int = 2
+    """Views kept out of fitting to report the held-out depth error (0: none)."""
+    eval_pixels: int = 4096
+    """Pixels per held-out view (object and mask-0 pixels alike) rendered for the report."""
+    eval_samples: int = 128
+    """Points per ray, uniform in the box, when rendering held-out views (no depth is given)."""
+    seed: int = 0
+    """Seed of the initialisation and of the ray sampling."""
+    backend: Backend = "auto"
+    """Hash-grid implementation: auto (cuda on GPU, else the fast CPU path), torch, cpu, cuda."""
+    device: str = "auto"
+    """Torch device: auto (cuda when available), cpu, cuda, cuda:1 ..."""
+    threads: int = 0
+    """Torch CPU threads (0: leave torch's setting)."""
+    log_every: int = 10
+    """Record the loss every this many steps in the report."""
+
+    def __post_init__(self) -> None:
+        if self.steps < 0 or self.rays < 1:
+            raise ValueError(f"steps must be ≥ 0 and rays ≥ 1, got {self.steps}, {self.rays}")
+        if not 0.0 < self.masked_fraction <= 1.0:
+            raise ValueError(f"masked_fraction must be in (0, 1], got {self.masked_fraction}")
+        if self.n_surface < 1 or self.n_near < 0 or self.n_free < 1:
+            raise ValueError(
+                f"bad samples per ray: surface {self.n_surface}, near {self.n_near}, free {self.n_free}"
+            )
+        if self.sigma <= 0:
+            raise ValueError(f"sigma must be > 0, got {self.sigma}")
+
+    @property
+    def rays_masked(self) -> int:
+        """Object rays per step: round(rays · masked_fraction), at least 1."""
+        return max(1, int(round(self.rays * self.masked_fraction)))
+
+    @property
+    def rays_free(self) -> int:
+        """Mask-0 rays per step: rays − rays_masked."""
+        return self.rays - self.rays_masked

@@ -1,0 +1,126 @@
+"""Exact RGB-D views of a triangle mesh by ray casting (Open3D ``RaycastingScene``).
+
+A small stand-in for the render stage, used by the tests and benchmarks of the model: cameras
+on a sphere around the mesh look at its centre; depth is exact z-depth; colour is the vertex
+colour interpolated barycentrically (or a smooth position-based pattern when the mesh has none);
+faces are one-sided like the paper's renders: a ray that hits a back face (normal · d > 0)
+continues through it.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from online.camera import camera_rays, intrinsics_from_fov, look_at
+from online.views import ViewSet
+
+__all__ = ["pattern_colors", "sphere_poses", "raycast_views"]
+
+
+def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
+    """A smooth, non-constant colour field: (M, 3) points → (M, 3) float32 in [0.1, 0.9]."""
+    p = np.asarray(points, dtype=np.float64) * (2 * np.pi / period)
+    c = 0.5 + 0.4 * np.stack([np.sin(p[:, 0]), np.sin(p[:, 1] + 1.0), np.cos(p[:, 2])], -1)
+    return c.astype(np.float32)
+
+
+def sphere_poses(
+    center: np.ndarray, radius: float, n: int, seed: int = 0, min_elev_deg: float = -60.0
+) -> np.ndarray:
+    """``n`` look-at poses on a sphere (Fibonacci directions, seeded jitter). Returns (n, 4, 4)."""
+    rng = np.random.default_rng(seed)
+    i = np.arange(n) + 0.5
+    zmin = np.sin(np.deg2rad(min_elev_deg))
+    z = 1 - i / n * (1 - zmin)
+    phi = i * np.pi * (3 - np.sqrt(5)) + rng.uniform(0, 2 * np.pi)
+    r = np.sqrt(1 - z**2)
+    dirs = np.stack([r * np.cos(phi), r * np.sin(phi), z], -1)
+    c = np.asarray(center, dtype=np.float64)
+    return np.stack([look_at(c + radius * d, c) for d in dirs])
+
+
+def raycast_views(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    n_views: int = 40,
+    size: int = 128,
+    fov_deg: float = 50.0,
+    colors: np.ndarray | None = None,
+    seed: int = 0,
+    distance_factor: float = 1.15,
+) -> ViewSet:
+    """Render ``n_views`` exact views of a mesh.
+
+    Args:
+        vertices (V, 3), faces (F, 3) int: the mesh (counter-clockwise = front).
+        colors: (V, 3) float in [0, 1] vertex colours (None: :func:`pattern_colors`).
+        distance_factor: camera distance = factor · bounding-sphere radius / sin(fov / 2).
+    Returns: a :class:`ViewSet` (size × size).
+    """
+    import open3d as o3d
+
+    v = np.asarray(vertices, dtype=np.float32)
+    f = np.asarray(faces, dtype=np.uint32)
+    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
+        raise ValueError(f"need vertices (V, 3) and faces (F > 0, 3), got {v.shape}, {f.shape}")
+    col = pattern_colors(v) if colors is None else np.asarray(colors, dtype=np.float32)
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
+    lo, hi = v.min(0).astype(np.float64), v.max(0).astype(np.float64)
+    center, rad = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
+    dist = distance_factor * rad / np.sin(np.deg2rad(fov_deg) / 2)
+    poses = sphere_poses(center, dist, n_views, seed)
+    K = intrinsics_from_fov(size, size, fov_deg)
+    color = np.zeros((n_views, size, size, 3), np.float32)
+    depth = np.zeros((n_views, size, size), np.float32)
+    for i, T in enumerate(poses):
+        o, d = camera_rays(K, T, size, size)
+        t, prim, uv = _cast_one_sided(scene, o, d)
+        hit = np.isfinite(t)
+        tri = f[prim[hit]]
+        b1, b2 = uv[hit, 0:1], uv[hit, 1:2]
+        c = (1 - b1 - b2) * col[tri[:, 0]] + b1 * col[tri[:, 1]] + b2 * col[tri[:, 2]]
+        dd = np.zeros(size * size, np.float32)
+        dd[hit] = t[hit]
+        cc = np.zeros((size * size, 3), np.float32)
+        cc[hit] = c
+        depth[i], color[i] = dd.reshape(size, size), cc.reshape(size, size, 3)
+    return ViewSet(
+        color=np.clip(color, 0, 1),
+        depth=depth,
+        mask=depth > 0,
+        K=np.repeat(K[None], n_views, 0),
+        T_world_cam=poses,
+        meta={"backend": "open3d-raycast"},
+    )
+
+
+def _cast_one_sided(scene, o: np.ndarray, d: np.ndarray, max_layers: int = 4):
+    """Cast rays, passing through back faces. Returns t (R,) (inf: miss), prim (R,), uv (R, 2)."""
+    import open3d as o3d
+
+    R = len(o)
+    t_out = np.full(R, np.inf)
+    prim_out = np.zeros(R, np.int64)
+    uv_out = np.zeros((R, 2), np.float32)
+    t_base = np.zeros(R)
+    todo = np.arange(R)
+    eps = 1e-5
+    for _ in range(max_layers):
+        if len(todo) == 0:
+            break
+        start = o[todo] + d[todo] * t_base[todo, None]
+        rays = np.concatenate([start, d[todo]], 1).astype(np.float32)
+        ans = scene.cast_rays(o3d.core.Tensor(rays))
+        t = ans["t_hit"].numpy().astype(np.float64)
+        n = ans["primitive_normals"].numpy()
+        hit = np.isfinite(t)
+        front = hit & ((n * d[todo]).sum(1) < 0)
+        idx = todo[front]
+        t_out[idx] = t_base[idx] + t[front]
+        prim_out[idx] = ans["primitive_ids"].numpy()[front]
+        uv_out[idx] = ans["primitive_uvs"].numpy()[front]
+        back = hit & ~front
+        t_base[todo[back]] += t[back] + eps
+        todo = todo[back]
+    return t_out, prim_out, uv_out

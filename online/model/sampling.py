@@ -1,0 +1,179 @@
+"""Ray and point sampling for fitting and rendering (paper §3.1–3.2).
+
+* Object rays (mask 1, depth D(u)): ``n_surface`` points t ~ N(D(u), σ) (3σ = 5 cm) and
+  ``n_near`` points uniform in [t_near, max(t_near, D(u) − 3σ)] (closer to the camera), sorted.
+* Mask-0 rays and synthesized views (no depth): ``n`` points stratified uniformly in the ray's
+  box segment [t_near, t_far]: ``t_i = t_near + (i + u_i) / n · (t_far − t_near)``.
+
+:class:`RayPool` holds the candidate pixels of a :class:`online.views.ViewSet` for one object
+(object pixels, and mask-0 pixels whose ray crosses the box) and draws rays from all views.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from online.views import ViewSet
+
+__all__ = ["ray_box", "ray_box_np", "uniform_t", "surface_t", "RayBatch", "RayPool"]
+
+
+def ray_box(
+    origins: torch.Tensor, dirs: torch.Tensor, box_min: torch.Tensor, box_max: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Slab test of rays against per-object boxes.
+
+    Args: origins, dirs (K, R, 3); box_min, box_max (K, 3).
+    Returns: t_near (K, R) ≥ 0, t_far (K, R), hit (K, R) bool (t_far > t_near).
+    """
+    if origins.shape != dirs.shape or origins.ndim != 3:
+        raise ValueError(f"origins, dirs must be (K, R, 3), got {tuple(origins.shape)}, {tuple(dirs.shape)}")
+    d = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
+    inv = 1.0 / d
+    ta = (box_min[:, None, :] - origins) * inv
+    tb = (box_max[:, None, :] - origins) * inv
+    t0 = torch.minimum(ta, tb).amax(-1).clamp_min(0.0)
+    t1 = torch.maximum(ta, tb).amin(-1)
+    return t0, t1, t1 > t0
+
+
+def ray_box_np(origins: np.ndarray, dirs: np.ndarray, box_min: np.ndarray, box_max: np.ndarray):
+    """NumPy :func:`ray_box` for one box: origins, dirs (R, 3) → t_near, t_far, hit (R,)."""
+    d = np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
+    inv = 1.0 / d
+    ta = (box_min - origins) * inv
+    tb = (box_max - origins) * inv
+    t0 = np.maximum(np.minimum(ta, tb).max(-1), 0.0)
+    t1 = np.maximum(ta, tb).min(-1)
+    return t0, t1, t1 > t0
+
+
+def uniform_t(
+    t_near: torch.Tensor, t_far: torch.Tensor, n: int, generator: torch.Generator | None = None
+) -> torch.Tensor:
+    """Stratified uniform samples on [t_near, t_far]: (...,) → (..., n), sorted."""
+    u = torch.rand((*t_near.shape, n), generator=generator, device=t_near.device)
+    i = torch.arange(n, device=t_near.device, dtype=t_near.dtype)
+    return t_near[..., None] + (i + u) / n * (t_far - t_near)[..., None]
+
+
+def surface_t(
+    depth: torch.Tensor,
+    t_near: torch.Tensor,
+    n_surface: int,
+    n_near: int,
+    sigma: float,
+    generator: torch.Generator | None = None,
+) -> torch.Tensor:
+    """Samples of object rays: (...,) depth → (..., n_near + n_surface) sorted t (see module)."""
+    dev = depth.device
+    surf = depth[..., None] + sigma * torch.randn(
+        (*depth.shape, n_surface), generator=generator, device=dev
+    )
+    if n_near == 0:
+        return surf.sort(dim=-1).values
+    hi = torch.maximum(depth - 3.0 * sigma, t_near)
+    near = uniform_t(t_near, hi, n_near, generator)
+    return torch.cat([near, surf], dim=-1).sort(dim=-1).values
+
+
+@dataclass
+class RayBatch:
+    """Rays of one object with their targets (torch tensors)."""
+
+    origins: torch.Tensor
+    """(R, 3) world."""
+    dirs: torch.Tensor
+    """(R, 3) world, camera-frame z = 1."""
+    color: torch.Tensor
+    """(R, 3) in [0, 1]."""
+    depth: torch.Tensor
+    """(R,) z-depth, 0 for mask-0 rays."""
+    mask: torch.Tensor
+    """(R,) float {0, 1}."""
+
+
+class RayPool:
+    """Candidate pixels of some views of one object, to draw training rays from.
+
+    Object candidates: pixels with mask 1 and depth > 0. Free candidates: mask-0 pixels whose
+    ray crosses the box. Memory: ~11 bytes per object pixel, 6 per free pixel.
+
+    Args: views; box_min, box_max (3,) world; indices: views to use (None: all).
+    """
+
+    def __init__(self, views: ViewSet, box_min: np.ndarray, box_max: np.ndarray, indices=None):
+        idx = np.arange(views.n_views) if indices is None else np.asarray(indices, dtype=np.int64)
+        H, W = views.hw
+        self.H, self.W = H, W
+        self.views = idx
+        self.R = views.T_world_cam[idx, :3, :3].astype(np.float64)  # (V, 3, 3)
+        self.t = views.T_world_cam[idx, :3, 3].astype(np.float64)  # (V, 3)
+        self.Kinv = np.linalg.inv(views.K[idx].astype(np.float64))  # (V, 3, 3)
+        ov, op, oc, od, fv, fp = [], [], [], [], [], []
+        uv = np.stack(np.meshgrid(np.arange(W), np.arange(H)), -1).reshape(-1, 2).astype(np.float64)
+        pix = np.concatenate([uv, np.ones((len(uv), 1))], 1)
+        for j, v in enumerate(idx):
+            m = views.mask[v].reshape(-1) & (views.depth[v].reshape(-1) > 0)
+            obj = np.flatnonzero(m)
+            ov.append(np.full(len(obj), j, np.int32))
+            op.append(obj.astype(np.int32))
+            oc.append(np.clip(np.round(views.color[v].reshape(-1, 3)[obj] * 255), 0, 255).astype(np.uint8))
+            od.append(views.depth[v].reshape(-1)[obj].astype(np.float32))
+            d = pix @ (self.R[j] @ self.Kinv[j]).T
+            _, _, hit = ray_box_np(np.broadcast_to(self.t[j], d.shape), d, box_min, box_max)
+            free = np.flatnonzero(hit & ~views.mask[v].reshape(-1))
+            fv.append(np.full(len(free), j, np.int32))
+            fp.append(free.astype(np.int32))
+        self.obj_view, self.obj_pix = np.concatenate(ov), np.concatenate(op)
+        self.obj_color, self.obj_depth = np.concatenate(oc), np.concatenate(od)
+        self.free_view, self.free_pix = np.concatenate(fv), np.concatenate(fp)
+
+    @property
+    def n_object(self) -> int:
+        return int(len(self.obj_pix))
+
+    @property
+    def n_free(self) -> int:
+        return int(len(self.free_pix))
+
+    def _rays(self, view: np.ndarray, pix: np.ndarray):
+        u = (pix % self.W).astype(np.float64)
+        v = (pix // self.W).astype(np.float64)
+        p = np.stack([u, v, np.ones_like(u)], -1)
+        M = self.R[view] @ self.Kinv[view]  # (R, 3, 3)
+        d = np.einsum("rij,rj->ri", M, p)
+        return self.t[view], d
+
+    def draw(self, rng: np.random.Generator, n_object: int, n_free: int, device="cpu"):
+        """``n_object`` object rays and ``n_free`` mask-0 rays, uniformly with replacement.
+
+        Returns: (object RayBatch, free RayBatch or None).
+        """
+        if self.n_object == 0:
+            raise ValueError("no object pixel to draw from")
+        i = rng.integers(0, self.n_object, n_object)
+        o, d = self._rays(self.obj_view[i], self.obj_pix[i])
+        f32 = dict(dtype=torch.float32, device=device)
+        obj = RayBatch(
+            torch.as_tensor(o, **f32),
+            torch.as_tensor(d, **f32),
+            torch.as_tensor(self.obj_color[i], device=device).float() / 255.0,
+            torch.as_tensor(self.obj_depth[i], **f32),
+            torch.ones(n_object, **f32),
+        )
+        if n_free == 0 or self.n_free == 0:
+            return obj, None
+        j = rng.integers(0, self.n_free, n_free)
+        o, d = self._rays(self.free_view[j], self.free_pix[j])
+        free = RayBatch(
+            torch.as_tensor(o, **f32),
+            torch.as_tensor(d, **f32),
+            torch.zeros((n_free, 3), **f32),
+            torch.zeros(n_free, **f32),
+            torch.zeros(n_free, **f32),
+        )
+        return obj, free
