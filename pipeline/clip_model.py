@@ -143,15 +143,21 @@ def build_test_model(seed: int = 0, image_size: int = 64, dim: int = 32) -> Clip
     return ClipImageModel(_image_tower(model), TEST_MODEL, "random", dim, pre, "random")
 
 
-def default_pretrained(name: str) -> str:
-    """The pretrained tag used for ``name`` when none is given."""
+def default_pretrained(name: str, required: bool = True) -> str:
+    """The pretrained tag used for ``name`` when none is given ("" if none and not required)."""
     if name in DEFAULT_TAGS:
         return DEFAULT_TAGS[name]
     import open_clip
 
     tags = open_clip.list_pretrained_tags_by_model(name)
     if not tags:
-        raise InputError(None, f"open_clip has no pretrained weights listed for model {name!r}")
+        if not required:
+            return ""
+        raise InputError(
+            None,
+            f"open_clip lists no pretrained weights for model {name!r}: pass a checkpoint "
+            "with --clip-weights PATH",
+        )
     return tags[0]
 
 
@@ -237,12 +243,13 @@ def _load_open_clip(name, pretrained, weights, download, cache_dir, device) -> C
 
     if name not in open_clip.list_models():
         raise InputError(None, f"unknown OpenCLIP model {name!r} (see open_clip.list_models())")
-    tag = pretrained or default_pretrained(name)
-    cfg = get_pretrained_cfg(name, tag) or None
+    tag = pretrained or default_pretrained(name, required=not weights)
+    cfg = (get_pretrained_cfg(name, tag) or None) if tag else None
     if weights:
         if not Path(weights).is_file():
             raise InputError(weights, "no such CLIP weights file (--clip-weights)")
         path, source = str(weights), str(weights)
+        tag = tag or f"file:{Path(weights).name}"
     else:
         path = find_cached(name, tag, cache_dir)
         source = f"cache:{path}"

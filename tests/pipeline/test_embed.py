@@ -134,3 +134,39 @@ def test_corrupt_embed_output(tmp_path):
         read_embed_output(tmp_path)
     with pytest.raises(InputError, match="embed.json: missing"):
         read_embed_output(tmp_path / "nothing")
+
+
+def test_local_weights_file_real_architecture_and_onnx(views_dir, tmp_path):
+    """--clip-weights: a real OpenCLIP architecture (ViT-S-32) loads the file's weights (not random
+    ones), embeds through the stage, and exports to ONNX with matching embeddings."""
+    import open_clip
+    import torch
+
+    from online.encoder import OnnxImageEncoder
+    from pipeline.clip_model import load_clip
+    from pipeline.export_clip import export_onnx
+
+    torch.manual_seed(123)
+    ref = open_clip.create_model("ViT-S-32").eval()
+    ckpt = tmp_path / "vit_s_32.pt"
+    torch.save(ref.state_dict(), ckpt)
+    model = load_clip("ViT-S-32", "", str(ckpt), download=False)
+    assert (model.dim, model.preprocess.size, model.source) == (384, 224, str(ckpt))
+    x = np.random.default_rng(0).normal(size=(2, 3, 224, 224)).astype(np.float32)
+    with torch.no_grad():
+        want = torch.nn.functional.normalize(ref.encode_image(torch.from_numpy(x)), dim=-1).numpy()
+    np.testing.assert_allclose(model.embed(x), want, atol=1e-5)  # the file's weights
+    out = tmp_path / "stage"
+    out.mkdir()
+    cfg = EmbedConfig(clip_model="ViT-S-32", clip_weights=str(ckpt), download=False)
+    summary = _run(views_dir[0], out, cfg)
+    assert summary["dim"] == 384 and summary["empty_views"] == 1
+    onnx_path = tmp_path / "s32.onnx"
+    export_onnx(model, onnx_path)
+    enc = OnnxImageEncoder(onnx_path)
+    assert (enc.model_name, enc.dim) == ("ViT-S-32", 384)
+    assert np.abs(enc.embed(x) - model.embed(x)).max() <= 1e-4
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a checkpoint")
+    with pytest.raises(InputError, match="junk.pt: cannot load as ViT-S-32 weights"):
+        load_clip("ViT-S-32", "", str(junk), download=False)
