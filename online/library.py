@@ -323,14 +323,23 @@ class Library:
         )
         return tensors, json.loads(_s(g.attrs["model_meta"]))
 
-    def load_model(self, obj_id: str):
-        """The fitted object model of ``obj_id`` (read on first use, then cached)."""
-        if obj_id not in self._models:
+    def load_model(self, obj_id: str, backend: str = "auto", device: str = "cpu"):
+        """The fitted object model of ``obj_id`` (read on first use, then cached).
+
+        ``backend`` / ``device`` are those of ``online.model.store.model_from_state``.
+        """
+        key = (obj_id, backend, str(device))
+        if key not in self._models:
             from online.model.store import model_from_state
 
             tensors, meta = self.model_state(obj_id)
-            self._models[obj_id] = model_from_state(tensors, meta)
-        return self._models[obj_id]
+            try:
+                self._models[key] = model_from_state(tensors, meta, backend, device)
+            except ValueError as exc:
+                raise InputError(
+                    self.path, f"object {obj_id!r}: stored model is invalid ({exc})"
+                ) from exc
+        return self._models[key]
 
     # -- index ----------------------------------------------------------------------------
     @property

@@ -63,7 +63,10 @@ def test_open_list_info_lazy_model(lib):
         assert r.class_name == "bone" and r.n_views == 6 and (r.size > 0).all()
         assert L._models == {}  # nothing loaded until asked
         m = L.load_model("obj_0001")
-        assert L.load_model("obj_0001") is m and list(L._models) == ["obj_0001"]
+        assert L.load_model("obj_0001") is m and [k[0] for k in L._models] == ["obj_0001"]
+        import online
+
+        assert online.Library is Library
         np.testing.assert_allclose(m.box_min, r.box[0])
         with pytest.raises(KeyError, match="no object 'obj_9999'"):
             L.info("obj_9999")
