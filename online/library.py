@@ -27,6 +27,7 @@ object leaves every other object's datasets and attributes identical.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -290,8 +291,20 @@ class Library:
             raise KeyError(f"{self.path}: no object {obj_id!r} (has {len(self)} objects)")
         return self._f["objects"][obj_id]
 
+    @contextlib.contextmanager
+    def _reading(self, what: str):
+        """Turn HDF5 read errors (a corrupt file) into :class:`InputError` naming the file."""
+        try:
+            yield
+        except (OSError, RuntimeError, json.JSONDecodeError) as exc:
+            raise InputError(self.path, f"cannot read {what} (corrupt file?): {exc}") from exc
+
     def info(self, obj_id: str) -> ObjectRecord:
         """Everything about ``obj_id`` except its parameters."""
+        with self._reading(f"object {obj_id!r}"):
+            return self._info(obj_id)
+
+    def _info(self, obj_id: str) -> ObjectRecord:
         g = self._group(obj_id)
         a = g.attrs
         inst = int(a["instance_id"])
@@ -312,16 +325,21 @@ class Library:
 
     def thumbnail(self, obj_id: str) -> np.ndarray:
         """(T, T, 3) uint8 picture of the object."""
-        return self._group(obj_id)["thumbnail"][()]
+        g = self._group(obj_id)
+        with self._reading(f"the thumbnail of {obj_id!r}"):
+            return g["thumbnail"][()]
 
     def model_state(self, obj_id: str) -> tuple[dict[str, np.ndarray], dict]:
         """``(tensors, meta)`` as ``online.model.store.load_state`` returns them."""
         g = self._group(obj_id)
         tensors: dict[str, np.ndarray] = {}
-        g["model"].visititems(
-            lambda name, obj: tensors.__setitem__(name, obj[()]) if hasattr(obj, "shape") else None
-        )
-        return tensors, json.loads(_s(g.attrs["model_meta"]))
+        with self._reading(f"the model of {obj_id!r}"):
+            g["model"].visititems(
+                lambda name, obj: (
+                    tensors.__setitem__(name, obj[()]) if hasattr(obj, "shape") else None
+                )
+            )
+            return tensors, json.loads(_s(g.attrs["model_meta"]))
 
     def load_model(self, obj_id: str, backend: str = "auto", device: str = "cpu"):
         """The fitted object model of ``obj_id`` (read on first use, then cached).
@@ -353,14 +371,16 @@ class Library:
         """(N, V, D) float16 view embeddings (rows of :attr:`index_ids`), loaded on first use."""
         self.require_embeddings()
         if self._emb is None:
-            self._emb = self._f["index/embeddings"][()]
+            with self._reading("/index/embeddings"):
+                self._emb = self._f["index/embeddings"][()]
         return self._emb
 
     @property
     def valid(self) -> np.ndarray:
         """(N, V) bool: which embedding rows hold a view (zero rows never match)."""
         self.require_embeddings()
-        return self._f["index/valid"][()].astype(bool)
+        with self._reading("/index/valid"):
+            return self._f["index/valid"][()].astype(bool)
 
     # -- lifetime ---------------------------------------------------------------------------
     def close(self) -> None:

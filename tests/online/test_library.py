@@ -122,6 +122,16 @@ def test_refuses_bad_files(lib, tmp_path):
         Library(other)
     with pytest.raises(InputError, match="dimension 32 .*query encoder gives 512"):
         Library(path, expected_dim=512)
+    # damaged bytes inside a compressed dataset: an InputError when read, not an HDF5 trace
+    bad = tmp_path / "damaged.h5"
+    with h5py.File(path, "r") as f:
+        c = f["index/embeddings"].id.get_chunk_info(1)
+    raw = bytearray(data)
+    raw[c.byte_offset : c.byte_offset + c.size] = b"\0" * c.size
+    bad.write_bytes(bytes(raw))
+    with Library(bad) as L:
+        with pytest.raises(InputError, match=r"damaged.h5: cannot read /index/embeddings"):
+            L.embeddings  # noqa: B018
 
 
 def test_encoder_mismatch_is_refused(lib, tmp_path):
