@@ -114,7 +114,6 @@ def test_golden_schema(built):
 
 def test_contents_come_from_the_stage_outputs(built):
     from online.model.store import load_state
-
     from online.views import read_views
     from pipeline.embed import read_embed_output
 
