@@ -68,6 +68,7 @@ def bench_backend(name: str, mesh, K, T, args) -> dict:
         print(f"  {name} run {i + 1}: {wall:.2f} s (cpu {c:.2f} s)", flush=True)
     out = {
         "seconds_per_object": min(times),
+        "median_seconds_per_object": float(np.median(times)),
         "runs_seconds": times,
         "cpu_seconds": cpu,
         "mask_fraction": float(views.mask.mean()),
@@ -94,6 +95,18 @@ def bench_backend(name: str, mesh, K, T, args) -> dict:
     return out, views
 
 
+def peak_rss_mb() -> float:
+    """Peak RSS of this process: VmHWM on Linux (ru_maxrss survives exec, so a child started
+    by a big parent would report the parent's peak), else ru_maxrss."""
+    try:
+        for line in Path("/proc/self/status").read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1]) / 1024  # kB → MB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def bench_memory(mesh, args) -> dict:
     import psutil
 
@@ -112,7 +125,7 @@ def bench_memory(mesh, args) -> dict:
         K, T = cameras_for(m, cfg)
         render_views(m, K, T, cfg.resolution, cfg.resolution, cfg)
         if i in marks:
-            peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # KiB → MiB
+            peak = peak_rss_mb()
             rss = proc.memory_info().rss / 2**20
             d = blender_backend.session().bpy.data
             rows.append({"objects": i, "peak_rss_mb": peak, "rss_mb": rss,
@@ -201,8 +214,10 @@ def main(argv=None) -> int:
         "blender_memory": memory,
     }
     if "raycast" in results and "blender" in results:
-        report["raycast_speedup_over_blender"] = (
-            results["blender"]["seconds_per_object"] / results["raycast"]["seconds_per_object"]
+        b, r = results["blender"], results["raycast"]
+        report["raycast_speedup_over_blender"] = b["seconds_per_object"] / r["seconds_per_object"]
+        report["raycast_speedup_over_blender_median"] = (
+            b["median_seconds_per_object"] / r["median_seconds_per_object"]
         )
     print_table(report)
     args.out.parent.mkdir(parents=True, exist_ok=True)
@@ -217,7 +232,7 @@ def print_table(report: dict) -> None:
 
     t = Table(title=f"render: {report['views']} views at {report['resolution']}², "
                     f"{report['mesh_faces']} faces, {report['threads']} threads")  # fmt: skip
-    for col in ("backend", "s / object", "s / view", "rays/s", "note"):
+    for col in ("backend", "s / object (best)", "median", "s / view", "rays/s", "note"):
         t.add_column(col)
     for name, r in report["backends"].items():
         s = r["seconds_per_object"]
@@ -234,12 +249,14 @@ def print_table(report: dict) -> None:
             note += (
                 f"; vs raycast IoU {a['mask_iou']:.4f}, |dz| {a['median_abs_depth_m'] * 1e3:.3f} mm"
             )
-        t.add_row(name, f"{s:.2f}", f"{s / report['views']:.3f}", rays, note)
+        med = r["median_seconds_per_object"]
+        t.add_row(name, f"{s:.2f}", f"{med:.2f}", f"{s / report['views']:.3f}", rays, note)
     console = Console(width=140)
     console.print(t)
     if "raycast_speedup_over_blender" in report:
         console.print(
-            f"raycast is {report['raycast_speedup_over_blender']:.0f}x faster than blender"
+            f"raycast is {report['raycast_speedup_over_blender']:.0f}x faster than blender "
+            f"(best runs; {report['raycast_speedup_over_blender_median']:.0f}x on medians)"
         )
     mem = report.get("blender_memory")
     if mem:
