@@ -11,7 +11,7 @@ PER_OBJECT_STAGES: dict[str, str] = {
     "clean": "pipeline.clean:CleanStage",
     "render": "pipeline.render.stage:RenderStage",
     # "fit": "pipeline.fit:FitStage",
-    # "embed": "pipeline.embed:EmbedStage",
+    "embed": "pipeline.embed:EmbedStage",
 }
 """Stage name → ``module:Class`` of a :class:`pipeline.stage.Stage` subclass."""
 
@@ -21,7 +21,8 @@ GLOBAL_STAGES: dict[str, str] = {
 """Stages over all objects at once (run in the driver after the per-object stages)."""
 
 EXTRA_COMMANDS: list[str] = [
-    # "pipeline.meshcmd:register",
+    "pipeline.inspectcmd:register",
+    "pipeline.export_clip:register",
 ]
 """``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the
 function sets ``func=`` on its parser, called as ``func(args) -> int``."""

@@ -9,3 +9,6 @@ render:
   backend: raycast
   views: 40
   resolution: 1024
+embed:
+  clip_model: ViT-bigG-14
+  clip_pretrained: laion2b_s39b_b160k
