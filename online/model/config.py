@@ -62,7 +62,9 @@ class ModelConfig:
                 f"{self.per_level_scale}, {self.base_resolution}"
             )
         if self.hidden < 1 or self.occ_layers < 0 or self.color_layers < 0:
-            raise ValueError(f"bad MLP size: hidden {self.hidden}, layers {self.occ_layers}/{self.color_layers}")
+            raise ValueError(
+                f"bad MLP size: hidden {self.hidden}, layers {self.occ_layers}/{self.color_layers}"
+            )
 
 
 @dataclass

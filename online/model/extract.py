@@ -51,9 +51,9 @@ def occupancy_grid(model, voxel: float | None = None, grid: int | None = None, c
     per = max(1, chunk // len(yz))
     for a in range(0, n[0], per):
         xs = axes[0][a : a + per]
-        pts = np.concatenate(
-            [np.column_stack([np.full(len(yz), x), yz]) for x in xs]
-        ).astype(np.float32)
+        pts = np.concatenate([np.column_stack([np.full(len(yz), x), yz]) for x in xs]).astype(
+            np.float32
+        )
         o = model.occupancy(torch.as_tensor(pts, device=dev)[None])[0]
         occ[a * len(yz) : a * len(yz) + len(pts)] = o.float().cpu().numpy()
     return occ.reshape(n), lo.copy(), spacing

@@ -130,7 +130,9 @@ class ObjectModel(nn.Module):
 
     def _need_single(self, what: str) -> None:
         if self.K != 1:
-            raise ValueError(f"{what} is for one object; this model stacks K={self.K}: use boxes_min")
+            raise ValueError(
+                f"{what} is for one object; this model stacks K={self.K}: use boxes_min"
+            )
 
     @property
     def device(self) -> torch.device:
@@ -224,7 +226,9 @@ class ObjectModel(nn.Module):
             occ, col = self.query(pts.reshape(Kk, r * S, 3))
             out = composite(occ.view(Kk, r, S) * hit[..., None], t, col.view(Kk, r, S, 3))
             outs.append(out)
-        return {k: torch.cat([o[k] for o in outs], dim=1) for k in ("color", "depth", "mask", "var")}
+        return {
+            k: torch.cat([o[k] for o in outs], dim=1) for k in ("color", "depth", "mask", "var")
+        }
 
     @torch.no_grad()
     def render_view(
@@ -252,7 +256,11 @@ class ObjectModel(nn.Module):
         """AdamW parameter groups: grids at ``lr_grid``, MLP heads at ``lr_mlp``."""
         mlp = list(self.occ_mlp.parameters()) + list(self.color_mlp.parameters())
         return [
-            {"params": [self.shape_grid, self.app_grid], "lr": lr_grid, "weight_decay": weight_decay},
+            {
+                "params": [self.shape_grid, self.app_grid],
+                "lr": lr_grid,
+                "weight_decay": weight_decay,
+            },
             {"params": mlp, "lr": lr_mlp, "weight_decay": weight_decay},
         ]
 
@@ -284,7 +292,9 @@ class ObjectModel(nn.Module):
             for name, t in own.items():
                 arr = torch.as_tensor(np.asarray(state[name]), dtype=t.dtype)
                 if tuple(arr.shape) != tuple(t.shape[1:]):
-                    raise ValueError(f"{name}: expected shape {tuple(t.shape[1:])}, got {tuple(arr.shape)}")
+                    raise ValueError(
+                        f"{name}: expected shape {tuple(t.shape[1:])}, got {tuple(arr.shape)}"
+                    )
                 t[k].copy_(arr.to(t.device))
 
     @classmethod

@@ -75,7 +75,9 @@ def split_views(n_views: int, holdout: int) -> tuple[np.ndarray, np.ndarray]:
     return fit, held
 
 
-def object_box(views: ViewSet, indices: np.ndarray, cfg: ModelConfig) -> tuple[np.ndarray, np.ndarray]:
+def object_box(
+    views: ViewSet, indices: np.ndarray, cfg: ModelConfig
+) -> tuple[np.ndarray, np.ndarray]:
     """Box of the back-projected object pixels of some views, with the model's margin."""
     pts = []
     for v in indices:

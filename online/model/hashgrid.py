@@ -173,7 +173,9 @@ def resolve_backend(backend: str, device: torch.device | str) -> str:
     else ``torch`` (with a warning). An explicit ``cpu`` that cannot build also falls back."""
     device = torch.device(device)
     if backend not in ("auto",) + BACKENDS:
-        raise ValueError(f"unknown hash-grid backend {backend!r}; known: auto, {', '.join(BACKENDS)}")
+        raise ValueError(
+            f"unknown hash-grid backend {backend!r}; known: auto, {', '.join(BACKENDS)}"
+        )
     if backend == "auto":
         backend = "cuda" if device.type == "cuda" else "cpu"
     if backend == "cuda" and device.type != "cuda":
@@ -228,5 +230,3 @@ def level_table(params: torch.Tensor, layout: GridLayout, level: int) -> torch.T
     F = layout.n_features
     a, b = int(layout.offsets[level]), int(layout.offsets[level + 1])
     return params.reshape(K, -1, F)[:, a:b]
-
-

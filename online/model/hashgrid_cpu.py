@@ -116,7 +116,9 @@ class _LayoutArrays:
         self.hashed = np.ascontiguousarray(layout.hashed, dtype=np.uint8)
 
     def args(self):
-        return [a.ctypes.data for a in (self.scales, self.res, self.sizes, self.offsets, self.hashed)]
+        return [
+            a.ctypes.data for a in (self.scales, self.res, self.sizes, self.offsets, self.hashed)
+        ]
 
 
 _arrays: dict[GridLayout, _LayoutArrays] = {}
@@ -146,7 +148,9 @@ class _Encode(torch.autograd.Function):
             layout.n_features, *_layout_args(layout), _threads(),
         )  # fmt: skip
         if rc != 0:
-            raise ValueError(f"fast CPU kernel supports 1, 2, 4 or 8 features, got {layout.n_features}")
+            raise ValueError(
+                f"fast CPU kernel supports 1, 2, 4 or 8 features, got {layout.n_features}"
+            )
         ctx.save_for_backward(x)
         ctx.layout = layout
         ctx.pshape = params.shape

@@ -12,7 +12,7 @@ Not exercised on this project's CI machines (no GPU); ``tests/online/model/test_
 from __future__ import annotations
 
 import warnings
-from functools import lru_cache
+from functools import cache, lru_cache
 
 import torch
 
@@ -37,7 +37,7 @@ def tcnn_available() -> bool:
     return _tcnn() is not None
 
 
-@lru_cache(maxsize=None)
+@cache
 def _native(layout: GridLayout, device_index: int):
     tcnn = _tcnn()
     cfg = {
@@ -90,6 +90,6 @@ def encode(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) -> torch.T
     return encode_reference(x, params, layout)
 
 
-@lru_cache(maxsize=None)
+@cache
 def _warn(msg: str) -> None:
     warnings.warn(msg, RuntimeWarning, stacklevel=3)

@@ -36,7 +36,9 @@ def ray_losses(
             f"{tuple(depth.shape)}, mask {tuple(mask.shape)}"
         )
     if color.shape != rendered["color"].shape:
-        raise ValueError(f"color must be {tuple(rendered['color'].shape)}, got {tuple(color.shape)}")
+        raise ValueError(
+            f"color must be {tuple(rendered['color'].shape)}, got {tuple(color.shape)}"
+        )
     m = mask.to(rendered["depth"].dtype)
     l_col = m * (color - rendered["color"]).abs().sum(-1)
     std = rendered["var"].detach().clamp_min(0.0).sqrt() + var_eps

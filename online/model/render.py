@@ -38,7 +38,9 @@ def composite(
     when ``color`` is None).
     """
     if occ.shape != t.shape:
-        raise ValueError(f"occ and t must have the same shape, got {tuple(occ.shape)}, {tuple(t.shape)}")
+        raise ValueError(
+            f"occ and t must have the same shape, got {tuple(occ.shape)}, {tuple(t.shape)}"
+        )
     if color is not None and color.shape != (*occ.shape, 3):
         raise ValueError(f"color must be {(*occ.shape, 3)}, got {tuple(color.shape)}")
     w = termination_weights(occ)

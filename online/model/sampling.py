@@ -30,7 +30,9 @@ def ray_box(
     Returns: t_near (K, R) ≥ 0, t_far (K, R), hit (K, R) bool (t_far > t_near).
     """
     if origins.shape != dirs.shape or origins.ndim != 3:
-        raise ValueError(f"origins, dirs must be (K, R, 3), got {tuple(origins.shape)}, {tuple(dirs.shape)}")
+        raise ValueError(
+            f"origins, dirs must be (K, R, 3), got {tuple(origins.shape)}, {tuple(dirs.shape)}"
+        )
     d = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
     inv = 1.0 / d
     ta = (box_min[:, None, :] - origins) * inv
@@ -121,7 +123,9 @@ class RayPool:
             obj = np.flatnonzero(m)
             ov.append(np.full(len(obj), j, np.int32))
             op.append(obj.astype(np.int32))
-            oc.append(np.clip(np.round(views.color[v].reshape(-1, 3)[obj] * 255), 0, 255).astype(np.uint8))
+            oc.append(
+                np.clip(np.round(views.color[v].reshape(-1, 3)[obj] * 255), 0, 255).astype(np.uint8)
+            )
             od.append(views.depth[v].reshape(-1)[obj].astype(np.float32))
             d = pix @ (self.R[j] @ self.Kinv[j]).T
             _, _, hit = ray_box_np(np.broadcast_to(self.t[j], d.shape), d, box_min, box_max)

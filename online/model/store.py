@@ -35,7 +35,9 @@ def save_model(path: str | Path, model, meta: dict | None = None) -> None:
 
     if model.K != 1:
         raise ValueError(f"save_model stores one object, got a stack of K={model.K}")
-    tensors = {k: np.ascontiguousarray(v, dtype=np.float32) for k, v in model.object_state(0).items()}
+    tensors = {
+        k: np.ascontiguousarray(v, dtype=np.float32) for k, v in model.object_state(0).items()
+    }
     info = dict(meta or {})
     info.update(
         schema=MODEL_SCHEMA,
@@ -71,7 +73,9 @@ def load_state(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     return tensors, meta
 
 
-def model_from_state(tensors: dict[str, np.ndarray], meta: dict, backend: str = "auto", device="cpu"):
+def model_from_state(
+    tensors: dict[str, np.ndarray], meta: dict, backend: str = "auto", device="cpu"
+):
     """Rebuild a single-object :class:`online.model.field.ObjectModel` from
     :func:`load_state`'s arrays and metadata (or the same copied into a library)."""
     import torch

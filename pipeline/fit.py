@@ -1,0 +1,103 @@
+"""The fit stage: an object model fitted to the object's renders (issue 4, paper §3.2).
+
+Reads ``<render>/views.h5`` (:func:`online.views.read_views`), fits the model with
+:func:`online.model.fit.fit_object` (paper settings by default: 500 AdamW steps × 9600 rays,
+lr 5e-3 / 3.5e-4, weight decay 0.1), and writes into the stage folder:
+
+* ``model.safetensors`` — parameters + model config + box + the fit views' K / poses
+  (:func:`online.model.store.save_model`);
+* ``fit_report.json`` — loss curve, timings, held-out view depth error;
+* ``mesh.ply`` — a preview mesh (marching cubes on a ``preview_grid``³ grid), when enabled.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+
+from online.model.config import FitConfig, ModelConfig
+from pipeline.stage import Stage, StageContext
+
+
+@dataclass
+class FitStageConfig(FitConfig):
+    """Fit stage settings: the :class:`FitConfig` fields, the model, and the preview mesh."""
+
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """Architecture of the object model."""
+    preview_mesh: bool = True
+    """Also write ``mesh.ply`` (marching cubes at ``preview_grid``³, coloured)."""
+    preview_grid: int = 64
+    """Grid points per axis of the preview mesh (64³ as RO-MAP's protocol)."""
+    progress: bool = False
+    """Show a progress bar of the fitting steps."""
+
+
+class FitStage(Stage):
+    """Per-object fitting of the neural object model from its rendered views."""
+
+    name = "fit"
+    version = 1
+    config_cls = FitStageConfig
+    upstream = ("render",)
+    main_output = "model.safetensors"
+
+    @classmethod
+    def add_cli_args(cls, parser) -> None:
+        g = parser.add_argument_group("fit")
+        g.add_argument("--steps", type=int, default=None, help="optimisation steps (paper: 500)")
+        g.add_argument("--rays", type=int, default=None, help="rays per step (paper: 9600)")
+        g.add_argument(
+            "--backend",
+            choices=["auto", "torch", "cpu", "cuda"],
+            default=None,
+            help="hash-grid implementation (default auto)",
+        )
+        g.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
+
+    @classmethod
+    def cli_overrides(cls, args) -> dict:
+        return {k: getattr(args, k, None) for k in ("steps", "rays", "backend", "device")}
+
+    def run(self, ctx: StageContext) -> dict:
+        from online.atomic import write_text
+        from online.errors import InputError
+        from online.model.fit import fit_object
+        from online.model.store import save_model
+        from online.views import read_views
+
+        cfg: FitStageConfig = ctx.config
+        path = ctx.inputs["render"] / "views.h5"
+        if not path.is_file():
+            raise InputError(path, "views file not found (run the render stage first)")
+        views = read_views(path)
+        if not views.mask.any():
+            raise InputError(path, "no view shows the object (all masks are empty)")
+        fit_cfg = FitConfig(
+            **{k: getattr(cfg, k) for k in FitConfig.__dataclass_fields__ if hasattr(cfg, k)}
+        )
+        try:
+            res = fit_object(views, cfg.model, fit_cfg, progress=cfg.progress)
+        except ValueError as exc:
+            raise InputError(path, str(exc)) from exc
+        save_model(
+            ctx.out_dir / "model.safetensors",
+            res.model,
+            {"object_id": ctx.obj.id, "class_name": ctx.obj.class_name, "views": res.store_meta()},
+        )
+        report = dict(res.report, object_id=ctx.obj.id)
+        summary = {
+            "seconds": round(report["seconds"], 2),
+            "final_loss": report["final_loss"]["total"] if report["final_loss"] else None,
+            "heldout_depth_mae_cm": report["heldout"].get("depth_mae_cm"),
+            "backend": report["backend"],
+        }
+        if cfg.preview_mesh:
+            from online.model.extract import extract_mesh
+
+            mesh = extract_mesh(res.model, grid=cfg.preview_grid)
+            summary["preview_faces"] = int(len(mesh.faces))
+            if len(mesh.faces):
+                mesh.export(ctx.out_dir / "mesh.ply", file_type="ply")
+        write_text(ctx.out_dir / "fit_report.json", json.dumps(report, indent=1))
+        return summary

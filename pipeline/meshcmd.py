@@ -1,0 +1,87 @@
+"""``priorlib mesh SOURCE OBJECT_ID -o OUT.ply|.glb [--voxel 0.005 | --grid 64]``.
+
+Extracts a coloured mesh (marching cubes, :func:`online.model.extract.extract_mesh`) from an
+object model in the scene's world frame. SOURCE is a work directory (model at
+``SOURCE/objects/<id>/fit/model.safetensors``) or a library file (through
+``online.Library(path).load_model(id)`` once the index provides it).
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+from online.errors import InputError
+
+
+def register(subparsers) -> None:
+    """Add the ``mesh`` subcommand."""
+    p = subparsers.add_parser(
+        "mesh",
+        help="extract a mesh from a fitted object model",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("source", type=Path, help="work directory (or library file)")
+    p.add_argument("object_id", help="object id, e.g. obj_0042")
+    p.add_argument("-o", "--output", type=Path, required=True, help="OUT.ply or OUT.glb")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--voxel", type=float, default=None, help="voxel size in metres (default 0.005)")
+    g.add_argument("--grid", type=int, default=None, help="grid points per axis (e.g. 64)")
+    p.add_argument("--no-color", action="store_true", help="skip vertex colours")
+    p.add_argument("--keep-cavities", action="store_true", help="do not fill inner cavities")
+    p.add_argument(
+        "--backend", default="auto", choices=["auto", "torch", "cpu", "cuda"], help="hash grid"
+    )
+    p.set_defaults(func=run)
+
+
+def load_source_model(source: Path, object_id: str, backend: str = "auto"):
+    """The single-object model of ``object_id`` in a work directory or a library file."""
+    from online.model.store import load_model
+
+    if source.is_dir():
+        path = source / "objects" / object_id / "fit" / "model.safetensors"
+        if not path.is_file():
+            raise InputError(path, f"no fitted model for object {object_id!r} (run `priorlib fit`)")
+        return load_model(path, backend=backend)[0]
+    if source.is_file():
+        return _load_from_library(source, object_id, backend)
+    raise InputError(source, "no such work directory or library file")
+
+
+def _load_from_library(path: Path, object_id: str, backend: str):
+    """Hook for library files: ``online.Library(path).load_model(id)`` (added by the index)."""
+    try:
+        from online import Library  # type: ignore[attr-defined]
+    except ImportError as exc:
+        raise InputError(path, "library files are not supported yet (no online.Library)") from exc
+    lib = Library(path)
+    try:
+        return lib.load_model(object_id)
+    except KeyError as exc:
+        raise InputError(path, f"object {object_id!r} is not in the library") from exc
+
+
+def run(args: argparse.Namespace) -> int:
+    from online.atomic import atomic_path
+    from online.model.extract import extract_mesh
+
+    out: Path = args.output
+    suffix = out.suffix.lower()
+    if suffix not in (".ply", ".glb"):
+        raise InputError(out, "output must end in .ply or .glb")
+    model = load_source_model(args.source, args.object_id, args.backend)
+    voxel = args.voxel if args.voxel is not None else (None if args.grid else 0.005)
+    mesh = extract_mesh(
+        model,
+        voxel=voxel,
+        grid=args.grid,
+        color=not args.no_color,
+        fill_cavities=not args.keep_cavities,
+    )
+    if len(mesh.faces) == 0:
+        raise InputError(args.source, f"object {args.object_id!r}: the model's surface is empty")
+    with atomic_path(out) as tmp:
+        mesh.export(tmp, file_type=suffix[1:])
+    print(f"{out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+    return 0

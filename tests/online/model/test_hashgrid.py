@@ -1,0 +1,137 @@
+"""Hash-grid encoding: layout, formulas, and the fast CPU kernel against the torch reference."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from online.model import hashgrid_cpu
+from online.model.config import ModelConfig
+from online.model.hashgrid import (
+    GridLayout,
+    encode,
+    encode_reference,
+    init_params,
+    level_table,
+    resolve_backend,
+)
+
+
+def test_default_layout_is_papers_65k_and_tcnn_sizes():
+    lay = GridLayout.from_config(ModelConfig())
+    # about 65k per grid (the paper): 12 hashed levels of 2^11 + 4 smaller dense ones
+    assert lay.n_params == 2 * int(lay.sizes.sum())
+    assert 12 * 2048 * 2 < lay.n_params < 65536
+    # tcnn: scale = 2^(l log2 b) N_min − 1, res = ceil(scale) + 1, size = min(ceil8(res³), T)
+    for lv in range(lay.n_levels):
+        scale = np.exp2(lv * np.log2(1.4)) * 4 - 1
+        res = int(np.ceil(np.float32(scale))) + 1
+        assert lay.resolutions[lv] == res
+        assert lay.sizes[lv] == min(int(np.ceil(res**3 / 8) * 8), 2048)
+    assert lay.hashed.tolist() == [r**3 > 2048 for r in lay.resolutions.tolist()]
+    assert lay.hashed[:4].sum() == 0 and lay.hashed[4:].all()
+    tcnn_like = GridLayout(16, 2, 11, 16, 1.5)
+    assert tcnn_like.n_params == 16 * 2 * 2048 == 65536
+
+
+def test_dense_level_interpolates_linear_function_exactly():
+    lay = GridLayout(1, 2, 11, 8, 1.0)  # one dense level, res 8
+    assert not lay.hashed[0]
+    res = int(lay.resolutions[0])
+    n = int(lay.sizes[0])
+    idx = np.arange(n)
+    cx, cy = idx % res, (idx // res) % res
+    table = np.stack([cx, 2.0 * cy], -1).astype(np.float32)  # feature = linear in corner coords
+    params = torch.tensor(table.reshape(1, -1))
+    x = torch.rand(1, 500, 3, generator=torch.Generator().manual_seed(1)) * 0.9
+    out = encode_reference(x, params, lay)
+    pos = x * float(lay.scales[0]) + 0.5
+    torch.testing.assert_close(out[..., 0], pos[..., 0], rtol=0, atol=1e-4)
+    torch.testing.assert_close(out[..., 1], 2 * pos[..., 1], rtol=0, atol=1e-4)
+
+
+def test_hashed_index_is_tcnn_prime_hash():
+    lay = GridLayout(1, 1, 4, 16, 1.0)  # 16 entries, res 16: hashed
+    assert lay.hashed[0]
+    # a point exactly on a grid corner picks that corner's entry alone
+    scale = float(lay.scales[0])
+    c = np.array([5, 9, 3])
+    x = torch.tensor(((c - 0.5) / scale)[None, None], dtype=torch.float32)
+    h = (5 * 1) ^ (9 * 2654435761) ^ (3 * 805459861)
+    entry = (h & 0xFFFFFFFF) % 16
+    params = torch.zeros(1, 16)
+    params[0, entry] = 7.0
+    out = encode_reference(x, params, lay)
+    assert out.item() == pytest.approx(7.0, abs=1e-4)
+
+
+@pytest.mark.parametrize("features", [1, 2, 4])
+def test_fast_cpu_matches_reference_outputs_and_gradients(features):
+    assert hashgrid_cpu.available(), hashgrid_cpu.build_error()
+    lay = GridLayout(8, features, 9, 4, 1.6)
+    g = torch.Generator().manual_seed(0)
+    params = init_params(3, lay, 1.0, g).requires_grad_()
+    x = torch.rand(3, 2000, 3, generator=g)
+    x[0, :4] = torch.tensor([[0.0, 0.0, 0.0], [1.0, 1.0, 1.0], [0.0, 1.0, 0.5], [1.0, 0.0, 0.25]])
+    x[1, :2] = torch.tensor([[-0.2, 0.5, 1.3], [0.5, 2.0, -1.0]])  # clamped
+    ref = encode(x, params, lay, "torch")
+    fast = encode(x, params, lay, "cpu")
+    torch.testing.assert_close(fast, ref)
+    go = torch.randn_like(ref)
+    (g_ref,) = torch.autograd.grad(ref, params, go)
+    (g_fast,) = torch.autograd.grad(fast, params, go)
+    torch.testing.assert_close(g_fast, g_ref, rtol=1e-5, atol=1e-5)
+    assert g_fast.abs().sum() > 0
+
+
+def test_fast_cpu_default_layout_and_levels():
+    lay = GridLayout.from_config(ModelConfig())
+    g = torch.Generator().manual_seed(3)
+    params = init_params(1, lay, 1e-2, g).requires_grad_()
+    x = torch.rand(1, 4096, 3, generator=g)
+    ref, fast = encode(x, params, lay, "torch"), encode(x, params, lay, "cpu")
+    torch.testing.assert_close(fast, ref)
+    go = torch.randn_like(ref)
+    torch.testing.assert_close(
+        torch.autograd.grad(fast, params, go)[0], torch.autograd.grad(ref, params, go)[0]
+    )
+    # the level view addresses the same numbers as the flat layout
+    t0 = level_table(params, lay, 0)
+    assert t0.shape == (1, int(lay.sizes[0]), 2)
+
+
+def test_kernel_builds_into_a_fresh_cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("PRIORLIB_CACHE", str(tmp_path))
+    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
+    monkeypatch.setattr(hashgrid_cpu, "_error", None)
+    assert hashgrid_cpu.available()
+    path = hashgrid_cpu.library_path()
+    assert path.parent == tmp_path and path.is_file()
+    assert not list(tmp_path.glob(".tmp-*"))
+
+
+def test_missing_compiler_falls_back_to_torch_with_warning(tmp_path, monkeypatch):
+    monkeypatch.setenv("PRIORLIB_CACHE", str(tmp_path))
+    monkeypatch.setenv("CXX", "no-such-compiler-xyz")
+    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
+    monkeypatch.setattr(hashgrid_cpu, "_error", None)
+    from online.model import hashgrid
+
+    hashgrid._warn_once.cache_clear()
+    with pytest.warns(RuntimeWarning, match="torch reference"):
+        assert resolve_backend("auto", "cpu") == "torch"
+    assert "no-such-compiler-xyz" in hashgrid_cpu.build_error()
+
+
+def test_bad_inputs_raise_with_shapes():
+    lay = GridLayout.from_config(ModelConfig())
+    p = torch.zeros(1, lay.n_params)
+    with pytest.raises(ValueError, match=r"\(K, N, 3\)"):
+        encode(torch.zeros(10, 3), p, lay)
+    with pytest.raises(ValueError, match="params must be"):
+        encode(torch.zeros(2, 10, 3), p, lay)
+    with pytest.raises(ValueError, match="unknown hash-grid backend"):
+        resolve_backend("fast", "cpu")
+    with pytest.raises(ValueError, match="needs a CUDA device"):
+        resolve_backend("cuda", "cpu")
