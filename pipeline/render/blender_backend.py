@@ -23,6 +23,7 @@
 
 from __future__ import annotations
 
+import atexit
 import contextlib
 import os
 import shutil
@@ -53,6 +54,7 @@ class BlenderSession:
         self.bpy = require("bpy", "blender", "the blender render backend")
         self.bpy.ops.wm.read_factory_settings(use_empty=True)
         self.tmp = Path(tempfile.mkdtemp(prefix="priorlib-blender-"))
+        atexit.register(self.close)
         self.scene = self.bpy.context.scene
         self.device = "CPU"
         self._device_key = None
