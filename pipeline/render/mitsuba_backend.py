@@ -62,14 +62,23 @@ def select_variant(name: str = "auto") -> str:
     raise RuntimeError(f"no usable Mitsuba variant among {candidates}: {errors}")
 
 
+def _intrinsics(K: np.ndarray, width: int, height: int) -> dict:
+    """Mitsuba perspective-sensor parameters of K: field of view and principal-point offsets."""
+    return {
+        "x_fov": float(np.rad2deg(2.0 * np.arctan(0.5 * width / K[0, 0]))),
+        "principal_point_offset_x": float((0.5 * width - (K[0, 2] + 0.5)) / width),
+        "principal_point_offset_y": float((0.5 * height - (K[1, 2] + 0.5)) / height),
+    }
+
+
 def _sensor_dict(mi, K: np.ndarray, width: int, height: int) -> dict:
-    fov = np.rad2deg(2.0 * np.arctan(0.5 * width / K[0, 0]))
+    intr = _intrinsics(K, width, height)
     return {
         "type": "perspective",
         "fov_axis": "x",
-        "fov": float(fov),
-        "principal_point_offset_x": float((0.5 * width - (K[0, 2] + 0.5)) / width),
-        "principal_point_offset_y": float((0.5 * height - (K[1, 2] + 0.5)) / height),
+        "fov": intr["x_fov"],
+        "principal_point_offset_x": intr["principal_point_offset_x"],
+        "principal_point_offset_y": intr["principal_point_offset_y"],
         "near_clip": NEAR_CLIP,
         "far_clip": 1e5,
         "to_world": mi.ScalarTransform4f(np.eye(4)),
@@ -146,8 +155,9 @@ def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg,
     light_key = next((k for k in params.keys() if k.startswith("light.") and "to_world" in k), None)
     buf = ViewBuffer(len(K), height, width, cfg.background)
     for i in range(len(K)):
-        if i and not np.allclose(K[i], K[i - 1]):
-            raise ValueError("the mitsuba backend renders one intrinsics matrix per object")
+        if i and not np.array_equal(K[i], K[i - 1]):  # new intrinsics: same film, new optics
+            for name, value in _intrinsics(K[i], width, height).items():
+                params[f"sensor.{name}"] = value
         pose = local_pose(T[i], offset) @ CV_TO_MITSUBA
         params["sensor.to_world"] = mi.ScalarTransform4f(pose)
         if light_key is not None:  # directional light shines along the camera's forward axis

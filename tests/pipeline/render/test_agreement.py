@@ -100,3 +100,13 @@ def test_unequal_focal_lengths_are_refused_by_mitsuba_and_blender(airplane_open)
     for b in ("mitsuba", "blender"):
         with pytest.raises(ValueError, match="fx == fy"):
             render_views(airplane_open, K, T, 32, 32, small_cfg(backend=b))
+
+
+def test_different_intrinsics_per_view(airplane_open):
+    cfg = small_cfg(views=3)
+    K, T = cameras_for(airplane_open, cfg)
+    K[1, :2, :2] *= 1.3  # zoom in
+    K[2, 0, 2] += 6.0  # shifted principal point
+    out = {b: render_views(airplane_open, K, T, R, R, small_cfg(backend=b)) for b in BACKENDS}
+    for x, y in itertools.combinations(BACKENDS, 2):
+        check(compare(out[x], out[y], "unlit"), "unlit", f"per-view K {x}-{y}")
