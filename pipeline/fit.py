@@ -48,7 +48,8 @@ class FitStage(Stage):
         g.add_argument("--steps", type=int, default=None, help="optimisation steps (paper: 500)")
         g.add_argument("--rays", type=int, default=None, help="rays per step (paper: 9600)")
         g.add_argument(
-            "--backend",
+            "--fit-backend",
+            dest="fit_backend",
             choices=["auto", "torch", "cpu", "cuda"],
             default=None,
             help="hash-grid implementation (default auto)",
@@ -57,7 +58,8 @@ class FitStage(Stage):
 
     @classmethod
     def cli_overrides(cls, args) -> dict:
-        return {k: getattr(args, k, None) for k in ("steps", "rays", "backend", "device")}
+        keys = {"steps": "steps", "rays": "rays", "backend": "fit_backend", "device": "device"}
+        return {k: getattr(args, a, None) for k, a in keys.items()}
 
     def run(self, ctx: StageContext) -> dict:
         from online.atomic import write_text

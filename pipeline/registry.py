@@ -10,18 +10,19 @@ import importlib
 PER_OBJECT_STAGES: dict[str, str] = {
     "clean": "pipeline.clean:CleanStage",
     "render": "pipeline.render.stage:RenderStage",
-    # "fit": "pipeline.fit:FitStage",
+    "fit": "pipeline.fit:FitStage",
     "embed": "pipeline.embed:EmbedStage",
 }
 """Stage name → ``module:Class`` of a :class:`pipeline.stage.Stage` subclass."""
 
 GLOBAL_STAGES: dict[str, str] = {
-    # "index": "pipeline.index:IndexStage",
+    "index": "pipeline.index:IndexStage",
 }
 """Stages over all objects at once (run in the driver after the per-object stages)."""
 
 EXTRA_COMMANDS: list[str] = [
     "pipeline.inspectcmd:register",
+    "pipeline.meshcmd:register",
     "pipeline.export_clip:register",
 ]
 """``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the

@@ -12,3 +12,9 @@ render:
 embed:
   clip_model: ViT-bigG-14
   clip_pretrained: laion2b_s39b_b160k
+fit:
+  steps: 500
+  rays: 9600
+  lr_grid: 5.0e-3
+  lr_mlp: 3.5e-4
+  weight_decay: 0.1
