@@ -111,6 +111,11 @@ class FitConfig:
     """Hash-grid implementation: auto (cuda on GPU, else the fast CPU path), torch, cpu, cuda."""
     device: str = "auto"
     """Torch device: auto (cuda when available), cpu, cuda, cuda:1 ..."""
+    batch_chunk: int = 0
+    """Objects per forward/backward pass when fitting K at once (0: all on a GPU, on the CPU as
+    many as fit in ``cpu_chunk_points``); always one optimiser step for all K."""
+    cpu_chunk_points: int = 200_000
+    """Points per pass on the CPU when ``batch_chunk`` is 0 (paper settings: 158k per object)."""
     threads: int = 0
     """Torch CPU threads (0: leave torch's setting)."""
     log_every: int = 10

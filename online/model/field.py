@@ -61,11 +61,12 @@ class StackedMLP(nn.Module):
             self.weights.append(nn.Parameter(w.repeat(K, 1, 1)))
             self.biases.append(nn.Parameter(bias.repeat(K, 1, 1)))
 
-    def forward(self, x: torch.Tensor) -> torch.Tensor:
-        """x (K, N, dims[0]) → (K, N, dims[-1]) (no activation on the output)."""
+    def forward(self, x: torch.Tensor, objs: slice = slice(None)) -> torch.Tensor:
+        """x (K', N, dims[0]) → (K', N, dims[-1]) (no activation on the output), with the MLPs
+        of objects ``objs`` (K' of them; default all)."""
         n = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
-            x = torch.baddbmm(b, x, w)
+            x = torch.baddbmm(b[objs], x, w[objs])
             if i < n - 1:
                 x = torch.relu(x)
         return x
@@ -149,22 +150,27 @@ class ObjectModel(nn.Module):
         self._backend = value
 
     # --- fields --------------------------------------------------------------------------------
-    def normalize(self, p: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
-        """World points p (K, N, 3) → x (K, N, 3) in box coordinates, inside (K, N) bool."""
-        if p.ndim != 3 or p.shape[0] != self.K or p.shape[-1] != 3:
-            raise ValueError(f"points must be (K={self.K}, N, 3), got {tuple(p.shape)}")
-        lo = self.boxes_min[:, None, :]
-        x = (p - lo) / (self.boxes_max[:, None, :] - lo)
+    def normalize(
+        self, p: torch.Tensor, objs: slice = slice(None)
+    ) -> tuple[torch.Tensor, torch.Tensor]:
+        """World points p (K', N, 3) of objects ``objs`` → x (K', N, 3) in box coordinates,
+        inside (K', N) bool."""
+        kk = len(range(self.K)[objs])
+        if p.ndim != 3 or p.shape[0] != kk or p.shape[-1] != 3:
+            raise ValueError(f"points must be (K={kk}, N, 3), got {tuple(p.shape)}")
+        lo = self.boxes_min[objs, None, :]
+        x = (p - lo) / (self.boxes_max[objs, None, :] - lo)
         inside = ((x >= 0) & (x <= 1)).all(dim=-1)
         return x.clamp(0.0, 1.0), inside
 
-    def features(self, x: torch.Tensor, which: str) -> torch.Tensor:
-        """Grid features of box coordinates x (K, N, 3): (K, N, L·F); which ∈ {shape, app}."""
+    def features(self, x: torch.Tensor, which: str, objs: slice = slice(None)) -> torch.Tensor:
+        """Grid features of box coordinates x (K', N, 3) of objects ``objs``: (K', N, L·F);
+        which ∈ {shape, app}."""
         params = self.shape_grid if which == "shape" else self.app_grid
-        return encode(x, params, self.layout, self.backend)
+        return encode(x, params[objs], self.layout, self.backend)
 
     def query(
-        self, p: torch.Tensor, n_color: int | None = None
+        self, p: torch.Tensor, n_color: int | None = None, objs: slice = slice(None)
     ) -> tuple[torch.Tensor, torch.Tensor | None]:
         """Occupancy and colour at world points.
 
@@ -172,17 +178,18 @@ class ObjectModel(nn.Module):
             p: (K, N, 3) world points.
             n_color: colour only for the first ``n_color`` points of each object (None: all,
                 0: none) — the fit needs colour only on object rays.
+            objs: evaluate only these objects of the stack (p then holds K' = their count).
         Returns: occupancy (K, N) in [0, 1] (0 outside the box), colour (K, n_color, 3) or None.
         """
-        x, inside = self.normalize(p)
-        hs = self.features(x, "shape")
-        occ = torch.sigmoid(self.cfg.occ_logit_scale * self.occ_mlp(hs)[..., 0]) * inside
+        x, inside = self.normalize(p, objs)
+        hs = self.features(x, "shape", objs)
+        occ = torch.sigmoid(self.cfg.occ_logit_scale * self.occ_mlp(hs, objs)[..., 0]) * inside
         n = p.shape[1] if n_color is None else n_color
         if n == 0:
             return occ, None
-        ha = self.features(x[:, :n].contiguous(), "app")
+        ha = self.features(x[:, :n].contiguous(), "app", objs)
         inp = torch.cat([ha, hs[:, :n]], dim=-1) if self.cfg.color_uses_shape else ha
-        return occ, torch.sigmoid(self.color_mlp(inp))
+        return occ, torch.sigmoid(self.color_mlp(inp, objs))
 
     def occupancy(self, p: torch.Tensor) -> torch.Tensor:
         """(K, N, 3) world points → (K, N) occupancy."""

@@ -93,12 +93,14 @@ def _stack(batches, name):
     return torch.stack([getattr(b, name) for b in batches])
 
 
-def _step_loss(model, draws, gens, cfg: FitConfig):
-    """Forward of one step for K objects. draws: per object (object RayBatch, free RayBatch)."""
-    K = model.K
+def _step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
+    """Forward of one step for objects ``objs`` of the stack (all by default).
+    draws, gens: per object of ``objs`` (object RayBatch, free RayBatch), generator."""
+    K = len(draws)
+    bmin, bmax = model.boxes_min[objs], model.boxes_max[objs]
     obj = [d[0] for d in draws]
     o, dr = _stack(obj, "origins"), _stack(obj, "dirs")
-    t0, _, _ = ray_box(o, dr, model.boxes_min, model.boxes_max)
+    t0, _, _ = ray_box(o, dr, bmin, bmax)
     tm = torch.stack(
         [
             surface_t(obj[k].depth, t0[k], cfg.n_surface, cfg.n_near, cfg.sigma, gens[k])
@@ -111,11 +113,11 @@ def _step_loss(model, draws, gens, cfg: FitConfig):
     has_free = all(f is not None for f in free)
     if has_free:
         of, df = _stack(free, "origins"), _stack(free, "dirs")
-        f0, f1, _ = ray_box(of, df, model.boxes_min, model.boxes_max)
+        f0, f1, _ = ray_box(of, df, bmin, bmax)
         tf = torch.stack([uniform_t(f0[k], f1[k], cfg.n_free, gens[k]) for k in range(K)])
         Ru, Su = tf.shape[1:]
         pts.append((of[:, :, None] + df[:, :, None] * tf[..., None]).reshape(K, Ru * Su, 3))
-    occ, col = model.query(torch.cat(pts, dim=1), n_color=Rm * Sm)
+    occ, col = model.query(torch.cat(pts, dim=1), n_color=Rm * Sm, objs=objs)
     rm = composite(occ[:, : Rm * Sm].reshape(K, Rm, Sm), tm, col.reshape(K, Rm, Sm, 3))
     parts = [
         ray_losses(rm, _stack(obj, "color"), _stack(obj, "depth"), _stack(obj, "mask"), cfg.var_eps)
@@ -125,6 +127,19 @@ def _step_loss(model, draws, gens, cfg: FitConfig):
         zeros = torch.zeros_like(rf["depth"])
         parts.append(ray_losses(rf, torch.zeros_like(rf["color"]), zeros, zeros, cfg.var_eps))
     return total_loss(parts, cfg.w_color, cfg.w_depth, cfg.w_mask)
+
+
+def _chunk_size(cfg: FitConfig, device: torch.device, K: int, points_per_object: int) -> int:
+    """Objects per forward/backward pass. On a GPU all K at once (what fills the device);
+    on the CPU the step is compute-bound and K-fold larger tensors only add page faults and
+    cache misses (measured: K = 8 at once 0.72× the throughput of one by one), so chunks of
+    at most ``cfg.cpu_chunk_points`` points, whose gradients accumulate before the one
+    optimiser step."""
+    if cfg.batch_chunk > 0:
+        return cfg.batch_chunk
+    if device.type == "cuda":
+        return K
+    return max(1, cfg.cpu_chunk_points // max(1, points_per_object))
 
 
 @torch.no_grad()
@@ -219,6 +234,9 @@ def fit_objects(
     opt = torch.optim.AdamW(
         model.param_groups(cfg.lr_grid, cfg.lr_mlp, cfg.weight_decay), betas=(0.9, 0.999), eps=1e-8
     )
+    chunk = _chunk_size(
+        cfg, device, model.K, n_obj * (cfg.n_near + cfg.n_surface) + n_free * cfg.n_free
+    )
     curves: list[list[dict]] = [[] for _ in pools]
     t_start = time.perf_counter()
     it = range(cfg.steps)
@@ -226,12 +244,20 @@ def fit_objects(
         from tqdm import tqdm
 
         it = tqdm(it, desc=f"fit K={model.K}", unit="step", leave=False)
+    step_s = []
     for step in it:
+        t_step = time.perf_counter()
         draws = [p.draw(r, n_obj, n_free, device) for p, r in zip(pools, rngs)]
-        loss, logs = _step_loss(model, draws, gens, cfg)
         opt.zero_grad(set_to_none=True)
-        loss.backward()
+        parts = []
+        for a in range(0, model.K, chunk):  # gradients accumulate: Σ over chunks = Σ over objects
+            sl = slice(a, a + chunk)
+            loss, lg = _step_loss(model, draws[sl], gens[sl], cfg, sl)
+            loss.backward()
+            parts.append(lg)
+        logs = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}
         opt.step()
+        step_s.append(time.perf_counter() - t_step)
         if step % cfg.log_every == 0 or step == cfg.steps - 1:
             vals = {k: v.cpu().numpy() for k, v in logs.items()}
             for k in range(model.K):
@@ -252,6 +278,7 @@ def fit_objects(
             "seconds": elapsed,
             "seconds_per_object": elapsed / model.K,
             "steps_per_s": cfg.steps / elapsed if elapsed > 0 else None,
+            "median_step_s": float(np.median(step_s)) if step_s else None,
             "box_min": bxs[k][0].tolist(),
             "box_max": bxs[k][1].tolist(),
             "n_views_fit": int(len(fit_idx)),

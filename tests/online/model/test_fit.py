@@ -44,6 +44,12 @@ def test_batched_fit_equals_one_by_one(bunny_views):
     cfg = FitConfig(steps=15, rays=512, holdout_views=0, backend="cpu")
     both = fit_objects([vs, other], ModelConfig(), cfg, progress=False)
     alone = [fit_object(v, ModelConfig(), cfg, progress=False) for v in (vs, other)]
+    chunked = fit_objects(  # one object per pass, gradients accumulated, one optimiser step
+        [vs, other], ModelConfig(), FitConfig(**{**cfg.__dict__, "batch_chunk": 1}), progress=False
+    )
+    for c, a in zip(chunked, alone):
+        for k, v in a.model.object_state(0).items():
+            np.testing.assert_allclose(c.model.object_state(0)[k], v, rtol=1e-3, atol=2e-5)
     for b, a in zip(both, alone):
         sb, sa = b.model.object_state(0), a.model.object_state(0)
         for k in sa:
