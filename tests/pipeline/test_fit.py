@@ -73,7 +73,7 @@ def test_fit_stage_config_from_workflow_dict():
         from_dict(FitStageConfig, {"stepz": 10})
     p = argparse.ArgumentParser()
     FitStage.add_cli_args(p)
-    over = FitStage.cli_overrides(p.parse_args(["--steps", "7", "--backend", "torch"]))
+    over = FitStage.cli_overrides(p.parse_args(["--steps", "7", "--fit-backend", "torch"]))
     assert over == {"steps": 7, "rays": None, "backend": "torch", "device": None}
 
 
