@@ -307,6 +307,96 @@ def session() -> BlenderSession:
     return _SESSION
 
 
+def embree_clash() -> bool:
+    """True when bpy cannot be imported here: another ``libembree4`` is already loaded.
+
+    pymeshlab (the clean stage) ships its own Embree 4; once it is loaded, importing bpy fails
+    with ``undefined symbol: rtcGetSceneTraversable``. Read from ``/proc/self/maps``.
+    """
+    if "bpy" in sys.modules:
+        return False
+    try:
+        maps = Path("/proc/self/maps").read_text()
+    except OSError:
+        return "pymeshlab" in sys.modules
+    return any("libembree" in ln and f"{os.sep}bpy{os.sep}" not in ln for ln in maps.splitlines())
+
+
+class BlenderProcess:
+    """A child process (spawned: a fresh interpreter that imports bpy first) holding one
+    :class:`BlenderSession` for every object this process renders. Used when :func:`embree_clash`."""
+
+    def __init__(self):
+        import multiprocessing as mp
+
+        ctx = mp.get_context("spawn")
+        self.conn, child = ctx.Pipe()
+        self.proc = ctx.Process(target=_serve, args=(child,), daemon=True, name="priorlib-blender")
+        self.proc.start()
+        child.close()
+        atexit.register(self.close)
+
+    def render_views(self, mesh, K, T_world_cam, width, height, cfg, progress=None):
+        self.conn.send((mesh, K, T_world_cam, width, height, cfg))
+        while True:
+            try:
+                kind, value = self.conn.recv()
+            except EOFError:
+                raise RuntimeError("the Blender child process died (see its stderr)") from None
+            if kind == "tick":
+                if progress is not None:
+                    progress()
+            elif kind == "error":
+                raise value
+            else:
+                return value
+
+    def pid(self) -> int:
+        return int(self.proc.pid)
+
+    def close(self) -> None:
+        if self.proc.is_alive():
+            with contextlib.suppress(OSError, BrokenPipeError):
+                self.conn.send(None)
+            self.proc.join(timeout=10)
+            if self.proc.is_alive():
+                self.proc.kill()
+
+
+def _serve(conn) -> None:
+    """Child side of :class:`BlenderProcess`: render requests until ``None`` arrives."""
+    try:
+        s = session()  # imports bpy before anything else loads an Embree
+    except BaseException as exc:  # noqa: BLE001 - reported to the parent
+        s, err = None, exc
+    while True:
+        req = conn.recv()
+        if req is None:
+            return
+        if s is None:
+            conn.send(("error", err))
+            continue
+        try:
+            views = s.render_views(*req, progress=lambda: conn.send(("tick", None)))
+            conn.send(("done", views))
+        except Exception as exc:  # noqa: BLE001 - reported to the parent
+            conn.send(("error", exc))
+
+
+_CHILD: BlenderProcess | None = None
+
+
+def child() -> BlenderProcess:
+    """This process's Blender child process (started on first use)."""
+    global _CHILD
+    if _CHILD is None or not _CHILD.proc.is_alive():
+        _CHILD = BlenderProcess()
+    return _CHILD
+
+
 def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None):
-    """Render every camera with Cycles in this process's :func:`session`."""
+    """Render every camera with Cycles: in this process's :func:`session`, or — when another
+    Embree is loaded here (:func:`embree_clash`) — in this process's Blender :func:`child`."""
+    if embree_clash():
+        return child().render_views(mesh, K, T_world_cam, width, height, cfg, progress)
     return session().render_views(mesh, K, T_world_cam, width, height, cfg, progress)
