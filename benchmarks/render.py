@@ -173,6 +173,10 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "render.json")
     p.add_argument("--memory-only", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args(argv)
+    if "blender" in args.backends.split(","):
+        # bpy before pymeshlab (the mesh decimation) loads its own Embree: Cycles then renders in
+        # this process, so its CPU seconds are measured with the others'
+        import bpy  # noqa: F401
     if args.memory_only:  # the child process of memory_in_subprocess
         args.out.write_text(json.dumps(bench_memory(benchmark_mesh(args.faces), args)))
         return 0
