@@ -33,6 +33,8 @@ setup: $(STAMP)
 
 demo: setup
 	$(BIN)/priorlib build assets/demo_scene -o demo_out/library.h5 --workflow workflows/demo.yaml
+	$(BIN)/priorlib mesh demo_out/library.h5 obj_0004 -o demo_out/obj_0004.glb
+	$(BIN)/priorlib inspect demo_out/library.h5
 	$(BIN)/priorlib status demo_out/library.h5.work
 
 test: setup
