@@ -114,11 +114,7 @@ def _finish(result) -> int:
               file=sys.stderr)  # fmt: skip
     if not failed:
         return 0
-    return (
-        2
-        if all(": " in e["message"] and "Error" not in e["message"].split(":")[0] for e in failed)
-        else 1
-    )
+    return 2 if all(e.get("error") == "input" for e in failed) else 1
 
 
 def cmd_stage(args) -> int:

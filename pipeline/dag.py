@@ -92,6 +92,7 @@ class Event:
     action: str  # ran | cached | dropped | failed | blocked
     seconds: float = 0.0
     message: str = ""
+    error: str = ""  # with "failed": "input" (bad input data, exit 2) or "internal" (a bug, exit 1)
 
 
 def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str) -> dict[str, str] | None:
@@ -156,10 +157,11 @@ def run_object_chain(task: ObjectTask) -> list[dict]:
         try:
             ev = run_stage(workdir, obj, stage, cfg, task.raw_path, task.raw_digest, task.configs)
         except InputError as exc:
-            ev = Event(obj.id, name, "failed", message=str(exc))
+            ev = Event(obj.id, name, "failed", message=str(exc), error="input")
         except Exception as exc:  # a stage bug must not kill the other objects' work
             tb = traceback.format_exc(limit=4)
-            ev = Event(obj.id, name, "failed", message=f"{type(exc).__name__}: {exc}\n{tb}")
+            msg = f"{type(exc).__name__}: {exc}\n{tb}"
+            ev = Event(obj.id, name, "failed", message=msg, error="internal")
         events.append(asdict(ev))
         if ev.action in ("dropped", "failed", "blocked"):
             break
