@@ -182,14 +182,31 @@ class ObjectModel(nn.Module):
         Returns: occupancy (K, N) in [0, 1] (0 outside the box), colour (K, n_color, 3) or None.
         """
         x, inside = self.normalize(p, objs)
+        n = p.shape[1] if n_color is None else n_color
+        if self.backend == "cpu":
+            return self._query_cpu(x, inside, n, objs)
         hs = self.features(x, "shape", objs)
         occ = torch.sigmoid(self.cfg.occ_logit_scale * self.occ_mlp(hs, objs)[..., 0]) * inside
-        n = p.shape[1] if n_color is None else n_color
         if n == 0:
             return occ, None
         ha = self.features(x[:, :n].contiguous(), "app", objs)
         inp = torch.cat([ha, hs[:, :n]], dim=-1) if self.cfg.color_uses_shape else ha
         return occ, torch.sigmoid(self.color_mlp(inp, objs))
+
+    def _query_cpu(self, x, inside, n: int, objs: slice):
+        """:meth:`query` on the fast CPU path (:mod:`online.model.field_cpu`: both grids in one
+        kernel pass, both heads in one autograd node); same formulas as the reference."""
+        from online.model.field_cpu import mlp_heads
+
+        def head(m: StackedMLP):
+            return [w[objs] for w in m.weights], [b[objs] for b in m.biases]
+
+        logit, raw = mlp_heads(
+            x, n, self.layout, self.shape_grid[objs], self.app_grid[objs],
+            head(self.occ_mlp), head(self.color_mlp), self.cfg.color_uses_shape,
+        )  # fmt: skip
+        occ = torch.sigmoid(self.cfg.occ_logit_scale * logit[..., 0]) * inside
+        return occ, (torch.sigmoid(raw) if n > 0 else None)
 
     def occupancy(self, p: torch.Tensor) -> torch.Tensor:
         """(K, N, 3) world points → (K, N) occupancy."""

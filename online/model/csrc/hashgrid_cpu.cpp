@@ -2,6 +2,10 @@
 // Layout and formulas: online/model/hashgrid.py (tiny-cuda-nn's). Plain C ABI (called with
 // ctypes), OpenMP threads. Built with -ffp-contract=off so that pos = x * scale + 0.5 rounds
 // like the torch reference (two roundings, no FMA), which keeps floor() identical.
+//
+// One pass serves up to two grids on the same points (the model's shape grid on all N points
+// of an object, its appearance grid on the first nb ≤ N of them): corners, weights and table
+// entries are computed once per point and level and used for both tables.
 #include <cstdint>
 #include <cstring>
 #include <vector>
@@ -11,120 +15,161 @@ namespace {
 
 struct Level {
     float scale;
-    uint32_t res;
+    uint32_t res, res2;
     uint32_t size;
+    uint32_t mask;  // size - 1 when size is a power of two, else 0
     int64_t offset;  // in entries
     int hashed;
 };
 
-inline uint32_t corner_index(const Level& L, uint32_t cx, uint32_t cy, uint32_t cz) {
-    uint32_t h;
-    if (L.hashed) {
-        h = (cx * 1u) ^ (cy * 2654435761u) ^ (cz * 805459861u);
-    } else {
-        h = cx + cy * L.res + cz * L.res * L.res;
-    }
-    return h % L.size;
-}
-
 inline float clamp01(float v) { return v < 0.f ? 0.f : (v > 1.f ? 1.f : v); }
 
+inline uint32_t wrap(uint32_t h, const Level& L) {
+    // h mod size, exactly: a mask for power-of-two tables, else a division only when needed.
+    if (L.mask) return h & L.mask;
+    return h >= L.size ? h % L.size : h;
+}
+
+// The 8 corners of point (px, py, pz) in level L: table entries e[c] and trilinear weights w[c]
+// (corner c = (c & 1, (c >> 1) & 1, (c >> 2) & 1), weight (wx · wy) · wz as the reference).
+inline void corners(const Level& L, float px, float py, float pz, uint32_t e[8], float w[8]) {
+    float p[3] = {px * L.scale, py * L.scale, pz * L.scale};
+    uint32_t g[3];
+    float f[3];
+    for (int d = 0; d < 3; ++d) {
+        p[d] = p[d] + 0.5f;
+        float fl = __builtin_floorf(p[d]);
+        g[d] = (uint32_t)(int)fl;
+        f[d] = p[d] - fl;
+    }
+    uint32_t hx[2], hy[2], hz[2];
+    if (L.hashed) {
+        hx[0] = g[0]; hx[1] = g[0] + 1u;
+        hy[0] = g[1] * 2654435761u; hy[1] = (g[1] + 1u) * 2654435761u;
+        hz[0] = g[2] * 805459861u; hz[1] = (g[2] + 1u) * 805459861u;
+        for (int c = 0; c < 8; ++c)
+            e[c] = wrap(hx[c & 1] ^ hy[(c >> 1) & 1] ^ hz[(c >> 2) & 1], L);
+    } else {
+        hx[0] = g[0]; hx[1] = g[0] + 1u;
+        hy[0] = g[1] * L.res; hy[1] = (g[1] + 1u) * L.res;
+        hz[0] = g[2] * L.res2; hz[1] = (g[2] + 1u) * L.res2;
+        for (int c = 0; c < 8; ++c)
+            e[c] = wrap(hx[c & 1] + hy[(c >> 1) & 1] + hz[(c >> 2) & 1], L);
+    }
+    const float wx[2] = {1.f - f[0], f[0]}, wy[2] = {1.f - f[1], f[1]},
+                wz[2] = {1.f - f[2], f[2]};
+    for (int c = 0; c < 8; ++c) w[c] = wx[c & 1] * wy[(c >> 1) & 1] * wz[(c >> 2) & 1];
+}
+
+// Grid a on all N points of each object, grid b (when pb) on the first nb of them.
+// x (K, N, 3); pa, pb (K, E·F); oa (K, N, L·F); ob (K, nb, L·F).
 template <int F>
-void forward_impl(const float* x, const float* params, float* out, int64_t K, int64_t N,
-                  const std::vector<Level>& levels, int64_t n_entries, int threads) {
+void forward_impl(const float* x, const float* pa, const float* pb, float* oa, float* ob,
+                  int64_t K, int64_t N, int64_t nb, const std::vector<Level>& levels,
+                  int64_t n_entries, int threads) {
     const int nl = (int)levels.size();
     const int64_t total = K * N;
+    const int64_t LF = (int64_t)nl * F;
 #pragma omp parallel for schedule(static) num_threads(threads)
     for (int64_t i = 0; i < total; ++i) {
-        const int64_t k = i / N;
-        const float* table = params + k * n_entries * F;
+        const int64_t k = i / N, j = i - k * N;
+        const bool two = pb != nullptr && j < nb;
+        const float* ta = pa + k * n_entries * F;
+        const float* tb = two ? pb + k * n_entries * F : nullptr;
         const float px = clamp01(x[3 * i]), py = clamp01(x[3 * i + 1]), pz = clamp01(x[3 * i + 2]);
-        float* o = out + i * (int64_t)nl * F;
+        float* o = oa + i * LF;
+        float* q = two ? ob + (k * nb + j) * LF : nullptr;
         for (int l = 0; l < nl; ++l) {
             const Level& L = levels[l];
-            float p[3] = {px * L.scale, py * L.scale, pz * L.scale};
-            uint32_t g[3];
-            float f[3];
-            for (int d = 0; d < 3; ++d) {
-                p[d] = p[d] + 0.5f;
-                float fl = __builtin_floorf(p[d]);
-                g[d] = (uint32_t)(int)fl;
-                f[d] = p[d] - fl;
-            }
+            uint32_t e[8];
+            float w[8];
+            corners(L, px, py, pz, e, w);
             float acc[F];
-            for (int j = 0; j < F; ++j) acc[j] = 0.f;
-            const float* tl = table + L.offset * F;
+            for (int f = 0; f < F; ++f) acc[f] = 0.f;
+            const float* tl = ta + L.offset * F;
             for (int c = 0; c < 8; ++c) {
-                const int bx = c & 1, by = (c >> 1) & 1, bz = (c >> 2) & 1;
-                const float wx = bx ? f[0] : 1.f - f[0];
-                const float wy = by ? f[1] : 1.f - f[1];
-                const float wz = bz ? f[2] : 1.f - f[2];
-                const float w = wx * wy * wz;
-                const uint32_t e = corner_index(L, g[0] + bx, g[1] + by, g[2] + bz);
-                const float* t = tl + (int64_t)e * F;
-                for (int j = 0; j < F; ++j) acc[j] += w * t[j];
+                const float* t = tl + (int64_t)e[c] * F;
+                for (int f = 0; f < F; ++f) acc[f] += w[c] * t[f];
             }
-            for (int j = 0; j < F; ++j) o[l * F + j] = acc[j];
+            for (int f = 0; f < F; ++f) o[l * F + f] = acc[f];
+            if (two) {
+                for (int f = 0; f < F; ++f) acc[f] = 0.f;
+                const float* ul = tb + L.offset * F;
+                for (int c = 0; c < 8; ++c) {
+                    const float* t = ul + (int64_t)e[c] * F;
+                    for (int f = 0; f < F; ++f) acc[f] += w[c] * t[f];
+                }
+                for (int f = 0; f < F; ++f) q[l * F + f] = acc[f];
+            }
         }
     }
 }
 
+// Gradients of forward_impl w.r.t. the tables: ga (K, E·F) from go_a (K, N, L·F), and gb from
+// go_b (K, nb, L·F) when gb. Each thread scatters into its own buffers (no atomics), summed after.
 template <int F>
-void backward_impl(const float* x, const float* grad_out, float* grad_params, int64_t K,
-                   int64_t N, const std::vector<Level>& levels, int64_t n_entries, int threads) {
+void backward_impl(const float* x, const float* go_a, const float* go_b, float* ga, float* gb,
+                   int64_t K, int64_t N, int64_t nb, const std::vector<Level>& levels,
+                   int64_t n_entries, int threads) {
     const int nl = (int)levels.size();
     const int64_t total = K * N;
+    const int64_t LF = (int64_t)nl * F;
     const int64_t P = K * n_entries * F;
+    const int ngrids = gb != nullptr ? 2 : 1;
     if (threads < 1) threads = 1;
-    // One private gradient buffer per thread (tables are small: 65k floats per grid), summed after.
-    std::vector<float> bufs((size_t)(threads > 1 ? threads - 1 : 0) * (size_t)P, 0.f);
-    std::memset(grad_params, 0, sizeof(float) * (size_t)P);
+    std::vector<float> bufs((size_t)(threads > 1 ? threads - 1 : 0) * (size_t)(ngrids * P), 0.f);
+    std::memset(ga, 0, sizeof(float) * (size_t)P);
+    if (gb) std::memset(gb, 0, sizeof(float) * (size_t)P);
 #pragma omp parallel num_threads(threads)
     {
         const int tid = omp_get_thread_num();
         const int nt = omp_get_num_threads();
-        float* gbuf = tid == 0 ? grad_params : bufs.data() + (size_t)(tid - 1) * (size_t)P;
+        float* bufa = tid == 0 ? ga : bufs.data() + (size_t)(tid - 1) * (size_t)(ngrids * P);
+        float* bufb = gb == nullptr ? nullptr : (tid == 0 ? gb : bufa + P);
         const int64_t chunk = (total + nt - 1) / nt;
         const int64_t lo = tid * chunk, hi = lo + chunk < total ? lo + chunk : total;
         for (int64_t i = lo; i < hi; ++i) {
-            const int64_t k = i / N;
-            float* gt = gbuf + k * n_entries * F;
+            const int64_t k = i / N, j = i - k * N;
+            const bool two = bufb != nullptr && j < nb;
+            float* gta = bufa + k * n_entries * F;
+            float* gtb = two ? bufb + k * n_entries * F : nullptr;
             const float px = clamp01(x[3 * i]), py = clamp01(x[3 * i + 1]),
                         pz = clamp01(x[3 * i + 2]);
-            const float* go = grad_out + i * (int64_t)nl * F;
+            const float* g = go_a + i * LF;
+            const float* h = two ? go_b + (k * nb + j) * LF : nullptr;
             for (int l = 0; l < nl; ++l) {
                 const Level& L = levels[l];
-                float p[3] = {px * L.scale, py * L.scale, pz * L.scale};
-                uint32_t g[3];
-                float f[3];
-                for (int d = 0; d < 3; ++d) {
-                    p[d] = p[d] + 0.5f;
-                    float fl = __builtin_floorf(p[d]);
-                    g[d] = (uint32_t)(int)fl;
-                    f[d] = p[d] - fl;
-                }
+                uint32_t e[8];
+                float w[8];
+                corners(L, px, py, pz, e, w);
                 float gl[F];
-                for (int j = 0; j < F; ++j) gl[j] = go[l * F + j];
-                float* tl = gt + L.offset * F;
+                for (int f = 0; f < F; ++f) gl[f] = g[l * F + f];
+                float* tl = gta + L.offset * F;
                 for (int c = 0; c < 8; ++c) {
-                    const int bx = c & 1, by = (c >> 1) & 1, bz = (c >> 2) & 1;
-                    const float wx = bx ? f[0] : 1.f - f[0];
-                    const float wy = by ? f[1] : 1.f - f[1];
-                    const float wz = bz ? f[2] : 1.f - f[2];
-                    const float w = wx * wy * wz;
-                    const uint32_t e = corner_index(L, g[0] + bx, g[1] + by, g[2] + bz);
-                    float* t = tl + (int64_t)e * F;
-                    for (int j = 0; j < F; ++j) t[j] += w * gl[j];
+                    float* t = tl + (int64_t)e[c] * F;
+                    for (int f = 0; f < F; ++f) t[f] += w[c] * gl[f];
+                }
+                if (two) {
+                    for (int f = 0; f < F; ++f) gl[f] = h[l * F + f];
+                    float* ul = gtb + L.offset * F;
+                    for (int c = 0; c < 8; ++c) {
+                        float* t = ul + (int64_t)e[c] * F;
+                        for (int f = 0; f < F; ++f) t[f] += w[c] * gl[f];
+                    }
                 }
             }
         }
     }
     if (threads > 1) {
+        for (int gi = 0; gi < ngrids; ++gi) {
+            float* dst = gi == 0 ? ga : gb;
 #pragma omp parallel for schedule(static) num_threads(threads)
-        for (int64_t p = 0; p < P; ++p) {
-            float s = grad_params[p];
-            for (int t = 0; t < threads - 1; ++t) s += bufs[(size_t)t * (size_t)P + p];
-            grad_params[p] = s;
+            for (int64_t p = 0; p < P; ++p) {
+                float s = dst[p];
+                for (int t = 0; t < threads - 1; ++t)
+                    s += bufs[(size_t)t * (size_t)(ngrids * P) + (size_t)gi * (size_t)P + p];
+                dst[p] = s;
+            }
         }
     }
 }
@@ -134,7 +179,9 @@ std::vector<Level> make_levels(int n_levels, const float* scales, const int64_t*
                                const uint8_t* hashed) {
     std::vector<Level> v((size_t)n_levels);
     for (int l = 0; l < n_levels; ++l) {
-        v[l] = Level{scales[l], (uint32_t)res[l], (uint32_t)sizes[l], offsets[l], (int)hashed[l]};
+        const uint32_t r = (uint32_t)res[l], s = (uint32_t)sizes[l];
+        const uint32_t mask = (s & (s - 1)) == 0 ? s - 1 : 0;
+        v[l] = Level{scales[l], r, r * r, s, mask, offsets[l], (int)hashed[l]};
     }
     return v;
 }
@@ -143,35 +190,41 @@ std::vector<Level> make_levels(int n_levels, const float* scales, const int64_t*
 
 extern "C" {
 
-int priorlib_hg_version() { return 1; }
+int priorlib_hg_version() { return 2; }
 
-// Returns 0 on success, -1 for an unsupported feature count.
-int priorlib_hg_forward(const float* x, const float* params, float* out, int64_t K, int64_t N,
-                        int n_levels, int n_features, const float* scales, const int64_t* res,
-                        const int64_t* sizes, const int64_t* offsets, const uint8_t* hashed,
-                        int threads) {
+// Encodes x (K, N, 3) with tables pa into oa (K, N, L·F) and, when pb is not null, with tables
+// pb into ob (K, nb, L·F) for the first nb points of each object, in one pass.
+// Returns 0 on success, -1 for an unsupported feature count, -2 for nb outside [0, N].
+int priorlib_hg_forward2(const float* x, const float* pa, const float* pb, float* oa, float* ob,
+                         int64_t K, int64_t N, int64_t nb, int n_levels, int n_features,
+                         const float* scales, const int64_t* res, const int64_t* sizes,
+                         const int64_t* offsets, const uint8_t* hashed, int threads) {
+    if (pb != nullptr && (nb < 0 || nb > N)) return -2;
     auto levels = make_levels(n_levels, scales, res, sizes, offsets, hashed);
     const int64_t E = offsets[n_levels];
     switch (n_features) {
-        case 1: forward_impl<1>(x, params, out, K, N, levels, E, threads); return 0;
-        case 2: forward_impl<2>(x, params, out, K, N, levels, E, threads); return 0;
-        case 4: forward_impl<4>(x, params, out, K, N, levels, E, threads); return 0;
-        case 8: forward_impl<8>(x, params, out, K, N, levels, E, threads); return 0;
+        case 1: forward_impl<1>(x, pa, pb, oa, ob, K, N, nb, levels, E, threads); return 0;
+        case 2: forward_impl<2>(x, pa, pb, oa, ob, K, N, nb, levels, E, threads); return 0;
+        case 4: forward_impl<4>(x, pa, pb, oa, ob, K, N, nb, levels, E, threads); return 0;
+        case 8: forward_impl<8>(x, pa, pb, oa, ob, K, N, nb, levels, E, threads); return 0;
         default: return -1;
     }
 }
 
-int priorlib_hg_backward(const float* x, const float* grad_out, float* grad_params, int64_t K,
-                         int64_t N, int n_levels, int n_features, const float* scales,
-                         const int64_t* res, const int64_t* sizes, const int64_t* offsets,
-                         const uint8_t* hashed, int threads) {
+// Table gradients of priorlib_hg_forward2: ga (K, E·F) from go_a, gb from go_b (when gb).
+int priorlib_hg_backward2(const float* x, const float* go_a, const float* go_b, float* ga,
+                          float* gb, int64_t K, int64_t N, int64_t nb, int n_levels,
+                          int n_features, const float* scales, const int64_t* res,
+                          const int64_t* sizes, const int64_t* offsets, const uint8_t* hashed,
+                          int threads) {
+    if (gb != nullptr && (nb < 0 || nb > N)) return -2;
     auto levels = make_levels(n_levels, scales, res, sizes, offsets, hashed);
     const int64_t E = offsets[n_levels];
     switch (n_features) {
-        case 1: backward_impl<1>(x, grad_out, grad_params, K, N, levels, E, threads); return 0;
-        case 2: backward_impl<2>(x, grad_out, grad_params, K, N, levels, E, threads); return 0;
-        case 4: backward_impl<4>(x, grad_out, grad_params, K, N, levels, E, threads); return 0;
-        case 8: backward_impl<8>(x, grad_out, grad_params, K, N, levels, E, threads); return 0;
+        case 1: backward_impl<1>(x, go_a, go_b, ga, gb, K, N, nb, levels, E, threads); return 0;
+        case 2: backward_impl<2>(x, go_a, go_b, ga, gb, K, N, nb, levels, E, threads); return 0;
+        case 4: backward_impl<4>(x, go_a, go_b, ga, gb, K, N, nb, levels, E, threads); return 0;
+        case 8: backward_impl<8>(x, go_a, go_b, ga, gb, K, N, nb, levels, E, threads); return 0;
         default: return -1;
     }
 }

@@ -85,6 +85,31 @@ def test_fast_cpu_matches_reference_outputs_and_gradients(features):
     assert g_fast.abs().sum() > 0
 
 
+@pytest.mark.parametrize("nb", [0, 700, 2000])
+def test_fast_cpu_pair_matches_two_reference_encodings(nb):
+    """Both grids in one pass (shape on all points, appearance on the first nb) = two encodings."""
+    lay = GridLayout(8, 2, 9, 4, 1.6)
+    g = torch.Generator().manual_seed(1)
+    pa = init_params(2, lay, 1.0, g).requires_grad_()
+    pb = init_params(2, lay, 1.0, g).requires_grad_()
+    x = torch.rand(2, 2000, 3, generator=g) * 1.2 - 0.1
+    oa, ob = hashgrid_cpu.encode_pair(x, pa, pb, nb, lay)
+    ra = encode(x, pa, lay, "torch")
+    rb = encode(x[:, :nb].contiguous(), pb, lay, "torch")
+    torch.testing.assert_close(oa, ra)
+    torch.testing.assert_close(ob, rb)
+    ga, gb = torch.randn_like(ra), torch.randn_like(rb)
+    fast = torch.autograd.grad([oa, ob], [pa, pb], [ga, gb])
+    ref = torch.autograd.grad([ra, rb], [pa, pb], [ga, gb], allow_unused=True)
+    torch.testing.assert_close(fast[0], ref[0], rtol=1e-5, atol=1e-5)
+    if nb:
+        torch.testing.assert_close(fast[1], ref[1], rtol=1e-5, atol=1e-5)
+    else:
+        assert fast[1].abs().max() == 0
+    with pytest.raises(ValueError, match="nb must be"):
+        hashgrid_cpu.encode_pair(x, pa, pb, 2001, lay)
+
+
 def test_fast_cpu_default_layout_and_levels():
     lay = GridLayout.from_config(ModelConfig())
     g = torch.Generator().manual_seed(3)
