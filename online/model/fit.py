@@ -118,15 +118,29 @@ def _step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
         Ru, Su = tf.shape[1:]
         pts.append((of[:, :, None] + df[:, :, None] * tf[..., None]).reshape(K, Ru * Su, 3))
     occ, col = model.query(torch.cat(pts, dim=1), n_color=Rm * Sm, objs=objs)
-    rm = composite(occ[:, : Rm * Sm].reshape(K, Rm, Sm), tm, col.reshape(K, Rm, Sm, 3))
-    parts = [
-        ray_losses(rm, _stack(obj, "color"), _stack(obj, "depth"), _stack(obj, "mask"), cfg.var_eps)
-    ]
+    # eqs. (1)-(6): fused per ray on the fast CPU path, the reference composite + losses else
+    losses = _losses_cpu if model.backend == "cpu" else _losses_reference
+    targets = (_stack(obj, "color"), _stack(obj, "depth"), _stack(obj, "mask"))
+    om = occ[:, : Rm * Sm].reshape(K, Rm, Sm)
+    parts = [losses(om, tm, col.reshape(K, Rm, Sm, 3), *targets, cfg.var_eps)]
     if has_free:
-        rf = composite(occ[:, Rm * Sm :].reshape(K, Ru, Su), tf)
-        zeros = torch.zeros_like(rf["depth"])
-        parts.append(ray_losses(rf, torch.zeros_like(rf["color"]), zeros, zeros, cfg.var_eps))
+        zeros = occ.new_zeros((K, Ru))
+        z3 = occ.new_zeros((K, Ru, 3))
+        om = occ[:, Rm * Sm :].reshape(K, Ru, Su)
+        parts.append(losses(om, tf, None, z3, zeros, zeros, cfg.var_eps))
     return total_loss(parts, cfg.w_color, cfg.w_depth, cfg.w_mask)
+
+
+def _losses_reference(occ, t, col, color, depth, mask, var_eps):
+    """Eqs. (1)-(3) (:func:`composite`) then (4)-(6) (:func:`ray_losses`): per-ray losses."""
+    return ray_losses(composite(occ, t, col), color, depth, mask, var_eps)
+
+
+def _losses_cpu(occ, t, col, color, depth, mask, var_eps):
+    """The same, fused per ray in C++ (:mod:`online.model.render_cpu`)."""
+    from online.model.render_cpu import ray_losses_fused
+
+    return ray_losses_fused(occ, t, col, color, depth, mask, var_eps)
 
 
 def _chunk_size(cfg: FitConfig, device: torch.device, K: int, points_per_object: int) -> int:

@@ -1,5 +1,8 @@
 """Fast CPU hash encoding: a fused C++/OpenMP kernel (``csrc/hashgrid_cpu.cpp``) via ctypes.
 
+(The same library also holds the fused volume rendering + losses of the fit,
+:mod:`online.model.render_cpu`.)
+
 Why this path (measured, see ``docs/model.md`` and ``benchmarks/fit.py``): the torch reference
 materialises (N, 8) corner indices and weights per level and its backward is a scatter-add
 ``index_put``; the fused kernel recomputes corners on the fly, keeps each level's 16 KB table in
@@ -107,6 +110,15 @@ def _load() -> ctypes.CDLL | None:
                 fn = getattr(lib, name)
                 fn.argtypes = args
                 fn.restype = i32
+            f32 = ctypes.c_float  # volume rendering + losses (online/model/render_cpu.py)
+            lib.priorlib_render_loss_forward.argtypes = (
+                [ptr] * 6 + [i64, i32, f32] + [ptr] * 3 + [i32]
+            )
+            lib.priorlib_render_loss_backward.argtypes = (
+                [ptr] * 6 + [i64, i32, f32] + [ptr] * 5 + [i32]
+            )
+            lib.priorlib_render_loss_forward.restype = i32
+            lib.priorlib_render_loss_backward.restype = i32
             if lib.priorlib_hg_version() != 2:
                 raise RuntimeError("kernel version mismatch")
             _lib = lib

@@ -230,3 +230,111 @@ int priorlib_hg_backward2(const float* x, const float* go_a, const float* go_b, 
 }
 
 }  // extern "C"
+
+namespace {
+
+// ---------------------------------------------------------------------------------------------
+// Volume rendering and per-ray losses, eqs. (1)-(6) of the paper (reference: render.py and
+// losses.py), fused per ray. occ, t (R, S) with samples sorted along each ray; col (R, S, 3) or
+// null (then Ĉ = 0); targets C (R, 3), D (R), M (R). Per-ray outputs: l_col = M·Σ|C − Ĉ|,
+// l_depth = M·|D − D̂| / (sqrt(V̂) + eps), l_mask = |M − M̂|. The backward takes the gradients of
+// the three per-ray losses and returns those of occ and col (V̂ is detached, as the reference).
+
+inline float sgn(float v) { return v > 0.f ? 1.f : (v < 0.f ? -1.f : 0.f); }
+
+struct RayOut {
+    float rgb[3], depth, mask, var;
+};
+
+inline RayOut composite_ray(const float* o, const float* t, const float* c, int S) {
+    RayOut r{{0.f, 0.f, 0.f}, 0.f, 0.f, 0.f};
+    float T = 1.f;
+    float w[256];
+    for (int i = 0; i < S; ++i) {
+        w[i] = o[i] * T;
+        T = T * (1.f - o[i]);
+        r.depth += w[i] * t[i];
+        r.mask += w[i];
+        if (c)
+            for (int j = 0; j < 3; ++j) r.rgb[j] += w[i] * c[3 * i + j];
+    }
+    for (int i = 0; i < S; ++i) {
+        const float d = t[i] - r.depth;
+        r.var += w[i] * (d * d);
+    }
+    return r;
+}
+
+}  // namespace
+
+extern "C" {
+
+// Returns 0, or -1 when S exceeds the kernel's 256 samples per ray.
+int priorlib_render_loss_forward(const float* occ, const float* t, const float* col,
+                                 const float* C, const float* D, const float* M, int64_t R,
+                                 int S, float eps, float* l_col, float* l_depth, float* l_mask,
+                                 int threads) {
+    if (S > 256) return -1;
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t r = 0; r < R; ++r) {
+        const RayOut o = composite_ray(occ + r * S, t + r * S, col ? col + r * S * 3 : nullptr, S);
+        const float m = M[r];
+        float lc = 0.f;
+        for (int j = 0; j < 3; ++j) {
+            const float d = C[3 * r + j] - o.rgb[j];
+            lc += d < 0.f ? -d : d;
+        }
+        l_col[r] = m * lc;
+        const float sd = __builtin_sqrtf(o.var > 0.f ? o.var : 0.f) + eps;
+        const float dd = D[r] - o.depth;
+        l_depth[r] = m * (dd < 0.f ? -dd : dd) / sd;
+        const float dm = m - o.mask;
+        l_mask[r] = dm < 0.f ? -dm : dm;
+    }
+    return 0;
+}
+
+int priorlib_render_loss_backward(const float* occ, const float* t, const float* col,
+                                  const float* C, const float* D, const float* M, int64_t R,
+                                  int S, float eps, const float* g_col, const float* g_depth,
+                                  const float* g_mask, float* d_occ, float* d_colors,
+                                  int threads) {
+    if (S > 256) return -1;
+#pragma omp parallel for schedule(static) num_threads(threads)
+    for (int64_t r = 0; r < R; ++r) {
+        const float* o = occ + r * S;
+        const float* tr = t + r * S;
+        const float* c = col ? col + r * S * 3 : nullptr;
+        const RayOut out = composite_ray(o, tr, c, S);
+        const float m = M[r];
+        float drgb[3];  // dL/dĈ
+        for (int j = 0; j < 3; ++j) drgb[j] = -g_col[r] * m * sgn(C[3 * r + j] - out.rgb[j]);
+        const float sd = __builtin_sqrtf(out.var > 0.f ? out.var : 0.f) + eps;
+        const float ddepth = -g_depth[r] * m * sgn(D[r] - out.depth) / sd;  // dL/dD̂
+        const float dmask = -g_mask[r] * sgn(m - out.mask);                 // dL/dM̂
+        // dL/dw_i, then dL/do_i = T_i (gw_i − U_i), U_i = Σ_{k>i} gw_k o_k Π_{i<j<k} (1 − o_j)
+        float gw[256], T[256];
+        float acc = 1.f;
+        for (int i = 0; i < S; ++i) {
+            T[i] = acc;
+            acc = acc * (1.f - o[i]);
+            gw[i] = ddepth * tr[i] + dmask;
+            if (c) gw[i] += drgb[0] * c[3 * i] + drgb[1] * c[3 * i + 1] + drgb[2] * c[3 * i + 2];
+        }
+        float U = 0.f;
+        for (int i = S - 1; i >= 0; --i) {
+            d_occ[r * S + i] = T[i] * (gw[i] - U);
+            U = gw[i] * o[i] + (1.f - o[i]) * U;
+        }
+        if (c && d_colors) {
+            float* dc = d_colors + r * S * 3;
+            for (int i = 0; i < S; ++i) {
+                const float w = o[i] * T[i];
+                for (int j = 0; j < 3; ++j) dc[3 * i + j] = drgb[j] * w;
+            }
+        }
+    }
+    return 0;
+}
+
+}  // extern "C"

@@ -73,3 +73,49 @@ def test_shape_errors():
         composite(torch.zeros(4, 3), torch.zeros(4, 2))
     with pytest.raises(ValueError, match="color must be"):
         composite(torch.zeros(4, 3), torch.zeros(4, 3), torch.zeros(4, 3))
+
+
+def _rays(K, R, S, seed, saturate=False):
+    g = torch.Generator().manual_seed(seed)
+    occ = torch.rand(K, R, S, generator=g) * 0.8
+    if saturate:  # o = 1 and o = 0 exactly, where the cumprod gradient needs care
+        occ[:, :5, 2] = 1.0
+        occ[:, 5:10] = 0.0
+    t = (torch.rand(K, R, S, generator=g) + 0.5).sort(-1).values
+    col = torch.rand(K, R, S, 3, generator=g)
+    C = torch.rand(K, R, 3, generator=g)
+    D = torch.rand(K, R, generator=g) + 0.7
+    M = (torch.rand(K, R, generator=g) > 0.3).float()
+    return occ, t, col, C, D, M
+
+
+@pytest.mark.parametrize("with_color, saturate", [(True, False), (False, False), (True, True)])
+def test_fused_cpu_render_losses_match_reference(with_color, saturate):
+    """The fused per-ray kernel (fast CPU fit path) = eqs. (1)–(6) of the reference, outputs and
+    gradients w.r.t. occupancy and colour."""
+    from online.model.render_cpu import ray_losses_fused
+
+    occ, t, col, C, D, M = _rays(
+        2, 700, 14, seed=int(with_color) + 2 * int(saturate), saturate=saturate
+    )
+    col = col if with_color else None
+    g = torch.Generator().manual_seed(9)
+    up = {k: torch.randn(2, 700, generator=g) for k in ("color", "depth", "mask")}
+    res = []
+    for fused in (False, True):
+        o = occ.clone().requires_grad_()
+        c = col.clone().requires_grad_() if col is not None else None
+        if fused:
+            L = ray_losses_fused(o, t, c, C, D, M, 1e-4)
+        else:
+            L = ray_losses(composite(o, t, c), C, D, M)
+        loss = sum((L[k] * up[k]).sum() for k in up)
+        grads = torch.autograd.grad(loss, [o] + ([c] if c is not None else []))
+        res.append(({k: v.detach() for k, v in L.items()}, grads))
+    (ref, g_ref), (fast, g_fast) = res
+    for k in ref:
+        torch.testing.assert_close(fast[k], ref[k], msg=k)
+    for a, b in zip(g_fast, g_ref):
+        assert torch.isfinite(a).all()
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-5)
+    assert g_ref[0].abs().sum() > 0
