@@ -118,8 +118,13 @@ def test_fast_cpu_default_layout_and_levels():
     ref, fast = encode(x, params, lay, "torch"), encode(x, params, lay, "cpu")
     torch.testing.assert_close(fast, ref)
     go = torch.randn_like(ref)
+    # sums of ~4096 · 8 terms per entry in a different order (the reference's scatter-add order
+    # varies between runs): float32 rounding up to ~1e-5 on entries of magnitude ~1
     torch.testing.assert_close(
-        torch.autograd.grad(fast, params, go)[0], torch.autograd.grad(ref, params, go)[0]
+        torch.autograd.grad(fast, params, go)[0],
+        torch.autograd.grad(ref, params, go)[0],
+        rtol=1e-5,
+        atol=1e-5,
     )
     # the level view addresses the same numbers as the flat layout
     t0 = level_table(params, lay, 0)
@@ -134,6 +139,27 @@ def test_kernel_builds_into_a_fresh_cache(tmp_path, monkeypatch):
     path = hashgrid_cpu.library_path()
     assert path.parent == tmp_path and path.is_file()
     assert not list(tmp_path.glob(".tmp-*"))
+
+
+def test_kernel_build_retries_without_march_native(tmp_path, monkeypatch):
+    """A compiler that rejects -march=native still gets a (portable) kernel."""
+    import shutil
+
+    cxx = tmp_path / "cxx"
+    cxx.write_text(
+        f'#!/bin/sh\nfor a in "$@"; do [ "$a" = -march=native ] && exit 1; done\n'
+        f'exec {shutil.which("g++")} "$@"\n'
+    )
+    cxx.chmod(0o755)
+    monkeypatch.setenv("PRIORLIB_CACHE", str(tmp_path / "cache"))
+    monkeypatch.setenv("CXX", str(cxx))
+    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
+    monkeypatch.setattr(hashgrid_cpu, "_error", None)
+    assert hashgrid_cpu.available(), hashgrid_cpu.build_error()
+    lay = GridLayout(4, 2, 8, 4, 1.5)
+    p = init_params(1, lay, 1.0, torch.Generator().manual_seed(0))
+    x = torch.rand(1, 100, 3)
+    torch.testing.assert_close(encode(x, p, lay, "cpu"), encode(x, p, lay, "torch"))
 
 
 def test_missing_compiler_falls_back_to_torch_with_warning(tmp_path, monkeypatch):
