@@ -38,7 +38,7 @@ def print_table(doc: dict) -> None:
     from rich.table import Table
 
     emb = (f"{doc['clip_model']} ({doc['clip_pretrained']}), dim {doc['embedding_dim']}"
-           if doc["has_embeddings"] else f"none ({doc['no_embeddings_reason']})")  # fmt: skip
+           if doc["has_embeddings"] else "none (--json says why)")  # fmt: skip
     title = (f"{doc['path']}: {doc['n_objects']} objects, {doc['bytes'] / 1e6:.1f} MB, "
              f"schema {doc['schema_version']}, embeddings {emb}")  # fmt: skip
     t = Table()
