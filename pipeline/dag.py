@@ -63,9 +63,14 @@ def dir_digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def stage_key(name: str, version: int, cfg, inputs: dict[str, str]) -> str:
-    """The content key of a stage output (see the module docstring)."""
-    blob = json.dumps({"stage": name, "version": version, "config": config_hash(cfg),
+def stage_key(stage, cfg, inputs: dict[str, str]) -> str:
+    """The content key of a stage output (see the module docstring).
+
+    Config fields named in ``stage.key_ignores`` (threads, progress bars: settings that do not
+    change the outputs) are left out, so changing them redoes nothing.
+    """
+    conf = {k: v for k, v in to_dict(cfg).items() if k not in getattr(stage, "key_ignores", ())}
+    blob = json.dumps({"stage": stage.name, "version": stage.version, "config": config_hash(conf),
                        "inputs": dict(sorted(inputs.items()))}, sort_keys=True)  # fmt: skip
     return hashlib.sha256(blob.encode()).hexdigest()
 
@@ -115,7 +120,7 @@ def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_dig
     inputs = expected_inputs(workdir, obj.id, stage, raw_digest)
     if inputs is None:
         return Event(obj.id, stage.name, "blocked", message="upstream output missing or dropped")
-    key = stage_key(stage.name, stage.version, cfg, inputs)
+    key = stage_key(stage, cfg, inputs)
     final = object_dir(workdir, obj.id, stage.name)
     rec = read_done(final)
     if rec is not None and rec.get("key") == key:
@@ -218,7 +223,7 @@ def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_met
     stage = registry.stage(name)
     entries = global_entries(workdir, objects, stage.upstream)
     inputs = {e.obj.id: {s: r["digest"] for s, r in e.records.items()} for e in entries}
-    key = stage_key(name, stage.version, cfg, {"objects": json.dumps(inputs, sort_keys=True)})
+    key = stage_key(stage, cfg, {"objects": json.dumps(inputs, sort_keys=True)})
     rec_path = Path(workdir) / name / DONE
     rec = json.loads(rec_path.read_text()) if rec_path.is_file() else None
     if rec and rec.get("key") == key and rec.get("out") == str(out_path) and out_path.is_file():

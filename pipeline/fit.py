@@ -41,6 +41,7 @@ class FitStage(Stage):
     config_cls = FitStageConfig
     upstream = ("render",)
     main_output = "model.safetensors"
+    key_ignores = ("progress",)
 
     @classmethod
     def add_cli_args(cls, parser) -> None:

@@ -71,7 +71,7 @@ def object_status(workdir: Path, o, wf) -> dict:
             st["state"] = "missing" if inputs is not None else "blocked"
         else:
             cfg = wf.stages.get(name) or from_dict(stage.config_cls, {})
-            key = stage_key(name, stage.version, cfg, inputs) if inputs is not None else None
+            key = stage_key(stage, cfg, inputs) if inputs is not None else None
             if rec["status"] == "dropped":
                 st["state"] = "dropped"
                 row["kept"], row["reason"] = False, rec["reason"]
@@ -95,9 +95,7 @@ def _why_stale(rec: dict, stage, cfg, inputs) -> str:
     changed = [k for k, v in inputs.items() if rec.get("inputs", {}).get(k) != v]
     if changed:
         return f"input changed ({', '.join(changed)})"
-    return (
-        "config changed" if stage_key(stage.name, stage.version, cfg, inputs) != rec["key"] else ""
-    )
+    return "config changed" if stage_key(stage, cfg, inputs) != rec["key"] else ""
 
 
 def status(workdir: Path) -> dict:

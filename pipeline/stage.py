@@ -78,6 +78,8 @@ class Stage:
     """Stages whose outputs (for the same object) this stage reads."""
     main_output: ClassVar[str | None] = None
     """File name of the main output, listed by ``priorlib status --json``."""
+    key_ignores: ClassVar[tuple[str, ...]] = ()
+    """Config fields that do not change the outputs (threads, progress): not in the content key."""
 
     def run(self, ctx: StageContext) -> dict:  # pragma: no cover - interface
         """Do the work, write into ``ctx.out_dir``; return a JSON-able summary."""

@@ -18,6 +18,7 @@ class RenderStage(Stage):
     config_cls = RenderConfig
     upstream = ("clean",)
     main_output = "views.h5"
+    key_ignores = ("threads",)
 
     @classmethod
     def add_cli_args(cls, parser) -> None:

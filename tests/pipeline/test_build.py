@@ -68,6 +68,11 @@ def test_rebuild_redoes_only_what_changed(source, tmp_path, cli):
     assert _ran(work) == sorted(
         [(f"thing{i}", s) for i in range(3) for s in stages[1:]] + [("*", "index")]
     )
+    wf2 = tmp_path / "tiny2.yaml"  # settings that change no output (progress, threads) redo nothing
+    wf2.write_text(FAST.replace("preview_mesh: false", "preview_mesh: false, progress: true")
+                   .replace("resolution: 48}", "resolution: 48, threads: 1}"))  # fmt: skip
+    cli("build", src, "-o", lib, "--workflow", wf2, "--quiet", "--views", "5", check=True, env=ENV)
+    assert _ran(work) == []
     doc = json.loads(cli("status", work, "--json").stdout)
     assert all(st["state"] == "done" for o in doc["objects"] for st in o["stages"].values())
 
