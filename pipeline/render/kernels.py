@@ -20,6 +20,7 @@ except ImportError:  # pragma: no cover - exercised where numba is missing
 AVAILABLE = numba is not None
 
 
+
 def _make_rays(o, a, b, c, rows, start, offsets, out):  # pragma: no cover - compiled
     """out[j] = (o, u·a + v·b + c) for the pixels (u, v) of the row spans, in order."""
     for i in range(rows.shape[0]):
@@ -96,9 +97,88 @@ def _write_hits(
                 color[y, x, k] = alb * shade
 
 
+def _cover_front_boxes(
+    vertices, faces, normals, offset, scale, cam, R_cw, t_cw, fx, fy, cx, cy, width, height,
+    pad, out,
+):  # pragma: no cover - compiled  # fmt: skip
+    """out[y, x] = True for every pixel centre (x, y) within ``pad`` px of the 2-D bounding box
+    of the projection of a face seen from its front.
+
+    Face f (normals (F, 3) n_f, offset (F,) n_f · v0, scale (F,) its rounding scale) is front
+    from camera centre cam when ``n_f · v0 − n_f · cam ≤ 10⁻⁶ · scale_f · (1 + |cam|)``.
+    Vertices project as ``p = R_cw v + t_cw``, ``(u, v) = (fx p_x / p_z + cx, fy p_y / p_z + cy)``.
+    A ray through pixel centre q can only hit f if q lies in f's projected triangle, hence in
+    its box, so the marked pixels hold every front hit. Valid only while every front face lies
+    in front of the camera: returns False (the caller falls back) when one does not.
+    """
+    nv = vertices.shape[0]
+    uv = np.empty((nv, 2))
+    z = np.empty(nv)
+    for i in range(nv):
+        p0 = R_cw[0, 0] * vertices[i, 0] + R_cw[0, 1] * vertices[i, 1] + R_cw[0, 2] * vertices[i, 2]
+        p1 = R_cw[1, 0] * vertices[i, 0] + R_cw[1, 1] * vertices[i, 1] + R_cw[1, 2] * vertices[i, 2]
+        p2 = R_cw[2, 0] * vertices[i, 0] + R_cw[2, 1] * vertices[i, 1] + R_cw[2, 2] * vertices[i, 2]
+        p0, p1, p2 = p0 + t_cw[0], p1 + t_cw[1], p2 + t_cw[2]
+        z[i] = p2
+        if p2 > 1e-9:
+            uv[i, 0] = fx * p0 / p2 + cx
+            uv[i, 1] = fy * p1 / p2 + cy
+    tol = 1e-6 * (1.0 + np.sqrt(cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2]))
+    for f in range(faces.shape[0]):
+        side = offset[f] - (normals[f, 0] * cam[0] + normals[f, 1] * cam[1] + normals[f, 2] * cam[2])
+        if side > tol * scale[f]:
+            continue  # seen from behind
+        a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]
+        if z[a] <= 1e-9 or z[b] <= 1e-9 or z[c] <= 1e-9:
+            return False
+        u0 = min(uv[a, 0], min(uv[b, 0], uv[c, 0])) - pad
+        u1 = max(uv[a, 0], max(uv[b, 0], uv[c, 0])) + pad
+        v0 = min(uv[a, 1], min(uv[b, 1], uv[c, 1])) - pad
+        v1 = max(uv[a, 1], max(uv[b, 1], uv[c, 1])) + pad
+        if u1 < 0.0 or v1 < 0.0 or u0 > width - 1 or v0 > height - 1:
+            continue
+        x0, x1 = max(int(np.ceil(u0)), 0), min(int(np.floor(u1)), width - 1)
+        y0, y1 = max(int(np.ceil(v0)), 0), min(int(np.floor(v1)), height - 1)
+        for y in range(y0, y1 + 1):
+            for x in range(x0, x1 + 1):
+                out[y, x] = True
+    return True
+
+
+def _mask_runs(mask):  # pragma: no cover - compiled
+    """Runs of True pixels of mask (H, W): rows, start, stop (n,) int64, row-major order."""
+    n = 0
+    for y in range(mask.shape[0]):
+        prev = False
+        for x in range(mask.shape[1]):
+            if mask[y, x] and not prev:
+                n += 1
+            prev = mask[y, x]
+    rows = np.empty(n, np.int64)
+    start = np.empty(n, np.int64)
+    stop = np.empty(n, np.int64)
+    i = 0
+    for y in range(mask.shape[0]):
+        prev = False
+        for x in range(mask.shape[1]):
+            m = mask[y, x]
+            if m and not prev:
+                rows[i], start[i] = y, x
+            if prev and not m:
+                stop[i] = x
+                i += 1
+            prev = m
+        if prev:
+            stop[i] = mask.shape[1]
+            i += 1
+    return rows, start, stop
+
+
 if AVAILABLE:
     make_rays = _jit(_make_rays)
     back_faces = _jit(_back_faces)
     write_hits = _jit(_write_hits)
+    cover_front_boxes = _jit(_cover_front_boxes)
+    mask_runs = _jit(_mask_runs)
 else:  # pragma: no cover
-    make_rays = back_faces = write_hits = None
+    make_rays = back_faces = write_hits = cover_front_boxes = mask_runs = None

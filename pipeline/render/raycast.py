@@ -19,7 +19,7 @@ import time
 
 import numpy as np
 
-from online.camera import project
+from online.camera import invert_pose, project
 from pipeline.render import kernels
 from pipeline.render.common import ViewBuffer, check_cameras, local_pose
 from pipeline.render.mesh import RenderMesh
@@ -35,7 +35,15 @@ class RaycastRenderer:
         self.offset = mesh.center
         local = mesh.translated(-self.offset)
         self.hull = _hull_points(local.vertices)  # (P, 3) enough for the image footprint
-        self.face_normals = local.face_normals().astype(np.float32)  # (F, 3)
+        fn = local.face_normals()  # (F, 3) float64
+        self.face_normals = fn.astype(np.float32)  # (F, 3)
+        # for the front-face footprint: n_f, n_f · v0 and the rounding scale |n_f| (|v0| + 1)
+        self.face_normals_f64 = np.ascontiguousarray(fn)
+        self.vertices = np.ascontiguousarray(local.vertices, dtype=np.float64)  # (V, 3)
+        self.faces = np.ascontiguousarray(local.faces, dtype=np.int64)  # (F, 3)
+        v0 = self.vertices[self.faces[:, 0]]
+        self.face_offset = np.einsum("ij,ij->i", fn, v0)  # (F,)
+        self.face_scale = np.linalg.norm(fn, axis=1) * (np.linalg.norm(v0, axis=1) + 1.0)  # (F,)
         self.face_colors = local.colors[local.faces]  # (F, 3, 3) float32
         shaded = cfg.shading != "unlit"
         self.face_vnormals = (
@@ -121,6 +129,28 @@ class RaycastRenderer:
         return albedo * (a + (1.0 - a) * cos_l * facing)[:, None]
 
     def footprint(self, K: np.ndarray, T_local: np.ndarray, width: int, height: int) -> Spans:
+        """Pixel runs that can see a front face.
+
+        Fast path (numba): the pixel centres within half a pixel of the 2-D box of some front
+        face's projection (:func:`kernels.cover_front_boxes`) — every front hit lies there, and
+        rays that could only reach back faces are never cast. Otherwise, or with a camera among
+        the vertices, the hull footprint :meth:`hull_footprint`. Both hold every front hit, so
+        the rendered views are the same.
+        """
+        if self.fast:
+            T_cw = invert_pose(T_local)
+            cover = np.zeros((height, width), bool)
+            if kernels.cover_front_boxes(
+                self.vertices, self.faces, self.face_normals_f64, self.face_offset,
+                self.face_scale, np.ascontiguousarray(T_local[:3, 3]),
+                np.ascontiguousarray(T_cw[:3, :3]), np.ascontiguousarray(T_cw[:3, 3]),
+                float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
+                width, height, 0.5, cover,
+            ):  # fmt: skip
+                return Spans(*kernels.mask_runs(cover))
+        return self.hull_footprint(K, T_local, width, height)
+
+    def hull_footprint(self, K: np.ndarray, T_local: np.ndarray, width: int, height: int) -> Spans:
         """Pixel spans (one per image row) that can see the object: inside the 2-D convex hull of
         the projected convex-hull vertices, widened by one pixel.
 
@@ -177,7 +207,7 @@ class RaycastRenderer:
 
 
 class Spans:
-    """Runs of pixels, one per image row: row ``rows[i]``, columns ``start[i] ≤ u < stop[i]``;
+    """Runs of pixels in row-major order: row ``rows[i]``, columns ``start[i] ≤ u < stop[i]``;
     pixel j of the concatenation is in run i for ``offsets[i] ≤ j < offsets[i + 1]``."""
 
     def __init__(self, rows: np.ndarray, start: np.ndarray, stop: np.ndarray):

@@ -139,3 +139,44 @@ def test_spans_cover_every_pixel_centre_inside_the_polygon():
         inside = inside.reshape(48, 64)
         assert (got >= inside).all()  # conservative
         assert got.sum() <= inside.sum() + 2 * 3 * (48 + 64)  # ... by about a pixel per side
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_front_face_footprint_keeps_every_front_hit(bunny_open, inside):
+    """Casting only the front faces' pixel boxes gives exactly the views of casting every pixel,
+    with fewer rays than the hull footprint (rays that can only reach back faces are skipped);
+    a camera inside the mesh's extent falls back to the hull footprint (here: the whole image)."""
+    from pipeline.render import kernels
+    from pipeline.render.cameras import cameras_for
+    from pipeline.render.common import ViewBuffer
+
+    if not kernels.AVAILABLE:
+        pytest.skip("numba not installed: only the hull footprint exists")
+    cfg = small_cfg(views=5, shading="headlight")
+    K, T = cameras_for(bunny_open, cfg)
+    if inside:  # camera at the centre of the mesh's bounding box
+        T = T.copy()
+        T[:, :3, 3] = 0.5 * (bunny_open.vertices.min(0) + bunny_open.vertices.max(0))
+    W = H = 72
+    bufs, rays = [], []
+    for mode in ("front", "hull", "full"):
+        r = raycast.RaycastRenderer(bunny_open, cfg)
+        if mode == "hull":
+            r.footprint = r.hull_footprint
+        elif mode == "full":
+            r.footprint = lambda K_, T_, w, h: raycast.Spans.full(w, h)
+        buf = ViewBuffer(len(K), H, W)
+        for i in range(len(K)):
+            r.render_view(K[i], T[i], W, H, (buf.color[i], buf.depth[i], buf.mask[i]))
+        bufs.append(buf)
+        rays.append(r.n_rays)
+    front, hull, full = bufs
+    assert full.mask.sum() > 300
+    for other in (hull, front):
+        assert np.array_equal(other.mask, full.mask)
+        assert np.array_equal(other.depth, full.depth)
+        assert np.array_equal(other.color, full.color)
+    if inside:
+        assert rays[0] == rays[2]  # fell back to the whole image
+    else:
+        assert rays[0] < 0.9 * rays[1] < 0.9 * rays[2]
