@@ -83,7 +83,9 @@ def bench_backend(name: str, mesh, K, T, args) -> dict:
 
             def stage_like():
                 v = render_views(mesh, K, T, R, R, cfg)
-                write_views(Path(tmp) / "views.h5", v, compression=cfg.compression)
+                write_views(
+                    Path(tmp) / "views.h5", v, compression=cfg.compression, threads=cfg.threads
+                )
                 write_contact_sheet(Path(tmp) / "contact_sheet.png", v, tile=cfg.sheet_tile)
                 return os.path.getsize(Path(tmp) / "views.h5")
 

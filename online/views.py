@@ -19,6 +19,9 @@ Images are chunked one view per chunk and gzip-compressed. Attributes: ``schema`
 from __future__ import annotations
 
 import json
+import os
+import zlib
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -78,24 +81,62 @@ def to_uint8(color: np.ndarray) -> np.ndarray:
     return x.astype(np.uint8)
 
 
-def write_views(path: str | Path, views: ViewSet, compression: int = 4) -> None:
-    """Write ``views`` to an HDF5 file atomically (temporary name, then rename)."""
+def write_views(
+    path: str | Path, views: ViewSet, compression: int = 4, threads: int = 0
+) -> None:
+    """Write ``views`` to an HDF5 file atomically (temporary name, then rename).
+
+    Each view is one chunk per image dataset, filtered as HDF5's shuffle + deflate would
+    (:func:`chunk_bytes`) by ``threads`` threads at once (0 = up to 4, one per core; zlib
+    releases the GIL) and stored with ``write_direct_chunk``: any HDF5 reader decodes it.
+    """
     import h5py
 
+    if not 0 <= compression <= 9:
+        raise ValueError(f"compression must be in 0..9, got {compression}")
     n, H, W = views.depth.shape
+    threads = threads or min(4, os.cpu_count() or 1)
+
+    def encode(i: int) -> tuple[bytes, bytes, bytes]:
+        return (
+            chunk_bytes(to_uint8(views.color[i]), compression),
+            chunk_bytes(np.asarray(views.depth[i], np.float32), compression),
+            chunk_bytes(np.asarray(views.mask[i], np.uint8), compression),
+        )
+
     with atomic_path(path) as tmp:
         with h5py.File(tmp, "w") as f:
             f.attrs["schema"] = VIEWS_SCHEMA
             for k, v in views.meta.items():
                 f.attrs[k] = v if isinstance(v, (int, float, str)) else json.dumps(v)
             kw = dict(compression="gzip", compression_opts=compression, shuffle=True)
-            color = f.create_dataset("color", (n, H, W, 3), np.uint8, chunks=(1, H, W, 3), **kw)
-            for i in range(n):  # one view at a time: 3x faster than np.round on all, less memory
-                color[i] = to_uint8(views.color[i])
-            f.create_dataset("depth", data=views.depth.astype(np.float32), chunks=(1, H, W), **kw)
-            f.create_dataset("mask", data=views.mask.astype(np.uint8), chunks=(1, H, W), **kw)
+            dsets = (
+                f.create_dataset("color", (n, H, W, 3), np.uint8, chunks=(1, H, W, 3), **kw),
+                f.create_dataset("depth", (n, H, W), np.float32, chunks=(1, H, W), **kw),
+                f.create_dataset("mask", (n, H, W), np.uint8, chunks=(1, H, W), **kw),
+            )
+            with ThreadPoolExecutor(threads) as pool:
+                for i, chunks in enumerate(pool.map(encode, range(n))):
+                    for d, data in zip(dsets, chunks):
+                        d.id.write_direct_chunk((i,) + (0,) * (d.ndim - 1), data)
             f.create_dataset("K", data=views.K.astype(np.float64))
             f.create_dataset("T_world_cam", data=views.T_world_cam.astype(np.float64))
+
+
+def chunk_bytes(a: np.ndarray, level: int) -> bytes:
+    """One chunk as HDF5's shuffle then deflate filters store it.
+
+    Shuffle regroups the bytes by significance (byte k of every element, k = 0 … itemsize − 1;
+    a no-op for one-byte items); deflate is a zlib stream at ``level``.
+    """
+    a = np.ascontiguousarray(a)
+    if a.itemsize == 1:
+        return zlib.compress(a.tobytes(), level)
+    u = a.reshape(-1).view(f"<u{a.itemsize}")  # little-endian: byte k = (u >> 8k) & 0xFF
+    planes = np.empty((a.itemsize, u.size), np.uint8)
+    for k in range(a.itemsize):
+        planes[k] = u >> (8 * k)  # assignment keeps the low byte
+    return zlib.compress(planes.tobytes(), level)
 
 
 def read_views(path: str | Path, indices=None) -> ViewSet:

@@ -70,7 +70,9 @@ class RenderStage(Stage):
         with _progress(cfg.views, f"render {ctx.obj.id} ({cfg.backend})") as step:
             views = render_object(mesh, cfg, progress=step)
         render_s = time.perf_counter() - t0
-        write_views(ctx.out_dir / self.main_output, views, compression=cfg.compression)
+        write_views(
+            ctx.out_dir / self.main_output, views, compression=cfg.compression, threads=cfg.threads
+        )
         write_contact_sheet(ctx.out_dir / "contact_sheet.png", views, tile=cfg.sheet_tile)
         cover = views.mask.reshape(views.n_views, -1).mean(axis=1)
         summary = {

@@ -1,0 +1,67 @@
+"""online.views: the per-object views file, written chunk by chunk in threads."""
+
+from __future__ import annotations
+
+import zlib
+
+import h5py
+import numpy as np
+import pytest
+
+from online.views import ViewSet, chunk_bytes, read_views, to_uint8, write_views
+
+
+def _views(n=3, H=5, W=7, seed=0) -> ViewSet:
+    rng = np.random.default_rng(seed)
+    mask = rng.random((n, H, W)) < 0.4
+    depth = np.where(mask, rng.uniform(0.2, 3.0, (n, H, W)), 0.0).astype(np.float32)
+    K = np.tile(np.array([[50.0, 0, 3], [0, 50.0, 2], [0, 0, 1]]), (n, 1, 1))
+    T = np.tile(np.eye(4), (n, 1, 1))
+    T[:, :3, 3] = rng.normal(size=(n, 3))
+    color = rng.random((n, H, W, 3)).astype(np.float32)
+    return ViewSet(color, depth, mask, K, T, meta={"backend": "test", "extra": {"a": 1}})
+
+
+@pytest.mark.parametrize("threads", [1, 3])
+@pytest.mark.parametrize("level", [0, 4])
+def test_round_trip_is_exact(tmp_path, threads, level):
+    v = _views()
+    write_views(tmp_path / "v.h5", v, compression=level, threads=threads)
+    back = read_views(tmp_path / "v.h5")
+    assert np.array_equal(back.depth, v.depth)  # float32 bit for bit through shuffle + deflate
+    assert np.array_equal(back.mask, v.mask)
+    assert np.array_equal(np.round(back.color * 255).astype(np.uint8), to_uint8(v.color))
+    assert np.array_equal(back.K, v.K) and np.array_equal(back.T_world_cam, v.T_world_cam)
+    assert back.meta["backend"] == "test"
+    sub = read_views(tmp_path / "v.h5", [2])
+    assert np.array_equal(sub.depth[0], v.depth[2])
+    assert [p.name for p in tmp_path.iterdir()] == ["v.h5"]  # nothing temporary left
+
+
+def test_chunks_are_what_hdf5s_own_filters_store(tmp_path):
+    """Decompressed, our chunks are byte for byte HDF5's shuffle output, and h5py reports the
+    datasets as gzip + shuffle, one view per chunk."""
+    v = _views(n=2, H=6, W=9)
+    ours = tmp_path / "ours.h5"
+    write_views(ours, v, compression=4)
+    ref = tmp_path / "ref.h5"
+    with h5py.File(ref, "w") as f:
+        f.create_dataset(
+            "depth", data=v.depth, chunks=(1, 6, 9), compression="gzip", compression_opts=4,
+            shuffle=True,
+        )  # fmt: skip
+    with h5py.File(ours, "r") as a, h5py.File(ref, "r") as b:
+        d = a["depth"]
+        assert d.compression == "gzip" and d.shuffle and d.chunks == (1, 6, 9)
+        for i in range(2):
+            _, ca = d.id.read_direct_chunk((i, 0, 0))
+            _, cb = b["depth"].id.read_direct_chunk((i, 0, 0))
+            assert zlib.decompress(ca) == zlib.decompress(cb)
+    # worked by hand: two float32 1.0 = 00 00 80 3f → planes 00 00 | 00 00 | 80 80 | 3f 3f
+    assert zlib.decompress(chunk_bytes(np.ones(2, np.float32), 1)) == bytes.fromhex("0000000080803f3f")
+
+
+def test_bad_compression_level_writes_nothing(tmp_path):
+    with pytest.raises(ValueError, match="compression"):
+        write_views(tmp_path / "v.h5", _views(), compression=11)
+    assert list(tmp_path.iterdir()) == []
