@@ -81,9 +81,7 @@ def to_uint8(color: np.ndarray) -> np.ndarray:
     return x.astype(np.uint8)
 
 
-def write_views(
-    path: str | Path, views: ViewSet, compression: int = 4, threads: int = 0
-) -> None:
+def write_views(path: str | Path, views: ViewSet, compression: int = 4, threads: int = 0) -> None:
     """Write ``views`` to an HDF5 file atomically (temporary name, then rename).
 
     Each view is one chunk per image dataset, filtered as HDF5's shuffle + deflate would

@@ -20,7 +20,6 @@ except ImportError:  # pragma: no cover - exercised where numba is missing
 AVAILABLE = numba is not None
 
 
-
 def _make_rays(o, a, b, c, rows, start, offsets, out):  # pragma: no cover - compiled
     """out[j] = (o, u·a + v·b + c) for the pixels (u, v) of the row spans, in order."""
     for i in range(rows.shape[0]):
@@ -125,7 +124,9 @@ def _cover_front_boxes(
             uv[i, 1] = fy * p1 / p2 + cy
     tol = 1e-6 * (1.0 + np.sqrt(cam[0] * cam[0] + cam[1] * cam[1] + cam[2] * cam[2]))
     for f in range(faces.shape[0]):
-        side = offset[f] - (normals[f, 0] * cam[0] + normals[f, 1] * cam[1] + normals[f, 2] * cam[2])
+        side = offset[f] - (
+            normals[f, 0] * cam[0] + normals[f, 1] * cam[1] + normals[f, 2] * cam[2]
+        )
         if side > tol * scale[f]:
             continue  # seen from behind
         a, b, c = faces[f, 0], faces[f, 1], faces[f, 2]

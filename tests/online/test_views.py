@@ -58,7 +58,9 @@ def test_chunks_are_what_hdf5s_own_filters_store(tmp_path):
             _, cb = b["depth"].id.read_direct_chunk((i, 0, 0))
             assert zlib.decompress(ca) == zlib.decompress(cb)
     # worked by hand: two float32 1.0 = 00 00 80 3f → planes 00 00 | 00 00 | 80 80 | 3f 3f
-    assert zlib.decompress(chunk_bytes(np.ones(2, np.float32), 1)) == bytes.fromhex("0000000080803f3f")
+    assert zlib.decompress(chunk_bytes(np.ones(2, np.float32), 1)) == bytes.fromhex(
+        "0000000080803f3f"
+    )
 
 
 def test_bad_compression_level_writes_nothing(tmp_path):
