@@ -14,6 +14,8 @@ batched fitting of K = 1, 4, 8 objects.
   steps/s and the extrapolated 500-step fit. The default implementation also does one real
   500-step fit (``--full``) with its extracted mesh's accuracy / completion / CR@1cm against
   the object's own mesh and the held-out view depth error.
+* Thread scaling (CPU): the fast path on 1 thread vs ``--threads``; running objects side by
+  side, one per core, could gain at most ``cores / scaling`` over one by one.
 * Batched: K objects stacked in one model and one optimiser; throughput = K · steps/s, compared
   with fitting the same K objects one by one at K = 1.
 
@@ -136,6 +138,9 @@ def main() -> None:
     for be in impls:
         steps = args.ref_steps if be == "torch" and not gpu else args.steps
         rows.append({"kind": "impl", **_spawn({**base, "backend": be, "steps": steps})})
+    if not gpu:  # how far the fast path scales over the cores: the bound on CPU batching
+        one_thread = {**base, "threads": 1, "backend": fast, "steps": args.steps}
+        rows.append({"kind": "threads", **_spawn(one_thread)})
     for K in [int(k) for k in args.batches.split(",")]:
         steps = max(5, args.steps // max(1, K // 2))
         rows.append({"kind": "batch", **_spawn({**base, "backend": fast, "K": K, "steps": steps})})
@@ -150,11 +155,14 @@ def main() -> None:
         f"{'run':<22}{'steps/s':>9}{'obj·steps/s':>13}{'s/500-step fit':>16}{'peak RSS MB':>13}{'load':>7}"
     )
     for r in rows:
-        name = f"impl {r['backend_used']}" if r["kind"] == "impl" else f"batched K={r['K']}"
+        name = {"impl": f"impl {r['backend_used']}", "batch": f"batched K={r['K']}",
+                "threads": f"impl {r['backend_used']}, 1 thread"}[r["kind"]]  # fmt: skip
         print(f"{name:<22}{r['steps_per_s']:>9.2f}{r['object_steps_per_s']:>13.2f}"
               f"{r['fit_500_s']:>16.1f}{r['peak_rss_mb']:>13.0f}{r['load_before']:>7.2f}")  # fmt: skip
+    thr = next((r for r in rows if r["kind"] == "threads"), None)
     summary = {
         "fast_vs_reference": fst["steps_per_s"] / ref["steps_per_s"],
+        "thread_scaling": fst["steps_per_s"] / thr["steps_per_s"] if thr else None,
         "batched_throughput_vs_one_by_one": {
             str(r["K"]): r["object_steps_per_s"] / k1["object_steps_per_s"]
             for r in rows
@@ -163,6 +171,10 @@ def main() -> None:
     }
     print(f"fast / reference: {summary['fast_vs_reference']:.1f}×; batched throughput vs one by one: "
           + ", ".join(f"K={k}: {v:.2f}×" for k, v in summary["batched_throughput_vs_one_by_one"].items()))  # fmt: skip
+    if thr:
+        print(f"fast path {args.threads} threads / 1 thread: {summary['thread_scaling']:.2f}× "
+              f"(objects side by side, one per core, could gain at most "
+              f"{args.threads / summary['thread_scaling']:.2f}× over one by one)")  # fmt: skip
     if full:
         q = full["quality"]
         summary["full_fit"] = full

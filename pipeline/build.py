@@ -71,8 +71,7 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     ex = wf.execution
     tasks = tasks_for(workdir, objects, per, wf, only, ex.threads_per_worker)
     result = BuildResult()
-    runner = executor_for(ex, len(tasks))
-    for events in _progress(runner(tasks), len(tasks), progress, per):
+    for events in _progress(_run_phases(tasks, per, wf), len(tasks), progress, per):
         result.events.extend(events)
     result.failed = [e for e in result.events if e["action"] == "failed"]
     from pipeline.report import write_clean_report
@@ -91,6 +90,35 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
            "events": result.events, "global_events": result.global_events}  # fmt: skip
     write_text(workdir / "last_run.json", json.dumps(doc, indent=1))
     return result
+
+
+def _run_phases(tasks: list, per: list[str], wf):
+    """Run the per-object stages: each object's whole chain, or, when a stage batches
+    (:mod:`pipeline.batched`), in phases — objects whose previous phase did not end "ran" or
+    "cached" are left out of the later ones. Yields one list of events per object."""
+    from dataclasses import replace
+
+    from pipeline.batched import batch_tasks, phases
+
+    plan = phases(per, wf)
+    ex = wf.execution
+    if len(plan) == 1:
+        yield from executor_for(ex, len(tasks))(tasks)
+        return
+    alive = {t.obj["id"]: [] for t in tasks}
+    for stages, size in plan:
+        todo = [replace(t, stages=stages) for t in tasks if t.obj["id"] in alive]
+        if size > 1:
+            todo = batch_tasks(todo, stages[0], size)
+        for events in executor_for(ex, len(todo))(todo):
+            by_obj: dict[str, list] = {}
+            for e in events:
+                by_obj.setdefault(e["object"], []).append(e)
+            for oid, evs in by_obj.items():
+                alive[oid].extend(evs)
+                if any(e["action"] not in ("ran", "cached") for e in evs) or len(evs) < len(stages):
+                    yield alive.pop(oid)
+    yield from alive.values()
 
 
 def _progress(it, total: int, show: bool, stages: list[str]):

@@ -114,9 +114,21 @@ def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str) -> dict[
     return inputs
 
 
-def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_digest: str,
-              configs: dict) -> Event:  # fmt: skip
-    """Run (or skip, when its key matches) one stage of one object."""
+@dataclass
+class Pending:
+    """A stage output that must be (re)made: its key, input digests and folders."""
+
+    obj: ObjectInfo
+    key: str
+    inputs: dict[str, str]
+    final: Path
+    in_dirs: dict[str, Path]
+
+
+def plan_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str,
+               raw_digest: str) -> Event | Pending:  # fmt: skip
+    """What one stage of one object needs: an Event (blocked, or cached: its key matches) or
+    the :class:`Pending` work."""
     inputs = expected_inputs(workdir, obj.id, stage, raw_digest)
     if inputs is None:
         return Event(obj.id, stage.name, "blocked", message="upstream output missing or dropped")
@@ -128,26 +140,61 @@ def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_dig
                      message=rec.get("reason", ""))  # fmt: skip
     in_dirs = {u: (Path(raw_path) if u == "ingest" else object_dir(workdir, obj.id, u))
                for u in stage.upstream}  # fmt: skip
+    return Pending(obj, key, inputs, final, in_dirs)
+
+
+def finish_output(tmp: Path, stage, cfg, job: Pending, status: str, reason: str, summary: dict,
+                  seconds: float) -> Event:  # fmt: skip
+    """Write ``config.yaml`` and ``done.json`` into a stage's temporary folder (the caller
+    renames it into place). Returns the stage's Event."""
+    write_text(tmp / "config.yaml", dump_yaml(cfg))
+    digest = dir_digest(tmp)
+    record = {"stage": stage.name, "version": stage.version, "key": job.key, "inputs": job.inputs,
+              "digest": digest, "status": status, "reason": reason, "summary": summary,
+              "main_output": stage.main_output, "seconds": round(seconds, 3),
+              "finished": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+    write_text(tmp / DONE, json.dumps(record, indent=1, default=str))
+    return Event(job.obj.id, stage.name, "ran" if status == "ok" else "dropped",
+                 record["seconds"], reason)  # fmt: skip
+
+
+def stage_context(job: Pending, tmp: Path, cfg, workdir: Path, configs: dict) -> StageContext:
+    """The context a stage's ``run`` gets for a pending output written into ``tmp``."""
+    return StageContext(obj=job.obj, out_dir=tmp, inputs=job.in_dirs, config=cfg,
+                        workdir=workdir, configs=configs)  # fmt: skip
+
+
+def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_digest: str,
+              configs: dict) -> Event:  # fmt: skip
+    """Run (or skip, when its key matches) one stage of one object."""
+    job = plan_stage(workdir, obj, stage, cfg, raw_path, raw_digest)
+    if isinstance(job, Event):
+        return job
     t0 = time.perf_counter()
-    with atomic_dir(final) as tmp:
-        ctx = StageContext(obj=obj, out_dir=tmp, inputs=in_dirs, config=cfg,
-                           workdir=workdir, configs=configs)  # fmt: skip
+    with atomic_dir(job.final) as tmp:
         status, reason, summary = "ok", "", {}
         try:
-            summary = stage.run(ctx) or {}
+            summary = stage.run(stage_context(job, tmp, cfg, workdir, configs)) or {}
         except Dropped as d:
             status, reason, summary = "dropped", d.reason, d.detail
             for p in tmp.iterdir():
                 p.unlink() if p.is_file() else None
-        write_text(tmp / "config.yaml", dump_yaml(cfg))
-        digest = dir_digest(tmp)
-        record = {"stage": stage.name, "version": stage.version, "key": key, "inputs": inputs,
-                  "digest": digest, "status": status, "reason": reason, "summary": summary,
-                  "main_output": stage.main_output, "seconds": round(time.perf_counter() - t0, 3),
-                  "finished": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
-        write_text(tmp / DONE, json.dumps(record, indent=1, default=str))
-    return Event(obj.id, stage.name, "ran" if status == "ok" else "dropped",
-                 record["seconds"], reason)  # fmt: skip
+        ev = finish_output(tmp, stage, cfg, job, status, reason, summary,
+                           time.perf_counter() - t0)  # fmt: skip
+    return ev
+
+
+def stage_event(obj_id: str, name: str, fn, *args):
+    """``fn(*args)`` (an Event, or a plan), with bad input and stage bugs turned into "failed"
+    events (a bug in one object's stage must not kill the other objects' work)."""
+    try:
+        return fn(*args)
+    except InputError as exc:
+        return Event(obj_id, name, "failed", message=str(exc), error="input")
+    except Exception as exc:
+        tb = traceback.format_exc(limit=4)
+        return Event(obj_id, name, "failed", message=f"{type(exc).__name__}: {exc}\n{tb}",
+                     error="internal")  # fmt: skip
 
 
 def run_object_chain(task: ObjectTask) -> list[dict]:
@@ -159,18 +206,22 @@ def run_object_chain(task: ObjectTask) -> list[dict]:
     for name in task.stages:
         stage = registry.stage(name)
         cfg = from_dict(stage.config_cls, task.configs.get(name), name)
-        try:
-            ev = run_stage(workdir, obj, stage, cfg, task.raw_path, task.raw_digest, task.configs)
-        except InputError as exc:
-            ev = Event(obj.id, name, "failed", message=str(exc), error="input")
-        except Exception as exc:  # a stage bug must not kill the other objects' work
-            tb = traceback.format_exc(limit=4)
-            msg = f"{type(exc).__name__}: {exc}\n{tb}"
-            ev = Event(obj.id, name, "failed", message=msg, error="internal")
+        ev = stage_event(obj.id, name, run_stage, workdir, obj, stage, cfg, task.raw_path,
+                         task.raw_digest, task.configs)  # fmt: skip
         events.append(asdict(ev))
         if ev.action in ("dropped", "failed", "blocked"):
             break
     return events
+
+
+def run_task(task) -> list[dict]:
+    """Worker entry point of every executor: an object's chain (:class:`ObjectTask`) or a
+    batched stage over a group of objects (:class:`pipeline.batched.BatchTask`)."""
+    if isinstance(task, ObjectTask):
+        return run_object_chain(task)
+    from pipeline.batched import run_batch_task
+
+    return run_batch_task(task)
 
 
 def _limit_threads(n: int) -> None:

@@ -1,7 +1,7 @@
 """Run per-object tasks: inline, on a local process pool, or on a dask.distributed cluster.
 
-Every executor runs the same function, :func:`pipeline.dag.run_object_chain`, on the same
-picklable tasks, so a build gives identical outputs whichever executor ran it.
+Every executor runs the same function, :func:`pipeline.dag.run_task`, on the same picklable
+tasks (an object's chain, or a batched stage over a group of objects), so a build gives identical outputs whichever executor ran it.
 """
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator
 
-from pipeline.dag import ObjectTask, run_object_chain
+from pipeline.dag import ObjectTask, run_task
 
 
 def default_workers(n_tasks: int, workers: int) -> int:
@@ -21,7 +21,7 @@ def default_workers(n_tasks: int, workers: int) -> int:
 def run_inline(tasks: list[ObjectTask]) -> Iterator[list[dict]]:
     """In this process, one after the other."""
     for t in tasks:
-        yield run_object_chain(t)
+        yield run_task(t)
 
 
 def _init_worker(threads: int) -> None:
@@ -37,7 +37,7 @@ def run_local(tasks: list[ObjectTask], workers: int, threads: int) -> Iterator[l
     ctx = mp.get_context("spawn")
     with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
                              initargs=(threads,)) as pool:  # fmt: skip
-        futures = [pool.submit(run_object_chain, t) for t in tasks]
+        futures = [pool.submit(run_task, t) for t in tasks]
         for fut in as_completed(futures):
             yield fut.result()
 
@@ -78,8 +78,8 @@ def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int, threa
                                    dashboard_address=None)  # fmt: skip
         client = Client(cluster)
     try:
-        futures = client.map(run_object_chain, tasks, pure=False,
-                             key=[f"priorlib-{t.obj['id']}" for t in tasks])  # fmt: skip
+        keys = [getattr(t, "name", None) or f"priorlib-{t.obj['id']}" for t in tasks]
+        futures = client.map(run_task, tasks, pure=False, key=keys)
         for fut in as_completed(futures):
             yield fut.result()
     finally:

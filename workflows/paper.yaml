@@ -18,3 +18,4 @@ fit:
   lr_grid: 5.0e-3
   lr_mlp: 3.5e-4
   weight_decay: 0.1
+  batch: 0              # objects fitted together: 0 = auto (8 on a GPU, 1 on the CPU)

@@ -74,7 +74,7 @@ def test_fit_stage_config_from_workflow_dict():
     p = argparse.ArgumentParser()
     FitStage.add_cli_args(p)
     over = FitStage.cli_overrides(p.parse_args(["--steps", "7", "--fit-backend", "torch"]))
-    assert over == {"steps": 7, "rays": None, "backend": "torch", "device": None}
+    assert over == {"steps": 7, "rays": None, "backend": "torch", "device": None, "batch": None}
 
 
 def test_fit_stage_bad_inputs(tmp_path, views_h5):
