@@ -421,3 +421,32 @@ def test_build_produces_a_library_and_rebuilds_incrementally(tmp_path, replica_s
         assert L.ids == ["airplane", "bone", "cow"]
     for oid, data in before.items():
         assert _object_data(lib2, oid) == data
+
+
+def test_mesh_source_from_a_library_is_the_stage_model(built, tmp_path):
+    """``priorlib mesh LIBRARY ID`` reads the library's copy of the model: the same parameters,
+    box and occupancy as the fit stage's model file. (These test models are unfitted, so the
+    command itself ends in its clear "surface is empty" error; `make demo` writes a real GLB.)"""
+    import torch
+
+    from online.model.store import load_model
+    from pipeline import meshcmd
+
+    _, entries, lib, _ = built
+    e = entries[1]
+    got = meshcmd.load_source_model(lib, e.obj.id, backend="torch")
+    ref = load_model(e.dirs["fit"] / "model.safetensors", backend="torch")[0]
+    sa, sb = got.state_dict(), ref.state_dict()
+    assert sa.keys() == sb.keys()
+    for k in sa:
+        torch.testing.assert_close(sa[k], sb[k], rtol=0, atol=0, msg=k)
+    assert np.array_equal(got.box_min, ref.box_min) and np.array_equal(got.box_max, ref.box_max)
+    p = _parser(meshcmd.register)
+    args = p.parse_args(["mesh", str(lib), e.obj.id, "-o", str(tmp_path / "m.ply")])
+    with pytest.raises(InputError, match=f"{e.obj.id}.*surface is empty"):
+        args.func(args)
+    missing = entries[3].obj.id  # built but left out of the library
+    bad = p.parse_args(["mesh", str(lib), missing, "-o", str(tmp_path / "x.ply")])
+    with pytest.raises(InputError, match=f"{missing}.*not in the library"):
+        bad.func(bad)
+    assert list(tmp_path.iterdir()) == []
