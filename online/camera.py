@@ -162,8 +162,10 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray)
     depth = np.asarray(depth)
     if depth.ndim != 2:
         raise ValueError(f"depth must be (H, W), got {depth.shape}")
-    H, W = depth.shape
-    origins, dirs = camera_rays(K, T_world_cam, W, H)
-    z = depth.reshape(-1).astype(np.float64)
-    valid = z > 0
-    return origins[valid] + dirs[valid] * z[valid, None]
+    K = _check_K(K)
+    T = _check_pose(T_world_cam)
+    ys, xs = np.nonzero(depth > 0)  # only the valid pixels, row-major
+    pix = np.stack([xs, ys, np.ones_like(xs)], axis=-1).astype(np.float64)
+    d_world = (pix @ np.linalg.inv(K).T) @ T[:3, :3].T
+    z = depth[ys, xs].astype(np.float64)
+    return T[:3, 3] + d_world * z[:, None]

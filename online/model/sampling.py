@@ -44,12 +44,15 @@ def ray_box(
 
 def ray_box_np(origins: np.ndarray, dirs: np.ndarray, box_min: np.ndarray, box_max: np.ndarray):
     """NumPy :func:`ray_box` for one box: origins, dirs (R, 3) → t_near, t_far, hit (R,)."""
-    d = np.where(np.abs(dirs) < 1e-12, 1e-12, dirs)
-    inv = 1.0 / d
-    ta = (box_min - origins) * inv
-    tb = (box_max - origins) * inv
-    t0 = np.maximum(np.minimum(ta, tb).max(-1), 0.0)
-    t1 = np.maximum(ta, tb).min(-1)
+    t0 = np.zeros(len(dirs))
+    t1 = np.full(len(dirs), np.inf)
+    for a in range(3):  # per axis: NumPy reduces a length-3 last axis slowly
+        d = dirs[:, a]
+        inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
+        ta = (box_min[a] - origins[:, a]) * inv
+        tb = (box_max[a] - origins[:, a]) * inv
+        np.maximum(t0, np.minimum(ta, tb), out=t0)
+        np.minimum(t1, np.maximum(ta, tb), out=t1)
     return t0, t1, t1 > t0
 
 
@@ -116,8 +119,6 @@ class RayPool:
         self.t = views.T_world_cam[idx, :3, 3].astype(np.float64)  # (V, 3)
         self.Kinv = np.linalg.inv(views.K[idx].astype(np.float64))  # (V, 3, 3)
         ov, op, oc, od, fv, fp = [], [], [], [], [], []
-        uv = np.stack(np.meshgrid(np.arange(W), np.arange(H)), -1).reshape(-1, 2).astype(np.float64)
-        pix = np.concatenate([uv, np.ones((len(uv), 1))], 1)
         for j, v in enumerate(idx):
             m = views.mask[v].reshape(-1) & (views.depth[v].reshape(-1) > 0)
             obj = np.flatnonzero(m)
@@ -127,14 +128,38 @@ class RayPool:
                 np.clip(np.round(views.color[v].reshape(-1, 3)[obj] * 255), 0, 255).astype(np.uint8)
             )
             od.append(views.depth[v].reshape(-1)[obj].astype(np.float32))
-            d = pix @ (self.R[j] @ self.Kinv[j]).T
-            _, _, hit = ray_box_np(np.broadcast_to(self.t[j], d.shape), d, box_min, box_max)
-            free = np.flatnonzero(hit & ~views.mask[v].reshape(-1))
+            free = self._free_pixels(j, views.K[v], views.mask[v], box_min, box_max)
             fv.append(np.full(len(free), j, np.int32))
             fp.append(free.astype(np.int32))
         self.obj_view, self.obj_pix = np.concatenate(ov), np.concatenate(op)
         self.obj_color, self.obj_depth = np.concatenate(oc), np.concatenate(od)
         self.free_view, self.free_pix = np.concatenate(fv), np.concatenate(fp)
+
+    def _free_pixels(self, j: int, K: np.ndarray, mask: np.ndarray, box_min, box_max) -> np.ndarray:
+        """Flat indices (row-major) of the mask-0 pixels of view j whose ray crosses the box.
+
+        Only the pixels of the bounding rectangle of the 8 projected box corners (widened by one
+        pixel) are tested, when every corner is in front of the camera: the box is convex, so
+        its image lies inside the corners' convex hull, hence inside that rectangle, and no
+        pixel outside it can see the box. The set is the same as testing every pixel.
+        """
+        H, W = self.H, self.W
+        corners = np.array(np.meshgrid(*zip(box_min, box_max), indexing="ij")).reshape(3, -1).T
+        p = (corners - self.t[j]) @ self.R[j]  # camera frame (8, 3)
+        if (p[:, 2] > 1e-9).all():
+            uv = (p[:, :2] / p[:, 2:]) * np.diag(K)[:2] + K[:2, 2]
+            x0, y0 = np.maximum(np.floor(uv.min(0) - 1), 0).astype(int)
+            x1, y1 = np.minimum(np.ceil(uv.max(0) + 1), [W - 1, H - 1]).astype(int)
+        else:
+            x0, y0, x1, y1 = 0, 0, W - 1, H - 1
+        if x1 < x0 or y1 < y0:
+            return np.zeros(0, np.int64)
+        ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
+        flat = (ys * W + xs).reshape(-1)
+        pix = np.stack([xs.reshape(-1), ys.reshape(-1), np.ones(flat.size)], -1).astype(np.float64)
+        d = pix @ (self.R[j] @ self.Kinv[j]).T
+        _, _, hit = ray_box_np(np.broadcast_to(self.t[j], d.shape), d, box_min, box_max)
+        return flat[hit & ~mask.reshape(-1)[flat]]
 
     @property
     def n_object(self) -> int:

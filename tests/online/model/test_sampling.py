@@ -70,3 +70,60 @@ def test_ray_pool_rays_hit_the_observed_surface(bunny_views, bunny):
         torch.tensor(hi)[None].float(),
     )
     assert hit.all()
+
+
+def test_ray_box_np_matches_the_torch_slab_test():
+    from online.model.sampling import ray_box_np
+
+    rng = np.random.default_rng(3)
+    o = rng.normal(size=(5000, 3)) * 2
+    d = rng.uniform(-0.8, 0.8, size=(5000, 3)) - o  # toward points around the box
+    d[:100, 0] = 0.0  # axis-parallel rays
+    lo, hi = np.array([-0.5, -0.3, -0.2]), np.array([0.4, 0.6, 0.3])
+    t0, t1, hit = ray_box_np(o, d, lo, hi)
+    r0, r1, rh = ray_box(*(torch.from_numpy(a)[None] for a in (o, d)),
+                         torch.from_numpy(lo)[None], torch.from_numpy(hi)[None])  # fmt: skip
+    assert np.array_equal(hit, rh[0].numpy()) and 500 < hit.sum() < 4500
+    np.testing.assert_allclose(t0[hit], r0[0].numpy()[hit], rtol=1e-12)
+    np.testing.assert_allclose(t1[hit], r1[0].numpy()[hit], rtol=1e-12)
+
+
+@pytest.mark.parametrize("inside", [False, True])
+def test_free_pixels_are_those_of_testing_every_pixel(bunny_views, inside):
+    """The free candidates (mask 0, ray crosses the box) found inside the box corners' image
+    rectangle are exactly those of a ray-box test of every pixel, also for a camera whose box
+    corners are not all in front (a camera inside the box: every pixel is tested)."""
+    from dataclasses import replace
+
+    from online.camera import camera_rays
+    from online.model.config import ModelConfig
+    from online.model.fit import object_box
+    from online.model.sampling import ray_box_np
+
+    lo, hi = object_box(bunny_views, np.arange(bunny_views.n_views), ModelConfig())
+    vs = replace(bunny_views, T_world_cam=bunny_views.T_world_cam.copy())
+    if inside:
+        vs.T_world_cam[5, :3, 3] = 0.5 * (lo + hi)  # camera 5 inside the box
+    pool = RayPool(vs, lo, hi)
+    H, W = vs.hw
+    for j in (0, 5, 11):
+        o, d = camera_rays(vs.K[j], vs.T_world_cam[j], W, H)
+        _, _, hit = ray_box_np(o, d, lo, hi)
+        want = np.flatnonzero(hit & ~vs.mask[j].reshape(-1))
+        got = pool.free_pix[pool.free_view == j]
+        assert np.array_equal(got, want) and len(want) > 0
+    if inside:
+        assert (pool.free_view == 5).sum() == H * W - vs.mask[5].sum()  # every ray is in the box
+
+
+def test_backproject_depth_matches_the_camera_rays():
+    from online.camera import camera_rays, intrinsics_from_fov, look_at
+
+    K = intrinsics_from_fov(40, 30, 50.0)
+    T = look_at(np.array([0.3, -1.0, 0.5]), np.zeros(3))
+    rng = np.random.default_rng(0)
+    depth = np.where(rng.random((30, 40)) < 0.3, rng.uniform(0.5, 2.0, (30, 40)), 0.0)
+    o, d = camera_rays(K, T, 40, 30)
+    z = depth.reshape(-1)
+    want = (o + d * z[:, None])[z > 0]
+    np.testing.assert_allclose(backproject_depth(depth, K, T), want, rtol=0, atol=1e-12)
