@@ -1,0 +1,56 @@
+"""benchmarks/gpu_check.py, the prepared CUDA check, keeps running where it will run: without
+Open3D, pymeshlab or numba (the GPU image has none of them). Dry run on the CPU."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from tests.conftest import ROOT
+
+BLOCK = ("open3d", "pymeshlab", "numba", "bpy", "mitsuba", "open_clip", "embreex")
+
+
+def _module():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("gpu_check", ROOT / "benchmarks" / "gpu_check.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_ellipsoid_views_are_exact():
+    """Back-projected depth lands on the ellipsoid: |(p − c) / r| = 1."""
+    from online.camera import backproject_depth
+
+    mod = _module()
+    OBJECTS, ellipsoid_views = mod.OBJECTS, mod.ellipsoid_views
+
+    (c, r) = OBJECTS[1]
+    v = ellipsoid_views(c, r, n_views=4, size=48)
+    assert 0.05 < v.mask.mean() < 0.9
+    for i in range(4):
+        p = backproject_depth(v.depth[i], v.K[i], v.T_world_cam[i])
+        np.testing.assert_allclose((((p - c) / r) ** 2).sum(1), 1.0, atol=1e-5)
+
+
+@pytest.mark.slow
+def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
+    out = tmp_path / "g.json"
+    code = (
+        "import sys, runpy\n"
+        f"for m in {BLOCK!r}: sys.modules[m] = None\n"
+        f"sys.argv = ['gpu_check', '--device', 'cpu', '--steps', '1', '--full-steps', '30',"
+        f" '--size', '48', '--out', {str(out)!r}]\n"
+        f"runpy.run_path({str(ROOT / 'benchmarks' / 'gpu_check.py')!r}, run_name='__main__')\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         timeout=600)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    doc = json.loads(out.read_text())
+    assert doc["encoding"]["ok"]
+    assert [b["K"] for b in doc["batched"]] == [1, 4, 8]
+    assert doc["impls"][1]["backend_used"] == "cpu"
