@@ -13,23 +13,12 @@ from tests.conftest import ROOT
 BLOCK = ("open3d", "pymeshlab", "numba", "bpy", "mitsuba", "open_clip", "embreex")
 
 
-def _module():
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location("gpu_check", ROOT / "benchmarks" / "gpu_check.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
-
 def test_ellipsoid_views_are_exact():
     """Back-projected depth lands on the ellipsoid: |(p − c) / r| = 1."""
     from online.camera import backproject_depth
+    from online.model.raycast import ellipsoid_views
 
-    mod = _module()
-    OBJECTS, ellipsoid_views = mod.OBJECTS, mod.ellipsoid_views
-
-    (c, r) = OBJECTS[1]
+    c, r = (0.8, 0.1, 0.7), (0.05, 0.06, 0.08)
     v = ellipsoid_views(c, r, n_views=4, size=48)
     assert 0.05 < v.mask.mean() < 0.9
     for i in range(4):

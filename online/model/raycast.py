@@ -4,7 +4,8 @@ A small stand-in for the render stage, used by the tests and benchmarks of the m
 on a sphere around the mesh look at its centre; depth is exact z-depth; colour is the vertex
 colour interpolated barycentrically (or a smooth position-based pattern when the mesh has none);
 faces are one-sided like the paper's renders: a ray that hits a back face (normal · d > 0)
-continues through it.
+continues through it. :func:`ellipsoid_views` renders an analytic ellipsoid exactly with
+NumPy alone (no Open3D: for the GPU checks, whose machine lacks it).
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import numpy as np
 from online.camera import camera_rays, intrinsics_from_fov, look_at
 from online.views import ViewSet
 
-__all__ = ["pattern_colors", "sphere_poses", "raycast_views"]
+__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "ellipsoid_views"]
 
 
 def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
@@ -124,3 +125,27 @@ def _cast_one_sided(scene, o: np.ndarray, d: np.ndarray, max_layers: int = 4):
         t_base[todo[back]] += t[back] + eps
         todo = todo[back]
     return t_out, prim_out, uv_out
+
+
+def ellipsoid_views(center, radii, n_views: int = 40, size: int = 256, seed: int = 0) -> ViewSet:
+    """Exact views of an ellipsoid: for o + t·d, solve |(o − c + t·d) / r|² = 1 (smallest t > 0).
+
+    ``d`` has camera-frame z = 1, so t is the z-depth. Colour: :func:`pattern_colors` at the hit.
+    """
+    c, r = np.asarray(center, float), np.asarray(radii, float)
+    K = intrinsics_from_fov(size, size, 50.0)
+    T = sphere_poses(c, 3.2 * r.max() / np.tan(np.deg2rad(25.0)) / 1.6, n_views, seed=seed)
+    color = np.zeros((n_views, size, size, 3), np.float32)
+    depth = np.zeros((n_views, size, size), np.float32)
+    for i in range(n_views):
+        o, d = camera_rays(K, T[i], size, size)
+        oo, dd = (o - c) / r, d / r
+        a, b, cc = (dd * dd).sum(1), 2 * (oo * dd).sum(1), (oo * oo).sum(1) - 1.0
+        disc = b * b - 4 * a * cc
+        hit = disc > 0
+        t = np.where(hit, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), 0.0)
+        hit &= t > 0
+        depth[i].reshape(-1)[hit] = t[hit]
+        color[i].reshape(-1, 3)[hit] = pattern_colors(o[hit] + t[hit, None] * d[hit])
+    mask = depth > 0
+    return ViewSet(color, depth, mask, np.repeat(K[None], n_views, 0), T)

@@ -30,11 +30,14 @@ def test_cuda_encode_matches_reference():
     torch.testing.assert_close(g_cuda.cpu(), g_ref, rtol=1e-4, atol=1e-5)
 
 
-def test_fit_runs_on_gpu(bunny_views):
+def test_fit_runs_on_gpu():
+    """Analytic ellipsoid views (no Open3D or pymeshlab: the GPU image has neither)."""
     from online.model.config import FitConfig
     from online.model.fit import fit_object
+    from online.model.raycast import ellipsoid_views
 
-    res = fit_object(bunny_views, fit_cfg=FitConfig(steps=100, rays=4096, device="cuda"))
+    views = ellipsoid_views((0.3, -0.2, 0.8), (0.075, 0.05, 0.04), n_views=40, size=96)
+    res = fit_object(views, fit_cfg=FitConfig(steps=100, rays=4096, device="cuda"))
     assert res.report["backend"] == "cuda"
     curve = res.report["loss_curve"]
     assert curve[-1]["total"] < 0.6 * curve[0]["total"]
