@@ -7,8 +7,8 @@ batched stage over groups of objects (:class:`BatchTask`), then the rest of each
 object of a group still gets its own output folder, content key and ``done.json``, exactly as
 when run alone, so caching, ``status`` and reruns see no difference; the group size itself is
 in the stage's ``key_ignores`` (a batch computes what one-by-one runs compute, up to float
-rounding). If the batched call fails, the group falls back to one object at a time, so one bad
-object fails alone, with its own error.
+rounding). If the batched call fails, each half of the group is tried on its own (bisection),
+so one bad object fails alone, with its own error, and the others still run batched.
 """
 
 from __future__ import annotations
@@ -103,18 +103,28 @@ def run_batch_task(task: BatchTask) -> list[dict]:
             todo.append((i, job))
         else:
             events[obj.id] = job
-    if len(todo) > 1:
-        try:
-            for ev in _run_together(workdir, stage, cfg, [j for _, j in todo], task.configs):
-                events[ev.object] = ev
-            todo = []
-        except Exception:  # noqa: BLE001 - retried one by one below, each with its own error
-            pass
-    for i, job in todo:  # one object, or a failed group: one at a time
-        events[job.obj.id] = stage_event(job.obj.id, stage.name, run_stage, workdir, objs[i], stage,
-                                         cfg, task.raw_paths[i], task.raw_digests[i],
-                                         task.configs)  # fmt: skip
+    ctx = (workdir, stage, cfg, task.configs)
+    for ev in _run_group(ctx, [j for _, j in todo], {j.obj.id: i for i, j in todo}, task):
+        events[ev.object] = ev
     return [asdict(events[o.id]) for o in objs]
+
+
+def _run_group(ctx, jobs: list[Pending], index: dict[str, int], task: BatchTask) -> list[Event]:
+    """The pending outputs of a group: together, or, if that fails, each half on its own
+    (bisection), down to single objects run as usual, which fail alone with their own error."""
+    workdir, stage, cfg, configs = ctx
+    if len(jobs) == 1:
+        j = jobs[0]
+        i = index[j.obj.id]
+        return [stage_event(j.obj.id, stage.name, run_stage, workdir, j.obj, stage, cfg,
+                            task.raw_paths[i], task.raw_digests[i], configs)]  # fmt: skip
+    if not jobs:
+        return []
+    try:
+        return _run_together(workdir, stage, cfg, jobs, configs)
+    except Exception:  # noqa: BLE001 - each half is retried, and a single object reports its error
+        half = len(jobs) // 2
+        return _run_group(ctx, jobs[:half], index, task) + _run_group(ctx, jobs[half:], index, task)
 
 
 def _run_together(workdir: Path, stage, cfg, jobs: list[Pending], configs: dict) -> list[Event]:

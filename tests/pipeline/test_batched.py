@@ -88,8 +88,9 @@ def test_batched_build_equals_one_by_one_and_shares_its_cache(source, tmp_path, 
 
 @pytest.mark.slow
 def test_a_bad_object_in_a_batch_fails_alone(source, tmp_path, cli):
-    """One object's views file is broken after rendering: the group falls back to one by one,
-    the others are fitted and embedded, the bad one fails naming its file (exit 2)."""
+    """One object's views file is broken after rendering: the group of 4 is bisected, the
+    others are fitted (thing0 and thing1 still together) and embedded, the bad one fails
+    naming its file (exit 2)."""
     lib, work = tmp_path / "b.h5", tmp_path / "b.h5.work"
     wf = _wf(tmp_path, 4)
     cli("clean", source, "-o", work, "--workflow", wf, "--quiet", check=True, env=ENV)
@@ -106,6 +107,7 @@ def test_a_bad_object_in_a_batch_fails_alone(source, tmp_path, cli):
     for i in (0, 1, 3):
         assert ev[(f"thing{i}", "fit")]["action"] == "ran"
         assert ev[(f"thing{i}", "embed")]["action"] == "ran"
+    assert ev[("thing0", "fit")]["message"] == "batched with 1 other object(s)"
     assert not (work / "objects" / "thing2" / "fit").exists()
     assert not list((work / "objects").rglob(".tmp-*"))
 
