@@ -12,7 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.camera import camera_rays, intrinsics_from_fov, look_at
+from online.camera import intrinsics_from_fov, look_at
 from online.views import ViewSet, write_views
 from pipeline.stage import IndexEntry, ObjectInfo, StageContext
 
@@ -55,31 +55,13 @@ def ring_poses(centre, radius: float, n: int, seed: int = 0, elev=(15.0, 60.0)) 
 
 
 def render(mesh, poses: np.ndarray, res: int = 96, fov: float = 45.0) -> ViewSet:
-    """Ray-cast ``mesh`` (trimesh with vertex colours) from each pose: colour, z-depth, mask."""
-    import open3d as o3d
+    """Ray-cast ``mesh`` (trimesh with vertex colours) from each pose: colour, z-depth, mask
+    (:func:`online.model.raycast.render_mesh`)."""
+    from online.model.raycast import render_mesh
 
-    K = intrinsics_from_fov(res, res, fov)
-    scene = o3d.t.geometry.RaycastingScene(nthreads=2)
-    scene.add_triangles(o3d.core.Tensor(np.asarray(mesh.vertices, np.float32)),
-                        o3d.core.Tensor(np.asarray(mesh.faces, np.uint32)))  # fmt: skip
     vc = np.asarray(mesh.visual.vertex_colors[:, :3], np.float32) / 255.0
-    faces = np.asarray(mesh.faces)
-    n = len(poses)
-    color = np.zeros((n, res, res, 3), np.float32)
-    depth = np.zeros((n, res, res), np.float32)
-    for i, T in enumerate(poses):
-        o, d = camera_rays(K, T, res, res)
-        ans = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
-        t = ans["t_hit"].numpy()
-        hit = np.isfinite(t)
-        prim = ans["primitive_ids"].numpy()[hit]
-        uv = ans["primitive_uvs"].numpy()[hit]
-        w = np.stack([1 - uv[:, 0] - uv[:, 1], uv[:, 0], uv[:, 1]], 1)
-        c = np.einsum("nk,nkc->nc", w, vc[faces[prim]])
-        color[i].reshape(-1, 3)[hit] = c
-        depth[i].reshape(-1)[hit] = t[hit]
-    mask = depth > 0
-    return ViewSet(color, depth, mask, np.repeat(K[None], n, 0), poses.astype(np.float64))
+    K = intrinsics_from_fov(res, res, fov)
+    return render_mesh(mesh.vertices, mesh.faces, vc, K, np.asarray(poses, np.float64))
 
 
 def write_clean(d: Path, mesh, obj: ObjectInfo) -> None:
@@ -99,10 +81,10 @@ def write_clean(d: Path, mesh, obj: ObjectInfo) -> None:
 def write_fit(d: Path, mesh, views: ViewSet, seed: int = 0) -> None:
     """A fit-stage-like output: an (unfitted, seeded) object model saved with online.model.store."""
     import torch
-    from online.model.store import save_model
 
     from online.model.config import ModelConfig
     from online.model.field import ObjectModel, box_from_points
+    from online.model.store import save_model
 
     cfg = ModelConfig()
     bmin, bmax = box_from_points(np.asarray(mesh.vertices), cfg)

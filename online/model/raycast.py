@@ -15,7 +15,7 @@ import numpy as np
 from online.camera import camera_rays, intrinsics_from_fov, look_at
 from online.views import ViewSet
 
-__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "ellipsoid_views"]
+__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "ellipsoid_views"]
 
 
 def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
@@ -58,40 +58,58 @@ def raycast_views(
         distance_factor: camera distance = factor · bounding-sphere radius / sin(fov / 2).
     Returns: a :class:`ViewSet` (size × size).
     """
-    import open3d as o3d
 
     v = np.asarray(vertices, dtype=np.float32)
     f = np.asarray(faces, dtype=np.uint32)
     if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
         raise ValueError(f"need vertices (V, 3) and faces (F > 0, 3), got {v.shape}, {f.shape}")
     col = pattern_colors(v) if colors is None else np.asarray(colors, dtype=np.float32)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
     lo, hi = v.min(0).astype(np.float64), v.max(0).astype(np.float64)
     center, rad = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2
     dist = distance_factor * rad / np.sin(np.deg2rad(fov_deg) / 2)
     poses = sphere_poses(center, dist, n_views, seed)
     K = intrinsics_from_fov(size, size, fov_deg)
-    color = np.zeros((n_views, size, size, 3), np.float32)
-    depth = np.zeros((n_views, size, size), np.float32)
+    return render_mesh(v, f, col, K, poses)
+
+
+def render_mesh(
+    vertices: np.ndarray, faces: np.ndarray, colors: np.ndarray, K: np.ndarray, poses: np.ndarray
+) -> ViewSet:
+    """Exact one-sided views of a mesh from given cameras (Open3D ``RaycastingScene``).
+
+    Args: vertices (V, 3); faces (F, 3) (counter-clockwise = front); colors (V, 3) float in
+    [0, 1]; K (3, 3) for every view (the image size is ``2 · (cx, cy) + 1``); poses (N, 4, 4)
+    ``T_world_cam``. Returns a :class:`ViewSet`.
+    """
+    import open3d as o3d
+
+    v = np.asarray(vertices, dtype=np.float32)
+    f = np.asarray(faces, dtype=np.uint32)
+    col = np.asarray(colors, dtype=np.float32)
+    if col.shape != v.shape or K.shape != (3, 3) or poses.ndim != 3 or poses.shape[1:] != (4, 4):
+        raise ValueError(f"need colors {v.shape}, K (3, 3), poses (N, 4, 4); got {col.shape}, "
+                         f"{K.shape}, {poses.shape}")  # fmt: skip
+    W, H = int(round(2 * K[0, 2] + 1)), int(round(2 * K[1, 2] + 1))
+    scene = o3d.t.geometry.RaycastingScene()
+    scene.add_triangles(o3d.core.Tensor(v), o3d.core.Tensor(f))
+    n_views = len(poses)
+    color = np.zeros((n_views, H, W, 3), np.float32)
+    depth = np.zeros((n_views, H, W), np.float32)
     for i, T in enumerate(poses):
-        o, d = camera_rays(K, T, size, size)
+        o, d = camera_rays(K, T, W, H)
         t, prim, uv = _cast_one_sided(scene, o, d)
         hit = np.isfinite(t)
         tri = f[prim[hit]]
         b1, b2 = uv[hit, 0:1], uv[hit, 1:2]
         c = (1 - b1 - b2) * col[tri[:, 0]] + b1 * col[tri[:, 1]] + b2 * col[tri[:, 2]]
-        dd = np.zeros(size * size, np.float32)
-        dd[hit] = t[hit]
-        cc = np.zeros((size * size, 3), np.float32)
-        cc[hit] = c
-        depth[i], color[i] = dd.reshape(size, size), cc.reshape(size, size, 3)
+        depth[i].reshape(-1)[hit] = t[hit]
+        color[i].reshape(-1, 3)[hit] = c
     return ViewSet(
         color=np.clip(color, 0, 1),
         depth=depth,
         mask=depth > 0,
-        K=np.repeat(K[None], n_views, 0),
-        T_world_cam=poses,
+        K=np.repeat(np.asarray(K, np.float64)[None], n_views, 0),
+        T_world_cam=np.asarray(poses, np.float64),
         meta={"backend": "open3d-raycast"},
     )
 
