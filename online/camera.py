@@ -27,6 +27,7 @@ __all__ = [
     "project",
     "backproject_depth",
     "invert_pose",
+    "scale_intrinsics",
 ]
 
 
@@ -90,6 +91,19 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     T = np.eye(4)
     T[:3, 0], T[:3, 1], T[:3, 2], T[:3, 3] = x, y, z, eye
     return T
+
+
+def scale_intrinsics(K: np.ndarray, s: float) -> np.ndarray:
+    """Intrinsics of the same camera with an image ``s`` times as large (pixel centres at
+    integers): ``fx' = s·fx``, ``fy' = s·fy``, ``c' = s·(c + ½) − ½``. K (..., 3, 3) → same."""
+    K = _check_K(K).copy()
+    if not s > 0:
+        raise ValueError(f"scale must be > 0, got {s}")
+    K[..., 0, 0] *= s
+    K[..., 1, 1] *= s
+    K[..., 0, 1] *= s
+    K[..., :2, 2] = s * (K[..., :2, 2] + 0.5) - 0.5
+    return K
 
 
 def invert_pose(T: np.ndarray) -> np.ndarray:

@@ -94,8 +94,9 @@ def write_fit(d: Path, mesh, views: ViewSet, seed: int = 0) -> None:
     save_model(
         d / "model.safetensors",
         model,
-        {"K": views.K.tolist(), "T_world_cam": views.T_world_cam.tolist()},
-    )
+        {"views": {"K": views.K.tolist(), "T_world_cam": views.T_world_cam.tolist(),
+                   "hw": list(views.hw)}},
+    )  # fmt: skip
 
 
 def stage_record(d: Path) -> dict:

@@ -450,3 +450,22 @@ def test_mesh_source_from_a_library_is_the_stage_model(built, tmp_path):
     with pytest.raises(InputError, match=f"{missing}.*not in the library"):
         bad.func(bad)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_library_keyframes_use_the_stored_fit_poses(built):
+    """online.model.keyframes.library_keyframes reads a library object's model and fit poses:
+    synthesized poses are T_scene_lib · the stored poses, at the asked size."""
+    from online.model.keyframes import library_keyframes
+
+    _, entries, lib, _ = built
+    T = np.eye(4)
+    T[:3, 3] = [0.5, -1.0, 2.0]
+    with Library(lib) as L:
+        oid = entries[0].obj.id
+        _, meta = L.model_state(oid)
+        v = library_keyframes(L, oid, T, views=[1, 3], size=32)
+        stored = np.asarray(meta["views"]["T_world_cam"])[[1, 3]]
+        np.testing.assert_allclose(v.T_world_cam, T @ stored)
+        assert v.hw == (32, 32) and v.n_views == 2 and v.meta["synthetic"]
+        with pytest.raises(ValueError, match="must be rigid"):
+            library_keyframes(L, oid, np.diag([2.0, 1, 1, 1]))

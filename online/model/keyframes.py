@@ -1,0 +1,107 @@
+"""Keyframes synthesized from a retrieved prior (paper §3.2, "Synthesizing keyframes on the fly").
+
+Once an observed object is matched to a library object and registered — ``T_scene_lib`` maps
+the library object's frame into the scene — the prior's model renders views from the poses it
+was fitted on, moved into the scene:
+
+    T_world_cam = T_scene_lib · T_lib_cam
+
+The rendering itself happens in the library frame (where the model's box is), with 24 points
+per ray stratified uniformly over the box (:meth:`ObjectModel.render_rays`, eqs. 1–3); a rigid
+motion of camera and object together leaves every image unchanged, so only the poses move.
+
+Targets per pixel, from the rendered colour Ĉ, depth D̂ and mask M̂ (Ĉ and D̂ are M̂-weighted
+sums): mask = [M̂ > 0.5]; depth = D̂ / M̂ and colour = clip(Ĉ / M̂, 0, 1) on the mask, 0 elsewhere.
+Views can be rendered smaller than the library's (``size``): K is scaled with
+:func:`online.camera.scale_intrinsics`.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from online.camera import scale_intrinsics
+from online.views import ViewSet
+
+__all__ = ["check_rigid", "synthesize_keyframes", "library_keyframes"]
+
+
+def check_rigid(T: np.ndarray, name: str = "T_scene_lib") -> np.ndarray:
+    """A 4×4 rigid transform (rotation, det +1, and translation) as float64, else ValueError."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
+    R = T[:3, :3]
+    if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
+        raise ValueError(f"{name} must be rigid (orthonormal rotation, det +1); got R =\n{R}")
+    if not np.allclose(T[3], [0, 0, 0, 1]):
+        raise ValueError(f"{name} must end in the row [0, 0, 0, 1], got {T[3]}")
+    return T
+
+
+def synthesize_keyframes(
+    model,
+    K: np.ndarray,
+    T_lib_cam: np.ndarray,
+    hw: tuple[int, int],
+    T_scene_lib: np.ndarray,
+    size: int | None = None,
+    n_samples: int = 24,
+) -> ViewSet:
+    """Render a prior from its library poses, placed in the scene.
+
+    Args:
+        model: the prior (:class:`~online.model.field.ObjectModel`, K = 1, library frame).
+        K: (V, 3, 3) intrinsics and T_lib_cam (V, 4, 4) poses of the views to synthesize
+            (e.g. some of the views the prior was fitted on), images of size hw = (H, W).
+        T_scene_lib: (4, 4) rigid transform of the library frame into the scene.
+        size: render with the longer image side ``size`` (K scaled), None = hw.
+    Returns: a ViewSet in the scene frame; ``meta["synthetic"] = True``.
+    """
+    K = np.asarray(K, dtype=np.float64)
+    T_lib_cam = np.asarray(T_lib_cam, dtype=np.float64)
+    if K.ndim != 3 or K.shape[1:] != (3, 3) or T_lib_cam.shape != (len(K), 4, 4):
+        raise ValueError(f"need K (V, 3, 3) and T_lib_cam (V, 4, 4), got {K.shape}, "
+                         f"{T_lib_cam.shape}")  # fmt: skip
+    T = check_rigid(T_scene_lib)
+    H, W = int(hw[0]), int(hw[1])
+    s = 1.0 if size is None else float(size) / max(H, W)
+    h, w = max(1, round(H * s)), max(1, round(W * s))
+    Ks = scale_intrinsics(K, s)
+    n = len(K)
+    color = np.zeros((n, h, w, 3), np.float32)
+    depth = np.zeros((n, h, w), np.float32)
+    mask = np.zeros((n, h, w), bool)
+    for i in range(n):
+        r = model.render_view(Ks[i], T_lib_cam[i], w, h, n_samples=n_samples)
+        m = r["mask"] > 0.5
+        inv = 1.0 / np.maximum(r["mask"][m], 1e-6)
+        mask[i] = m
+        depth[i][m] = r["depth"][m] * inv
+        color[i][m] = np.clip(r["color"][m] * inv[:, None], 0.0, 1.0)
+    meta = {"backend": "prior", "synthetic": True, "T_scene_lib": T.tolist()}
+    return ViewSet(color, depth, mask, Ks, T @ T_lib_cam, meta=meta)
+
+
+def library_keyframes(
+    library,
+    obj_id: str,
+    T_scene_lib: np.ndarray,
+    views=None,
+    size: int | None = None,
+    backend: str = "auto",
+    device: str = "cpu",
+) -> ViewSet:
+    """:func:`synthesize_keyframes` for an object of an :class:`online.Library`: its model, from
+    the poses it was fitted on (the stored model's ``views``: K, T_world_cam, hw).
+
+    Args: views: indices of those poses (None = all); the rest as :func:`synthesize_keyframes`.
+    """
+    _, meta = library.model_state(obj_id)
+    v = meta.get("views") or {}
+    if not {"K", "T_world_cam", "hw"} <= set(v):
+        raise ValueError(f"library object {obj_id!r} stores no fit views (K, T_world_cam, hw)")
+    K, T_lib_cam = np.asarray(v["K"], np.float64), np.asarray(v["T_world_cam"], np.float64)
+    sel = slice(None) if views is None else np.asarray(views, dtype=np.int64)
+    model = library.load_model(obj_id, backend=backend, device=device)
+    return synthesize_keyframes(model, K[sel], T_lib_cam[sel], tuple(v["hw"]), T_scene_lib, size)
