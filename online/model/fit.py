@@ -30,7 +30,10 @@ from online.model.render import composite
 from online.model.sampling import RayPool, ray_box, surface_t, uniform_t
 from online.views import ViewSet
 
-__all__ = ["FitResult", "fit_object", "fit_objects", "split_views", "object_box", "resolve_device"]
+__all__ = [
+    "FitResult", "fit_object", "fit_objects", "split_views", "object_box", "resolve_device",
+    "step_loss",
+]  # fmt: skip
 
 
 @dataclass
@@ -93,9 +96,12 @@ def _stack(batches, name):
     return torch.stack([getattr(b, name) for b in batches])
 
 
-def _step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
-    """Forward of one step for objects ``objs`` of the stack (all by default).
-    draws, gens: per object of ``objs`` (object RayBatch, free RayBatch), generator."""
+def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
+    """Forward of one step for objects ``objs`` of the stack (all by default): sampling, the
+    model, eqs. (1)–(6). Returns (total loss, per-object logs).
+
+    draws, gens: per object of ``objs`` (object RayBatch, free RayBatch or None), generator;
+    every object draws the same numbers of rays (the stack's tensors are (K, R, ...))."""
     K = len(draws)
     bmin, bmax = model.boxes_min[objs], model.boxes_max[objs]
     obj = [d[0] for d in draws]
@@ -266,7 +272,7 @@ def fit_objects(
         parts = []
         for a in range(0, model.K, chunk):  # gradients accumulate: Σ over chunks = Σ over objects
             sl = slice(a, a + chunk)
-            loss, lg = _step_loss(model, draws[sl], gens[sl], cfg, sl)
+            loss, lg = step_loss(model, draws[sl], gens[sl], cfg, sl)
             loss.backward()
             parts.append(lg)
         logs = {k: torch.cat([p[k] for p in parts]) for k in parts[0]}

@@ -1,0 +1,272 @@
+"""Object-level online mapping from posed RGB-D frames with instance masks (paper §3.1).
+
+Given camera poses from an external SLAM system (as the paper), :meth:`ObjectMapper.add_frame`
+takes one frame — colour (H, W, 3) in [0, 1], z-depth (H, W) in metres, instance ids (H, W),
+K, ``T_world_cam`` — and:
+
+1. **observations**: every instance id (but ``ignore_ids``) with at least ``min_pixels`` pixels
+   with depth (paper: 100) observes its object; a new id starts a *track*: a single-object
+   model whose box is the observation's back-projected points with the model's 10 % margin,
+   grown by ``box_growth`` about its centre (the object is still being discovered);
+2. **keyframes** (vMAP's criterion, as the paper): the first observation of an object and every
+   ``keyframe_every``-th frame (25) are kept, at most ``max_keyframes`` (20) per object, the
+   oldest but the first dropped. A view is stored cropped to the image of the model's box (its
+   K shifted), with its :class:`~online.model.sampling.RayPool`;
+3. **fitting**: ``steps_per_frame`` (3) steps for all tracked objects at once — their models
+   stacked (:meth:`ObjectModel.stack`), one forward / backward, :class:`StackedAdamW` with
+   per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
+   its current observation and up to ``keyframes_per_step − 1`` random keyframes (6 in all).
+   Sampling, losses and learning rates are the library fit's (:mod:`online.model.fit`).
+
+Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
+(not detailed). Here a box is fixed while an object's observed points stay inside it; when more
+than ``regrow_fraction`` of an observation's points fall outside, the track restarts with a box
+around all its keyframes and the observation (``report["restarts"]`` counts them). Priors from a
+library (retrieval, registration, synthesized keyframes) are not wired in yet.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+
+from online.camera import backproject_depth, project
+from online.model.config import FitConfig, ModelConfig
+from online.model.field import ObjectModel, box_from_points
+from online.model.optim import ObjectOptState, StackedAdamW
+from online.model.sampling import RayBatch, RayPool
+from online.views import ViewSet
+
+__all__ = ["MapperConfig", "ObjectMapper"]
+
+
+@dataclass
+class MapperConfig:
+    """Online mapping settings (defaults: the paper's / vMAP's)."""
+
+    keyframe_every: int = 25
+    """Every n-th frame is a keyframe for the objects it shows (vMAP: 25)."""
+    max_keyframes: int = 20
+    """Keyframes kept per object (vMAP: 20)."""
+    steps_per_frame: int = 3
+    """Optimisation steps per frame, all objects at once (paper: 3)."""
+    keyframes_per_step: int = 6
+    """Views each object draws its rays from per step: the current one + random keyframes."""
+    min_pixels: int = 100
+    """Pixels with depth an instance needs in a frame to count as observed (paper: 100)."""
+    box_growth: float = 1.5
+    """A new track's model box: the observed box (with margin) scaled by this about its centre."""
+    regrow_fraction: float = 0.05
+    """Restart a track with a larger box when more than this fraction of points is outside."""
+    ignore_ids: tuple[int, ...] = (0,)
+    """Instance ids that are not objects (no label, background)."""
+    seed: int = 0
+    """Seed of the models' initialisation and of the ray sampling."""
+    model: ModelConfig = field(default_factory=ModelConfig)
+    """The object model (the library's)."""
+    fit: FitConfig = field(default_factory=lambda: FitConfig(holdout_views=0))
+    """Rays per step, sampling, losses, learning rates, backend, device (the library fit's)."""
+
+
+@dataclass
+class Track:
+    """One object being mapped."""
+
+    id: int
+    model: ObjectModel
+    opt: ObjectOptState
+    keyframes: list[tuple[ViewSet, RayPool]]
+    first_frame: int
+    rng: np.random.Generator
+    """Its own ray / keyframe sampler (seed, id): a track's fit does not depend on the others."""
+    gen: torch.Generator
+    """Its own point sampler (seed, id)."""
+    frames_seen: int = 0
+    restarts: int = 0
+
+
+class ObjectMapper:
+    """Maps every object of a posed RGB-D stream with instance masks (see the module docstring)."""
+
+    def __init__(self, cfg: MapperConfig | None = None):
+        self.cfg = cfg or MapperConfig()
+        c = self.cfg
+        if c.keyframe_every < 1 or c.max_keyframes < 1 or c.keyframes_per_step < 1:
+            raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
+                             f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
+        if c.steps_per_frame < 0 or c.min_pixels < 1 or c.box_growth < 1.0:
+            raise ValueError(f"steps_per_frame >= 0, min_pixels >= 1, box_growth >= 1 needed, got "
+                             f"{c.steps_per_frame}, {c.min_pixels}, {c.box_growth}")  # fmt: skip
+        from online.model.fit import resolve_device
+
+        self.device = resolve_device(c.fit.device)
+        self.tracks: dict[int, Track] = {}
+        self.frame = -1
+
+    # --- frames ------------------------------------------------------------------------------
+    def add_frame(self, color: np.ndarray, depth: np.ndarray, instances: np.ndarray,
+                  K: np.ndarray, T_world_cam: np.ndarray) -> dict:  # fmt: skip
+        """Take one frame (module docstring). Returns a report: frame index, observed / new /
+        keyframed / restarted object ids, the objects' losses of the last step."""
+        depth, instances = np.asarray(depth), np.asarray(instances)
+        H, W = depth.shape if depth.ndim == 2 else (-1, -1)
+        if depth.ndim != 2 or np.shape(color) != (H, W, 3) or instances.shape != (H, W):
+            raise ValueError(f"need color (H, W, 3), depth (H, W), instances (H, W); got "
+                             f"{np.shape(color)}, {depth.shape}, {instances.shape}")  # fmt: skip
+        self.frame += 1
+        rep = {"frame": self.frame, "observed": [], "new": [], "keyframes": [], "restarts": []}
+        current: dict[int, RayPool] = {}
+        for iid in np.unique(instances):
+            iid = int(iid)
+            m = (instances == iid) & (depth > 0)
+            if iid in self.cfg.ignore_ids or m.sum() < self.cfg.min_pixels:
+                continue
+            pts = backproject_depth(np.where(m, depth, 0.0), K, T_world_cam)
+            track = self._track_for(iid, pts, rep)
+            view = _crop_view(color, depth, m, K, T_world_cam, track.model)
+            pool = RayPool(view, track.model.box_min, track.model.box_max)
+            current[iid] = pool
+            track.frames_seen += 1
+            rep["observed"].append(iid)
+            if track.frames_seen == 1 or self.frame % self.cfg.keyframe_every == 0:
+                self._add_keyframe(track, view, pool)
+                rep["keyframes"].append(iid)
+        rep["loss"] = self._optimise(current)
+        return rep
+
+    def _track_for(self, iid: int, pts: np.ndarray, rep: dict) -> Track:
+        t = self.tracks.get(iid)
+        if t is None:
+            seed = [self.cfg.seed, iid]
+            gen = torch.Generator(device=self.device).manual_seed(int(np.random.SeedSequence(
+                seed).generate_state(1)[0]))  # fmt: skip
+            t = Track(iid, self._new_model(pts), ObjectOptState(), [], self.frame,
+                      np.random.default_rng(seed), gen)  # fmt: skip
+            self.tracks[iid] = t
+            rep["new"].append(iid)
+            return t
+        lo, hi = t.model.box_min, t.model.box_max
+        outside = ((pts < lo) | (pts > hi)).any(1).mean()
+        if outside > self.cfg.regrow_fraction:
+            kf = [backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0],
+                                    v.T_world_cam[0]) for v, _ in t.keyframes]  # fmt: skip
+            t.model = self._new_model(np.concatenate([pts, *kf]))
+            t.opt = ObjectOptState()
+            lo, hi = t.model.box_min, t.model.box_max
+            t.keyframes = [(v, RayPool(v, lo, hi)) for v, _ in t.keyframes]
+            t.restarts += 1
+            rep["restarts"].append(iid)
+        return t
+
+    def _new_model(self, pts: np.ndarray) -> ObjectModel:
+        lo, hi = box_from_points(pts, self.cfg.model)
+        c, half = (lo + hi) / 2, (hi - lo) / 2 * self.cfg.box_growth
+        return ObjectModel(self.cfg.model, c - half, c + half, backend=self.cfg.fit.backend,
+                           seed=self.cfg.seed).to(self.device)  # fmt: skip
+
+    def _add_keyframe(self, track: Track, view: ViewSet, pool: RayPool) -> None:
+        track.keyframes.append((view, pool))
+        if len(track.keyframes) > self.cfg.max_keyframes:
+            del track.keyframes[1]  # the oldest but the first
+
+    # --- fitting -----------------------------------------------------------------------------
+    def _optimise(self, current: dict[int, RayPool]) -> dict[int, float]:
+        from online.model.fit import step_loss
+
+        tracks = [t for t in self.tracks.values() if t.keyframes or t.id in current]
+        if not tracks or self.cfg.steps_per_frame == 0:
+            return {}
+        fc = self.cfg.fit
+        model = ObjectModel.stack([t.model for t in tracks])
+        opt = StackedAdamW(model, [t.opt for t in tracks], fc.lr_grid, fc.lr_mlp, fc.weight_decay)
+        pools = [_pools(t, current.get(t.id), self.cfg.keyframes_per_step) for t in tracks]
+        has_free = all(any(p.n_free for p in ps) for ps in pools)
+        n_free = fc.rays_free if has_free else 0
+        n_obj = fc.rays - n_free
+        logs = None
+        for _ in range(self.cfg.steps_per_frame):
+            draws = [_draw(ps, t.rng, n_obj, n_free, self.device) for ps, t in zip(pools, tracks)]
+            opt.zero_grad()
+            loss, logs = step_loss(model, draws, [t.gen for t in tracks], fc)
+            loss.backward()
+            opt.step()
+        for t, single, state in zip(tracks, model.split(), opt.states()):
+            t.model, t.opt = single, state
+        return {t.id: float(logs["total"][k]) for k, t in enumerate(tracks)}
+
+    # --- results -----------------------------------------------------------------------------
+    def mesh(self, iid: int, voxel: float = 0.005):
+        """The object's surface (marching cubes of its model, coloured), world frame."""
+        from online.model.extract import extract_mesh
+
+        if iid not in self.tracks:
+            raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
+        return extract_mesh(self.tracks[iid].model, voxel=voxel)
+
+
+def _pools(track: Track, current: RayPool | None, n: int) -> list[RayPool]:
+    """The current observation (if any) and random keyframes of a track, n views in all."""
+    kf = [p for _, p in track.keyframes]
+    n -= current is not None
+    pick = track.rng.choice(len(kf), size=min(n, len(kf)), replace=False) if kf else []
+    return ([current] if current is not None else []) + [kf[i] for i in sorted(pick)]
+
+
+def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSet:
+    """One observation as a single-view ViewSet cropped to the image of the model's box (the
+    pixels whose rays can cross it; K's principal point shifted by the crop's corner)."""
+    H, W = depth.shape
+    lo, hi = model.box_min, model.box_max
+    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
+    uv, z = project(corners, K, T_world_cam)
+    if (z > 1e-6).all():
+        x0, y0 = np.clip(np.floor(uv.min(0)).astype(int) - 1, 0, [W - 1, H - 1])
+        x1, y1 = np.clip(np.ceil(uv.max(0)).astype(int) + 1, 0, [W - 1, H - 1])
+    else:  # camera inside or beside the box: the whole image
+        x0, y0, x1, y1 = 0, 0, W - 1, H - 1
+    ys, xs = slice(y0, y1 + 1), slice(x0, x1 + 1)
+    Kc = np.array(K, dtype=np.float64)
+    Kc[0, 2] -= x0
+    Kc[1, 2] -= y0
+    return ViewSet(
+        color=np.asarray(color, np.float32)[None, ys, xs],
+        depth=np.where(mask, depth, 0.0).astype(np.float32)[None, ys, xs],
+        mask=np.asarray(mask, bool)[None, ys, xs],
+        K=Kc[None],
+        T_world_cam=np.asarray(T_world_cam, np.float64)[None],
+    )
+
+
+def _draw(pools: list[RayPool], rng, n_obj: int, n_free: int, device):
+    """n_obj object rays and n_free mask-0 rays spread evenly over the pools that have such
+    pixels. Returns (object RayBatch, free RayBatch or None)."""
+    with_obj = [p for p in pools if p.n_object]
+    with_free = [p for p in pools if p.n_free]
+    objs = [p.draw(rng, n, 0, device)[0] for p, n in zip(with_obj, _split(n_obj, len(with_obj)))]
+    frees = [_free_only(p, rng, n, device)
+             for p, n in zip(with_free, _split(n_free, len(with_free))) if n]  # fmt: skip
+    return _cat(objs), (_cat(frees) if frees else None)
+
+
+def _free_only(pool: RayPool, rng, n: int, device) -> RayBatch:
+    """n mask-0 rays of a pool (targets 0), uniformly with replacement."""
+    j = rng.integers(0, pool.n_free, n)
+    o, d = pool._rays(pool.free_view[j], pool.free_pix[j])
+    f32 = dict(dtype=torch.float32, device=device)
+    return RayBatch(torch.as_tensor(o, **f32), torch.as_tensor(d, **f32),
+                    torch.zeros((n, 3), **f32), torch.zeros(n, **f32), torch.zeros(n, **f32))  # fmt: skip
+
+
+def _split(n: int, parts: int) -> list[int]:
+    """n as ``parts`` near-equal non-negative integers."""
+    if parts == 0:
+        return []
+    base, extra = divmod(n, parts)
+    return [base + (i < extra) for i in range(parts)]
+
+
+def _cat(batches: list[RayBatch]) -> RayBatch:
+    return RayBatch(*(torch.cat([getattr(b, f) for b in batches]) for f in
+                      ("origins", "dirs", "color", "depth", "mask")))  # fmt: skip

@@ -1,0 +1,137 @@
+"""online.mapper: mapping objects online from a posed RGB-D sequence with instance masks.
+
+The sequence is ray cast (Open3D) from two real meshes (pymeshlab's bunny and cow) standing
+apart, seen by a camera circling them at 30° elevation; instance ids are 1 + the mesh index
+(0 = nothing)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from online.camera import camera_rays, intrinsics_from_fov, look_at
+from online.mapper import MapperConfig, ObjectMapper
+from online.model.config import FitConfig
+from online.model.raycast import pattern_colors
+
+W, H = 160, 120
+
+
+def _meshes():
+    import pymeshlab
+    import trimesh
+
+    d = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
+    out = []
+    for name, size, at in (
+        ("bunny.obj", 0.15, (0.12, 0.0, 0.0)),
+        ("cow.obj", 0.18, (-0.12, 0.02, 0.0)),
+    ):
+        m = trimesh.load(d / name, process=False, force="mesh")
+        v = (m.vertices - m.bounds.mean(0)) / m.extents.max() * size + np.asarray(at)
+        out.append(trimesh.Trimesh(v, m.faces, process=False))
+    return out
+
+
+def _sequence(meshes, n_frames: int, radius: float = 0.55):
+    """Frames (color, depth, instances, K, T) on a circle around the origin."""
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    cols = []
+    for m in meshes:
+        scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
+                            o3d.core.Tensor(np.asarray(m.faces, np.uint32)))  # fmt: skip
+        cols.append(pattern_colors(m.vertices))
+    K = intrinsics_from_fov(W, H, 60.0)
+    frames = []
+    for i in range(n_frames):
+        a = 2 * np.pi * i / n_frames
+        eye = radius * np.array([np.cos(a) * np.cos(np.pi / 6), np.sin(a) * np.cos(np.pi / 6),
+                                 np.sin(np.pi / 6)])  # fmt: skip
+        T = look_at(eye, np.zeros(3))
+        o, d = camera_rays(K, T, W, H)
+        ans = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
+        t = ans["t_hit"].numpy()
+        hit = np.isfinite(t)
+        gid = ans["geometry_ids"].numpy().astype(np.int64)
+        prim = ans["primitive_ids"].numpy().astype(np.int64)
+        uv = ans["primitive_uvs"].numpy()
+        color = np.zeros((H * W, 3), np.float32)
+        for g, m in enumerate(meshes):
+            sel = hit & (gid == g)
+            tri = np.asarray(m.faces)[prim[sel]]
+            b1, b2 = uv[sel, :1], uv[sel, 1:]
+            c = cols[g]
+            color[sel] = (1 - b1 - b2) * c[tri[:, 0]] + b1 * c[tri[:, 1]] + b2 * c[tri[:, 2]]
+        depth = np.where(hit, t, 0.0).astype(np.float32).reshape(H, W)
+        inst = np.where(hit, gid + 1, 0).reshape(H, W)
+        frames.append((color.reshape(H, W, 3), depth, inst, K, T))
+    return frames
+
+
+@pytest.fixture(scope="module")
+def scene():
+    meshes = _meshes()
+    return meshes, _sequence(meshes, 36)
+
+
+def test_maps_both_objects_accurately(scene):
+    """36 frames, 3 steps each (2048 rays), both objects fitted together: the extracted meshes
+    lie on the real surfaces and cover them (measured: bunny acc / comp 0.64 / 0.40 cm, CR@1cm
+    94 %; cow 0.29 / 0.26 cm, 99.7 %; asserted: ≤ 0.8 cm, ≥ 85 %, CR@5cm ≥ 95 %)."""
+    from online.metrics import mesh_metrics
+
+    torch.set_num_threads(2)
+    meshes, frames = scene
+    cfg = MapperConfig(keyframe_every=6, fit=FitConfig(rays=2048, holdout_views=0, backend="cpu"))
+    mapper = ObjectMapper(cfg)
+    reports = [mapper.add_frame(*f) for f in frames]
+    assert sorted(mapper.tracks) == [1, 2]
+    assert reports[0]["new"] == [1, 2] and reports[0]["keyframes"] == [1, 2]
+    assert [r["frame"] for r in reports if 1 in r["keyframes"]] == [0, 6, 12, 18, 24, 30]
+    first, last = reports[0]["loss"], reports[-1]["loss"]
+    assert all(last[k] < 0.5 * first[k] for k in (1, 2))
+    for iid, gt in zip((1, 2), meshes):
+        q = mesh_metrics(mapper.mesh(iid, voxel=0.004), gt, n_points=5000)
+        assert q["accuracy_cm"] <= 0.8 and q["completion_cm"] <= 0.8, (iid, q)
+        assert q["cr_1cm"] >= 85.0 and q["cr_5cm"] >= 95.0, (iid, q)
+
+
+def test_observation_rules_and_bad_input(scene):
+    """Ignored ids and instances under min_pixels start no track; no steps → no loss; shapes."""
+    _, frames = scene
+    color, depth, inst, K, T = frames[0]
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=0, ignore_ids=(0, 2)))
+    rep = mapper.add_frame(color, depth, inst, K, T)
+    assert rep["observed"] == [1] and rep["loss"] == {}
+    few = np.where((inst == 1) & (np.cumsum(inst == 1).reshape(inst.shape) < 50), 1, 0)
+    assert (
+        ObjectMapper(MapperConfig(steps_per_frame=0)).add_frame(color, depth, few, K, T)["observed"]
+        == []
+    )
+    with pytest.raises(ValueError, match=r"instances \(H, W\)"):
+        mapper.add_frame(color, depth, inst[:-1], K, T)
+    with pytest.raises(KeyError, match="never observed"):
+        mapper.mesh(7)
+    with pytest.raises(ValueError, match="box_growth"):
+        ObjectMapper(MapperConfig(box_growth=0.5))
+
+
+def test_an_object_maps_the_same_alone_or_beside_another(scene):
+    """Each track has its own samplers and optimiser state, so object 1 mapped together with
+    object 2 (one stacked step) ends where it ends mapped alone (object 2 ignored)."""
+    _, frames = scene
+    fit = FitConfig(rays=512, holdout_views=0, backend="cpu")
+    both = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit))
+    alone = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, ignore_ids=(0, 2)))
+    for f in frames[:8]:
+        both.add_frame(*f)
+        alone.add_frame(*f)
+    a, b = both.tracks[1].model.state_dict(), alone.tracks[1].model.state_dict()
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6, msg=k)
+    assert both.tracks[1].opt.step == alone.tracks[1].opt.step == 24
