@@ -21,13 +21,18 @@ K, ``T_world_cam`` — and:
 Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
 (not detailed). Here a box is fixed while an object's observed points stay inside it; when more
 than ``regrow_fraction`` of an observation's points fall outside, the track restarts with a box
-around all its keyframes and the observation (``report["restarts"]`` counts them). Priors from a
-library (retrieval, registration, synthesized keyframes) are not wired in yet.
+around all its keyframes and the observation (``report["restarts"]`` counts them).
+
+Priors (paper §3.2): :meth:`ObjectMapper.add_prior` starts an object from a registered library
+model — its parameters, frame and box; observations are re-expressed in that frame — and
+mixes views synthesized from it (:mod:`online.model.keyframes`) into every step: half the views
+and half the rays, sampled with 24 uniform points. Choosing the prior (retrieval) and its pose
+(registration) is the caller's: ``online.retrieval`` and ``online.register`` do both.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 import torch
@@ -85,6 +90,10 @@ class Track:
     """Its own point sampler (seed, id)."""
     frames_seen: int = 0
     restarts: int = 0
+    T_model_world: np.ndarray = field(default_factory=lambda: np.eye(4))
+    """World → the model's frame: identity, or the inverse registration of a library prior."""
+    synthetic: list[RayPool] = field(default_factory=list)
+    """Ray pools of the views synthesized from the prior (its frame), empty without one."""
 
 
 class ObjectMapper:
@@ -125,7 +134,8 @@ class ObjectMapper:
                 continue
             pts = backproject_depth(np.where(m, depth, 0.0), K, T_world_cam)
             track = self._track_for(iid, pts, rep)
-            view = _crop_view(color, depth, m, K, T_world_cam, track.model)
+            T_obj = track.T_model_world @ np.asarray(T_world_cam, np.float64)
+            view = _crop_view(color, depth, m, K, T_obj, track.model)
             pool = RayPool(view, track.model.box_min, track.model.box_max)
             current[iid] = pool
             track.frames_seen += 1
@@ -136,16 +146,20 @@ class ObjectMapper:
         rep["loss"] = self._optimise(current)
         return rep
 
+    def _start(self, iid: int, model: ObjectModel) -> Track:
+        seed = [self.cfg.seed, iid]
+        gen = torch.Generator(device=self.device).manual_seed(int(np.random.SeedSequence(
+            seed).generate_state(1)[0]))  # fmt: skip
+        t = Track(iid, model, ObjectOptState(), [], self.frame, np.random.default_rng(seed), gen)
+        self.tracks[iid] = t
+        return t
+
     def _track_for(self, iid: int, pts: np.ndarray, rep: dict) -> Track:
         t = self.tracks.get(iid)
         if t is None:
-            seed = [self.cfg.seed, iid]
-            gen = torch.Generator(device=self.device).manual_seed(int(np.random.SeedSequence(
-                seed).generate_state(1)[0]))  # fmt: skip
-            t = Track(iid, self._new_model(pts), ObjectOptState(), [], self.frame,
-                      np.random.default_rng(seed), gen)  # fmt: skip
-            self.tracks[iid] = t
             rep["new"].append(iid)
+            return self._start(iid, self._new_model(pts))
+        if t.synthetic:  # a prior keeps its box (registration placed it)
             return t
         lo, hi = t.model.box_min, t.model.box_max
         outside = ((pts < lo) | (pts > hi)).any(1).mean()
@@ -171,30 +185,97 @@ class ObjectMapper:
         if len(track.keyframes) > self.cfg.max_keyframes:
             del track.keyframes[1]  # the oldest but the first
 
+    # --- priors ------------------------------------------------------------------------------
+    def add_prior(
+        self,
+        iid: int,
+        model: ObjectModel,
+        K: np.ndarray,
+        T_lib_cam: np.ndarray,
+        hw: tuple[int, int],
+        T_scene_lib: np.ndarray,
+        size: int | None = 64,
+    ) -> None:
+        """Map object ``iid`` from a registered library prior (paper §3.2).
+
+        The object's model becomes a copy of the prior (its frame and box; ``T_scene_lib`` maps
+        that frame into the scene), its observations are re-expressed in that frame, and views
+        synthesized from the prior at the poses it was fitted on (K (V, 3, 3), T_lib_cam
+        (V, 4, 4), images hw, rendered at ``size``) join its sampling: half of each step's views
+        and rays (:mod:`online.model.keyframes`; 24 uniform points per ray).
+        """
+        from online.model.keyframes import check_rigid, synthesize_keyframes
+
+        T = check_rigid(T_scene_lib)
+        if model.K != 1:
+            raise ValueError(f"a prior is one object (K = 1), got K = {model.K}")
+        prior = ObjectModel.stack([model]).to(self.device)  # a copy
+        syn = synthesize_keyframes(prior, K, T_lib_cam, hw, np.eye(4), size=size)
+        lo, hi = prior.box_min, prior.box_max
+        t = self.tracks.get(iid) or self._start(iid, prior)
+        move = np.linalg.inv(T) @ np.linalg.inv(t.T_model_world)  # old model frame → the prior's
+        t.model, t.opt, t.T_model_world = prior, ObjectOptState(), np.linalg.inv(T)
+        views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
+        t.keyframes = [(v, RayPool(v, lo, hi)) for v in views]
+        t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
+
     # --- fitting -----------------------------------------------------------------------------
     def _optimise(self, current: dict[int, RayPool]) -> dict[int, float]:
+        """``steps_per_frame`` steps of every tracked object: objects with a prior first, then
+        the others (two slices of one stack, gradients of both before the one optimiser step)."""
         from online.model.fit import step_loss
 
-        tracks = [t for t in self.tracks.values() if t.keyframes or t.id in current]
+        live = [t for t in self.tracks.values() if t.keyframes or t.id in current]
+        tracks = [t for t in live if t.synthetic] + [t for t in live if not t.synthetic]
         if not tracks or self.cfg.steps_per_frame == 0:
             return {}
         fc = self.cfg.fit
         model = ObjectModel.stack([t.model for t in tracks])
         opt = StackedAdamW(model, [t.opt for t in tracks], fc.lr_grid, fc.lr_mlp, fc.weight_decay)
-        pools = [_pools(t, current.get(t.id), self.cfg.keyframes_per_step) for t in tracks]
-        has_free = all(any(p.n_free for p in ps) for ps in pools)
-        n_free = fc.rays_free if has_free else 0
-        n_obj = fc.rays - n_free
-        logs = None
+        n_prior = sum(1 for t in tracks if t.synthetic)
+        chunks = [c for c in (slice(0, n_prior), slice(n_prior, len(tracks))) if c.stop > c.start]
+        plans = [self._plan(tracks[c], current) for c in chunks]
+        logs = []
         for _ in range(self.cfg.steps_per_frame):
-            draws = [_draw(ps, t.rng, n_obj, n_free, self.device) for ps, t in zip(pools, tracks)]
             opt.zero_grad()
-            loss, logs = step_loss(model, draws, [t.gen for t in tracks], fc)
-            loss.backward()
+            logs = []
+            for c, plan in zip(chunks, plans):
+                draws = [plan(t) for t in tracks[c]]
+                loss, lg = step_loss(model, draws, [t.gen for t in tracks[c]], fc, c)
+                loss.backward()
+                logs.append(lg["total"])
             opt.step()
         for t, single, state in zip(tracks, model.split(), opt.states()):
             t.model, t.opt = single, state
-        return {t.id: float(logs["total"][k]) for k, t in enumerate(tracks)}
+        total = torch.cat(logs)
+        return {t.id: float(total[k]) for k, t in enumerate(tracks)}
+
+    def _plan(self, tracks: list[Track], current: dict[int, RayPool]):
+        """The per-step ray draw of a chunk of tracks (all with a prior, or all without):
+        equal ray counts for every track of the chunk. Returns track → draw tuple."""
+        fc, n_views = self.cfg.fit, self.cfg.keyframes_per_step
+        prior = bool(tracks[0].synthetic)
+        n_real_views = (n_views + 1) // 2 if prior else n_views
+        pools = {t.id: _pools(t, current.get(t.id), n_real_views) for t in tracks}
+        real = fc.rays - fc.rays // 2 if prior else fc.rays
+        has_free = all(any(p.n_free for p in pools[t.id]) for t in tracks)
+        n_free = round(real * (1 - fc.masked_fraction)) if has_free else 0
+        n_syn = fc.rays // 2
+        n_syn_free = round(n_syn * (1 - fc.masked_fraction))
+
+        def draw(t: Track):
+            obj, free = _draw(pools[t.id], t.rng, real - n_free, n_free, self.device)
+            if not prior:
+                return obj, free
+            pick = t.rng.choice(len(t.synthetic), size=min(n_views // 2 or 1, len(t.synthetic)),
+                                replace=False)  # fmt: skip
+            syn = [t.synthetic[i] for i in sorted(pick)]
+            s_obj, s_free = _draw(syn, t.rng, n_syn - n_syn_free, n_syn_free, self.device)
+            if s_free is None:  # no mask-0 pixel in these views: all from the object
+                s_obj = _draw(syn, t.rng, n_syn, 0, self.device)[0]
+            return obj, free, (_cat([s_obj, s_free]) if s_free is not None else s_obj)
+
+        return draw
 
     # --- results -----------------------------------------------------------------------------
     def mesh(self, iid: int, voxel: float = 0.005):
@@ -203,7 +284,9 @@ class ObjectMapper:
 
         if iid not in self.tracks:
             raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
-        return extract_mesh(self.tracks[iid].model, voxel=voxel)
+        t = self.tracks[iid]
+        mesh = extract_mesh(t.model, voxel=voxel)
+        return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 
 
 def _pools(track: Track, current: RayPool | None, n: int) -> list[RayPool]:

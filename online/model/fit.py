@@ -100,8 +100,10 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
     """Forward of one step for objects ``objs`` of the stack (all by default): sampling, the
     model, eqs. (1)–(6). Returns (total loss, per-object logs).
 
-    draws, gens: per object of ``objs`` (object RayBatch, free RayBatch or None), generator;
-    every object draws the same numbers of rays (the stack's tensors are (K, R, ...))."""
+    draws, gens: per object of ``objs`` (object RayBatch, free RayBatch or None[, synthesized
+    RayBatch]), generator; every object draws the same numbers of rays (the stack's tensors are
+    (K, R, ...)). Rays of synthesized views (paper §3.2) are sampled like mask-0 rays (``n_free``
+    points uniform in the box) but keep their rendered colour / depth / mask targets."""
     K = len(draws)
     bmin, bmax = model.boxes_min[objs], model.boxes_max[objs]
     obj = [d[0] for d in draws]
@@ -115,6 +117,16 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
     )  # (K, Rm, Sm)
     Rm, Sm = tm.shape[1:]
     pts = [(o[:, :, None] + dr[:, :, None] * tm[..., None]).reshape(K, Rm * Sm, 3)]
+    synth = [d[2] if len(d) > 2 else None for d in draws]
+    has_synth = all(b is not None for b in synth)
+    n_col = Rm * Sm
+    if has_synth:  # rays of synthesized views: uniform in the box, with their targets
+        os_, ds = _stack(synth, "origins"), _stack(synth, "dirs")
+        s0, s1, _ = ray_box(os_, ds, bmin, bmax)
+        ts = torch.stack([uniform_t(s0[k], s1[k], cfg.n_free, gens[k]) for k in range(K)])
+        Rs, Ss = ts.shape[1:]
+        pts.append((os_[:, :, None] + ds[:, :, None] * ts[..., None]).reshape(K, Rs * Ss, 3))
+        n_col += Rs * Ss
     free = [d[1] for d in draws]
     has_free = all(f is not None for f in free)
     if has_free:
@@ -123,16 +135,22 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
         tf = torch.stack([uniform_t(f0[k], f1[k], cfg.n_free, gens[k]) for k in range(K)])
         Ru, Su = tf.shape[1:]
         pts.append((of[:, :, None] + df[:, :, None] * tf[..., None]).reshape(K, Ru * Su, 3))
-    occ, col = model.query(torch.cat(pts, dim=1), n_color=Rm * Sm, objs=objs)
+    occ, col = model.query(torch.cat(pts, dim=1), n_color=n_col, objs=objs)
     # eqs. (1)-(6): fused per ray on the fast CPU path, the reference composite + losses else
     losses = _losses_cpu if model.backend == "cpu" else _losses_reference
     targets = (_stack(obj, "color"), _stack(obj, "depth"), _stack(obj, "mask"))
     om = occ[:, : Rm * Sm].reshape(K, Rm, Sm)
-    parts = [losses(om, tm, col.reshape(K, Rm, Sm, 3), *targets, cfg.var_eps)]
+    cm = col[:, : Rm * Sm].reshape(K, Rm, Sm, 3)
+    parts = [losses(om, tm, cm, *targets, cfg.var_eps)]
+    if has_synth:
+        a, b = Rm * Sm, n_col
+        tgt = (_stack(synth, "color"), _stack(synth, "depth"), _stack(synth, "mask"))
+        parts.append(losses(occ[:, a:b].reshape(K, Rs, Ss), ts,
+                            col[:, a:b].reshape(K, Rs, Ss, 3), *tgt, cfg.var_eps))  # fmt: skip
     if has_free:
         zeros = occ.new_zeros((K, Ru))
         z3 = occ.new_zeros((K, Ru, 3))
-        om = occ[:, Rm * Sm :].reshape(K, Ru, Su)
+        om = occ[:, n_col:].reshape(K, Ru, Su)
         parts.append(losses(om, tf, None, z3, zeros, zeros, cfg.var_eps))
     return total_loss(parts, cfg.w_color, cfg.w_depth, cfg.w_mask)
 

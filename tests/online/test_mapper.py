@@ -36,20 +36,20 @@ def _meshes():
     return out
 
 
-def _sequence(meshes, n_frames: int, radius: float = 0.55):
-    """Frames (color, depth, instances, K, T) on a circle around the origin."""
+def _sequence(meshes, n_frames: int, radius: float = 0.55, arc: float = 2 * np.pi, cols=None):
+    """Frames (color, depth, instances, K, T) on an arc of a circle around the origin; colours
+    per vertex (default: :func:`pattern_colors` of each mesh's vertices)."""
     import open3d as o3d
 
     scene = o3d.t.geometry.RaycastingScene()
-    cols = []
+    cols = cols or [pattern_colors(m.vertices) for m in meshes]
     for m in meshes:
         scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
                             o3d.core.Tensor(np.asarray(m.faces, np.uint32)))  # fmt: skip
-        cols.append(pattern_colors(m.vertices))
     K = intrinsics_from_fov(W, H, 60.0)
     frames = []
     for i in range(n_frames):
-        a = 2 * np.pi * i / n_frames
+        a = arc * i / n_frames
         eye = radius * np.array([np.cos(a) * np.cos(np.pi / 6), np.sin(a) * np.cos(np.pi / 6),
                                  np.sin(np.pi / 6)])  # fmt: skip
         T = look_at(eye, np.zeros(3))
@@ -135,3 +135,50 @@ def test_an_object_maps_the_same_alone_or_beside_another(scene):
     for k in a:
         torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6, msg=k)
     assert both.tracks[1].opt.step == alone.tracks[1].opt.step == 24
+
+
+@pytest.fixture(scope="module")
+def bunny_prior(scene):
+    """The bunny of the scene as a library prior: moved into its own frame (rotated 90° about
+    z, centred at the origin), ray cast from 40 views all around, fitted there (300 steps).
+    Returns (FitResult, T_scene_lib)."""
+    from online.model.fit import fit_object
+    from online.model.raycast import raycast_views
+
+    bunny = scene[0][0]
+    T = np.eye(4)
+    T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
+    T[:3, 3] = bunny.bounds.mean(0)
+    lib_v = (bunny.vertices - T[:3, 3]) @ T[:3, :3]  # R^T (v - t)
+    views = raycast_views(lib_v, bunny.faces, n_views=40, size=96,
+                          colors=pattern_colors(bunny.vertices))  # fmt: skip
+    fit = FitConfig(steps=300, rays=2048, holdout_views=0, backend="cpu")
+    return fit_object(views, fit_cfg=fit, progress=False), T
+
+
+@pytest.mark.slow
+def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
+    """Half a circle of frames sees one side of the bunny. Mapped from scratch, the back stays
+    is missing; started from its registered library prior (ground-truth pose, as the paper's
+    tables; the prior lives rotated in its own frame) with synthesized keyframes in every step,
+    the mapped bunny is complete and accurate in the scene frame."""
+    from online.metrics import mesh_metrics
+
+    torch.set_num_threads(2)
+    meshes, _ = scene
+    frames = _sequence(meshes, 36, arc=np.pi)
+    prior, T = bunny_prior
+    out = {}
+    for name in ("scratch", "prior"):
+        cfg = MapperConfig(keyframe_every=6, fit=FitConfig(rays=2048, holdout_views=0,
+                                                           backend="cpu"))  # fmt: skip
+        mapper = ObjectMapper(cfg)
+        if name == "prior":
+            mapper.add_prior(1, prior.model, prior.K, prior.T_world_cam, prior.hw, T)
+        for f in frames:
+            mapper.add_frame(*f)
+        out[name] = mesh_metrics(mapper.mesh(1, voxel=0.004), meshes[0], n_points=5000)
+        assert mapper.tracks[1].opt.step == 3 * len(frames)  # fitted every frame, not frozen
+    s, p = out["scratch"], out["prior"]  # measured: comp 0.57 vs 0.22 cm, CR@1cm 85 vs 100 %
+    assert p["accuracy_cm"] <= 0.4 and p["completion_cm"] <= 0.4 and p["cr_1cm"] >= 97.0, out
+    assert p["completion_cm"] < 0.6 * s["completion_cm"] and p["cr_1cm"] >= s["cr_1cm"] + 8, out
