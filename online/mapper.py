@@ -26,8 +26,10 @@ around all its keyframes and the observation (``report["restarts"]`` counts them
 Priors (paper §3.2): :meth:`ObjectMapper.add_prior` starts an object from a registered library
 model — its parameters, frame and box; observations are re-expressed in that frame — and
 mixes views synthesized from it (:mod:`online.model.keyframes`) into every step: half the views
-and half the rays, sampled with 24 uniform points. Choosing the prior (retrieval) and its pose
-(registration) is the caller's: ``online.retrieval`` and ``online.register`` do both.
+and half the rays, sampled with 24 uniform points. :meth:`ObjectMapper.try_prior` registers a
+candidate (Open3D FPFH + RANSAC + ICP, the paper's fitness and reprojection tests) and starts
+the object from it when accepted; choosing the candidate (``online.retrieval.Retriever``) and
+when to try is the caller's (the paper suggests a separate thread).
 """
 
 from __future__ import annotations
@@ -218,6 +220,37 @@ class ObjectMapper:
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
         t.keyframes = [(v, RayPool(v, lo, hi)) for v in views]
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
+
+    def try_prior(self, iid: int, model: ObjectModel, K: np.ndarray, T_lib_cam: np.ndarray,
+                  hw: tuple[int, int], frame: tuple, reg=None, n_views: int = 8) -> dict:  # fmt: skip
+        """Register a candidate prior (e.g. the retrieved library object) to object ``iid``'s
+        observation in ``frame`` = (color, depth, instances, K, T_world_cam) and start the object
+        from it when the paper's tests pass (§3.2): Open3D FPFH + RANSAC + ICP of the observed
+        points onto the prior's surface (points back-projected from ``n_views`` views
+        synthesized at its fit poses), ICP fitness ≥ 0.8, and ≥ 90 % of the prior's points,
+        moved into the scene, inside the mask and not in front of the depth (2 cm).
+
+        Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4).
+        """
+        from online.model.keyframes import synthesize_keyframes
+        from online.register import RegistrationConfig, register, reprojection_ratio
+
+        reg = reg or RegistrationConfig()
+        _, depth, inst, Kc, Tc = frame
+        mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
+        obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
+        pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
+        syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
+        pts = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+                              for i in range(syn.n_views)])  # fmt: skip
+        res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
+        T = np.linalg.inv(res.T_target_source)  # library frame → scene
+        moved = pts @ T[:3, :3].T + T[:3, 3]
+        ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance)
+        ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
+        if ok:
+            self.add_prior(iid, model, K, T_lib_cam, hw, T)
+        return {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T}
 
     # --- fitting -----------------------------------------------------------------------------
     def _optimise(self, current: dict[int, RayPool]) -> dict[int, float]:

@@ -23,7 +23,7 @@ import numpy as np
 from online.camera import scale_intrinsics
 from online.views import ViewSet
 
-__all__ = ["check_rigid", "synthesize_keyframes", "library_keyframes"]
+__all__ = ["check_rigid", "synthesize_keyframes", "library_prior", "library_keyframes"]
 
 
 def check_rigid(T: np.ndarray, name: str = "T_scene_lib") -> np.ndarray:
@@ -83,6 +83,19 @@ def synthesize_keyframes(
     return ViewSet(color, depth, mask, Ks, T @ T_lib_cam, meta=meta)
 
 
+def library_prior(library, obj_id: str, backend: str = "auto", device: str = "cpu"):
+    """A library object as a prior: (model, K (V, 3, 3), T_lib_cam (V, 4, 4), hw) — its model
+    and the poses it was fitted on (the stored model's ``views``), as
+    :func:`synthesize_keyframes` and :meth:`online.mapper.ObjectMapper.add_prior` take them."""
+    _, meta = library.model_state(obj_id)
+    v = meta.get("views") or {}
+    if not {"K", "T_world_cam", "hw"} <= set(v):
+        raise ValueError(f"library object {obj_id!r} stores no fit views (K, T_world_cam, hw)")
+    model = library.load_model(obj_id, backend=backend, device=device)
+    K, T = np.asarray(v["K"], np.float64), np.asarray(v["T_world_cam"], np.float64)
+    return model, K, T, (int(v["hw"][0]), int(v["hw"][1]))
+
+
 def library_keyframes(
     library,
     obj_id: str,
@@ -92,16 +105,8 @@ def library_keyframes(
     backend: str = "auto",
     device: str = "cpu",
 ) -> ViewSet:
-    """:func:`synthesize_keyframes` for an object of an :class:`online.Library`: its model, from
-    the poses it was fitted on (the stored model's ``views``: K, T_world_cam, hw).
-
-    Args: views: indices of those poses (None = all); the rest as :func:`synthesize_keyframes`.
-    """
-    _, meta = library.model_state(obj_id)
-    v = meta.get("views") or {}
-    if not {"K", "T_world_cam", "hw"} <= set(v):
-        raise ValueError(f"library object {obj_id!r} stores no fit views (K, T_world_cam, hw)")
-    K, T_lib_cam = np.asarray(v["K"], np.float64), np.asarray(v["T_world_cam"], np.float64)
+    """:func:`synthesize_keyframes` for an object of an :class:`online.Library`
+    (:func:`library_prior`). Args: views: indices of its fit poses (None = all)."""
+    model, K, T_lib_cam, hw = library_prior(library, obj_id, backend, device)
     sel = slice(None) if views is None else np.asarray(views, dtype=np.int64)
-    model = library.load_model(obj_id, backend=backend, device=device)
-    return synthesize_keyframes(model, K[sel], T_lib_cam[sel], tuple(v["hw"]), T_scene_lib, size)
+    return synthesize_keyframes(model, K[sel], T_lib_cam[sel], hw, T_scene_lib, size)

@@ -182,3 +182,25 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
     s, p = out["scratch"], out["prior"]  # measured: comp 0.57 vs 0.22 cm, CR@1cm 85 vs 100 %
     assert p["accuracy_cm"] <= 0.4 and p["completion_cm"] <= 0.4 and p["cr_1cm"] >= 97.0, out
     assert p["completion_cm"] < 0.6 * s["completion_cm"] and p["cr_1cm"] >= s["cr_1cm"] + 8, out
+
+
+def test_registration_accepts_the_right_prior_and_rejects_a_wrong_one(scene, bunny_prior):
+    """try_prior (ground-truth retrieval, real Open3D registration): the bunny prior registers
+    onto the bunny's observation close to the true pose and starts it; offered for the cow, it
+    fails the paper's tests and changes nothing."""
+    from scipy.spatial.transform import Rotation
+
+    meshes, frames = scene
+    prior, T_true = bunny_prior
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
+    mapper.add_frame(*frames[3])
+    args = (prior.model, prior.K, prior.T_world_cam, prior.hw, frames[3])
+    ok = mapper.try_prior(1, *args)
+    assert ok["accepted"] and ok["fitness"] >= 0.8 and ok["mask_ratio"] >= 0.9, ok
+    T = ok["T_scene_lib"]
+    angle = Rotation.from_matrix(T[:3, :3] @ T_true[:3, :3].T).magnitude()
+    assert np.rad2deg(angle) < 5 and np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.01, T
+    assert mapper.tracks[1].synthetic and not mapper.tracks[2].synthetic
+    bad = mapper.try_prior(2, *args)
+    assert not bad["accepted"], bad
+    assert not mapper.tracks[2].synthetic
