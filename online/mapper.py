@@ -243,6 +243,9 @@ class ObjectMapper:
         syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
         pts = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
                               for i in range(syn.n_views)])  # fmt: skip
+        if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
+            return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
+                    "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
         res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
         T = np.linalg.inv(res.T_target_source)  # library frame → scene
         moved = pts @ T[:3, :3].T + T[:3, 3]

@@ -29,10 +29,10 @@ import numpy as np
 from online.atomic import atomic_path, write_text
 from online.configs import config_hash, to_dict
 from online.errors import InputError
+from online.sequence import VMAP_BACKGROUND_CLASS_IDS
 from pipeline.plyio import read_ply, split_quads
 from pipeline.stage import ObjectInfo
 
-VMAP_BACKGROUND_CLASS_IDS = [5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79]
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
 
 

@@ -204,3 +204,34 @@ def test_registration_accepts_the_right_prior_and_rejects_a_wrong_one(scene, bun
     bad = mapper.try_prior(2, *args)
     assert not bad["accepted"], bad
     assert not mapper.tracks[2].synthetic
+
+
+def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
+    """priorlib-map on a sequence written in vMAP's Replica layout: one mesh per object, close
+    to the real surface; bad input exits 2 naming the file."""
+    import json
+
+    import trimesh
+
+    from online.mapcmd import main
+    from online.metrics import mesh_metrics
+    from online.sequence import write_vmap_replica
+
+    meshes, frames = scene
+    write_vmap_replica(tmp_path / "seq", frames)
+    out = tmp_path / "out"
+    K = frames[0][3]
+    argv = [str(tmp_path / "seq"), "-o", str(out), "--rays", "2048", "--keyframe-every", "6",
+            "--voxel", "0.004", "--quiet", "--intrinsics",
+            *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((out / "report.json").read_text())
+    assert sorted(doc["objects"]) == ["1", "2"] and doc["frames_used"] == len(frames)
+    assert doc["objects"]["1"]["keyframes"] == [0, 6, 12, 18, 24, 30]
+    for iid, gt in zip((1, 2), meshes):
+        m = trimesh.load(out / "meshes" / f"obj_{iid}.ply", process=False, force="mesh")
+        q = mesh_metrics(m, gt, n_points=5000)
+        assert q["accuracy_cm"] <= 1.0 and q["cr_5cm"] >= 95.0, q
+    assert "keyframe_every: 6" in (out / "config.yaml").read_text()
+    assert main([str(tmp_path / "nothing"), "-o", str(tmp_path / "o2"), "--quiet"]) == 2
+    assert not (tmp_path / "o2").exists()

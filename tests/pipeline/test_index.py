@@ -469,3 +469,34 @@ def test_library_keyframes_use_the_stored_fit_poses(built):
         assert v.hw == (32, 32) and v.n_views == 2 and v.meta["synthetic"]
         with pytest.raises(ValueError, match="must be rigid"):
             library_keyframes(L, oid, np.diag([2.0, 1, 1, 1]))
+
+
+def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
+    """priorlib-map --library --encoder: a sequence made of an object's own library renders
+    retrieves that object (score ≈ 1, through the ONNX encoder); its prior here is an unfitted
+    model, so registration rejects it and the object is mapped from scratch."""
+    from online.mapcmd import main
+    from online.sequence import write_vmap_replica
+    from online.views import read_views
+    from pipeline import export_clip
+
+    _, entries, lib, _ = built
+    onnx = tmp_path / "clip.onnx"
+    p = _parser(export_clip.register)
+    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(onnx)])
+    assert args.func(args) == 0
+    e = entries[1]
+    v = read_views(e.dirs["render"] / "views.h5")
+    frames = [(v.color[i], v.depth[i], v.mask[i].astype(np.int64) * 5, v.K[i], v.T_world_cam[i])
+              for i in range(2)]  # fmt: skip
+    write_vmap_replica(tmp_path / "seq", frames)
+    K = v.K[0]
+    out = tmp_path / "out"
+    argv = [str(tmp_path / "seq"), "-o", str(out), "--library", str(lib), "--encoder", str(onnx),
+            "--rays", "256", "--keyframe-every", "1", "--quiet", "--intrinsics",
+            *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    assert main(argv) == 0
+    tries = json.loads((out / "report.json").read_text())["objects"]["5"]["prior"]
+    assert len(tries) == 2 and all(t["match"] == e.obj.id for t in tries), tries
+    assert all(t["score"] > 0.99 and not t["accepted"] for t in tries), tries
+    assert main(argv[:3] + ["--library", str(lib), "--quiet"]) == 2  # encoder missing

@@ -1,0 +1,150 @@
+"""Posed RGB-D sequences with instance masks on disk: vMAP's Replica layout.
+
+Layout (vMAP's Replica sequences; ``docs/mapper.md``)::
+
+    rgb/rgb_{i}.png                          colour, uint8
+    depth/depth_{i}.png                      uint16 millimetres (/ 1000 → metres; > 8 m invalid)
+    semantic_instance/semantic_instance_{i}.png   uint16 instance ids
+    semantic_class/semantic_class_{i}.png    uint8 class ids (optional)
+    traj_w_c.txt                             one row-major 4×4 camera-to-world per line (OpenCV)
+
+Camera: Replica's 1200×680, fx = fy = 600, cx = 599.5, cy = 339.5 (override with ``K``). As
+vMAP, instances of background classes (:data:`VMAP_BACKGROUND_CLASS_IDS`) become id 0.
+:func:`write_vmap_replica` writes the same layout (tests, synthetic data).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from online.atomic import atomic_dir
+from online.errors import InputError
+
+__all__ = ["VMAP_BACKGROUND_CLASS_IDS", "REPLICA_K", "Frame", "VmapReplicaSequence",
+           "write_vmap_replica"]  # fmt: skip
+
+VMAP_BACKGROUND_CLASS_IDS = (5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79)
+"""Replica class ids vMAP treats as background (walls, floor, ceiling, ...)."""
+
+REPLICA_K = np.array([[600.0, 0.0, 599.5], [0.0, 600.0, 339.5], [0.0, 0.0, 1.0]])
+"""Intrinsics of Replica's sequences (1200×680)."""
+
+MAX_DEPTH = 8.0
+"""Depths beyond this (metres) are invalid (vMAP)."""
+
+
+@dataclass
+class Frame:
+    """One posed RGB-D frame with instance ids (conventions of :mod:`online.camera`)."""
+
+    color: np.ndarray
+    """(H, W, 3) float32 in [0, 1]."""
+    depth: np.ndarray
+    """(H, W) float32 z-depth in metres, 0 where invalid."""
+    instances: np.ndarray
+    """(H, W) int64 instance ids, 0 = none / background."""
+    K: np.ndarray
+    """(3, 3) float64."""
+    T_world_cam: np.ndarray
+    """(4, 4) float64 camera-to-world."""
+
+    def astuple(self):
+        """(color, depth, instances, K, T_world_cam): the arguments of ``ObjectMapper.add_frame``."""
+        return self.color, self.depth, self.instances, self.K, self.T_world_cam
+
+
+class VmapReplicaSequence:
+    """A sequence in vMAP's Replica layout (module docstring): ``len(seq)``, ``seq[i]``, iteration.
+
+    Args: root folder; K (3, 3) intrinsics (Replica's by default); background_class_ids;
+    max_depth (metres).
+    """
+
+    def __init__(self, root: str | Path, K: np.ndarray | None = None,
+                 background_class_ids=VMAP_BACKGROUND_CLASS_IDS, max_depth: float = MAX_DEPTH):  # fmt: skip
+        self.root = Path(root)
+        traj = self.root / "traj_w_c.txt"
+        if not traj.is_file():
+            raise InputError(traj, "not found: not a vMAP Replica sequence")
+        try:
+            rows = np.loadtxt(traj, ndmin=2)
+        except ValueError as exc:
+            raise InputError(traj, f"not a list of 4×4 matrices ({exc})") from exc
+        if rows.shape[1] != 16 or not np.isfinite(rows).all():
+            raise InputError(traj, f"each line must hold 16 finite numbers, got {rows.shape[1]}")
+        self.poses = rows.reshape(-1, 4, 4)
+        self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
+        self.background = set(int(c) for c in background_class_ids)
+        self.max_depth = max_depth
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def __getitem__(self, i: int) -> Frame:
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} of a sequence of {len(self)}")
+        color = _read(self.root / "rgb" / f"rgb_{i}.png", (np.uint8,), 3)
+        depth = _read(self.root / "depth" / f"depth_{i}.png", (np.uint16, np.int32), 2)
+        inst_path = self.root / "semantic_instance" / f"semantic_instance_{i}.png"
+        inst = _read(inst_path, (np.uint16, np.uint8, np.int32), 2).astype(np.int64)
+        if not color.shape[:2] == depth.shape == inst.shape:
+            raise InputError(inst_path, f"frame {i}: image sizes differ: colour {color.shape[:2]}, "
+                             f"depth {depth.shape}, instances {inst.shape}")  # fmt: skip
+        cls_path = self.root / "semantic_class" / f"semantic_class_{i}.png"
+        if self.background and cls_path.is_file():
+            cls = _read(cls_path, (np.uint8, np.uint16, np.int32), 2)
+            inst[np.isin(cls, list(self.background))] = 0
+        d = depth.astype(np.float32) / 1000.0
+        d[(d > self.max_depth) | ~np.isfinite(d)] = 0.0
+        return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(), self.poses[i].copy())
+
+
+def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise InputError(path, "not found")
+    try:
+        with Image.open(path) as im:
+            a = np.asarray(im)
+    except (UnidentifiedImageError, OSError) as exc:
+        raise InputError(path, f"not a readable image ({exc})") from exc
+    if ndim == 3 and a.ndim == 3 and a.shape[2] == 4:
+        a = a[..., :3]
+    if a.ndim != ndim or a.dtype not in dtypes:
+        raise InputError(path, f"expected a {ndim}-D image of {[np.dtype(d).name for d in dtypes]}, "
+                         f"got shape {a.shape}, {a.dtype}")  # fmt: skip
+    return a
+
+
+def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
+    """Write frames ((color, depth, instances, K, T) tuples or :class:`Frame`) in vMAP's Replica
+    layout, atomically (a temporary folder renamed into place). ``classes``: optional per-frame
+    (H, W) class-id images. Depth is stored in millimetres (uint16, so ≤ 65.535 m)."""
+    from PIL import Image
+
+    with atomic_dir(root) as tmp:
+        for d in ("rgb", "depth", "semantic_instance", "semantic_class"):
+            (tmp / d).mkdir()
+        poses = []
+        for i, f in enumerate(frames):
+            color, depth, inst, _, T = f.astuple() if isinstance(f, Frame) else f
+            rgb = np.clip(np.round(np.asarray(color) * 255), 0, 255).astype(np.uint8)
+            Image.fromarray(rgb).save(tmp / "rgb" / f"rgb_{i}.png")
+            mm = np.clip(np.round(np.asarray(depth) * 1000), 0, 65535).astype(np.uint16)
+            Image.fromarray(mm).save(tmp / "depth" / f"depth_{i}.png")
+            Image.fromarray(np.asarray(inst).astype(np.uint16)).save(
+                tmp / "semantic_instance" / f"semantic_instance_{i}.png")  # fmt: skip
+            if classes is not None:
+                Image.fromarray(np.asarray(classes[i]).astype(np.uint8)).save(
+                    tmp / "semantic_class" / f"semantic_class_{i}.png")  # fmt: skip
+            poses.append(np.asarray(T, np.float64).reshape(-1))
+        np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
