@@ -7,14 +7,17 @@ Layout (vMAP's Replica sequences; ``docs/mapper.md``)::
     semantic_instance/semantic_instance_{i}.png   uint16 instance ids
     semantic_class/semantic_class_{i}.png    uint8 class ids (optional)
     traj_w_c.txt                             one row-major 4×4 camera-to-world per line (OpenCV)
+    camera.json                              {"K": 3×3} (priorlib's addition, optional)
 
-Camera: Replica's 1200×680, fx = fy = 600, cx = 599.5, cy = 339.5 (override with ``K``). As
+Camera: ``K`` if given, else ``camera.json`` if present, else Replica's 1200×680, fx = fy = 600,
+cx = 599.5, cy = 339.5 (vMAP keeps it in its config, not with the data). As
 vMAP, instances of background classes (:data:`VMAP_BACKGROUND_CLASS_IDS`) become id 0.
 :func:`write_vmap_replica` writes the same layout (tests, synthetic data).
 """
 
 from __future__ import annotations
 
+import json
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -78,6 +81,12 @@ class VmapReplicaSequence:
             raise InputError(traj, f"each line must hold 16 finite numbers, got {rows.shape[1]}")
         self.poses = rows.reshape(-1, 4, 4)
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
+        cam = self.root / "camera.json"
+        if K is None and cam.is_file():
+            try:
+                self.K = np.asarray(json.loads(cam.read_text())["K"], np.float64).reshape(3, 3)
+            except (ValueError, KeyError, TypeError) as exc:
+                raise InputError(cam, f"needs a 3×3 'K' ({exc})") from exc
         self.background = set(int(c) for c in background_class_ids)
         self.max_depth = max_depth
 
@@ -127,16 +136,18 @@ def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
 
 def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
     """Write frames ((color, depth, instances, K, T) tuples or :class:`Frame`) in vMAP's Replica
-    layout, atomically (a temporary folder renamed into place). ``classes``: optional per-frame
-    (H, W) class-id images. Depth is stored in millimetres (uint16, so ≤ 65.535 m)."""
+    layout, atomically (a temporary folder renamed into place), with the first frame's K in
+    ``camera.json``. ``classes``: optional per-frame (H, W) class-id images. Depth is stored in
+    millimetres (uint16, so ≤ 65.535 m)."""
     from PIL import Image
 
     with atomic_dir(root) as tmp:
         for d in ("rgb", "depth", "semantic_instance", "semantic_class"):
             (tmp / d).mkdir()
-        poses = []
+        poses, K0 = [], None
         for i, f in enumerate(frames):
-            color, depth, inst, _, T = f.astuple() if isinstance(f, Frame) else f
+            color, depth, inst, K, T = f.astuple() if isinstance(f, Frame) else f
+            K0 = np.asarray(K, np.float64) if K0 is None else K0
             rgb = np.clip(np.round(np.asarray(color) * 255), 0, 255).astype(np.uint8)
             Image.fromarray(rgb).save(tmp / "rgb" / f"rgb_{i}.png")
             mm = np.clip(np.round(np.asarray(depth) * 1000), 0, 65535).astype(np.uint16)
@@ -148,3 +159,5 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
                     tmp / "semantic_class" / f"semantic_class_{i}.png")  # fmt: skip
             poses.append(np.asarray(T, np.float64).reshape(-1))
         np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
+        if K0 is not None:
+            (tmp / "camera.json").write_text(json.dumps({"K": K0.tolist()}))

@@ -84,6 +84,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--no-traps", action="store_true", help="no tiny/flat/stray/class-less traps")
     p.set_defaults(func=cmd_make_scene)
+    p = sub.add_parser(
+        "make-sequence",
+        help="render a Replica-format scene into an RGB-D sequence (vMAP layout) for priorlib-map",
+    )
+    p.add_argument("scene", type=Path, help="Replica-format scene folder")
+    p.add_argument("-o", "--out", type=Path, required=True, help="sequence folder")
+    p.add_argument("--frames", type=int, default=60, help="frames on one circle")
+    p.add_argument("--width", type=int, default=600, help="image width (Replica's camera scaled)")
+    p.add_argument("--elevation", type=float, default=30.0, help="camera elevation, degrees")
+    p.set_defaults(func=cmd_make_sequence)
     for spec in registry.EXTRA_COMMANDS:
         registry.load(spec)(sub)
     return parser
@@ -156,6 +166,15 @@ def cmd_status(args) -> int:
         print(json.dumps(doc, indent=1, default=str))
     else:
         print_status(doc)
+    return 0
+
+
+def cmd_make_sequence(args) -> int:
+    from pipeline.sequence import SequenceSpec, make_sequence
+
+    spec = SequenceSpec(frames=args.frames, width=args.width, elevation=args.elevation)
+    summary = make_sequence(args.scene, args.out, spec)
+    print(json.dumps(summary))
     return 0
 
 

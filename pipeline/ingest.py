@@ -104,8 +104,10 @@ def _load_info(path: Path) -> dict:
     return info
 
 
-def read_replica(src: Path, cfg: IngestConfig):
-    """Split a Replica scene. Yields (IngestedObject, arrays or None)."""
+def load_replica_mesh(src: Path) -> dict:
+    """A Replica scene's mesh as triangles: vertices (V, 3) float32, colors (V, 3) uint8,
+    triangles (T, 3), their object ids (T,) (quad i → triangles i and i + F, as vMAP), the
+    parsed ``info_semantic.json`` and the PLY's path. Bad files raise InputError naming them."""
     ply_path = src / "habitat" / "mesh_semantic.ply"
     info = _load_info(src / "habitat" / "info_semantic.json")
     ply = read_ply(ply_path)
@@ -128,6 +130,15 @@ def read_replica(src: Path, cfg: IngestConfig):
     oid = ply.face_props["object_id"].astype(np.int64)
     tris = split_quads(F) if F.shape[1] == 4 else F
     tri_oid = np.concatenate([oid, oid]) if F.shape[1] == 4 else oid
+    return {"vertices": V, "colors": C, "triangles": tris, "object_id": tri_oid, "info": info,
+            "path": ply_path}  # fmt: skip
+
+
+def read_replica(src: Path, cfg: IngestConfig):
+    """Split a Replica scene. Yields (IngestedObject, arrays or None)."""
+    m = load_replica_mesh(src)
+    V, C, tris, tri_oid, info, ply_path = (m[k] for k in ("vertices", "colors", "triangles",
+                                                          "object_id", "info", "path"))  # fmt: skip
     classes = {int(o["id"]): o for o in info["objects"]}
     id_to_label = info.get("id_to_label", [])
     bg_ids = set(cfg.background_class_ids)

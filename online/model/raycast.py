@@ -15,7 +15,10 @@ import numpy as np
 from online.camera import camera_rays, intrinsics_from_fov, look_at
 from online.views import ViewSet
 
-__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "ellipsoid_views"]
+__all__ = [
+    "pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "cast_one_sided",
+    "ellipsoid_views",
+]  # fmt: skip
 
 
 def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
@@ -97,7 +100,7 @@ def render_mesh(
     depth = np.zeros((n_views, H, W), np.float32)
     for i, T in enumerate(poses):
         o, d = camera_rays(K, T, W, H)
-        t, prim, uv = _cast_one_sided(scene, o, d)
+        t, prim, uv = cast_one_sided(scene, o, d)
         hit = np.isfinite(t)
         tri = f[prim[hit]]
         b1, b2 = uv[hit, 0:1], uv[hit, 1:2]
@@ -114,8 +117,11 @@ def render_mesh(
     )
 
 
-def _cast_one_sided(scene, o: np.ndarray, d: np.ndarray, max_layers: int = 4):
-    """Cast rays, passing through back faces. Returns t (R,) (inf: miss), prim (R,), uv (R, 2)."""
+def cast_one_sided(scene, o: np.ndarray, d: np.ndarray, max_layers: int = 4):
+    """Cast rays (R, 3) origins o, directions d in an Open3D ``RaycastingScene``, passing
+    through back faces (n · d ≥ 0) up to ``max_layers`` times.
+
+    Returns: t (R,) (inf: miss), prim (R,) int64 face index, uv (R, 2) barycentrics."""
     import open3d as o3d
 
     R = len(o)
