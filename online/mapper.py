@@ -131,13 +131,14 @@ class ObjectMapper:
         current: dict[int, RayPool] = {}
         for iid in np.unique(instances):
             iid = int(iid)
-            m = (instances == iid) & (depth > 0)
+            inst_mask = instances == iid
+            m = inst_mask & (depth > 0)
             if iid in self.cfg.ignore_ids or m.sum() < self.cfg.min_pixels:
                 continue
             pts = backproject_depth(np.where(m, depth, 0.0), K, T_world_cam)
             track = self._track_for(iid, pts, rep)
             T_obj = track.T_model_world @ np.asarray(T_world_cam, np.float64)
-            view = _crop_view(color, depth, m, K, T_obj, track.model)
+            view = _crop_view(color, depth, inst_mask, K, T_obj, track.model)
             pool = RayPool(view, track.model.box_min, track.model.box_max)
             current[iid] = pool
             track.frames_seen += 1
@@ -335,7 +336,10 @@ def _pools(track: Track, current: RayPool | None, n: int) -> list[RayPool]:
 
 def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSet:
     """One observation as a single-view ViewSet cropped to the image of the model's box (the
-    pixels whose rays can cross it; K's principal point shifted by the crop's corner)."""
+    pixels whose rays can cross it; K's principal point shifted by the crop's corner).
+
+    ``mask`` is the instance's whole mask: its pixels without depth (holes, filtered outliers)
+    are then neither object rays (no depth) nor mask-0 rays (they are the object's)."""
     H, W = depth.shape
     lo, hi = model.box_min, model.box_max
     corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T

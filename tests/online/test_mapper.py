@@ -235,3 +235,20 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     assert "keyframe_every: 6" in (out / "config.yaml").read_text()
     assert main([str(tmp_path / "nothing"), "-o", str(tmp_path / "o2"), "--quiet"]) == 2
     assert not (tmp_path / "o2").exists()
+
+
+def test_instance_pixels_without_depth_are_not_free_space(scene):
+    """Depth holes inside an object's mask (real sensors, filtered outliers) give neither object
+    rays nor mask-0 ("empty") rays."""
+    _, frames = scene
+    color, depth, inst, K, T = frames[2]
+    holed = depth.copy()
+    ys, xs = np.nonzero(inst == 1)
+    holed[ys[::2], xs[::2]] = 0.0  # every other pixel of object 1 loses its depth
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
+    mapper.add_frame(color, holed, inst, K, T)
+    view, pool = mapper.tracks[1].keyframes[0]
+    inside = np.flatnonzero(view.mask[0].reshape(-1))
+    assert len(np.intersect1d(pool.free_pix, inside)) == 0
+    assert pool.n_object == int((view.mask[0] & (view.depth[0] > 0)).sum()) > 0
+    assert pool.n_object < len(inside)
