@@ -1,7 +1,7 @@
 """``priorlib-map SEQUENCE -o OUT [--library LIB.h5 --encoder CLIP.onnx]``: map a sequence.
 
-Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout,
-:mod:`online.sequence`), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
+Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a ScanNet export,
+:mod:`online.sequence`; ScanNet depth gets the paper's outlier filter), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
 atomically (a temporary folder renamed into place):
 
 * ``OUT/meshes/obj_<id>.ply`` (or ``.glb``): each object's surface, world frame, coloured;
@@ -29,7 +29,23 @@ from online.errors import InputError
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="priorlib-map", description=__doc__.split("\n\n")[0])
-    p.add_argument("sequence", type=Path, help="sequence folder (vMAP Replica layout)")
+    p.add_argument(
+        "sequence", type=Path, help="sequence folder (vMAP Replica layout or a ScanNet export)"
+    )
+    p.add_argument(
+        "--layout",
+        choices=["auto", "replica", "scannet"],
+        default="auto",
+        help="sequence layout (auto: ScanNet when intrinsic/intrinsic_depth.txt exists)",
+    )
+    p.add_argument(
+        "--ignore",
+        type=int,
+        nargs="*",
+        default=None,
+        metavar="ID",
+        help="instance ids that are not objects (default: 0)",
+    )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="camera intrinsics (default: Replica's 600 600 599.5 339.5)")  # fmt: skip
@@ -70,6 +86,8 @@ def _config(args):
     cfg = replace(cfg, fit=fit)
     if args.keyframe_every is not None:
         cfg = replace(cfg, keyframe_every=args.keyframe_every)
+    if args.ignore is not None:
+        cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     return cfg
 
 
@@ -85,7 +103,15 @@ def run(args: argparse.Namespace) -> int:
     if args.intrinsics:
         fx, fy, cx, cy = args.intrinsics
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    seq = VmapReplicaSequence(args.sequence, K=K)
+    scannet = args.layout == "scannet" or (
+        args.layout == "auto" and (args.sequence / "intrinsic" / "intrinsic_depth.txt").is_file()
+    )
+    if scannet:
+        from online.sequence import ScanNetSequence
+
+        seq = ScanNetSequence(args.sequence)
+    else:
+        seq = VmapReplicaSequence(args.sequence, K=K)
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
         idx = idx[: args.frames]
@@ -107,7 +133,11 @@ def run(args: argparse.Namespace) -> int:
     with atomic_dir(args.out) as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
-            mesh = mapper.mesh(iid, voxel=args.voxel)
+            try:
+                mesh = mapper.mesh(iid, voxel=args.voxel)
+            except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
+                o["faces"], o["mesh_error"] = 0, str(exc)
+                continue
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"obj_{iid}.{args.format}", file_type=args.format)

@@ -1,4 +1,4 @@
-"""Posed RGB-D sequences with instance masks on disk: vMAP's Replica layout.
+"""Posed RGB-D sequences with instance masks on disk: vMAP's Replica layout, ScanNet exports.
 
 Layout (vMAP's Replica sequences; ``docs/mapper.md``)::
 
@@ -28,7 +28,7 @@ from online.atomic import atomic_dir
 from online.errors import InputError
 
 __all__ = ["VMAP_BACKGROUND_CLASS_IDS", "REPLICA_K", "Frame", "VmapReplicaSequence",
-           "write_vmap_replica"]  # fmt: skip
+           "write_vmap_replica", "ScanNetSequence", "filter_object_depth"]  # fmt: skip
 
 VMAP_BACKGROUND_CLASS_IDS = (5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79)
 """Replica class ids vMAP treats as background (walls, floor, ceiling, ...)."""
@@ -161,3 +161,101 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
         np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
         if K0 is not None:
             (tmp / "camera.json").write_text(json.dumps({"K": K0.tolist()}))
+
+
+def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float = 1.5,
+                        bins: int = 15, depth_range: tuple[float, float] = (0.0, 6.0),
+                        min_share: float = 0.05, ignore_ids=(0,)) -> np.ndarray:  # fmt: skip
+    """The paper's depth outlier removal for real sequences (ScanNet, §3.3), per object k:
+
+    1. drop depths outside [m_k − α s_k, m_k + α s_k] (mean, std of the mask's depths; α = 1.5);
+    2. histogram the mask's depths in ``bins`` (15) bins over ``depth_range`` ([0, 6] m) and keep
+       only bins holding at least ``min_share`` (5 %) of them.
+
+    Both statistics are taken over the object's valid (> 0) depths before filtering. Dropped
+    depths become 0 (invalid). Args: depth (H, W) metres; instances (H, W). Returns a copy.
+    """
+    depth = np.asarray(depth, np.float32)
+    instances = np.asarray(instances)
+    if depth.shape != instances.shape or depth.ndim != 2:
+        raise ValueError(f"depth and instances must be the same (H, W), got {depth.shape}, "
+                         f"{instances.shape}")  # fmt: skip
+    out = depth.copy()
+    lo, hi = depth_range
+    for iid in np.unique(instances):
+        if iid in ignore_ids:
+            continue
+        sel = (instances == iid) & (depth > 0)
+        d = depth[sel]
+        if len(d) == 0:
+            continue
+        m, s = float(d.mean()), float(d.std())
+        keep = (d >= m - alpha * s) & (d <= m + alpha * s)
+        counts, edges = np.histogram(d, bins=bins, range=(lo, hi))
+        b = np.clip(np.searchsorted(edges, d, side="right") - 1, 0, bins - 1)
+        keep &= (counts[b] >= min_share * len(d)) & (d >= lo) & (d <= hi)
+        vals = out[sel]
+        vals[~keep] = 0.0
+        out[sel] = vals
+    return out
+
+
+class ScanNetSequence:
+    """A ScanNet scan exported by its SensReader (``color/{i}.jpg``, ``depth/{i}.png`` uint16 mm,
+    ``pose/{i}.txt`` 4×4 camera-to-world, ``intrinsic/intrinsic_depth.txt``,
+    ``instance-filt/{i}.png`` instance ids), at the depth camera's resolution: colour is resized
+    (bilinear) and instances (nearest) to the depth image, K is the depth intrinsics. Frames
+    whose pose is not finite (ScanNet marks lost tracking with −inf) are left out. With
+    ``filter_depth`` (default, as the paper on ScanNet) :func:`filter_object_depth` cleans each
+    frame's depth.
+    """
+
+    def __init__(self, root: str | Path, filter_depth: bool = True):
+        self.root = Path(root)
+        kpath = self.root / "intrinsic" / "intrinsic_depth.txt"
+        if not kpath.is_file():
+            raise InputError(kpath, "not found: not an exported ScanNet scan")
+        try:
+            K4 = np.loadtxt(kpath).reshape(4, 4)
+        except ValueError as exc:
+            raise InputError(kpath, f"not a 4×4 matrix ({exc})") from exc
+        self.K = K4[:3, :3].copy()
+        names = sorted((self.root / "pose").glob("*.txt"), key=lambda p: int(p.stem))
+        self.ids, self.poses = [], []
+        for p in names:
+            try:
+                T = np.loadtxt(p).reshape(4, 4)
+            except ValueError as exc:
+                raise InputError(p, f"not a 4×4 matrix ({exc})") from exc
+            if np.isfinite(T).all():
+                self.ids.append(int(p.stem))
+                self.poses.append(T)
+        self.filter_depth = filter_depth
+
+    def __len__(self) -> int:
+        return len(self.ids)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def __getitem__(self, i: int) -> Frame:
+        from PIL import Image
+
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} of a sequence of {len(self)} (valid poses)")
+        n = self.ids[i]
+        depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
+        H, W = depth.shape
+        color = _read(self.root / "color" / f"{n}.jpg", (np.uint8,), 3)
+        inst = _read(self.root / "instance-filt" / f"{n}.png", (np.uint8, np.uint16, np.int32), 2)
+        if color.shape[:2] != (H, W):
+            color = np.asarray(Image.fromarray(color).resize((W, H), Image.Resampling.BILINEAR))
+        if inst.shape != (H, W):
+            inst = np.asarray(Image.fromarray(inst).resize((W, H), Image.Resampling.NEAREST))
+        inst = inst.astype(np.int64)
+        d = depth.astype(np.float32) / 1000.0
+        if self.filter_depth:
+            d = filter_object_depth(d, inst)
+        return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(),
+                     self.poses[i].copy())  # fmt: skip

@@ -50,3 +50,84 @@ def test_bad_sequences_name_the_file(tmp_path):
     (tmp_path / "seq" / "traj_w_c.txt").write_text("1 2 3\n")
     with pytest.raises(InputError, match="16 finite numbers"):
         VmapReplicaSequence(tmp_path / "seq")
+
+
+def test_filter_object_depth_worked_examples():
+    """Paper §3.3 on two objects, worked by hand (bins of 0.4 m over [0, 6] m):
+    object 1: 95 depths at 1.0 m and 5 at 3.5 m → mean 1.125, std 0.545 → [0.31, 1.94]: the 3.5 m
+    ones go (σ test); object 2: 48 at 1.0, 49 at 2.0 and 3 at 1.45 m → mean 1.50, std 0.49 keeps
+    all, but 1.45 m sits alone in bin [1.2, 1.6) with 3 % < 5 %: it goes (histogram test)."""
+    from online.sequence import filter_object_depth
+
+    d1 = np.r_[np.full(95, 1.0), np.full(5, 3.5)]
+    d2 = np.r_[np.full(48, 1.0), np.full(49, 2.0), np.full(3, 1.45)]
+    depth = np.r_[d1, d2, np.full(20, 9.0)].astype(np.float32).reshape(11, 20)
+    inst = np.r_[np.ones(100), np.full(100, 2), np.zeros(20)].reshape(11, 20)
+    out = filter_object_depth(depth, inst)
+    want = np.r_[np.full(95, 1.0), np.zeros(5), np.full(48, 1.0), np.full(49, 2.0), np.zeros(3),
+                 np.full(20, 9.0)].reshape(11, 20)  # fmt: skip
+    np.testing.assert_array_equal(out, want)  # id 0 (no object) untouched
+    with pytest.raises(ValueError, match="same"):
+        filter_object_depth(depth, inst[:-1])
+
+
+def _scannet(root, n=3, H=8, W=10):
+    from PIL import Image
+
+    rng = np.random.default_rng(1)
+    for d in ("color", "depth", "pose", "intrinsic", "instance-filt"):
+        (root / d).mkdir(parents=True)
+    K = np.array([[5.0, 0, 4.5, 0], [0, 5.0, 3.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.savetxt(root / "intrinsic" / "intrinsic_depth.txt", K)
+    truth = []
+    for i in range(n):
+        depth = rng.integers(500, 3000, (H, W)).astype(np.uint16)
+        inst = np.repeat(np.repeat(rng.integers(0, 3, (H, W)), 2, 0), 2, 1)  # colour resolution
+        color = np.full((2 * H, 2 * W, 3), 40 * i + 20, np.uint8)
+        Image.fromarray(depth).save(root / "depth" / f"{i}.png")
+        Image.fromarray(inst.astype(np.uint8)).save(root / "instance-filt" / f"{i}.png")
+        Image.fromarray(color).save(root / "color" / f"{i}.jpg", quality=95)
+        T = np.eye(4)
+        T[:3, 3] = i
+        if i == 1:
+            T[:] = -np.inf  # lost tracking
+        np.savetxt(root / "pose" / f"{i}.txt", T)
+        truth.append((depth, inst[::2, ::2], color[0, 0] / 255.0, T))
+    return truth
+
+
+def test_scannet_export_is_read_at_depth_resolution(tmp_path):
+    from online.sequence import ScanNetSequence
+
+    truth = _scannet(tmp_path / "scan")
+    seq = ScanNetSequence(tmp_path / "scan", filter_depth=False)
+    assert len(seq) == 2  # frame 1 has no pose
+    for f, (depth, inst, rgb, T) in zip(seq, [truth[0], truth[2]]):
+        assert f.depth.shape == f.instances.shape == (8, 10) and f.color.shape == (8, 10, 3)
+        np.testing.assert_allclose(f.depth, depth / 1000.0, atol=1e-6)
+        assert np.array_equal(f.instances, inst)  # nearest, one colour pixel per depth pixel
+        np.testing.assert_allclose(f.color, np.broadcast_to(rgb, f.color.shape), atol=3 / 255)
+        np.testing.assert_allclose(f.T_world_cam, T)
+    np.testing.assert_allclose(seq.K, [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]])
+    from online.sequence import filter_object_depth
+
+    raw, filtered = seq[0], ScanNetSequence(tmp_path / "scan")[0]  # default: the paper's filter
+    np.testing.assert_array_equal(filtered.depth, filter_object_depth(raw.depth, raw.instances))
+    with pytest.raises(InputError, match="intrinsic_depth.txt: not found"):
+        ScanNetSequence(tmp_path)
+
+
+def test_map_command_reads_a_scannet_export(tmp_path):
+    """priorlib-map detects the ScanNet layout; --ignore drops ids (here id 2); an object whose
+    mesh cannot be extracted (random depths: a huge box at 5 mm) is reported, not fatal."""
+    import json
+
+    from online.mapcmd import main
+
+    _scannet(tmp_path / "scan", n=3, H=48, W=64)
+    out = tmp_path / "out"
+    argv = [str(tmp_path / "scan"), "-o", str(out), "--rays", "128", "--quiet", "--ignore", "2"]
+    assert main(argv) == 0
+    doc = json.loads((out / "report.json").read_text())
+    assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
+    assert "too large" in doc["objects"]["1"]["mesh_error"]
