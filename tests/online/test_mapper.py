@@ -252,3 +252,21 @@ def test_instance_pixels_without_depth_are_not_free_space(scene):
     assert len(np.intersect1d(pool.free_pix, inside)) == 0
     assert pool.n_object == int((view.mask[0] & (view.depth[0] > 0)).sum()) > 0
     assert pool.n_object < len(inside)
+
+
+def test_box_restarts_when_the_object_outgrows_it(scene):
+    """First seen only in part (the left third of its pixels), then whole: more than 5 % of the
+    new points are outside the first box, so the track restarts with a box around both."""
+    _, frames = scene
+    color, depth, inst, K, T = frames[0]
+    part = inst.copy()
+    ys, xs = np.nonzero(inst == 1)
+    part[ys[xs > np.quantile(xs, 0.33)], xs[xs > np.quantile(xs, 0.33)]] = 0
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
+    assert mapper.add_frame(color, depth, part, K, T)["restarts"] == []
+    small = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
+    rep = mapper.add_frame(color, depth, inst, K, T)
+    assert rep["restarts"] == [1] and mapper.tracks[1].restarts == 1
+    big = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
+    assert (big >= small - 1e-9).all() and big.prod() > 1.5 * small.prod()
+    assert mapper.add_frame(color, depth, inst, K, T)["restarts"] == []  # now it fits
