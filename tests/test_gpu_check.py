@@ -33,7 +33,8 @@ def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
         "import sys, runpy\n"
         f"for m in {BLOCK!r}: sys.modules[m] = None\n"
         f"sys.argv = ['gpu_check', '--device', 'cpu', '--steps', '1', '--full-steps', '30',"
-        f" '--size', '48', '--out', {str(out)!r}]\n"
+        f" '--size', '48', '--mapper-objects', '1,2', '--mapper-frames', '2', '--mapper-size', '64',"
+        f" '--out', {str(out)!r}]\n"
         f"runpy.run_path({str(ROOT / 'benchmarks' / 'gpu_check.py')!r}, run_name='__main__')\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
@@ -43,3 +44,4 @@ def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
     assert doc["encoding"]["ok"]
     assert [b["K"] for b in doc["batched"]] == [1, 4, 8]
     assert doc["impls"][1]["backend_used"] == "cpu"
+    assert [m["objects"] for m in doc["mapper"]] == [1, 2] and doc["mapper"][1]["speedup"] > 0

@@ -17,7 +17,7 @@ from online.views import ViewSet
 
 __all__ = [
     "pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "cast_one_sided",
-    "ellipsoid_views",
+    "ellipsoid_views", "ray_ellipsoid", "ellipsoid_frame",
 ]  # fmt: skip
 
 
@@ -151,8 +151,19 @@ def cast_one_sided(scene, o: np.ndarray, d: np.ndarray, max_layers: int = 4):
     return t_out, prim_out, uv_out
 
 
+def ray_ellipsoid(o: np.ndarray, d: np.ndarray, center, radii) -> np.ndarray:
+    """First hit of rays o + t·d (R, 3) with an axis-aligned ellipsoid: |(o − c + t·d) / r|² = 1,
+    the smallest t > 0. Returns t (R,), inf where the ray misses."""
+    c, r = np.asarray(center, float), np.asarray(radii, float)
+    oo, dd = (o - c) / r, d / r
+    a, b, cc = (dd * dd).sum(1), 2 * (oo * dd).sum(1), (oo * oo).sum(1) - 1.0
+    disc = b * b - 4 * a * cc
+    t = np.where(disc > 0, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), np.inf)
+    return np.where(t > 0, t, np.inf)
+
+
 def ellipsoid_views(center, radii, n_views: int = 40, size: int = 256, seed: int = 0) -> ViewSet:
-    """Exact views of an ellipsoid: for o + t·d, solve |(o − c + t·d) / r|² = 1 (smallest t > 0).
+    """Exact views of an ellipsoid (:func:`ray_ellipsoid`) from cameras around it.
 
     ``d`` has camera-frame z = 1, so t is the z-depth. Colour: :func:`pattern_colors` at the hit.
     """
@@ -163,13 +174,30 @@ def ellipsoid_views(center, radii, n_views: int = 40, size: int = 256, seed: int
     depth = np.zeros((n_views, size, size), np.float32)
     for i in range(n_views):
         o, d = camera_rays(K, T[i], size, size)
-        oo, dd = (o - c) / r, d / r
-        a, b, cc = (dd * dd).sum(1), 2 * (oo * dd).sum(1), (oo * oo).sum(1) - 1.0
-        disc = b * b - 4 * a * cc
-        hit = disc > 0
-        t = np.where(hit, (-b - np.sqrt(np.maximum(disc, 0))) / (2 * a), 0.0)
-        hit &= t > 0
+        t = ray_ellipsoid(o, d, c, r)
+        hit = np.isfinite(t)
         depth[i].reshape(-1)[hit] = t[hit]
         color[i].reshape(-1, 3)[hit] = pattern_colors(o[hit] + t[hit, None] * d[hit])
     mask = depth > 0
     return ViewSet(color, depth, mask, np.repeat(K[None], n_views, 0), T)
+
+
+def ellipsoid_frame(ellipsoids, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int):
+    """One frame of several ellipsoids [(centre, radii), ...]: the nearest hit per pixel.
+
+    Returns color (H, W, 3), depth (H, W) float32, instances (H, W) int64 (k + 1 for
+    ellipsoid k, 0 = nothing) — the arguments of ``ObjectMapper.add_frame`` with K, T."""
+    o, d = camera_rays(K, T_world_cam, width, height)
+    ts = np.stack([ray_ellipsoid(o, d, c, r) for c, r in ellipsoids])  # (E, R)
+    k = ts.argmin(0)
+    t = ts[k, np.arange(len(k))]
+    hit = np.isfinite(t)
+    color = np.zeros((len(t), 3), np.float32)
+    color[hit] = pattern_colors(o[hit] + t[hit, None] * d[hit])
+    depth = np.where(hit, t, 0.0).astype(np.float32)
+    inst = np.where(hit, k + 1, 0)
+    return (
+        color.reshape(height, width, 3),
+        depth.reshape(height, width),
+        inst.reshape(height, width),
+    )
