@@ -28,6 +28,7 @@ __all__ = [
     "backproject_depth",
     "invert_pose",
     "scale_intrinsics",
+    "box_image_rect",
 ]
 
 
@@ -163,6 +164,24 @@ def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
             [K[0, 2], K[1, 2]]
         )
     return uv, z
+
+
+def box_image_rect(box_min, box_max, K: np.ndarray, T_world_cam: np.ndarray, width: int,
+                   height: int, pad: int = 1) -> tuple[int, int, int, int]:  # fmt: skip
+    """Pixel rectangle (x0, y0, x1, y1), inclusive, that holds the image of an axis-aligned box.
+
+    The bounding rectangle of the 8 projected corners, widened by ``pad`` pixels and clipped to
+    the image: the box is convex, so its image lies in the corners' convex hull, hence in that
+    rectangle. A corner at or behind the camera gives the whole image. Empty when x1 < x0 or
+    y1 < y0 (the box is beside the image).
+    """
+    corners = np.array(np.meshgrid(*zip(box_min, box_max), indexing="ij")).reshape(3, -1).T
+    uv, z = project(corners, K, T_world_cam)
+    if not (z > 1e-9).all():
+        return 0, 0, width - 1, height - 1
+    x0, y0 = np.maximum(np.floor(uv.min(0)) - pad, 0).astype(int)
+    x1, y1 = np.minimum(np.ceil(uv.max(0)) + pad, [width - 1, height - 1]).astype(int)
+    return int(x0), int(y0), int(x1), int(y1)
 
 
 def backproject_depth(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray) -> np.ndarray:

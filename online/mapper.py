@@ -39,7 +39,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
-from online.camera import backproject_depth, project
+from online.camera import backproject_depth, box_image_rect
 from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
@@ -341,13 +341,8 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     ``mask`` is the instance's whole mask: its pixels without depth (holes, filtered outliers)
     are then neither object rays (no depth) nor mask-0 rays (they are the object's)."""
     H, W = depth.shape
-    lo, hi = model.box_min, model.box_max
-    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
-    uv, z = project(corners, K, T_world_cam)
-    if (z > 1e-6).all():
-        x0, y0 = np.clip(np.floor(uv.min(0)).astype(int) - 1, 0, [W - 1, H - 1])
-        x1, y1 = np.clip(np.ceil(uv.max(0)).astype(int) + 1, 0, [W - 1, H - 1])
-    else:  # camera inside or beside the box: the whole image
+    x0, y0, x1, y1 = box_image_rect(model.box_min, model.box_max, K, T_world_cam, W, H)
+    if x1 < x0 or y1 < y0:  # the box is off the image (cannot hold the observed mask)
         x0, y0, x1, y1 = 0, 0, W - 1, H - 1
     ys, xs = slice(y0, y1 + 1), slice(x0, x1 + 1)
     Kc = np.array(K, dtype=np.float64)
@@ -368,18 +363,9 @@ def _draw(pools: list[RayPool], rng, n_obj: int, n_free: int, device):
     with_obj = [p for p in pools if p.n_object]
     with_free = [p for p in pools if p.n_free]
     objs = [p.draw(rng, n, 0, device)[0] for p, n in zip(with_obj, _split(n_obj, len(with_obj)))]
-    frees = [_free_only(p, rng, n, device)
+    frees = [p.draw_free(rng, n, device)
              for p, n in zip(with_free, _split(n_free, len(with_free))) if n]  # fmt: skip
     return _cat(objs), (_cat(frees) if frees else None)
-
-
-def _free_only(pool: RayPool, rng, n: int, device) -> RayBatch:
-    """n mask-0 rays of a pool (targets 0), uniformly with replacement."""
-    j = rng.integers(0, pool.n_free, n)
-    o, d = pool._rays(pool.free_view[j], pool.free_pix[j])
-    f32 = dict(dtype=torch.float32, device=device)
-    return RayBatch(torch.as_tensor(o, **f32), torch.as_tensor(d, **f32),
-                    torch.zeros((n, 3), **f32), torch.zeros(n, **f32), torch.zeros(n, **f32))  # fmt: skip
 
 
 def _split(n: int, parts: int) -> list[int]:

@@ -138,20 +138,15 @@ class RayPool:
     def _free_pixels(self, j: int, K: np.ndarray, mask: np.ndarray, box_min, box_max) -> np.ndarray:
         """Flat indices (row-major) of the mask-0 pixels of view j whose ray crosses the box.
 
-        Only the pixels of the bounding rectangle of the 8 projected box corners (widened by one
-        pixel) are tested, when every corner is in front of the camera: the box is convex, so
-        its image lies inside the corners' convex hull, hence inside that rectangle, and no
-        pixel outside it can see the box. The set is the same as testing every pixel.
+        Only the pixels of :func:`online.camera.box_image_rect` are tested: no pixel outside it
+        can see the box, so the set is the same as testing every pixel.
         """
+        from online.camera import box_image_rect
+
         H, W = self.H, self.W
-        corners = np.array(np.meshgrid(*zip(box_min, box_max), indexing="ij")).reshape(3, -1).T
-        p = (corners - self.t[j]) @ self.R[j]  # camera frame (8, 3)
-        if (p[:, 2] > 1e-9).all():
-            uv = (p[:, :2] / p[:, 2:]) * np.diag(K)[:2] + K[:2, 2]
-            x0, y0 = np.maximum(np.floor(uv.min(0) - 1), 0).astype(int)
-            x1, y1 = np.minimum(np.ceil(uv.max(0) + 1), [W - 1, H - 1]).astype(int)
-        else:
-            x0, y0, x1, y1 = 0, 0, W - 1, H - 1
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = self.R[j], self.t[j]
+        x0, y0, x1, y1 = box_image_rect(box_min, box_max, K, T, W, H)
         if x1 < x0 or y1 < y0:
             return np.zeros(0, np.int64)
         ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
@@ -196,13 +191,14 @@ class RayPool:
         )
         if n_free == 0 or self.n_free == 0:
             return obj, None
-        j = rng.integers(0, self.n_free, n_free)
+        return obj, self.draw_free(rng, n_free, device)
+
+    def draw_free(self, rng: np.random.Generator, n: int, device="cpu") -> RayBatch:
+        """``n`` mask-0 rays (targets 0), uniformly with replacement."""
+        if self.n_free == 0:
+            raise ValueError("no mask-0 pixel to draw from")
+        f32 = dict(dtype=torch.float32, device=device)
+        j = rng.integers(0, self.n_free, n)
         o, d = self._rays(self.free_view[j], self.free_pix[j])
-        free = RayBatch(
-            torch.as_tensor(o, **f32),
-            torch.as_tensor(d, **f32),
-            torch.zeros((n_free, 3), **f32),
-            torch.zeros(n_free, **f32),
-            torch.zeros(n_free, **f32),
-        )
-        return obj, free
+        return RayBatch(torch.as_tensor(o, **f32), torch.as_tensor(d, **f32),
+                        torch.zeros((n, 3), **f32), torch.zeros(n, **f32), torch.zeros(n, **f32))  # fmt: skip
