@@ -53,6 +53,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
+    p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
     p.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
@@ -86,6 +87,8 @@ def _config(args):
     cfg = replace(cfg, fit=fit)
     if args.keyframe_every is not None:
         cfg = replace(cfg, keyframe_every=args.keyframe_every)
+    if args.steps_per_frame is not None:
+        cfg = replace(cfg, steps_per_frame=args.steps_per_frame)
     if args.ignore is not None:
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     return cfg

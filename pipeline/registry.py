@@ -24,6 +24,7 @@ EXTRA_COMMANDS: list[str] = [
     "pipeline.inspectcmd:register",
     "pipeline.meshcmd:register",
     "pipeline.export_clip:register",
+    "pipeline.evalcmd:register",
 ]
 """``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the
 function sets ``func=`` on its parser, called as ``func(args) -> int``."""

@@ -1,0 +1,243 @@
+"""``priorlib evaluate MAP --scene SCENE [--sequence SEQ] [-o OUT]``: score a mapped scene.
+
+Compares the object meshes written by ``priorlib-map`` (``MAP/meshes/obj_<id>.ply|glb``) with
+the ground-truth objects of a Replica-format scene, split per instance as the ingest stage
+does, under the protocols of :mod:`online.evaluate`:
+
+* ``whole``: each object's cleaned mesh (the clean stage's defaults, paper §3.3: tiny, flat
+  and stray pieces go, as in the paper's evaluation), nothing culled;
+* ``seen``: the same, with both meshes culled to what the sequence's frames saw (τ = 2 cm);
+  the sequence defaults to the one named in ``MAP/report.json``;
+* ``vmap``: every non-background object uncleaned, the reconstruction cropped to the box,
+  10k points (vMAP's protocol).
+
+Writes, atomically, ``OUT/metrics.json`` (per protocol: each object's accuracy, completion,
+CR@1/5 cm and the means), ``OUT/config.yaml``, ``OUT/heatmaps/obj_<id>_{accuracy,completion}.ply``
+(the reconstruction coloured by its distance to the ground truth, and the ground truth by its
+distance to the reconstruction: blue 0, grey ``--heat-max``/2, red ≥ ``--heat-max``) and
+``OUT/sheet.png`` (per object: ground truth | reconstruction | the two heat maps). Exit 2 on bad
+input, naming the file.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+
+from online.errors import InputError
+
+PROTOCOLS = ("whole", "seen", "vmap")
+_EL = np.radians(35.0)  # elevation of the contact sheet's camera
+
+
+def register(subparsers) -> None:
+    """Add the ``evaluate`` subcommand."""
+    p = subparsers.add_parser("evaluate", help="score mapped object meshes against a scene's "
+                              "ground truth", description=__doc__.split("\n\n")[0])  # fmt: skip
+    p.add_argument("map", type=Path, help="output folder of priorlib-map (with meshes/)")
+    p.add_argument("--scene", type=Path, required=True, help="Replica-format scene folder")
+    p.add_argument("--sequence", type=Path, default=None,
+                   help="sequence for the seen protocol (default: MAP/report.json's)")  # fmt: skip
+    p.add_argument("-o", "--out", type=Path, default=None, help="output folder (MAP/eval)")
+    p.add_argument("--protocol", nargs="+", choices=PROTOCOLS, default=None,
+                   help="protocols (default: whole, and seen when a sequence is known)")  # fmt: skip
+    p.add_argument("--points", type=int, default=10000, help="points sampled per mesh")
+    p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
+    p.add_argument("--stride", type=int, default=1, help="culling uses every k-th frame")
+    p.add_argument("--heat-max", type=float, default=0.02, help="red in the heat maps, metres")
+    p.add_argument("--quiet", action="store_true", help="no table")
+    p.set_defaults(func=run)
+
+
+def load_reconstructions(map_dir: Path) -> dict[int, object]:
+    """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``."""
+    import trimesh
+
+    folder = map_dir / "meshes"
+    if not folder.is_dir():
+        raise InputError(map_dir, "no meshes/ folder: not an output of priorlib-map")
+    out = {}
+    for path in sorted(folder.iterdir()):
+        m = re.fullmatch(r"obj_(\d+)\.(ply|glb)", path.name)
+        if m is None:
+            continue
+        try:
+            mesh = trimesh.load(path, force="mesh", process=False)
+        except Exception as exc:  # trimesh raises many kinds on a corrupt file
+            raise InputError(path, f"cannot read mesh ({exc})") from exc
+        if not np.isfinite(np.asarray(mesh.vertices)).all():
+            raise InputError(path, "mesh has non-finite vertices")
+        out[int(m.group(1))] = mesh
+    return out
+
+
+def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], dict[int, str]]:
+    """The scene's non-background objects ``{instance id: trimesh}`` and why others were left
+    out (``{id: reason}``): background, no class and, when ``clean``, what the clean stage drops.
+    """
+    import trimesh
+
+    from pipeline.clean import CleanConfig, clean_arrays
+    from pipeline.ingest import IngestConfig, read_replica
+    from pipeline.stage import Dropped
+
+    gt, left = {}, {}
+    for obj, arrays in read_replica(scene, IngestConfig()):
+        iid = int(obj.info.instance_id)
+        if arrays is None:
+            left[iid] = obj.reason
+            continue
+        if not clean:
+            gt[iid] = trimesh.Trimesh(arrays["vertices"], arrays["faces"],
+                                      vertex_colors=arrays["colors"], process=False)  # fmt: skip
+            continue
+        try:
+            gt[iid] = clean_arrays(arrays["vertices"], arrays["faces"], arrays["colors"],
+                                   CleanConfig())[0]  # fmt: skip
+        except Dropped as exc:
+            left[iid] = f"cleaned away: {exc}"
+    return gt, left
+
+
+def _sequence_path(args) -> Path | None:
+    if args.sequence is not None:
+        return args.sequence
+    report = args.map / "report.json"
+    if report.is_file():
+        try:
+            seq = json.loads(report.read_text()).get("sequence")
+        except json.JSONDecodeError as exc:
+            raise InputError(report, f"not valid JSON ({exc})") from exc
+        if seq and Path(seq).is_dir():
+            return Path(seq)
+    return None
+
+
+def _frames(seq, stride: int):
+    """(depth, K, T_world_cam) of every ``stride``-th frame, with a progress bar."""
+    from tqdm import tqdm
+
+    for i in tqdm(range(0, len(seq), max(1, stride)), desc="culling", unit="frame", leave=False):
+        f = seq[i]
+        yield f.depth, f.K, f.T_world_cam
+
+
+def run(args: argparse.Namespace) -> int:
+    from online.atomic import atomic_dir
+    from online.configs import dump_yaml
+    from online.evaluate import EvalConfig, evaluate_objects
+    from online.sequence import VmapReplicaSequence
+
+    pred = load_reconstructions(args.map)
+    seq_path = _sequence_path(args)
+    protocols = args.protocol or (["whole", "seen"] if seq_path else ["whole"])
+    if "seen" in protocols and seq_path is None:
+        raise InputError(args.map, "the seen protocol needs --sequence (report.json names none)")
+    seq = VmapReplicaSequence(seq_path) if "seen" in protocols else None
+    cfg = EvalConfig(n_points=args.points, tau=args.tau)
+    doc, heat = {"map": str(args.map), "scene": str(args.scene)}, {}
+    gts = {}
+    for proto in protocols:
+        clean = proto != "vmap"
+        if clean not in gts:
+            gts[clean] = ground_truth(args.scene, clean)
+        gt, left = gts[clean]
+        pcfg = EvalConfig(**{**cfg.__dict__, "crop": proto == "vmap"})
+        frames = _frames(seq, args.stride) if proto == "seen" else None
+        res = evaluate_objects(pred, gt, pcfg, frames)
+        meshes = res.pop("meshes")
+        res["left_out"] = {str(k): v for k, v in sorted(left.items())}
+        res["objects"] = {str(k): v for k, v in res["objects"].items()}
+        doc[proto] = res
+        if proto == protocols[0]:
+            heat = meshes
+    out = args.out or args.map / "eval"
+    with atomic_dir(out) as tmp:
+        (tmp / "metrics.json").write_text(json.dumps(doc, indent=1))
+        (tmp / "config.yaml").write_text(dump_yaml(cfg))
+        _write_heatmaps(tmp, heat, args.heat_max, protocols[0])
+    if not args.quiet:
+        _print_table(doc, protocols)
+    print(f"{out}: {', '.join(protocols)} over {doc[protocols[0]]['n_objects']} objects")
+    return 0
+
+
+def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> None:
+    """Heat-map PLYs and the contact sheet (module docstring)."""
+    from online.evaluate import error_colors, vertex_errors
+
+    (out / "heatmaps").mkdir()
+    tiles = []
+    for k, (p, g) in sorted(meshes.items()):
+        acc, comp = p.copy(), g.copy()
+        acc.visual.vertex_colors = _u8(error_colors(vertex_errors(p, g), heat_max))
+        comp.visual.vertex_colors = _u8(error_colors(vertex_errors(g, p), heat_max))
+        acc.export(out / "heatmaps" / f"obj_{k}_accuracy.ply")
+        comp.export(out / "heatmaps" / f"obj_{k}_completion.ply")
+        tiles.append((k, [g, p, acc, comp]))
+    if tiles:
+        from PIL import Image
+
+        Image.fromarray(_sheet(tiles, f"{proto}: ground truth | reconstruction | accuracy | "
+                               f"completion (red >= {heat_max * 100:g} cm)")).save(out / "sheet.png")  # fmt: skip
+
+
+def _vertex_colors(mesh) -> np.ndarray:
+    """(V, 3) float colours in [0, 1] of any trimesh visual (textures baked to colours)."""
+    vis = mesh.visual if mesh.visual.kind != "texture" else mesh.visual.to_color()
+    return np.asarray(vis.vertex_colors, np.float32)[:, :3] / 255.0
+
+
+def _u8(c: np.ndarray) -> np.ndarray:
+    return np.clip(np.round(c * 255), 0, 255).astype(np.uint8)
+
+
+def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
+    """Rows of (ground truth, reconstruction, accuracy, completion) renders, one per object,
+    all four from the same camera: looking down at 35° from the box's −y side, the ground
+    truth's bounding sphere filling the view. Returns (H, W, 3) uint8."""
+    from PIL import Image, ImageDraw
+
+    from online.camera import intrinsics_from_fov, look_at
+    from online.model.raycast import render_mesh
+
+    K = intrinsics_from_fov(size, size, 50.0)
+    head, gap = 18, 2
+    sheet = np.full((head + len(tiles) * (size + gap), 4 * (size + gap) + 60, 3), 30, np.uint8)
+    for r, (_, ms) in enumerate(tiles):
+        lo, hi = ms[0].bounds
+        c, rad = (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
+        eye = c + rad / np.sin(np.radians(25)) * np.array([0.0, -np.cos(_EL), np.sin(_EL)])
+        T = look_at(eye, c)[None]
+        y = head + r * (size + gap)
+        for j, m in enumerate(ms):
+            col = _vertex_colors(m)
+            v = render_mesh(np.asarray(m.vertices), np.asarray(m.faces), col, K, T)
+            img = np.where(v.mask[0][..., None], v.color[0], 0.12)
+            sheet[y : y + size, 60 + j * (size + gap) : 60 + j * (size + gap) + size] = _u8(img)
+    im = Image.fromarray(sheet)
+    draw = ImageDraw.Draw(im)
+    draw.text((4, 3), title, fill=(230, 230, 230))
+    for r, (k, _) in enumerate(tiles):
+        draw.text((4, head + r * (size + gap) + size // 2), f"obj {k}", fill=(230, 230, 230))
+    return np.asarray(im)
+
+
+def _print_table(doc: dict, protocols) -> None:
+    from rich.console import Console
+    from rich.table import Table
+
+    for proto in protocols:
+        res = doc[proto]
+        t = Table(title=f"{proto}: {res['n_objects']} objects, missing {res['missing'] or '-'}")
+        for col in ("object", "acc cm", "comp cm", "CR@1cm %", "CR@5cm %"):
+            t.add_column(col, justify="right")
+        rows = list(res["objects"].items()) + [("mean", res["mean"])] if res["mean"] else []
+        for k, m in rows:
+            t.add_row(k, *(f"{m[n]:.2f}" for n in ("accuracy_cm", "completion_cm", "cr_1cm",
+                                                    "cr_5cm")))  # fmt: skip
+        Console(stderr=True).print(t)

@@ -1,0 +1,113 @@
+"""priorlib evaluate: mapped meshes against a Replica-format scene's ground-truth objects."""
+
+import json
+
+import numpy as np
+import trimesh
+
+
+def _gt_as_map(scene, out, shift=(0.0, 0.0, 0.0)):
+    """A priorlib-map-like folder whose meshes are the scene's cleaned objects (moved)."""
+    from pipeline.evalcmd import ground_truth
+
+    gt, _ = ground_truth(scene)
+    (out / "meshes").mkdir(parents=True)
+    for k, m in gt.items():
+        m = m.copy()
+        m.apply_translation(shift)
+        m.export(out / "meshes" / f"obj_{k}.ply")
+    return gt
+
+
+def test_ground_truth_scores_zero_and_traps_are_left_out(replica_scene, tmp_path, cli):
+    """The ground truth scored against itself: two independent samplings of N points on the
+    same surface of area A, so the distances are nearest-neighbour distances of a 2-D Poisson
+    process of density ρ = N / A: mean 1 / (2 √ρ), the protocol's floor (0.3–0.7 cm here at
+    N = 4000), and P(d < 1 cm) = 1 − exp(−π ρ · 1 cm²). Whole and seen (sequence named by report.json). The scene's traps are left
+    out with their reason; heat maps and the sheet are written."""
+    src, truth = replica_scene
+    seq, mapdir = tmp_path / "seq", tmp_path / "map"
+    cli("make-sequence", src, "-o", seq, "--frames", "6", "--width", "160", check=True)
+    gt = _gt_as_map(src, mapdir)
+    assert set(gt) == set(truth["objects"])
+    (mapdir / "report.json").write_text(json.dumps({"sequence": str(seq)}))
+    cli("evaluate", mapdir, "--scene", src, "--points", "4000", check=True)
+    doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
+    for proto in ("whole", "seen"):
+        res = doc[proto]
+        assert res["n_objects"] == len(gt) and res["missing"] == [] and res["unseen"] == []
+        for k, m in res["objects"].items():
+            rho = 4000 / (gt[int(k)].area * 1e4)  # points per cm²
+            floor, cr1 = 0.5 / np.sqrt(rho), 100 * (1 - np.exp(-np.pi * rho))
+            assert 0.8 * floor < m["accuracy_cm"] < 1.2 * floor, (k, m, floor)
+            assert 0.8 * floor < m["completion_cm"] < 1.2 * floor, (k, m, floor)
+            assert abs(m["cr_1cm"] - cr1) < 5.0 and m["cr_5cm"] == 100.0, (k, m, cr1)
+    whole = doc["whole"]
+    # one frame of the circle (--stride 6) sees one side of each object: the rest is culled
+    cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "--stride", "6", "-o",
+        tmp_path / "one", "--quiet", check=True)  # fmt: skip
+    one = json.loads((tmp_path / "one" / "metrics.json").read_text())["seen"]
+    faces = {p: sum(m["gt_faces"] for m in r["objects"].values()) for p, r in
+             (("whole", whole), ("seen", doc["seen"]), ("one", one))}  # fmt: skip
+    assert faces["one"] < 0.8 * faces["seen"] <= 0.8 * faces["whole"], faces
+    assert one["mean"]["accuracy_cm"] < 1.3 * doc["seen"]["mean"]["accuracy_cm"]
+    left = whole["left_out"]
+    for kind, word in (("tiny", "tiny"), ("flat", "flat"), ("background", "background"),
+                       ("no_class", "no class")):  # fmt: skip
+        for iid in truth[kind]:
+            assert word in left[str(iid)], (kind, left)
+    k = next(iter(gt))
+    heat = trimesh.load(mapdir / "eval" / "heatmaps" / f"obj_{k}_accuracy.ply", process=False)
+    blue = np.array([59, 76, 192])  # error_colors(0)
+    assert np.abs(heat.visual.vertex_colors[:, :3].astype(int) - blue).max(axis=1).mean() < 30
+    from PIL import Image
+
+    sheet = Image.open(mapdir / "eval" / "sheet.png")
+    assert sheet.size[1] > 160 * len(gt)
+
+
+def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path, cli):
+    """Moving every object 2 cm up gives accuracy ≈ completion ≈ 2 cm at most (closer where
+    a surface runs vertically) and CR@5cm = 100 %; vMAP's protocol keeps what cleaning
+    removes; priorlib-map's own output evaluates with the same ids."""
+    src, truth = replica_scene
+    shifted, exact = tmp_path / "shifted", tmp_path / "exact"
+    _gt_as_map(src, shifted, shift=(0.0, 0.0, 0.02))
+    cli("evaluate", shifted, "--scene", src, "--protocol", "whole", "--quiet", check=True)
+    m = json.loads((shifted / "eval" / "metrics.json").read_text())["whole"]["mean"]
+    assert 0.5 < m["accuracy_cm"] <= 2.05 and 0.5 < m["completion_cm"] <= 2.05, m
+    assert m["cr_5cm"] == 100.0
+    # vmap scores uncleaned objects: the stray piece the clean stage removed from the first
+    # object is ground truth there, far from the (cleaned) reconstruction; the objects the
+    # clean stage drops (tiny, flat) are scored too: missing from this reconstruction
+    _gt_as_map(src, exact)
+    cli("evaluate", exact, "--scene", src, "--protocol", "vmap", "--quiet", check=True)
+    vm = json.loads((exact / "eval" / "metrics.json").read_text())["vmap"]
+    for k, m in vm["objects"].items():
+        assert (m["cr_5cm"] < 99.9) == (int(k) in truth["outlier_faces"]), (k, m)
+    assert set(truth["tiny"]) | set(truth["flat"]) <= set(vm["missing"])
+
+    from online.mapcmd import main
+
+    seq, mapdir = tmp_path / "seq", tmp_path / "map"
+    cli("make-sequence", src, "-o", seq, "--frames", "12", "--width", "320", check=True)
+    assert main([str(seq), "-o", str(mapdir), "--rays", "2048", "--keyframe-every", "3",
+                 "--steps-per-frame", "4", "--quiet"]) == 0  # fmt: skip
+    cli("evaluate", mapdir, "--scene", src, "--quiet", check=True)
+    res = json.loads((mapdir / "eval" / "metrics.json").read_text())["seen"]
+    assert res["n_objects"] >= 2 and set(res["objects"]) <= {str(k) for k in truth["objects"]}
+    assert res["mean"]["cr_5cm"] > 50.0, res  # 48 steps: coarse, but the same objects
+
+
+def test_bad_input_exits_2_and_writes_nothing(replica_scene, tmp_path, cli):
+    src, _ = replica_scene
+    res = cli("evaluate", tmp_path, "--scene", src)
+    assert res.returncode == 2 and "no meshes/ folder" in res.stderr
+    bad = tmp_path / "bad"
+    (bad / "meshes").mkdir(parents=True)
+    (bad / "meshes" / "obj_3.ply").write_bytes(b"ply\nformat binary_little_endian 1.0\nend")
+    res = cli("evaluate", bad, "--scene", src)
+    assert res.returncode == 2 and "obj_3.ply" in res.stderr
+    res = cli("evaluate", bad, "--scene", src, "--protocol", "seen")
+    assert res.returncode == 2
+    assert not (bad / "eval").exists() and not (tmp_path / "eval").exists()
