@@ -54,7 +54,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
-    p.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
+    g = p.add_mutually_exclusive_group()
+    g.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
+    g.add_argument("--grid", type=int, default=None, help="mesh grid points per axis (RO-MAP: 64)")
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
     p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
@@ -137,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
             try:
-                mesh = mapper.mesh(iid, voxel=args.voxel)
+                mesh = mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
                 o["faces"], o["mesh_error"] = 0, str(exc)
                 continue

@@ -10,12 +10,13 @@ K, ``T_world_cam`` — and:
    grown by ``box_growth`` about its centre (the object is still being discovered);
 2. **keyframes** (vMAP's criterion, as the paper): the first observation of an object and every
    ``keyframe_every``-th frame (25) are kept, at most ``max_keyframes`` (20) per object, the
-   oldest but the first dropped. A view is stored cropped to the image of the model's box (its
-   K shifted), with its :class:`~online.model.sampling.RayPool`;
+   oldest but the first dropped. A view is stored cropped to the image of the model's box and
+   the instance mask (its K shifted), with its :class:`~online.model.sampling.RayPool`;
 3. **fitting**: ``steps_per_frame`` (3) steps for all tracked objects at once — their models
    stacked (:meth:`ObjectModel.stack`), one forward / backward, :class:`StackedAdamW` with
    per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
-   its current observation and up to ``keyframes_per_step − 1`` random keyframes (6 in all).
+   its current observation, its newest keyframe (vMAP's two newest) and random older keyframes
+   (``keyframes_per_step``, 6 views in all).
    Sampling, losses and learning rates are the library fit's (:mod:`online.model.fit`).
 
 Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
@@ -315,28 +316,36 @@ class ObjectMapper:
         return draw
 
     # --- results -----------------------------------------------------------------------------
-    def mesh(self, iid: int, voxel: float = 0.005):
-        """The object's surface (marching cubes of its model, coloured), world frame."""
+    def mesh(self, iid: int, voxel: float = 0.005, grid: int | None = None):
+        """The object's surface (marching cubes of its model at ``voxel`` metres, or ``grid``
+        points per axis as RO-MAP's 64³, coloured), world frame."""
         from online.model.extract import extract_mesh
 
         if iid not in self.tracks:
             raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
         t = self.tracks[iid]
-        mesh = extract_mesh(t.model, voxel=voxel)
+        mesh = extract_mesh(t.model, voxel=voxel, grid=grid)
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 
 
 def _pools(track: Track, current: RayPool | None, n: int) -> list[RayPool]:
-    """The current observation (if any) and random keyframes of a track, n views in all."""
-    kf = [p for _, p in track.keyframes]
-    n -= current is not None
-    pick = track.rng.choice(len(kf), size=min(n, len(kf)), replace=False) if kf else []
-    return ([current] if current is not None else []) + [kf[i] for i in sorted(pick)]
+    """n views of a track: the current observation, the newest keyframe (vMAP always samples
+    the two newest) and random older keyframes; a keyframe that is the current observation
+    counts once."""
+    kf = [p for _, p in track.keyframes if p is not current]
+    out = [current] if current is not None else []
+    if kf and len(out) < n:
+        out.append(kf.pop())
+    k = min(n - len(out), len(kf))
+    pick = track.rng.choice(len(kf), size=k, replace=False) if k > 0 else []
+    return out + [kf[i] for i in sorted(pick)]
 
 
 def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSet:
     """One observation as a single-view ViewSet cropped to the image of the model's box (the
-    pixels whose rays can cross it; K's principal point shifted by the crop's corner).
+    pixels whose rays can cross it) and the instance mask's bounding rectangle, so that a
+    keyframe keeps all its object pixels when a later restart grows the box; K's principal
+    point shifted by the crop's corner.
 
     ``mask`` is the instance's whole mask: its pixels without depth (holes, filtered outliers)
     are then neither object rays (no depth) nor mask-0 rays (they are the object's)."""
@@ -344,6 +353,10 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     x0, y0, x1, y1 = box_image_rect(model.box_min, model.box_max, K, T_world_cam, W, H)
     if x1 < x0 or y1 < y0:  # the box is off the image (cannot hold the observed mask)
         x0, y0, x1, y1 = 0, 0, W - 1, H - 1
+    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
+    if len(rows):
+        x0, x1 = min(x0, int(cols[0])), max(x1, int(cols[-1]))
+        y0, y1 = min(y0, int(rows[0])), max(y1, int(rows[-1]))
     ys, xs = slice(y0, y1 + 1), slice(x0, x1 + 1)
     Kc = np.array(K, dtype=np.float64)
     Kc[0, 2] -= x0

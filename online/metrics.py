@@ -8,7 +8,7 @@ truth) and scipy KD-trees:
     CR@τ         = |{g ∈ G : min_p ‖g − p‖ < τ}| / |G|     (τ = 1 cm, 5 cm; in %)
 
 vMAP crops the reconstruction to the ground-truth box enlarged by 1/0.9 first
-(:func:`crop_to_box`); no culling here (see the evaluation module for seen-part culling).
+(:func:`crop_to_box`); no culling here (:mod:`online.evaluate` culls unseen parts).
 """
 
 from __future__ import annotations

@@ -270,3 +270,40 @@ def test_box_restarts_when_the_object_outgrows_it(scene):
     big = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
     assert (big >= small - 1e-9).all() and big.prod() > 1.5 * small.prod()
     assert mapper.add_frame(color, depth, inst, K, T)["restarts"] == []  # now it fits
+
+
+def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
+    """A view whose instance mask reaches beyond the image of the track's box (here: the box
+    of a third of the object) is cropped to hold the whole mask, so a box restart loses no
+    object pixel of older keyframes; every step's views are the current observation, the
+    newest keyframe (vMAP) and random older ones, each view once."""
+    from types import SimpleNamespace
+
+    from online.camera import box_image_rect
+    from online.mapper import _crop_view, _pools
+
+    _, frames = scene
+    color, depth, inst, K, T = frames[0]
+    part = inst.copy()
+    ys, xs = np.nonzero(inst == 1)
+    cut = xs > np.quantile(xs, 0.33)
+    part[ys[cut], xs[cut]] = 0
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
+    mapper.add_frame(color, depth, part, K, T)
+    small = mapper.tracks[1].model  # the box of the left third
+    v = _crop_view(color, depth, inst == 1, K, T, small)
+    assert v.mask.sum() == (inst == 1).sum()  # all of it, though two thirds are off the box
+    x0, y0, x1, y1 = box_image_rect(small.box_min, small.box_max, K, T, W, H)
+    assert (inst == 1)[y0 : y1 + 1, x0 : x1 + 1].sum() < 0.8 * (inst == 1).sum()
+
+    kf = [(None, object()) for _ in range(8)]
+    cur = kf[-1][1]  # the current observation is also the newest keyframe
+    track = SimpleNamespace(keyframes=kf, rng=np.random.default_rng(0))
+    for _ in range(20):
+        got = _pools(track, cur, 4)
+        assert got[0] is cur and got[1] is kf[-2][1] and len({id(p) for p in got}) == 4
+    other = object()
+    got = _pools(track, other, 3)
+    assert got[:2] == [other, kf[-1][1]] and len(got) == 3
+    assert _pools(track, None, 2)[0] is kf[-1][1] and len(_pools(SimpleNamespace(
+        keyframes=[], rng=track.rng), other, 6)) == 1  # fmt: skip
