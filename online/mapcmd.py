@@ -58,6 +58,10 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
     g.add_argument("--grid", type=int, default=None, help="mesh grid points per axis (RO-MAP: 64)")
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
+    p.add_argument("--background", action="store_true",
+                   help="also map the background (ignored ids) into meshes/background.*")  # fmt: skip
+    p.add_argument("--background-voxel", type=float, default=0.02,
+                   help="background mesh voxel size in metres")  # fmt: skip
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
     p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
     p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
@@ -93,13 +97,36 @@ def _config(args):
         cfg = replace(cfg, steps_per_frame=args.steps_per_frame)
     if args.ignore is not None:
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
+    if args.background:
+        cfg = replace(cfg, background=True)
     return cfg
+
+
+def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 0.5,
+                   margin: float = 0.05) -> tuple[tuple, tuple]:  # fmt: skip
+    """A box for the background model from the sequence itself (vMAP sets one per scene): the
+    ``q`` / 100 − ``q`` percentiles of the background points of every ``every``-th frame, each
+    side widened by ``margin`` of the extent. Returns (min xyz, max xyz)."""
+    from online.camera import backproject_depth
+
+    pts = []
+    for i in idx[::every]:
+        f = seq[i]
+        bg = np.isin(f.instances, list(ignore_ids)) & (f.depth > 0)
+        p = backproject_depth(np.where(bg, f.depth, 0.0), f.K, f.T_world_cam)
+        pts.append(p[:: max(1, len(p) // 20000)])
+    pts = np.concatenate(pts) if pts else np.zeros((0, 3))
+    if len(pts) < 100:
+        raise InputError(seq.root, "too few background pixels with depth for --background")
+    lo, hi = np.percentile(pts, q, axis=0), np.percentile(pts, 100 - q, axis=0)
+    pad = (hi - lo) * margin + 0.01
+    return tuple((lo - pad).tolist()), tuple((hi + pad).tolist())
 
 
 def run(args: argparse.Namespace) -> int:
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
-    from online.mapper import ObjectMapper
+    from online.mapper import BACKGROUND, ObjectMapper
     from online.sequence import VmapReplicaSequence
 
     if (args.library is None) != (args.encoder is None):
@@ -121,6 +148,10 @@ def run(args: argparse.Namespace) -> int:
     if args.frames > 0:
         idx = idx[: args.frames]
     cfg = _config(args)
+    if cfg.background and cfg.background_box is None:
+        from dataclasses import replace
+
+        cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
     mapper = ObjectMapper(cfg)
     priors = _Priors(args) if args.library else None
     log: dict[int, dict] = {}
@@ -132,22 +163,29 @@ def run(args: argparse.Namespace) -> int:
             o["frames"].append(i)
             if iid in rep["keyframes"]:
                 o["keyframes"].append(i)
-                if priors is not None:
+                if priors is not None and iid != BACKGROUND:
                     priors.attempt(mapper, iid, frame, o["prior"], i)
             o["restarts"] += iid in rep["restarts"]
     with atomic_dir(args.out) as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
+            bg = iid == BACKGROUND
+            name = "background" if bg else f"obj_{iid}"
             try:
-                mesh = mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
+                if bg:
+                    mesh = mapper.mesh(iid, voxel=args.background_voxel)
+                else:
+                    mesh = mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
                 o["faces"], o["mesh_error"] = 0, str(exc)
                 continue
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
-                mesh.export(tmp / "meshes" / f"obj_{iid}.{args.format}", file_type=args.format)
+                mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
         doc = {"sequence": str(args.sequence), "frames_used": len(idx),
-               "objects": {str(k): v for k, v in sorted(log.items())}}  # fmt: skip
+               "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
+        if BACKGROUND in log:
+            doc["background"] = {**log[BACKGROUND], "box": cfg.background_box}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
     print(f"{args.out}: {len(log)} objects from {len(idx)} frames")

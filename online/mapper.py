@@ -24,6 +24,13 @@ Boxes: the paper updates boxes with a 10 % margin and interpolates its models in
 than ``regrow_fraction`` of an observation's points fall outside, the track restarts with a box
 around all its keyframes and the observation (``report["restarts"]`` counts them).
 
+Background (``background=True``; the paper reuses vMAP's): the pixels of ``ignore_ids`` with
+depth feed one more track, id ``BACKGROUND``, with a larger model (``background_model``: 2^16
+entries per level) in a box given per scene (``background_box``, as vMAP's bound; pixels beyond
+it unused) or grown like an object's, keyframes every ``background_keyframe_every`` (50) frames,
+fitted in a stack of its own each step. Object pixels are neither surface nor empty space for
+it (the background goes on behind objects).
+
 Priors (paper §3.2): :meth:`ObjectMapper.add_prior` starts an object from a registered library
 model — its parameters, frame and box; observations are re-expressed in that frame — and
 mixes views synthesized from it (:mod:`online.model.keyframes`) into every step: half the views
@@ -47,7 +54,10 @@ from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayBatch, RayPool
 from online.views import ViewSet
 
-__all__ = ["MapperConfig", "ObjectMapper"]
+__all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
+
+BACKGROUND = -1
+"""Track id of the background model (``MapperConfig.background``)."""
 
 
 @dataclass
@@ -70,6 +80,18 @@ class MapperConfig:
     """Restart a track with a larger box when more than this fraction of points is outside."""
     ignore_ids: tuple[int, ...] = (0,)
     """Instance ids that are not objects (no label, background)."""
+    background: bool = False
+    """Also map the background — the pixels of ``ignore_ids`` — with one larger model, a track
+    of id ``BACKGROUND`` (the paper reuses vMAP's background model)."""
+    background_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
+    """(min xyz, max xyz) world box of the background model (vMAP: a bound per scene); pixels
+    beyond it are not used. None: from its first observation, restarted when outgrown."""
+    background_keyframe_every: int = 50
+    """Keyframe interval of the background (vMAP: 50)."""
+    background_model: ModelConfig = field(
+        default_factory=lambda: ModelConfig(log2_table_size=16, hidden=64)
+    )
+    """The background's architecture: the object model with 2^16 entries per level (a room)."""
     seed: int = 0
     """Seed of the models' initialisation and of the ray sampling."""
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -105,7 +127,8 @@ class ObjectMapper:
     def __init__(self, cfg: MapperConfig | None = None):
         self.cfg = cfg or MapperConfig()
         c = self.cfg
-        if c.keyframe_every < 1 or c.max_keyframes < 1 or c.keyframes_per_step < 1:
+        if min(c.keyframe_every, c.max_keyframes, c.keyframes_per_step,
+               c.background_keyframe_every) < 1:  # fmt: skip
             raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
                              f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
         if c.steps_per_frame < 0 or c.min_pixels < 1 or c.box_growth < 1.0:
@@ -147,11 +170,36 @@ class ObjectMapper:
             if track.frames_seen == 1 or self.frame % self.cfg.keyframe_every == 0:
                 self._add_keyframe(track, view, pool)
                 rep["keyframes"].append(iid)
+        if self.cfg.background:
+            self._observe_background(color, depth, instances, K, T_world_cam, rep, current)
         rep["loss"] = self._optimise(current)
         return rep
 
+    def _observe_background(self, color, depth, instances, K, T_world_cam, rep, current) -> None:
+        """The background's observation: pixels of ``ignore_ids`` with depth (inside the fixed
+        box, if any); the other pixels are neither surface nor empty space for it."""
+        bg = np.isin(instances, self.cfg.ignore_ids) & (depth > 0)
+        pts = backproject_depth(np.where(bg, depth, 0.0), K, T_world_cam)
+        if self.cfg.background_box is not None:
+            lo, hi = (np.asarray(b, np.float64) for b in self.cfg.background_box)
+            inside = ((pts >= lo) & (pts <= hi)).all(1)
+            bg.reshape(-1)[np.flatnonzero(bg.reshape(-1))[~inside]] = False
+            pts = pts[inside]
+        if len(pts) < self.cfg.min_pixels:
+            return
+        track = self._track_for(BACKGROUND, pts, rep)
+        view = _crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
+                          np.asarray(T_world_cam, np.float64), track.model)  # fmt: skip
+        pool = RayPool(view, track.model.box_min, track.model.box_max)
+        current[BACKGROUND] = pool
+        track.frames_seen += 1
+        rep["observed"].append(BACKGROUND)
+        if track.frames_seen == 1 or self.frame % self.cfg.background_keyframe_every == 0:
+            self._add_keyframe(track, view, pool)
+            rep["keyframes"].append(BACKGROUND)
+
     def _start(self, iid: int, model: ObjectModel) -> Track:
-        seed = [self.cfg.seed, iid]
+        seed = [self.cfg.seed, iid % (1 << 32)]  # BACKGROUND (-1) → 2^32 − 1
         gen = torch.Generator(device=self.device).manual_seed(int(np.random.SeedSequence(
             seed).generate_state(1)[0]))  # fmt: skip
         t = Track(iid, model, ObjectOptState(), [], self.frame, np.random.default_rng(seed), gen)
@@ -162,7 +210,7 @@ class ObjectMapper:
         t = self.tracks.get(iid)
         if t is None:
             rep["new"].append(iid)
-            return self._start(iid, self._new_model(pts))
+            return self._start(iid, self._new_model(pts, iid))
         if t.synthetic:  # a prior keeps its box (registration placed it)
             return t
         lo, hi = t.model.box_min, t.model.box_max
@@ -170,7 +218,7 @@ class ObjectMapper:
         if outside > self.cfg.regrow_fraction:
             kf = [backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0],
                                     v.T_world_cam[0]) for v, _ in t.keyframes]  # fmt: skip
-            t.model = self._new_model(np.concatenate([pts, *kf]))
+            t.model = self._new_model(np.concatenate([pts, *kf]), iid)
             t.opt = ObjectOptState()
             lo, hi = t.model.box_min, t.model.box_max
             t.keyframes = [(v, RayPool(v, lo, hi)) for v, _ in t.keyframes]
@@ -178,10 +226,15 @@ class ObjectMapper:
             rep["restarts"].append(iid)
         return t
 
-    def _new_model(self, pts: np.ndarray) -> ObjectModel:
-        lo, hi = box_from_points(pts, self.cfg.model)
-        c, half = (lo + hi) / 2, (hi - lo) / 2 * self.cfg.box_growth
-        return ObjectModel(self.cfg.model, c - half, c + half, backend=self.cfg.fit.backend,
+    def _new_model(self, pts: np.ndarray, iid: int) -> ObjectModel:
+        mc = self.cfg.background_model if iid == BACKGROUND else self.cfg.model
+        if iid == BACKGROUND and self.cfg.background_box is not None:
+            lo, hi = (np.asarray(b, np.float64) for b in self.cfg.background_box)
+        else:
+            lo, hi = box_from_points(pts, mc)
+            c, half = (lo + hi) / 2, (hi - lo) / 2 * self.cfg.box_growth
+            lo, hi = c - half, c + half
+        return ObjectModel(mc, lo, hi, backend=self.cfg.fit.backend,
                            seed=self.cfg.seed).to(self.device)  # fmt: skip
 
     def _add_keyframe(self, track: Track, view: ViewSet, pool: RayPool) -> None:
@@ -260,11 +313,19 @@ class ObjectMapper:
     # --- fitting -----------------------------------------------------------------------------
     def _optimise(self, current: dict[int, RayPool]) -> dict[int, float]:
         """``steps_per_frame`` steps of every tracked object: objects with a prior first, then
-        the others (two slices of one stack, gradients of both before the one optimiser step)."""
+        the others (two slices of one stack, gradients of both before the one optimiser step);
+        the background (another architecture) in a stack of its own."""
+        live = [t for t in self.tracks.values() if t.keyframes or t.id in current]
+        objs = [t for t in live if t.id != BACKGROUND]
+        losses = self._optimise_stack(
+            [t for t in objs if t.synthetic] + [t for t in objs if not t.synthetic], current
+        )
+        bg = [t for t in live if t.id == BACKGROUND]
+        return {**losses, **(self._optimise_stack(bg, current) if bg else {})}
+
+    def _optimise_stack(self, tracks: list[Track], current: dict[int, RayPool]):
         from online.model.fit import step_loss
 
-        live = [t for t in self.tracks.values() if t.keyframes or t.id in current]
-        tracks = [t for t in live if t.synthetic] + [t for t in live if not t.synthetic]
         if not tracks or self.cfg.steps_per_frame == 0:
             return {}
         fc = self.cfg.fit
@@ -318,13 +379,14 @@ class ObjectMapper:
     # --- results -----------------------------------------------------------------------------
     def mesh(self, iid: int, voxel: float = 0.005, grid: int | None = None):
         """The object's surface (marching cubes of its model at ``voxel`` metres, or ``grid``
-        points per axis as RO-MAP's 64³, coloured), world frame."""
+        points per axis as RO-MAP's 64³, coloured), world frame. The background's
+        (``BACKGROUND``) keeps its enclosed space (a room is one big cavity)."""
         from online.model.extract import extract_mesh
 
         if iid not in self.tracks:
             raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
         t = self.tracks[iid]
-        mesh = extract_mesh(t.model, voxel=voxel, grid=grid)
+        mesh = extract_mesh(t.model, voxel=voxel, grid=grid, fill_cavities=iid != BACKGROUND)
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 
 

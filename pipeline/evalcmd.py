@@ -9,7 +9,10 @@ does, under the protocols of :mod:`online.evaluate`:
 * ``seen``: the same, with both meshes culled to what the sequence's frames saw (τ = 2 cm);
   the sequence defaults to the one named in ``MAP/report.json``;
 * ``vmap``: every non-background object uncleaned, the reconstruction cropped to the box,
-  10k points (vMAP's protocol).
+  10k points (vMAP's protocol);
+* ``scene`` / ``scene-seen``: scene level (the paper's Table 3): every mesh of the map, the
+  background's (``priorlib-map --background``) included, against the whole scene mesh,
+  ``--scene-points`` (200k) points, nothing culled / both culled with τ = 3 cm.
 
 Writes, atomically, ``OUT/metrics.json`` (per protocol: each object's accuracy, completion,
 CR@1/5 cm and the means), ``OUT/config.yaml``, ``OUT/heatmaps/obj_<id>_{accuracy,completion}.ply``
@@ -30,7 +33,7 @@ import numpy as np
 
 from online.errors import InputError
 
-PROTOCOLS = ("whole", "seen", "vmap")
+PROTOCOLS = ("whole", "seen", "vmap", "scene", "scene-seen")
 _EL = np.radians(35.0)  # elevation of the contact sheet's camera
 
 
@@ -47,6 +50,8 @@ def register(subparsers) -> None:
                    help="protocols (default: whole, and seen when a sequence is known)")  # fmt: skip
     p.add_argument("--points", type=int, default=10000, help="points sampled per mesh")
     p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
+    p.add_argument("--scene-points", type=int, default=200000, help="points per scene mesh")
+    p.add_argument("--scene-tau", type=float, default=0.03, help="scene culling tolerance")
     p.add_argument("--stride", type=int, default=1, help="culling uses every k-th frame")
     p.add_argument("--heat-max", type=float, default=0.02, help="red in the heat maps, metres")
     p.add_argument("--quiet", action="store_true", help="no table")
@@ -54,7 +59,8 @@ def register(subparsers) -> None:
 
 
 def load_reconstructions(map_dir: Path) -> dict[int, object]:
-    """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``."""
+    """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``, and the background's
+    (``background.ply|.glb``) under ``"background"``."""
     import trimesh
 
     folder = map_dir / "meshes"
@@ -62,7 +68,7 @@ def load_reconstructions(map_dir: Path) -> dict[int, object]:
         raise InputError(map_dir, "no meshes/ folder: not an output of priorlib-map")
     out = {}
     for path in sorted(folder.iterdir()):
-        m = re.fullmatch(r"obj_(\d+)\.(ply|glb)", path.name)
+        m = re.fullmatch(r"(?:obj_(\d+)|background)\.(ply|glb)", path.name)
         if m is None:
             continue
         try:
@@ -71,8 +77,19 @@ def load_reconstructions(map_dir: Path) -> dict[int, object]:
             raise InputError(path, f"cannot read mesh ({exc})") from exc
         if not np.isfinite(np.asarray(mesh.vertices)).all():
             raise InputError(path, "mesh has non-finite vertices")
-        out[int(m.group(1))] = mesh
+        out[int(m.group(1)) if m.group(1) else "background"] = mesh
     return out
+
+
+def scene_mesh(scene: Path):
+    """The whole scene mesh (every triangle, vertex colours) as one trimesh."""
+    import trimesh
+
+    from pipeline.ingest import load_replica_mesh
+
+    m = load_replica_mesh(scene)
+    return trimesh.Trimesh(m["vertices"], m["triangles"], vertex_colors=m["colors"],
+                           process=False)  # fmt: skip
 
 
 def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], dict[int, str]]:
@@ -129,28 +146,23 @@ def _frames(seq, stride: int):
 def run(args: argparse.Namespace) -> int:
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
-    from online.evaluate import EvalConfig, evaluate_objects
+    from online.evaluate import EvalConfig
     from online.sequence import VmapReplicaSequence
 
     pred = load_reconstructions(args.map)
     seq_path = _sequence_path(args)
     protocols = args.protocol or (["whole", "seen"] if seq_path else ["whole"])
-    if "seen" in protocols and seq_path is None:
-        raise InputError(args.map, "the seen protocol needs --sequence (report.json names none)")
-    seq = VmapReplicaSequence(seq_path) if "seen" in protocols else None
+    seen = [p for p in protocols if p.endswith("seen")]
+    if seen and seq_path is None:
+        raise InputError(args.map, f"{seen[0]} needs --sequence (report.json names none)")
+    seq = VmapReplicaSequence(seq_path) if seen else None
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
     doc, heat = {"map": str(args.map), "scene": str(args.scene)}, {}
-    gts = {}
+    gts: dict = {}
     for proto in protocols:
-        clean = proto != "vmap"
-        if clean not in gts:
-            gts[clean] = ground_truth(args.scene, clean)
-        gt, left = gts[clean]
-        pcfg = EvalConfig(**{**cfg.__dict__, "crop": proto == "vmap"})
-        frames = _frames(seq, args.stride) if proto == "seen" else None
-        res = evaluate_objects(pred, gt, pcfg, frames)
+        frames = _frames(seq, args.stride) if proto.endswith("seen") else None
+        res = _score(proto, pred, args, cfg, gts, frames)
         meshes = res.pop("meshes")
-        res["left_out"] = {str(k): v for k, v in sorted(left.items())}
         res["objects"] = {str(k): v for k, v in res["objects"].items()}
         doc[proto] = res
         if proto == protocols[0]:
@@ -166,18 +178,44 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
+    """One protocol's :func:`online.evaluate.evaluate_objects` result (ground truths cached
+    in ``gts``), with what the ground truth left out and why."""
+    from online.evaluate import EvalConfig, evaluate_objects
+
+    if proto.startswith("scene"):
+        import trimesh
+
+        if "scene" not in gts:
+            gts["scene"] = {"scene": scene_mesh(args.scene)}
+        pcfg = EvalConfig(**{**cfg.__dict__, "n_points": args.scene_points,
+                             "tau": args.scene_tau})  # fmt: skip
+        p = {"scene": trimesh.util.concatenate(list(pred.values()))} if pred else {}
+        res = evaluate_objects(p, gts["scene"], pcfg, frames)
+        return {**res, "background": "background" in pred}
+    clean = proto != "vmap"
+    if clean not in gts:
+        gts[clean] = ground_truth(args.scene, clean)
+    gt, left = gts[clean]
+    pcfg = EvalConfig(**{**cfg.__dict__, "crop": not clean})
+    objs = {k: v for k, v in pred.items() if k != "background"}
+    res = evaluate_objects(objs, gt, pcfg, frames)
+    return {**res, "left_out": {str(k): v for k, v in sorted(left.items())}}
+
+
 def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> None:
     """Heat-map PLYs and the contact sheet (module docstring)."""
     from online.evaluate import error_colors, vertex_errors
 
     (out / "heatmaps").mkdir()
     tiles = []
-    for k, (p, g) in sorted(meshes.items()):
+    for k, (p, g) in sorted(meshes.items(), key=lambda kv: str(kv[0])):
         acc, comp = p.copy(), g.copy()
         acc.visual.vertex_colors = _u8(error_colors(vertex_errors(p, g), heat_max))
         comp.visual.vertex_colors = _u8(error_colors(vertex_errors(g, p), heat_max))
-        acc.export(out / "heatmaps" / f"obj_{k}_accuracy.ply")
-        comp.export(out / "heatmaps" / f"obj_{k}_completion.ply")
+        name = k if isinstance(k, str) else f"obj_{k}"
+        acc.export(out / "heatmaps" / f"{name}_accuracy.ply")
+        comp.export(out / "heatmaps" / f"{name}_completion.ply")
         tiles.append((k, [g, p, acc, comp]))
     if tiles:
         from PIL import Image

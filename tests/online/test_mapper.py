@@ -307,3 +307,43 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
     assert got[:2] == [other, kf[-1][1]] and len(got) == 3
     assert _pools(track, None, 2)[0] is kf[-1][1] and len(_pools(SimpleNamespace(
         keyframes=[], rng=track.rng), other, 6)) == 1  # fmt: skip
+
+
+def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
+    """A floor under the two objects, instance 0: with ``background=True`` it is mapped by a
+    track of its own (another architecture, keyframes every 50 frames, a stack of its own), so
+    the objects' models end exactly where they end without it; its mesh lies on the floor."""
+    import trimesh
+
+    from online.mapper import BACKGROUND
+
+    meshes = _meshes()
+    z0 = min(float(m.bounds[0, 2]) for m in meshes)
+    floor = trimesh.Trimesh([[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
+                            [[0, 1, 2], [0, 2, 3]], process=False)  # fmt: skip
+    cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
+    frames = [(c, d, np.where(i == 3, 0, i), K, T)
+              for c, d, i, K, T in _sequence([*meshes, floor], 10, cols=cols)]  # fmt: skip
+    fit = FitConfig(rays=1024, holdout_views=0, backend="cpu")
+    box = ((-0.7, -0.7, z0 - 0.05), (0.7, 0.7, 0.3))
+    runs, reps = {}, {}
+    for bg in (False, True):
+        cfg = MapperConfig(keyframe_every=4, steps_per_frame=15, fit=fit, background=bg,
+                           background_box=box)  # fmt: skip
+        runs[bg] = ObjectMapper(cfg)
+        reps[bg] = [runs[bg].add_frame(*f) for f in frames]
+    mapper = runs[True]
+    assert BACKGROUND not in runs[False].tracks and sorted(mapper.tracks) == [BACKGROUND, 1, 2]
+    assert [r["frame"] for r in reps[True] if BACKGROUND in r["keyframes"]] == [0]
+    assert BACKGROUND in reps[True][-1]["loss"] and reps[True][-1]["loss"][BACKGROUND] < reps[
+        True][0]["loss"][BACKGROUND]  # fmt: skip
+    for iid in (1, 2):
+        a, b = runs[False].tracks[iid].model, mapper.tracks[iid].model
+        for (name, p), q in zip(a.named_parameters(), b.parameters()):
+            torch.testing.assert_close(p, q, msg=name)
+    np.testing.assert_allclose(mapper.tracks[BACKGROUND].model.box_min, box[0])
+    mesh = mapper.mesh(BACKGROUND, voxel=0.02)
+    assert len(mesh.faces) > 100
+    assert np.median(np.abs(mesh.vertices[:, 2] - z0)) < 0.02, np.percentile(
+        mesh.vertices[:, 2], [10, 50, 90]
+    )

@@ -92,11 +92,22 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     seq, mapdir = tmp_path / "seq", tmp_path / "map"
     cli("make-sequence", src, "-o", seq, "--frames", "12", "--width", "320", check=True)
     assert main([str(seq), "-o", str(mapdir), "--rays", "2048", "--keyframe-every", "3",
-                 "--steps-per-frame", "4", "--quiet"]) == 0  # fmt: skip
-    cli("evaluate", mapdir, "--scene", src, "--quiet", check=True)
-    res = json.loads((mapdir / "eval" / "metrics.json").read_text())["seen"]
+                 "--steps-per-frame", "4", "--background", "--quiet"]) == 0  # fmt: skip
+    assert (mapdir / "meshes" / "background.ply").is_file()
+    cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "scene", "--quiet", check=True)
+    doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
+    res = doc["seen"]
     assert res["n_objects"] >= 2 and set(res["objects"]) <= {str(k) for k in truth["objects"]}
     assert res["mean"]["cr_5cm"] > 50.0, res  # 48 steps: coarse, but the same objects
+    # scene level: the floor and wall are most of the scene; without the background mesh its
+    # completion collapses
+    (mapdir / "meshes" / "background.ply").unlink()
+    cli("evaluate", mapdir, "--scene", src, "--protocol", "scene", "-o", tmp_path / "nobg",
+        "--quiet", check=True)  # fmt: skip
+    nobg = json.loads((tmp_path / "nobg" / "metrics.json").read_text())["scene"]
+    assert doc["scene"]["background"] and not nobg["background"]
+    with_bg, without = doc["scene"]["mean"], nobg["mean"]
+    assert with_bg["cr_5cm"] > without["cr_5cm"] + 20.0, (with_bg, without)
 
 
 def test_bad_input_exits_2_and_writes_nothing(replica_scene, tmp_path, cli):
