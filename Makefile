@@ -37,8 +37,9 @@ demo: setup
 	$(BIN)/priorlib inspect demo_out/library.h5
 	$(BIN)/priorlib status demo_out/library.h5.work
 	$(BIN)/priorlib make-sequence assets/demo_scene -o demo_out/sequence --frames 24 --width 480
-	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map --rays 2048 --keyframe-every 4 --steps-per-frame 6 --format glb
-	$(BIN)/priorlib evaluate demo_out/map --scene assets/demo_scene
+	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map --rays 2048 --keyframe-every 4 --steps-per-frame 6 \
+		--background --format glb
+	$(BIN)/priorlib evaluate demo_out/map --scene assets/demo_scene --protocol whole seen scene-seen
 
 test: setup
 	$(BIN)/python -m pytest -q --timeout 1800

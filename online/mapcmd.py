@@ -188,7 +188,9 @@ def run(args: argparse.Namespace) -> int:
             doc["background"] = {**log[BACKGROUND], "box": cfg.background_box}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
-    print(f"{args.out}: {len(log)} objects from {len(idx)} frames")
+    n_obj = len([k for k in log if k != BACKGROUND])
+    extra = " and the background" if BACKGROUND in log else ""
+    print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames")
     return 0
 
 
