@@ -21,8 +21,11 @@ K, ``T_world_cam`` — and:
 
 Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
 (not detailed). Here a box is fixed while an object's observed points stay inside it; when more
-than ``regrow_fraction`` of an observation's points fall outside, the track restarts with a box
-around all its keyframes and the observation (``report["restarts"]`` counts them).
+than ``regrow_fraction`` of an observation's points fall outside, the track gets a box around
+all its keyframes and the observation (grown by ``box_growth``), and a new model there that
+first learns the old one's occupancy and colour (``transfer_steps`` of
+:func:`online.model.transfer.transfer_model`; 0: from scratch); ``report["restarts"]`` counts
+these box updates.
 
 Background (``background=True``; the paper reuses vMAP's): the pixels of ``ignore_ids`` with
 depth feed one more track, id ``BACKGROUND``, with a larger model (``background_model``: 2^16
@@ -77,7 +80,10 @@ class MapperConfig:
     box_growth: float = 1.5
     """A new track's model box: the observed box (with margin) scaled by this about its centre."""
     regrow_fraction: float = 0.05
-    """Restart a track with a larger box when more than this fraction of points is outside."""
+    """Give a track a larger box when more than this fraction of points is outside."""
+    transfer_steps: int = 100
+    """Steps distilling the old model into the new box's (:mod:`online.model.transfer`) when a
+    box grows; 0 restarts from scratch."""
     ignore_ids: tuple[int, ...] = (0,)
     """Instance ids that are not objects (no label, background)."""
     background: bool = False
@@ -131,9 +137,10 @@ class ObjectMapper:
                c.background_keyframe_every) < 1:  # fmt: skip
             raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
                              f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
-        if c.steps_per_frame < 0 or c.min_pixels < 1 or c.box_growth < 1.0:
-            raise ValueError(f"steps_per_frame >= 0, min_pixels >= 1, box_growth >= 1 needed, got "
-                             f"{c.steps_per_frame}, {c.min_pixels}, {c.box_growth}")  # fmt: skip
+        if min(c.steps_per_frame, c.transfer_steps) < 0 or c.min_pixels < 1 or c.box_growth < 1:
+            raise ValueError(f"steps_per_frame, transfer_steps >= 0, min_pixels >= 1, box_growth "
+                             f">= 1 needed, got {c.steps_per_frame}, {c.transfer_steps}, "
+                             f"{c.min_pixels}, {c.box_growth}")  # fmt: skip
         from online.model.fit import resolve_device
 
         self.device = resolve_device(c.fit.device)
@@ -218,7 +225,16 @@ class ObjectMapper:
         if outside > self.cfg.regrow_fraction:
             kf = [backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0],
                                     v.T_world_cam[0]) for v, _ in t.keyframes]  # fmt: skip
-            t.model = self._new_model(np.concatenate([pts, *kf]), iid)
+            allpts = np.concatenate([pts, *kf])
+            old, t.model = t.model, self._new_model(allpts, iid)
+            if self.cfg.transfer_steps > 0:
+                from online.model.transfer import transfer_model
+
+                fc = self.cfg.fit
+                transfer_model(old, t.model, allpts[:: max(1, len(allpts) // 50000)],
+                               self.cfg.transfer_steps, sigma=fc.sigma, lr_grid=fc.lr_grid,
+                               lr_mlp=fc.lr_mlp, weight_decay=fc.weight_decay,
+                               seed=self.cfg.seed)  # fmt: skip
             t.opt = ObjectOptState()
             lo, hi = t.model.box_min, t.model.box_max
             t.keyframes = [(v, RayPool(v, lo, hi)) for v, _ in t.keyframes]

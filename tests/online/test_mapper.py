@@ -347,3 +347,38 @@ def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
     assert np.median(np.abs(mesh.vertices[:, 2] - z0)) < 0.02, np.percentile(
         mesh.vertices[:, 2], [10, 50, 90]
     )
+
+
+def test_a_grown_box_keeps_what_the_model_learned(scene):
+    """The bunny's left third mapped for 8 frames (16 steps each), then the whole bunny: its
+    box grows. With
+    the transfer (default) the new model starts where the old one was — right after the update
+    its surface lies on the old one (measured: 0.12 / 0.13 cm); from scratch
+    (``transfer_steps=0``) there is no surface at all."""
+    import copy
+    from dataclasses import replace
+
+    from online.metrics import mesh_metrics
+
+    torch.set_num_threads(2)
+    _, frames = scene
+    color, depth, inst, K, T = frames[0]
+    part = inst.copy()
+    ys, xs = np.nonzero(inst == 1)
+    cut = xs > np.quantile(xs, 0.33)
+    part[ys[cut], xs[cut]] = 0
+    fit = FitConfig(rays=2048, holdout_views=0, backend="cpu")
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=16, box_growth=1.0, fit=fit,
+                                       ignore_ids=(0, 2)))  # fmt: skip
+    for _ in range(8):
+        mapper.add_frame(color, depth, part, K, T)
+    before = mapper.mesh(1, voxel=0.004)
+    assert len(before.faces) > 100
+    scratch = copy.deepcopy(mapper)
+    scratch.cfg = replace(scratch.cfg, steps_per_frame=0, transfer_steps=0)
+    mapper.cfg = replace(mapper.cfg, steps_per_frame=0)  # look right after the update
+    for m in (mapper, scratch):
+        assert m.add_frame(color, depth, inst, K, T)["restarts"] == [1]
+    q = mesh_metrics(mapper.mesh(1, voxel=0.004), before, n_points=5000)
+    assert q["accuracy_cm"] < 0.4 and q["completion_cm"] < 0.4, q
+    assert len(scratch.mesh(1, voxel=0.004).faces) == 0
