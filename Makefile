@@ -40,6 +40,9 @@ demo: setup
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map --rays 2048 --keyframe-every 4 --steps-per-frame 6 \
 		--background --format glb
 	$(BIN)/priorlib evaluate demo_out/map --scene assets/demo_scene --protocol whole seen scene-seen
+	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_priors --rays 2048 --keyframe-every 4 \
+		--steps-per-frame 6 --library demo_out/library.h5 --oracle-priors --format glb
+	$(BIN)/priorlib evaluate demo_out/map_priors --scene assets/demo_scene --protocol whole seen
 
 test: setup
 	$(BIN)/python -m pytest -q --timeout 1800

@@ -12,6 +12,8 @@ With ``--library`` and ``--encoder`` (the ONNX image tower the library was embed
 ``priorlib export-clip``), each new object's first ``--prior-tries`` keyframes are matched to the
 library (CLIP cosine ≥ the library's threshold, :class:`online.retrieval.Retriever`) and the best
 match is registered (:meth:`ObjectMapper.try_prior`); an accepted prior is mapped from then on.
+With ``--library`` and ``--oracle-priors`` retrieval and registration are ground truth, as in
+the paper's tables: an object starts from the library object built from its own instance.
 Exit codes: 0 ok, 2 bad input (the message names the file and the problem).
 """
 
@@ -65,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
     p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
     p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
+    p.add_argument("--oracle-priors", action="store_true",
+                   help="ground-truth retrieval and registration (the paper's tables): each "
+                   "object starts from the library object of its instance id, in its stored "
+                   "frame (a library built from this scene); no encoder needed")  # fmt: skip
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -129,7 +135,9 @@ def run(args: argparse.Namespace) -> int:
     from online.mapper import BACKGROUND, ObjectMapper
     from online.sequence import VmapReplicaSequence
 
-    if (args.library is None) != (args.encoder is None):
+    if args.oracle_priors and args.library is None:
+        raise InputError(None, "--oracle-priors needs --library")
+    if not args.oracle_priors and (args.library is None) != (args.encoder is None):
         raise InputError(args.library or args.encoder, "--library and --encoder go together")
     K = None
     if args.intrinsics:
@@ -153,7 +161,7 @@ def run(args: argparse.Namespace) -> int:
 
         cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
     mapper = ObjectMapper(cfg)
-    priors = _Priors(args) if args.library else None
+    priors = (_OraclePriors if args.oracle_priors else _Priors)(args) if args.library else None
     log: dict[int, dict] = {}
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
@@ -221,6 +229,33 @@ class _Priors:
                 entry.update(accepted=res["accepted"], fitness=res["fitness"],
                              mask_ratio=res["mask_ratio"])  # fmt: skip
         tries.append(entry)
+
+
+class _OraclePriors:
+    """Ground-truth retrieval and registration: the library object whose ``instance_id`` is
+    the sequence's id, placed by its ``T_world_canonical`` (the scene's own library)."""
+
+    def __init__(self, args):
+        from online.library import Library
+
+        self.library = Library(args.library)
+        self.by_instance = {}
+        for oid in self.library.ids:
+            iid = self.library.info(oid).instance_id
+            if iid is not None:
+                self.by_instance[int(iid)] = oid
+
+    def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
+        from online.model.keyframes import library_prior
+
+        if tries:
+            return
+        oid = self.by_instance.get(iid)
+        if oid is not None:
+            T = self.library.info(oid).T_world_canonical
+            mapper.add_prior(iid, *library_prior(self.library, oid), T)
+        tries.append({"frame": frame_index, "match": oid, "oracle": True,
+                      "accepted": oid is not None})  # fmt: skip
 
 
 def _jsonable(v):

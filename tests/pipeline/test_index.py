@@ -500,3 +500,47 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     assert len(tries) == 2 and all(t["match"] == e.obj.id for t in tries), tries
     assert all(t["score"] > 0.99 and not t["accepted"] for t in tries), tries
     assert main(argv[:3] + ["--library", str(lib), "--quiet"]) == 2  # encoder missing
+
+
+def test_map_command_with_oracle_priors(built, tmp_path):
+    """--oracle-priors: the object of instance id i starts from the library object built from
+    instance i, in its stored frame — with no optimisation step its model is the prior's,
+    parameter for parameter; an id the library lacks is mapped from scratch."""
+    from types import SimpleNamespace
+
+    import torch
+
+    from online.library import Library
+    from online.mapcmd import _OraclePriors, main
+    from online.mapper import MapperConfig, ObjectMapper
+    from online.sequence import write_vmap_replica
+    from online.views import read_views
+
+    _, entries, lib, _ = built
+    e = entries[1]
+    iid = e.obj.instance_id
+    v = read_views(e.dirs["render"] / "views.h5")
+    inst = [np.where(v.mask[i], iid, 0) for i in range(2)]
+    inst[1][: v.mask.shape[1] // 2] = np.where(v.mask[1][: v.mask.shape[1] // 2], 77, 0)
+    frames = [(v.color[i], v.depth[i], inst[i], v.K[i], v.T_world_cam[i]) for i in range(2)]
+    write_vmap_replica(tmp_path / "seq", frames)
+    K = v.K[0]
+    out = tmp_path / "out"
+    argv = [str(tmp_path / "seq"), "-o", str(out), "--library", str(lib), "--oracle-priors",
+            "--steps-per-frame", "0", "--keyframe-every", "1", "--voxel", "0.01", "--quiet",
+            "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    assert main(argv) == 0
+    doc = json.loads((out / "report.json").read_text())["objects"]
+    assert doc[str(iid)]["prior"] == [{"frame": 0, "match": e.obj.id, "oracle": True,
+                                       "accepted": True}]  # fmt: skip
+    assert doc["77"]["prior"][0]["match"] is None and not doc["77"]["prior"][0]["accepted"]
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
+    mapper.add_frame(*frames[0])
+    tries = []
+    _OraclePriors(SimpleNamespace(library=lib)).attempt(mapper, iid, frames[0], tries, 0)
+    assert tries[0]["accepted"] and mapper.tracks[iid].synthetic
+    want = Library(lib).load_model(e.obj.id, backend="cpu")
+    for p, q in zip(want.parameters(), mapper.tracks[iid].model.parameters()):
+        torch.testing.assert_close(p, q)
+    np.testing.assert_allclose(mapper.tracks[iid].T_model_world, np.eye(4))
+    assert main(argv[:3] + ["--oracle-priors", "--quiet"]) == 2  # no library

@@ -46,7 +46,9 @@ def test_training_points_stay_in_the_old_box_and_bad_input(bunny_fit, bunny_view
     old = bunny_fit.model
     x = _points(old, _surface(bunny_views), 4096, 0.05 / 3, torch.Generator().manual_seed(0))
     lo, hi = (torch.as_tensor(b, dtype=torch.float32) for b in (old.box_min, old.box_max))
-    assert 2048 < x.shape[1] <= 4096  # the uniform half always, most of the near half and ((x >= lo) & (x <= hi)).all()
+    assert (
+        2048 < x.shape[1] <= 4096
+    )  # the uniform half always, most of the near half and ((x >= lo) & (x <= hi)).all()
     new = _bigger(old)
     before = [p.detach().clone() for p in new.parameters()]
     assert transfer_model(old, new, _surface(bunny_views), steps=0) == 0.0
