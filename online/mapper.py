@@ -170,13 +170,7 @@ class ObjectMapper:
             track = self._track_for(iid, pts, rep)
             T_obj = track.T_model_world @ np.asarray(T_world_cam, np.float64)
             view = _crop_view(color, depth, inst_mask, K, T_obj, track.model)
-            pool = RayPool(view, track.model.box_min, track.model.box_max)
-            current[iid] = pool
-            track.frames_seen += 1
-            rep["observed"].append(iid)
-            if track.frames_seen == 1 or self.frame % self.cfg.keyframe_every == 0:
-                self._add_keyframe(track, view, pool)
-                rep["keyframes"].append(iid)
+            self._observe(track, view, self.cfg.keyframe_every, rep, current)
         if self.cfg.background:
             self._observe_background(color, depth, instances, K, T_world_cam, rep, current)
         rep["loss"] = self._optimise(current)
@@ -197,13 +191,18 @@ class ObjectMapper:
         track = self._track_for(BACKGROUND, pts, rep)
         view = _crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
                           np.asarray(T_world_cam, np.float64), track.model)  # fmt: skip
+        self._observe(track, view, self.cfg.background_keyframe_every, rep, current)
+
+    def _observe(self, track: Track, view: ViewSet, every: int, rep: dict, current: dict) -> None:
+        """A track's observation this frame: its ray pool, and a keyframe on its first frame and
+        every ``every``-th."""
         pool = RayPool(view, track.model.box_min, track.model.box_max)
-        current[BACKGROUND] = pool
+        current[track.id] = pool
         track.frames_seen += 1
-        rep["observed"].append(BACKGROUND)
-        if track.frames_seen == 1 or self.frame % self.cfg.background_keyframe_every == 0:
+        rep["observed"].append(track.id)
+        if track.frames_seen == 1 or self.frame % every == 0:
             self._add_keyframe(track, view, pool)
-            rep["keyframes"].append(BACKGROUND)
+            rep["keyframes"].append(track.id)
 
     def _start(self, iid: int, model: ObjectModel) -> Track:
         seed = [self.cfg.seed, iid % (1 << 32)]  # BACKGROUND (-1) → 2^32 − 1

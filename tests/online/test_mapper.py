@@ -73,6 +73,15 @@ def _sequence(meshes, n_frames: int, radius: float = 0.55, arc: float = 2 * np.p
     return frames
 
 
+def _left_third(inst: np.ndarray) -> np.ndarray:
+    """Instance ids with object 1 cut to the left third of its pixels (the rest 0)."""
+    part = inst.copy()
+    ys, xs = np.nonzero(inst == 1)
+    cut = xs > np.quantile(xs, 0.33)
+    part[ys[cut], xs[cut]] = 0
+    return part
+
+
 @pytest.fixture(scope="module")
 def scene():
     meshes = _meshes()
@@ -259,9 +268,7 @@ def test_box_restarts_when_the_object_outgrows_it(scene):
     new points are outside the first box, so the track restarts with a box around both."""
     _, frames = scene
     color, depth, inst, K, T = frames[0]
-    part = inst.copy()
-    ys, xs = np.nonzero(inst == 1)
-    part[ys[xs > np.quantile(xs, 0.33)], xs[xs > np.quantile(xs, 0.33)]] = 0
+    part = _left_third(inst)
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
     assert mapper.add_frame(color, depth, part, K, T)["restarts"] == []
     small = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
@@ -284,10 +291,7 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
 
     _, frames = scene
     color, depth, inst, K, T = frames[0]
-    part = inst.copy()
-    ys, xs = np.nonzero(inst == 1)
-    cut = xs > np.quantile(xs, 0.33)
-    part[ys[cut], xs[cut]] = 0
+    part = _left_third(inst)
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
     mapper.add_frame(color, depth, part, K, T)
     small = mapper.tracks[1].model  # the box of the left third
@@ -363,10 +367,7 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     torch.set_num_threads(2)
     _, frames = scene
     color, depth, inst, K, T = frames[0]
-    part = inst.copy()
-    ys, xs = np.nonzero(inst == 1)
-    cut = xs > np.quantile(xs, 0.33)
-    part[ys[cut], xs[cut]] = 0
+    part = _left_third(inst)
     fit = FitConfig(rays=2048, holdout_views=0, backend="cpu")
     mapper = ObjectMapper(MapperConfig(steps_per_frame=16, box_growth=1.0, fit=fit,
                                        ignore_ids=(0, 2)))  # fmt: skip
