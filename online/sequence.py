@@ -111,9 +111,21 @@ class VmapReplicaSequence:
         if self.background and cls_path.is_file():
             cls = _read(cls_path, (np.uint8, np.uint16, np.int32), 2)
             inst[np.isin(cls, list(self.background))] = 0
+        return Frame(color.astype(np.float32) / 255.0, self._metres(depth), inst, self.K.copy(),
+                     self.poses[i].copy())  # fmt: skip
+
+    def depth_frame(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(depth (H, W) metres, K, T_world_cam) of frame i, reading only its depth image (for
+        culling, :mod:`online.evaluate`)."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} of a sequence of {len(self)}")
+        depth = _read(self.root / "depth" / f"depth_{i}.png", (np.uint16, np.int32), 2)
+        return self._metres(depth), self.K.copy(), self.poses[i].copy()
+
+    def _metres(self, depth: np.ndarray) -> np.ndarray:
         d = depth.astype(np.float32) / 1000.0
         d[(d > self.max_depth) | ~np.isfinite(d)] = 0.0
-        return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(), self.poses[i].copy())
+        return d
 
 
 def _read(path: Path, dtypes, ndim: int) -> np.ndarray:

@@ -139,8 +139,7 @@ def _frames(seq, stride: int):
     from tqdm import tqdm
 
     for i in tqdm(range(0, len(seq), max(1, stride)), desc="culling", unit="frame", leave=False):
-        f = seq[i]
-        yield f.depth, f.K, f.T_world_cam
+        yield seq.depth_frame(i)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -35,8 +35,15 @@ def test_round_trip(tmp_path):
         assert np.array_equal(f.instances, np.where(inst == 3, 0, inst))  # background → 0
         np.testing.assert_allclose(f.T_world_cam, T)
         np.testing.assert_allclose(f.K, REPLICA_K)
+    for i, f in enumerate(seq):  # depth only, for culling: the same depth, K and pose
+        d, K, T = seq.depth_frame(i)
+        np.testing.assert_array_equal(d, f.depth)
+        np.testing.assert_array_equal(K, f.K)
+        np.testing.assert_array_equal(T, f.T_world_cam)
     with pytest.raises(IndexError):
         seq[3]
+    with pytest.raises(IndexError):
+        seq.depth_frame(-1)
 
 
 def test_bad_sequences_name_the_file(tmp_path):
