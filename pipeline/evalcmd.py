@@ -2,7 +2,9 @@
 
 Compares the object meshes written by ``priorlib-map`` (``MAP/meshes/obj_<id>.ply|glb``) with
 the ground-truth objects of a Replica-format scene, split per instance as the ingest stage
-does, under the protocols of :mod:`online.evaluate`:
+does — or with a folder of ground-truth meshes ``obj_<id>.ply|glb`` (+ ``background.ply``), in
+``SCENE/`` or ``SCENE/meshes/``, taken as they are (other datasets) — under the protocols of
+:mod:`online.evaluate`:
 
 * ``whole``: each object's cleaned mesh (the clean stage's defaults, paper §3.3: tiny, flat
   and stray pieces go, as in the paper's evaluation), nothing culled;
@@ -58,14 +60,20 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def load_reconstructions(map_dir: Path) -> dict[int, object]:
+def load_reconstructions(map_dir: Path) -> dict:
     """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``, and the background's
     (``background.ply|.glb``) under ``"background"``."""
+    if not (map_dir / "meshes").is_dir():
+        raise InputError(map_dir, "no meshes/ folder: not an output of priorlib-map")
+    return load_meshes(map_dir / "meshes")
+
+
+def load_meshes(folder: Path) -> dict:
+    """The ``obj_<id>.ply|.glb`` (and ``background.ply|.glb``) meshes of a folder, as
+    :func:`load_reconstructions` returns them. Unreadable or non-finite meshes raise
+    InputError naming the file."""
     import trimesh
 
-    folder = map_dir / "meshes"
-    if not folder.is_dir():
-        raise InputError(map_dir, "no meshes/ folder: not an output of priorlib-map")
     out = {}
     for path in sorted(folder.iterdir()):
         m = re.fullmatch(r"(?:obj_(\d+)|background)\.(ply|glb)", path.name)
@@ -81,12 +89,29 @@ def load_reconstructions(map_dir: Path) -> dict[int, object]:
     return out
 
 
+def _gt_folder(scene: Path) -> Path | None:
+    """The mesh folder of a ground truth given as meshes (``SCENE/meshes/`` or ``SCENE/``), None
+    for a Replica scene."""
+    from pipeline.ingest import is_replica
+
+    if is_replica(scene):
+        return None
+    folder = scene / "meshes" if (scene / "meshes").is_dir() else scene
+    if not folder.is_dir() or not any(folder.glob("obj_*.*")):
+        raise InputError(scene, "neither a Replica scene (habitat/) nor a folder of obj_<id>.ply")
+    return folder
+
+
 def scene_mesh(scene: Path):
-    """The whole scene mesh (every triangle, vertex colours) as one trimesh."""
+    """The whole scene mesh (every triangle, vertex colours) as one trimesh; for a folder of
+    meshes, all of them (a ``background`` mesh included)."""
     import trimesh
 
     from pipeline.ingest import load_replica_mesh
 
+    folder = _gt_folder(scene)
+    if folder is not None:
+        return trimesh.util.concatenate(list(load_meshes(folder).values()))
     m = load_replica_mesh(scene)
     return trimesh.Trimesh(m["vertices"], m["triangles"], vertex_colors=m["colors"],
                            process=False)  # fmt: skip
@@ -95,8 +120,14 @@ def scene_mesh(scene: Path):
 def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], dict[int, str]]:
     """The scene's non-background objects ``{instance id: trimesh}`` and why others were left
     out (``{id: reason}``): background, no class and, when ``clean``, what the clean stage drops.
+    A folder of ``obj_<id>`` meshes is taken as it is (no cleaning).
     """
     import trimesh
+
+    folder = _gt_folder(scene)
+    if folder is not None:
+        gt = load_meshes(folder)
+        return {k: v for k, v in gt.items() if k != "background"}, {}
 
     from pipeline.clean import CleanConfig, clean_arrays
     from pipeline.ingest import IngestConfig, read_replica

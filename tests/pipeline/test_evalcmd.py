@@ -74,7 +74,8 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     shifted, exact = tmp_path / "shifted", tmp_path / "exact"
     _gt_as_map(src, shifted, shift=(0.0, 0.0, 0.02))
     cli("evaluate", shifted, "--scene", src, "--protocol", "whole", "--quiet", check=True)
-    m = json.loads((shifted / "eval" / "metrics.json").read_text())["whole"]["mean"]
+    doc_whole = json.loads((shifted / "eval" / "metrics.json").read_text())["whole"]
+    m = doc_whole["mean"]
     assert 0.5 < m["accuracy_cm"] <= 2.05 and 0.5 < m["completion_cm"] <= 2.05, m
     assert m["cr_5cm"] == 100.0
     # vmap scores uncleaned objects: the stray piece the clean stage removed from the first
@@ -86,6 +87,14 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     for k, m in vm["objects"].items():
         assert (m["cr_5cm"] < 99.9) == (int(k) in truth["outlier_faces"]), (k, m)
     assert set(truth["tiny"]) | set(truth["flat"]) <= set(vm["missing"])
+    # ground truth given as a folder of meshes (other datasets): here the cleaned objects
+    # themselves, so the scores equal those against the Replica scene, object for object
+    cli("evaluate", shifted, "--scene", exact, "--protocol", "whole", "-o", tmp_path / "byfolder",
+        "--quiet", check=True)  # fmt: skip
+    byf = json.loads((tmp_path / "byfolder" / "metrics.json").read_text())["whole"]
+    assert byf["objects"] == doc_whole["objects"] and byf["left_out"] == {}
+    res = cli("evaluate", shifted, "--scene", tmp_path / "seq_none")
+    assert res.returncode == 2 and "neither a Replica scene" in res.stderr
 
     from online.mapcmd import main
 
