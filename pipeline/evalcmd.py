@@ -50,6 +50,8 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--out", type=Path, default=None, help="output folder (MAP/eval)")
     p.add_argument("--protocol", nargs="+", choices=PROTOCOLS, default=None,
                    help="protocols (default: whole, and seen when a sequence is known)")  # fmt: skip
+    p.add_argument("--only", type=int, nargs="+", default=None, metavar="ID",
+                   help="score only these instance ids (e.g. RO-MAP's object subsets)")  # fmt: skip
     p.add_argument("--points", type=int, default=10000, help="points sampled per mesh")
     p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
     p.add_argument("--scene-points", type=int, default=200000, help="points per scene mesh")
@@ -227,8 +229,12 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     if clean not in gts:
         gts[clean] = ground_truth(args.scene, clean)
     gt, left = gts[clean]
+    if args.only is not None:
+        gt = {k: v for k, v in gt.items() if k in set(args.only)}
     pcfg = EvalConfig(**{**cfg.__dict__, "crop": not clean})
     objs = {k: v for k, v in pred.items() if k != "background"}
+    if args.only is not None:
+        objs = {k: v for k, v in objs.items() if k in set(args.only)}
     res = evaluate_objects(objs, gt, pcfg, frames)
     return {**res, "left_out": {str(k): v for k, v in sorted(left.items())}}
 

@@ -93,6 +93,12 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
         "--quiet", check=True)  # fmt: skip
     byf = json.loads((tmp_path / "byfolder" / "metrics.json").read_text())["whole"]
     assert byf["objects"] == doc_whole["objects"] and byf["left_out"] == {}
+    some = sorted(truth["objects"])[:2]
+    cli("evaluate", shifted, "--scene", exact, "--protocol", "whole", "--only", *some, "-o",
+        tmp_path / "some", "--quiet", check=True)  # fmt: skip
+    sub = json.loads((tmp_path / "some" / "metrics.json").read_text())["whole"]
+    assert sub["objects"] == {str(k): doc_whole["objects"][str(k)] for k in some}
+    assert sub["extra"] == [] and sub["n_objects"] == 2
     res = cli("evaluate", shifted, "--scene", tmp_path / "seq_none")
     assert res.returncode == 2 and "neither a Replica scene" in res.stderr
 
