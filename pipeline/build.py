@@ -16,7 +16,7 @@ from online.atomic import write_text
 from online.errors import InputError
 from pipeline import registry
 from pipeline.dag import BuildResult, prepare_workdir, run_global, tasks_for
-from pipeline.executors import default_workers, executor_for
+from pipeline.executors import default_workers, executor_for, executor_session
 from pipeline.ingest import ingest
 from pipeline.lock import WorkdirLock
 from pipeline.workflow import Workflow, save_workflow
@@ -96,9 +96,7 @@ def _run_phases(tasks: list, per: list[str], wf):
     """Run the per-object stages: each object's whole chain, or, when a stage batches
     (:mod:`pipeline.batched`), in phases — objects whose previous phase did not end "ran" or
     "cached" are left out of the later ones. Yields one list of events per object."""
-    from dataclasses import replace
-
-    from pipeline.batched import batch_tasks, phases
+    from pipeline.batched import phases
 
     plan = phases(per, wf)
     ex = wf.execution
@@ -106,11 +104,22 @@ def _run_phases(tasks: list, per: list[str], wf):
         yield from executor_for(ex, len(tasks))(tasks)
         return
     alive = {t.obj["id"]: [] for t in tasks}
+    with executor_session(ex, len(tasks)) as run:  # one dask cluster for all phases
+        yield from _phases_on(run, plan, tasks, alive)
+    yield from alive.values()
+
+
+def _phases_on(run, plan, tasks: list, alive: dict):
+    """The phases of :func:`_run_phases` through ``run``; finished objects' events yielded."""
+    from dataclasses import replace
+
+    from pipeline.batched import batch_tasks
+
     for stages, size in plan:
         todo = [replace(t, stages=stages) for t in tasks if t.obj["id"] in alive]
         if size > 1:
             todo = batch_tasks(todo, stages[0], size)
-        for events in executor_for(ex, len(todo))(todo):
+        for events in run(todo):
             by_obj: dict[str, list] = {}
             for e in events:
                 by_obj.setdefault(e["object"], []).append(e)
@@ -118,7 +127,6 @@ def _run_phases(tasks: list, per: list[str], wf):
                 alive[oid].extend(evs)
                 if any(e["action"] not in ("ran", "cached") for e in evs) or len(evs) < len(stages):
                     yield alive.pop(oid)
-    yield from alive.values()
 
 
 def _progress(it, total: int, show: bool, stages: list[str]):

@@ -98,6 +98,7 @@ class Event:
     seconds: float = 0.0
     message: str = ""
     error: str = ""  # with "failed": "input" (bad input data, exit 2) or "internal" (a bug, exit 1)
+    worker: str = ""  # host:pid of the process that ran it (set by run_task)
 
 
 def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str) -> dict[str, str] | None:
@@ -217,11 +218,17 @@ def run_object_chain(task: ObjectTask) -> list[dict]:
 def run_task(task) -> list[dict]:
     """Worker entry point of every executor: an object's chain (:class:`ObjectTask`) or a
     batched stage over a group of objects (:class:`pipeline.batched.BatchTask`)."""
-    if isinstance(task, ObjectTask):
-        return run_object_chain(task)
-    from pipeline.batched import run_batch_task
+    import os
+    import socket
 
-    return run_batch_task(task)
+    if isinstance(task, ObjectTask):
+        events = run_object_chain(task)
+    else:
+        from pipeline.batched import run_batch_task
+
+        events = run_batch_task(task)
+    where = f"{socket.gethostname()}:{os.getpid()}"
+    return [{**e, "worker": where} for e in events]
 
 
 def _limit_threads(n: int) -> None:

@@ -6,6 +6,7 @@ tasks (an object's chain, or a batched stage over a group of objects), so a buil
 
 from __future__ import annotations
 
+import contextlib
 import os
 from collections.abc import Callable, Iterator
 
@@ -61,27 +62,64 @@ def make_jobqueue_cluster(kind: str, options: dict, jobs: int):
     return cluster
 
 
+def _dask_client(
+    scheduler: str | None,
+    workers: int,
+    cluster_kind: str | None = None,
+    cluster_options: dict | None = None,
+    jobs: int = 1,
+):
+    """(client, cluster or None): a client of the scheduler at ``scheduler``, of a new jobqueue
+    cluster (``cluster_kind``), or of a new LocalCluster of ``workers`` processes."""
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler), None
+    if cluster_kind:
+        cluster = make_jobqueue_cluster(cluster_kind, cluster_options or {}, jobs)
+    else:
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=None)  # fmt: skip
+    return Client(cluster), cluster
+
+
+def _run_on(client, tasks: list) -> Iterator[list[dict]]:
+    """Every task on the client's workers; event lists in completion order."""
+    from distributed import as_completed
+
+    keys = [getattr(t, "name", None) or f"priorlib-{t.obj['id']}" for t in tasks]
+    futures = client.map(run_task, tasks, pure=False, key=keys)
+    for fut in as_completed(futures):
+        yield fut.result()
+
+
 def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int, threads: int,
              cluster_kind: str | None = None, cluster_options: dict | None = None,
              jobs: int = 1) -> Iterator[list[dict]]:  # fmt: skip
     """On a dask.distributed cluster at ``scheduler``, a jobqueue cluster, or a LocalCluster."""
-    from distributed import Client, LocalCluster, as_completed
-
-    cluster = None
-    if scheduler:
-        client = Client(scheduler)
-    else:
-        if cluster_kind:
-            cluster = make_jobqueue_cluster(cluster_kind, cluster_options or {}, jobs)
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   dashboard_address=None)  # fmt: skip
-        client = Client(cluster)
+    client, cluster = _dask_client(scheduler, workers, cluster_kind, cluster_options, jobs)
     try:
-        keys = [getattr(t, "name", None) or f"priorlib-{t.obj['id']}" for t in tasks]
-        futures = client.map(run_task, tasks, pure=False, key=keys)
-        for fut in as_completed(futures):
-            yield fut.result()
+        yield from _run_on(client, tasks)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+
+
+@contextlib.contextmanager
+def executor_session(ex, n_tasks: int):
+    """A run function ``run(tasks) -> iterator of event lists`` for several calls (a build's
+    phases). With dask, one client — and one cluster, when it starts one — serves them all, so
+    a jobqueue build waits in the batch queue once; locally each call gets
+    :func:`executor_for` (its worker count fitted to that call's tasks)."""
+    if ex.executor != "dask":
+        yield lambda ts: executor_for(ex, len(ts))(ts)
+        return
+    n = default_workers(n_tasks, ex.workers)
+    thr = _threads(ex, n)
+    client, cluster = _dask_client(ex.scheduler, n, ex.cluster, ex.cluster_options, ex.jobs)
+    try:
+        yield lambda ts: _run_on(client, [_with_threads(t, thr) for t in ts])
     finally:
         client.close()
         if cluster is not None:
@@ -92,7 +130,7 @@ def executor_for(ex, n_tasks: int) -> Callable[[list[ObjectTask]], Iterator[list
     """The run function for a :class:`pipeline.workflow.ExecutionConfig`."""
     kind = ex.executor
     n = default_workers(n_tasks, ex.workers)
-    thr = ex.threads_per_worker if ex.threads_per_worker > 0 else max(1, (os.cpu_count() or 1) // n)
+    thr = _threads(ex, n)
     if kind == "dask":
         return lambda ts: run_dask([_with_threads(t, thr) for t in ts], ex.scheduler, n, thr,
                                    ex.cluster, ex.cluster_options, ex.jobs)  # fmt: skip
@@ -101,6 +139,13 @@ def executor_for(ex, n_tasks: int) -> Callable[[list[ObjectTask]], Iterator[list
     if n == 1:
         return lambda ts: run_inline([_with_threads(t, thr) for t in ts])
     return lambda ts: run_local([_with_threads(t, thr) for t in ts], n, thr)
+
+
+def _threads(ex, n_workers: int) -> int:
+    """Threads per worker: the workflow's, or the cores shared among the workers."""
+    if ex.threads_per_worker > 0:
+        return ex.threads_per_worker
+    return max(1, (os.cpu_count() or 1) // n_workers)
 
 
 def _with_threads(t: ObjectTask, n: int) -> ObjectTask:

@@ -114,7 +114,9 @@ def test_a_bad_object_in_a_batch_fails_alone(source, tmp_path, cli):
 
 @pytest.mark.slow
 def test_batched_fit_on_a_dask_cluster(source, tmp_path, cli):
-    """The groups travel to dask workers like the per-object chains (LocalCluster here)."""
+    """The groups travel to dask workers like the per-object chains (LocalCluster here); the
+    three phases (chains up to render, batched fit, embed) share one cluster: every event ran
+    in one of its 2 worker processes."""
     lib, work = tmp_path / "d.h5", tmp_path / "d.h5.work"
     cli("build", source, "-o", lib, "--workflow", _wf(tmp_path, 2), "--quiet", "--executor",
         "dask", "--workers", "2", check=True, env=ENV)  # fmt: skip
@@ -123,3 +125,5 @@ def test_batched_fit_on_a_dask_cluster(source, tmp_path, cli):
     assert all(e["message"] == "batched with 1 other object(s)" for e in fits)
     embeds = [e for e in _events(work) if e["stage"] == "embed"]
     assert len(embeds) == 4 and all(e["action"] == "ran" for e in embeds)
+    workers = {e["worker"] for e in _events(work)}
+    assert len(workers) <= 2 and all(w.rsplit(":", 1)[1].isdigit() for w in workers), workers
