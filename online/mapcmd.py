@@ -12,8 +12,10 @@ With ``--library`` and ``--encoder`` (the ONNX image tower the library was embed
 ``priorlib export-clip``), each new object's first ``--prior-tries`` keyframes are matched to the
 library (CLIP cosine ≥ the library's threshold, :class:`online.retrieval.Retriever`) and the best
 match is registered (:meth:`ObjectMapper.try_prior`); an accepted prior is mapped from then on.
-With ``--library`` and ``--oracle-priors`` retrieval and registration are ground truth, as in
-the paper's tables: an object starts from the library object built from its own instance.
+With ``--async-priors`` that runs in a worker thread while mapping goes on (the paper's
+suggestion; :class:`online.priors.PriorSearch`). With ``--library`` and ``--oracle-priors``
+retrieval and registration are ground truth, as in the paper's tables: an object starts from
+the library object built from its own instance.
 Exit codes: 0 ok, 2 bad input (the message names the file and the problem).
 """
 
@@ -67,6 +69,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
     p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
     p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
+    p.add_argument("--async-priors", action="store_true",
+                   help="retrieve and register in a worker thread while mapping goes on "
+                   "(the paper's suggestion); accepted priors start between frames")  # fmt: skip
     p.add_argument("--oracle-priors", action="store_true",
                    help="ground-truth retrieval and registration (the paper's tables): each "
                    "object starts from the library object of its instance id, in its stored "
@@ -161,10 +166,12 @@ def run(args: argparse.Namespace) -> int:
 
         cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
     mapper = ObjectMapper(cfg)
-    priors = (_OraclePriors if args.oracle_priors else _Priors)(args) if args.library else None
+    priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
+        if priors is not None:
+            priors.collect(mapper, i)
         rep = mapper.add_frame(*frame)
         for iid in rep["observed"]:
             o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})
@@ -174,6 +181,8 @@ def run(args: argparse.Namespace) -> int:
                 if priors is not None and iid != BACKGROUND:
                     priors.attempt(mapper, iid, frame, o["prior"], i)
             o["restarts"] += iid in rep["restarts"]
+    if priors is not None:
+        priors.close(mapper, len(seq))
     with atomic_dir(args.out) as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
@@ -202,60 +211,18 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-class _Priors:
-    """Retrieval + registration of new objects against a library (see the module docstring)."""
+def _priors(args):
+    """The prior source of ``--library``: CLIP retrieval + registration, or the oracle."""
+    from online.library import Library
+    from online.priors import OraclePriors, PriorSearch
 
-    def __init__(self, args):
-        from online.encoder import OnnxImageEncoder
-        from online.library import Library
-        from online.retrieval import Retriever
+    library = Library(args.library)
+    if args.oracle_priors:
+        return OraclePriors(library)
+    from online.encoder import OnnxImageEncoder
 
-        self.library = Library(args.library)
-        self.retriever = Retriever(self.library, OnnxImageEncoder(args.encoder))
-        self.tries = args.prior_tries
-
-    def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
-        from online.model.keyframes import library_prior
-
-        if mapper.tracks[iid].synthetic or len(tries) >= self.tries:
-            return
-        color, _, inst, _, _ = frame
-        m = self.retriever.match(color, np.asarray(inst) == iid)
-        entry = {"frame": frame_index, "match": None, "accepted": False}
-        if m is not None:
-            entry.update(match=m.object_id, score=round(m.score, 4))
-            if m.accepted:
-                res = mapper.try_prior(iid, *library_prior(self.library, m.object_id), frame)
-                entry.update(accepted=res["accepted"], fitness=res["fitness"],
-                             mask_ratio=res["mask_ratio"])  # fmt: skip
-        tries.append(entry)
-
-
-class _OraclePriors:
-    """Ground-truth retrieval and registration: the library object whose ``instance_id`` is
-    the sequence's id, placed by its ``T_world_canonical`` (the scene's own library)."""
-
-    def __init__(self, args):
-        from online.library import Library
-
-        self.library = Library(args.library)
-        self.by_instance = {}
-        for oid in self.library.ids:
-            iid = self.library.info(oid).instance_id
-            if iid is not None:
-                self.by_instance[int(iid)] = oid
-
-    def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
-        from online.model.keyframes import library_prior
-
-        if tries:
-            return
-        oid = self.by_instance.get(iid)
-        if oid is not None:
-            T = self.library.info(oid).T_world_canonical
-            mapper.add_prior(iid, *library_prior(self.library, oid), T)
-        tries.append({"frame": frame_index, "match": oid, "oracle": True,
-                      "accepted": oid is not None})  # fmt: skip
+    return PriorSearch.from_library(library, OnnxImageEncoder(args.encoder), args.prior_tries,
+                                    asynchronous=args.async_priors)  # fmt: skip
 
 
 def _jsonable(v):

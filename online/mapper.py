@@ -294,36 +294,17 @@ class ObjectMapper:
     def try_prior(self, iid: int, model: ObjectModel, K: np.ndarray, T_lib_cam: np.ndarray,
                   hw: tuple[int, int], frame: tuple, reg=None, n_views: int = 8) -> dict:  # fmt: skip
         """Register a candidate prior (e.g. the retrieved library object) to object ``iid``'s
-        observation in ``frame`` = (color, depth, instances, K, T_world_cam) and start the object
-        from it when the paper's tests pass (§3.2): Open3D FPFH + RANSAC + ICP of the observed
-        points onto the prior's surface (points back-projected from ``n_views`` views
-        synthesized at its fit poses), ICP fitness ≥ 0.8, and ≥ 90 % of the prior's points,
-        moved into the scene, inside the mask and not in front of the depth (2 cm).
+        observation in ``frame`` = (color, depth, instances, K, T_world_cam) with the paper's
+        tests (:func:`online.priors.check_prior`) and start the object from it when they pass.
 
         Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4).
         """
-        from online.model.keyframes import synthesize_keyframes
-        from online.register import RegistrationConfig, register, reprojection_ratio
+        from online.priors import check_prior
 
-        reg = reg or RegistrationConfig()
-        _, depth, inst, Kc, Tc = frame
-        mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
-        obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
-        pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
-        syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
-        pts = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
-                              for i in range(syn.n_views)])  # fmt: skip
-        if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
-            return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
-                    "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
-        res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
-        T = np.linalg.inv(res.T_target_source)  # library frame → scene
-        moved = pts @ T[:3, :3].T + T[:3, 3]
-        ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance)
-        ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
-        if ok:
-            self.add_prior(iid, model, K, T_lib_cam, hw, T)
-        return {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T}
+        res = check_prior(iid, model, K, T_lib_cam, hw, frame, reg, n_views)
+        if res["accepted"]:
+            self.add_prior(iid, model, K, T_lib_cam, hw, res["T_scene_lib"])
+        return res
 
     # --- fitting -----------------------------------------------------------------------------
     def _optimise(self, current: dict[int, RayPool]) -> dict[int, float]:

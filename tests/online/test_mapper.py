@@ -383,3 +383,41 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     q = mesh_metrics(mapper.mesh(1, voxel=0.004), before, n_points=5000)
     assert q["accuracy_cm"] < 0.4 and q["completion_cm"] < 0.4, q
     assert len(scratch.mesh(1, voxel=0.004).faces) == 0
+
+
+def test_async_prior_search_starts_priors_between_frames(scene, bunny_prior):
+    """PriorSearch in a worker thread: mapping goes on while a try runs; the accepted prior
+    starts on the mapping thread at the first collect after the try ends; a later queued try
+    of the same object is skipped; close waits for what is in flight."""
+    import threading
+
+    from online.priors import PriorSearch
+
+    prior, T = bunny_prior
+    gate, calls = threading.Event(), []
+
+    def search(iid, frame, entry):
+        calls.append(threading.current_thread().name)
+        assert gate.wait(60)
+        entry.update(match="bunny", accepted=True)
+        return (prior.model, prior.K, prior.T_world_cam, prior.hw), T
+
+    _, frames = scene
+    mapper = ObjectMapper(MapperConfig(steps_per_frame=1, fit=FitConfig(rays=256, backend="cpu"),
+                                       ignore_ids=(0, 2)))  # fmt: skip
+    ps = PriorSearch(search, tries=3, asynchronous=True)
+    log = []
+    for i, f in enumerate(frames[:3]):
+        ps.collect(mapper, i)
+        mapper.add_frame(*f)
+        ps.attempt(mapper, 1, f, log, i)  # queued: the first is held at the gate
+    assert not mapper.tracks[1].synthetic and len(log) == 3
+    gate.set()
+    ps.collect(mapper, 3, wait=True)
+    assert mapper.tracks[1].synthetic
+    assert log[0]["accepted"] and log[0]["applied_frame"] == 3
+    assert [e.get("skipped") for e in log[1:]] == ["an earlier try was accepted"] * 2
+    assert len(calls) == 1 and calls[0].startswith("priors")
+    ps.attempt(mapper, 1, frames[3], log, 3)  # a prior is on: no more tries
+    ps.close(mapper, 4)
+    assert len(log) == 3

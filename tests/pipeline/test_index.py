@@ -499,6 +499,14 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     tries = json.loads((out / "report.json").read_text())["objects"]["5"]["prior"]
     assert len(tries) == 2 and all(t["match"] == e.obj.id for t in tries), tries
     assert all(t["score"] > 0.99 and not t["accepted"] for t in tries), tries
+    # in the worker thread (--async-priors): the same tries, each applied before a later frame
+    # (or at the end); the mapping itself is unchanged
+    out2 = tmp_path / "out2"
+    assert main([argv[0], "-o", str(out2), *argv[3:], "--async-priors"]) == 0
+    tries2 = json.loads((out2 / "report.json").read_text())["objects"]["5"]["prior"]
+    assert [{k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries2] == [
+        {k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries]  # fmt: skip
+    assert all(t["applied_frame"] > t["frame"] for t in tries2), tries2
     assert main(argv[:3] + ["--library", str(lib), "--quiet"]) == 2  # encoder missing
 
 
@@ -506,13 +514,12 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     """--oracle-priors: the object of instance id i starts from the library object built from
     instance i, in its stored frame — with no optimisation step its model is the prior's,
     parameter for parameter; an id the library lacks is mapped from scratch."""
-    from types import SimpleNamespace
-
     import torch
 
     from online.library import Library
-    from online.mapcmd import _OraclePriors, main
+    from online.mapcmd import main
     from online.mapper import MapperConfig, ObjectMapper
+    from online.priors import OraclePriors
     from online.sequence import write_vmap_replica
     from online.views import read_views
 
@@ -537,7 +544,7 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
     mapper.add_frame(*frames[0])
     tries = []
-    _OraclePriors(SimpleNamespace(library=lib)).attempt(mapper, iid, frames[0], tries, 0)
+    OraclePriors(Library(lib)).attempt(mapper, iid, frames[0], tries, 0)
     assert tries[0]["accepted"] and mapper.tracks[iid].synthetic
     want = Library(lib).load_model(e.obj.id, backend="cpu")
     for p, q in zip(want.parameters(), mapper.tracks[iid].model.parameters()):

@@ -1,0 +1,183 @@
+"""Finding priors for the objects being mapped: retrieval, registration, and the paper's thread.
+
+:func:`check_prior` registers a candidate library model to an object's observation and applies
+the paper's acceptance tests (§3.2) without touching any mapper; :class:`PriorSearch` runs, for
+each new object's first keyframes, CLIP retrieval (:class:`online.retrieval.Retriever`) and
+:func:`check_prior` on the best match — inline, or, with ``asynchronous=True`` as the paper
+suggests, in a worker thread while mapping goes on: tries queue up and run in order (one after
+an accepted try of the same object is skipped), and :meth:`PriorSearch.collect` (called between
+frames, on the mapping thread) starts the accepted priors (``ObjectMapper.add_prior``), so the
+mapper is only ever changed by the thread that maps. :class:`OraclePriors` is ground-truth
+retrieval and registration (the paper's tables).
+
+Every try is logged as a dict: frame, match, score, accepted, fitness, mask_ratio (and, when
+asynchronous, ``applied_frame``: the frame before which it was applied).
+"""
+
+from __future__ import annotations
+
+from concurrent.futures import Future, ThreadPoolExecutor
+
+import numpy as np
+
+from online.camera import backproject_depth
+
+__all__ = ["check_prior", "PriorSearch", "OraclePriors"]
+
+
+def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple[int, int],
+                frame: tuple, reg=None, n_views: int = 8) -> dict:  # fmt: skip
+    """Register candidate prior ``model`` (fit views K (V, 3, 3), T_lib_cam (V, 4, 4), hw) to
+    object ``iid``'s observation in ``frame`` = (color, depth, instances, K, T_world_cam):
+    Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
+    back-projected from ``n_views`` views synthesized at its fit poses), accepted when the ICP
+    fitness ≥ 0.8 and ≥ 90 % of the prior's points, moved into the scene, fall inside the mask
+    and not in front of the depth (2 cm).
+
+    Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4) (None when nothing to register).
+    """
+    from online.model.keyframes import synthesize_keyframes
+    from online.register import RegistrationConfig, register, reprojection_ratio
+
+    reg = reg or RegistrationConfig()
+    _, depth, inst, Kc, Tc = frame
+    mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
+    obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
+    pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
+    syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
+    pts = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+                          for i in range(syn.n_views)])  # fmt: skip
+    if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
+        return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
+                "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
+    res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
+    T = np.linalg.inv(res.T_target_source)  # library frame → scene
+    moved = pts @ T[:3, :3].T + T[:3, 3]
+    ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance)
+    ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
+    return {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T}
+
+
+class PriorSearch:
+    """Tries to find priors for new objects (module docstring).
+
+    Args: search: ``search(iid, frame, entry) -> ((model, K, T_lib_cam, hw), T_scene_lib) or
+    None``, filling the log ``entry`` (:meth:`from_library`: CLIP retrieval + :func:`check_prior`);
+    it must not touch the mapper. tries: keyframes tried per object; asynchronous: run the
+    tries in one worker thread.
+    """
+
+    def __init__(self, search, tries: int = 3, asynchronous: bool = False):
+        self.search = search
+        self.tries = tries
+        self.pool = ThreadPoolExecutor(1, thread_name_prefix="priors") if asynchronous else None
+        self._pending: list[tuple[int, dict, Future]] = []
+        self._won: set[int] = set()  # objects with an accepted try (written by the searcher)
+
+    @classmethod
+    def from_library(cls, library, encoder, tries: int = 3, asynchronous: bool = False):
+        """CLIP retrieval in ``library`` with ``encoder`` (e.g.
+        :class:`online.encoder.OnnxImageEncoder`), the best match checked by :func:`check_prior`."""
+        from online.retrieval import Retriever
+
+        return cls(_LibrarySearch(library, Retriever(library, encoder)), tries, asynchronous)
+
+    def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
+        """Try for object ``iid`` at this keyframe (appends its log entry to ``tries``)."""
+        if mapper.tracks[iid].synthetic or len(tries) >= self.tries:
+            return
+        entry = {"frame": frame_index, "match": None, "accepted": False}
+        tries.append(entry)
+        frame = tuple(np.array(a, copy=True) for a in frame)  # the searcher's own copy
+        if self.pool is None:
+            self._apply(mapper, iid, self._run(iid, frame, entry))
+        else:
+            self._pending.append((iid, entry, self.pool.submit(self._run, iid, frame, entry)))
+
+    def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
+        """Start the priors accepted since the last call (all those in flight, with ``wait``);
+        their entries get ``applied_frame``."""
+        keep = []
+        for iid, entry, fut in self._pending:
+            if wait or fut.done():
+                self._apply(mapper, iid, fut.result())
+                entry["applied_frame"] = frame_index
+            else:
+                keep.append((iid, entry, fut))
+        self._pending = keep
+
+    def close(self, mapper, frame_index: int) -> None:
+        """Wait for the tries in flight, apply them, stop the worker."""
+        self.collect(mapper, frame_index, wait=True)
+        if self.pool is not None:
+            self.pool.shutdown()
+
+    def _run(self, iid: int, frame, entry: dict):
+        """One try, in order; one after an accepted try of the same object is skipped."""
+        if iid in self._won:
+            entry["skipped"] = "an earlier try was accepted"
+            return None
+        found = self.search(iid, frame, entry)
+        if found is not None:
+            self._won.add(iid)
+        return found
+
+    @staticmethod
+    def _apply(mapper, iid: int, found) -> None:
+        if found is not None:
+            prior, T = found
+            mapper.add_prior(iid, *prior, T)
+
+
+class _LibrarySearch:
+    """CLIP retrieval of the best library match, then :func:`check_prior` on it."""
+
+    def __init__(self, library, retriever):
+        self.library, self.retriever = library, retriever
+
+    def __call__(self, iid: int, frame, entry: dict):
+        from online.model.keyframes import library_prior
+
+        color, _, inst, _, _ = frame
+        m = self.retriever.match(color, np.asarray(inst) == iid)
+        if m is None:
+            return None
+        entry.update(match=m.object_id, score=round(m.score, 4))
+        if not m.accepted:
+            return None
+        prior = library_prior(self.library, m.object_id)
+        res = check_prior(iid, *prior, frame)
+        entry.update(accepted=res["accepted"], fitness=res["fitness"],
+                     mask_ratio=res["mask_ratio"])  # fmt: skip
+        return (prior, res["T_scene_lib"]) if res["accepted"] else None
+
+
+class OraclePriors:
+    """Ground-truth retrieval and registration: the library object whose ``instance_id`` is
+    the sequence's id, placed by its ``T_world_canonical`` (a library built from this scene)."""
+
+    def __init__(self, library):
+        self.library = library
+        self.by_instance = {}
+        for oid in library.ids:
+            iid = library.info(oid).instance_id
+            if iid is not None:
+                self.by_instance[int(iid)] = oid
+
+    def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
+        from online.model.keyframes import library_prior
+
+        if tries:
+            return
+        oid = self.by_instance.get(iid)
+        if oid is not None:
+            T = self.library.info(oid).T_world_canonical
+            mapper.add_prior(iid, *library_prior(self.library, oid), T)
+        tries.append({"frame": frame_index, "match": oid, "oracle": True,
+                      "accepted": oid is not None})  # fmt: skip
+
+    def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
+        """Nothing in flight: every attempt is applied at once."""
+
+    def close(self, mapper, frame_index: int) -> None:
+        """Nothing to stop."""
