@@ -271,3 +271,15 @@ class ScanNetSequence:
             d = filter_object_depth(d, inst)
         return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(),
                      self.poses[i].copy())  # fmt: skip
+
+    def depth_frame(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(depth (H, W) metres, K, T_world_cam) of frame i (filtered as :meth:`__getitem__`;
+        the colour image is not read)."""
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} of a sequence of {len(self)} (valid poses)")
+        if self.filter_depth:
+            f = self[i]
+            return f.depth, f.K, f.T_world_cam
+        n = self.ids[i]
+        depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
+        return depth.astype(np.float32) / 1000.0, self.K.copy(), self.poses[i].copy()

@@ -1,10 +1,8 @@
 """``priorlib evaluate MAP --scene SCENE [--sequence SEQ] [-o OUT]``: score a mapped scene.
 
 Compares the object meshes written by ``priorlib-map`` (``MAP/meshes/obj_<id>.ply|glb``) with
-the ground-truth objects of a Replica-format scene, split per instance as the ingest stage
-does — or with a folder of ground-truth meshes ``obj_<id>.ply|glb`` (+ ``background.ply``), in
-``SCENE/`` or ``SCENE/meshes/``, taken as they are (other datasets) — under the protocols of
-:mod:`online.evaluate`:
+the ground-truth objects of a Replica-format scene, a ScanNet scan, or a folder of meshes
+(:mod:`pipeline.groundtruth`), under the protocols of :mod:`online.evaluate`:
 
 * ``whole``: each object's cleaned mesh (the clean stage's defaults, paper §3.3: tiny, flat
   and stray pieces go, as in the paper's evaluation), nothing culled;
@@ -28,7 +26,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import re
 from pathlib import Path
 
 import numpy as np
@@ -44,7 +41,8 @@ def register(subparsers) -> None:
     p = subparsers.add_parser("evaluate", help="score mapped object meshes against a scene's "
                               "ground truth", description=__doc__.split("\n\n")[0])  # fmt: skip
     p.add_argument("map", type=Path, help="output folder of priorlib-map (with meshes/)")
-    p.add_argument("--scene", type=Path, required=True, help="Replica-format scene folder")
+    p.add_argument("--scene", type=Path, required=True,
+                   help="Replica-format scene, ScanNet scan folder, or folder of obj_<id>.ply")  # fmt: skip
     p.add_argument("--sequence", type=Path, default=None,
                    help="sequence for the seen protocol (default: MAP/report.json's)")  # fmt: skip
     p.add_argument("-o", "--out", type=Path, default=None, help="output folder (MAP/eval)")
@@ -62,97 +60,6 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def load_reconstructions(map_dir: Path) -> dict:
-    """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``, and the background's
-    (``background.ply|.glb``) under ``"background"``."""
-    if not (map_dir / "meshes").is_dir():
-        raise InputError(map_dir, "no meshes/ folder: not an output of priorlib-map")
-    return load_meshes(map_dir / "meshes")
-
-
-def load_meshes(folder: Path) -> dict:
-    """The ``obj_<id>.ply|.glb`` (and ``background.ply|.glb``) meshes of a folder, as
-    :func:`load_reconstructions` returns them. Unreadable or non-finite meshes raise
-    InputError naming the file."""
-    import trimesh
-
-    out = {}
-    for path in sorted(folder.iterdir()):
-        m = re.fullmatch(r"(?:obj_(\d+)|background)\.(ply|glb)", path.name)
-        if m is None:
-            continue
-        try:
-            mesh = trimesh.load(path, force="mesh", process=False)
-        except Exception as exc:  # trimesh raises many kinds on a corrupt file
-            raise InputError(path, f"cannot read mesh ({exc})") from exc
-        if not np.isfinite(np.asarray(mesh.vertices)).all():
-            raise InputError(path, "mesh has non-finite vertices")
-        out[int(m.group(1)) if m.group(1) else "background"] = mesh
-    return out
-
-
-def _gt_folder(scene: Path) -> Path | None:
-    """The mesh folder of a ground truth given as meshes (``SCENE/meshes/`` or ``SCENE/``), None
-    for a Replica scene."""
-    from pipeline.ingest import is_replica
-
-    if is_replica(scene):
-        return None
-    folder = scene / "meshes" if (scene / "meshes").is_dir() else scene
-    if not folder.is_dir() or not any(folder.glob("obj_*.*")):
-        raise InputError(scene, "neither a Replica scene (habitat/) nor a folder of obj_<id>.ply")
-    return folder
-
-
-def scene_mesh(scene: Path):
-    """The whole scene mesh (every triangle, vertex colours) as one trimesh; for a folder of
-    meshes, all of them (a ``background`` mesh included)."""
-    import trimesh
-
-    from pipeline.ingest import load_replica_mesh
-
-    folder = _gt_folder(scene)
-    if folder is not None:
-        return trimesh.util.concatenate(list(load_meshes(folder).values()))
-    m = load_replica_mesh(scene)
-    return trimesh.Trimesh(m["vertices"], m["triangles"], vertex_colors=m["colors"],
-                           process=False)  # fmt: skip
-
-
-def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], dict[int, str]]:
-    """The scene's non-background objects ``{instance id: trimesh}`` and why others were left
-    out (``{id: reason}``): background, no class and, when ``clean``, what the clean stage drops.
-    A folder of ``obj_<id>`` meshes is taken as it is (no cleaning).
-    """
-    import trimesh
-
-    folder = _gt_folder(scene)
-    if folder is not None:
-        gt = load_meshes(folder)
-        return {k: v for k, v in gt.items() if k != "background"}, {}
-
-    from pipeline.clean import CleanConfig, clean_arrays
-    from pipeline.ingest import IngestConfig, read_replica
-    from pipeline.stage import Dropped
-
-    gt, left = {}, {}
-    for obj, arrays in read_replica(scene, IngestConfig()):
-        iid = int(obj.info.instance_id)
-        if arrays is None:
-            left[iid] = obj.reason
-            continue
-        if not clean:
-            gt[iid] = trimesh.Trimesh(arrays["vertices"], arrays["faces"],
-                                      vertex_colors=arrays["colors"], process=False)  # fmt: skip
-            continue
-        try:
-            gt[iid] = clean_arrays(arrays["vertices"], arrays["faces"], arrays["colors"],
-                                   CleanConfig())[0]  # fmt: skip
-        except Dropped as exc:
-            left[iid] = f"cleaned away: {exc}"
-    return gt, left
-
-
 def _sequence_path(args) -> Path | None:
     if args.sequence is not None:
         return args.sequence
@@ -167,6 +74,15 @@ def _sequence_path(args) -> Path | None:
     return None
 
 
+def _open_sequence(path: Path):
+    """A vMAP Replica sequence or a ScanNet export (raw depth: culling tests measured depth)."""
+    from online.sequence import ScanNetSequence, VmapReplicaSequence
+
+    if (path / "intrinsic" / "intrinsic_depth.txt").is_file():
+        return ScanNetSequence(path, filter_depth=False)
+    return VmapReplicaSequence(path)
+
+
 def _frames(seq, stride: int):
     """(depth, K, T_world_cam) of every ``stride``-th frame, with a progress bar."""
     from tqdm import tqdm
@@ -179,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
     from online.evaluate import EvalConfig
-    from online.sequence import VmapReplicaSequence
+    from pipeline.groundtruth import load_reconstructions
 
     pred = load_reconstructions(args.map)
     seq_path = _sequence_path(args)
@@ -187,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
     seen = [p for p in protocols if p.endswith("seen")]
     if seen and seq_path is None:
         raise InputError(args.map, f"{seen[0]} needs --sequence (report.json names none)")
-    seq = VmapReplicaSequence(seq_path) if seen else None
+    seq = _open_sequence(seq_path) if seen else None
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
     doc, heat = {"map": str(args.map), "scene": str(args.scene)}, {}
     gts: dict = {}
@@ -214,6 +130,7 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     """One protocol's :func:`online.evaluate.evaluate_objects` result (ground truths cached
     in ``gts``), with what the ground truth left out and why."""
     from online.evaluate import EvalConfig, evaluate_objects
+    from pipeline.groundtruth import ground_truth, scene_mesh
 
     if proto.startswith("scene"):
         import trimesh

@@ -120,6 +120,10 @@ def test_scannet_export_is_read_at_depth_resolution(tmp_path):
 
     raw, filtered = seq[0], ScanNetSequence(tmp_path / "scan")[0]  # default: the paper's filter
     np.testing.assert_array_equal(filtered.depth, filter_object_depth(raw.depth, raw.instances))
+    for s, f in ((seq, raw), (ScanNetSequence(tmp_path / "scan"), filtered)):  # depth only
+        d, K, T = s.depth_frame(0)
+        np.testing.assert_array_equal(d, f.depth)
+        np.testing.assert_array_equal(T, f.T_world_cam)
     with pytest.raises(InputError, match="intrinsic_depth.txt: not found"):
         ScanNetSequence(tmp_path)
 

@@ -8,7 +8,7 @@ import trimesh
 
 def _gt_as_map(scene, out, shift=(0.0, 0.0, 0.0)):
     """A priorlib-map-like folder whose meshes are the scene's cleaned objects (moved)."""
-    from pipeline.evalcmd import ground_truth
+    from pipeline.groundtruth import ground_truth
 
     gt, _ = ground_truth(scene)
     (out / "meshes").mkdir(parents=True)
@@ -137,3 +137,57 @@ def test_bad_input_exits_2_and_writes_nothing(replica_scene, tmp_path, cli):
     res = cli("evaluate", bad, "--scene", src, "--protocol", "seen")
     assert res.returncode == 2
     assert not (bad / "eval").exists() and not (tmp_path / "eval").exists()
+
+
+def _scannet_scan(scene, out):
+    """The Replica-format scene rewritten as a ScanNet scan: one vertex set per instance, two
+    over-segments per instance (vertex parity), segGroups with objectId = id − 1 and the class
+    name as label."""
+    from pipeline.ingest import load_replica_mesh
+
+    m = load_replica_mesh(scene)
+    names = {int(o["id"]): o["class_name"] for o in m["info"]["objects"]}
+    verts, cols, faces, seg, groups = [], [], [], [], []
+    n = 0
+    for k, iid in enumerate(np.unique(m["object_id"])):
+        tri = m["triangles"][m["object_id"] == iid]
+        used, inv = np.unique(tri, return_inverse=True)
+        verts.append(m["vertices"][used])
+        cols.append(m["colors"][used])
+        faces.append(inv.reshape(-1, 3) + n)
+        seg.append(10 * k + np.arange(len(used)) % 2)
+        groups.append({"id": int(iid) - 1, "objectId": int(iid) - 1, "segments": [10 * k, 10 * k + 1],
+                       "label": names.get(int(iid), "unknown")})  # fmt: skip
+        n += len(used)
+    out.mkdir(parents=True)
+    mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces),
+                           vertex_colors=np.concatenate(cols), process=False)  # fmt: skip
+    mesh.export(out / "scene0000_00_vh_clean_2.ply")
+    (out / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(
+        json.dumps({"segIndices": np.concatenate(seg).tolist()}))  # fmt: skip
+    (out / "scene0000_00.aggregation.json").write_text(json.dumps({"segGroups": groups}))
+
+
+def test_scannet_scan_ground_truth(replica_scene, tmp_path, cli):
+    """A ScanNet scan's instances (objectId + 1, segments → vertices → faces) are the ground
+    truth: the scene's objects, walls and floors left out as background; scored as they are
+    (uncleaned), so the cleaned reconstruction of the outlier object misses its stray piece.
+    A scan without its aggregation exits 2 naming the file."""
+    src, truth = replica_scene
+    scan, mapdir = tmp_path / "scan", tmp_path / "map"
+    _scannet_scan(src, scan)
+    gt = _gt_as_map(src, mapdir)
+    cli("evaluate", mapdir, "--scene", scan, "--protocol", "whole", "scene", "--quiet",
+        check=True)  # fmt: skip
+    doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
+    res = doc["whole"]
+    assert set(res["objects"]) == {str(k) for k in gt}
+    assert set(res["missing"]) == set(truth["tiny"]) | set(truth["flat"]) | set(truth["no_class"])
+    for iid in truth["background"]:
+        assert res["left_out"][str(iid)].startswith("background: label"), res["left_out"]
+    for k, m in res["objects"].items():
+        assert (m["cr_5cm"] < 99.9) == (int(k) in truth["outlier_faces"]), (k, m)
+    assert doc["scene"]["n_objects"] == 1
+    (scan / "scene0000_00.aggregation.json").unlink()
+    res = cli("evaluate", mapdir, "--scene", scan)
+    assert res.returncode == 2 and "aggregation.json" in res.stderr
