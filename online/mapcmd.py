@@ -53,6 +53,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="camera intrinsics (default: Replica's 600 600 599.5 339.5)")  # fmt: skip
+    p.add_argument("--config", type=Path, default=None,
+                   help="mapper settings (YAML, e.g. a run's config.yaml); flags override it")  # fmt: skip
     p.add_argument("--frames", type=int, default=0, help="use the first N frames (0 = all)")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
@@ -95,7 +97,7 @@ def _config(args):
 
     from online.mapper import MapperConfig
 
-    cfg = MapperConfig()
+    cfg = MapperConfig() if args.config is None else load_config(args.config)
     fit = cfg.fit
     if args.rays is not None:
         fit = replace(fit, rays=args.rays)
@@ -111,6 +113,20 @@ def _config(args):
     if args.background:
         cfg = replace(cfg, background=True)
     return cfg
+
+
+def load_config(path: Path):
+    """A :class:`online.mapper.MapperConfig` from YAML (strict keys); InputError names the file."""
+    import yaml
+
+    from online.configs import from_dict
+    from online.mapper import MapperConfig
+
+    try:
+        data = yaml.safe_load(path.read_text())
+        return from_dict(MapperConfig, data if data is not None else {})
+    except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
+        raise InputError(path, f"not a mapper config ({exc})") from exc
 
 
 def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 0.5,

@@ -242,8 +242,19 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
         q = mesh_metrics(m, gt, n_points=5000)
         assert q["accuracy_cm"] <= 1.0 and q["cr_5cm"] >= 95.0, q
     assert "keyframe_every: 6" in (out / "config.yaml").read_text()
+    # the saved config reruns the map: same settings, the same meshes (seeded)
+    again = tmp_path / "again"
+    assert main([argv[0], "-o", str(again), "--config", str(out / "config.yaml"), "--voxel",
+                 "0.004", "--quiet", *argv[-5:]]) == 0  # fmt: skip
+    assert (again / "config.yaml").read_text() == (out / "config.yaml").read_text()
+    for iid in (1, 2):
+        a, b = (trimesh.load(d / "meshes" / f"obj_{iid}.ply", process=False) for d in (out, again))
+        np.testing.assert_array_equal(a.vertices, b.vertices)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("keyframe_evry: 3\n")
+    assert main([argv[0], "-o", str(tmp_path / "o3"), "--config", str(bad), "--quiet"]) == 2
     assert main([str(tmp_path / "nothing"), "-o", str(tmp_path / "o2"), "--quiet"]) == 2
-    assert not (tmp_path / "o2").exists()
+    assert not (tmp_path / "o2").exists() and not (tmp_path / "o3").exists()
 
 
 def test_instance_pixels_without_depth_are_not_free_space(scene):
