@@ -55,7 +55,7 @@ from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayBatch, RayPool
-from online.views import ViewSet
+from online.views import ViewSet, to_uint8
 
 __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
 
@@ -420,7 +420,7 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     Kc[0, 2] -= x0
     Kc[1, 2] -= y0
     return ViewSet(
-        color=np.asarray(color, np.float32)[None, ys, xs],
+        color=to_uint8(np.asarray(color)[ys, xs])[None],  # bytes: what the ray pool keeps
         depth=np.where(mask, depth, 0.0).astype(np.float32)[None, ys, xs],
         mask=np.asarray(mask, bool)[None, ys, xs],
         K=Kc[None],

@@ -38,7 +38,8 @@ class ViewSet:
     """N views of one object, in the scene's world frame (see :mod:`online.camera`)."""
 
     color: np.ndarray
-    """(N, H, W, 3) float32 in [0, 1]."""
+    """(N, H, W, 3) float32 in [0, 1], or uint8 0..255 as stored (``read_views(...,
+    uint8_color=True)``: 4× less memory; :attr:`color_u8` gives the bytes either way)."""
     depth: np.ndarray
     """(N, H, W) float32 z-depth in metres, 0 where the object is not seen."""
     mask: np.ndarray
@@ -54,6 +55,8 @@ class ViewSet:
         n = self.color.shape[0] if self.color.ndim == 4 else -1
         if self.color.ndim != 4 or self.color.shape[-1] != 3:
             raise ValueError(f"color must be (N, H, W, 3), got {self.color.shape}")
+        if self.color.dtype != np.uint8 and self.color.dtype.kind != "f":
+            raise ValueError(f"color must be float in [0, 1] or uint8, got {self.color.dtype}")
         H, W = self.color.shape[1:3]
         if self.depth.shape != (n, H, W):
             raise ValueError(f"depth must be {(n, H, W)}, got {self.depth.shape}")
@@ -71,6 +74,16 @@ class ViewSet:
     @property
     def hw(self) -> tuple[int, int]:
         return int(self.color.shape[1]), int(self.color.shape[2])
+
+    def color_u8(self, i: int) -> np.ndarray:
+        """View i's colour as (H, W, 3) uint8 (:func:`to_uint8` of a float colour)."""
+        c = self.color[i]
+        return c if c.dtype == np.uint8 else to_uint8(c)
+
+    def color_float(self, i: int) -> np.ndarray:
+        """View i's colour as (H, W, 3) float32 in [0, 1]."""
+        c = self.color[i]
+        return c.astype(np.float32) / np.float32(255.0) if c.dtype == np.uint8 else c
 
 
 def to_uint8(color: np.ndarray) -> np.ndarray:
@@ -97,7 +110,7 @@ def write_views(path: str | Path, views: ViewSet, compression: int = 4, threads:
 
     def encode(i: int) -> tuple[bytes, bytes, bytes]:
         return (
-            chunk_bytes(to_uint8(views.color[i]), compression),
+            chunk_bytes(views.color_u8(i), compression),
             chunk_bytes(np.asarray(views.depth[i], np.float32), compression),
             chunk_bytes(np.asarray(views.mask[i], np.uint8), compression),
         )
@@ -137,8 +150,9 @@ def chunk_bytes(a: np.ndarray, level: int) -> bytes:
     return zlib.compress(planes.tobytes(), level)
 
 
-def read_views(path: str | Path, indices=None) -> ViewSet:
-    """Read a views file written by :func:`write_views` (optionally only some views)."""
+def read_views(path: str | Path, indices=None, uint8_color: bool = False) -> ViewSet:
+    """Read a views file written by :func:`write_views` (optionally only some views); with
+    ``uint8_color`` the colours stay the stored bytes (what the fit's ray pool keeps anyway)."""
     import h5py
 
     path = Path(path)
@@ -154,8 +168,9 @@ def read_views(path: str | Path, indices=None) -> ViewSet:
             raise InputError(path, f"views file lacks datasets {missing}")
         sel = slice(None) if indices is None else np.asarray(indices)
         meta = {k: f.attrs[k] for k in f.attrs if k != "schema"}
+        color = f["color"][sel]
         return ViewSet(
-            color=f["color"][sel].astype(np.float32) / 255.0,
+            color=color if uint8_color else color.astype(np.float32) / 255.0,
             depth=f["depth"][sel].astype(np.float32),
             mask=f["mask"][sel].astype(bool),
             K=f["K"][sel],

@@ -208,7 +208,7 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
         for j, m in enumerate(ms):
             col = _vertex_colors(m)
             v = render_mesh(np.asarray(m.vertices), np.asarray(m.faces), col, K, T)
-            img = np.where(v.mask[0][..., None], v.color[0], 0.12)
+            img = np.where(v.mask[0][..., None], v.color_float(0), 0.12)
             sheet[y : y + size, 60 + j * (size + gap) : 60 + j * (size + gap) + size] = _u8(img)
     im = Image.fromarray(sheet)
     draw = ImageDraw.Draw(im)

@@ -118,7 +118,7 @@ def _read(ctx: StageContext):
     path = ctx.inputs["render"] / "views.h5"
     if not path.is_file():
         raise InputError(path, "views file not found (run the render stage first)")
-    views = read_views(path)
+    views = read_views(path, uint8_color=True)  # the ray pool keeps bytes: 4× less memory
     if not views.mask.any():
         raise InputError(path, "no view shows the object (all masks are empty)")
     return views

@@ -124,8 +124,9 @@ class RayPool:
             obj = np.flatnonzero(m)
             ov.append(np.full(len(obj), j, np.int32))
             op.append(obj.astype(np.int32))
+            c = views.color[v].reshape(-1, 3)[obj]
             oc.append(
-                np.clip(np.round(views.color[v].reshape(-1, 3)[obj] * 255), 0, 255).astype(np.uint8)
+                c if c.dtype == np.uint8 else np.clip(np.round(c * 255), 0, 255).astype(np.uint8)
             )
             od.append(views.depth[v].reshape(-1)[obj].astype(np.float32))
             free = self._free_pixels(j, views.K[v], views.mask[v], box_min, box_max)

@@ -47,7 +47,7 @@ def contact_sheet(views: ViewSet, tile: int = 96, per_row: int = 4, gap: int = 2
         y, x = r * (tile + gap), c * (cell_w + 3 * gap)
         gray = depth_to_gray(views.depth[i, ::step, ::step])
         parts = (
-            views.color[i, ::step, ::step],
+            views.color_float(i)[::step, ::step],
             np.repeat(gray[..., None], 3, axis=2),
             np.repeat(views.mask[i, ::step, ::step, None].astype(np.float32), 3, axis=2),
         )

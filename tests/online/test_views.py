@@ -67,3 +67,28 @@ def test_bad_compression_level_writes_nothing(tmp_path):
     with pytest.raises(ValueError, match="compression"):
         write_views(tmp_path / "v.h5", _views(), compression=11)
     assert list(tmp_path.iterdir()) == []
+
+
+def test_uint8_colour_views_read_write_and_pool_alike(tmp_path):
+    """``read_views(..., uint8_color=True)`` keeps the stored bytes (4× less memory): writing it
+    back gives the same file content, and the fit's ray pool built from it equals the pool of
+    the float read, array for array."""
+    from online.model.sampling import RayPool
+
+    v = _views(n=4, H=9, W=11)
+    write_views(tmp_path / "v.h5", v)
+    f32, u8 = read_views(tmp_path / "v.h5"), read_views(tmp_path / "v.h5", uint8_color=True)
+    assert u8.color.dtype == np.uint8 and u8.color.nbytes * 4 == f32.color.nbytes
+    assert np.array_equal(u8.color, to_uint8(v.color))
+    for i in range(4):
+        assert np.array_equal(u8.color_u8(i), f32.color_u8(i))
+        np.testing.assert_allclose(u8.color_float(i), f32.color[i], atol=0)
+    write_views(tmp_path / "again.h5", u8)
+    assert np.array_equal(read_views(tmp_path / "again.h5", uint8_color=True).color, u8.color)
+    lo, hi = np.full(3, -5.0), np.full(3, 5.0)
+    a, b = RayPool(f32, lo, hi), RayPool(u8, lo, hi)
+    for name in ("obj_view", "obj_pix", "obj_color", "obj_depth", "free_pix"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+    with pytest.raises(ValueError, match="int32"):
+        ViewSet(np.zeros((1, 2, 2, 3), np.int32), np.zeros((1, 2, 2), np.float32),
+                np.zeros((1, 2, 2), bool), np.eye(3)[None], np.eye(4)[None])  # fmt: skip
