@@ -56,6 +56,26 @@ def ray_box_np(origins: np.ndarray, dirs: np.ndarray, box_min: np.ndarray, box_m
     return t0, t1, t1 > t0
 
 
+def _rect_hits(origin: np.ndarray, M: np.ndarray, rect, box_min, box_max) -> np.ndarray:
+    """Which pixels (x, y) of an inclusive rectangle (x0, y0, x1, y1) see the box: their rays
+    o + t·d, d = M [x, y, 1]ᵀ, cross it (slab test of :func:`ray_box_np`). The direction is
+    separable over the grid, d_a = M[a, 0]·x + M[a, 1]·y + M[a, 2], so no (N, 3) array of
+    pixels is formed. Returns (y1 − y0 + 1, x1 − x0 + 1) bool."""
+    x0, y0, x1, y1 = rect
+    xs = np.arange(x0, x1 + 1, dtype=np.float64)[None, :]
+    ys = np.arange(y0, y1 + 1, dtype=np.float64)[:, None]
+    t0 = np.zeros((len(ys), xs.shape[1]))
+    t1 = np.full(t0.shape, np.inf)
+    for a in range(3):
+        d = M[a, 0] * xs + (M[a, 1] * ys + M[a, 2])
+        inv = 1.0 / np.where(np.abs(d) < 1e-12, 1e-12, d)
+        ta = (box_min[a] - origin[a]) * inv
+        tb = (box_max[a] - origin[a]) * inv
+        np.maximum(t0, np.minimum(ta, tb), out=t0)
+        np.minimum(t1, np.maximum(ta, tb), out=t1)
+    return t1 > t0
+
+
 def uniform_t(
     t_near: torch.Tensor, t_far: torch.Tensor, n: int, generator: torch.Generator | None = None
 ) -> torch.Tensor:
@@ -150,12 +170,9 @@ class RayPool:
         x0, y0, x1, y1 = box_image_rect(box_min, box_max, K, T, W, H)
         if x1 < x0 or y1 < y0:
             return np.zeros(0, np.int64)
-        ys, xs = np.mgrid[y0 : y1 + 1, x0 : x1 + 1]
-        flat = (ys * W + xs).reshape(-1)
-        pix = np.stack([xs.reshape(-1), ys.reshape(-1), np.ones(flat.size)], -1).astype(np.float64)
-        d = pix @ (self.R[j] @ self.Kinv[j]).T
-        _, _, hit = ray_box_np(np.broadcast_to(self.t[j], d.shape), d, box_min, box_max)
-        return flat[hit & ~mask.reshape(-1)[flat]]
+        hit = _rect_hits(self.t[j], self.R[j] @ self.Kinv[j], (x0, y0, x1, y1), box_min, box_max)
+        yy, xx = np.nonzero(hit & ~mask[y0 : y1 + 1, x0 : x1 + 1])
+        return (yy + y0).astype(np.int64) * W + (xx + x0)
 
     @property
     def n_object(self) -> int:
