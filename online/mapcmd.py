@@ -158,6 +158,8 @@ def run(args: argparse.Namespace) -> int:
 
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
+    if args.async_priors and (args.encoder is None or args.oracle_priors):
+        raise InputError(None, "--async-priors goes with --library and --encoder")
     if not args.oracle_priors and (args.library is None) != (args.encoder is None):
         raise InputError(args.library or args.encoder, "--library and --encoder go together")
     K = None
