@@ -88,11 +88,11 @@ class PriorSearch:
             return
         entry = {"frame": frame_index, "match": None, "accepted": False}
         tries.append(entry)
-        frame = tuple(np.array(a, copy=True) for a in frame)  # the searcher's own copy
         if self.pool is None:
             self._apply(mapper, iid, self._run(iid, frame, entry))
-        else:
-            self._pending.append((iid, entry, self.pool.submit(self._run, iid, frame, entry)))
+            return
+        frame = tuple(np.array(a, copy=True) for a in frame)  # the worker's own copy
+        self._pending.append((iid, entry, self.pool.submit(self._run, iid, frame, entry)))
 
     def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
         """Start the priors accepted since the last call (all those in flight, with ``wait``);
