@@ -15,7 +15,7 @@ the ground-truth objects of a Replica-format scene, a ScanNet scan, or a folder 
   ``--scene-points`` (200k) points, nothing culled / both culled with τ = 3 cm.
 
 Writes, atomically, ``OUT/metrics.json`` (per protocol: each object's accuracy, completion,
-CR@1/5 cm and the means), ``OUT/config.yaml``, ``OUT/heatmaps/obj_<id>_{accuracy,completion}.ply``
+CR@1/5 cm and the means), ``OUT/summary.md`` (the same as Markdown tables), ``OUT/config.yaml``, ``OUT/heatmaps/obj_<id>_{accuracy,completion}.ply``
 (the reconstruction coloured by its distance to the ground truth, and the ground truth by its
 distance to the reconstruction: blue 0, grey ``--heat-max``/2, red ≥ ``--heat-max``) and
 ``OUT/sheet.png`` (per object: ground truth | reconstruction | the two heat maps). Exit 2 on bad
@@ -118,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
     out = args.out or args.map / "eval"
     with atomic_dir(out) as tmp:
         (tmp / "metrics.json").write_text(json.dumps(doc, indent=1))
+        (tmp / "summary.md").write_text(summary_markdown(doc, protocols))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
         _write_heatmaps(tmp, heat, args.heat_max, protocols[0])
     if not args.quiet:
@@ -219,6 +220,28 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
     return np.asarray(im)
 
 
+_COLS = (("acc cm", "accuracy_cm"), ("comp cm", "completion_cm"), ("CR@1cm %", "cr_1cm"),
+         ("CR@5cm %", "cr_5cm"))  # fmt: skip
+
+
+def _rows(res: dict) -> list[tuple[str, list[str]]]:
+    """(label, formatted metrics) per object, then the mean."""
+    rows = list(res["objects"].items()) + ([("mean", res["mean"])] if res["mean"] else [])
+    return [(k, [f"{m[n]:.2f}" for _, n in _COLS]) for k, m in rows]
+
+
+def summary_markdown(doc: dict, protocols) -> str:
+    """The tables of :func:`_print_table` as Markdown (``OUT/summary.md``)."""
+    out = [f"# {doc['map']} vs {doc['scene']}", ""]
+    for proto in protocols:
+        res = doc[proto]
+        out += [f"## {proto}: {res['n_objects']} objects, missing {res['missing'] or '-'}", "",
+                "| object | " + " | ".join(c for c, _ in _COLS) + " |",
+                "|---" * (len(_COLS) + 1) + "|"]  # fmt: skip
+        out += [f"| {k} | " + " | ".join(v) + " |" for k, v in _rows(res)] + [""]
+    return "\n".join(out)
+
+
 def _print_table(doc: dict, protocols) -> None:
     from rich.console import Console
     from rich.table import Table
@@ -226,10 +249,8 @@ def _print_table(doc: dict, protocols) -> None:
     for proto in protocols:
         res = doc[proto]
         t = Table(title=f"{proto}: {res['n_objects']} objects, missing {res['missing'] or '-'}")
-        for col in ("object", "acc cm", "comp cm", "CR@1cm %", "CR@5cm %"):
+        for col in ("object", *(c for c, _ in _COLS)):
             t.add_column(col, justify="right")
-        rows = list(res["objects"].items()) + [("mean", res["mean"])] if res["mean"] else []
-        for k, m in rows:
-            t.add_row(k, *(f"{m[n]:.2f}" for n in ("accuracy_cm", "completion_cm", "cr_1cm",
-                                                    "cr_5cm")))  # fmt: skip
+        for k, v in _rows(res):
+            t.add_row(k, *v)
         Console(stderr=True).print(t)

@@ -64,6 +64,10 @@ def test_ground_truth_scores_zero_and_traps_are_left_out(replica_scene, tmp_path
 
     sheet = Image.open(mapdir / "eval" / "sheet.png")
     assert sheet.size[1] > 160 * len(gt)
+    md = (mapdir / "eval" / "summary.md").read_text()
+    assert "## whole: 4 objects" in md and "## seen:" in md
+    m = whole["mean"]
+    assert f"| mean | {m['accuracy_cm']:.2f} | {m['completion_cm']:.2f} |" in md
 
 
 def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path, cli):
