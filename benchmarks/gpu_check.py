@@ -149,7 +149,7 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
     fit = FitConfig(holdout_views=0, device=device)
 
     def per_frame(ignore) -> float:
-        m = ObjectMapper(MapperConfig(fit=fit, ignore_ids=ignore))
+        m = ObjectMapper(MapperConfig(fit=fit, ignore_ids=ignore, batch=n_objects))
         ts = []
         for f in frames:
             t0 = time.perf_counter()

@@ -13,8 +13,8 @@ K, ``T_world_cam`` — and:
    oldest but the first dropped. A view is stored cropped to the image of the model's box and
    the instance mask (its K shifted), with its :class:`~online.model.sampling.RayPool`;
 3. **fitting**: ``steps_per_frame`` (3) steps for all tracked objects at once — their models
-   stacked (:meth:`ObjectModel.stack`), one forward / backward, :class:`StackedAdamW` with
-   per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
+   stacked (:meth:`ObjectModel.stack`) ``batch`` at a time (all on a GPU, one on the CPU), one
+   forward / backward, :class:`StackedAdamW` with per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
    its current observation, its newest keyframe (vMAP's two newest) and random older keyframes
    (``keyframes_per_step``, 6 views in all).
    Sampling, losses and learning rates are the library fit's (:mod:`online.model.fit`).
@@ -75,6 +75,10 @@ class MapperConfig:
     """Optimisation steps per frame, all objects at once (paper: 3)."""
     keyframes_per_step: int = 6
     """Views each object draws its rays from per step: the current one + random keyframes."""
+    batch: int = 0
+    """Objects per stacked step; 0 = auto: all of them on a GPU, one at a time on the CPU
+    (measured there: stacking gains nothing, ``benchmarks/mapper.py``). Results do not depend
+    on it (each object has its own samplers and optimiser state)."""
     min_pixels: int = 100
     """Pixels with depth an instance needs in a frame to count as observed (paper: 100)."""
     box_growth: float = 1.5
@@ -137,10 +141,14 @@ class ObjectMapper:
                c.background_keyframe_every) < 1:  # fmt: skip
             raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
                              f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
-        if min(c.steps_per_frame, c.transfer_steps) < 0 or c.min_pixels < 1 or c.box_growth < 1:
-            raise ValueError(f"steps_per_frame, transfer_steps >= 0, min_pixels >= 1, box_growth "
-                             f">= 1 needed, got {c.steps_per_frame}, {c.transfer_steps}, "
-                             f"{c.min_pixels}, {c.box_growth}")  # fmt: skip
+        if (
+            min(c.steps_per_frame, c.transfer_steps, c.batch) < 0
+            or c.min_pixels < 1
+            or c.box_growth < 1
+        ):
+            raise ValueError(f"steps_per_frame, transfer_steps, batch >= 0, min_pixels >= 1, "
+                             f"box_growth >= 1 needed, got {c.steps_per_frame}, "
+                             f"{c.transfer_steps}, {c.batch}, {c.min_pixels}, {c.box_growth}")  # fmt: skip
         from online.model.fit import resolve_device
 
         self.device = resolve_device(c.fit.device)
@@ -313,9 +321,11 @@ class ObjectMapper:
         the background (another architecture) in a stack of its own."""
         live = [t for t in self.tracks.values() if t.keyframes or t.id in current]
         objs = [t for t in live if t.id != BACKGROUND]
-        losses = self._optimise_stack(
-            [t for t in objs if t.synthetic] + [t for t in objs if not t.synthetic], current
-        )
+        objs = [t for t in objs if t.synthetic] + [t for t in objs if not t.synthetic]
+        b = self.cfg.batch or (len(objs) if self.device.type == "cuda" else 1)
+        losses = {}
+        for i in range(0, len(objs), max(1, b)):
+            losses.update(self._optimise_stack(objs[i : i + max(1, b)], current))
         bg = [t for t in live if t.id == BACKGROUND]
         return {**losses, **(self._optimise_stack(bg, current) if bg else {})}
 

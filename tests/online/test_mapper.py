@@ -132,18 +132,24 @@ def test_observation_rules_and_bad_input(scene):
 
 def test_an_object_maps_the_same_alone_or_beside_another(scene):
     """Each track has its own samplers and optimiser state, so object 1 mapped together with
-    object 2 (one stacked step) ends where it ends mapped alone (object 2 ignored)."""
+    object 2 — in one stacked step (batch 2) or one after the other (batch 1, the CPU's auto) —
+    ends where it ends mapped alone (object 2 ignored)."""
     _, frames = scene
     fit = FitConfig(rays=512, holdout_views=0, backend="cpu")
-    both = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit))
+    stacked = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, batch=2))
+    auto = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit))
     alone = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, ignore_ids=(0, 2)))
     for f in frames[:8]:
-        both.add_frame(*f)
-        alone.add_frame(*f)
-    a, b = both.tracks[1].model.state_dict(), alone.tracks[1].model.state_dict()
-    for k in a:
-        torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6, msg=k)
-    assert both.tracks[1].opt.step == alone.tracks[1].opt.step == 24
+        for m in (stacked, auto, alone):
+            m.add_frame(*f)
+    b = alone.tracks[1].model.state_dict()
+    for both in (stacked, auto):
+        a = both.tracks[1].model.state_dict()
+        for k in a:
+            torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6, msg=k)
+        assert both.tracks[1].opt.step == alone.tracks[1].opt.step == 24
+    with pytest.raises(ValueError, match="batch"):
+        ObjectMapper(MapperConfig(batch=-1))
 
 
 @pytest.fixture(scope="module")
