@@ -57,8 +57,9 @@ lint: setup
 format: setup
 	$(BIN)/ruff format pipeline online tests benchmarks
 
+# gpu_check.py needs a GPU (run it there: see its docstring)
 bench: setup
-	for b in benchmarks/*.py; do $(BIN)/python $$b || exit 1; done
+	for b in benchmarks/*.py; do [ $$b = benchmarks/gpu_check.py ] || $(BIN)/python $$b || exit 1; done
 
 clean-demo:
 	rm -rf demo_out
