@@ -217,7 +217,7 @@ def run(args: argparse.Namespace) -> int:
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
-        doc = {"sequence": str(args.sequence), "frames_used": len(idx),
+        doc = {"sequence": str(args.sequence.resolve()), "frames_used": len(idx),
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": cfg.background_box}
