@@ -60,7 +60,25 @@ class Frame:
         return self.color, self.depth, self.instances, self.K, self.T_world_cam
 
 
-class VmapReplicaSequence:
+class _Sequence:
+    """What both readers share: ``self.poses`` (one per frame), ``len``, iteration, the index
+    check (subclasses give ``__getitem__`` and ``depth_frame``)."""
+
+    poses: list | np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.poses)
+
+    def __iter__(self) -> Iterator[Frame]:
+        for i in range(len(self)):
+            yield self[i]
+
+    def _check(self, i: int) -> None:
+        if not 0 <= i < len(self):
+            raise IndexError(f"frame {i} of a sequence of {len(self)}")
+
+
+class VmapReplicaSequence(_Sequence):
     """A sequence in vMAP's Replica layout (module docstring): ``len(seq)``, ``seq[i]``, iteration.
 
     Args: root folder; K (3, 3) intrinsics (Replica's by default); background_class_ids;
@@ -90,16 +108,8 @@ class VmapReplicaSequence:
         self.background = set(int(c) for c in background_class_ids)
         self.max_depth = max_depth
 
-    def __len__(self) -> int:
-        return len(self.poses)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self[i]
-
     def __getitem__(self, i: int) -> Frame:
-        if not 0 <= i < len(self):
-            raise IndexError(f"frame {i} of a sequence of {len(self)}")
+        self._check(i)
         color = _read(self.root / "rgb" / f"rgb_{i}.png", (np.uint8,), 3)
         depth = _read(self.root / "depth" / f"depth_{i}.png", (np.uint16, np.int32), 2)
         inst_path = self.root / "semantic_instance" / f"semantic_instance_{i}.png"
@@ -117,8 +127,7 @@ class VmapReplicaSequence:
     def depth_frame(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(depth (H, W) metres, K, T_world_cam) of frame i, reading only its depth image (for
         culling, :mod:`online.evaluate`)."""
-        if not 0 <= i < len(self):
-            raise IndexError(f"frame {i} of a sequence of {len(self)}")
+        self._check(i)
         depth = _read(self.root / "depth" / f"depth_{i}.png", (np.uint16, np.int32), 2)
         return self._metres(depth), self.K.copy(), self.poses[i].copy()
 
@@ -212,7 +221,7 @@ def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float =
     return out
 
 
-class ScanNetSequence:
+class ScanNetSequence(_Sequence):
     """A ScanNet scan exported by its SensReader (``color/{i}.jpg``, ``depth/{i}.png`` uint16 mm,
     ``pose/{i}.txt`` 4×4 camera-to-world, ``intrinsic/intrinsic_depth.txt``,
     ``instance-filt/{i}.png`` instance ids), at the depth camera's resolution: colour is resized
@@ -244,18 +253,10 @@ class ScanNetSequence:
                 self.poses.append(T)
         self.filter_depth = filter_depth
 
-    def __len__(self) -> int:
-        return len(self.ids)
-
-    def __iter__(self) -> Iterator[Frame]:
-        for i in range(len(self)):
-            yield self[i]
-
     def __getitem__(self, i: int) -> Frame:
         from PIL import Image
 
-        if not 0 <= i < len(self):
-            raise IndexError(f"frame {i} of a sequence of {len(self)} (valid poses)")
+        self._check(i)
         n = self.ids[i]
         depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
         H, W = depth.shape
@@ -275,8 +276,7 @@ class ScanNetSequence:
     def depth_frame(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(depth (H, W) metres, K, T_world_cam) of frame i (filtered as :meth:`__getitem__`;
         the colour image is not read)."""
-        if not 0 <= i < len(self):
-            raise IndexError(f"frame {i} of a sequence of {len(self)} (valid poses)")
+        self._check(i)
         if self.filter_depth:
             f = self[i]
             return f.depth, f.K, f.T_world_cam
