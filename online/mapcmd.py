@@ -8,6 +8,9 @@ atomically (a temporary folder renamed into place):
 * ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
 * ``OUT/config.yaml``: the mapper settings used.
 
+``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
+fusion (:mod:`online.tsdf`, one Open3D volume per object at ``--voxel``), into the same output.
+
 With ``--library`` and ``--encoder`` (the ONNX image tower the library was embedded with:
 ``priorlib export-clip``), each new object's first ``--prior-tries`` keyframes are matched to the
 library (CLIP cosine ≥ the library's threshold, :class:`online.retrieval.Retriever`) and the best
@@ -51,10 +54,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="instance ids that are not objects (default: 0)",
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    p.add_argument("--method", choices=["neural", "tsdf"], default="neural",
+                   help="neural: the object models (default); tsdf: the paper's baseline, "
+                   "object-level TSDF fusion (Open3D) at --voxel")  # fmt: skip
     p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="camera intrinsics (default: Replica's 600 600 599.5 339.5)")  # fmt: skip
     p.add_argument("--config", type=Path, default=None,
                    help="mapper settings (YAML, e.g. a run's config.yaml); flags override it")  # fmt: skip
+    p.add_argument("--erode", type=int, default=0, metavar="PX",
+                   help="drop object depths within PX pixels of another id (the paper's mask "
+                   "erosion for real sequences; 0 = off)")  # fmt: skip
     p.add_argument("--frames", type=int, default=0, help="use the first N frames (0 = all)")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
@@ -115,8 +124,28 @@ def _config(args):
     return cfg
 
 
-def load_config(path: Path):
-    """A :class:`online.mapper.MapperConfig` from YAML (strict keys); InputError names the file."""
+def _tsdf_config(args):
+    """The :class:`online.tsdf.TSDFConfig` of ``--method tsdf``'s flags."""
+    from dataclasses import replace
+
+    from online.tsdf import TSDFConfig
+
+    for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
+                    ("--keyframe-every", args.keyframe_every), ("--device", args.device),
+                    ("--steps-per-frame", args.steps_per_frame)):  # fmt: skip
+        if v is not None:
+            raise InputError(None, f"{flag} is for --method neural, not tsdf")
+    cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
+    cfg = replace(cfg, voxel=args.voxel, background=cfg.background or args.background,
+                  background_voxel=args.background_voxel)  # fmt: skip
+    if args.ignore is not None:
+        cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
+    return cfg
+
+
+def load_config(path: Path, cls=None):
+    """A config (default :class:`online.mapper.MapperConfig`) from YAML (strict keys);
+    InputError names the file."""
     import yaml
 
     from online.configs import from_dict
@@ -124,7 +153,7 @@ def load_config(path: Path):
 
     try:
         data = yaml.safe_load(path.read_text())
-        return from_dict(MapperConfig, data if data is not None else {})
+        return from_dict(cls or MapperConfig, data if data is not None else {})
     except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
         raise InputError(path, f"not a mapper config ({exc})") from exc
 
@@ -154,8 +183,10 @@ def run(args: argparse.Namespace) -> int:
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
     from online.mapper import BACKGROUND, ObjectMapper
-    from online.sequence import VmapReplicaSequence
+    from online.sequence import VmapReplicaSequence, erode_object_depth
 
+    if args.erode < 0:
+        raise InputError(None, f"--erode must be >= 0, got {args.erode}")
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
     if args.async_priors and (args.encoder is None or args.oracle_priors):
@@ -178,16 +209,27 @@ def run(args: argparse.Namespace) -> int:
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
         idx = idx[: args.frames]
-    cfg = _config(args)
-    if cfg.background and cfg.background_box is None:
-        from dataclasses import replace
+    tsdf = args.method == "tsdf"
+    if tsdf:
+        from online.tsdf import ObjectTSDF
 
-        cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
-    mapper = ObjectMapper(cfg)
+        cfg = _tsdf_config(args)
+        mapper = ObjectTSDF(cfg)
+    else:
+        cfg = _config(args)
+        if cfg.background and cfg.background_box is None:
+            from dataclasses import replace
+
+            cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
+        mapper = ObjectMapper(cfg)
     priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
+    ignore = cfg.ignore_ids
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
+        if args.erode:
+            d = erode_object_depth(frame[1], frame[2], args.erode, ignore)
+            frame = (frame[0], d, *frame[2:])
         if priors is not None:
             priors.collect(mapper, i)
         rep = mapper.add_frame(*frame)
@@ -207,7 +249,9 @@ def run(args: argparse.Namespace) -> int:
             bg = iid == BACKGROUND
             name = "background" if bg else f"obj_{iid}"
             try:
-                if bg:
+                if tsdf:
+                    mesh = mapper.mesh(iid)
+                elif bg:
                     mesh = mapper.mesh(iid, voxel=args.background_voxel)
                 else:
                     mesh = mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
@@ -217,10 +261,11 @@ def run(args: argparse.Namespace) -> int:
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
-        doc = {"sequence": str(args.sequence.resolve()), "frames_used": len(idx),
+        doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
+               "erode": args.erode, "frames_used": len(idx),
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
-            doc["background"] = {**log[BACKGROUND], "box": cfg.background_box}
+            doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
     n_obj = len([k for k in log if k != BACKGROUND])

@@ -28,7 +28,7 @@ from online.atomic import atomic_dir
 from online.errors import InputError
 
 __all__ = ["VMAP_BACKGROUND_CLASS_IDS", "REPLICA_K", "Frame", "VmapReplicaSequence",
-           "write_vmap_replica", "ScanNetSequence", "filter_object_depth"]  # fmt: skip
+           "write_vmap_replica", "ScanNetSequence", "filter_object_depth", "erode_object_depth"]  # fmt: skip
 
 VMAP_BACKGROUND_CLASS_IDS = (5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79)
 """Replica class ids vMAP treats as background (walls, floor, ceiling, ...)."""
@@ -218,6 +218,34 @@ def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float =
         vals = out[sel]
         vals[~keep] = 0.0
         out[sel] = vals
+    return out
+
+
+def erode_object_depth(depth: np.ndarray, instances: np.ndarray, pixels: int,
+                       ignore_ids=(0,)) -> np.ndarray:  # fmt: skip
+    """The paper's mask erosion for real sequences (§3.3, "erode object masks by few pixels"):
+    depths of object pixels within ``pixels`` (Chebyshev distance) of a pixel of another id are
+    dropped (set to 0). Ids and ignored pixels are kept, so the dropped band is neither object
+    surface nor empty space for the mapper (as any depth hole in a mask). A pixel is in the
+    band when the (2·pixels + 1)² window around it holds more than one id (image borders do not
+    count). Args: depth (H, W) metres; instances (H, W). Returns a copy."""
+    from scipy import ndimage
+
+    depth = np.asarray(depth, np.float32)
+    instances = np.asarray(instances)
+    if depth.shape != instances.shape or depth.ndim != 2:
+        raise ValueError(f"depth and instances must be the same (H, W), got {depth.shape}, "
+                         f"{instances.shape}")  # fmt: skip
+    if pixels < 0:
+        raise ValueError(f"pixels must be >= 0, got {pixels}")
+    out = depth.copy()
+    if pixels == 0:
+        return out
+    size = 2 * pixels + 1
+    lo = ndimage.minimum_filter(instances, size=size, mode="nearest")
+    hi = ndimage.maximum_filter(instances, size=size, mode="nearest")
+    band = (lo != hi) & ~np.isin(instances, list(ignore_ids))
+    out[band] = 0.0
     return out
 
 

@@ -25,6 +25,7 @@ EXTRA_COMMANDS: list[str] = [
     "pipeline.meshcmd:register",
     "pipeline.export_clip:register",
     "pipeline.evalcmd:register",
+    "pipeline.comparecmd:register",
 ]
 """``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the
 function sets ``func=`` on its parser, called as ``func(args) -> int``."""

@@ -103,6 +103,33 @@ def _scannet(root, n=3, H=8, W=10):
     return truth
 
 
+def test_erode_object_depth_worked_examples():
+    """By hand, 1 pixel: a 4×4 object on background keeps only its inner 2×2 depths; where
+    two objects touch, one column on each side goes; a mask touching the image border keeps its
+    border pixels; ignored (background) pixels and all ids are kept."""
+    from online.sequence import erode_object_depth
+
+    depth = np.full((10, 10), 2.0, np.float32)
+    inst = np.zeros((10, 10), np.int64)
+    inst[3:7, 3:7] = 1
+    out = erode_object_depth(depth, inst, 1)
+    kept = np.zeros((10, 10), bool)
+    kept[inst == 0] = True
+    kept[4:6, 4:6] = True
+    np.testing.assert_array_equal(out > 0, kept)
+    assert (depth == 2.0).all()  # a copy
+    two = np.ones((6, 8), np.int64)
+    two[:, 4:] = 2
+    out = erode_object_depth(np.ones((6, 8), np.float32), two, 1)
+    np.testing.assert_array_equal(np.nonzero((out == 0).all(0))[0], [3, 4])
+    assert (out[:, [0, 1, 2, 5, 6, 7]] == 1).all()  # the image border is no boundary
+    out = erode_object_depth(np.ones((6, 8), np.float32), two, 2)
+    np.testing.assert_array_equal(np.nonzero((out == 0).all(0))[0], [2, 3, 4, 5])
+    np.testing.assert_array_equal(erode_object_depth(depth, inst, 0), depth)
+    with pytest.raises(ValueError, match=r"\(10, 10\), \(9, 10\)"):
+        erode_object_depth(depth, inst[:9], 1)
+
+
 def test_scannet_export_is_read_at_depth_resolution(tmp_path):
     from online.sequence import ScanNetSequence
 

@@ -1,0 +1,201 @@
+"""Object-level TSDF fusion: the baseline the paper compares with (TSDF-Fusion [3] in Open3D
+[22], one volume per object, the same masks and depth preprocessing as the neural mapper).
+
+Per frame and object k with at least ``min_pixels`` pixels with depth (the mapper's test), the
+depth inside k's instance mask — 0 elsewhere, so other objects neither add surface nor carve
+space — is fused into k's :class:`open3d.t.geometry.VoxelBlockGrid` (sparse voxel blocks allocated
+near the observed surface: no box needed; Open3D's legacy ``ScalableTSDFVolume`` extracts
+nothing from such crops in 0.20). For each voxel x the volume keeps the running weighted
+mean of the truncated signed distance
+
+    sdf(x) = clip(D(π(x)) − z_cam(x), −τ, τ) / τ,     τ = ``trunc_voxels`` · voxel,
+
+and of the colour at π(x) (weight 1 per observation), over the frames whose pixel π(x) has
+depth; its zero crossing, extracted by marching cubes, is the surface (Curless & Levoy).
+Only the image rectangle around the mask is integrated (its ``K`` shifted): the same volume
+as from the whole image (tested) at a fraction of the cost.
+
+Background (``background=True``): the pixels of ``ignore_ids`` go to one more volume, track id
+``BACKGROUND``, with its own voxel (``background_voxel``).
+
+:class:`ObjectTSDF` has the mapper's interface (``add_frame`` returns the same report keys,
+``mesh`` a :class:`trimesh.Trimesh` in the world frame), so ``priorlib-map --method tsdf``
+writes the same output for ``priorlib evaluate``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from online.camera import backproject_depth
+from online.views import to_uint8
+
+__all__ = ["TSDFConfig", "ObjectTSDF"]
+
+BACKGROUND = -1
+"""Track id of the background volume (as :data:`online.mapper.BACKGROUND`)."""
+
+
+@dataclass
+class TSDFConfig:
+    """Object-level TSDF fusion settings."""
+
+    voxel: float = 0.005
+    """Voxel edge in metres (the meshes' resolution; the paper's object meshes: 5 mm)."""
+    trunc_voxels: float = 4.0
+    """Truncation distance τ in voxels."""
+    max_depth: float = 8.0
+    """Depths beyond this (metres) are not fused."""
+    min_pixels: int = 100
+    """Pixels with depth an instance needs in a frame to be fused (the mapper's, paper: 100)."""
+    pad: int = 4
+    """Pixels kept around the mask's rectangle when cropping the image for fusion."""
+    block_resolution: int = 8
+    """Voxels per edge of a voxel block (the sparse grid allocates blocks near the surface)."""
+    block_count: int = 4096
+    """Blocks the hash map is first sized for (it grows as needed)."""
+    min_weight: int = 1
+    """Voxels fused fewer times are left out of the mesh (1: every observed voxel, as
+    Open3D's legacy volumes; its tensor volumes default to more than 3)."""
+    ignore_ids: tuple[int, ...] = (0,)
+    """Instance ids that are not objects."""
+    background: bool = False
+    """Also fuse the pixels of ``ignore_ids`` into a background volume (id ``BACKGROUND``)."""
+    background_voxel: float = 0.02
+    """Voxel edge of the background volume in metres."""
+
+
+class ObjectTSDF:
+    """One TSDF volume per object (and optionally the background), fused frame by frame."""
+
+    def __init__(self, cfg: TSDFConfig | None = None):
+        self.cfg = cfg or TSDFConfig()
+        if not self.cfg.voxel > 0 or not self.cfg.background_voxel > 0:
+            raise ValueError(f"voxel sizes must be > 0, got {self.cfg.voxel}, "
+                             f"{self.cfg.background_voxel}")  # fmt: skip
+        if not self.cfg.trunc_voxels > 0:
+            raise ValueError(f"trunc_voxels must be > 0, got {self.cfg.trunc_voxels}")
+        self.volumes: dict[int, object] = {}
+        self.frames: dict[int, int] = {}
+
+    def _volume(self, iid: int):
+        vol = self.volumes.get(iid)
+        if vol is None:
+            import open3d as o3d
+            import open3d.core as o3c
+
+            voxel = self.cfg.background_voxel if iid == BACKGROUND else self.cfg.voxel
+            vol = o3d.t.geometry.VoxelBlockGrid(
+                attr_names=("tsdf", "weight", "color"),
+                attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
+                attr_channels=((1), (1), (3)),
+                voxel_size=voxel,
+                block_resolution=self.cfg.block_resolution,
+                block_count=self.cfg.block_count,
+            )
+            self.volumes[iid] = vol
+        return vol
+
+    def add_frame(
+        self,
+        color: np.ndarray,  # (H, W, 3) float in [0, 1] or uint8 (/ 255)
+        depth: np.ndarray,  # (H, W) float z-depth in metres, 0 = invalid
+        instances: np.ndarray,  # (H, W) int instance ids
+        K: np.ndarray,  # (3, 3)
+        T_world_cam: np.ndarray,  # (4, 4) camera-to-world
+    ) -> dict:
+        """Fuse one frame. Returns ``{"observed": ids fused, "keyframes": [], "restarts": []}``
+        (the mapper's report keys; TSDF fusion has neither keyframes nor box updates)."""
+        color, depth, instances = _check_frame(color, depth, instances, K, T_world_cam)
+        valid = (depth > 0) & (depth <= self.cfg.max_depth)
+        ids, counts = np.unique(instances[valid], return_counts=True)
+        ignore = np.asarray(self.cfg.ignore_ids)
+        T_cam_world = np.linalg.inv(np.asarray(T_world_cam, np.float64))
+        observed = []
+        for iid, n in zip(ids.tolist(), counts.tolist()):
+            if iid in self.cfg.ignore_ids or n < self.cfg.min_pixels:
+                continue
+            self._fuse(iid, color, depth, valid & (instances == iid), K, T_cam_world, T_world_cam)
+            observed.append(iid)
+        if self.cfg.background:
+            bg = valid & np.isin(instances, ignore)
+            if bg.sum() >= self.cfg.min_pixels:
+                self._fuse(BACKGROUND, color, depth, bg, K, T_cam_world, T_world_cam)
+                observed.append(BACKGROUND)
+        for iid in observed:
+            self.frames[iid] = self.frames.get(iid, 0) + 1
+        return {"observed": observed, "keyframes": [], "restarts": []}
+
+    def _fuse(self, iid: int, color, depth, mask, K, T_cam_world, T_world_cam) -> None:
+        """Fuse the pixels of ``mask`` (depth elsewhere 0) in the mask's image rectangle.
+
+        Voxel blocks are allocated around every masked pixel's back-projected point (Open3D's
+        allocation from a depth image samples every 4th pixel, which leaves holes in small or
+        distant objects)."""
+        import open3d as o3d
+        import open3d.core as o3c
+
+        rows, cols = np.nonzero(mask)
+        p, (H, W) = self.cfg.pad, mask.shape
+        r0, r1 = max(0, rows.min() - p), min(H, rows.max() + p + 1)
+        c0, c1 = max(0, cols.min() - p), min(W, cols.max() + p + 1)
+        d = np.where(mask[r0:r1, c0:c1], depth[r0:r1, c0:c1], np.float32(0.0))
+        img_d = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(d, np.float32)))
+        img_c = o3d.t.geometry.Image(o3c.Tensor(np.ascontiguousarray(color[r0:r1, c0:c1])))
+        Kc = np.asarray(K, np.float64).copy()
+        Kc[0, 2] -= c0
+        Kc[1, 2] -= r0
+        Kt, E = o3c.Tensor(Kc), o3c.Tensor(np.ascontiguousarray(T_cam_world))
+        vol, zmax, mult = self._volume(iid), self.cfg.max_depth, float(self.cfg.trunc_voxels)
+        pts = backproject_depth(d, Kc, T_world_cam).astype(np.float32)
+        blocks = vol.compute_unique_block_coordinates(
+            o3d.t.geometry.PointCloud(o3c.Tensor(pts)), mult
+        )
+        vol.integrate(blocks, img_d, img_c, Kt, Kt, E, 1.0, zmax, mult)
+
+    @property
+    def ids(self) -> list[int]:
+        """Ids with a volume, sorted."""
+        return sorted(self.volumes)
+
+    def mesh(self, iid: int, voxel: float | None = None, grid: int | None = None):
+        """The zero crossing of object ``iid``'s volume (marching cubes at the volume's voxel),
+        vertex colours from the fused colour, world frame, as a :class:`trimesh.Trimesh`.
+        ``voxel`` / ``grid`` are the neural mapper's; a TSDF's resolution is fixed when it is
+        fused, so they must be None or equal to it."""
+        import trimesh
+
+        if iid not in self.volumes:
+            raise KeyError(f"no volume for id {iid}; have {self.ids}")
+        own = self.cfg.background_voxel if iid == BACKGROUND else self.cfg.voxel
+        if grid is not None or (voxel is not None and not np.isclose(voxel, own)):
+            raise ValueError(f"a TSDF mesh comes at its fusion voxel ({own} m), got voxel "
+                             f"{voxel}, grid {grid}")  # fmt: skip
+        # Open3D keeps weight > threshold; weights count observations (1 each)
+        vol = self.volumes[iid]
+        m = vol.extract_triangle_mesh(weight_threshold=self.cfg.min_weight - 0.5).to_legacy()
+        v = np.asarray(m.vertices, np.float64)
+        f = np.asarray(m.triangles, np.int64)
+        rgb = to_uint8(np.asarray(m.vertex_colors))
+        rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
+        return trimesh.Trimesh(v, f, vertex_colors=rgba, process=False)
+
+
+def _check_frame(color, depth, instances, K, T_world_cam):
+    """The frame's arrays as fusion wants them: colour float32 (H, W, 3) in [0, 1] (uint8 is
+    scaled), depth float32 (H, W) with non-finite values 0."""
+    depth = np.asarray(depth, np.float32)
+    instances = np.asarray(instances)
+    color = np.asarray(color)
+    if depth.ndim != 2 or instances.shape != depth.shape or color.shape != (*depth.shape, 3):
+        raise ValueError(f"color (H, W, 3), depth and instances (H, W) must agree, got "
+                         f"{color.shape}, {depth.shape}, {instances.shape}")  # fmt: skip
+    if np.shape(K) != (3, 3) or np.shape(T_world_cam) != (4, 4):
+        raise ValueError(f"K must be (3, 3) and T_world_cam (4, 4), got {np.shape(K)}, "
+                         f"{np.shape(T_world_cam)}")  # fmt: skip
+    if color.dtype == np.uint8:
+        color = color.astype(np.float32) / np.float32(255.0)
+    color = np.asarray(color, np.float32)
+    return color, np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0), instances
