@@ -22,20 +22,24 @@ _MODULES = {
 }
 
 
-def render_views(mesh, K, T_world_cam, width: int, height: int, cfg: RenderConfig, progress=None):
+def render_views(mesh, K, T_world_cam, width: int, height: int, cfg: RenderConfig, progress=None,
+                 uint8_color: bool = False):  # fmt: skip
     """Render ``mesh`` (a :class:`~pipeline.render.mesh.RenderMesh`) from the given cameras
-    (K (N, 3, 3), T_world_cam (N, 4, 4)) with ``cfg.backend``. Returns a ViewSet.
+    (K (N, 3, 3), T_world_cam (N, 4, 4)) with ``cfg.backend``. Returns a ViewSet, its colour
+    float32 in [0, 1] or, with ``uint8_color``, uint8 (quantized view by view: what the render
+    stage stores, at a quarter of the memory).
 
     ``progress()`` is called after each view. A backend whose package is missing raises
     :class:`~online.errors.MissingExtraError` naming the extra to install.
     """
     module = importlib.import_module(_MODULES[cfg.backend])
-    return module.render_views(mesh, K, T_world_cam, width, height, cfg, progress)
+    return module.render_views(mesh, K, T_world_cam, width, height, cfg, progress, uint8_color)
 
 
-def render_object(mesh, cfg: RenderConfig, progress=None):
-    """The ``cfg.views`` seeded cameras around ``mesh`` (:func:`cameras.cameras_for`), rendered."""
+def render_object(mesh, cfg: RenderConfig, progress=None, uint8_color: bool = False):
+    """The ``cfg.views`` seeded cameras around ``mesh`` (:func:`cameras.cameras_for`), rendered
+    (:func:`render_views`)."""
     from pipeline.render.cameras import cameras_for
 
     K, T = cameras_for(mesh, cfg)
-    return render_views(mesh, K, T, cfg.resolution, cfg.resolution, cfg, progress)
+    return render_views(mesh, K, T, cfg.resolution, cfg.resolution, cfg, progress, uint8_color)

@@ -242,9 +242,8 @@ class BlenderSession:
         path.unlink()
         return buf.reshape(h, w, -1)[::-1, :, :channels]  # Blender rows run bottom to top
 
-    def render_views(
-        self, mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None
-    ):
+    def render_views(self, mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg,
+                     progress=None, uint8_color: bool = False):  # fmt: skip
         """Render every camera of one object; the object's data is freed afterwards."""
         K, T = check_cameras(K, T_world_cam)
         check_square_pixels(K, "blender")
@@ -252,7 +251,7 @@ class BlenderSession:
         self.configure(cfg, width, height)
         offset = mesh.center
         obj, me, mat = self._add_mesh(mesh.translated(-offset), cfg)
-        buf = ViewBuffer(len(K), height, width, cfg.background)
+        buf = ViewBuffer(len(K), height, width, cfg.background, uint8_color)
         try:
             for i in range(len(K)):
                 self._place_camera(K[i], local_pose(T[i], offset), width, height)
@@ -336,8 +335,9 @@ class BlenderProcess:
         child.close()
         atexit.register(self.close)
 
-    def render_views(self, mesh, K, T_world_cam, width, height, cfg, progress=None):
-        self.conn.send((mesh, K, T_world_cam, width, height, cfg))
+    def render_views(self, mesh, K, T_world_cam, width, height, cfg, progress=None,
+                     uint8_color: bool = False):  # fmt: skip
+        self.conn.send((mesh, K, T_world_cam, width, height, cfg, None, uint8_color))
         while True:
             try:
                 kind, value = self.conn.recv()
@@ -377,7 +377,9 @@ def _serve(conn) -> None:
             conn.send(("error", err))
             continue
         try:
-            views = s.render_views(*req, progress=lambda: conn.send(("tick", None)))
+            *args, _, uint8_color = req
+            views = s.render_views(*args, progress=lambda: conn.send(("tick", None)),
+                                   uint8_color=uint8_color)  # fmt: skip
             conn.send(("done", views))
         except Exception as exc:  # noqa: BLE001 - reported to the parent
             conn.send(("error", exc))
@@ -394,9 +396,9 @@ def child() -> BlenderProcess:
     return _CHILD
 
 
-def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None):
+def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None,
+                 uint8_color: bool = False):  # fmt: skip
     """Render every camera with Cycles: in this process's :func:`session`, or — when another
     Embree is loaded here (:func:`embree_clash`) — in this process's Blender :func:`child`."""
-    if embree_clash():
-        return child().render_views(mesh, K, T_world_cam, width, height, cfg, progress)
-    return session().render_views(mesh, K, T_world_cam, width, height, cfg, progress)
+    s = child() if embree_clash() else session()
+    return s.render_views(mesh, K, T_world_cam, width, height, cfg, progress, uint8_color)

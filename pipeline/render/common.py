@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from online.views import ViewSet
+from online.views import ViewSet, to_uint8
 
 
 def check_cameras(K: np.ndarray, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -50,22 +50,61 @@ def zdepth_from_distance(distance: np.ndarray, K: np.ndarray, z0: float = 0.0) -
 
 
 class ViewBuffer:
-    """Preallocated output arrays of N views, filled one view at a time."""
+    """Preallocated output arrays of N views, filled one view at a time.
 
-    def __init__(self, n: int, height: int, width: int, background=(0.0, 0.0, 0.0)):
+    With ``uint8_color`` colour is kept as uint8 (:func:`online.views.to_uint8` of each view as
+    it is stored: the bytes ``views.h5`` holds anyway), a quarter of float32's memory — 126 MB
+    instead of 503 MB for 40 views at 1024². Renderers that write into a float image get one
+    reusable float scratch view (:meth:`target` / :meth:`commit`).
+    """
+
+    def __init__(self, n: int, height: int, width: int, background=(0.0, 0.0, 0.0),
+                 uint8_color: bool = False):  # fmt: skip
         self.background = np.asarray(background, np.float32)
-        self.color = np.zeros((n, height, width, 3), np.float32)  # (N, H, W, 3)
+        self.uint8 = bool(uint8_color)
+        dtype = np.uint8 if self.uint8 else np.float32
+        self.color = np.zeros((n, height, width, 3), dtype)  # (N, H, W, 3)
         if self.background.any():
-            self.color[:] = self.background
+            self.color[:] = to_uint8(self.background) if self.uint8 else self.background
         self.depth = np.zeros((n, height, width), np.float32)  # (N, H, W)
         self.mask = np.zeros((n, height, width), bool)  # (N, H, W)
+        self._scratch = None
+        if self.uint8:
+            self._scratch = np.empty((height, width, 3), np.float32)
+            self._scratch[:] = self.background
 
     def put(self, i: int, color: np.ndarray, depth: np.ndarray, mask: np.ndarray) -> None:
         """Store view ``i``; colour and depth are reset to background / 0 outside the mask."""
         mask = np.asarray(mask, bool)
         self.mask[i] = mask
         self.depth[i] = np.where(mask, depth, 0.0)
-        self.color[i] = np.where(mask[..., None], np.clip(color, 0.0, 1.0), self.background)
+        c = np.where(mask[..., None], np.clip(color, 0.0, 1.0), self.background)
+        self.color[i] = to_uint8(c) if self.uint8 else c
+
+    def target(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(colour (H, W, 3) float32 holding the background, depth (H, W), mask (H, W)) for a
+        renderer to write view ``i`` into — colour only where it sets the mask, as the
+        ray caster does; call :meth:`commit` after."""
+        if not self.uint8:
+            return self.color[i], self.depth[i], self.mask[i]
+        return self._scratch, self.depth[i], self.mask[i]
+
+    def commit(self, i: int, numpy_only: bool = False) -> None:
+        """Quantize the masked pixels of the scratch view written through :meth:`target` into
+        view ``i`` (the rest already holds the background, its memory pages untouched), and
+        reset them to the background for the next view (a numba kernel when numba is there;
+        ``numpy_only``: the numpy version, same result)."""
+        if not self.uint8:
+            return
+        from pipeline.render import kernels
+
+        if kernels.AVAILABLE and not numpy_only:
+            kernels.quantize_hits(self._scratch, self.mask[i], self.color[i], self.background)
+            return
+        idx = np.flatnonzero(self.mask[i])
+        sc = self._scratch.reshape(-1, 3)
+        self.color[i].reshape(-1, 3)[idx] = to_uint8(sc[idx])
+        sc[idx] = self.background
 
     def viewset(self, K: np.ndarray, T_world_cam: np.ndarray, meta: dict) -> ViewSet:
         """The filled buffers as a :class:`~online.views.ViewSet`."""

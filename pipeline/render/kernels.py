@@ -175,11 +175,26 @@ def _mask_runs(mask):  # pragma: no cover - compiled
     return rows, start, stop
 
 
+def _quantize_hits(scratch, mask, out, background):  # pragma: no cover - compiled
+    """out[y, x] = uint8 colour of scratch[y, x] where mask, as ``online.views.to_uint8``:
+    floor(clip(c · 255, 0, 255) + 0.5) in float32; then scratch[y, x] = background."""
+    for y in range(mask.shape[0]):
+        for x in range(mask.shape[1]):
+            if not mask[y, x]:
+                continue
+            for k in range(3):
+                v = np.float32(scratch[y, x, k]) * np.float32(255.0)
+                v = min(max(v, np.float32(0.0)), np.float32(255.0)) + np.float32(0.5)
+                out[y, x, k] = np.uint8(v)
+                scratch[y, x, k] = background[k]
+
+
 if AVAILABLE:
+    quantize_hits = _jit(_quantize_hits)
     make_rays = _jit(_make_rays)
     back_faces = _jit(_back_faces)
     write_hits = _jit(_write_hits)
     cover_front_boxes = _jit(_cover_front_boxes)
     mask_runs = _jit(_mask_runs)
 else:  # pragma: no cover
-    make_rays = back_faces = write_hits = cover_front_boxes = mask_runs = None
+    make_rays = back_faces = write_hits = cover_front_boxes = mask_runs = quantize_hits = None

@@ -137,7 +137,8 @@ def build_scene(mesh: RenderMesh, K: np.ndarray, width: int, height: int, cfg):
     return mi.load_dict(scene)
 
 
-def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None):
+def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None,
+                 uint8_color: bool = False):  # fmt: skip
     """Render every camera with Mitsuba 3. Returns a ViewSet (meta has timings, variant)."""
     K, T = check_cameras(K, T_world_cam)
     check_square_pixels(K, "mitsuba")
@@ -153,7 +154,7 @@ def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg,
     scene = build_scene(mesh.translated(-offset), K[0], width, height, cfg)
     params = mi.traverse(scene)
     light_key = next((k for k in params.keys() if k.startswith("light.") and "to_world" in k), None)
-    buf = ViewBuffer(len(K), height, width, cfg.background)
+    buf = ViewBuffer(len(K), height, width, cfg.background, uint8_color)
     for i in range(len(K)):
         if i and not np.array_equal(K[i], K[i - 1]):  # new intrinsics: same film, new optics
             for name, value in _intrinsics(K[i], width, height).items():

@@ -277,14 +277,17 @@ def _hull_points(vertices: np.ndarray) -> np.ndarray:
         return vertices
 
 
-def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None):
-    """Render every camera with :class:`RaycastRenderer`. Returns a ViewSet (meta has timings)."""
+def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None,
+                 uint8_color: bool = False):  # fmt: skip
+    """Render every camera with :class:`RaycastRenderer`. Returns a ViewSet (meta has timings;
+    colour as :func:`pipeline.render.render_views`)."""
     K, T = check_cameras(K, T_world_cam)
     t0 = time.perf_counter()
     r = RaycastRenderer(mesh, cfg)
-    buf = ViewBuffer(len(K), height, width, cfg.background)
+    buf = ViewBuffer(len(K), height, width, cfg.background, uint8_color)
     for i in range(len(K)):
-        r.render_view(K[i], T[i], width, height, (buf.color[i], buf.depth[i], buf.mask[i]))
+        r.render_view(K[i], T[i], width, height, buf.target(i))
+        buf.commit(i)
         if progress is not None:
             progress()
     seconds = time.perf_counter() - t0

@@ -68,7 +68,7 @@ class RenderStage(Stage):
         mesh = load_mesh(ctx.inputs["clean"] / "mesh.ply")
         t0 = time.perf_counter()
         with _progress(cfg.views, f"render {ctx.obj.id} ({cfg.backend})") as step:
-            views = render_object(mesh, cfg, progress=step)
+            views = render_object(mesh, cfg, progress=step, uint8_color=True)
         render_s = time.perf_counter() - t0
         write_views(
             ctx.out_dir / self.main_output, views, compression=cfg.compression, threads=cfg.threads

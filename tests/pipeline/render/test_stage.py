@@ -61,19 +61,66 @@ def test_stage_writes_views_file_and_contact_sheet(tmp_path, airplane_ply):
     assert sorted(p.name for p in ctx.out_dir.iterdir()) == ["contact_sheet.png", "views.h5"]
 
 
-def test_stage_outputs_match_the_backend_render(tmp_path, airplane_ply):
-    """The stored views equal a direct render (colour up to uint8 rounding), poses included."""
+@pytest.mark.parametrize("backend", ["raycast", "mitsuba", "blender"])
+def test_stage_outputs_match_the_backend_render(tmp_path, airplane_ply, backend):
+    """The stage renders into a uint8 colour buffer (quantized view by view); what it stores is
+    bit for bit ``to_uint8`` of a direct float render, depth, masks and poses equal."""
+    from online.views import to_uint8
     from pipeline.render import render_object
     from pipeline.render.mesh import load_mesh
 
-    ctx = _ctx(tmp_path, airplane_ply, backend="mitsuba")
+    ctx = _ctx(tmp_path, airplane_ply, backend=backend)
     RenderStage().run(ctx)
-    stored = read_views(ctx.out_dir / "views.h5")
+    stored = read_views(ctx.out_dir / "views.h5", uint8_color=True)
     direct = render_object(load_mesh(airplane_ply), ctx.config)
+    assert stored.color.dtype == np.uint8 and direct.color.dtype == np.float32
     assert np.array_equal(stored.T_world_cam, direct.T_world_cam)
     assert np.array_equal(stored.mask, direct.mask)
-    assert np.allclose(stored.depth, direct.depth)
-    assert np.abs(stored.color - direct.color).max() <= 0.5 / 255 + 1e-6
+    assert np.array_equal(stored.depth, direct.depth)
+    assert np.array_equal(stored.color, to_uint8(direct.color))
+    u8 = render_object(load_mesh(airplane_ply), ctx.config, uint8_color=True)
+    assert u8.color.dtype == np.uint8 and np.array_equal(u8.color, stored.color)
+
+
+def test_uint8_view_buffer_quantizes_each_view_and_its_background():
+    """By hand: put() of 0.5 → 128 (floor(127.5 + 0.5)), background (0.2, 0.4, 1.0) →
+    (51, 102, 255) outside the mask; target() hands out a float view holding the background,
+    commit() quantizes its masked pixels (0.25 → floor(63.75 + 0.5) = 64)."""
+    from pipeline.render.common import ViewBuffer
+
+    buf = ViewBuffer(2, 2, 3, background=(0.2, 0.4, 1.0), uint8_color=True)
+    assert buf.color.dtype == np.uint8 and (buf.color == [51, 102, 255]).all()
+    mask = np.array([[True, False, True], [False, False, True]])
+    buf.put(0, np.full((2, 3, 3), 0.5), np.ones((2, 3)), mask)
+    assert (buf.color[0][mask] == 128).all() and (buf.color[0][~mask] == [51, 102, 255]).all()
+    color, depth, m = buf.target(1)
+    assert color.dtype == np.float32 and np.allclose(color, [0.2, 0.4, 1.0])
+    color[0, 0], m[0, 0] = (1.0, 0.0, 0.25), True  # a renderer writes hits: colour and mask
+    buf.commit(1)
+    assert buf.color[1, 0, 0].tolist() == [255, 0, 64] and buf.color[1, 1, 2].tolist() == [
+        51,
+        102,
+        255,
+    ]
+    assert np.allclose(buf.target(1)[0], [0.2, 0.4, 1.0])  # the scratch is background again
+
+
+@pytest.mark.parametrize("numpy_only", [False, True])
+def test_commit_matches_to_uint8_on_random_colours(numpy_only):
+    """The numba kernel and the numpy version both give to_uint8 bit for bit, also on values
+    just around the rounding points (k + 0.5) / 255 and outside [0, 1]."""
+    from online.views import to_uint8
+    from pipeline.render.common import ViewBuffer
+
+    rng = np.random.default_rng(0)
+    c = rng.uniform(-0.1, 1.1, (64, 64, 3)).astype(np.float32)
+    c[:8] = ((np.arange(8 * 64 * 3).reshape(8, 64, 3) % 255 + 0.5) / 255).astype(np.float32)
+    mask = rng.random((64, 64)) < 0.6
+    buf = ViewBuffer(1, 64, 64, uint8_color=True)
+    color, _, m = buf.target(0)
+    color[mask], m[:] = c[mask], mask
+    buf.commit(0, numpy_only=numpy_only)
+    np.testing.assert_array_equal(buf.color[0], np.where(mask[..., None], to_uint8(c), 0))
 
 
 @pytest.mark.parametrize("problem", ["no_faces", "nan"])
