@@ -6,6 +6,7 @@ atomically (a temporary folder renamed into place):
 
 * ``OUT/meshes/obj_<id>.ply`` (or ``.glb``): each object's surface, world frame, coloured;
 * ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
+  the wall-clock seconds of mapping (reading frames included) and of mesh extraction;
 * ``OUT/config.yaml``: the mapper settings used.
 
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
@@ -27,6 +28,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -225,6 +227,7 @@ def run(args: argparse.Namespace) -> int:
     priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
     ignore = cfg.ignore_ids
+    t0 = time.perf_counter()
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
         if args.erode:
@@ -243,6 +246,7 @@ def run(args: argparse.Namespace) -> int:
             o["restarts"] += iid in rep["restarts"]
     if priors is not None:
         priors.close(mapper, len(seq))
+    t_map = time.perf_counter() - t0
     with atomic_dir(args.out) as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
@@ -261,8 +265,11 @@ def run(args: argparse.Namespace) -> int:
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
+        timing = {"map_seconds": round(t_map, 3),
+                  "seconds_per_frame": round(t_map / max(len(idx), 1), 4),
+                  "mesh_seconds": round(time.perf_counter() - t0 - t_map, 3)}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
-               "erode": args.erode, "frames_used": len(idx),
+               "erode": args.erode, "frames_used": len(idx), "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}

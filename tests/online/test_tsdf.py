@@ -150,6 +150,9 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
     assert doc["method"] == "tsdf" and sorted(doc["objects"]) == ["1", "2"]
+    t = doc["timing"]
+    assert t["map_seconds"] > 0 and t["mesh_seconds"] > 0
+    assert t["seconds_per_frame"] == pytest.approx(t["map_seconds"] / len(frames), abs=1e-3)
     assert len(doc["objects"]["1"]["frames"]) == len(frames)
     assert "voxel: 0.004" in (out / "config.yaml").read_text()
     for iid, gt in zip((1, 2), meshes):
