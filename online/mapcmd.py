@@ -34,6 +34,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.tsdf import BACKGROUND  # == online.mapper.BACKGROUND (tested), without torch
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -182,11 +183,24 @@ def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 
 
 
 def run(args: argparse.Namespace) -> int:
-    from online.atomic import atomic_dir
-    from online.configs import dump_yaml
-    from online.mapper import BACKGROUND, ObjectMapper
-    from online.sequence import VmapReplicaSequence, erode_object_depth
+    _check_flags(args)
+    seq = _open_sequence(args)
+    idx = list(range(0, len(seq), max(1, args.stride)))
+    if args.frames > 0:
+        idx = idx[: args.frames]
+    cfg, mapper = _make_mapper(args, seq, idx)
+    t0 = time.perf_counter()
+    log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
+    t_map = time.perf_counter() - t0
+    _write_output(args, mapper, cfg, log, len(idx), t_map)
+    n_obj = len([k for k in log if k != BACKGROUND])
+    extra = " and the background" if BACKGROUND in log else ""
+    print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames")
+    return 0
 
+
+def _check_flags(args) -> None:
+    """Flag combinations that cannot work: InputError before anything is read."""
     if args.erode < 0:
         raise InputError(None, f"--erode must be >= 0, got {args.erode}")
     if args.oracle_priors and args.library is None:
@@ -195,44 +209,53 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(None, "--async-priors goes with --library and --encoder")
     if not args.oracle_priors and (args.library is None) != (args.encoder is None):
         raise InputError(args.library or args.encoder, "--library and --encoder go together")
-    K = None
-    if args.intrinsics:
-        fx, fy, cx, cy = args.intrinsics
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def _open_sequence(args):
+    """The sequence of ``args.sequence``: a ScanNet export (``--layout``) or vMAP's Replica."""
+    from online.sequence import ScanNetSequence, VmapReplicaSequence
+
     scannet = args.layout == "scannet" or (
         args.layout == "auto" and (args.sequence / "intrinsic" / "intrinsic_depth.txt").is_file()
     )
     if scannet:
-        from online.sequence import ScanNetSequence
+        return ScanNetSequence(args.sequence)
+    K = None
+    if args.intrinsics:
+        fx, fy, cx, cy = args.intrinsics
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    return VmapReplicaSequence(args.sequence, K=K)
 
-        seq = ScanNetSequence(args.sequence)
-    else:
-        seq = VmapReplicaSequence(args.sequence, K=K)
-    idx = list(range(0, len(seq), max(1, args.stride)))
-    if args.frames > 0:
-        idx = idx[: args.frames]
-    tsdf = args.method == "tsdf"
-    if tsdf:
+
+def _make_mapper(args, seq, idx):
+    """(config, mapper) of ``--method``: the neural :class:`ObjectMapper` or the TSDF."""
+    if args.method == "tsdf":
         from online.tsdf import ObjectTSDF
 
         cfg = _tsdf_config(args)
-        mapper = ObjectTSDF(cfg)
-    else:
-        cfg = _config(args)
-        if cfg.background and cfg.background_box is None:
-            from dataclasses import replace
+        return cfg, ObjectTSDF(cfg)
+    from dataclasses import replace
 
-            cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
-        mapper = ObjectMapper(cfg)
+    from online.mapper import ObjectMapper
+
+    cfg = _config(args)
+    if cfg.background and cfg.background_box is None:
+        cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
+    return cfg, ObjectMapper(cfg)
+
+
+def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
+    """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
+    Returns per track id its frames, keyframes, restarts and prior tries."""
+    from online.sequence import erode_object_depth
+
     priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
-    ignore = cfg.ignore_ids
-    t0 = time.perf_counter()
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
         if args.erode:
-            d = erode_object_depth(frame[1], frame[2], args.erode, ignore)
-            frame = (frame[0], d, *frame[2:])
+            frame = (frame[0], erode_object_depth(frame[1], frame[2], args.erode, ignore),
+                     *frame[2:])  # fmt: skip
         if priors is not None:
             priors.collect(mapper, i)
         rep = mapper.add_frame(*frame)
@@ -246,19 +269,29 @@ def run(args: argparse.Namespace) -> int:
             o["restarts"] += iid in rep["restarts"]
     if priors is not None:
         priors.close(mapper, len(seq))
-    t_map = time.perf_counter() - t0
+    return log
+
+
+def _mesh(args, mapper, iid: int):
+    if args.method == "tsdf":
+        return mapper.mesh(iid)
+    if iid == BACKGROUND:
+        return mapper.mesh(iid, voxel=args.background_voxel)
+    return mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
+
+
+def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> None:
+    """meshes/, report.json and config.yaml into ``args.out``, atomically."""
+    from online.atomic import atomic_dir
+    from online.configs import dump_yaml
+
+    t0 = time.perf_counter()
     with atomic_dir(args.out) as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
-            bg = iid == BACKGROUND
-            name = "background" if bg else f"obj_{iid}"
+            name = "background" if iid == BACKGROUND else f"obj_{iid}"
             try:
-                if tsdf:
-                    mesh = mapper.mesh(iid)
-                elif bg:
-                    mesh = mapper.mesh(iid, voxel=args.background_voxel)
-                else:
-                    mesh = mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
+                mesh = _mesh(args, mapper, iid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
                 o["faces"], o["mesh_error"] = 0, str(exc)
                 continue
@@ -266,19 +299,15 @@ def run(args: argparse.Namespace) -> int:
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
         timing = {"map_seconds": round(t_map, 3),
-                  "seconds_per_frame": round(t_map / max(len(idx), 1), 4),
-                  "mesh_seconds": round(time.perf_counter() - t0 - t_map, 3)}  # fmt: skip
+                  "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
+                  "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
-               "erode": args.erode, "frames_used": len(idx), "timing": timing,
+               "erode": args.erode, "frames_used": n_frames, "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
-    n_obj = len([k for k in log if k != BACKGROUND])
-    extra = " and the background" if BACKGROUND in log else ""
-    print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames")
-    return 0
 
 
 def _priors(args):
