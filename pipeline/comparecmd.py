@@ -20,9 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
-
-_COLS = (("acc cm", "accuracy_cm"), ("comp cm", "completion_cm"), ("CR@1cm %", "cr_1cm"),
-         ("CR@5cm %", "cr_5cm"))  # fmt: skip
+from pipeline.evalcmd import METRIC_COLUMNS as _COLS
 
 
 def register(subparsers) -> None:

@@ -220,8 +220,10 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
     return np.asarray(im)
 
 
-_COLS = (("acc cm", "accuracy_cm"), ("comp cm", "completion_cm"), ("CR@1cm %", "cr_1cm"),
-         ("CR@5cm %", "cr_5cm"))  # fmt: skip
+METRIC_COLUMNS = (("acc cm", "accuracy_cm"), ("comp cm", "completion_cm"),
+                  ("CR@1cm %", "cr_1cm"), ("CR@5cm %", "cr_5cm"))  # fmt: skip
+"""(table header, metrics key) of the columns of every score table."""
+_COLS = METRIC_COLUMNS
 
 
 def _rows(res: dict) -> list[tuple[str, list[str]]]:
