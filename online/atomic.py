@@ -13,7 +13,19 @@ import shutil
 import uuid
 from pathlib import Path
 
+from online.errors import InputError
+
 TMP_PREFIX = ".tmp-"
+
+
+def make_parent(path: str | Path) -> None:
+    """Create the folder ``path`` goes in; InputError (naming ``path``) when a file is in the way."""
+    path = Path(path)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:
+        blocker = next((p for p in path.parents if p.exists() and not p.is_dir()), path.parent)
+        raise InputError(path, f"cannot be written: {blocker} is a file, not a folder") from exc
 
 
 def tmp_sibling(path: str | Path) -> Path:
@@ -30,7 +42,9 @@ def atomic_path(path: str | Path):
     format from the extension.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if path.is_dir():
+        raise InputError(path, "is a folder: give a file name")
+    make_parent(path)
     tmp = tmp_sibling(path)
     tmp = tmp.with_name(tmp.name + path.suffix)
     try:
@@ -55,16 +69,31 @@ def write_text(path: str | Path, text: str) -> None:
     write_bytes(path, text.encode("utf-8"))
 
 
+def check_out_dir(path: str | Path, owner_file: str | None = None) -> None:
+    """Refuse (InputError) an output folder :func:`atomic_dir` must not replace — a file, a
+    non-empty folder without ``owner_file`` — and create its parent. Commands call it before
+    their work so that a bad ``-o`` fails at once."""
+    path = Path(path)
+    if path.exists() and not path.is_dir():
+        raise InputError(path, "exists and is a file, not an output folder")
+    if owner_file and path.is_dir() and any(path.iterdir()) and not (path / owner_file).exists():
+        raise InputError(path, f"exists and is not an output of this command (no {owner_file}): "
+                         "remove it or choose another folder")  # fmt: skip
+    make_parent(path)
+
+
 @contextlib.contextmanager
-def atomic_dir(path: str | Path):
+def atomic_dir(path: str | Path, owner_file: str | None = None):
     """Yield a temporary folder; on success it replaces ``path`` whole, on error it is deleted.
 
     Replacing: the old folder is renamed aside, the new one renamed into place, the old one
     removed. A crash between the two renames leaves ``path`` missing (never half written), which
-    a rerun treats as "not done".
+    a rerun treats as "not done". With ``owner_file`` (the file every output of this kind
+    holds, e.g. ``report.json``) an existing non-empty folder without it is someone else's and
+    is refused (InputError) before anything is written, as is a ``path`` that is a file.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    check_out_dir(path, owner_file)
     tmp = tmp_sibling(path)
     tmp.mkdir()
     try:

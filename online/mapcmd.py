@@ -183,7 +183,10 @@ def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 
 
 
 def run(args: argparse.Namespace) -> int:
+    from online.atomic import check_out_dir
+
     _check_flags(args)
+    check_out_dir(args.out, "report.json")
     seq = _open_sequence(args)
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
@@ -286,7 +289,7 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
     from online.configs import dump_yaml
 
     t0 = time.perf_counter()
-    with atomic_dir(args.out) as tmp:
+    with atomic_dir(args.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
             name = "background" if iid == BACKGROUND else f"obj_{iid}"

@@ -162,7 +162,7 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
     millimetres (uint16, so ≤ 65.535 m)."""
     from PIL import Image
 
-    with atomic_dir(root) as tmp:
+    with atomic_dir(root, "traj_w_c.txt") as tmp:
         for d in ("rgb", "depth", "semantic_instance", "semantic_class"):
             (tmp / d).mkdir()
         poses, K0 = [], None

@@ -92,11 +92,12 @@ def _frames(seq, stride: int):
 
 
 def run(args: argparse.Namespace) -> int:
-    from online.atomic import atomic_dir
+    from online.atomic import atomic_dir, check_out_dir
     from online.configs import dump_yaml
     from online.evaluate import EvalConfig
     from pipeline.groundtruth import load_reconstructions
 
+    check_out_dir(args.out or args.map / "eval", "metrics.json")
     pred = load_reconstructions(args.map)
     seq_path = _sequence_path(args)
     protocols = args.protocol or (["whole", "seen"] if seq_path else ["whole"])
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
         if proto == protocols[0]:
             heat = meshes
     out = args.out or args.map / "eval"
-    with atomic_dir(out) as tmp:
+    with atomic_dir(out, "metrics.json") as tmp:
         (tmp / "metrics.json").write_text(json.dumps(doc, indent=1))
         (tmp / "summary.md").write_text(summary_markdown(doc, protocols))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))

@@ -19,6 +19,7 @@ import tempfile
 import warnings
 from pathlib import Path
 
+from online.atomic import make_parent
 from online.encoder import META_PREFIX
 from online.errors import InputError, require
 
@@ -51,7 +52,7 @@ def export_onnx(
     if external_data not in ("auto", "always", "never"):
         raise ValueError(f"external_data must be auto|always|never, got {external_data!r}")
     output = Path(output)
-    output.parent.mkdir(parents=True, exist_ok=True)
+    make_parent(output)
     s = model.preprocess.size
     module = model.module.to("cpu").eval()
     x = torch.zeros(batch or 2, 3, s, s)

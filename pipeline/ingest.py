@@ -99,8 +99,21 @@ def _load_info(path: Path) -> dict:
         info = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError) as exc:
         raise InputError(path, f"not valid JSON ({exc})") from exc
-    if not isinstance(info, dict) or "objects" not in info:
+    if not isinstance(info, dict) or not isinstance(info.get("objects"), list):
         raise InputError(path, "has no 'objects' list")
+    for i, o in enumerate(info["objects"]):
+        try:
+            if not isinstance(o, dict):
+                raise TypeError("not an object")
+            int(o["id"]), int(o.get("class_id", -1))
+            if not isinstance(o.get("class_name", ""), str):
+                raise TypeError("class_name is not a string")
+        except (KeyError, TypeError, ValueError) as exc:
+            raise InputError(path, f"objects[{i}] is not {{'id': int, 'class_id': int, "
+                             f"'class_name': str}} ({type(exc).__name__}: {exc})") from exc  # fmt: skip
+    labels = info.get("id_to_label", [])
+    if not isinstance(labels, list) or not all(isinstance(v, int) for v in labels):
+        raise InputError(path, "'id_to_label' is not a list of integers")
     return info
 
 

@@ -13,6 +13,7 @@ import socket
 import time
 from pathlib import Path
 
+from online.atomic import make_parent
 from online.errors import BusyError
 
 
@@ -24,7 +25,7 @@ class WorkdirLock:
         self._fd: int | None = None
 
     def __enter__(self) -> WorkdirLock:
-        self.path.parent.mkdir(parents=True, exist_ok=True)
+        make_parent(self.path)  # InputError when a file stands in the way
         fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)

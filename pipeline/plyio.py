@@ -50,19 +50,26 @@ def _parse_header(path: Path, raw: bytes):
         tok = line.split()
         if not tok:
             continue
-        if tok[0] == "format":
-            fmt = tok[1]
-        elif tok[0] == "element":
-            elements.append({"name": tok[1], "count": int(tok[2]), "props": []})
-        elif tok[0] == "property":
-            if not elements:
-                raise InputError(path, f"PLY property before any element: {line!r}")
-            if tok[1] == "list":
-                elements[-1]["props"].append(("list", tok[4], _TYPES[tok[2]], _TYPES[tok[3]]))
-            else:
-                if tok[1] not in _TYPES:
-                    raise InputError(path, f"unknown PLY property type {tok[1]!r}")
-                elements[-1]["props"].append(("scalar", tok[2], _TYPES[tok[1]]))
+        try:
+            if tok[0] == "format":
+                fmt = tok[1]
+            elif tok[0] == "element":
+                elements.append({"name": tok[1], "count": int(tok[2]), "props": []})
+            elif tok[0] == "property":
+                if not elements:
+                    raise InputError(path, f"PLY property before any element: {line!r}")
+                if tok[1] == "list":
+                    elements[-1]["props"].append(("list", tok[4], _TYPES[tok[2]], _TYPES[tok[3]]))
+                else:
+                    if tok[1] not in _TYPES:
+                        raise InputError(path, f"unknown PLY property type {tok[1]!r}")
+                    elements[-1]["props"].append(("scalar", tok[2], _TYPES[tok[1]]))
+        except InputError:
+            raise
+        except (ValueError, IndexError, KeyError) as exc:
+            raise InputError(path, f"bad PLY header line {line!r}") from exc
+        if elements and elements[-1]["count"] < 0:
+            raise InputError(path, f"bad PLY header line {line!r}: negative count")
     if fmt not in ("binary_little_endian", "binary_big_endian", "ascii"):
         raise InputError(path, f"unsupported PLY format {fmt!r}")
     return fmt, elements, nl + 1

@@ -47,7 +47,8 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
 
     spec = spec or SequenceSpec()
     if spec.frames < 1 or spec.width < 8:
-        raise ValueError(f"need frames >= 1 and width >= 8, got {spec.frames}, {spec.width}")
+        raise InputError(None, f"need frames >= 1 and width >= 8, got {spec.frames}, "
+                         f"{spec.width}")  # fmt: skip
     m = load_replica_mesh(Path(src))
     V, C, tris, oid = m["vertices"], m["colors"], m["triangles"], m["object_id"]
     labels = _labels(m["info"], oid)

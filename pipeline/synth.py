@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import write_text
+from online.atomic import atomic_dir, write_text
+from online.errors import InputError
 from pipeline.plyio import write_replica_ply
 
 # Replica-like class table (ids of floor/wall/ceiling are in vMAP's background list)
@@ -155,6 +156,9 @@ def write_scene(out: str | Path, spec: SceneSpec | None = None) -> dict:
     stray quads added), ``path``.
     """
     spec = spec or SceneSpec()
+    if spec.n_objects < 1 or spec.resolution < 2:
+        raise InputError(None, f"need objects >= 1 and resolution >= 2, got {spec.n_objects}, "
+                         f"{spec.resolution}")  # fmt: skip
     rng = np.random.default_rng(spec.seed)
     out = Path(out)
     verts, cols, quads, oids = [], [], [], []
@@ -197,14 +201,15 @@ def write_scene(out: str | Path, spec: SceneSpec | None = None) -> dict:
     if spec.traps:
         _add_traps(spec, rng, add, truth, verts, quads, oids, cols)
     V = np.concatenate(verts)
-    write_replica_ply(
-        out / "habitat" / "mesh_semantic.ply", V, np.concatenate(cols), np.concatenate(quads),
-        np.concatenate(oids), id_dtype=spec.id_dtype,
-    )  # fmt: skip
     classes = [{"id": c, "name": n} for c, n in sorted(CLASSES.items())]
     info = {"classes": classes, "objects": info_objects,
             "id_to_label": [id_to_label.get(i, -1) for i in range(nxt[0])]}  # fmt: skip
-    write_text(out / "habitat" / "info_semantic.json", json.dumps(info, indent=1))
+    with atomic_dir(out, "habitat") as tmp:  # the whole scene or nothing
+        write_replica_ply(
+            tmp / "habitat" / "mesh_semantic.ply", V, np.concatenate(cols),
+            np.concatenate(quads), np.concatenate(oids), id_dtype=spec.id_dtype,
+        )  # fmt: skip
+        write_text(tmp / "habitat" / "info_semantic.json", json.dumps(info, indent=1))
     return truth
 
 

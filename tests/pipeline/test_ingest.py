@@ -90,3 +90,47 @@ def test_corrupt_mesh_in_folder_names_file(tmp_path):
         ingest(src, tmp_path / "wd", IngestConfig())
     assert "broken.glb" in str(e.value)
     assert not (tmp_path / "wd" / "ingest").exists()
+
+
+@pytest.mark.parametrize(
+    "break_it, message",
+    [
+        (lambda d: d["objects"][0].pop("id"), r"objects\[0\] is not .*KeyError"),
+        (lambda d: d.__setitem__("objects", "abc"), "has no 'objects' list"),
+        (lambda d: d.__setitem__("objects", [1, 2]), r"objects\[0\] is not .*not an object"),
+        (lambda d: d["objects"][1].__setitem__("id", "abc"), r"objects\[1\] is not .*ValueError"),
+        (lambda d: d["objects"][0].__setitem__("class_id", "x"), r"objects\[0\] is not"),
+        (lambda d: d.__setitem__("id_to_label", "abc"), "'id_to_label' is not a list"),
+    ],
+)
+def test_malformed_info_semantic_names_the_file(replica_scene, tmp_path, break_it, message):
+    """A well-formed JSON of the wrong shape is an InputError naming info_semantic.json, and
+    the work directory gets no ingest output."""
+    import shutil
+
+    src, _ = replica_scene
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    info = bad / "habitat" / "info_semantic.json"
+    doc = json.loads(info.read_text())
+    break_it(doc)
+    info.write_text(json.dumps(doc))
+    with pytest.raises(InputError, match=message) as e:
+        ingest(bad, tmp_path / "wd", IngestConfig())
+    assert e.value.path == info
+    assert not (tmp_path / "wd" / "ingest").exists()
+
+
+def test_bad_ply_header_count_names_the_file(replica_scene, tmp_path):
+    import shutil
+
+    src, _ = replica_scene
+    bad = tmp_path / "bad"
+    shutil.copytree(src, bad)
+    ply = bad / "habitat" / "mesh_semantic.ply"
+    raw = ply.read_bytes()
+    for count, msg in ((b"abc", "bad PLY header line 'element vertex abc"), (b"-", "negative")):
+        ply.write_bytes(raw.replace(b"element vertex ", b"element vertex " + count, 1))
+        with pytest.raises(InputError, match=msg) as e:
+            ingest(bad, tmp_path / "wd", IngestConfig())
+        assert e.value.path == ply
