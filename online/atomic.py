@@ -55,6 +55,21 @@ def atomic_path(path: str | Path):
             tmp.unlink()
 
 
+def read_json(path: str | Path, kind: type = dict, what: str = "file"):
+    """The JSON document of ``path``, which must be a ``kind`` (dict or list); InputError naming
+    the file when it is unreadable, not JSON or of another shape (``what`` says what it is)."""
+    import json
+
+    path = Path(path)
+    try:
+        doc = json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise InputError(path, f"{what} is not valid JSON ({exc})") from exc
+    if not isinstance(doc, kind):
+        raise InputError(path, f"{what} holds a {type(doc).__name__}, not a {kind.__name__}")
+    return doc
+
+
 def write_bytes(path: str | Path, data: bytes) -> None:
     """Atomically write ``data`` to ``path``."""
     with atomic_path(path) as tmp:

@@ -44,7 +44,12 @@ def recorded_source(workdir: Path) -> Path:
         raise InputError(
             workdir, "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
         )
-    return Path(json.loads(p.read_text())["source"])
+    from online.atomic import read_json
+
+    doc = read_json(p, what="the work directory's source record")
+    if not isinstance(doc.get("source"), str):
+        raise InputError(p, "the work directory's source record names no 'source'")
+    return Path(doc["source"])
 
 
 def run(src: str | Path, workdir: str | Path, wf: Workflow, upto: str | None = None,

@@ -46,9 +46,10 @@ def read_done(path: Path) -> dict | None:
     if not p.is_file():
         return None
     try:
-        return json.loads(p.read_text())
-    except (OSError, json.JSONDecodeError):
+        doc = json.loads(p.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
         return None
+    return doc if isinstance(doc, dict) else None
 
 
 def dir_digest(path: Path) -> str:
@@ -283,7 +284,7 @@ def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_met
     inputs = {e.obj.id: {s: r["digest"] for s, r in e.records.items()} for e in entries}
     key = stage_key(stage, cfg, {"objects": json.dumps(inputs, sort_keys=True)})
     rec_path = Path(workdir) / name / DONE
-    rec = json.loads(rec_path.read_text()) if rec_path.is_file() else None
+    rec = read_done(rec_path.parent)
     if rec and rec.get("key") == key and rec.get("out") == str(out_path) and out_path.is_file():
         return asdict(Event("*", name, "cached"))
     t0 = time.perf_counter()

@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import write_text
+from online.atomic import read_json, write_text
 from online.crop import CropConfig, prepare_batch
 from online.errors import InputError
 from online.views import read_views
@@ -69,7 +69,7 @@ def read_embed_output(folder: str | Path) -> tuple[np.ndarray | None, dict]:
     meta_path = folder / EMBED_META
     if not meta_path.is_file():
         raise InputError(meta_path, "missing: the embed stage has not run for this object")
-    meta = json.loads(meta_path.read_text())
+    meta = read_json(meta_path, what="embed stage metadata")
     if not meta.get("embeddings", False):
         return None, meta
     path = folder / "embeddings.npy"

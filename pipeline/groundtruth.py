@@ -16,7 +16,6 @@ Errors name the file and the problem (InputError).
 
 from __future__ import annotations
 
-import json
 import re
 from pathlib import Path
 
@@ -152,10 +151,9 @@ def _read_scannet_mesh(path: Path):
 
 
 def _json(path: Path) -> dict:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError) as exc:
-        raise InputError(path, f"not valid JSON ({exc})") from exc
+    from online.atomic import read_json
+
+    return read_json(path)
 
 
 def scannet_objects(mesh_path: Path, segs_path: Path, agg_path: Path):

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import atomic_path
+from online.atomic import atomic_path, read_json
 from online.crop import CropConfig, thumbnail
 from online.errors import InputError
 from online.library import SCHEMA, SCHEMA_VERSION, priorlib_version
@@ -186,7 +186,7 @@ def _crop_dict() -> dict:
 
 def _write_object(g, e: IndexEntry, config: IndexConfig, crop: CropConfig, kw: dict) -> None:
     clean_dir, render_dir, fit_dir = e.dirs["clean"], e.dirs["render"], e.dirs["fit"]
-    clean_meta = json.loads((clean_dir / "meta.json").read_text())
+    clean_meta = read_json(clean_dir / "meta.json", what="clean stage metadata")
     tensors, meta = load_fit(fit_dir / "model.safetensors")
     K, T, thumb = read_views_meta(render_dir / "views.h5", crop, config.thumbnail_size)
     T_wc = np.asarray(clean_meta.get("T_world_canonical", np.eye(4)), np.float64).reshape(4, 4)

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import atomic_path, write_text
+from online.atomic import atomic_path, read_json, write_text
 from online.configs import config_hash, to_dict
 from online.errors import InputError
 from online.sequence import VMAP_BACKGROUND_CLASS_IDS
@@ -224,7 +224,7 @@ def read_folder(src: Path, cfg: IngestConfig):
             src, f"no mesh files ({', '.join(MESH_SUFFIXES)}) and no habitat/mesh_semantic.ply"
         )
     names_path = src / "classes.json"
-    names = json.loads(names_path.read_text()) if names_path.is_file() else {}
+    names = read_json(names_path, what="class names") if names_path.is_file() else {}
     stems = [p.stem for p in files]
     for p in files:
         oid = p.stem if stems.count(p.stem) == 1 else f"{p.stem}{p.suffix.replace('.', '_')}"
@@ -254,8 +254,8 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
     manifest_path = out / "manifest.json"
     stamp = {"source": str(src), "files": _source_stamp(src) if src.is_dir() else {},
              "config": config_hash(cfg)}  # fmt: skip
-    if manifest_path.is_file():
-        old = json.loads(manifest_path.read_text())
+    old = _read_json_or_none(manifest_path)  # a corrupt manifest: ingest again
+    if old is not None:
         if old.get("stamp") == stamp and all(
             Path(o["path"]).is_file() for o in old["objects"] if o["keep"]
         ):
@@ -313,9 +313,25 @@ def _from_json(d: dict) -> IngestedObject:
     return IngestedObject(info, d["keep"], d["reason"], d["digest"], d["path"])
 
 
+def _read_json_or_none(path: Path) -> dict | None:
+    """A cache file's JSON object, or None when it is missing or corrupt."""
+    try:
+        return read_json(path) if path.is_file() else None
+    except InputError:
+        return None
+
+
 def read_manifest(workdir: str | Path) -> list[IngestedObject] | None:
     """The objects of the last ingest of ``workdir`` (None before any)."""
     p = Path(workdir) / "ingest" / "manifest.json"
     if not p.is_file():
         return None
-    return [_from_json(o) for o in json.loads(p.read_text())["objects"]]
+    doc = read_json(p, what="ingest manifest")
+    try:
+        return [_from_json(o) for o in doc["objects"]]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(
+            p,
+            f"ingest manifest is malformed ({type(exc).__name__}: {exc}); "
+            "run 'priorlib clean' again",
+        ) from exc

@@ -110,7 +110,7 @@ def status(workdir: Path) -> dict:
     doc = {"workdir": str(workdir), "workflow": wf.name, "objects": rows}
     for name in registry.GLOBAL_STAGES:
         p = Path(workdir) / name / "done.json"
-        doc[name] = json.loads(p.read_text()) if p.is_file() else None
+        doc[name] = read_done(p.parent)
     return doc
 
 

@@ -46,6 +46,17 @@ class ExecutionConfig:
     jobs: int = 1
     """Number of batch jobs the cluster asks for (each runs ``cluster_options.processes`` workers)."""
 
+    def __post_init__(self):
+        if self.executor not in ("local", "dask"):
+            raise ValueError(f"execution.executor: unknown executor {self.executor!r} "
+                             "(local or dask)")  # fmt: skip
+        if self.cluster not in (None, "slurm", "pbs", "sge", "lsf"):
+            raise ValueError(f"execution.cluster: unknown cluster kind {self.cluster!r} "
+                             "(slurm, pbs, sge or lsf)")  # fmt: skip
+        if self.workers < 0 or self.threads_per_worker < 0 or self.jobs < 0:
+            raise ValueError(f"execution: workers, threads_per_worker and jobs must be >= 0, "
+                             f"got {self.workers}, {self.threads_per_worker}, {self.jobs}")  # fmt: skip
+
 
 @dataclass
 class Workflow:
