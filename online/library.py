@@ -182,7 +182,11 @@ class Library:
                 self.path, f"not a priorlib library (HDF5 file with schema {schema!r})"
             )
         version = a.get("schema_version")
-        if version is None or int(version) != SCHEMA_VERSION:
+        try:
+            ok = version is not None and int(version) == SCHEMA_VERSION
+        except (TypeError, ValueError):
+            ok = False
+        if not ok:
             raise InputError(
                 self.path,
                 f"library schema version {version}, this priorlib reads version {SCHEMA_VERSION}: "
@@ -287,6 +291,7 @@ class Library:
 
     # -- per object ---------------------------------------------------------------------------
     def _group(self, obj_id: str):
+        """The object's HDF5 group; KeyError (only) when the library has no such object."""
         if obj_id not in self._f["objects"]:
             raise KeyError(f"{self.path}: no object {obj_id!r} (has {len(self)} objects)")
         return self._f["objects"][obj_id]
@@ -298,9 +303,15 @@ class Library:
             yield
         except (OSError, RuntimeError, json.JSONDecodeError) as exc:
             raise InputError(self.path, f"cannot read {what} (corrupt file?): {exc}") from exc
+        except (KeyError, ValueError, TypeError) as exc:  # a dataset or attribute missing
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(self.path, f"{what} is incomplete or malformed "
+                             f"({type(exc).__name__}: {exc})") from exc  # fmt: skip
 
     def info(self, obj_id: str) -> ObjectRecord:
         """Everything about ``obj_id`` except its parameters."""
+        self._group(obj_id)  # KeyError for an id the library does not have
         with self._reading(f"object {obj_id!r}"):
             return self._info(obj_id)
 

@@ -120,6 +120,25 @@ def test_refuses_bad_files(lib, tmp_path):
         InputError, match="v2.h5: library schema version 2, this priorlib reads version 1"
     ):
         Library(other)
+    with h5py.File(other, "r+") as f:
+        f.attrs["schema_version"] = "one"
+    with pytest.raises(InputError, match="v2.h5: library schema version one"):
+        Library(other)
+    # an object missing a dataset, an attribute or its model: InputError naming the file and
+    # the object; an id the library does not have stays a KeyError
+    holed = tmp_path / "holed.h5"
+    shutil.copy(path, holed)
+    with h5py.File(holed, "r+") as f:
+        oid, oid2 = list(f["objects"])[:2]
+        del f["objects"][oid]["box"]
+        del f["objects"][oid2]["model"]
+    with Library(holed) as L:
+        with pytest.raises(InputError, match=f"holed.h5: object '{oid}' is incomplete"):
+            L.info(oid)
+        with pytest.raises(InputError, match=f"holed.h5: the model of '{oid2}' is incomplete"):
+            L.load_model(oid2)
+        with pytest.raises(KeyError, match="no object 'nope'"):
+            L.info("nope")
     with pytest.raises(InputError, match="dimension 32 .*query encoder gives 512"):
         Library(path, expected_dim=512)
     # damaged bytes inside a compressed dataset: an InputError when read, not an HDF5 trace
