@@ -191,7 +191,12 @@ def run(args: argparse.Namespace) -> int:
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
         idx = idx[: args.frames]
-    cfg, mapper = _make_mapper(args, seq, idx)
+    try:
+        cfg, mapper = _make_mapper(args, seq, idx)
+    except ValueError as exc:  # a setting out of range (the configs check themselves)
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(args.config, f"bad mapper settings: {exc}") from exc
     t0 = time.perf_counter()
     log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
@@ -206,6 +211,15 @@ def _check_flags(args) -> None:
     """Flag combinations that cannot work: InputError before anything is read."""
     if args.erode < 0:
         raise InputError(None, f"--erode must be >= 0, got {args.erode}")
+    for flag, v, lo in (("--voxel", args.voxel, 1e-6), ("--grid", args.grid, 2),
+                        ("--rays", args.rays, 1), ("--keyframe-every", args.keyframe_every, 1),
+                        ("--steps-per-frame", args.steps_per_frame, 0), ("--stride", args.stride, 1),
+                        ("--frames", args.frames, 0), ("--background-voxel", args.background_voxel, 1e-6),
+                        ("--prior-tries", args.prior_tries, 0)):  # fmt: skip
+        if v is not None and v < lo:
+            raise InputError(None, f"{flag} must be >= {lo:g}, got {v}")
+    if args.intrinsics and not (args.intrinsics[0] > 0 and args.intrinsics[1] > 0):
+        raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {args.intrinsics[:2]}")
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
     if args.async_priors and (args.encoder is None or args.oracle_priors):

@@ -1,0 +1,57 @@
+"""priorlib-map's argument and output-folder checks (the mapping itself: test_mapper, test_tsdf)."""
+
+from __future__ import annotations
+
+import pytest
+
+from online.mapcmd import main
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--keyframe-every", "0"], "--keyframe-every must be >= 1, got 0"),
+        (["--rays", "0"], "--rays must be >= 1"),
+        (["--voxel", "-1"], "--voxel must be >= 1e-06"),
+        (["--grid", "1"], "--grid must be >= 2"),
+        (["--stride", "0"], "--stride must be >= 1"),
+        (["--intrinsics", "0", "0", "1", "1"], "FX and FY must be > 0"),
+        (["--erode", "-1"], "--erode must be >= 0"),
+        (["--oracle-priors"], "--oracle-priors needs --library"),
+    ],
+)
+def test_bad_flags_exit_2_before_reading_anything(tmp_path, capsys, flags, message):
+    out = tmp_path / "out"
+    assert main([str(tmp_path / "no_sequence"), "-o", str(out), "--quiet", *flags]) == 2
+    assert message in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_a_config_out_of_range_names_the_file(tmp_path, capsys):
+    bad = tmp_path / "cfg.yaml"
+    bad.write_text("keyframe_every: -3\n")
+    seq = tmp_path / "seq"
+    import numpy as np
+
+    from online.sequence import write_vmap_replica
+
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
+    write_vmap_replica(seq, [(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
+                              K, np.eye(4))])  # fmt: skip
+    assert main([str(seq), "-o", str(tmp_path / "o"), "--config", str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cfg.yaml: bad mapper settings: keyframe_every" in err
+
+
+def test_never_replaces_a_folder_that_is_not_a_map(tmp_path, capsys):
+    """-o naming a file or someone's non-empty folder is refused before mapping; both stay."""
+    f = tmp_path / "notes.txt"
+    f.write_text("mine")
+    assert main([str(tmp_path / "seq"), "-o", str(f), "--quiet"]) == 2
+    assert "exists and is a file" in capsys.readouterr().err
+    mine = tmp_path / "results"
+    mine.mkdir()
+    (mine / "thesis.tex").write_text("x")
+    assert main([str(tmp_path / "seq"), "-o", str(mine), "--quiet"]) == 2
+    assert "not an output of this command (no report.json)" in capsys.readouterr().err
+    assert f.read_text() == "mine" and (mine / "thesis.tex").read_text() == "x"
