@@ -14,11 +14,11 @@ protocol.
 from __future__ import annotations
 
 import argparse
-import json
 from pathlib import Path
 
 import numpy as np
 
+from online.atomic import read_json
 from online.errors import InputError
 from pipeline.evalcmd import METRIC_COLUMNS as _COLS
 
@@ -40,17 +40,32 @@ def load_run(path: Path) -> tuple[str, dict]:
             break
     else:
         raise InputError(path, "no metrics.json (here or in eval/): run priorlib evaluate first")
-    try:
-        doc = json.loads(metrics.read_text())
-    except json.JSONDecodeError as exc:
-        raise InputError(metrics, f"not valid JSON ({exc})") from exc
+    doc = read_json(metrics, what="metrics.json")
+    _check_doc(metrics, doc)
     folder = metrics.parent
     label = folder.parent.name if folder.name == "eval" else folder.name
     report = Path(doc.get("map", folder.parent)) / "report.json"
     if report.is_file():
-        method = json.loads(report.read_text()).get("method", "neural")
+        method = read_json(report, what="report.json").get("method", "neural")
         label = f"{label} ({method})"
     return label, doc
+
+
+def _check_doc(path: Path, doc: dict) -> None:
+    """metrics.json as ``priorlib evaluate`` writes it, else InputError naming it."""
+    if not isinstance(doc.get("scene"), str):
+        raise InputError(path, "metrics.json names no 'scene' (not written by priorlib evaluate)")
+    for proto, res in doc.items():
+        if not (isinstance(res, dict) and "objects" in res):
+            continue
+        objs, missing = res["objects"], res.get("missing", [])
+        ok = isinstance(objs, dict) and isinstance(missing, list) and all(
+            isinstance(m, dict) and all(isinstance(m.get(k), (int, float)) for _, k in _COLS)
+            for m in objs.values()
+        )  # fmt: skip
+        if not ok:
+            raise InputError(path, f"protocol {proto!r} is malformed: 'objects' must map ids "
+                             "to their metrics, 'missing' be a list")  # fmt: skip
 
 
 def compare(docs: list[tuple[str, dict]], protocols=None) -> dict:

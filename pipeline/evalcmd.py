@@ -65,12 +65,16 @@ def _sequence_path(args) -> Path | None:
         return args.sequence
     report = args.map / "report.json"
     if report.is_file():
-        try:
-            seq = json.loads(report.read_text()).get("sequence")
-        except json.JSONDecodeError as exc:
-            raise InputError(report, f"not valid JSON ({exc})") from exc
+        from online.atomic import read_json
+
+        seq = read_json(report, what="report.json").get("sequence")
         if seq and Path(seq).is_dir():
             return Path(seq)
+        if seq:
+            import warnings
+
+            warnings.warn(f"{report}: its sequence {seq} is gone; give --sequence for the seen "
+                          "protocols", stacklevel=2)  # fmt: skip
     return None
 
 

@@ -46,3 +46,19 @@ def test_refuses_runs_it_cannot_compare(tmp_path, cli):
     res = cli("compare", a, tmp_path / "nothing")
     assert res.returncode == 2 and "no metrics.json" in res.stderr and "nothing" in res.stderr
     assert not (tmp_path / "x.md").exists()
+
+
+def test_malformed_metrics_name_their_file(tmp_path, cli):
+    a = _run(tmp_path, "a", {"3": (1.0, 1.0, 1.0, 1.0)})
+    for name, text, msg in (
+        ("list", "[1, 2]", "holds a list, not a dict"),
+        ("noscene", json.dumps({"seen": {"objects": {}, "missing": []}}), "names no 'scene'"),
+        ("objs", json.dumps({"scene": "s", "seen": {"objects": [1], "missing": []}}),
+         "protocol 'seen' is malformed"),
+    ):  # fmt: skip
+        d = tmp_path / name
+        d.mkdir()
+        (d / "metrics.json").write_text(text)
+        res = cli("compare", a, d)
+        assert res.returncode == 2, res.stderr
+        assert f"{name}/metrics.json" in res.stderr and msg in res.stderr, res.stderr
