@@ -91,13 +91,25 @@ class VmapReplicaSequence(_Sequence):
         traj = self.root / "traj_w_c.txt"
         if not traj.is_file():
             raise InputError(traj, "not found: not a vMAP Replica sequence")
+        import warnings
+
         try:
-            rows = np.loadtxt(traj, ndmin=2)
+            with warnings.catch_warnings():  # numpy warns on an empty file: an error here
+                warnings.simplefilter("ignore", UserWarning)
+                rows = np.loadtxt(traj, ndmin=2)
         except ValueError as exc:
             raise InputError(traj, f"not a list of 4×4 matrices ({exc})") from exc
-        if rows.shape[1] != 16 or not np.isfinite(rows).all():
-            raise InputError(traj, f"each line must hold 16 finite numbers, got {rows.shape[1]}")
+        if rows.size == 0:
+            raise InputError(traj, "holds no poses")
+        if rows.shape[1] != 16:
+            raise InputError(traj, f"each line must hold 16 numbers, got {rows.shape[1]}")
+        bad = np.flatnonzero(~np.isfinite(rows).all(1))
+        if len(bad):
+            raise InputError(traj, f"line {bad[0] + 1} holds a non-finite number")
         self.poses = rows.reshape(-1, 4, 4)
+        n_rgb = len(list((self.root / "rgb").glob("rgb_*.png")))
+        if n_rgb > len(self.poses):
+            raise InputError(traj, f"{len(self.poses)} poses for {n_rgb} frames in rgb/")
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
         cam = self.root / "camera.json"
         if K is None and cam.is_file():
@@ -115,8 +127,10 @@ class VmapReplicaSequence(_Sequence):
         inst_path = self.root / "semantic_instance" / f"semantic_instance_{i}.png"
         inst = _read(inst_path, (np.uint16, np.uint8, np.int32), 2).astype(np.int64)
         if not color.shape[:2] == depth.shape == inst.shape:
-            raise InputError(inst_path, f"frame {i}: image sizes differ: colour {color.shape[:2]}, "
-                             f"depth {depth.shape}, instances {inst.shape}")  # fmt: skip
+            odd = (f"depth/depth_{i}.png" if color.shape[:2] == inst.shape else
+                   f"rgb/rgb_{i}.png" if depth.shape == inst.shape else str(inst_path))  # fmt: skip
+            raise InputError(self.root / odd, f"frame {i}: image sizes differ: colour "
+                             f"{color.shape[:2]}, depth {depth.shape}, instances {inst.shape}")  # fmt: skip
         cls_path = self.root / "semantic_class" / f"semantic_class_{i}.png"
         if self.background and cls_path.is_file():
             cls = _read(cls_path, (np.uint8, np.uint16, np.int32), 2)
@@ -269,7 +283,13 @@ class ScanNetSequence(_Sequence):
         except ValueError as exc:
             raise InputError(kpath, f"not a 4×4 matrix ({exc})") from exc
         self.K = K4[:3, :3].copy()
-        names = sorted((self.root / "pose").glob("*.txt"), key=lambda p: int(p.stem))
+        names = list((self.root / "pose").glob("*.txt"))
+        odd = [p for p in names if not p.stem.isdigit()]
+        if odd:
+            raise InputError(odd[0], "not a frame's pose: names are <frame number>.txt")
+        if not names:
+            raise InputError(self.root / "pose", "no pose files (<frame number>.txt)")
+        names.sort(key=lambda p: int(p.stem))
         self.ids, self.poses = [], []
         for p in names:
             try:

@@ -54,9 +54,23 @@ def test_bad_sequences_name_the_file(tmp_path):
     seq = VmapReplicaSequence(tmp_path / "seq")
     with pytest.raises(InputError, match="depth_1.png: not a readable image"):
         seq[1]
-    (tmp_path / "seq" / "traj_w_c.txt").write_text("1 2 3\n")
-    with pytest.raises(InputError, match="16 finite numbers"):
-        VmapReplicaSequence(tmp_path / "seq")
+    traj = tmp_path / "seq" / "traj_w_c.txt"
+    good = traj.read_text()
+    for text, msg in (("1 2 3\n", "each line must hold 16 numbers, got 3"),
+                      ("", "holds no poses"),
+                      (good.splitlines()[0] + "\n" + " ".join(["nan"] * 16) + "\n",
+                       "line 2 holds a non-finite number"),
+                      (good.splitlines()[0] + "\n", "1 poses for 2 frames in rgb/")):  # fmt: skip
+        traj.write_text(text)
+        with pytest.raises(InputError, match=msg):
+            VmapReplicaSequence(tmp_path / "seq")
+    traj.write_text(good)
+    # a depth image of another size is named as the odd one
+    from PIL import Image
+
+    Image.fromarray(np.zeros((5, 7), np.uint16)).save(tmp_path / "seq" / "depth" / "depth_1.png")
+    with pytest.raises(InputError, match=r"depth/depth_1.png: frame 1: image sizes differ"):
+        VmapReplicaSequence(tmp_path / "seq")[1]
 
 
 def test_filter_object_depth_worked_examples():
@@ -153,6 +167,14 @@ def test_scannet_export_is_read_at_depth_resolution(tmp_path):
         np.testing.assert_array_equal(T, f.T_world_cam)
     with pytest.raises(InputError, match="intrinsic_depth.txt: not found"):
         ScanNetSequence(tmp_path)
+    pose = tmp_path / "scan" / "pose"
+    (pose / "0 (copy).txt").write_text((pose / "0.txt").read_text())
+    with pytest.raises(InputError, match=r"0 \(copy\).txt: not a frame's pose"):
+        ScanNetSequence(tmp_path / "scan")
+    for p in pose.iterdir():
+        p.unlink()
+    with pytest.raises(InputError, match="pose: no pose files"):
+        ScanNetSequence(tmp_path / "scan")
 
 
 def test_map_command_reads_a_scannet_export(tmp_path):
