@@ -146,6 +146,8 @@ def cmd_build(args) -> int:
     from pipeline.build import run
 
     lib = Path(args.library)
+    if lib.is_dir():
+        raise InputError(lib, "is a folder: -o names the library file (LIB.h5)")
     workdir = args.workdir or lib.with_name(lib.name + ".work")
     wf = _workflow(args, workdir)
     result = run(args.src, workdir, wf, upto=None, only=args.objects, library=lib,

@@ -76,7 +76,7 @@ def array_digest(*arrays: np.ndarray) -> str:
 
 def _check_arrays(path: Path, v: np.ndarray, f: np.ndarray, what: str) -> None:
     if len(v) == 0 or len(f) == 0:
-        raise InputError(path, f"{what} has no {'vertices' if len(v) == 0 else 'faces'}")
+        raise InputError(path, f"{what} has no {'faces' if len(f) == 0 else 'vertices'}")
     if not np.isfinite(v).all():
         bad = int((~np.isfinite(v)).any(axis=1).sum())
         raise InputError(path, f"{what} has {bad} vertices with NaN/inf coordinates")
