@@ -129,7 +129,8 @@ def full_fit(views: ViewSet, gt, device: str, steps: int) -> dict:
 def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict:
     """Online mapping of ``n_objects`` ellipsoids in a row seen from a circle of cameras:
     seconds per frame with all objects in one stacked step (the mapper) vs mapped one at a
-    time (one mapper per object, the others ignored) — the paper's "main slowness"."""
+    time (one mapper per object, the others ignored) — the paper's "main slowness" — and,
+    for scale, object-level TSDF fusion of the same frames (:mod:`online.tsdf`, 5 mm)."""
     from online.camera import intrinsics_from_fov, look_at
     from online.mapper import MapperConfig, ObjectMapper
     from online.model.config import FitConfig
@@ -161,11 +162,22 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
             ts.append(time.perf_counter() - t0)
         return float(np.median(ts[1:] if len(ts) > 1 else ts))
 
+    def tsdf_per_frame() -> float:  # the paper's baseline, object-level TSDF fusion (CPU)
+        from online.tsdf import ObjectTSDF
+
+        m, ts = ObjectTSDF(), []
+        for f in frames:
+            t0 = time.perf_counter()
+            m.add_frame(*f)
+            ts.append(time.perf_counter() - t0)
+        return float(np.median(ts[1:] if len(ts) > 1 else ts))
+
     batched = per_frame((0,))
     alone = sum(per_frame(tuple(j for j in range(n_objects + 1) if j != k + 1))
                 for k in range(n_objects))  # fmt: skip
     return {"objects": n_objects, "frames": n_frames, "batched_s_per_frame": batched,
-            "one_by_one_s_per_frame": alone, "speedup": alone / batched}  # fmt: skip
+            "one_by_one_s_per_frame": alone, "speedup": alone / batched,
+            "tsdf_s_per_frame": tsdf_per_frame()}  # fmt: skip
 
 
 def main() -> None:

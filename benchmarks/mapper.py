@@ -3,7 +3,8 @@
 The scene of ``benchmarks/gpu_check.py``'s mapper check (analytic ellipsoids in a row, a circle
 of cameras; :func:`benchmarks.gpu_check.mapper_timing`): 3 steps × 9600 rays per object and frame,
 all objects in one stacked step (the mapper) side by side with one mapper per object (the
-baseline: the paper's sequential per-object fitting). Median seconds per frame after the first.
+baseline: the paper's sequential per-object fitting), and object-level TSDF fusion of the same
+frames (the paper's other baseline). Median seconds per frame after the first.
 
     python benchmarks/mapper.py [--device cpu] [--objects 1,2,4] [--frames 8] [--size 320]
 
@@ -38,10 +39,12 @@ def main() -> None:
     torch.set_num_threads(os.cpu_count() or 1)
     rows = [mapper_timing(args.device, int(n), args.frames, args.size)
             for n in args.objects.split(",")]  # fmt: skip
-    print(f"{'objects':>8} {'batched s/frame':>16} {'one by one s/frame':>19} {'speed-up':>9}")
+    print(f"{'objects':>8} {'batched s/frame':>16} {'one by one s/frame':>19} {'speed-up':>9} "
+          f"{'TSDF s/frame':>13}")  # fmt: skip
     for r in rows:
         print(f"{r['objects']:>8} {r['batched_s_per_frame']:16.2f} "
-              f"{r['one_by_one_s_per_frame']:19.2f} {r['speedup']:9.2f}")  # fmt: skip
+              f"{r['one_by_one_s_per_frame']:19.2f} {r['speedup']:9.2f} "
+              f"{r['tsdf_s_per_frame']:13.4f}")  # fmt: skip
     doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                        "python": sys.version, "device": args.device},
            "args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}  # fmt: skip

@@ -156,8 +156,8 @@ def write_scene(out: str | Path, spec: SceneSpec | None = None) -> dict:
     stray quads added), ``path``.
     """
     spec = spec or SceneSpec()
-    if spec.n_objects < 1 or spec.resolution < 2:
-        raise InputError(None, f"need objects >= 1 and resolution >= 2, got {spec.n_objects}, "
+    if spec.n_objects < 0 or spec.resolution < 2:
+        raise InputError(None, f"need objects >= 0 and resolution >= 2, got {spec.n_objects}, "
                          f"{spec.resolution}")  # fmt: skip
     rng = np.random.default_rng(spec.seed)
     out = Path(out)
@@ -230,6 +230,8 @@ def _add_traps(spec, rng, add, truth, verts, quads, oids, cols):
     v, q = make_box(4, (0.1, 0.1, 0.1))
     truth["no_class"].append(add(v + [0.0, 0.0, 0.05], q, -1))
     # stray outlier faces: a few quads with the first real object's id, 1.5 m above it
+    if not truth["objects"]:
+        return
     first = next(iter(truth["objects"]))
     g = np.linspace(0, 0.04, 3)
     a, b = np.meshgrid(g, g, indexing="ij")
