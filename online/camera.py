@@ -32,15 +32,21 @@ __all__ = [
 ]
 
 
-def _check_pose(T: np.ndarray, name: str = "T_world_cam") -> np.ndarray:
+def _check_pose(T: np.ndarray, name: str = "T_world_cam", single: bool = False) -> np.ndarray:
+    """T as float64 (..., 4, 4); ``single``: exactly one (4, 4) pose."""
     T = np.asarray(T, dtype=np.float64)
+    if single and T.shape != (4, 4):
+        raise ValueError(f"{name} must have shape (4, 4) (one camera), got {T.shape}")
     if T.shape[-2:] != (4, 4):
         raise ValueError(f"{name} must have shape (..., 4, 4), got {T.shape}")
     return T
 
 
-def _check_K(K: np.ndarray) -> np.ndarray:
+def _check_K(K: np.ndarray, single: bool = False) -> np.ndarray:
+    """K as float64 (..., 3, 3); ``single``: exactly one (3, 3) matrix."""
     K = np.asarray(K, dtype=np.float64)
+    if single and K.shape != (3, 3):
+        raise ValueError(f"K must have shape (3, 3) (one camera), got {K.shape}")
     if K.shape[-2:] != (3, 3):
         raise ValueError(f"K must have shape (..., 3, 3), got {K.shape}")
     return K
@@ -127,17 +133,16 @@ def pixel_grid(width: int, height: int) -> np.ndarray:
 
 
 def camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int):
-    """World-frame rays through every pixel centre, row-major.
+    """World-frame rays through every pixel centre, row-major, of one camera: K (3, 3),
+    T_world_cam (4, 4).
 
     Direction ``d_world = R · K⁻¹ [u, v, 1]ᵀ`` (not unit length: its camera-frame z is 1),
     so the ray parameter of a hit is its z-depth.
 
     Returns: origins (H*W, 3) float64, directions (H*W, 3) float64.
     """
-    K = _check_K(K)
-    T = _check_pose(T_world_cam)
-    if K.ndim != 2 or T.ndim != 2:
-        raise ValueError(f"camera_rays takes one camera: K {K.shape}, T {T.shape}")
+    K = _check_K(K, single=True)
+    T = _check_pose(T_world_cam, single=True)
     uv = pixel_grid(width, height)
     pix = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1)
     d_cam = pix @ np.linalg.inv(K).T
@@ -155,8 +160,8 @@ def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
     points = np.asarray(points, dtype=np.float64)
     if points.ndim != 2 or points.shape[1] != 3:
         raise ValueError(f"points must be (N, 3), got {points.shape}")
-    K = _check_K(K)
-    T_cw = invert_pose(T_world_cam)
+    K = _check_K(K, single=True)
+    T_cw = invert_pose(_check_pose(T_world_cam, single=True))
     p_cam = points @ T_cw[:3, :3].T + T_cw[:3, 3]
     z = p_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -166,16 +171,21 @@ def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
     return uv, z
 
 
-def box_image_rect(box_min, box_max, K: np.ndarray, T_world_cam: np.ndarray, width: int,
-                   height: int, pad: int = 1) -> tuple[int, int, int, int]:  # fmt: skip
-    """Pixel rectangle (x0, y0, x1, y1), inclusive, that holds the image of an axis-aligned box.
+def box_image_rect(box_min: np.ndarray, box_max: np.ndarray, K: np.ndarray,
+                   T_world_cam: np.ndarray, width: int, height: int,
+                   pad: int = 1) -> tuple[int, int, int, int]:  # fmt: skip
+    """Pixel rectangle (x0, y0, x1, y1), inclusive, that holds the image of an axis-aligned box
+    (box_min, box_max (3,) world) in one camera (K (3, 3), T_world_cam (4, 4)).
 
     The bounding rectangle of the 8 projected corners, widened by ``pad`` pixels and clipped to
     the image: the box is convex, so its image lies in the corners' convex hull, hence in that
     rectangle. A corner at or behind the camera gives the whole image. Empty when x1 < x0 or
     y1 < y0 (the box is beside the image).
     """
-    corners = np.array(np.meshgrid(*zip(box_min, box_max), indexing="ij")).reshape(3, -1).T
+    lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
+    if lo.shape != (3,) or hi.shape != (3,):
+        raise ValueError(f"box_min and box_max must be (3,), got {lo.shape}, {hi.shape}")
+    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
     uv, z = project(corners, K, T_world_cam)
     if not (z > 1e-9).all():
         return 0, 0, width - 1, height - 1
@@ -195,8 +205,8 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray)
     depth = np.asarray(depth)
     if depth.ndim != 2:
         raise ValueError(f"depth must be (H, W), got {depth.shape}")
-    K = _check_K(K)
-    T = _check_pose(T_world_cam)
+    K = _check_K(K, single=True)
+    T = _check_pose(T_world_cam, single=True)
     ys, xs = np.nonzero(depth > 0)  # only the valid pixels, row-major
     pix = np.stack([xs, ys, np.ones_like(xs)], axis=-1).astype(np.float64)
     d_world = (pix @ np.linalg.inv(K).T) @ T[:3, :3].T

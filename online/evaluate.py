@@ -73,6 +73,8 @@ def sample_depth(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         raise ValueError(f"depth must be (H, W), got {depth.shape}")
     H, W = depth.shape
     u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
+    if u.ndim != 1 or u.shape != v.shape:
+        raise ValueError(f"u and v must be (N,) of one length, got {u.shape}, {v.shape}")
     x0 = np.clip(np.floor(u).astype(np.int64), 0, W - 1)
     y0 = np.clip(np.floor(v).astype(np.int64), 0, H - 1)
     x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
@@ -197,7 +199,10 @@ def error_colors(dist: np.ndarray, vmax: float = 0.02) -> np.ndarray:
     """
     if not vmax > 0:
         raise ValueError(f"vmax must be > 0, got {vmax}")
-    t = np.clip(np.asarray(dist, np.float64) / vmax, 0.0, 1.0) * 2.0
+    dist = np.asarray(dist, np.float64)
+    if dist.ndim != 1:
+        raise ValueError(f"dist must be (N,), got {dist.shape}")
+    t = np.clip(dist / vmax, 0.0, 1.0) * 2.0
     i = np.minimum(t.astype(np.int64), 1)
     f = (t - i)[:, None]
     return ((1 - f) * _RAMP[i] + f * _RAMP[i + 1]).astype(np.float32)

@@ -38,8 +38,12 @@ def point_metrics(
     """
     from scipy.spatial import cKDTree
 
-    pred = np.asarray(pred, dtype=np.float64).reshape(-1, 3)
-    gt = np.asarray(gt, dtype=np.float64).reshape(-1, 3)
+    pred = np.asarray(pred, dtype=np.float64)
+    gt = np.asarray(gt, dtype=np.float64)
+    if pred.size == 0:
+        pred = pred.reshape(0, 3)
+    if pred.ndim != 2 or pred.shape[1] != 3 or gt.ndim != 2 or gt.shape[1] != 3:
+        raise ValueError(f"pred and gt must be (N, 3) point sets, got {pred.shape}, {gt.shape}")
     if len(gt) == 0:
         raise ValueError("ground-truth point set is empty")
     out: dict[str, float] = {}
@@ -58,9 +62,13 @@ def point_metrics(
 
 
 def crop_to_box(mesh, box_min: np.ndarray, box_max: np.ndarray, enlarge: float = 1 / 0.9):
-    """Faces of ``mesh`` whose vertices all lie in the box scaled by ``enlarge`` about its centre."""
-    c = (np.asarray(box_min) + np.asarray(box_max)) / 2
-    h = (np.asarray(box_max) - np.asarray(box_min)) / 2 * enlarge
+    """Faces of ``mesh`` whose vertices all lie in the box (box_min, box_max (3,)) scaled by
+    ``enlarge`` about its centre."""
+    lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
+    if lo.shape != (3,) or hi.shape != (3,):
+        raise ValueError(f"box_min and box_max must be (3,), got {lo.shape}, {hi.shape}")
+    c = (lo + hi) / 2
+    h = (hi - lo) / 2 * enlarge
     inside = np.all(np.abs(mesh.vertices - c) <= h, axis=1)
     keep = inside[mesh.faces].all(axis=1)
     out = mesh.submesh([np.flatnonzero(keep)], append=True) if keep.any() else mesh.copy()

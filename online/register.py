@@ -111,6 +111,9 @@ def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.nda
     mask = np.asarray(mask, bool)
     if depth.shape != mask.shape or depth.ndim != 2:
         raise ValueError(f"depth and mask must be the same (H, W), got {depth.shape}, {mask.shape}")
+    points_world = np.asarray(points_world, np.float64)
+    if points_world.ndim != 2 or points_world.shape[1] != 3:
+        raise ValueError(f"points_world must be (N, 3), got {points_world.shape}")
     if len(points_world) == 0:
         return 0.0
     uv, z = project(points_world, K, T_world_cam)

@@ -47,6 +47,9 @@ def transfer_model(old: ObjectModel, new: ObjectModel, surface: np.ndarray, step
     Args: surface (S, 3) observed surface points (world); the learning rates and weight decay
     are the fit's (paper). Returns the last step's loss.
     """
+    surface = np.asarray(surface, np.float32)
+    if surface.ndim != 2 or surface.shape[1] != 3:
+        raise ValueError(f"surface must be (S, 3) points, got {surface.shape}")
     if old.K != 1 or new.K != 1:
         raise ValueError(f"single-object models needed, got K = {old.K} and {new.K}")
     if steps < 0 or n_points < 2:

@@ -32,8 +32,11 @@ def check_square_pixels(K: np.ndarray, backend: str) -> None:
 def pixel_dirs_cam(K: np.ndarray, width: int, height: int) -> np.ndarray:
     """Camera-frame ray directions ``K⁻¹ [u, v, 1]ᵀ`` through every pixel centre, row-major.
 
-    Their z component is 1, so a hit's ray parameter is its z-depth. Returns: (H*W, 3) float64.
+    Their z component is 1, so a hit's ray parameter is its z-depth. K (3, 3). Returns:
+    (H*W, 3) float64.
     """
+    if np.shape(K) != (3, 3):
+        raise ValueError(f"K must be (3, 3), got {np.shape(K)}")
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
     return pix @ np.linalg.inv(np.asarray(K, dtype=np.float64)).T
@@ -43,7 +46,11 @@ def zdepth_from_distance(distance: np.ndarray, K: np.ndarray, z0: float = 0.0) -
     """Convert ray distance (H, W) to z-depth: ``z = z0 + dist / ‖K⁻¹ [u, v, 1]ᵀ‖``.
 
     ``z0`` is the z-depth of the ray origins (Mitsuba starts camera rays on the near plane).
+    K (3, 3). Returns (H, W) float32.
     """
+    distance = np.asarray(distance)
+    if distance.ndim != 2:
+        raise ValueError(f"distance must be (H, W), got {distance.shape}")
     H, W = distance.shape
     norm = np.linalg.norm(pixel_dirs_cam(K, W, H), axis=1).reshape(H, W)
     return (z0 + distance / norm).astype(np.float32)
@@ -112,7 +119,11 @@ class ViewBuffer:
 
 
 def local_pose(T_world_cam: np.ndarray, offset: np.ndarray) -> np.ndarray:
-    """Pose in the object-centred frame used inside the renderers (world minus ``offset``)."""
+    """Pose (4, 4) in the object-centred frame used inside the renderers (world minus
+    ``offset`` (3,)). T_world_cam (4, 4)."""
     T = np.array(T_world_cam, dtype=np.float64)
+    if T.shape != (4, 4) or np.shape(offset) != (3,):
+        raise ValueError(f"T_world_cam must be (4, 4) and offset (3,), got {T.shape}, "
+                         f"{np.shape(offset)}")  # fmt: skip
     T[:3, 3] -= offset
     return T

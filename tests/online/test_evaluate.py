@@ -126,3 +126,15 @@ def test_error_colors_stops():
     assert_close(got, want.astype(np.float32))
     with pytest.raises(ValueError, match="vmax"):
         error_colors(np.zeros(2), vmax=0.0)
+
+
+def test_sample_depth_and_error_colors_refuse_other_shapes():
+    import numpy as np
+    import pytest
+
+    from online.evaluate import error_colors, sample_depth
+
+    with pytest.raises(ValueError, match=r"\(N,\) of one length, got \(5,\), \(1,\)"):
+        sample_depth(np.ones((4, 4)), np.zeros(5), np.zeros(1))
+    with pytest.raises(ValueError, match=r"dist must be \(N,\), got \(4, 1\)"):
+        error_colors(np.zeros((4, 1)))

@@ -45,3 +45,17 @@ def test_empty_prediction_and_crop():
     assert mesh_metrics(both, s, crop=True)["accuracy_cm"] < 0.3
     with pytest.raises(ValueError, match="empty"):
         point_metrics(np.ones((3, 3)), np.zeros((0, 3)))
+
+
+def test_point_sets_of_other_shapes_are_refused():
+    """(6, 2) points once reshaped silently into (4, 3): now a ValueError with the shapes."""
+    import numpy as np
+    import pytest
+
+    from online.metrics import crop_to_box, point_metrics
+
+    with pytest.raises(ValueError, match=r"\(N, 3\) point sets, got \(6, 2\), \(5, 3\)"):
+        point_metrics(np.zeros((6, 2)), np.zeros((5, 3)))
+    assert point_metrics(np.zeros((0,)), np.zeros((5, 3)))["accuracy_cm"] == float("inf")
+    with pytest.raises(ValueError, match=r"must be \(3,\), got \(2,\)"):
+        crop_to_box(None, np.zeros(2), np.ones(2))

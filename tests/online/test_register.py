@@ -61,3 +61,14 @@ def test_unrelated_shapes_are_rejected(bunny):
     box = trimesh.creation.box((0.3, 0.05, 0.3))
     tgt = trimesh.sample.sample_surface(box, 10000, seed=0)[0]
     assert not register(src, tgt, RegistrationConfig(voxel=0.005)).accepted
+
+
+def test_reprojection_ratio_checks_points_before_counting():
+    import numpy as np
+    import pytest
+
+    from online.register import reprojection_ratio
+
+    with pytest.raises(ValueError, match=r"points_world must be \(N, 3\), got \(0, 2\)"):
+        reprojection_ratio(np.zeros((0, 2)), np.ones((4, 4)), np.ones((4, 4), bool), np.eye(3),
+                           np.eye(4))  # fmt: skip

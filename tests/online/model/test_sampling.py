@@ -127,3 +127,20 @@ def test_backproject_depth_matches_the_camera_rays():
     z = depth.reshape(-1)
     want = (o + d * z[:, None])[z > 0]
     np.testing.assert_allclose(backproject_depth(depth, K, T), want, rtol=0, atol=1e-12)
+
+
+def test_ray_box_refuses_boxes_of_another_stack():
+    """Rays of K = 1 object against boxes of K = 3 once broadcast to (3, R): now refused."""
+    import numpy as np
+    import pytest
+    import torch
+
+    from online.model.sampling import ray_box, ray_box_np
+
+    o = torch.zeros(1, 5, 3)
+    with pytest.raises(ValueError, match=r"must be \(K=1, 3\), got \(3, 3\)"):
+        ray_box(o, o + 1, torch.zeros(3, 3), torch.ones(3, 3))
+    with pytest.raises(ValueError, match=r"\(K, R, 3\), got \(1, 5, 2\)"):
+        ray_box(o[..., :2], o[..., :2], torch.zeros(1, 3), torch.ones(1, 3))
+    with pytest.raises(ValueError, match=r"box_min, box_max must be \(3,\), got \(2,\)"):
+        ray_box_np(np.zeros((5, 3)), np.ones((5, 3)), np.zeros(2), np.ones(3))
