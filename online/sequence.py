@@ -111,6 +111,8 @@ class VmapReplicaSequence(_Sequence):
         if n_rgb > len(self.poses):
             raise InputError(traj, f"{len(self.poses)} poses for {n_rgb} frames in rgb/")
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
+        if self.K.shape != (3, 3):
+            raise ValueError(f"K must be (3, 3), got {self.K.shape}")
         cam = self.root / "camera.json"
         if K is None and cam.is_file():
             try:
@@ -170,10 +172,11 @@ def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
 
 
 def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
-    """Write frames ((color, depth, instances, K, T) tuples or :class:`Frame`) in vMAP's Replica
-    layout, atomically (a temporary folder renamed into place), with the first frame's K in
-    ``camera.json``. ``classes``: optional per-frame (H, W) class-id images. Depth is stored in
-    millimetres (uint16, so ≤ 65.535 m)."""
+    """Write frames ((color (H, W, 3) in [0, 1], depth (H, W) metres, instances (H, W), K (3, 3),
+    T_world_cam (4, 4)) tuples or :class:`Frame`) in vMAP's Replica layout, atomically (a
+    temporary folder renamed into place), with the first frame's K in ``camera.json``.
+    ``classes``: optional per-frame (H, W) class-id images. Depth is stored in millimetres
+    (uint16, so ≤ 65.535 m). A frame of other shapes is a ValueError naming it."""
     from PIL import Image
 
     with atomic_dir(root, "traj_w_c.txt") as tmp:
@@ -182,6 +185,7 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
         poses, K0 = [], None
         for i, f in enumerate(frames):
             color, depth, inst, K, T = f.astuple() if isinstance(f, Frame) else f
+            _check_frame_shapes(i, color, depth, inst, K, T)
             K0 = np.asarray(K, np.float64) if K0 is None else K0
             rgb = np.clip(np.round(np.asarray(color) * 255), 0, 255).astype(np.uint8)
             Image.fromarray(rgb).save(tmp / "rgb" / f"rgb_{i}.png")
@@ -196,6 +200,15 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
         np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
         if K0 is not None:
             (tmp / "camera.json").write_text(json.dumps({"K": K0.tolist()}))
+
+
+def _check_frame_shapes(i: int, color, depth, inst, K, T) -> None:
+    H, W = np.shape(depth) if np.ndim(depth) == 2 else (-1, -1)
+    if (np.shape(color) != (H, W, 3) or np.shape(inst) != (H, W) or np.shape(K) != (3, 3)
+            or np.shape(T) != (4, 4)):  # fmt: skip
+        raise ValueError(f"frame {i}: need color (H, W, 3), depth (H, W), instances (H, W), K "
+                         f"(3, 3), T (4, 4); got {np.shape(color)}, {np.shape(depth)}, "
+                         f"{np.shape(inst)}, {np.shape(K)}, {np.shape(T)}")  # fmt: skip
 
 
 def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float = 1.5,

@@ -252,6 +252,9 @@ def fit_objects(
         if model.K != len(views_list):
             raise ValueError(f"init model stacks K={model.K}, got {len(views_list)} view sets")
     else:
+        if boxes is not None and len(boxes) != len(views_list):
+            raise ValueError(f"one box per view set: got {len(boxes)} boxes for "
+                             f"{len(views_list)} view sets")  # fmt: skip
         bxs = boxes or [object_box(v, s[0], model_cfg) for v, s in zip(views_list, splits)]
         model = ObjectModel(
             model_cfg,

@@ -191,3 +191,18 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     doc = json.loads((out / "report.json").read_text())
     assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
     assert "too large" in doc["objects"]["1"]["mesh_error"]
+
+
+def test_writer_refuses_frames_of_other_shapes(tmp_path):
+    """A (3, 4) pose or a grey image once went to disk and failed only when read back."""
+    f = _frames(1)[0]
+    bad_pose = (f[0], f[1], f[2], f[3], np.asarray(f[4])[:3])
+    with pytest.raises(ValueError, match=r"frame 0: .* got .*\(3, 4\)"):
+        write_vmap_replica(tmp_path / "seq", [bad_pose])
+    grey = (np.asarray(f[0])[..., 0], *f[1:])
+    with pytest.raises(ValueError, match="frame 0: need color"):
+        write_vmap_replica(tmp_path / "seq", [grey])
+    assert not (tmp_path / "seq").exists()
+    write_vmap_replica(tmp_path / "seq", [f])
+    with pytest.raises(ValueError, match=r"K must be \(3, 3\), got \(4, 4\)"):
+        VmapReplicaSequence(tmp_path / "seq", K=np.eye(4))
