@@ -162,6 +162,7 @@ def resize(img: np.ndarray, size: int, interpolation: str = "bicubic") -> np.nda
 
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     """Inclusive box ``(r0, r1, c0, c1)`` of a (H, W) bool mask, None when it is empty."""
+    mask = np.asarray(mask, bool)
     if mask.ndim != 2:
         raise ValueError(f"mask must be (H, W), got {mask.shape}")
     rows = np.flatnonzero(mask.any(axis=1))
@@ -182,6 +183,7 @@ def square_crop(color: np.ndarray, mask: np.ndarray, cfg: CropConfig) -> np.ndar
         (s, s, 3) float32, or None when the mask has fewer than ``cfg.min_pixels`` pixels.
     """
     color = _as_float_color(color)
+    mask = np.asarray(mask, bool)
     if mask.shape != color.shape[:2]:
         raise ValueError(f"mask must be {color.shape[:2]}, got {mask.shape}")
     mask = mask.astype(bool)
@@ -205,6 +207,9 @@ def square_crop(color: np.ndarray, mask: np.ndarray, cfg: CropConfig) -> np.ndar
 
 def normalize(img: np.ndarray, pre: Preprocess) -> np.ndarray:
     """(S, S, 3) in [0, 1] → (3, S, S) float32, ``(img − mean) / std`` per channel."""
+    img = np.asarray(img, np.float32)
+    if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] != img.shape[1]:
+        raise ValueError(f"img must be (S, S, 3), got {img.shape}")
     mean = np.asarray(pre.mean, np.float32)
     std = np.asarray(pre.std, np.float32)
     return np.ascontiguousarray(((img - mean) / std).transpose(2, 0, 1), dtype=np.float32)
