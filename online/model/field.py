@@ -235,7 +235,8 @@ class ObjectModel(nn.Module):
         from online.model.render import composite
         from online.model.sampling import ray_box, uniform_t
 
-        if origins.shape != dirs.shape or origins.ndim != 3 or origins.shape[0] != self.K:
+        if (origins.shape != dirs.shape or origins.ndim != 3 or origins.shape[0] != self.K
+                or origins.shape[-1] != 3):  # fmt: skip
             raise ValueError(
                 f"origins and dirs must be (K={self.K}, R, 3), got {tuple(origins.shape)}, "
                 f"{tuple(dirs.shape)}"

@@ -81,8 +81,13 @@ class ViewBuffer:
             self._scratch[:] = self.background
 
     def put(self, i: int, color: np.ndarray, depth: np.ndarray, mask: np.ndarray) -> None:
-        """Store view ``i``; colour and depth are reset to background / 0 outside the mask."""
+        """Store view ``i``: color (H, W, 3), depth (H, W), mask (H, W); colour and depth are
+        reset to background / 0 outside the mask."""
         mask = np.asarray(mask, bool)
+        H, W = self.depth.shape[1:]
+        if np.shape(color) != (H, W, 3) or np.shape(depth) != (H, W) or mask.shape != (H, W):
+            raise ValueError(f"need color ({H}, {W}, 3), depth and mask ({H}, {W}); got "
+                             f"{np.shape(color)}, {np.shape(depth)}, {mask.shape}")  # fmt: skip
         self.mask[i] = mask
         self.depth[i] = np.where(mask, depth, 0.0)
         c = np.where(mask[..., None], np.clip(color, 0.0, 1.0), self.background)
