@@ -162,7 +162,8 @@ class ObjectTSDF:
 
     def mesh(self, iid: int, voxel: float | None = None, grid: int | None = None):
         """The zero crossing of object ``iid``'s volume (marching cubes at the volume's voxel),
-        vertex colours from the fused colour, world frame, as a :class:`trimesh.Trimesh`.
+        vertex colours from the fused colour, world frame, as a :class:`trimesh.Trimesh` with
+        vertices and faces in a canonical (sorted) order.
         ``voxel`` / ``grid`` are the neural mapper's; a TSDF's resolution is fixed when it is
         fused, so they must be None or equal to it."""
         import trimesh
@@ -176,11 +177,22 @@ class ObjectTSDF:
         # Open3D keeps weight > threshold; weights count observations (1 each)
         vol = self.volumes[iid]
         m = vol.extract_triangle_mesh(weight_threshold=self.cfg.min_weight - 0.5).to_legacy()
-        v = np.asarray(m.vertices, np.float64)
-        f = np.asarray(m.triangles, np.int64)
-        rgb = to_uint8(np.asarray(m.vertex_colors))
+        v, f, c = _canonical(np.asarray(m.vertices, np.float64),
+                             np.asarray(m.triangles, np.int64), np.asarray(m.vertex_colors))  # fmt: skip
+        rgb = to_uint8(c)
         rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
         return trimesh.Trimesh(v, f, vertex_colors=rgba, process=False)
+
+
+def _canonical(v: np.ndarray, f: np.ndarray, c: np.ndarray):
+    """Vertices sorted by (x, y, z), faces re-indexed and sorted: Open3D's parallel hash map
+    emits them in a different order each run; sorted, the same volume gives the same file
+    (and the same sampled points in the evaluation)."""
+    order = np.lexsort(v.T[::-1])
+    rank = np.empty_like(order)
+    rank[order] = np.arange(len(order))
+    f = rank[f]
+    return v[order], f[np.lexsort(f.T[::-1])], c[order]
 
 
 def _check_frame(color, depth, instances, K, T_world_cam):

@@ -182,3 +182,17 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
         o = tmp_path / f"bad{flag[0]}"
         assert main([argv[0], "-o", str(o), "--method", "tsdf", "--quiet", *flag]) == 2
         assert not o.exists()
+
+
+def test_the_same_frames_give_the_same_mesh_file(scene, tmp_path):
+    """Open3D's parallel hash map emits vertices in a different order each run; the mesh is
+    put in a canonical order, so two fusions of the same frames write identical files."""
+    _, frames = scene
+    a, b = _fuse(frames[:6]), _fuse(frames[:6])
+    for iid in (1, 2):
+        ma, mb = a.mesh(iid), b.mesh(iid)
+        np.testing.assert_array_equal(ma.vertices, mb.vertices)
+        np.testing.assert_array_equal(ma.faces, mb.faces)
+        ma.export(tmp_path / "a.ply")
+        mb.export(tmp_path / "b.ply")
+        assert (tmp_path / "a.ply").read_bytes() == (tmp_path / "b.ply").read_bytes()
