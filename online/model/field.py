@@ -64,6 +64,10 @@ class StackedMLP(nn.Module):
     def forward(self, x: torch.Tensor, objs: slice = slice(None)) -> torch.Tensor:
         """x (K', N, dims[0]) → (K', N, dims[-1]) (no activation on the output), with the MLPs
         of objects ``objs`` (K' of them; default all)."""
+        w0 = self.weights[0][objs]
+        if x.ndim != 3 or x.shape[0] != w0.shape[0] or x.shape[-1] != w0.shape[1]:
+            raise ValueError(f"x must be (K'={w0.shape[0]}, N, {w0.shape[1]}), "
+                             f"got {tuple(x.shape)}")  # fmt: skip
         n = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b[objs], x, w[objs])

@@ -23,7 +23,10 @@ __all__ = [
 
 def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
     """A smooth, non-constant colour field: (M, 3) points → (M, 3) float32 in [0.1, 0.9]."""
-    p = np.asarray(points, dtype=np.float64) * (2 * np.pi / period)
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3:
+        raise ValueError(f"points must be (M, 3), got {p.shape}")
+    p = p * (2 * np.pi / period)
     c = 0.5 + 0.4 * np.stack([np.sin(p[:, 0]), np.sin(p[:, 1] + 1.0), np.cos(p[:, 2])], -1)
     return c.astype(np.float32)
 

@@ -92,6 +92,9 @@ class RaycastRenderer:
         Args: rays (R, 6) float32 origins and directions (local frame).
         Returns: t (R,) float32 (inf = miss), prim (R,) int32 (-1 = miss), uv (R, 2) float32.
         """
+        rays = np.ascontiguousarray(rays, np.float32)
+        if rays.ndim != 2 or rays.shape[1] != 6:
+            raise ValueError(f"rays must be (R, 6), got {rays.shape}")
         t, prim, uv = self._cast(rays)
         idx = np.flatnonzero(self._back(prim, rays))
         t_acc = np.zeros(len(idx), np.float32)
