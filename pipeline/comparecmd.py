@@ -44,7 +44,7 @@ def load_run(path: Path) -> tuple[str, dict]:
     _check_doc(metrics, doc)
     folder = metrics.parent
     label = folder.parent.name if folder.name == "eval" else folder.name
-    report = Path(doc.get("map", folder.parent)) / "report.json"
+    report = Path(doc.get("map_path", folder.parent)) / "report.json"
     if report.is_file():
         method = read_json(report, what="report.json").get("method", "neural")
         label = f"{label} ({method})"
@@ -53,11 +53,15 @@ def load_run(path: Path) -> tuple[str, dict]:
 
 def _check_doc(path: Path, doc: dict) -> None:
     """metrics.json as ``priorlib evaluate`` writes it, else InputError naming it."""
-    if not isinstance(doc.get("scene"), str):
-        raise InputError(path, "metrics.json names no 'scene' (not written by priorlib evaluate)")
+    if not isinstance(doc.get("scene_path"), str):
+        raise InputError(path, "metrics.json names no 'scene_path' (not written by this "
+                         "priorlib evaluate)")  # fmt: skip
     for proto, res in doc.items():
-        if not (isinstance(res, dict) and "objects" in res):
+        if proto.endswith("_path"):
             continue
+        if not (isinstance(res, dict) and "objects" in res):
+            raise InputError(path, f"protocol {proto!r} is malformed: not a result with "
+                             "'objects'")  # fmt: skip
         objs, missing = res["objects"], res.get("missing", [])
         ok = isinstance(objs, dict) and isinstance(missing, list) and all(
             isinstance(m, dict) and all(isinstance(m.get(k), (int, float)) for _, k in _COLS)
@@ -74,8 +78,8 @@ def compare(docs: list[tuple[str, dict]], protocols=None) -> dict:
     Returns ``{protocol: {"common": [ids], "rows": [{"run", "n_objects", "missing",
     <metric>: mean over common}]}}``.
     """
-    shared = [p for p in docs[0][1] if all(isinstance(d.get(p), dict) and "objects" in d[p]
-                                           for _, d in docs)]  # fmt: skip
+    shared = [p for p in docs[0][1] if not p.endswith("_path")
+              and all(isinstance(d.get(p), dict) for _, d in docs)]  # fmt: skip
     if protocols is not None:
         shared = [p for p in shared if p in protocols]
     out = {}
@@ -112,7 +116,7 @@ def run(args: argparse.Namespace) -> int:
     from online.atomic import write_text
 
     docs = [load_run(p) for p in args.runs]
-    scenes = {str(Path(d.get("scene", "")).resolve()) for _, d in docs}
+    scenes = {str(Path(d["scene_path"]).resolve()) for _, d in docs}
     if len(scenes) > 1:
         raise InputError(args.runs[0], f"the runs were scored against different scenes: "
                          f"{sorted(scenes)}")  # fmt: skip

@@ -110,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.map, f"{seen[0]} needs --sequence (report.json names none)")
     seq = _open_sequence(seq_path) if seen else None
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
-    doc, heat = {"map": str(args.map), "scene": str(args.scene)}, {}
+    # the paths' keys end in _path: "scene" is also a protocol's name
+    doc, heat = {"map_path": str(args.map), "scene_path": str(args.scene)}, {}
     gts: dict = {}
     for proto in protocols:
         frames = _frames(seq, args.stride) if proto.endswith("seen") else None
@@ -239,7 +240,7 @@ def _rows(res: dict) -> list[tuple[str, list[str]]]:
 
 def summary_markdown(doc: dict, protocols) -> str:
     """The tables of :func:`_print_table` as Markdown (``OUT/summary.md``)."""
-    out = [f"# {doc['map']} vs {doc['scene']}", ""]
+    out = [f"# {doc['map_path']} vs {doc['scene_path']}", ""]
     for proto in protocols:
         res = doc[proto]
         out += [f"## {proto}: {res['n_objects']} objects, missing {res['missing'] or '-'}", "",

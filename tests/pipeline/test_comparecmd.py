@@ -11,7 +11,7 @@ def _run(root, name, objects, missing=(), method=None, scene="scene", proto="see
     (d / "eval").mkdir(parents=True)
     objs = {k: {"accuracy_cm": a, "completion_cm": c, "cr_1cm": r1, "cr_5cm": r5}
             for k, (a, c, r1, r5) in objects.items()}  # fmt: skip
-    doc = {"map": str(d), "scene": str(root / scene),
+    doc = {"map_path": str(d), "scene_path": str(root / scene),
            proto: {"objects": objs, "missing": list(missing), "n_objects": len(objs)}}  # fmt: skip
     (d / "eval" / "metrics.json").write_text(json.dumps(doc))
     if method:
@@ -52,9 +52,10 @@ def test_malformed_metrics_name_their_file(tmp_path, cli):
     a = _run(tmp_path, "a", {"3": (1.0, 1.0, 1.0, 1.0)})
     for name, text, msg in (
         ("list", "[1, 2]", "holds a list, not a dict"),
-        ("noscene", json.dumps({"seen": {"objects": {}, "missing": []}}), "names no 'scene'"),
-        ("objs", json.dumps({"scene": "s", "seen": {"objects": [1], "missing": []}}),
+        ("noscene", json.dumps({"seen": {"objects": {}, "missing": []}}), "names no 'scene_path'"),
+        ("objs", json.dumps({"scene_path": "s", "seen": {"objects": [1], "missing": []}}),
          "protocol 'seen' is malformed"),
+        ("num", json.dumps({"scene_path": "s", "whole": 5}), "protocol 'whole' is malformed"),
     ):  # fmt: skip
         d = tmp_path / name
         d.mkdir()

@@ -127,6 +127,10 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     assert doc["scene"]["background"] and not nobg["background"]
     with_bg, without = doc["scene"]["mean"], nobg["mean"]
     assert with_bg["cr_5cm"] > without["cr_5cm"] + 20.0, (with_bg, without)
+    # compare reads real evaluate outputs, the protocol named "scene" included
+    res = cli("compare", mapdir, tmp_path / "nobg", check=True)
+    assert "scene: means over 1 common objects" in res.stdout
+    assert doc["scene_path"] == str(src) and doc["map_path"] == str(mapdir)
 
 
 def test_bad_input_exits_2_and_writes_nothing(replica_scene, tmp_path, cli):
