@@ -183,7 +183,7 @@ class Library:
             )
         version = a.get("schema_version")
         try:
-            ok = version is not None and int(version) == SCHEMA_VERSION
+            ok = version is not None and float(version) == SCHEMA_VERSION
         except (TypeError, ValueError):
             ok = False
         if not ok:
@@ -319,11 +319,16 @@ class Library:
         g = self._group(obj_id)
         a = g.attrs
         inst = int(a["instance_id"])
+        box, T = g["box"][()], g["T_world_canonical"][()]
+        if np.shape(box) != (2, 3) or not np.isfinite(box).all():
+            raise ValueError(f"box must be finite (2, 3), got {np.shape(box)}")
+        if np.shape(T) != (4, 4) or not np.isfinite(T).all():
+            raise ValueError(f"T_world_canonical must be finite (4, 4), got {np.shape(T)}")
         return ObjectRecord(
             id=obj_id,
             class_name=str(_s(a["class_name"])),
-            box=g["box"][()],
-            T_world_canonical=g["T_world_canonical"][()],
+            box=box,
+            T_world_canonical=T,
             K=g["views/K"][()],
             T_world_cam=g["views/T_world_cam"][()],
             source_mesh_sha256=str(_s(a["source_mesh_sha256"])),

@@ -158,7 +158,7 @@ def load_config(path: Path, cls=None):
         data = yaml.safe_load(path.read_text())
         return from_dict(cls or MapperConfig, data if data is not None else {})
     except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
-        raise InputError(path, f"not a mapper config ({exc})") from exc
+        raise InputError(path, f"not a mapper config ({' '.join(str(exc).split())})") from exc
 
 
 def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 0.5,
@@ -203,6 +203,13 @@ def run(args: argparse.Namespace) -> int:
     _write_output(args, mapper, cfg, log, len(idx), t_map)
     n_obj = len([k for k in log if k != BACKGROUND])
     extra = " and the background" if BACKGROUND in log else ""
+    if n_obj == 0:
+        print(f"priorlib-map: warning: no object was observed in {len(idx)} frames (an object "
+              f"needs >= {cfg.min_pixels} pixels with depth in its mask; ignored ids "
+              f"{list(cfg.ignore_ids)})", file=sys.stderr)  # fmt: skip
+    if args.background and BACKGROUND not in log:
+        print("priorlib-map: warning: --background, but no frame had background pixels with "
+              "depth", file=sys.stderr)  # fmt: skip
     print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames")
     return 0
 
@@ -218,6 +225,15 @@ def _check_flags(args) -> None:
                         ("--prior-tries", args.prior_tries, 0)):  # fmt: skip
         if v is not None and v < lo:
             raise InputError(None, f"{flag} must be >= {lo:g}, got {v}")
+    if args.device is not None:
+        from online.model.config import check_device_name
+        from online.model.fit import resolve_device
+
+        try:
+            check_device_name(args.device)
+            resolve_device(args.device)
+        except ValueError as exc:
+            raise InputError(None, f"--device: {exc}") from exc
     if args.intrinsics and not (args.intrinsics[0] > 0 and args.intrinsics[1] > 0):
         raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {args.intrinsics[:2]}")
     if args.oracle_priors and args.library is None:

@@ -119,6 +119,7 @@ class VmapReplicaSequence(_Sequence):
                 self.K = np.asarray(json.loads(cam.read_text())["K"], np.float64).reshape(3, 3)
             except (ValueError, KeyError, TypeError) as exc:
                 raise InputError(cam, f"needs a 3×3 'K' ({exc})") from exc
+            _check_intrinsics(cam, self.K)
         self.background = set(int(c) for c in background_class_ids)
         self.max_depth = max_depth
 
@@ -200,6 +201,12 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
         np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
         if K0 is not None:
             (tmp / "camera.json").write_text(json.dumps({"K": K0.tolist()}))
+
+
+def _check_intrinsics(path: Path, K: np.ndarray) -> None:
+    """InputError naming ``path`` unless K is finite with fx, fy > 0."""
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0):
+        raise InputError(path, f"intrinsics must be finite with fx, fy > 0, got {K.tolist()}")
 
 
 def _check_frame_shapes(i: int, color, depth, inst, K, T) -> None:
@@ -296,6 +303,7 @@ class ScanNetSequence(_Sequence):
         except ValueError as exc:
             raise InputError(kpath, f"not a 4×4 matrix ({exc})") from exc
         self.K = K4[:3, :3].copy()
+        _check_intrinsics(kpath, self.K)
         names = list((self.root / "pose").glob("*.txt"))
         odd = [p for p in names if not p.stem.isdigit()]
         if odd:
@@ -312,6 +320,9 @@ class ScanNetSequence(_Sequence):
             if np.isfinite(T).all():
                 self.ids.append(int(p.stem))
                 self.poses.append(T)
+        if not self.poses:
+            raise InputError(self.root / "pose", f"none of its {len(names)} poses is finite "
+                             "(ScanNet marks lost tracking with -inf)")  # fmt: skip
         self.filter_depth = filter_depth
 
     def __getitem__(self, i: int) -> Frame:

@@ -58,6 +58,7 @@ def run(src: str | Path, workdir: str | Path, wf: Workflow, upto: str | None = N
     """Run the pipeline; see the module docstring. Raises InputError/BusyError."""
     workdir = Path(workdir).resolve()
     fresh = not workdir.exists()
+    _check_workdir(workdir)
     try:
         with WorkdirLock(workdir):
             return _run_locked(Path(src), workdir, wf, upto, only, library, progress)
@@ -65,6 +66,19 @@ def run(src: str | Path, workdir: str | Path, wf: Workflow, upto: str | None = N
         if fresh:  # bad input on a new work directory: leave nothing behind
             shutil.rmtree(workdir, ignore_errors=True)
         raise
+
+
+_WORKDIR_MARKS = (SOURCE_FILE, ".lock", "workflow.yaml", "ingest", "objects")
+
+
+def _check_workdir(workdir: Path) -> None:
+    """A work directory is new, empty, or one of ours: never write among someone's files."""
+    if workdir.exists() and not workdir.is_dir():
+        raise InputError(workdir, "exists and is a file, not a work directory")
+    if workdir.is_dir() and any(workdir.iterdir()):
+        if not any((workdir / m).exists() for m in _WORKDIR_MARKS):
+            raise InputError(workdir, "exists and is not a priorlib work directory: remove it "
+                             "or choose another folder")  # fmt: skip
 
 
 def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:

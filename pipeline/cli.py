@@ -108,12 +108,17 @@ def _workflow(args, workdir: Path | None):
         wf = load_workflow(saved)
     else:
         wf = load_workflow(args.workflow)
-    wf.execution = replace(wf.execution, executor=args.executor, scheduler=args.scheduler,
-                           workers=args.workers)  # fmt: skip
-    for name, cfg in wf.stages.items():
-        st = registry.stage(name)
-        if hasattr(st, "cli_overrides"):
-            wf.stages[name] = replace(cfg, **st.cli_overrides(args))
+    try:  # the configs check their values (ValueError) as a workflow file's are
+        wf.execution = replace(wf.execution, executor=args.executor, scheduler=args.scheduler,
+                               workers=args.workers)  # fmt: skip
+        for name, cfg in wf.stages.items():
+            st = registry.stage(name)
+            if hasattr(st, "cli_overrides"):
+                wf.stages[name] = replace(cfg, **st.cli_overrides(args))
+    except ValueError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(None, f"bad option value: {exc}") from exc
     return wf
 
 

@@ -68,6 +68,8 @@ def _sequence_path(args) -> Path | None:
         from online.atomic import read_json
 
         seq = read_json(report, what="report.json").get("sequence")
+        if seq is not None and not isinstance(seq, str):
+            raise InputError(report, f"'sequence' must be a path, got {seq!r}")
         if seq and Path(seq).is_dir():
             return Path(seq)
         if seq:
@@ -101,6 +103,7 @@ def run(args: argparse.Namespace) -> int:
     from online.evaluate import EvalConfig
     from pipeline.groundtruth import load_reconstructions
 
+    _check_flags(args)
     check_out_dir(args.out or args.map / "eval", "metrics.json")
     pred = load_reconstructions(args.map)
     seq_path = _sequence_path(args)
@@ -131,6 +134,18 @@ def run(args: argparse.Namespace) -> int:
         _print_table(doc, protocols)
     print(f"{out}: {', '.join(protocols)} over {doc[protocols[0]]['n_objects']} objects")
     return 0
+
+
+def _check_flags(args) -> None:
+    """Numeric options out of range: InputError (exit 2) before anything is read."""
+    for flag, v, ok in (("--points", args.points, args.points >= 1),
+                        ("--scene-points", args.scene_points, args.scene_points >= 1),
+                        ("--stride", args.stride, args.stride >= 1),
+                        ("--heat-max", args.heat_max, args.heat_max > 0),
+                        ("--tau", args.tau, 0 <= args.tau < 10),
+                        ("--scene-tau", args.scene_tau, 0 <= args.scene_tau < 10)):  # fmt: skip
+        if not ok:
+            raise InputError(None, f"{flag} out of range: {v}")
 
 
 def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:

@@ -36,6 +36,12 @@ class FitStageConfig(FitConfig):
     where batching gains nothing — docs/model.md). Not in the content key: a batch computes
     what one-by-one fits compute, up to float rounding."""
 
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if self.batch < 0 or self.preview_grid < 2:
+            raise ValueError(f"batch must be >= 0 and preview_grid >= 2, got {self.batch}, "
+                             f"{self.preview_grid}")  # fmt: skip
+
 
 class FitStage(Stage):
     """Per-object fitting of the neural object model from its rendered views."""

@@ -140,7 +140,11 @@ def load_replica_mesh(src: Path) -> dict:
     )
     F = ply.face_array
     _check_arrays(ply_path, V, F, "scene mesh")
-    oid = ply.face_props["object_id"].astype(np.int64)
+    raw_oid = ply.face_props["object_id"]
+    if raw_oid.dtype.kind == "f" and not (np.isfinite(raw_oid).all()
+                                          and (raw_oid == np.round(raw_oid)).all()):  # fmt: skip
+        raise InputError(ply_path, "face property 'object_id' holds non-integer values")
+    oid = raw_oid.astype(np.int64)
     tris = split_quads(F) if F.shape[1] == 4 else F
     tri_oid = np.concatenate([oid, oid]) if F.shape[1] == 4 else oid
     return {"vertices": V, "colors": C, "triangles": tris, "object_id": tri_oid, "info": info,
@@ -197,11 +201,11 @@ def load_mesh_file(path: Path, cfg: IngestConfig) -> dict:
     v = np.asarray(mesh.vertices, np.float64)
     f = np.asarray(mesh.faces, np.int64)
     _check_arrays(path, v, f, "mesh")
-    colors = _vertex_colors(mesh, cfg)
+    colors = _vertex_colors(mesh, cfg, path)
     return {"vertices": v.astype(np.float32), "faces": f, "colors": colors}
 
 
-def _vertex_colors(mesh, cfg: IngestConfig) -> np.ndarray:
+def _vertex_colors(mesh, cfg: IngestConfig, path: Path | None = None) -> np.ndarray:
     visual = mesh.visual
     n = len(mesh.vertices)
     try:
@@ -211,8 +215,11 @@ def _vertex_colors(mesh, cfg: IngestConfig) -> np.ndarray:
             vc = np.asarray(visual.vertex_colors)[:, :3]
             if len(vc) == n:
                 return vc.astype(np.uint8)
-    except Exception:  # a texture that cannot be sampled: fall back to grey
-        pass
+    except Exception as exc:  # a texture that cannot be sampled: fall back to grey, say so
+        import warnings
+
+        warnings.warn(f"{path or 'mesh'}: its colours cannot be read ({type(exc).__name__}: "
+                      f"{exc}); using grey", stacklevel=2)  # fmt: skip
     return np.full((n, 3), round(cfg.default_gray * 255), np.uint8)
 
 

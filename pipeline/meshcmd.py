@@ -70,6 +70,10 @@ def run(args: argparse.Namespace) -> int:
     suffix = out.suffix.lower()
     if suffix not in (".ply", ".glb"):
         raise InputError(out, "output must end in .ply or .glb")
+    if args.voxel is not None and not args.voxel > 0:
+        raise InputError(None, f"--voxel must be > 0, got {args.voxel}")
+    if args.grid is not None and not 2 <= args.grid <= 1024:
+        raise InputError(None, f"--grid must be in 2..1024, got {args.grid}")
     model = load_source_model(args.source, args.object_id, args.backend)
     voxel = args.voxel if args.voxel is not None else (None if args.grid else 0.005)
     mesh = extract_mesh(

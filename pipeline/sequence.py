@@ -46,8 +46,10 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
     from pipeline.ingest import load_replica_mesh
 
     spec = spec or SequenceSpec()
-    if spec.frames < 1 or spec.width < 8:
-        raise InputError(None, f"need frames >= 1 and width >= 8, got {spec.frames}, "
+    if not -90.0 < spec.elevation < 90.0:  # also refuses NaN
+        raise InputError(None, f"elevation must be in (-90, 90) degrees, got {spec.elevation}")
+    if spec.frames < 1 or not 8 <= spec.width <= 8192:
+        raise InputError(None, f"need frames >= 1 and width in 8..8192, got {spec.frames}, "
                          f"{spec.width}")  # fmt: skip
     m = load_replica_mesh(Path(src))
     V, C, tris, oid = m["vertices"], m["colors"], m["triangles"], m["object_id"]

@@ -156,9 +156,9 @@ def write_scene(out: str | Path, spec: SceneSpec | None = None) -> dict:
     stray quads added), ``path``.
     """
     spec = spec or SceneSpec()
-    if spec.n_objects < 0 or spec.resolution < 2:
-        raise InputError(None, f"need objects >= 0 and resolution >= 2, got {spec.n_objects}, "
-                         f"{spec.resolution}")  # fmt: skip
+    if spec.n_objects < 0 or spec.resolution < 2 or spec.seed < 0:
+        raise InputError(None, f"need objects >= 0, resolution >= 2, seed >= 0, got "
+                         f"{spec.n_objects}, {spec.resolution}, {spec.seed}")  # fmt: skip
     rng = np.random.default_rng(spec.seed)
     out = Path(out)
     verts, cols, quads, oids = [], [], [], []

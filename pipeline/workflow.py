@@ -117,7 +117,7 @@ def load_workflow(path: str | Path | None) -> Workflow:
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:
-        raise InputError(path, f"not valid YAML ({exc})") from exc
+        raise InputError(path, f"not valid YAML ({' '.join(str(exc).split())})") from exc
     if not isinstance(data, dict):
         raise InputError(path, "a workflow must be a mapping of sections")
     try:

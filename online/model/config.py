@@ -12,6 +12,15 @@ from typing import Literal
 Backend = Literal["auto", "torch", "cpu", "cuda"]
 
 
+def check_device_name(device: str) -> None:
+    """ValueError unless ``device`` names auto, cpu, cuda or cuda:N (whether a GPU is there is
+    checked where the device is used, so configs load on machines without one)."""
+    import re
+
+    if not isinstance(device, str) or not re.fullmatch(r"auto|cpu|cuda(:\d+)?", device):
+        raise ValueError(f"device must be auto, cpu, cuda or cuda:N, got {device!r}")
+
+
 @dataclass
 class ModelConfig:
     """Architecture of one object model: two hash grids (shape, appearance) and two MLP heads."""
@@ -132,6 +141,7 @@ class FitConfig:
             )
         if self.sigma <= 0:
             raise ValueError(f"sigma must be > 0, got {self.sigma}")
+        check_device_name(self.device)
 
     @property
     def rays_masked(self) -> int:
