@@ -228,7 +228,7 @@ def write_replica_ply(path: str | Path, vertices, colors, quads, object_id, id_d
         raise ValueError(
             f"quads must be (F, 4) with (F,) object_id, got {quads.shape}, {object_id.shape}"
         )
-    tname = {"i4": "int", "u2": "ushort", "i2": "short", "u4": "uint"}[id_dtype]
+    tname = {"i4": "int", "u2": "ushort", "i2": "short", "u4": "uint", "f4": "float"}[id_dtype]
     header = (
         "ply\nformat binary_little_endian 1.0\n"
         f"element vertex {len(vertices)}\n"

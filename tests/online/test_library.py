@@ -121,6 +121,10 @@ def test_refuses_bad_files(lib, tmp_path):
     ):
         Library(other)
     with h5py.File(other, "r+") as f:
+        f.attrs["schema_version"] = 1.5
+    with pytest.raises(InputError, match="v2.h5: library schema version 1.5"):
+        Library(other)
+    with h5py.File(other, "r+") as f:
         f.attrs["schema_version"] = "one"
     with pytest.raises(InputError, match="v2.h5: library schema version one"):
         Library(other)
@@ -132,7 +136,13 @@ def test_refuses_bad_files(lib, tmp_path):
         oid, oid2 = list(f["objects"])[:2]
         del f["objects"][oid]["box"]
         del f["objects"][oid2]["model"]
+    with h5py.File(holed, "r+") as f:
+        oid3 = list(f["objects"])[2] if len(f["objects"]) > 2 else oid2
+        T = f["objects"][oid3]["T_world_canonical"]
+        T[0, 0] = np.nan
     with Library(holed) as L:
+        with pytest.raises(InputError, match="T_world_canonical must be finite"):
+            L.info(oid3)
         with pytest.raises(InputError, match=f"holed.h5: object '{oid}' is incomplete"):
             L.info(oid)
         with pytest.raises(InputError, match=f"holed.h5: the model of '{oid2}' is incomplete"):

@@ -55,3 +55,13 @@ def test_never_replaces_a_folder_that_is_not_a_map(tmp_path, capsys):
     assert main([str(tmp_path / "seq"), "-o", str(mine), "--quiet"]) == 2
     assert "not an output of this command (no report.json)" in capsys.readouterr().err
     assert f.read_text() == "mine" and (mine / "thesis.tex").read_text() == "x"
+
+
+def test_device_names_and_a_missing_gpu_exit_2(tmp_path, capsys):
+    import torch
+
+    assert main([str(tmp_path / "seq"), "-o", str(tmp_path / "o"), "--device", "cudax"]) == 2
+    assert "device must be auto, cpu, cuda or cuda:N" in capsys.readouterr().err
+    if not torch.cuda.is_available():
+        assert main([str(tmp_path / "seq"), "-o", str(tmp_path / "o"), "--device", "cuda"]) == 2
+        assert "sees no CUDA GPU" in capsys.readouterr().err

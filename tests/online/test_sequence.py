@@ -206,3 +206,14 @@ def test_writer_refuses_frames_of_other_shapes(tmp_path):
     write_vmap_replica(tmp_path / "seq", [f])
     with pytest.raises(ValueError, match=r"K must be \(3, 3\), got \(4, 4\)"):
         VmapReplicaSequence(tmp_path / "seq", K=np.eye(4))
+
+
+def test_intrinsics_must_be_usable(tmp_path):
+    import json
+
+    write_vmap_replica(tmp_path / "seq", _frames(1))
+    cam = tmp_path / "seq" / "camera.json"
+    for K in (np.zeros((3, 3)), np.full((3, 3), np.nan)):
+        cam.write_text(json.dumps({"K": K.tolist()}).replace("NaN", "NaN"))
+        with pytest.raises(InputError, match="camera.json: intrinsics must be finite"):
+            VmapReplicaSequence(tmp_path / "seq")

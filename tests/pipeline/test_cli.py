@@ -118,3 +118,21 @@ def test_unknown_workflow_key_is_an_error(replica_scene, tmp_path, cli):
 def test_unknown_object_id(replica_scene, tmp_path, cli):
     r = cli("clean", replica_scene[0], "-o", tmp_path / "wd", "--object", "nope")
     assert r.returncode == 2 and "nope" in r.stderr
+
+
+def test_option_values_and_foreign_folders_exit_2(replica_scene, tmp_path, cli):
+    src, _ = replica_scene
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "keep.txt").write_text("x")
+    r = cli("clean", src, "-o", mine)
+    assert r.returncode == 2 and "not a priorlib work directory" in r.stderr
+    assert sorted(p.name for p in mine.iterdir()) == ["keep.txt"]
+    for opts, msg in ((["--views", "0"], "views must be >= 1"),
+                      (["--fit-batch", "-1"], "batch must be >= 0"),
+                      (["--device", "cudax"], "device must be auto, cpu, cuda")):  # fmt: skip
+        r = cli("build", src, "-o", tmp_path / "lib.h5", *opts)
+        assert r.returncode == 2 and msg in r.stderr, r.stderr
+        assert not (tmp_path / "lib.h5.work").exists()
+    r = cli("make-sequence", src, "-o", tmp_path / "seq", "--elevation", "nan")
+    assert r.returncode == 2 and "elevation must be in (-90, 90)" in r.stderr

@@ -134,3 +134,31 @@ def test_bad_ply_header_count_names_the_file(replica_scene, tmp_path):
         with pytest.raises(InputError, match=msg) as e:
             ingest(bad, tmp_path / "wd", IngestConfig())
         assert e.value.path == ply
+
+
+def test_non_integer_object_ids_name_the_file(tmp_path):
+    """A float object_id of 3.5 (or NaN) was truncated or dropped silently."""
+    from pipeline.plyio import write_replica_ply
+
+    v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)
+    src = tmp_path / "s"
+    (src / "habitat").mkdir(parents=True)
+    (src / "habitat" / "info_semantic.json").write_text(
+        json.dumps(
+            {
+                "objects": [{"id": 3, "class_id": 1, "class_name": "box"}],
+                "id_to_label": [0, 0, 0, 1],
+            }
+        )
+    )
+    write_replica_ply(
+        src / "habitat" / "mesh_semantic.ply",
+        v,
+        np.zeros((4, 3), np.uint8),
+        np.array([[0, 1, 2, 3]]),
+        np.array([3.5]),
+        id_dtype="f4",
+    )
+    with pytest.raises(InputError, match="'object_id' holds non-integer values") as e:
+        ingest(src, tmp_path / "wd", IngestConfig())
+    assert e.value.path.name == "mesh_semantic.ply"
