@@ -29,7 +29,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from online.camera import backproject_depth
+from online.camera import backproject_depth, invert_pose
 from online.views import to_uint8
 
 __all__ = ["TSDFConfig", "ObjectTSDF"]
@@ -112,7 +112,7 @@ class ObjectTSDF:
         valid = (depth > 0) & (depth <= self.cfg.max_depth)
         ids, counts = np.unique(instances[valid], return_counts=True)
         ignore = np.asarray(self.cfg.ignore_ids)
-        T_cam_world = np.linalg.inv(np.asarray(T_world_cam, np.float64))
+        T_cam_world = invert_pose(T_world_cam)
         observed = []
         for iid, n in zip(ids.tolist(), counts.tolist()):
             if iid in self.cfg.ignore_ids or n < self.cfg.min_pixels:
