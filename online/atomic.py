@@ -70,6 +70,18 @@ def read_json(path: str | Path, kind: type = dict, what: str = "file"):
     return doc
 
 
+def read_cached_json(path: str | Path) -> dict | None:
+    """A cache or record file's JSON object, or None when it is missing, corrupt or not an
+    object: the caller then redoes what it records."""
+    path = Path(path)
+    if not path.is_file():
+        return None
+    try:
+        return read_json(path)
+    except InputError:
+        return None
+
+
 def write_bytes(path: str | Path, data: bytes) -> None:
     """Atomically write ``data`` to ``path``."""
     with atomic_path(path) as tmp:

@@ -26,7 +26,7 @@ import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from online.atomic import atomic_dir, sweep_tmp, write_text
+from online.atomic import atomic_dir, read_cached_json, sweep_tmp, write_text
 from online.configs import config_hash, dump_yaml, from_dict, to_dict
 from online.errors import InputError
 from pipeline import registry
@@ -42,14 +42,7 @@ def object_dir(workdir: Path, obj_id: str, stage: str) -> Path:
 
 def read_done(path: Path) -> dict | None:
     """The ``done.json`` record of a stage output folder, or None."""
-    p = Path(path) / DONE
-    if not p.is_file():
-        return None
-    try:
-        doc = json.loads(p.read_text())
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-        return None
-    return doc if isinstance(doc, dict) else None
+    return read_cached_json(Path(path) / DONE)
 
 
 def dir_digest(path: Path) -> str:

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import atomic_path, read_json, write_text
+from online.atomic import atomic_path, read_cached_json, read_json, write_text
 from online.configs import config_hash, to_dict
 from online.errors import InputError
 from online.sequence import VMAP_BACKGROUND_CLASS_IDS
@@ -261,7 +261,7 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
     manifest_path = out / "manifest.json"
     stamp = {"source": str(src), "files": _source_stamp(src) if src.is_dir() else {},
              "config": config_hash(cfg)}  # fmt: skip
-    old = _read_json_or_none(manifest_path)  # a corrupt manifest: ingest again
+    old = read_cached_json(manifest_path)  # a corrupt manifest: ingest again
     if old is not None:
         if old.get("stamp") == stamp and all(
             Path(o["path"]).is_file() for o in old["objects"] if o["keep"]
@@ -318,14 +318,6 @@ def _from_json(d: dict) -> IngestedObject:
     info = ObjectInfo(id=d["id"], class_name=d["class_name"], source=d["source"],
                       instance_id=d.get("instance_id"), extra=d.get("extra", {}))  # fmt: skip
     return IngestedObject(info, d["keep"], d["reason"], d["digest"], d["path"])
-
-
-def _read_json_or_none(path: Path) -> dict | None:
-    """A cache file's JSON object, or None when it is missing or corrupt."""
-    try:
-        return read_json(path) if path.is_file() else None
-    except InputError:
-        return None
 
 
 def read_manifest(workdir: str | Path) -> list[IngestedObject] | None:
