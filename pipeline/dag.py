@@ -57,6 +57,48 @@ def dir_digest(path: Path) -> str:
     return h.hexdigest()
 
 
+def file_digest(path: Path) -> str:
+    """SHA-256 of a file's bytes."""
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+_STAT_KEYS = ("size", "mtime_ns", "ctime_ns", "inode")
+
+
+def _stat(path: Path) -> dict:
+    st = path.stat()
+    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns,
+            "inode": st.st_ino}  # fmt: skip
+
+
+def file_record(path: Path) -> dict:
+    """What a global stage records of the file it wrote: its SHA-256 and its stat (size,
+    mtime, ctime, inode)."""
+    return {"sha256": file_digest(path), **_stat(path)}
+
+
+def output_current(recorded: dict | None, path: Path) -> dict | None:
+    """``path``'s record (:func:`file_record`) when it is still the file ``recorded`` describes,
+    else None.
+
+    Cheap first: a file of another size is another file; one with the same size, mtime, ctime
+    and inode is the same file. Otherwise (touched, copied, replaced) its SHA-256 decides.
+    """
+    if not isinstance(recorded, dict) or not path.is_file():
+        return None
+    now = _stat(path)
+    if now["size"] != recorded.get("size"):
+        return None
+    if all(now[k] == recorded.get(k) for k in _STAT_KEYS):
+        return dict(recorded)
+    digest = file_digest(path)
+    return {"sha256": digest, **now} if digest == recorded.get("sha256") else None
+
+
 def stage_key(stage, cfg, inputs: dict[str, str]) -> str:
     """The content key of a stage output (see the module docstring).
 
@@ -278,12 +320,18 @@ def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_met
     key = stage_key(stage, cfg, {"objects": json.dumps(inputs, sort_keys=True)})
     rec_path = Path(workdir) / name / DONE
     rec = read_done(rec_path.parent)
-    if rec and rec.get("key") == key and rec.get("out") == str(out_path) and out_path.is_file():
-        return asdict(Event("*", name, "cached"))
+    out = str(Path(out_path).resolve())
+    if rec and rec.get("key") == key and rec.get("out") == out:
+        seen = output_current(rec.get("out_file"), Path(out_path))
+        if seen is not None:
+            if seen != rec["out_file"]:  # same bytes, other stat (touched, copied back)
+                write_text(rec_path, json.dumps({**rec, "out_file": seen}, indent=1, default=str))
+            return asdict(Event("*", name, "cached"))
     t0 = time.perf_counter()
     summary = stage.run(entries, cfg, out_path, build_meta) or {}
-    rec = {"stage": name, "key": key, "out": str(out_path), "objects": sorted(inputs),
-           "summary": summary, "seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
+    rec = {"stage": name, "key": key, "out": out, "out_file": file_record(Path(out_path)),
+           "objects": sorted(inputs), "summary": summary,
+           "seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
     write_text(rec_path, json.dumps(rec, indent=1, default=str))
     write_text(Path(workdir) / name / "config.yaml", dump_yaml(cfg))
     return asdict(Event("*", name, "ran", rec["seconds"]))

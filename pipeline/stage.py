@@ -103,7 +103,9 @@ class GlobalStage:
 
     The runner calls ``run(entries, config, out_path, build_meta)`` in the driver process once
     every per-object stage is done; it is skipped when its content key (its version, config and
-    the digests of all inputs) is unchanged and ``out_path`` exists. ``run`` writes ``out_path``
+    the digests of all inputs) is unchanged and ``out_path`` is still the file it wrote (its
+    size and stat recorded in ``done.json``, else its SHA-256: a truncated, replaced or foreign
+    file is rebuilt). ``run`` writes ``out_path``
     atomically (temporary name, then rename) and returns a JSON-able summary.
     """
 
