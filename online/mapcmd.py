@@ -97,6 +97,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    args.argv = list(sys.argv[1:] if argv is None else argv)
     try:
         return run(args)
     except InputError as exc:
@@ -188,6 +189,7 @@ def run(args: argparse.Namespace) -> int:
     _check_flags(args)
     check_out_dir(args.out, "report.json")
     seq = _open_sequence(args)
+    camera = seq.camera()  # the images must fit the camera: checked before any work
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
         idx = idx[: args.frames]
@@ -200,7 +202,9 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
-    _write_output(args, mapper, cfg, log, len(idx), t_map)
+    run_info = {"camera": camera, "frame_numbers": [seq.number(i) for i in idx],
+                "run": _run_record(args)}  # fmt: skip
+    _write_output(args, mapper, cfg, log, len(idx), t_map, run_info)
     n_obj = len([k for k in log if k != BACKGROUND])
     extra = " and the background" if BACKGROUND in log else ""
     if n_obj == 0:
@@ -284,25 +288,42 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
 
     priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
+    n = -1
     for i in _progress(idx, args.quiet):
+        n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
         frame = seq[i].astuple()
         if args.erode:
             frame = (frame[0], erode_object_depth(frame[1], frame[2], args.erode, ignore),
                      *frame[2:])  # fmt: skip
         if priors is not None:
-            priors.collect(mapper, i)
+            priors.collect(mapper, n)
         rep = mapper.add_frame(*frame)
         for iid in rep["observed"]:
             o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})
-            o["frames"].append(i)
+            o["frames"].append(n)
             if iid in rep["keyframes"]:
-                o["keyframes"].append(i)
+                o["keyframes"].append(n)
                 if priors is not None and iid != BACKGROUND:
-                    priors.attempt(mapper, iid, frame, o["prior"], i)
+                    priors.attempt(mapper, iid, frame, o["prior"], n)
             o["restarts"] += iid in rep["restarts"]
     if priors is not None:
-        priors.close(mapper, len(seq))
+        priors.close(mapper, n + 1)
     return log
+
+
+def _run_record(args) -> dict:
+    """What ran: priorlib's version, the command line, the library, stride, voxel ..."""
+    from online.library import priorlib_version
+
+    def path(p):
+        return None if p is None else str(Path(p).resolve())
+
+    return {"priorlib_version": priorlib_version(), "command": ["priorlib-map", *getattr(args, "argv", [])],
+            "library": path(args.library), "encoder": path(args.encoder),
+            "oracle_priors": bool(args.oracle_priors), "layout": args.layout,
+            "stride": args.stride, "frames_limit": args.frames, "voxel": args.voxel,
+            "grid": args.grid, "background_voxel": args.background_voxel,
+            "format": args.format}  # fmt: skip
 
 
 def _mesh(args, mapper, iid: int):
@@ -313,7 +334,8 @@ def _mesh(args, mapper, iid: int):
     return mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
 
 
-def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> None:
+def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
+                  run_info: dict) -> None:  # fmt: skip
     """meshes/, report.json and config.yaml into ``args.out``, atomically."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
@@ -335,7 +357,7 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
-               "erode": args.erode, "frames_used": n_frames, "timing": timing,
+               "erode": args.erode, "frames_used": n_frames, **run_info, "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}

@@ -10,7 +10,10 @@ Layout (vMAP's Replica sequences; ``docs/mapper.md``)::
     camera.json                              {"K": 3×3} (priorlib's addition, optional)
 
 Camera: ``K`` if given, else ``camera.json`` if present, else Replica's 1200×680, fx = fy = 600,
-cx = 599.5, cy = 339.5 (vMAP keeps it in its config, not with the data). As
+cx = 599.5, cy = 339.5 (vMAP keeps it in its config, not with the data). The images must fit
+the camera (InputError naming the image otherwise): 1200×680 for Replica's default, and the
+principal point inside the image for any K, so a sequence of other images without its camera
+is refused rather than mapped or culled with the wrong one. As
 vMAP, instances of background classes (:data:`VMAP_BACKGROUND_CLASS_IDS`) become id 0.
 :func:`write_vmap_replica` writes the same layout (tests, synthetic data).
 """
@@ -73,9 +76,57 @@ class _Sequence:
         for i in range(len(self)):
             yield self[i]
 
+    K: np.ndarray
+    K_source: str = ""
+    """Where ``K`` came from: "--intrinsics", "camera.json", "replica-default", a file path."""
+    _fitted: tuple[int, int] | None = None
+
     def _check(self, i: int) -> None:
         if not 0 <= i < len(self):
             raise IndexError(f"frame {i} of a sequence of {len(self)}")
+
+    def number(self, i: int) -> int:
+        """The file number of frame ``i`` (``rgb_{n}.png``, ScanNet's ``{n}.png``): ``i`` here."""
+        self._check(i)
+        return i
+
+    def numbers(self) -> list[int]:
+        """File numbers of all frames, in order."""
+        return [self.number(i) for i in range(len(self))]
+
+    def index_of(self, number: int) -> int | None:
+        """The frame index of file number ``number``, or None when the sequence has no such
+        frame."""
+        return number if 0 <= number < len(self) else None
+
+    def camera(self) -> dict:
+        """``{"K": 3×3, "width", "height", "source"}``: the camera and the size of the images it
+        must fit (those of the first frame's depth image, checked against K)."""
+        path = self.depth_path(0)
+        W, H = _image_size(path)
+        self._fit_camera(path, (H, W))
+        return {"K": self.K.tolist(), "width": W, "height": H, "source": self.K_source}
+
+    def depth_path(self, i: int) -> Path:  # pragma: no cover - interface
+        raise NotImplementedError
+
+    def _fit_camera(self, path: Path, shape: tuple[int, int]) -> None:
+        """InputError naming ``path`` when images of ``shape`` (H, W) cannot be this camera's:
+        Replica's default camera (no K given, no camera.json) is 1200×680; any other K must
+        have its principal point inside the image, 0 < cx < W and 0 < cy < H."""
+        if self._fitted == shape:
+            return
+        H, W = shape
+        cx, cy = float(self.K[0, 2]), float(self.K[1, 2])
+        if self.K_source == "replica-default" and (W, H) != (1200, 680):
+            raise InputError(path, f"images are {W}×{H}, but the sequence gives no camera "
+                             "(no camera.json) and Replica's default is 1200×680: give the "
+                             "camera with --intrinsics FX FY CX CY")  # fmt: skip
+        if not (0 < cx < W and 0 < cy < H):
+            raise InputError(path, f"images are {W}×{H}, but the camera ({self.K_source}) has "
+                             f"its principal point at ({cx:g}, {cy:g}), outside them: these "
+                             "intrinsics are not these images' (--intrinsics FX FY CX CY)")  # fmt: skip
+        self._fitted = shape
 
 
 class VmapReplicaSequence(_Sequence):
@@ -111,6 +162,7 @@ class VmapReplicaSequence(_Sequence):
         if n_rgb > len(self.poses):
             raise InputError(traj, f"{len(self.poses)} poses for {n_rgb} frames in rgb/")
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
+        self.K_source = "replica-default" if K is None else "--intrinsics"
         if self.K.shape != (3, 3):
             raise ValueError(f"K must be (3, 3), got {self.K.shape}")
         cam = self.root / "camera.json"
@@ -120,6 +172,7 @@ class VmapReplicaSequence(_Sequence):
             except (ValueError, KeyError, TypeError) as exc:
                 raise InputError(cam, f"needs a 3×3 'K' ({exc})") from exc
             _check_intrinsics(cam, self.K)
+            self.K_source = "camera.json"
         self.background = set(int(c) for c in background_class_ids)
         self.max_depth = max_depth
 
@@ -134,6 +187,7 @@ class VmapReplicaSequence(_Sequence):
                    f"rgb/rgb_{i}.png" if depth.shape == inst.shape else str(inst_path))  # fmt: skip
             raise InputError(self.root / odd, f"frame {i}: image sizes differ: colour "
                              f"{color.shape[:2]}, depth {depth.shape}, instances {inst.shape}")  # fmt: skip
+        self._fit_camera(self.depth_path(i), depth.shape)
         cls_path = self.root / "semantic_class" / f"semantic_class_{i}.png"
         if self.background and cls_path.is_file():
             cls = _read(cls_path, (np.uint8, np.uint16, np.int32), 2)
@@ -145,13 +199,30 @@ class VmapReplicaSequence(_Sequence):
         """(depth (H, W) metres, K, T_world_cam) of frame i, reading only its depth image (for
         culling, :mod:`online.evaluate`)."""
         self._check(i)
-        depth = _read(self.root / "depth" / f"depth_{i}.png", (np.uint16, np.int32), 2)
+        depth = _read(self.depth_path(i), (np.uint16, np.int32), 2)
+        self._fit_camera(self.depth_path(i), depth.shape)
         return self._metres(depth), self.K.copy(), self.poses[i].copy()
+
+    def depth_path(self, i: int) -> Path:
+        return self.root / "depth" / f"depth_{i}.png"
 
     def _metres(self, depth: np.ndarray) -> np.ndarray:
         d = depth.astype(np.float32) / 1000.0
         d[(d > self.max_depth) | ~np.isfinite(d)] = 0.0
         return d
+
+
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) of an image file, from its header."""
+    from PIL import Image, UnidentifiedImageError
+
+    if not path.is_file():
+        raise InputError(path, "not found")
+    try:
+        with Image.open(path) as im:
+            return im.size
+    except (UnidentifiedImageError, OSError) as exc:
+        raise InputError(path, f"not a readable image ({exc})") from exc
 
 
 def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
@@ -303,6 +374,7 @@ class ScanNetSequence(_Sequence):
         except ValueError as exc:
             raise InputError(kpath, f"not a 4×4 matrix ({exc})") from exc
         self.K = K4[:3, :3].copy()
+        self.K_source = str(kpath)
         _check_intrinsics(kpath, self.K)
         names = list((self.root / "pose").glob("*.txt"))
         odd = [p for p in names if not p.stem.isdigit()]
@@ -331,6 +403,7 @@ class ScanNetSequence(_Sequence):
         self._check(i)
         n = self.ids[i]
         depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
+        self._fit_camera(self.depth_path(i), depth.shape)
         H, W = depth.shape
         color = _read(self.root / "color" / f"{n}.jpg", (np.uint8,), 3)
         inst = _read(self.root / "instance-filt" / f"{n}.png", (np.uint8, np.uint16, np.int32), 2)
@@ -352,6 +425,21 @@ class ScanNetSequence(_Sequence):
         if self.filter_depth:
             f = self[i]
             return f.depth, f.K, f.T_world_cam
-        n = self.ids[i]
-        depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
+        depth = _read(self.depth_path(i), (np.uint16, np.int32), 2)
+        self._fit_camera(self.depth_path(i), depth.shape)
         return depth.astype(np.float32) / 1000.0, self.K.copy(), self.poses[i].copy()
+
+    def depth_path(self, i: int) -> Path:
+        return self.root / "depth" / f"{self.ids[i]}.png"
+
+    def number(self, i: int) -> int:
+        """The file number of frame ``i`` (frames with a non-finite pose are left out)."""
+        self._check(i)
+        return self.ids[i]
+
+    def index_of(self, number: int) -> int | None:
+        """The frame index of file number ``number``, or None (no such frame, or its pose is
+        not finite)."""
+        if not hasattr(self, "_index"):
+            self._index = {n: i for i, n in enumerate(self.ids)}
+        return self._index.get(number)

@@ -54,46 +54,127 @@ def register(subparsers) -> None:
     p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
     p.add_argument("--scene-points", type=int, default=200000, help="points per scene mesh")
     p.add_argument("--scene-tau", type=float, default=0.03, help="scene culling tolerance")
-    p.add_argument("--stride", type=int, default=1, help="culling uses every k-th frame")
+    p.add_argument("--stride", type=int, default=1,
+                   help="culling uses every k-th of the frames the map used")  # fmt: skip
+    p.add_argument("--intrinsics", type=float, nargs=4, default=None,
+                   metavar=("FX", "FY", "CX", "CY"),
+                   help="the sequence's camera (default: the one MAP/report.json records, "
+                   "else the sequence's camera.json, else Replica's 1200×680)")  # fmt: skip
     p.add_argument("--heat-max", type=float, default=0.02, help="red in the heat maps, metres")
     p.add_argument("--quiet", action="store_true", help="no table")
     p.set_defaults(func=run)
 
 
-def _sequence_path(args) -> Path | None:
+def _report(args) -> dict:
+    """``MAP/report.json`` (``{}`` when there is none)."""
+    report = args.map / "report.json"
+    if not report.is_file():
+        return {}
+    from online.atomic import read_json
+
+    return read_json(report, what="report.json")
+
+
+def _sequence_path(args, report: dict) -> Path | None:
     if args.sequence is not None:
         return args.sequence
-    report = args.map / "report.json"
-    if report.is_file():
-        from online.atomic import read_json
+    seq = report.get("sequence")
+    if seq is not None and not isinstance(seq, str):
+        raise InputError(args.map / "report.json", f"'sequence' must be a path, got {seq!r}")
+    if seq and Path(seq).is_dir():
+        return Path(seq)
+    if seq:
+        import warnings
 
-        seq = read_json(report, what="report.json").get("sequence")
-        if seq is not None and not isinstance(seq, str):
-            raise InputError(report, f"'sequence' must be a path, got {seq!r}")
-        if seq and Path(seq).is_dir():
-            return Path(seq)
-        if seq:
-            import warnings
-
-            warnings.warn(f"{report}: its sequence {seq} is gone; give --sequence for the seen "
-                          "protocols", stacklevel=2)  # fmt: skip
+        warnings.warn(f"{args.map / 'report.json'}: its sequence {seq} is gone; give --sequence "
+                      "for the seen protocols", stacklevel=2)  # fmt: skip
     return None
 
 
-def _open_sequence(path: Path):
-    """A vMAP Replica sequence or a ScanNet export (raw depth: culling tests measured depth)."""
+def _is_reports(args, report: dict, path: Path) -> bool:
+    """Whether ``path`` is the sequence the map ran on (then its camera and frames apply)."""
+    seq = report.get("sequence")
+    return isinstance(seq, str) and Path(seq).resolve() == Path(path).resolve()
+
+
+def _report_camera(args, report: dict) -> dict | None:
+    """The camera report.json records (``{"K", "width", "height"}``), checked; None if none."""
+    cam = report.get("camera")
+    if cam is None:
+        return None
+    path = args.map / "report.json"
+    try:
+        K = np.asarray(cam["K"], np.float64).reshape(3, 3)
+        W, H = int(cam["width"]), int(cam["height"])
+    except (KeyError, TypeError, ValueError) as exc:
+        raise InputError(path, f"'camera' needs a 3×3 K, width and height ({exc})") from exc
+    if not (np.isfinite(K).all() and K[0, 0] > 0 and K[1, 1] > 0 and W > 0 and H > 0):
+        raise InputError(path, f"'camera' is not a camera: {cam}")
+    return {"K": K, "width": W, "height": H}
+
+
+def _open_sequence(args, path: Path, report: dict):
+    """The sequence to cull with and the frame indices to use, and what was used (a record).
+
+    A vMAP Replica sequence or a ScanNet export (raw depth: culling tests measured depth). Its
+    camera is ``--intrinsics``, else the one the map ran with (report.json, when ``path`` is the
+    report's sequence), else the sequence's own; its images must fit that camera (exit 2). Its
+    frames are those the map used (report.json's ``frame_numbers``), else all of them; every
+    ``--stride``-th of them is culled with.
+    """
     from online.sequence import ScanNetSequence, VmapReplicaSequence
 
+    own = _is_reports(args, report, path)
+    cam = _report_camera(args, report) if own else None
+    K = None
+    if args.intrinsics is not None:
+        fx, fy, cx, cy = args.intrinsics
+        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+    elif cam is not None:
+        K = cam["K"]
     if (path / "intrinsic" / "intrinsic_depth.txt").is_file():
-        return ScanNetSequence(path, filter_depth=False)
-    return VmapReplicaSequence(path)
+        seq = ScanNetSequence(path, filter_depth=False)
+        if K is not None:
+            seq.K, seq.K_source = K, "--intrinsics" if args.intrinsics else "report.json"
+    else:
+        seq = VmapReplicaSequence(path, K=K)
+        if K is not None and args.intrinsics is None:
+            seq.K_source = "report.json"
+    used = seq.camera()  # InputError when the images do not fit the camera
+    if cam is not None and (used["width"], used["height"]) != (cam["width"], cam["height"]):
+        raise InputError(seq.depth_path(0), f"images are {used['width']}×{used['height']}, "
+                         f"but the map ran on {cam['width']}×{cam['height']} images "
+                         f"({args.map / 'report.json'})")  # fmt: skip
+    numbers = report.get("frame_numbers") if own else None
+    if numbers is None:
+        idx = list(range(len(seq)))
+    else:
+        idx = _frame_indices(args.map / "report.json", seq, numbers)
+    idx = idx[:: max(1, args.stride)]
+    record = {"sequence": str(path), "camera": used, "frames": len(idx),
+              "frames_from": "report.json" if numbers is not None else "all"}  # fmt: skip
+    return seq, idx, record
 
 
-def _frames(seq, stride: int):
-    """(depth, K, T_world_cam) of every ``stride``-th frame, with a progress bar."""
+def _frame_indices(report: Path, seq, numbers) -> list[int]:
+    """Frame indices of the file numbers the map used; InputError when one is not there."""
+    if not isinstance(numbers, list) or not all(
+        isinstance(n, int) and not isinstance(n, bool) for n in numbers
+    ):
+        raise InputError(report, "'frame_numbers' must be a list of frame file numbers")
+    idx = [seq.index_of(n) for n in numbers]
+    missing = [n for n, i in zip(numbers, idx) if i is None]
+    if missing:
+        raise InputError(report, f"the map used frame(s) {missing[:5]} that the sequence "
+                         f"{seq.root} does not have: not the sequence it ran on")  # fmt: skip
+    return idx
+
+
+def _frames(seq, idx: list[int]):
+    """(depth, K, T_world_cam) of the frames ``idx``, with a progress bar."""
     from tqdm import tqdm
 
-    for i in tqdm(range(0, len(seq), max(1, stride)), desc="culling", unit="frame", leave=False):
+    for i in tqdm(idx, desc="culling", unit="frame", leave=False):
         yield seq.depth_frame(i)
 
 
@@ -106,18 +187,21 @@ def run(args: argparse.Namespace) -> int:
     _check_flags(args)
     check_out_dir(args.out or args.map / "eval", "metrics.json")
     pred = load_reconstructions(args.map)
-    seq_path = _sequence_path(args)
+    report = _report(args)
+    seq_path = _sequence_path(args, report)
     protocols = args.protocol or (["whole", "seen"] if seq_path else ["whole"])
     seen = [p for p in protocols if p.endswith("seen")]
     if seen and seq_path is None:
         raise InputError(args.map, f"{seen[0]} needs --sequence (report.json names none)")
-    seq = _open_sequence(seq_path) if seen else None
+    seq, idx, culling = _open_sequence(args, seq_path, report) if seen else (None, [], None)
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
     # the paths' keys end in _path: "scene" is also a protocol's name
     doc, heat = {"map_path": str(args.map), "scene_path": str(args.scene)}, {}
+    if culling is not None:
+        doc["culling"] = culling
     gts: dict = {}
     for proto in protocols:
-        frames = _frames(seq, args.stride) if proto.endswith("seen") else None
+        frames = _frames(seq, idx) if proto.endswith("seen") else None
         res = _score(proto, pred, args, cfg, gts, frames)
         meshes = res.pop("meshes")
         res["objects"] = {str(k): v for k, v in res["objects"].items()}
@@ -146,6 +230,9 @@ def _check_flags(args) -> None:
                         ("--scene-tau", args.scene_tau, 0 <= args.scene_tau < 10)):  # fmt: skip
         if not ok:
             raise InputError(None, f"{flag} out of range: {v}")
+    k = args.intrinsics
+    if k is not None and not (np.isfinite(k).all() and k[0] > 0 and k[1] > 0):
+        raise InputError(None, f"--intrinsics: finite, FX and FY > 0, got {k}")
 
 
 def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:

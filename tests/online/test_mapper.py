@@ -243,6 +243,12 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     doc = json.loads((out / "report.json").read_text())
     assert sorted(doc["objects"]) == ["1", "2"] and doc["frames_used"] == len(frames)
     assert doc["objects"]["1"]["keyframes"] == [0, 6, 12, 18, 24, 30]
+    # what ran: the camera (the images' size), the frame files, the run's settings
+    assert doc["camera"] == {"K": K.tolist(), "width": W, "height": H, "source": "--intrinsics"}
+    assert doc["frame_numbers"] == list(range(len(frames)))
+    run = doc["run"]
+    assert run["command"] == ["priorlib-map", *argv] and run["library"] is None
+    assert run["stride"] == 1 and run["voxel"] == 0.004 and run["priorlib_version"]
     for iid, gt in zip((1, 2), meshes):
         m = trimesh.load(out / "meshes" / f"obj_{iid}.ply", process=False, force="mesh")
         q = mesh_metrics(m, gt, n_points=5000)

@@ -8,6 +8,9 @@ import pytest
 from online.errors import InputError
 from online.sequence import REPLICA_K, VmapReplicaSequence, write_vmap_replica
 
+K_SMALL = np.array([[10.0, 0.0, 7.5], [0.0, 10.0, 5.5], [0.0, 0.0, 1.0]])
+"""A camera of the 16×12 test images."""
+
 
 def _frames(n=3, H=12, W=16, seed=0):
     rng = np.random.default_rng(seed)
@@ -18,7 +21,7 @@ def _frames(n=3, H=12, W=16, seed=0):
         inst = rng.integers(0, 4, (H, W))
         T = np.eye(4)
         T[:3, 3] = [i, 2.0 * i, -1.0]
-        out.append((color, depth, inst, REPLICA_K, T))
+        out.append((color, depth, inst, K_SMALL, T))
     return out
 
 
@@ -34,7 +37,7 @@ def test_round_trip(tmp_path):
         np.testing.assert_allclose(f.depth, want, atol=1e-6)
         assert np.array_equal(f.instances, np.where(inst == 3, 0, inst))  # background → 0
         np.testing.assert_allclose(f.T_world_cam, T)
-        np.testing.assert_allclose(f.K, REPLICA_K)
+        np.testing.assert_allclose(f.K, K_SMALL)
     for i, f in enumerate(seq):  # depth only, for culling: the same depth, K and pose
         d, K, T = seq.depth_frame(i)
         np.testing.assert_array_equal(d, f.depth)
@@ -190,6 +193,10 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
     assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
+    # frames by file number: 1 has no finite pose, so the frames used are files 0 and 2
+    assert doc["frame_numbers"] == [0, 2] and doc["objects"]["1"]["frames"] == [0, 2]
+    assert doc["camera"]["width"] == 64 and doc["camera"]["height"] == 48
+    assert doc["camera"]["K"] == [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]]
     assert "too large" in doc["objects"]["1"]["mesh_error"]
 
 
@@ -217,3 +224,32 @@ def test_intrinsics_must_be_usable(tmp_path):
         cam.write_text(json.dumps({"K": K.tolist()}).replace("NaN", "NaN"))
         with pytest.raises(InputError, match="camera.json: intrinsics must be finite"):
             VmapReplicaSequence(tmp_path / "seq")
+
+
+def test_images_must_fit_the_camera(tmp_path):
+    """A sequence without camera.json gets Replica's default camera, which is 1200×680: other
+    images are refused (naming the image) instead of mapped with the wrong camera; a given K
+    whose principal point lies outside the images is refused too."""
+    from online.sequence import ScanNetSequence
+
+    write_vmap_replica(tmp_path / "seq", _frames())
+    (tmp_path / "seq" / "camera.json").unlink()
+    seq = VmapReplicaSequence(tmp_path / "seq")
+    for read in (lambda: seq[0], lambda: seq.depth_frame(1), seq.camera):
+        with pytest.raises(
+            InputError, match=r"depth_\d\.png: images are 16×12.*1200×680.*--intrinsics"
+        ):
+            read()
+    seq = VmapReplicaSequence(tmp_path / "seq", K=REPLICA_K)
+    with pytest.raises(InputError, match=r"principal point at \(599.5, 339.5\), outside them"):
+        seq.camera()
+    seq = VmapReplicaSequence(tmp_path / "seq", K=K_SMALL)
+    assert seq.camera() == {"K": K_SMALL.tolist(), "width": 16, "height": 12,
+                            "source": "--intrinsics"}  # fmt: skip
+    assert seq.numbers() == [0, 1, 2] and seq.index_of(2) == 2 and seq.index_of(3) is None
+    _scannet(tmp_path / "scan", n=3)
+    scan = ScanNetSequence(tmp_path / "scan")
+    assert scan.numbers() == [0, 2] and scan.index_of(2) == 1 and scan.index_of(1) is None
+    scan.K = np.array([[5.0, 0, 40.0], [0, 5.0, 3.5], [0, 0, 1]])  # cx beyond the 10 columns
+    with pytest.raises(InputError, match="depth/0.png: images are 10×8"):
+        scan.depth_frame(0)

@@ -199,3 +199,51 @@ def test_scannet_scan_ground_truth(replica_scene, tmp_path, cli):
     (scan / "scene0000_00.aggregation.json").unlink()
     res = cli("evaluate", mapdir, "--scene", scan)
     assert res.returncode == 2 and "aggregation.json" in res.stderr
+
+
+def test_seen_protocol_uses_the_camera_and_frames_the_map_used(replica_scene, tmp_path, cli):
+    """A vMAP Replica sequence without camera.json (real vMAP data has none), mapped with
+    --intrinsics: evaluate culls with the camera report.json records, not Replica's 1200×680
+    (which scored 0 objects, exit 0), and with the frame files the map used; without a known
+    camera, or with images of another size than the map's, it refuses (exit 2)."""
+    src, truth = replica_scene
+    seq, mapdir = tmp_path / "seq", tmp_path / "map"
+    info = json.loads(cli("make-sequence", src, "-o", seq, "--frames", "6", "--width", "160",
+                          check=True).stdout)  # fmt: skip
+    (seq / "camera.json").unlink()
+    gt = _gt_as_map(src, mapdir)
+    camera = {"K": info["K"], "width": info["width"], "height": info["height"]}
+    report = {"sequence": str(seq), "camera": camera, "frame_numbers": list(range(6))}
+    (mapdir / "report.json").write_text(json.dumps(report))
+    cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "--quiet", check=True)
+    doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
+    assert doc["seen"]["n_objects"] == len(gt) and doc["seen"]["unseen"] == []
+    assert doc["culling"]["camera"]["K"] == info["K"] and doc["culling"]["frames"] == 6
+    all_faces = sum(m["gt_faces"] for m in doc["seen"]["objects"].values())
+    # the map used one frame file only: culling sees one side of each object
+    (mapdir / "report.json").write_text(json.dumps({**report, "frame_numbers": [3]}))
+    cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "--quiet", check=True)
+    one = json.loads((mapdir / "eval" / "metrics.json").read_text())
+    assert one["culling"]["frames"] == 1
+    assert sum(m["gt_faces"] for m in one["seen"]["objects"].values()) < 0.9 * all_faces
+    # a frame the sequence does not have: not the sequence the map ran on
+    (mapdir / "report.json").write_text(json.dumps({**report, "frame_numbers": [0, 9]}))
+    res = cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "-o", tmp_path / "e1")
+    assert res.returncode == 2 and "report.json" in res.stderr and "[9]" in res.stderr
+    # no camera recorded, none in the sequence: refused, not scored with the default camera
+    (mapdir / "report.json").write_text(json.dumps({"sequence": str(seq)}))
+    res = cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "-o", tmp_path / "e2")
+    assert res.returncode == 2 and "depth_0.png: images are 160×91" in res.stderr, res.stderr
+    assert "--intrinsics" in res.stderr and len(res.stderr.strip().splitlines()) == 1
+    K = np.asarray(info["K"])
+    res = cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "-o", tmp_path / "e3",
+              "--quiet", "--intrinsics", K[0, 0], K[1, 1], K[0, 2], K[1, 2], check=True)  # fmt: skip
+    e3 = json.loads((tmp_path / "e3" / "metrics.json").read_text())
+    assert e3["seen"]["n_objects"] == len(gt)
+    assert e3["seen"]["objects"] == doc["seen"]["objects"]
+    # the map ran on other images (another size): refused
+    (mapdir / "report.json").write_text(json.dumps({**report, "camera": {**camera, "width": 320}}))
+    res = cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "-o", tmp_path / "e4")
+    assert res.returncode == 2 and "the map ran on 320×" in res.stderr
+    for d in ("e1", "e2", "e4"):
+        assert not (tmp_path / d).exists()
