@@ -20,7 +20,10 @@ With ``--async-priors`` that runs in a worker thread while mapping goes on (the 
 suggestion; :class:`online.priors.PriorSearch`). With ``--library`` and ``--oracle-priors``
 retrieval and registration are ground truth, as in the paper's tables: an object starts from
 the library object built from its own instance.
-Exit codes: 0 ok, 2 bad input (the message names the file and the problem).
+Objects whose mesh comes out empty (too few optimisation steps, a mesh that cannot be
+extracted) are named on stderr and listed in ``report.json``'s ``no_surface`` with the reason.
+Exit codes: 0 ok, 1 no object has a surface (or none was observed; the output is still written
+and says why), 2 bad input (the message names the file and the problem).
 """
 
 from __future__ import annotations
@@ -206,16 +209,24 @@ def run(args: argparse.Namespace) -> int:
                 "run": _run_record(args)}  # fmt: skip
     _write_output(args, mapper, cfg, log, len(idx), t_map, run_info)
     n_obj = len([k for k in log if k != BACKGROUND])
+    empty = {k: o["no_surface"] for k, o in sorted(log.items()) if "no_surface" in o}
     extra = " and the background" if BACKGROUND in log else ""
     if n_obj == 0:
-        print(f"priorlib-map: warning: no object was observed in {len(idx)} frames (an object "
+        print(f"priorlib-map: error: no object was observed in {len(idx)} frames (an object "
               f"needs >= {cfg.min_pixels} pixels with depth in its mask; ignored ids "
               f"{list(cfg.ignore_ids)})", file=sys.stderr)  # fmt: skip
+    for k, why in empty.items():
+        name = "background" if k == BACKGROUND else f"obj_{k}"
+        print(f"priorlib-map: warning: {name} has no surface: {why}", file=sys.stderr)
     if args.background and BACKGROUND not in log:
         print("priorlib-map: warning: --background, but no frame had background pixels with "
               "depth", file=sys.stderr)  # fmt: skip
-    print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames")
-    return 0
+    n_surf = n_obj - len([k for k in empty if k != BACKGROUND])
+    print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames, {n_surf} with a surface")
+    if n_obj and not n_surf:
+        print(f"priorlib-map: error: none of the {n_obj} objects has a surface (see "
+              f"{args.out / 'report.json'}: no_surface)", file=sys.stderr)  # fmt: skip
+    return 0 if n_surf else 1
 
 
 def _check_flags(args) -> None:
@@ -349,20 +360,40 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
                 mesh = _mesh(args, mapper, iid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
                 o["faces"], o["mesh_error"] = 0, str(exc)
+                o["no_surface"] = f"its mesh cannot be extracted: {exc}"
                 continue
             o["faces"] = int(len(mesh.faces))
+            if args.method != "tsdf":
+                o["steps"] = int(mapper.tracks[iid].steps)
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
+            else:
+                o["no_surface"] = _why_empty(args, mapper, iid, o)
         timing = {"map_seconds": round(t_map, 3),
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
+        no_surface = {("background" if k == BACKGROUND else str(k)): o["no_surface"]
+                      for k, o in sorted(log.items()) if "no_surface" in o}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
+               "no_surface": no_surface,
                "erode": args.erode, "frames_used": n_frames, **run_info, "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
+
+
+def _why_empty(args, mapper, iid: int, o: dict) -> str:
+    """Why an observed object's surface is empty: the steps (neural) or frames (TSDF) it got."""
+    n = len(o["frames"])
+    if args.method == "tsdf":
+        return (f"fused from {n} frame(s), its volume has no zero crossing with weight >= "
+                f"{mapper.cfg.min_weight}")  # fmt: skip
+    t = mapper.tracks[iid]
+    return (f"its model had {t.steps} optimisation step(s) over {n} frame(s) seen, "
+            f"{len(o['keyframes'])} keyframe(s): too few to learn its occupancy (map more "
+            "frames or raise --steps-per-frame)")  # fmt: skip
 
 
 def _priors(args):

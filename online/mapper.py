@@ -124,6 +124,8 @@ class Track:
     gen: torch.Generator
     """Its own point sampler (seed, id)."""
     frames_seen: int = 0
+    steps: int = 0
+    """Optimisation steps its model has had (``steps_per_frame`` per frame it was fitted in)."""
     restarts: int = 0
     T_model_world: np.ndarray = field(default_factory=lambda: np.eye(4))
     """World → the model's frame: identity, or the inverse registration of a library prior."""
@@ -357,6 +359,7 @@ class ObjectMapper:
             opt.step()
         for t, single, state in zip(tracks, model.split(), opt.states()):
             t.model, t.opt = single, state
+            t.steps += self.cfg.steps_per_frame
         total = torch.cat(logs)
         return {t.id: float(total[k]) for k, t in enumerate(tracks)}
 

@@ -269,6 +269,31 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     assert not (tmp_path / "o2").exists() and not (tmp_path / "o3").exists()
 
 
+def test_objects_without_a_surface_are_named_and_fail_the_run(scene, tmp_path, capsys):
+    """Four frames and no optimisation step: both objects' meshes are empty. Each is named
+    with why (0 steps over 4 frames seen) on stderr and in report.json's no_surface, no empty
+    mesh file is written, and the run exits 1 instead of "2 objects", exit 0."""
+    import json
+
+    from online.mapcmd import main
+    from online.sequence import write_vmap_replica
+
+    _, frames = scene
+    write_vmap_replica(tmp_path / "seq", frames[:4])
+    out = tmp_path / "out"
+    assert main([str(tmp_path / "seq"), "-o", str(out), "--steps-per-frame", "0", "--quiet"]) == 1
+    err = capsys.readouterr().err
+    doc = json.loads((out / "report.json").read_text())
+    assert sorted(doc["no_surface"]) == ["1", "2"]
+    for k in ("1", "2"):
+        why = doc["no_surface"][k]
+        assert why.startswith("its model had 0 optimisation step(s) over 4 frame(s) seen"), why
+        assert doc["objects"][k]["faces"] == 0 and doc["objects"][k]["steps"] == 0
+        assert f"obj_{k} has no surface: {why}" in err
+    assert "none of the 2 objects has a surface" in err
+    assert list((out / "meshes").iterdir()) == []
+
+
 def test_instance_pixels_without_depth_are_not_free_space(scene):
     """Depth holes inside an object's mask (real sensors, filtered outliers) give neither object
     rays nor mask-0 ("empty") rays."""

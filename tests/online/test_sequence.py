@@ -190,7 +190,7 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     _scannet(tmp_path / "scan", n=3, H=48, W=64)
     out = tmp_path / "out"
     argv = [str(tmp_path / "scan"), "-o", str(out), "--rays", "128", "--quiet", "--ignore", "2"]
-    assert main(argv) == 0
+    assert main(argv) == 1  # its one object has no mesh: said, exit 1, the report written
     doc = json.loads((out / "report.json").read_text())
     assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
     # frames by file number: 1 has no finite pose, so the frames used are files 0 and 2
@@ -198,6 +198,7 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     assert doc["camera"]["width"] == 64 and doc["camera"]["height"] == 48
     assert doc["camera"]["K"] == [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]]
     assert "too large" in doc["objects"]["1"]["mesh_error"]
+    assert "cannot be extracted" in doc["no_surface"]["1"]
 
 
 def test_writer_refuses_frames_of_other_shapes(tmp_path):
