@@ -347,15 +347,27 @@ class Library:
 
     def model_state(self, obj_id: str) -> tuple[dict[str, np.ndarray], dict]:
         """``(tensors, meta)`` as ``online.model.store.load_state`` returns them."""
+        from online.model.store import check_state_shapes, model_config_of
+
         g = self._group(obj_id)
-        tensors: dict[str, np.ndarray] = {}
         with self._reading(f"the model of {obj_id!r}"):
+            meta = json.loads(_s(g.attrs["model_meta"]))
+            sets: dict = {}
             g["model"].visititems(
-                lambda name, obj: (
-                    tensors.__setitem__(name, obj[()]) if hasattr(obj, "shape") else None
-                )
+                lambda name, obj: sets.__setitem__(name, obj) if hasattr(obj, "shape") else None
             )
-            return tensors, json.loads(_s(g.attrs["model_meta"]))
+            try:  # the config bounded and the shapes checked before any tensor is read
+                if not isinstance(meta, dict):
+                    raise ValueError("model_meta is not a JSON object")
+                check_state_shapes({n: tuple(d.shape) for n, d in sets.items()},
+                                   model_config_of(meta))  # fmt: skip
+                bad = [n for n, d in sets.items() if d.dtype.kind != "f"]
+                if bad:
+                    raise ValueError(f"{bad[0]} holds {sets[bad[0]].dtype}, not floats")
+            except ValueError as exc:
+                raise InputError(self.path, f"object {obj_id!r}: stored model is invalid "
+                                 f"({exc})") from exc  # fmt: skip
+            return {n: d[()] for n, d in sets.items()}, meta
 
     def load_model(self, obj_id: str, backend: str = "auto", device: str = "cpu"):
         """The fitted object model of ``obj_id`` (read on first use, then cached).

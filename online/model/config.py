@@ -60,19 +60,52 @@ class ModelConfig:
     """Hash-table entries start uniform in ±init_scale (tiny-cuda-nn)."""
 
     def __post_init__(self) -> None:
-        if self.n_levels < 1 or self.n_features < 1 or not 1 <= self.log2_table_size <= 24:
+        """Every field in its bounds (a model file or library is checked against these before
+        anything is allocated): 1 ≤ L ≤ 64, 1 ≤ F ≤ 32, 1 ≤ log2 T ≤ 24, N_min ≥ 2, b ≥ 1 with
+        the finest scale N_min · b^(L−1) ≤ 2^20, 1 ≤ hidden ≤ 4096, 0 ≤ layers ≤ 32, and finite
+        margins, scales and biases."""
+        import math
+
+        ints = ("n_levels", "n_features", "log2_table_size", "base_resolution", "hidden",
+                "occ_layers", "color_layers")  # fmt: skip
+        for name in ints:
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, int):
+                raise ValueError(f"{name} must be an integer, got {v!r}")
+        if not (1 <= self.n_levels <= 64 and 1 <= self.n_features <= 32
+                and 1 <= self.log2_table_size <= 24):  # fmt: skip
             raise ValueError(
-                f"bad grid size: levels {self.n_levels}, features {self.n_features}, "
-                f"log2 table {self.log2_table_size}"
+                f"bad grid size: levels {self.n_levels} (1..64), features {self.n_features} "
+                f"(1..32), log2 table {self.log2_table_size} (1..24)"
             )
+        for name in ("per_level_scale", "box_margin", "box_min_pad", "occ_logit_scale",
+                     "occ_bias_init", "init_scale"):  # fmt: skip
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"{name} must be a finite number, got {v!r}")
         if self.per_level_scale < 1.0 or self.base_resolution < 2:
             raise ValueError(
                 f"per_level_scale must be ≥ 1 and base_resolution ≥ 2, got "
                 f"{self.per_level_scale}, {self.base_resolution}"
             )
-        if self.hidden < 1 or self.occ_layers < 0 or self.color_layers < 0:
+        finest = math.log2(self.base_resolution) + (self.n_levels - 1) * math.log2(
+            self.per_level_scale
+        )
+        if finest > 20:
             raise ValueError(
-                f"bad MLP size: hidden {self.hidden}, layers {self.occ_layers}/{self.color_layers}"
+                f"finest grid scale base_resolution · per_level_scale^(n_levels − 1) = "
+                f"2^{finest:.1f} is beyond 2^20"
+            )
+        if not (1 <= self.hidden <= 4096 and 0 <= self.occ_layers <= 32
+                and 0 <= self.color_layers <= 32):  # fmt: skip
+            raise ValueError(
+                f"bad MLP size: hidden {self.hidden} (1..4096), layers "
+                f"{self.occ_layers}/{self.color_layers} (0..32)"
+            )
+        if self.box_margin < 0 or self.box_min_pad < 0 or self.occ_logit_scale <= 0:
+            raise ValueError(
+                f"box_margin, box_min_pad must be ≥ 0 and occ_logit_scale > 0, got "
+                f"{self.box_margin}, {self.box_min_pad}, {self.occ_logit_scale}"
             )
 
 

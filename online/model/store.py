@@ -21,9 +21,66 @@ import numpy as np
 from online.atomic import atomic_path
 from online.errors import InputError
 
-__all__ = ["MODEL_SCHEMA", "save_model", "load_state", "model_from_state", "load_model"]
+__all__ = ["MODEL_SCHEMA", "save_model", "load_state", "model_from_state", "load_model",
+           "model_config_of", "state_shapes", "check_state_shapes"]  # fmt: skip
 
 MODEL_SCHEMA = "priorlib.model/1"
+
+MAX_MODEL_PARAMS = 1 << 28
+"""Most parameters a stored model may claim (2^28 float32 = 1 GiB; the paper's is ~135k)."""
+
+
+def model_config_of(meta: dict):
+    """The :class:`ModelConfig` of a model's metadata: strict keys, every field in its bounds
+    (``ModelConfig`` checks them), and at most :data:`MAX_MODEL_PARAMS` parameters. ValueError
+    otherwise; nothing is allocated."""
+    from online.configs import from_dict
+    from online.model.config import ModelConfig
+
+    if not isinstance(meta.get("model_config"), dict):
+        raise ValueError("model metadata lacks a 'model_config' mapping")
+    try:
+        cfg = from_dict(ModelConfig, meta["model_config"])
+    except (TypeError, KeyError) as exc:
+        raise ValueError(f"bad model_config ({exc})") from exc
+    n = sum(int(np.prod(s)) for s in state_shapes(cfg).values())
+    if n > MAX_MODEL_PARAMS:
+        raise ValueError(f"model_config asks for {n} parameters (at most {MAX_MODEL_PARAMS})")
+    return cfg
+
+
+def state_shapes(cfg) -> dict[str, tuple[int, ...]]:
+    """Name → shape of every tensor a single-object model of ``cfg`` stores (module
+    docstring): grids (Σ_l T_l · F,), MLP layer i weights (d_i, d_{i+1}) and biases (1, d_{i+1})
+    with occupancy dims [L·F, hidden × occ_layers, 1] and colour dims [L·F (·2 with the shape
+    features), hidden × color_layers, 3]. Computed from the config alone."""
+    from online.model.hashgrid import GridLayout
+
+    layout = GridLayout.from_config(cfg)
+    nf = layout.n_output
+    out: dict[str, tuple[int, ...]] = {"shape_grid": (layout.n_params,),
+                                       "app_grid": (layout.n_params,)}  # fmt: skip
+    cin = nf * (2 if cfg.color_uses_shape else 1)
+    for name, dims in (("occ_mlp", [nf] + [cfg.hidden] * cfg.occ_layers + [1]),
+                       ("color_mlp", [cin] + [cfg.hidden] * cfg.color_layers + [3])):  # fmt: skip
+        for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
+            out[f"{name}.weights.{i}"] = (a, b)
+            out[f"{name}.biases.{i}"] = (1, b)
+    return out
+
+
+def check_state_shapes(shapes: dict[str, tuple[int, ...]], cfg) -> None:
+    """ValueError unless the stored tensors (name → shape, read without their data) are
+    exactly those of :func:`state_shapes` for ``cfg``."""
+    want = state_shapes(cfg)
+    missing, extra = sorted(set(want) - set(shapes)), sorted(set(shapes) - set(want))
+    if missing or extra:
+        raise ValueError(f"stored tensors do not match model_config: missing {missing[:4]}, "
+                         f"unexpected {extra[:4]}")  # fmt: skip
+    for name, shape in want.items():
+        if tuple(shapes[name]) != shape:
+            raise ValueError(f"{name}: model_config gives shape {shape}, stored "
+                             f"{tuple(shapes[name])}")  # fmt: skip
 
 
 def save_model(path: str | Path, model, meta: dict | None = None) -> None:
@@ -59,18 +116,31 @@ def load_state(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
     try:
         with safe_open(str(path), framework="numpy") as f:
             raw = (f.metadata() or {}).get("priorlib")
+            if raw is None:
+                raise InputError(path, "safetensors file has no priorlib metadata")
+            meta = _meta(path, raw)
+            try:  # the shapes against the config before any tensor is read
+                check_state_shapes({k: tuple(f.get_slice(k).get_shape()) for k in f.keys()},
+                                   model_config_of(meta))  # fmt: skip
+            except ValueError as exc:
+                raise InputError(path, f"model does not match its config ({exc})") from exc
             tensors = {k: f.get_tensor(k) for k in f.keys()}
+    except InputError:
+        raise
     except Exception as exc:  # safetensors raises its own error types
         raise InputError(path, f"not a readable safetensors model ({exc})") from exc
-    if raw is None:
-        raise InputError(path, "safetensors file has no priorlib metadata")
+    return tensors, meta
+
+
+def _meta(path: Path, raw: str) -> dict:
     try:
         meta = json.loads(raw)
     except json.JSONDecodeError as exc:
         raise InputError(path, f"corrupt model metadata ({exc})") from exc
-    if meta.get("schema") != MODEL_SCHEMA:
-        raise InputError(path, f"not a priorlib model (schema {meta.get('schema')!r})")
-    return tensors, meta
+    if not isinstance(meta, dict) or meta.get("schema") != MODEL_SCHEMA:
+        schema = meta.get("schema") if isinstance(meta, dict) else None
+        raise InputError(path, f"not a priorlib model (schema {schema!r})")
+    return meta
 
 
 def model_from_state(
@@ -80,14 +150,13 @@ def model_from_state(
     :func:`load_state`'s arrays and metadata (or the same copied into a library)."""
     import torch
 
-    from online.configs import from_dict
-    from online.model.config import ModelConfig
     from online.model.field import ObjectModel
 
     for key in ("model_config", "box_min", "box_max"):
         if key not in meta:
             raise ValueError(f"model metadata lacks {key!r}")
-    cfg = from_dict(ModelConfig, meta["model_config"])
+    cfg = model_config_of(meta)  # bounded: nothing allocated for a hostile config
+    check_state_shapes({k: np.shape(v) for k, v in tensors.items()}, cfg)
     model = ObjectModel(cfg, np.asarray(meta["box_min"]), np.asarray(meta["box_max"]), backend)
     model.load_object_state(tensors)
     return model.to(torch.device(device)).eval()

@@ -163,6 +163,48 @@ def test_refuses_bad_files(lib, tmp_path):
             L.embeddings  # noqa: B018
 
 
+def test_hostile_model_config_is_refused_before_allocating(lib, tmp_path):
+    """A library whose model_config asks for 100000 levels (15 GB to allocate), or whose stored
+    tensors do not have the shapes its config gives: InputError naming the file and the
+    object, raised from the config and the dataset shapes before any tensor is read."""
+    import json
+    import time
+
+    path, _ = lib
+    cases = {"levels": {"n_levels": 100000}, "hidden": {"hidden": 10**7},
+             "scale": {"per_level_scale": 1e30}, "nan": {"box_margin": float("nan")},
+             "shape": {"n_levels": 8}}  # fmt: skip
+    for name, change in cases.items():
+        bad = tmp_path / f"{name}.h5"
+        shutil.copy(path, bad)
+        with h5py.File(bad, "r+") as f:
+            oid = list(f["objects"])[0]
+            g = f["objects"][oid]
+            meta = json.loads(g.attrs["model_meta"])
+            meta["model_config"].update(change)
+            g.attrs["model_meta"] = json.dumps(meta)
+        t0 = time.perf_counter()
+        with Library(bad) as L:
+            with pytest.raises(
+                InputError, match=rf"{name}.h5: object '{oid}': stored model is invalid"
+            ):
+                L.load_model(oid)
+        assert time.perf_counter() - t0 < 5.0
+    # a stored tensor bigger than the config's (a 1e9-float dataset, never read)
+    big = tmp_path / "big.h5"
+    shutil.copy(path, big)
+    with h5py.File(big, "r+") as f:
+        oid = list(f["objects"])[1]
+        del f["objects"][oid]["model"]["app_grid"]
+        f["objects"][oid]["model"].create_dataset("app_grid", shape=(10**9,), dtype="f4")
+    with Library(big) as L:
+        with pytest.raises(
+            InputError, match=r"app_grid: model_config gives shape \(\d+,\), stored \(1000000000,\)"
+        ):
+            L.model_state(oid)
+        L.load_model(list(L.ids)[0])  # the other objects still load
+
+
 def test_encoder_mismatch_is_refused(lib, tmp_path):
     from online.retrieval import Retriever
 

@@ -57,6 +57,14 @@ def test_bad_files_raise_input_error(tmp_path, bunny_fit):
               metadata={"priorlib": json.dumps(meta)})  # fmt: skip
     with pytest.raises(InputError, match="does not match"):
         load_model(other)
+    # a hostile config (15 GB of grid for 100000 levels): refused before any tensor is made
+    meta["model_config"]["n_levels"] = 100000
+    save_file({"shape_grid": np.zeros(3, np.float32)}, str(other),
+              metadata={"priorlib": json.dumps(meta)})  # fmt: skip
+    with pytest.raises(InputError, match=r"other.safetensors: .*levels 100000 \(1\.\.64\)"):
+        load_state(other)
+    with pytest.raises(ValueError, match=r"levels 100000"):
+        model_from_state({}, meta)
 
 
 def test_save_refuses_stacks(tmp_path):
