@@ -17,8 +17,15 @@ Steps (thresholds in :class:`CleanConfig`, paper §3.3 and Fig. 9):
    normals (area-weighted) are written with the mesh: the render stage culls faces whose
    normal faces away from the camera.
 
-Output: ``mesh.ply`` (binary, triangles, vertex colours uchar, vertex normals) and
-``meta.json`` (box, counts, what was removed).
+Everything runs in float64. An object farther than :data:`RECENTRE_BEYOND` (1 km) from the
+origin (geo-referenced meshes: UTM coordinates) is then stored recentred on its box centre c,
+with ``T_world_canonical`` = translation by c (exact, float64) in ``meta.json``: the mesh file,
+the renders and the fit are float32 and would quantize such coordinates to 0.5 m steps. The
+library keeps that transform (``online.Library.info(id).T_world_canonical``) and its world box.
+
+Output: ``mesh.ply`` (binary, triangles, vertex colours uchar, vertex normals; canonical frame)
+and ``meta.json`` (box in the same frame, counts, what was removed, ``T_world_canonical`` when
+recentred).
 """
 
 from __future__ import annotations
@@ -174,13 +181,37 @@ class CleanStage(Stage):
 
         raw = load_raw(ctx.inputs["ingest"])
         mesh, rep = clean_arrays(raw["vertices"], raw["faces"], raw["colors"], ctx.config)
+        T = recentre(mesh)
         write_clean_mesh(ctx.out_dir / "mesh.ply", mesh)
         lo, hi = mesh.bounds
         meta = {"id": ctx.obj.id, "class_name": ctx.obj.class_name, "box_min": lo.tolist(),
                 "box_max": hi.tolist(), "n_vertices": len(mesh.vertices),
                 "n_faces": len(mesh.faces), **rep}  # fmt: skip
+        if T is not None:
+            meta["T_world_canonical"] = T.tolist()
         write_text(ctx.out_dir / "meta.json", json.dumps(meta, indent=1))
         return meta
+
+
+RECENTRE_BEYOND = 1000.0
+"""Objects whose box centre lies farther than this (metres, any axis) from the origin are
+stored recentred: float32 (the mesh file, the renderer, the fit) resolves 6e-5 m at 1 km but
+0.5 m at 5e6 m."""
+
+
+def recentre(mesh) -> np.ndarray | None:
+    """Move a far object (:data:`RECENTRE_BEYOND`) to its box centre c, in place, in float64:
+    canonical = world − c. Returns ``T_world_canonical`` (4, 4) = translation by c (c is
+    stored exactly: JSON round-trips float64), or None for an object left in world
+    coordinates (identity)."""
+    lo, hi = np.asarray(mesh.bounds, np.float64)
+    c = (lo + hi) / 2.0
+    if np.abs(c).max() <= RECENTRE_BEYOND:
+        return None
+    mesh.vertices = np.asarray(mesh.vertices, np.float64) - c
+    T = np.eye(4)
+    T[:3, 3] = c
+    return T
 
 
 def write_clean_mesh(path: Path, mesh) -> None:

@@ -84,6 +84,18 @@ def model_box(meta: dict, clean_meta: dict) -> np.ndarray:
     return np.array([clean_meta["box_min"], clean_meta["box_max"]], np.float64).reshape(2, 3)
 
 
+def world_box(box: np.ndarray, T_world_canonical: np.ndarray) -> np.ndarray:
+    """(2, 3) world AABB of a canonical box (2, 3): min / max over its 8 corners mapped by
+    ``T_world_canonical`` (4, 4); the box itself for the identity."""
+    T = np.asarray(T_world_canonical, np.float64)
+    if np.array_equal(T, np.eye(4)):
+        return np.asarray(box, np.float64)
+    lo, hi = np.asarray(box, np.float64)
+    corners = np.array([[(lo, hi)[i >> k & 1][k] for k in range(3)] for i in range(8)])
+    w = corners @ T[:3, :3].T + T[:3, 3]
+    return np.stack([w.min(0), w.max(0)])
+
+
 def read_views_meta(
     path: Path, crop: CropConfig, size: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -190,7 +202,7 @@ def _write_object(g, e: IndexEntry, config: IndexConfig, crop: CropConfig, kw: d
     tensors, meta = load_fit(fit_dir / "model.safetensors")
     K, T, thumb = read_views_meta(render_dir / "views.h5", crop, config.thumbnail_size)
     T_wc = np.asarray(clean_meta.get("T_world_canonical", np.eye(4)), np.float64).reshape(4, 4)
-    g.create_dataset("box", data=model_box(meta, clean_meta), track_times=False)
+    g.create_dataset("box", data=world_box(model_box(meta, clean_meta), T_wc), track_times=False)
     g.create_dataset("T_world_canonical", data=T_wc, track_times=False)
     g.create_dataset("views/K", data=K, track_times=False)
     g.create_dataset("views/T_world_cam", data=T, track_times=False)

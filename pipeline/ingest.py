@@ -1,6 +1,7 @@
 """Ingest: a Replica scene folder, or a folder of object meshes → one raw mesh per object.
 
-Output (``WORKDIR/ingest/``): ``<id>.npz`` per object (``vertices`` (V, 3) float32, ``faces``
+Output (``WORKDIR/ingest/``): ``<id>.npz`` per object (``vertices`` (V, 3) float32 for Replica,
+whose PLY stores float32, float64 for mesh files — UTM-like coordinates keep their centimetres —, ``faces``
 (F, 3) int64, ``colors`` (V, 3) uint8) and ``manifest.json`` listing every instance found, with
 its class, whether it goes on to the clean stage (background and class-less instances do not,
 with the reason) and the SHA-256 ``digest`` of its arrays — the clean stage's content key is built
@@ -202,7 +203,7 @@ def load_mesh_file(path: Path, cfg: IngestConfig) -> dict:
     f = np.asarray(mesh.faces, np.int64)
     _check_arrays(path, v, f, "mesh")
     colors = _vertex_colors(mesh, cfg, path)
-    return {"vertices": v.astype(np.float32), "faces": f, "colors": colors}
+    return {"vertices": v, "faces": f, "colors": colors}  # float64: geo-referenced files
 
 
 def _vertex_colors(mesh, cfg: IngestConfig, path: Path | None = None) -> np.ndarray:

@@ -133,3 +133,56 @@ def test_tiny_dropped_before_work():
     v = np.random.default_rng(0).random((20, 3))
     with pytest.raises(Dropped, match="tiny"):
         clean_arrays(v, np.array([[0, 1, 2]]), np.zeros((20, 3), np.uint8), CleanConfig())
+
+
+def _sphere_folder(root, name, centre, radius):
+    m = trimesh.creation.icosphere(3, radius=radius)
+    v = m.vertices.astype(np.float64) + np.asarray(centre, np.float64)
+    root.mkdir(parents=True, exist_ok=True)
+    path = root / f"{name}.ply"  # a double-precision PLY, as geo-referenced exports are
+    n, f = len(v), m.faces
+    head = (f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty double x\nproperty double y\n"
+            f"property double z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
+            "end_header\n")  # fmt: skip
+    body = "\n".join(" ".join(repr(float(x)) for x in row) for row in v)
+    faces = "\n".join("3 " + " ".join(map(str, row)) for row in f)
+    path.write_text(head + body + "\n" + faces + "\n")
+    return v, m.faces
+
+
+def test_far_coordinates_keep_float64_precision(tmp_path, cli):
+    """A sphere at UTM-like coordinates (451234.56, 5412345.67) came out quantized to 0.5 m
+    steps (float32); a 20 cm sphere at x = 3e7 (float32 steps of 2 m) was dropped as "flat".
+    Both are kept, recentred on their box centre with an exact T_world_canonical: the cleaned
+    mesh mapped to the world lies within 1e-6 m of the source vertices."""
+    src = tmp_path / "geo"
+    cases = {"utm": ((451234.56, 5412345.67, 12.5), 0.5), "far": ((3e7, 0.0, 0.0), 0.1)}
+    truth = {k: _sphere_folder(src, k, c, r) for k, (c, r) in cases.items()}
+    wd = tmp_path / "work"
+    r = cli("clean", src, "-o", wd, "--quiet")
+    assert r.returncode == 0, r.stderr
+    for k, (_c, rad) in cases.items():
+        d = wd / "objects" / k / "clean"
+        done = json.loads((d / "done.json").read_text())
+        assert done["status"] == "ok", done
+        meta = json.loads((d / "meta.json").read_text())
+        T = np.asarray(meta["T_world_canonical"])
+        v_src, _ = truth[k]
+        centre = (v_src.min(0) + v_src.max(0)) / 2
+        assert np.array_equal(T[:3, 3], centre) and np.array_equal(T[:3, :3], np.eye(3))
+        m = trimesh.load(d / "mesh.ply", process=False)
+        world = np.asarray(m.vertices, np.float64) + T[:3, 3]
+        # pymeshlab keeps the vertex order of a clean mesh: compare one to one
+        assert world.shape == v_src.shape
+        assert np.abs(world - v_src).max() < 1e-6
+        ext = np.asarray(meta["pca_extents"])
+        assert np.allclose(ext, 2 * rad, rtol=0.02), ext  # a sphere, not flat
+    from pipeline.index import world_box
+
+    box = np.array([[-1.0, -2.0, -3.0], [1.0, 2.0, 3.0]])
+    T = np.eye(4)
+    T[:3, 3] = [3e7, 5.0, 0.5]
+    np.testing.assert_array_equal(world_box(box, T), [[3e7 - 1, 3.0, -2.5], [3e7 + 1, 7.0, 3.5]])
+    R = np.eye(4)
+    R[:3, :3] = [[0, -1, 0], [1, 0, 0], [0, 0, 1]]  # 90° about z: x ↔ y extents swap
+    np.testing.assert_array_equal(world_box(box, R), [[-2.0, -1.0, -3.0], [2.0, 1.0, 3.0]])
