@@ -158,9 +158,22 @@ def cmd_build(args) -> int:
     result = run(args.src, workdir, wf, upto=None, only=args.objects, library=lib,
                  progress=not args.quiet)  # fmt: skip
     code = _finish(result)
-    if code == 0 and result.library and not args.quiet:
-        print(f"library: {result.library}", file=sys.stderr)
+    if code == 0 and result.library:
+        _say_skipped_embeddings(Path(workdir))
+        if not args.quiet:
+            print(f"library: {result.library}", file=sys.stderr)
     return code
+
+
+def _say_skipped_embeddings(workdir: Path) -> None:
+    """One warning line when the library was built without embeddings, with the reason."""
+    from online.atomic import read_cached_json
+
+    summary = (read_cached_json(workdir / "index" / "done.json") or {}).get("summary") or {}
+    if summary.get("embeddings") is False and summary.get("objects"):
+        why = summary.get("no_embeddings_reason") or "no CLIP weights"
+        print(f"priorlib: warning: embed skipped (no weights), the library has no embeddings "
+              f"(retrieval refused): {why}", file=sys.stderr)  # fmt: skip
 
 
 def cmd_status(args) -> int:

@@ -167,13 +167,18 @@ def _how_to(name: str, tag: str, cfg: dict | None) -> str:
         where = f" (https://huggingface.co/{cfg['hf_hub'].rstrip('/')})"
     elif cfg and cfg.get("url"):
         where = f" ({cfg['url']})"
+    smaller = SMALL_MODEL if name != SMALL_MODEL else ""  # never the model already in use
     return (
         f"no weights for OpenCLIP {name}/{tag}: pass a local checkpoint with --clip-weights PATH "
         f"(open_clip_model.safetensors{where}), or fill open_clip's cache on a connected machine "
-        f"(python -c \"import open_clip; open_clip.create_model('{name}', pretrained='{tag}')\"), "
-        "or pick a smaller model with --clip-model ViT-B-32; a workflow may set embed.optional: "
-        "true to build a library without embeddings"
+        f"(python -c \"import open_clip; open_clip.create_model('{name}', pretrained='{tag}')\")"
+        + (f", or pick a smaller model with --clip-model {smaller}" if smaller else "")
+        + "; a workflow may set embed.optional: true to build a library without embeddings"
     )
+
+
+SMALL_MODEL = "ViT-B-32"
+"""The smaller OpenCLIP model a "no weights" hint suggests (unless it is the one in use)."""
 
 
 def find_cached(name: str, tag: str, cache_dir: str | None = None) -> str | None:

@@ -154,6 +154,7 @@ class IndexStage(GlobalStage):
         return {
             "objects": len(entries),
             "embeddings": emb_info["has"],
+            "no_embeddings_reason": "" if emb_info["has"] else str(emb_info["reason"] or ""),
             "clip_model": emb_info["clip_model"],
             "embedding_dim": emb_info["dim"],
             "bytes": out_path.stat().st_size,

@@ -82,8 +82,24 @@ def object_status(workdir: Path, o, wf) -> dict:
                 st["why"] = _why_stale(rec, stage, cfg, inputs)
             if rec.get("main_output"):
                 st["path"] = str(d / rec["main_output"])
+            skipped = _skipped(rec, d)
+            if skipped and st["state"] == "done":
+                st["state"], st["why"], st["path"] = "skipped", skipped, None
         row["stages"][name] = st
     return row
+
+
+def _skipped(rec: dict, d: Path) -> str:
+    """Why a stage output that is "ok" holds no main output (the embed stage without CLIP
+    weights and ``embed.optional``), or "" when it has one."""
+    summary = rec.get("summary") or {}
+    if rec.get("status") != "ok" or summary.get("embeddings", True) is not False:
+        return ""
+    from online.atomic import read_cached_json
+
+    meta = read_cached_json(d / "embed.json") or {}
+    why = meta.get("reason") or summary.get("reason") or "no CLIP weights"
+    return f"no weights: {why}"
 
 
 def _why_stale(rec: dict, stage, cfg, inputs) -> str:
@@ -129,6 +145,7 @@ def print_status(doc: dict) -> None:
         "missing": "dim",
         "dropped": "red",
         "blocked": "dim",
+        "skipped": "yellow",
     }
     for r in doc["objects"]:
         cells = []
@@ -138,7 +155,8 @@ def print_status(doc: dict) -> None:
             if st is None:
                 cells.append("-")
                 continue
-            cells.append(f"[{colors[st['state']]}]{st['state']}")
+            label = "skipped (no weights)" if st["state"] == "skipped" else st["state"]
+            cells.append(f"[{colors[st['state']]}]{label}")
             if st.get("why"):
                 notes.append(f"{n}: {st['why']}")
         t.add_row(r["id"], r["class_name"], *cells, "; ".join(notes))

@@ -79,7 +79,11 @@ def test_no_weights_fails_with_how_to(views_dir, tmp_path):
     msg = str(err.value)
     assert "ViT-B-32/laion2b_s34b_b79k" in msg and "--clip-weights PATH" in msg
     assert "huggingface.co/laion/" in msg and "optional" in msg
+    assert "--clip-model ViT-B-32" not in msg  # never suggests the model already in use
     assert isinstance(err.value, InputError)  # → exit 2
+    cfg = EmbedConfig(clip_model="ViT-L-14", download=False, cache_dir=str(tmp_path / "cache"))
+    with pytest.raises(NoWeightsError, match="pick a smaller model with --clip-model ViT-B-32"):
+        _run(views_dir[0], tmp_path / "out2", cfg)
 
 
 def test_optional_writes_no_embeddings_marker(views_dir, tmp_path):
