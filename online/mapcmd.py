@@ -106,6 +106,14 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print(f"priorlib-map: {exc}", file=sys.stderr)
         return 2
+    except OSError as exc:  # the disk filled up, or turned read-only, during the work
+        from online.outcheck import os_error_line
+
+        line = os_error_line(exc)
+        if line is None:
+            raise
+        print(f"priorlib-map: error: {line}", file=sys.stderr)
+        return 1
 
 
 def _config(args):
@@ -191,6 +199,9 @@ def run(args: argparse.Namespace) -> int:
 
     _check_flags(args)
     check_out_dir(args.out, "report.json")
+    from online.outcheck import check_writable
+
+    check_writable(args.out)  # read-only or full: said now, not after the mapping
     seq = _open_sequence(args)
     camera = seq.camera()  # the images must fit the camera: checked before any work
     idx = list(range(0, len(seq), max(1, args.stride)))

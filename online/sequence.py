@@ -21,6 +21,7 @@ vMAP, instances of background classes (:data:`VMAP_BACKGROUND_CLASS_IDS`) become
 from __future__ import annotations
 
 import json
+import warnings
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -219,8 +220,12 @@ def _image_size(path: Path) -> tuple[int, int]:
     if not path.is_file():
         raise InputError(path, "not found")
     try:
-        with Image.open(path) as im:
-            return im.size
+        with warnings.catch_warnings():
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                return im.size
+    except (Image.DecompressionBombError, Image.DecompressionBombWarning) as exc:
+        raise InputError(path, f"refused: a decompression bomb ({exc})") from exc
     except (UnidentifiedImageError, OSError) as exc:
         raise InputError(path, f"not a readable image ({exc})") from exc
 
@@ -231,8 +236,15 @@ def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
     if not path.is_file():
         raise InputError(path, "not found")
     try:
-        with Image.open(path) as im:
-            a = np.asarray(im)
+        with warnings.catch_warnings():  # PIL only warns up to 2× its limit: refuse those too
+            warnings.simplefilter("error", Image.DecompressionBombWarning)
+            with Image.open(path) as im:
+                a = np.asarray(im)
+    except (
+        Image.DecompressionBombError,
+        Image.DecompressionBombWarning,
+    ) as exc:  # more pixels than PIL's limit: never decoded
+        raise InputError(path, f"refused: a decompression bomb ({exc})") from exc
     except (UnidentifiedImageError, OSError) as exc:
         raise InputError(path, f"not a readable image ({exc})") from exc
     if ndim == 3 and a.ndim == 3 and a.shape[2] == 4:

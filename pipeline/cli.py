@@ -122,6 +122,15 @@ def _workflow(args, workdir: Path | None):
     return wf
 
 
+def _check_outputs(workdir: Path, library: Path | None) -> None:
+    """The work directory and the library can be written, with room: before any work."""
+    from online.outcheck import check_writable
+
+    check_writable(workdir, inside=True)
+    if library is not None:
+        check_writable(library)
+
+
 def _finish(result) -> int:
     failed = result.failed
     for e in failed:
@@ -142,6 +151,7 @@ def cmd_stage(args) -> int:
         src = recorded_source(workdir)
     wf = _workflow(args, workdir)
     lib = getattr(args, "library", None)
+    _check_outputs(workdir, lib)
     result = run(src, workdir, wf, upto=args.stage, only=args.objects, library=lib,
                  progress=not args.quiet)  # fmt: skip
     return _finish(result)
@@ -155,6 +165,7 @@ def cmd_build(args) -> int:
         raise InputError(lib, "is a folder: -o names the library file (LIB.h5)")
     workdir = args.workdir or lib.with_name(lib.name + ".work")
     wf = _workflow(args, workdir)
+    _check_outputs(workdir, lib)
     result = run(args.src, workdir, wf, upto=None, only=args.objects, library=lib,
                  progress=not args.quiet)  # fmt: skip
     code = _finish(result)
@@ -225,6 +236,14 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("priorlib: interrupted", file=sys.stderr)
         return 130
+    except OSError as exc:  # the disk filled up, or turned read-only, during the work
+        from online.outcheck import os_error_line
+
+        line = os_error_line(exc)
+        if line is None:
+            raise
+        print(f"priorlib: error: {line}", file=sys.stderr)
+        return 1
 
 
 if __name__ == "__main__":

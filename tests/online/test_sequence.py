@@ -254,3 +254,38 @@ def test_images_must_fit_the_camera(tmp_path):
     scan.K = np.array([[5.0, 0, 40.0], [0, 5.0, 3.5], [0, 0, 1]])  # cx beyond the 10 columns
     with pytest.raises(InputError, match="depth/0.png: images are 10×8"):
         scan.depth_frame(0)
+
+
+def _png_header(path, width: int, height: int) -> None:
+    """A PNG that claims width × height grey pixels (a header and an empty IDAT: a few bytes
+    on disk, gigabytes once decoded)."""
+    import struct
+    import zlib
+
+    def chunk(kind: bytes, data: bytes) -> bytes:
+        return (
+            struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+        )
+
+    ihdr = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
+    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b""))
+                     + chunk(b"IEND", b""))  # fmt: skip
+
+
+def test_decompression_bomb_frames_are_refused_in_one_line(tmp_path, capsys):
+    """A depth image claiming 200000 × 100000 pixels (PIL's DecompressionBombError) or
+    10000 × 10000 (PIL only warns, then decodes 200 MB): InputError naming the file; the
+    mapper exits 2 with one line, not a traceback."""
+    from online.mapcmd import main
+
+    write_vmap_replica(tmp_path / "seq", _frames())
+    seq = VmapReplicaSequence(tmp_path / "seq")
+    for i, (w, h) in ((1, (200000, 100000)), (2, (10000, 10000))):
+        _png_header(tmp_path / "seq" / "depth" / f"depth_{i}.png", w, h)
+        with pytest.raises(InputError, match=rf"depth_{i}.png: refused: a decompression bomb"):
+            seq.depth_frame(i)
+    _png_header(tmp_path / "seq" / "depth" / "depth_0.png", 200000, 100000)
+    assert main([str(tmp_path / "seq"), "-o", str(tmp_path / "out"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "depth_0.png: refused: a decompression bomb" in err[0], err
+    assert not (tmp_path / "out").exists()
