@@ -10,7 +10,8 @@ Replica (``habitat/mesh_semantic.ply`` + ``habitat/info_semantic.json``): faces 
 face ``object_id``; quad q becomes triangles (q0, q1, q2) and (q2, q3, q0), ordered as trimesh
 and vMAP order them (all first halves, then all second halves). Object id: ``obj_<instance:04d>``.
 
-Mesh folder (OBJ+MTL, PLY, GLB/GLTF, OFF, STL): one object per file, id = file stem. Colours:
+Mesh folder (OBJ+MTL, PLY, GLB/GLTF, OFF, STL): one object per file, id = file stem (two files
+with one stem, or stems differing only in case, are refused: see :func:`folder_ids`). Colours:
 vertex colours when the file has them; a texture is **sampled to the vertices** at their UV
 coordinates (trimesh ``to_color``); a mesh with neither gets a neutral grey (0.7). Class names come
 from an optional ``classes.json`` (``{"stem": "class name"}``) in the folder, else ``"unknown"``.
@@ -26,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import atomic_path, read_cached_json, read_json, write_text
+from online.atomic import TMP_PREFIX, atomic_path, read_cached_json, read_json, write_text
 from online.configs import config_hash, to_dict
 from online.errors import InputError
 from online.sequence import VMAP_BACKGROUND_CLASS_IDS
@@ -232,11 +233,39 @@ def read_folder(src: Path, cfg: IngestConfig):
         )
     names_path = src / "classes.json"
     names = read_json(names_path, what="class names") if names_path.is_file() else {}
-    stems = [p.stem for p in files]
-    for p in files:
-        oid = p.stem if stems.count(p.stem) == 1 else f"{p.stem}{p.suffix.replace('.', '_')}"
-        info = ObjectInfo(id=oid, class_name=names.get(p.stem, "unknown"), source=str(p))
+    for p, oid in folder_ids(src, files).items():
+        info = ObjectInfo(id=oid, class_name=names.get(oid, "unknown"), source=str(p))
         yield IngestedObject(info, True), load_mesh_file(p, cfg)
+
+
+def folder_ids(src: Path, files: list[Path]) -> dict[Path, str]:
+    """Each mesh file's object id: its stem, so an id never changes when files are added.
+
+    Refused (InputError naming the files): two files with one stem (``a.ply``, ``a.obj``) or
+    stems differing only in case (one folder on a case-insensitive file system), and stems that
+    cannot name a folder of the work directory: ``.``, ``..`` and the temporary names the runner
+    sweeps (``.tmp-*``).
+    """
+    ids: dict[Path, str] = {}
+    seen: dict[str, Path] = {}
+    for p in files:
+        stem = p.stem
+        if stem in (".", ".."):
+            raise InputError(p, f"its name gives the object id {stem!r}, which cannot name a "
+                             "folder: rename the file")  # fmt: skip
+        if stem.startswith(TMP_PREFIX):
+            raise InputError(p, f"names starting with {TMP_PREFIX!r} are reserved for "
+                             "temporary files of the work directory: rename the file")  # fmt: skip
+        other = seen.get(stem.casefold())
+        if other is not None:
+            if other.stem == stem:
+                raise InputError(src, f"{other.name} and {p.name} give the same object id "
+                                 f"{stem!r}: rename one of them")  # fmt: skip
+            raise InputError(src, f"{other.name} and {p.name} give object ids that differ only "
+                             "in case: rename one of them")  # fmt: skip
+        seen[stem.casefold()] = p
+        ids[p] = stem
+    return ids
 
 
 # ---------------------------------------------------------------- the ingest step
