@@ -14,8 +14,13 @@ Build: on first use the source is compiled with the system C++ compiler (``$CXX`
 only gcc and libgomp are needed, no torch headers, no ninja) into a cache folder keyed by the
 source's hash: ``$PRIORLIB_CACHE`` or ``$XDG_CACHE_HOME/priorlib`` or ``~/.cache/priorlib``. The
 shared object is written under a temporary name and renamed, so concurrent first uses are safe.
-If the build fails, :func:`available` is False and callers fall back to the torch reference with
-a warning (see :func:`online.model.hashgrid.resolve_backend`).
+
+Loading a shared object runs its code with the caller's rights, and its file name can be computed
+by anyone, so the cache must be the caller's own: a folder (or library file) owned by another
+user or writable by group or others is refused (:func:`check_private`) — never build into or
+load from a shared writable folder such as ``/tmp``. If the folder is refused, the build fails or
+the file is not the kernel, :func:`available` is False and callers fall back to the torch
+reference with a one-line warning (see :func:`online.model.hashgrid.resolve_backend`).
 """
 
 from __future__ import annotations
@@ -25,6 +30,7 @@ import hashlib
 import os
 import platform
 import shutil
+import stat
 import subprocess
 import threading
 from pathlib import Path
@@ -40,8 +46,9 @@ _SRC = Path(__file__).with_name("csrc") / "hashgrid_cpu.cpp"
 _FLAGS = ["-O3", "-std=c++17", "-fopenmp", "-ffp-contract=off", "-fPIC", "-shared"]
 _NATIVE = "-march=native"
 """Tried first: vector code for this CPU (measured 1.2–1.5× faster on AVX-512; same results, FMA
-contraction stays off). The cached library's name includes the CPU, so a cache shared between
-machines never loads code built for another CPU; without it the build is retried portably."""
+contraction stays off). The cached library's name includes the CPU, so a home folder mounted on
+several machines never loads code built for another CPU; without it the build is retried
+portably."""
 _lock = threading.Lock()
 _lib: ctypes.CDLL | None = None
 _error: str | None = None
@@ -73,11 +80,32 @@ def library_path() -> Path:
     return _cache_dir() / f"hashgrid_cpu-{key}.so"
 
 
+def check_private(path: Path) -> None:
+    """RuntimeError (one line naming ``path``) unless ``path`` — the cache folder or the
+    library in it — is owned by this process's user and not writable by group or others.
+
+    ``os.stat`` follows links, so a link to someone else's file or folder is refused too.
+    """
+    st = os.stat(path)
+    what = "kernel cache folder" if stat.S_ISDIR(st.st_mode) else "compiled kernel"
+    if st.st_uid != os.geteuid():
+        raise RuntimeError(
+            f"{path}: {what} is owned by uid {st.st_uid}, not by this user "
+            f"(uid {os.geteuid()}); refusing to load code from it: set PRIORLIB_CACHE to a "
+            "folder of your own"
+        )
+    if st.st_mode & (stat.S_IWGRP | stat.S_IWOTH):
+        raise RuntimeError(
+            f"{path}: {what} is writable by others (mode {stat.S_IMODE(st.st_mode):04o}); "
+            "refusing to load code from it: set PRIORLIB_CACHE to a folder of your own "
+            "(or chmod go-w it)"
+        )
+
+
 def _build(out: Path) -> None:
     cxx = os.environ.get("CXX", "g++")
     if shutil.which(cxx) is None:
         raise RuntimeError(f"no C++ compiler ({cxx!r} not found)")
-    out.parent.mkdir(parents=True, exist_ok=True)
     tmp = out.with_name(f".tmp-{out.name}.{os.getpid()}.so")
     cmd = [cxx, *_FLAGS, str(_SRC), "-o", str(tmp)]
     try:
@@ -101,9 +129,12 @@ def _load() -> ctypes.CDLL | None:
             return _lib
         try:
             path = library_path()
+            path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
+            check_private(path.parent)
             if not path.exists():
                 _build(path)
-            lib = ctypes.CDLL(str(path))
+            check_private(path)
+            lib = _open(path)
             ptr, i64, i32 = ctypes.c_void_p, ctypes.c_int64, ctypes.c_int
             args = [ptr] * 5 + [i64, i64, i64, i32, i32] + [ptr] * 5 + [i32]
             for name in ("priorlib_hg_forward2", "priorlib_hg_backward2"):
@@ -123,8 +154,22 @@ def _load() -> ctypes.CDLL | None:
                 raise RuntimeError("kernel version mismatch")
             _lib = lib
         except (OSError, RuntimeError, subprocess.SubprocessError) as exc:
-            _error = str(exc)
+            _error = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
     return _lib
+
+
+def _open(path: Path) -> ctypes.CDLL:
+    """The library at ``path``, checked to be this kernel (RuntimeError naming it otherwise)."""
+    try:
+        lib = ctypes.CDLL(str(path))
+        for name in ("priorlib_hg_forward2", "priorlib_hg_backward2", "priorlib_hg_version",
+                     "priorlib_render_loss_forward", "priorlib_render_loss_backward"):  # fmt: skip
+            getattr(lib, name)
+    except (OSError, AttributeError) as exc:
+        raise RuntimeError(
+            f"{path}: not the priorlib kernel ({str(exc).split(': ')[-1]}): delete it to rebuild"
+        ) from exc
+    return lib
 
 
 def available() -> bool:
