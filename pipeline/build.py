@@ -12,7 +12,7 @@ import shutil
 import time
 from pathlib import Path
 
-from online.atomic import write_text
+from online.atomic import recover_leftovers, resolve_output, write_text
 from online.errors import InputError
 from pipeline import registry
 from pipeline.dag import BuildResult, prepare_workdir, run_global, tasks_for
@@ -83,6 +83,8 @@ def _check_workdir(workdir: Path) -> None:
 
 def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     prepare_workdir(workdir)
+    if library:  # temp files of a killed index beside the library
+        recover_leftovers(resolve_output(library))
     objects = ingest(src, workdir, wf.ingest)
     write_text(workdir / SOURCE_FILE, json.dumps({"source": str(Path(src).resolve())}))
     save_workflow(wf, workdir / "workflow.yaml")
