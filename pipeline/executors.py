@@ -25,22 +25,13 @@ def run_inline(tasks: list[ObjectTask]) -> Iterator[list[dict]]:
         yield run_task(t)
 
 
-def _init_worker(threads: int) -> None:
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS", "NUMBA_NUM_THREADS"):
-        os.environ[var] = str(threads)
-
-
 def run_local(tasks: list[ObjectTask], workers: int, threads: int) -> Iterator[list[dict]]:
-    """On a pool of ``workers`` spawned processes (spawn: no inherited threads or GPU state)."""
-    import multiprocessing as mp
-    from concurrent.futures import ProcessPoolExecutor, as_completed
+    """On a pool of ``workers`` spawned processes that die with this one; a worker that dies
+    (the out-of-memory killer) fails the objects it had in flight, not the build
+    (:mod:`pipeline.workers`)."""
+    from pipeline.workers import run_pool
 
-    ctx = mp.get_context("spawn")
-    with ProcessPoolExecutor(workers, mp_context=ctx, initializer=_init_worker,
-                             initargs=(threads,)) as pool:  # fmt: skip
-        futures = [pool.submit(run_task, t) for t in tasks]
-        for fut in as_completed(futures):
-            yield fut.result()
+    yield from run_pool(tasks, workers, threads)
 
 
 def make_jobqueue_cluster(kind: str, options: dict, jobs: int):
