@@ -83,8 +83,8 @@ def _check_workdir(workdir: Path) -> None:
 
 def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     prepare_workdir(workdir)
-    if library:  # temp files of a killed index beside the library
-        recover_leftovers(resolve_output(library))
+    # temp files of a killed index beside the library
+    recover_leftovers(resolve_output(library or workdir / "library.h5"))
     objects = ingest(src, workdir, wf.ingest)
     write_text(workdir / SOURCE_FILE, json.dumps({"source": str(Path(src).resolve())}))
     save_workflow(wf, workdir / "workflow.yaml")

@@ -144,3 +144,28 @@ def test_make_scene_into_a_symlink_keeps_the_link(tmp_path, cli):
     info = (target / "habitat" / "info_semantic.json").read_text()
     assert info == (link / "habitat" / "info_semantic.json").read_text()
     assert _tmp_beside(link) == [] and _tmp_beside(target) == []
+
+
+def test_priorlib_map_into_a_symlink_updates_the_target(tmp_path):
+    """``priorlib-map -o LINK`` twice (the TSDF baseline, a few frames): the link stays a link
+    and its target holds the second run's map."""
+    import json
+
+    from online.mapcmd import main
+    from online.sequence import write_vmap_replica
+    from tests.online.test_mapper import _meshes, _sequence
+
+    frames = _sequence(_meshes(), 4)
+    write_vmap_replica(tmp_path / "seq", frames)
+    K = frames[0][3]
+    intr = ["--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]
+    target = tmp_path / "maps" / "run1"
+    link = tmp_path / "map"
+    base = [str(tmp_path / "seq"), "--method", "tsdf", "--quiet", *intr]
+    assert main([*base, "-o", str(target), "--voxel", "0.01"]) == 0
+    link.symlink_to(target)
+    assert main([*base, "-o", str(link), "--voxel", "0.008"]) == 0
+    assert link.is_symlink() and link.resolve() == target
+    assert "voxel: 0.008" in (target / "config.yaml").read_text()
+    assert json.loads((target / "report.json").read_text())["method"] == "tsdf"
+    assert _tmp_beside(link) == [] and _tmp_beside(target) == []
