@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import os
 import signal
+import socket
 import sys
 import threading
 import time
@@ -172,7 +173,9 @@ def _lost_event(task, oid: str, pid: int, code: int | None) -> dict:
         how = "died" if code is None else f"exited with code {code}"
     stage = _stage_in_flight(task, oid, pid)
     msg = f"the worker process (pid {pid}) {how} while running this object; rerun to resume"
-    return Event(oid, stage, "failed", message=msg, error="internal", worker=f"pid {pid}").__dict__
+    return Event(
+        oid, stage, "failed", message=msg, error="internal", worker=f"{socket.gethostname()}:{pid}"
+    ).__dict__
 
 
 def _stage_in_flight(task, oid: str, pid: int) -> str:
