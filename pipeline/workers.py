@@ -111,13 +111,15 @@ def _one_pool(tasks: list, workers: int, threads: int):
             for fut in as_completed(futures):
                 events = fut.result()
                 consumed.add(fut)
-                for oid in task_objects(futures[fut]):
-                    running.pop(oid, None)
+                _drain(started, running)  # each loop: the queue's pipe never fills up
                 yield events
             return [], []
         except BrokenProcessPool:
             pass
     _drain(started, running)
+    for fut in consumed:
+        for oid in task_objects(futures[fut]):
+            running.pop(oid, None)
     again, unknown = [], []
     for fut, task in futures.items():
         if fut in consumed:
