@@ -43,9 +43,13 @@ demo: setup
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_priors --rays 2048 --keyframe-every 4 \
 		--steps-per-frame 6 --library demo_out/library.h5 --oracle-priors --format glb
 	$(BIN)/priorlib evaluate demo_out/map_priors --scene assets/demo_scene --protocol whole seen
+	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_geometry --rays 2048 --keyframe-every 4 \
+		--steps-per-frame 6 --library demo_out/library.h5 --retrieval geometry --format glb
+	$(BIN)/priorlib evaluate demo_out/map_geometry --scene assets/demo_scene --protocol whole seen
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_tsdf --method tsdf --background --format glb
 	$(BIN)/priorlib evaluate demo_out/map_tsdf --scene assets/demo_scene --protocol whole seen scene-seen
-	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_tsdf -o demo_out/compare.md
+	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_geometry demo_out/map_tsdf \
+		-o demo_out/compare.md
 
 test: setup
 	$(BIN)/python -m pytest -q --timeout 1800

@@ -235,7 +235,8 @@ class Library:
             raise InputError(
                 self.path,
                 f"library has no embeddings ({why}), so retrieval is not possible; "
-                "use oracle mode, or rebuild with CLIP weights (priorlib build ... --clip-weights PATH)",
+                "use geometric retrieval (priorlib-map --retrieval geometry) or oracle mode, or "
+                "rebuild with CLIP weights (priorlib build ... --clip-weights PATH)",
             )
 
     # -- file-level -------------------------------------------------------------------------

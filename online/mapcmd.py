@@ -12,10 +12,15 @@ atomically (a temporary folder renamed into place):
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
 fusion (:mod:`online.tsdf`, one Open3D volume per object at ``--voxel``), into the same output.
 
-With ``--library`` and ``--encoder`` (the ONNX image tower the library was embedded with:
-``priorlib export-clip``), each new object's first ``--prior-tries`` keyframes are matched to the
-library (CLIP cosine ≥ the library's threshold, :class:`online.retrieval.Retriever`) and the best
-match is registered (:meth:`ObjectMapper.try_prior`); an accepted prior is mapped from then on.
+With ``--library``, each new object's first ``--prior-tries`` keyframes are matched to the
+library and registered (:func:`online.priors.check_prior`); an accepted prior is mapped from
+then on. ``--retrieval clip`` (with ``--encoder``, the ONNX image tower the library was
+embedded with: ``priorlib export-clip``): CLIP cosine ≥ the library's threshold
+(:class:`online.retrieval.Retriever`), the best match registered. ``--retrieval geometry`` (no
+weights): a shortlist by box extents and colours, the best few registered
+(:mod:`online.geometry_retrieval`). ``auto`` (default): clip when an encoder is given and the
+library has embeddings, else geometry. ``report.json``'s ``priors`` lists every registration
+try (candidate, shortlist score, fitness, reprojection ratio, accepted, seconds).
 With ``--async-priors`` that runs in a worker thread while mapping goes on (the paper's
 suggestion; :class:`online.priors.PriorSearch`). With ``--library`` and ``--oracle-priors``
 retrieval and registration are ground truth, as in the paper's tables: an object starts from
@@ -82,6 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="background mesh voxel size in metres")  # fmt: skip
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
     p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
+    p.add_argument("--retrieval", choices=["auto", "clip", "geometry"], default=None,
+                   help="how --library objects are found: clip (--encoder, a library with "
+                   "embeddings), geometry (box extents and colours, no weights needed), auto "
+                   "(default: clip when both are there, else geometry)")  # fmt: skip
     p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
     p.add_argument("--async-priors", action="store_true",
                    help="retrieve and register in a worker thread while mapping goes on "
@@ -238,10 +247,16 @@ def _check_flags(args) -> None:
         raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {args.intrinsics[:2]}")
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
-    if args.async_priors and (args.encoder is None or args.oracle_priors):
-        raise InputError(None, "--async-priors goes with --library and --encoder")
-    if not args.oracle_priors and (args.library is None) != (args.encoder is None):
-        raise InputError(args.library or args.encoder, "--library and --encoder go together")
+    if args.async_priors and (args.library is None or args.oracle_priors):
+        raise InputError(None, "--async-priors goes with --library (without --oracle-priors)")
+    if args.library is None and (args.encoder is not None or args.retrieval is not None):
+        raise InputError(args.encoder, "--encoder and --retrieval go with --library")
+    if args.oracle_priors and args.retrieval is not None:
+        raise InputError(None, "--oracle-priors is ground-truth retrieval: no --retrieval")
+    if args.retrieval == "clip" and args.encoder is None:
+        raise InputError(args.library, "--retrieval clip needs --encoder (priorlib export-clip)")
+    if args.retrieval == "geometry" and args.encoder is not None:
+        raise InputError(args.encoder, "--retrieval geometry uses no --encoder")
 
 
 def _open_sequence(args):
@@ -283,6 +298,7 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
     from online.sequence import erode_object_depth
 
     priors = _priors(args) if args.library else None
+    args.prior_kind = getattr(priors, "kind", None)
     log: dict[int, dict] = {}
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
@@ -337,6 +353,8 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "erode": args.erode, "frames_used": n_frames, "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
+        if getattr(args, "prior_kind", None):
+            doc["priors"] = prior_report(args.prior_kind, log)
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
@@ -351,10 +369,37 @@ def _priors(args):
     library = Library(args.library)
     if args.oracle_priors:
         return OraclePriors(library)
+    kind = args.retrieval or "auto"
+    if kind == "auto":
+        kind = "clip" if args.encoder is not None and library.has_embeddings else "geometry"
+        if args.encoder is not None and kind == "geometry":
+            print(f"priorlib-map: {args.library}: no embeddings, so geometric retrieval "
+                  f"(--encoder unused)", file=sys.stderr)  # fmt: skip
+    if kind == "geometry":
+        return PriorSearch.from_geometry(library, args.prior_tries, args.async_priors)
     from online.encoder import OnnxImageEncoder
 
     return PriorSearch.from_library(library, OnnxImageEncoder(args.encoder), args.prior_tries,
                                     asynchronous=args.async_priors)  # fmt: skip
+
+
+def prior_report(kind: str, log: dict) -> dict:
+    """report.json's ``priors``: the retrieval kind and every registration try per object
+    (moved out of the objects' ``prior`` entries, with the frame of its keyframe), their count
+    and mean seconds, and the accepted library object per object."""
+    tries, accepted = {}, {}
+    for iid, o in sorted(log.items()):
+        if iid == BACKGROUND:
+            continue
+        for e in o.get("prior", []):
+            for c in e.pop("candidates", []):
+                tries.setdefault(str(iid), []).append({"frame": e["frame"], **c})
+            if e.get("accepted"):
+                accepted[str(iid)] = e.get("match")
+    secs = [c["seconds"] for t in tries.values() for c in t]
+    return {"retrieval": kind, "tries": tries, "n_tries": len(secs),
+            "seconds_per_try": round(float(np.mean(secs)), 4) if secs else None,
+            "accepted": accepted}  # fmt: skip
 
 
 def _jsonable(v):

@@ -10,12 +10,16 @@ frames, on the mapping thread) starts the accepted priors (``ObjectMapper.add_pr
 mapper is only ever changed by the thread that maps. :class:`OraclePriors` is ground-truth
 retrieval and registration (the paper's tables).
 
-Every try is logged as a dict: frame, match, score, accepted, fitness, mask_ratio (and, when
-asynchronous, ``applied_frame``: the frame before which it was applied).
+Every try is logged as a dict: frame, match, score, accepted, fitness, mask_ratio, and
+``candidates``: one record per registration (candidate, rank, shortlist_score, fitness,
+mask_ratio, accepted, seconds); when asynchronous, ``applied_frame``: the frame before which it
+was applied. Retrieval is CLIP (:meth:`PriorSearch.from_library`, the best match registered)
+or geometric (:meth:`PriorSearch.from_geometry`, :mod:`online.geometry_retrieval`).
 """
 
 from __future__ import annotations
 
+import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
@@ -26,13 +30,15 @@ __all__ = ["check_prior", "PriorSearch", "OraclePriors"]
 
 
 def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple[int, int],
-                frame: tuple, reg=None, n_views: int = 8) -> dict:  # fmt: skip
+                frame: tuple, reg=None, n_views: int = 8,
+                points: np.ndarray | None = None) -> dict:  # fmt: skip
     """Register candidate prior ``model`` (fit views K (V, 3, 3), T_lib_cam (V, 4, 4), hw) to
     object ``iid``'s observation in ``frame`` = (color, depth, instances, K, T_world_cam):
     Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
     back-projected from ``n_views`` views synthesized at its fit poses), accepted when the ICP
     fitness ≥ 0.8 and ≥ 90 % of the prior's points, moved into the scene, fall inside the mask
-    and not in front of the depth (2 cm).
+    and not in front of the depth (2 cm). ``points`` (M, 3): the prior's points in its frame
+    when already rendered so (e.g. cached by :class:`online.geometry_retrieval.GeometrySearch`).
 
     Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4) (None when nothing to register).
     """
@@ -43,10 +49,12 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     _, depth, inst, Kc, Tc = frame
     mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
     obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
-    pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
-    syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
-    pts = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
-                          for i in range(syn.n_views)])  # fmt: skip
+    if points is None:
+        pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
+        syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
+        points = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+                                 for i in range(syn.n_views)])  # fmt: skip
+    pts = np.asarray(points, np.float64)
     if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
         return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
                 "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
@@ -67,8 +75,10 @@ class PriorSearch:
     tries in one worker thread.
     """
 
-    def __init__(self, search, tries: int = 3, asynchronous: bool = False):
+    def __init__(self, search, tries: int = 3, asynchronous: bool = False, kind: str = "custom"):
         self.search = search
+        self.kind = kind
+        """Retrieval kind, as report.json records it (clip, geometry)."""
         self.tries = tries
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="priors") if asynchronous else None
         self._pending: list[tuple[int, dict, Future]] = []
@@ -80,7 +90,17 @@ class PriorSearch:
         :class:`online.encoder.OnnxImageEncoder`), the best match checked by :func:`check_prior`."""
         from online.retrieval import Retriever
 
-        return cls(_LibrarySearch(library, Retriever(library, encoder)), tries, asynchronous)
+        return cls(_LibrarySearch(library, Retriever(library, encoder)), tries, asynchronous,
+                   kind="clip")  # fmt: skip
+
+    @classmethod
+    def from_geometry(cls, library, tries: int = 3, asynchronous: bool = False, cfg=None,
+                      ids=None):  # fmt: skip
+        """Geometric retrieval (:class:`online.geometry_retrieval.GeometrySearch`: shortlist by
+        extents and colours, the best few registered); no embeddings needed."""
+        from online.geometry_retrieval import GeometrySearch
+
+        return cls(GeometrySearch(library, cfg, ids), tries, asynchronous, kind="geometry")
 
     def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
         """Try for object ``iid`` at this keyframe (appends its log entry to ``tries``)."""
@@ -145,16 +165,24 @@ class _LibrarySearch:
         entry.update(match=m.object_id, score=round(m.score, 4))
         if not m.accepted:
             return None
+        t0 = time.perf_counter()
         prior = library_prior(self.library, m.object_id)
         res = check_prior(iid, *prior, frame)
         entry.update(accepted=res["accepted"], fitness=res["fitness"],
                      mask_ratio=res["mask_ratio"])  # fmt: skip
+        entry["candidates"] = [{"candidate": m.object_id, "rank": 0, "shortlist_score": entry["score"],
+                                "fitness": round(res["fitness"], 4),
+                                "mask_ratio": round(res["mask_ratio"], 4),
+                                "accepted": res["accepted"],
+                                "seconds": round(time.perf_counter() - t0, 4)}]  # fmt: skip
         return (prior, res["T_scene_lib"]) if res["accepted"] else None
 
 
 class OraclePriors:
     """Ground-truth retrieval and registration: the library object whose ``instance_id`` is
     the sequence's id, placed by its ``T_world_canonical`` (a library built from this scene)."""
+
+    kind = "oracle"
 
     def __init__(self, library):
         self.library = library

@@ -508,7 +508,8 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
         {k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries]  # fmt: skip
     assert all(t["applied_frame"] > t["frame"] for t in tries2), tries2
     assert main([argv[0], "-o", str(tmp_path / "o3"), "--async-priors", "--quiet"]) == 2
-    assert main(argv[:3] + ["--library", str(lib), "--quiet"]) == 2  # encoder missing
+    # clip retrieval without its encoder
+    assert main(argv[:3] + ["--library", str(lib), "--retrieval", "clip", "--quiet"]) == 2
 
 
 def test_map_command_with_oracle_priors(built, tmp_path):

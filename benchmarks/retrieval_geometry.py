@@ -1,0 +1,179 @@
+"""Geometric retrieval (no CLIP weights) on generated Replica-format scenes: right, wrong and
+missing priors, and the time of each registration try.
+
+For each scene: its library (``priorlib build SCENE --workflow workflows/demo.yaml``, no
+embeddings) and a sequence (``priorlib make-sequence --frames 24 --width 480``, as ``make
+demo``), both built once into ``--work`` and reused. Every object of the sequence is tried on
+its keyframes as ``priorlib-map --keyframe-every 4 --prior-tries 3`` tries it (its first
+observed frame and every 4th frame, until a try is accepted; an object is observed with
+≥ ``MapperConfig.min_pixels`` pixels with depth), with :class:`online.geometry_retrieval.
+GeometrySearch` (shortlist, then registration of the best 3). Mapping itself does not change
+a try (it reads the frame only), so it is left out here; ``make demo`` runs the whole loop.
+
+Ground truth (the library object built from the same instance id) only scores the outcome:
+*right* / *wrong* = the accepted prior is / is not the object's own; *none* = no try accepted.
+Leave-one-out: each object again with its own entry removed from the library (no prior may be
+accepted then).
+
+    python benchmarks/retrieval_geometry.py                     # demo scene + make-scene seed 3
+    python benchmarks/retrieval_geometry.py --scenes demo --work /tmp/rg
+
+Prints a table and writes ``benchmarks/results/retrieval_geometry.json``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def _priorlib(*args) -> None:
+    subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], check=True, cwd=ROOT)
+
+
+def prepare(name: str, work: Path, seed: int, objects: int) -> tuple[Path, Path, Path]:
+    """(scene, library, sequence) of scene ``name`` (demo: assets/demo_scene; else make-scene)."""
+    d = work / name
+    scene = ROOT / "assets" / "demo_scene" if name == "demo" else d / "scene"
+    if name != "demo" and not scene.exists():
+        _priorlib("make-scene", scene, "--objects", objects, "--seed", seed)
+    lib, seq = d / "library.h5", d / "sequence"
+    if not lib.exists():
+        _priorlib("build", scene, "-o", lib, "--workflow", ROOT / "workflows" / "demo.yaml")
+    if not seq.exists():
+        _priorlib("make-sequence", scene, "-o", seq, "--frames", 24, "--width", 480)
+    return scene, lib, seq
+
+
+def keyframe_tries(seq, every: int, min_pixels: int) -> dict[int, list[int]]:
+    """Per object id the frames its keyframes fall on (first observed, then every ``every``-th)."""
+    out: dict[int, list[int]] = {}
+    for i in range(len(seq)):
+        f = seq[i]
+        ids, counts = np.unique(f.instances[f.depth > 0], return_counts=True)
+        for iid, n in zip(ids.tolist(), counts.tolist()):
+            if iid == 0 or n < min_pixels:
+                continue
+            if iid not in out or i % every == 0:
+                out.setdefault(iid, []).append(i)
+    return out
+
+
+def run_object(search, seq, iid: int, frames: list[int], tries: int) -> dict:
+    """Tries on the first ``tries`` keyframes until one is accepted."""
+    log = []
+    for i in frames[:tries]:
+        entry = {"frame": i}
+        found = search(iid, seq[i].astuple(), entry)
+        log.append(entry)
+        if found is not None:
+            break
+    acc = next((e["match"] for e in log if e.get("accepted")), None)
+    return {"accepted": acc, "tries": log}
+
+
+def bench_scene(name: str, lib_path: Path, seq_path: Path, every: int, tries: int) -> dict:
+    from online.geometry_retrieval import GeometrySearch
+    from online.library import Library
+    from online.mapper import MapperConfig
+    from online.sequence import VmapReplicaSequence
+
+    seq = VmapReplicaSequence(seq_path)
+    lib = Library(lib_path)
+    own = {lib.info(o).instance_id: o for o in lib.ids}
+    kf = keyframe_tries(seq, every, MapperConfig().min_pixels)
+    t0 = time.perf_counter()
+    full = GeometrySearch(lib)
+    for o in lib.ids:
+        full.descriptor(o)
+    t_prep = time.perf_counter() - t0
+    objects = {}
+    for iid, frames in sorted(kf.items()):
+        right = own.get(iid)
+        res = run_object(full, seq, iid, frames, tries)
+        res["own"] = right
+        res["outcome"] = ("none" if res["accepted"] is None else
+                          "right" if res["accepted"] == right else "wrong")  # fmt: skip
+        ranks = [c["rank"] for e in res["tries"] for c in e.get("candidates", [])
+                 if c["candidate"] == right]  # fmt: skip
+        res["own_rank"] = min(ranks) if ranks else None
+        if right is not None:
+            loo = GeometrySearch(lib, ids=[o for o in lib.ids if o != right])
+            loo._points, loo._desc = full._points, full._desc  # the same renders
+            r = run_object(loo, seq, iid, frames, tries)
+            res["without_own"] = {"accepted": r["accepted"], "tries": r["tries"]}
+        objects[str(iid)] = res
+    secs = [c["seconds"] for o in objects.values()
+            for part in (o, o.get("without_own", {})) for e in part.get("tries", [])
+            for c in e.get("candidates", [])]  # fmt: skip
+    with_own = [o for o in objects.values() if o["own"] is not None]
+    n_right = sum(o["outcome"] == "right" for o in with_own)
+    return {
+        "scene": name, "library": str(lib_path), "library_objects": len(lib),
+        "objects_seen": len(objects), "objects_in_library": len(with_own),
+        "right": n_right, "wrong": sum(o["outcome"] == "wrong" for o in objects.values()),
+        "none": sum(o["outcome"] == "none" for o in with_own),
+        "right_share": n_right / max(len(with_own), 1),
+        "loo_accepted": sum(o["without_own"]["accepted"] is not None for o in with_own),
+        "not_in_library_accepted": sum(o["accepted"] is not None for o in objects.values()
+                                       if o["own"] is None),  # fmt: skip
+        "tries": len(secs), "seconds_per_try_mean": float(np.mean(secs)) if secs else None,
+        "seconds_per_try_median": float(np.median(secs)) if secs else None,
+        "prepare_seconds": t_prep, "objects": objects,
+    }  # fmt: skip
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--scenes", nargs="+", default=["demo", "seed3"],
+                   help="demo (assets/demo_scene) and/or seedN (priorlib make-scene --seed N)")  # fmt: skip
+    p.add_argument("--objects", type=int, default=6, help="objects of a make-scene scene")
+    p.add_argument("--work", type=Path, default=ROOT / "out" / "retrieval_geometry")
+    p.add_argument("--keyframe-every", type=int, default=4)
+    p.add_argument("--tries", type=int, default=3)
+    p.add_argument("--threads", type=int, default=2)
+    p.add_argument("--out", type=Path,
+                   default=ROOT / "benchmarks" / "results" / "retrieval_geometry.json")  # fmt: skip
+    a = p.parse_args(argv)
+    import torch
+
+    torch.set_num_threads(a.threads)
+    rows = []
+    for name in a.scenes:
+        seed = 0 if name == "demo" else int(name.removeprefix("seed"))
+        _, lib, seq = prepare(name, a.work, seed, a.objects)
+        rows.append(bench_scene(name, lib, seq, a.keyframe_every, a.tries))
+    head = (f"{'scene':8} {'lib':>4} {'seen':>5} {'in lib':>6} {'right':>6} {'wrong':>6} "
+            f"{'none':>5} {'LOO acc':>7} {'tries':>6} {'s/try':>7} {'median':>7}")  # fmt: skip
+    print(head)
+    for r in rows:
+        print(f"{r['scene']:8} {r['library_objects']:>4} {r['objects_seen']:>5} "
+              f"{r['objects_in_library']:>6} {r['right']:>6} {r['wrong']:>6} {r['none']:>5} "
+              f"{r['loo_accepted']:>7} {r['tries']:>6} {r['seconds_per_try_mean']:>7.3f} "
+              f"{r['seconds_per_try_median']:>7.3f}")  # fmt: skip
+    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                       "threads": a.threads, "device": "cpu"},
+           "settings": {"keyframe_every": a.keyframe_every, "tries": a.tries,
+                        "candidates": 3, "workflow": "workflows/demo.yaml",
+                        "sequence": "make-sequence --frames 24 --width 480"},
+           "results": rows}  # fmt: skip
+    a.out.parent.mkdir(parents=True, exist_ok=True)
+    a.out.write_text(json.dumps(doc, indent=1, default=str))
+    print(f"wrote {a.out}")
+    ok = all(r["right_share"] >= 0.9 and r["wrong"] == 0 and r["loo_accepted"] == 0 for r in rows)
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

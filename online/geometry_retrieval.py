@@ -1,0 +1,207 @@
+"""Retrieval without CLIP weights: a geometric shortlist, then the paper's registration tests.
+
+For an observed object (its masked pixels with depth in one frame) every library object is
+scored from what the library already holds — its fitted model, rendered at ``views`` of the
+poses it was fitted on (64 px, as :func:`online.priors.check_prior` does) into points P_o
+(library frame) with colours — and the ``candidates`` best are registered and tested
+(:func:`online.priors.check_prior`: FPFH + RANSAC + ICP, fitness ≥ 0.8, ≥ 90 % of the prior's
+points inside the mask). Of the candidates that pass, the one with the highest fitness is the
+prior; none passing means no prior.
+
+Shortlist score of library object o for observation q, both described by the same two
+rotation-invariant statistics of their points X (N, 3) and colours C (N, 3) in [0, 1]:
+
+* extents e(X): the 2–98 % percentile spans of X along its principal axes (eigenvectors of its
+  covariance), sorted, largest first;
+* colour histogram h(C): the joint RGB histogram with ``bins`` bins per channel, summing to 1.
+
+    size(q, o)   = exp(−Σ_{i<2} log²(e_i(q) / e_i(o)) / (2 σ²))
+    colour(q, o) = Σ_b √(h_b(q) · h_b(o))                      (Bhattacharyya coefficient)
+    score(q, o)  = colour(q, o) · size(q, o)                    ∈ [0, 1]
+
+Only the two largest extents enter ``size``: one view sees an object's silhouette whole but
+only part of its depth. σ = ``size_sigma`` (0.3: a 30 % size difference costs a factor 0.6).
+The score never sees instance ids, poses or class names; it only orders the candidates — what
+is accepted is decided by registration alone.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from online.camera import backproject_depth
+
+__all__ = ["GeometryConfig", "ObjectDescriptor", "describe", "shortlist_score", "GeometrySearch"]
+
+
+@dataclass
+class GeometryConfig:
+    """Settings of the geometric shortlist (:class:`GeometrySearch`)."""
+
+    candidates: int = 3
+    """Best-scored library objects registered per try (all of them when the library is smaller)."""
+    bins: int = 4
+    """Colour histogram bins per RGB channel (bins³ joint bins)."""
+    size_sigma: float = 0.3
+    """σ of the size term, in natural-log units of the extent ratio."""
+    views: int = 8
+    """Views of each library object rendered for its points (those check_prior registers to)."""
+    render_size: int = 64
+    """Longer side (pixels) of those renders."""
+    max_points: int = 20000
+    """Points kept (evenly strided) for the extents and histograms."""
+    voxel_pixels: float = 2.0
+    """Registration voxel v = max(1 cm, ``voxel_pixels`` · the observation's median pixel
+    footprint z / f_x): a far or low-resolution view has points sparser than 1 cm, where the
+    1 cm recipe's normals and FPFH features see too few neighbours (0: always 1 cm)."""
+
+    def __post_init__(self):
+        if self.candidates < 1 or self.bins < 1 or self.views < 1 or self.render_size < 8:
+            raise ValueError(f"need candidates, bins, views >= 1 and render_size >= 8: {self}")
+        if not self.size_sigma > 0 or self.max_points < 10:
+            raise ValueError(f"need size_sigma > 0 and max_points >= 10: {self}")
+
+
+@dataclass
+class ObjectDescriptor:
+    """The shortlist statistics of one point set (module docstring)."""
+
+    extents: np.ndarray
+    """(3,) principal extents in metres, largest first."""
+    hist: np.ndarray
+    """(bins³,) joint RGB histogram, sums to 1."""
+    n_points: int
+    """Points it was computed from."""
+
+
+def describe(points: np.ndarray, colors: np.ndarray, cfg: GeometryConfig) -> ObjectDescriptor:
+    """Extents and colour histogram of points (N, 3) with colours (N, 3) in [0, 1]."""
+    pts = np.asarray(points, np.float64)
+    col = np.asarray(colors, np.float64)
+    if len(pts) != len(col):
+        raise ValueError(f"points and colours differ in length: {len(pts)} vs {len(col)}")
+    step = max(1, len(pts) // cfg.max_points)
+    pts, col = pts[::step], col[::step]
+    if len(pts) < 3:
+        return ObjectDescriptor(np.zeros(3), np.zeros(cfg.bins**3), len(pts))
+    x = pts - pts.mean(0)
+    _, vecs = np.linalg.eigh(x.T @ x / len(x))
+    proj = x @ vecs
+    ext = np.percentile(proj, 98, axis=0) - np.percentile(proj, 2, axis=0)
+    b = np.clip((col * cfg.bins).astype(np.int64), 0, cfg.bins - 1)
+    idx = (b[:, 0] * cfg.bins + b[:, 1]) * cfg.bins + b[:, 2]
+    hist = np.bincount(idx, minlength=cfg.bins**3).astype(np.float64)
+    return ObjectDescriptor(np.sort(ext)[::-1], hist / hist.sum(), len(pts))
+
+
+def shortlist_score(q: ObjectDescriptor, o: ObjectDescriptor, cfg: GeometryConfig) -> float:
+    """score(q, o) = colour · size (module docstring); 0 for an empty descriptor."""
+    if q.n_points < 3 or o.n_points < 3:
+        return 0.0
+    eq, eo = np.maximum(q.extents[:2], 1e-4), np.maximum(o.extents[:2], 1e-4)
+    size = np.exp(-np.sum(np.log(eq / eo) ** 2) / (2 * cfg.size_sigma**2))
+    colour = np.sum(np.sqrt(q.hist * o.hist))
+    return float(colour * size)
+
+
+class GeometrySearch:
+    """The ``search`` of :class:`online.priors.PriorSearch` for geometric retrieval.
+
+    Args:
+        library: an open :class:`online.library.Library` (embeddings not needed).
+        cfg: shortlist settings.
+        ids: the library objects to consider (None: all).
+    """
+
+    def __init__(self, library, cfg: GeometryConfig | None = None, ids=None):
+        self.library = library
+        self.cfg = cfg or GeometryConfig()
+        self.ids = list(library.ids if ids is None else ids)
+        unknown = [i for i in self.ids if i not in library]
+        if unknown:
+            raise KeyError(f"{library.path}: no objects {unknown}")
+        self._points: dict[str, np.ndarray] = {}
+        self._desc: dict[str, ObjectDescriptor] = {}
+
+    def prior_points(self, oid: str) -> np.ndarray:
+        """(M, 3) points of library object ``oid`` in its frame, rendered once and cached."""
+        if oid not in self._points:
+            self._prepare(oid)
+        return self._points[oid]
+
+    def descriptor(self, oid: str) -> ObjectDescriptor:
+        """The shortlist statistics of library object ``oid`` (cached)."""
+        if oid not in self._desc:
+            self._prepare(oid)
+        return self._desc[oid]
+
+    def _prepare(self, oid: str) -> None:
+        from online.model.keyframes import library_prior, synthesize_keyframes
+
+        model, K, T, hw = library_prior(self.library, oid)
+        pick = np.linspace(0, len(K) - 1, min(self.cfg.views, len(K))).round().astype(int)
+        syn = synthesize_keyframes(model, K[pick], T[pick], hw, np.eye(4),
+                                   size=self.cfg.render_size)  # fmt: skip
+        pts = [backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+               for i in range(syn.n_views)]  # fmt: skip
+        cols = [syn.color[i][syn.depth[i] > 0] for i in range(syn.n_views)]
+        self._points[oid] = np.concatenate(pts) if pts else np.zeros((0, 3))
+        col = np.concatenate(cols) if cols else np.zeros((0, 3))
+        self._desc[oid] = describe(self._points[oid], col, self.cfg)
+
+    def rank(self, color: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
+             T_world_cam: np.ndarray) -> list[tuple[str, float]]:  # fmt: skip
+        """Library objects by shortlist score, best first, for the observation ``mask`` (H, W)
+        of a frame (colour (H, W, 3), depth (H, W), K (3, 3), T_world_cam (4, 4))."""
+        m = np.asarray(mask, bool) & (np.asarray(depth) > 0)
+        pts = backproject_depth(np.where(m, depth, 0.0), K, T_world_cam)
+        col = np.asarray(color)
+        col = col[m] / 255.0 if col.dtype == np.uint8 else col[m]
+        q = describe(pts, col, self.cfg)
+        scored = [(oid, shortlist_score(q, self.descriptor(oid), self.cfg)) for oid in self.ids]
+        return sorted(scored, key=lambda s: -s[1])
+
+    def __call__(self, iid: int, frame, entry: dict):
+        """One try for object ``iid`` in ``frame`` = (color, depth, instances, K, T_world_cam):
+        register the shortlist's best ``candidates``; fills ``entry`` (match, score, accepted,
+        fitness, mask_ratio, ``candidates``: one record per registration) and returns
+        ``((model, K, T_lib_cam, hw), T_scene_lib)`` of the accepted candidate with the best
+        fitness, or None."""
+        from online.model.keyframes import library_prior
+        from online.priors import check_prior
+        from online.register import RegistrationConfig
+
+        color, depth, inst, Kc, Tc = frame
+        t0 = time.perf_counter()
+        ranked = self.rank(color, depth, np.asarray(inst) == iid, Kc, Tc)
+        entry["shortlist_seconds"] = round(time.perf_counter() - t0, 4)
+        z = np.asarray(depth)[(np.asarray(inst) == iid) & (np.asarray(depth) > 0)]
+        reg = RegistrationConfig()
+        if len(z) and self.cfg.voxel_pixels > 0:
+            reg.voxel = max(reg.voxel, self.cfg.voxel_pixels * float(np.median(z)) / Kc[0, 0])
+        entry["voxel"] = round(reg.voxel, 4)
+        tries, best = [], None
+        for rank, (oid, score) in enumerate(ranked[: self.cfg.candidates]):
+            t1 = time.perf_counter()
+            prior = library_prior(self.library, oid)
+            res = check_prior(iid, *prior, frame, reg, n_views=self.cfg.views,
+                              points=self.prior_points(oid))  # fmt: skip
+            tries.append({"candidate": oid, "rank": rank, "shortlist_score": round(score, 4),
+                          "fitness": round(res["fitness"], 4),
+                          "mask_ratio": round(res["mask_ratio"], 4),
+                          "accepted": res["accepted"],
+                          "seconds": round(time.perf_counter() - t1, 4)})  # fmt: skip
+            if res["accepted"] and (best is None or res["fitness"] > best[2]["fitness"]):
+                best = (oid, prior, res, score)
+        entry["candidates"] = tries
+        if best is None:
+            if ranked:
+                entry.update(match=ranked[0][0], score=round(ranked[0][1], 4))
+            return None
+        oid, prior, res, score = best
+        entry.update(match=oid, score=round(score, 4), accepted=True,
+                     fitness=res["fitness"], mask_ratio=res["mask_ratio"])  # fmt: skip
+        return prior, res["T_scene_lib"]

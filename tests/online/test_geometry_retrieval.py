@@ -1,0 +1,170 @@
+"""online.geometry_retrieval: priors found without CLIP weights (shortlist + registration).
+
+The scene is test_mapper's (pymeshlab's bunny and cow ray cast on a circle, ids 1 and 2); the
+library holds the bunny and the cow, each moved into a frame of its own (rotated about z,
+centred at the origin), ray cast from 40 views all around and fitted there (one batched fit),
+indexed by the real index stage without embeddings (no CLIP weights, as here)."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from online.geometry_retrieval import GeometryConfig, GeometrySearch, describe, shortlist_score
+from tests.online.test_mapper import _meshes, _sequence
+
+LIB_IDS = ("obj_0000", "obj_0001")  # bunny, cow
+
+
+def test_descriptor_and_score_by_hand():
+    """A 0.4 × 0.2 × 0.1 m box grid of 101 × 21 × 11 points: extents 0.384 × 0.2 × 0.1 (the 2–98 %
+    span of 101 even layers is 96 % of the side; an end layer of 21 or 11 holds over 2 % of the
+    points, so those sides stay whole), in any rotation; half red, half blue: two bins of ½. Against
+    itself the score is 1 (the grid twice, once per colour); twice as large, exp(−2·ln²2 / (2·0.3²)) = 0.0694; with all red,
+    colour = √½ = 0.7071."""
+    from scipy.spatial.transform import Rotation
+
+    g = np.linspace(0, 1, 101)
+    x, y, z = np.meshgrid(g * 0.4, g[::5] * 0.2, g[::10] * 0.1, indexing="ij")
+    grid = np.stack([x.ravel(), y.ravel(), z.ravel()], 1)
+    pts = np.concatenate([grid, grid])  # the grid in red, and again in blue
+    col = np.zeros((len(pts), 3))
+    col[: len(grid), 0] = 1.0
+    col[len(grid) :, 2] = 1.0
+    cfg = GeometryConfig(max_points=10**6)
+    d = describe(pts @ Rotation.from_euler("zyx", [30, 20, 10], degrees=True).as_matrix().T + 5,
+                 col, cfg)  # fmt: skip
+    np.testing.assert_allclose(d.extents, [0.384, 0.2, 0.1], atol=1e-6)
+    assert d.hist.shape == (64,) and sorted(d.hist[d.hist > 0]) == [0.5, 0.5]
+    assert d.hist[3 * 16] == 0.5 and d.hist[3] == 0.5  # (r, g, b) bins (3, 0, 0) and (0, 0, 3)
+    assert shortlist_score(d, d, cfg) == pytest.approx(1.0)
+    big = describe(pts * 2, col, cfg)
+    assert shortlist_score(d, big, cfg) == pytest.approx(np.exp(-2 * np.log(2) ** 2 / 0.18), 1e-3)
+    red = describe(pts, np.tile([1.0, 0, 0], (len(pts), 1)), cfg)
+    assert shortlist_score(d, red, cfg) == pytest.approx(np.sqrt(0.5), 1e-3)
+    assert shortlist_score(d, describe(pts[:2], col[:2], cfg), cfg) == 0.0
+    with pytest.raises(ValueError, match="candidates"):
+        GeometryConfig(candidates=0)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    meshes = _meshes()
+    return meshes, _sequence(meshes, 36)[3::6]  # 30° apart, as test_mapper's frames[3]
+
+
+@pytest.fixture(scope="module")
+def library(scene, tmp_path_factory):
+    """A library (no embeddings) of the bunny and the cow, fitted in frames of their own."""
+    import torch
+    import trimesh
+
+    from online.model.config import FitConfig
+    from online.model.fit import fit_objects
+    from online.model.raycast import pattern_colors, raycast_views
+    from online.model.store import save_model
+    from online.views import write_views
+    from pipeline.embed import EmbedConfig, EmbedStage
+    from pipeline.index import IndexConfig, IndexStage
+    from pipeline.stage import IndexEntry, ObjectInfo, StageContext
+    from tests.libhelpers import stage_record, write_clean
+
+    torch.set_num_threads(2)
+    meshes = list(scene[0])
+    root = tmp_path_factory.mktemp("lib")
+    views, objs = [], []
+    for k, (m, name) in enumerate(zip(meshes, ("bunny", "cow"))):
+        c, s = np.cos(0.7 + k), np.sin(0.7 + k)
+        R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        lib_v = (m.vertices - m.bounds.mean(0)) @ R  # R^T (v - centre)
+        views.append(raycast_views(lib_v, m.faces, n_views=40, size=96, seed=k,
+                                   colors=pattern_colors(m.vertices)))  # fmt: skip
+        objs.append((ObjectInfo(id=LIB_IDS[k], class_name=name, source=name),
+                     trimesh.Trimesh(lib_v, m.faces, process=False)))  # fmt: skip
+    fits = fit_objects(views, fit_cfg=FitConfig(steps=300, rays=1024, holdout_views=0,
+                                                backend="cpu"), progress=False)  # fmt: skip
+    entries = []
+    for (obj, mesh), vs, fit in zip(objs, views, fits):
+        base = root / obj.id
+        write_clean(base / "clean", mesh, obj)
+        (base / "render").mkdir()
+        write_views(base / "render" / "views.h5", vs)
+        (base / "fit").mkdir()
+        save_model(base / "fit" / "model.safetensors", fit.model, {"views": fit.store_meta()})
+        (base / "embed").mkdir()
+        cfg = EmbedConfig(clip_model="ViT-B-32", download=False, optional=True,
+                          cache_dir=str(root / "no_weights"))  # fmt: skip
+        EmbedStage().run(StageContext(obj, base / "embed", {"render": base / "render"}, cfg, root))
+        dirs = {s: base / s for s in ("clean", "render", "fit", "embed")}
+        entries.append(IndexEntry(obj, dirs, {s: stage_record(p) for s, p in dirs.items()}))
+    path = root / "library.h5"
+    IndexStage().run(entries, IndexConfig(), path, {})
+    return path
+
+
+def test_the_right_object_is_accepted_and_a_missing_one_gives_none(scene, library):
+    """Bunny and cow: the shortlist ranks the right object first and registration accepts it
+    (and no wrong candidate); every try records candidate, score, fitness, mask ratio, time.
+    With the bunny left out of the library no candidate passes for the bunny."""
+    from online.library import Library
+
+    _, frames = scene
+    with Library(library) as L:
+        assert not L.has_embeddings
+        gs = GeometrySearch(L)
+        for iid, right in ((1, "obj_0000"), (2, "obj_0001")):
+            entry = {}
+            found = gs(iid, frames[0], entry)
+            tries = entry["candidates"]
+            assert [t["rank"] for t in tries] == [0, 1], tries
+            assert tries[0]["candidate"] == right, tries
+            assert found is not None and entry["match"] == right and entry["accepted"], entry
+            assert [t["candidate"] for t in tries if t["accepted"]] == [right], tries
+            for t in tries:
+                assert set(t) == {"candidate", "rank", "shortlist_score", "fitness",
+                                  "mask_ratio", "accepted", "seconds"}  # fmt: skip
+                assert 0 < t["seconds"] < 120 and 0 <= t["shortlist_score"] <= 1
+            assert found[1].shape == (4, 4)
+        without = GeometrySearch(L, ids=["obj_0001"])
+        for f in frames[:3]:
+            entry = {}
+            assert without(1, f, entry) is None, entry
+            assert not any(t["accepted"] for t in entry["candidates"]), entry
+        with pytest.raises(KeyError, match="obj_9"):
+            GeometrySearch(L, ids=["obj_9"])
+
+
+def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_path):
+    """priorlib-map --library (no encoder, so auto = geometry): both objects start from their
+    own library prior; report.json's priors lists the tries; --async-priors accepts the same;
+    --retrieval clip without --encoder, or geometry with one, exits 2."""
+    from online.mapcmd import main
+    from online.sequence import write_vmap_replica
+
+    _, frames = scene
+    write_vmap_replica(tmp_path / "seq", frames[:3])
+    K = frames[0][3]
+    argv = [str(tmp_path / "seq"), "-o", "OUT", "--library", str(library), "--rays", "256",
+            "--keyframe-every", "1", "--steps-per-frame", "1", "--quiet", "--prior-tries", "2",
+            "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    docs = []
+    for name, extra in (("out", []), ("async", ["--async-priors", "--retrieval", "geometry"])):
+        argv[2] = str(tmp_path / name)
+        assert main(argv + extra) == 0
+        docs.append(json.loads((tmp_path / name / "report.json").read_text()))
+    for doc in docs:
+        p = doc["priors"]
+        assert p["retrieval"] == "geometry"
+        assert p["accepted"] == {"1": "obj_0000", "2": "obj_0001"}, p
+        for iid in ("1", "2"):
+            tries = p["tries"][iid]
+            assert len(tries) == 2 and {t["frame"] for t in tries} == {0}, tries  # then skipped
+            assert "candidates" not in doc["objects"][iid]["prior"][0]
+        assert p["n_tries"] == 4 and p["seconds_per_try"] > 0
+    assert docs[1]["objects"]["1"]["prior"][0]["applied_frame"] >= 1
+    for bad in (["--retrieval", "clip"], ["--retrieval", "geometry", "--encoder", "x.onnx"]):
+        argv[2] = str(tmp_path / "bad")
+        assert main(argv + bad) == 2
+        assert not (tmp_path / "bad").exists()
