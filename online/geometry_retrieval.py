@@ -54,9 +54,11 @@ class GeometryConfig:
     max_points: int = 20000
     """Points kept (evenly strided) for the extents and histograms."""
     voxel_pixels: float = 2.0
-    """Registration voxel v = max(1 cm, ``voxel_pixels`` · the observation's median pixel
-    footprint z / f_x): a far or low-resolution view has points sparser than 1 cm, where the
-    1 cm recipe's normals and FPFH features see too few neighbours (0: always 1 cm)."""
+    """Features and RANSAC at voxel v = ``voxel_pixels`` · the observation's median pixel
+    footprint z / f_x when that exceeds 1 cm, then ICP refined and fitness evaluated at 1 cm
+    (``RegistrationConfig.refine_voxel``): a far or low-resolution view has points sparser
+    than 1 cm, where the 1 cm recipe's normals and FPFH features see too few neighbours
+    (0: always the 1 cm recipe)."""
 
     def __post_init__(self):
         if self.candidates < 1 or self.bins < 1 or self.views < 1 or self.render_size < 8:
@@ -181,7 +183,9 @@ class GeometrySearch:
         z = np.asarray(depth)[(np.asarray(inst) == iid) & (np.asarray(depth) > 0)]
         reg = RegistrationConfig()
         if len(z) and self.cfg.voxel_pixels > 0:
-            reg.voxel = max(reg.voxel, self.cfg.voxel_pixels * float(np.median(z)) / Kc[0, 0])
+            coarse = self.cfg.voxel_pixels * float(np.median(z)) / Kc[0, 0]
+            if coarse > reg.voxel:
+                reg.voxel, reg.refine_voxel = coarse, reg.voxel
         entry["voxel"] = round(reg.voxel, 4)
         tries, best = [], None
         for rank, (oid, score) in enumerate(ranked[: self.cfg.candidates]):

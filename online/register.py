@@ -38,6 +38,11 @@ class RegistrationConfig:
     rarely coincide, so its own fitness understates a perfect alignment)."""
     seed: int = 0
     """Open3D random seed (RANSAC is random)."""
+    refine_voxel: float = 0.0
+    """0: off. Else, after ICP at ``voxel``, point-to-plane ICP again on clouds down-sampled at
+    this finer voxel r (matching at 1.5 r, then 0.4 r), and fitness evaluated at
+    ``fitness_distance`` · r: a coarse ``voxel`` for sparse observations (features, RANSAC)
+    with the fine recipe's final alignment and fitness distance."""
 
 
 @dataclass
@@ -91,6 +96,13 @@ def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | N
     )  # fmt: skip
     icp = reg.registration_icp(src, tgt, 0.4 * v, ransac.transformation,
                                reg.TransformationEstimationPointToPlane())  # fmt: skip
+    if cfg.refine_voxel > 0:
+        r = cfg.refine_voxel
+        src, tgt = (_cloud(p, r)[0] for p in (source, target))
+        for dist in (1.5 * r, 0.4 * r):
+            icp = reg.registration_icp(src, tgt, dist, icp.transformation,
+                                       reg.TransformationEstimationPointToPlane())  # fmt: skip
+        v = r
     T = np.asarray(icp.transformation).copy()
     ev = reg.evaluate_registration(src, tgt, cfg.fitness_distance * v, icp.transformation)
     return RegistrationResult(

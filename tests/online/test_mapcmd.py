@@ -18,6 +18,11 @@ from online.mapcmd import main
         (["--intrinsics", "0", "0", "1", "1"], "FX and FY must be > 0"),
         (["--erode", "-1"], "--erode must be >= 0"),
         (["--oracle-priors"], "--oracle-priors needs --library"),
+        (["--encoder", "x.onnx"], "--encoder and --retrieval go with --library"),
+        (["--retrieval", "geometry"], "--encoder and --retrieval go with --library"),
+        (["--async-priors"], "--async-priors goes with --library"),
+        (["--library", "l.h5", "--retrieval", "clip"], "--retrieval clip needs --encoder"),
+        (["--library", "l.h5", "--oracle-priors", "--retrieval", "geometry"], "no --retrieval"),
     ],
 )
 def test_bad_flags_exit_2_before_reading_anything(tmp_path, capsys, flags, message):

@@ -72,3 +72,18 @@ def test_reprojection_ratio_checks_points_before_counting():
     with pytest.raises(ValueError, match=r"points_world must be \(N, 3\), got \(0, 2\)"):
         reprojection_ratio(np.zeros((0, 2)), np.ones((4, 4)), np.ones((4, 4), bool), np.eye(3),
                            np.eye(4))  # fmt: skip
+
+
+def test_sparse_source_coarse_features_then_fine_refinement(bunny):
+    """A sparse observation (250 points on a 30 cm bunny, ~2 cm apart, as a far view gives)
+    onto a dense prior: features and RANSAC at 4 cm, ICP refined on 1 cm clouds
+    (``refine_voxel``) recovers the motion to < 3°, < 1 cm, with the fitness measured at 1 cm."""
+    src = trimesh.sample.sample_surface_even(bunny, 250, seed=0)[0]
+    T = _rot([0.2, 0.3, 1], 50)
+    T[:3, 3] = [0.2, 0.1, -0.3]
+    tgt = trimesh.sample.sample_surface(bunny, 30000, seed=1)[0] @ T[:3, :3].T + T[:3, 3]
+    res = register(src, tgt, RegistrationConfig(voxel=0.04, refine_voxel=0.01))
+    assert res.accepted and res.fitness > 0.95, res.fitness
+    R_err = res.T_target_source[:3, :3] @ T[:3, :3].T
+    angle = np.degrees(np.arccos(np.clip((np.trace(R_err) - 1) / 2, -1, 1)))
+    assert angle < 3.0 and np.linalg.norm(res.T_target_source[:3, 3] - T[:3, 3]) < 0.01, angle
