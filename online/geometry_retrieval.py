@@ -55,10 +55,10 @@ class GeometryConfig:
     """Points kept (evenly strided) for the extents and histograms."""
     voxel_pixels: float = 2.0
     """Features and RANSAC at voxel v = ``voxel_pixels`` · the observation's median pixel
-    footprint z / f_x when that exceeds 1 cm, then ICP refined and fitness evaluated at 1 cm
-    (``RegistrationConfig.refine_voxel``): a far or low-resolution view has points sparser
-    than 1 cm, where the 1 cm recipe's normals and FPFH features see too few neighbours
-    (0: always the 1 cm recipe)."""
+    footprint z / f_x when that exceeds 1 cm (the fitness measured at v too), then ICP refined
+    on 1 cm clouds (``RegistrationConfig.refine_voxel``): a far or low-resolution view has
+    points sparser than 1 cm, where the 1 cm recipe's normals and FPFH features see too few
+    neighbours (0: always the 1 cm recipe)."""
 
     def __post_init__(self):
         if self.candidates < 1 or self.bins < 1 or self.views < 1 or self.render_size < 8:

@@ -40,9 +40,9 @@ class RegistrationConfig:
     """Open3D random seed (RANSAC is random)."""
     refine_voxel: float = 0.0
     """0: off. Else, after ICP at ``voxel``, point-to-plane ICP again on clouds down-sampled at
-    this finer voxel r (matching at 1.5 r, then 0.4 r), and fitness evaluated at
-    ``fitness_distance`` · r: a coarse ``voxel`` for sparse observations (features, RANSAC)
-    with the fine recipe's final alignment and fitness distance."""
+    this finer voxel r (matching at 1.5 r, then 0.4 r) for a finer final pose; the fitness is
+    still evaluated at ``fitness_distance`` · ``voxel`` (the resolution of the observation that
+    ``voxel`` was chosen for)."""
 
 
 @dataclass
@@ -102,7 +102,6 @@ def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | N
         for dist in (1.5 * r, 0.4 * r):
             icp = reg.registration_icp(src, tgt, dist, icp.transformation,
                                        reg.TransformationEstimationPointToPlane())  # fmt: skip
-        v = r
     T = np.asarray(icp.transformation).copy()
     ev = reg.evaluate_registration(src, tgt, cfg.fitness_distance * v, icp.transformation)
     return RegistrationResult(

@@ -77,7 +77,7 @@ def test_reprojection_ratio_checks_points_before_counting():
 def test_sparse_source_coarse_features_then_fine_refinement(bunny):
     """A sparse observation (250 points on a 30 cm bunny, ~2 cm apart, as a far view gives)
     onto a dense prior: features and RANSAC at 4 cm, ICP refined on 1 cm clouds
-    (``refine_voxel``) recovers the motion to < 3°, < 1 cm, with the fitness measured at 1 cm."""
+    (``refine_voxel``) recovers the motion to < 3°, < 1 cm."""
     src = trimesh.sample.sample_surface_even(bunny, 250, seed=0)[0]
     T = _rot([0.2, 0.3, 1], 50)
     T[:3, 3] = [0.2, 0.1, -0.3]
