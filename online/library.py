@@ -9,7 +9,7 @@ is documented in ``docs/library.md`` and pinned by a golden test; in short::
                                    no_embeddings_reason
     /objects/<id>/          attrs: class_name, source, source_mesh_sha256, clean_digest,
                                    instance_id, n_views, model_meta (JSON), model_bytes,
-                                   model_params
+                                   model_params, provenance (JSON)
         box                 (2, 3) float64   world AABB [min, max] of the model (10 % margin)
         T_world_canonical   (4, 4) float64   canonical (model) frame → world
         views/K             (V, 3, 3) float64
@@ -69,8 +69,10 @@ OBJECT_ATTRS = (
     "model_meta",
     "model_bytes",
     "model_params",
+    "provenance",
 )
-"""Attributes of every ``/objects/<id>`` group."""
+"""Attributes of every ``/objects/<id>`` group (``provenance`` is absent from libraries
+written before it existed; readers take those objects as built from a mesh)."""
 OBJECT_DATASETS = {
     "box": ((2, 3), "float64"),
     "T_world_canonical": ((4, 4), "float64"),
@@ -125,6 +127,14 @@ class ObjectRecord:
     """Number of stored parameters."""
     model_meta: dict = field(default_factory=dict)
     """The model's metadata as stored by ``online.model.store`` (config, box, ...)."""
+    provenance: dict = field(default_factory=dict)
+    """Where it came from: ``source`` (``mesh`` or ``sequence``), ``path``, content
+    ``digest``, ``instance_id``, ``frames`` used, the ``frame`` its model lives in."""
+
+    @property
+    def source_kind(self) -> str:
+        """``mesh`` or ``sequence`` (``mesh`` for libraries without provenance)."""
+        return str(self.provenance.get("source", "mesh"))
 
     @property
     def n_views(self) -> int:
@@ -337,6 +347,7 @@ class Library:
             model_bytes=int(a["model_bytes"]),
             model_params=int(a["model_params"]),
             model_meta=json.loads(_s(a["model_meta"])),
+            provenance=json.loads(_s(a["provenance"])) if "provenance" in a else {},
         )
 
     def thumbnail(self, obj_id: str) -> np.ndarray:

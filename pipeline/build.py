@@ -135,7 +135,10 @@ def _phases_on(run, plan, tasks: list, alive: dict):
     from pipeline.batched import batch_tasks
 
     for stages, size in plan:
-        todo = [replace(t, stages=stages) for t in tasks if t.obj["id"] in alive]
+        todo = [replace(t, stages=[s for s in stages if s in registry.chain_of(t.obj)])
+                for t in tasks if t.obj["id"] in alive]  # fmt: skip
+        todo = [t for t in todo if t.stages]  # an object whose chain has none of this phase's
+        want = {t.obj["id"]: len(t.stages) for t in todo}
         if size > 1:
             todo = batch_tasks(todo, stages[0], size)
         for events in run(todo):
@@ -144,7 +147,7 @@ def _phases_on(run, plan, tasks: list, alive: dict):
                 by_obj.setdefault(e["object"], []).append(e)
             for oid, evs in by_obj.items():
                 alive[oid].extend(evs)
-                if any(e["action"] not in ("ran", "cached") for e in evs) or len(evs) < len(stages):
+                if any(e["action"] not in ("ran", "cached") for e in evs) or len(evs) < want[oid]:
                     yield alive.pop(oid)
 
 

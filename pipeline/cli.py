@@ -22,7 +22,19 @@ from pipeline import registry
 
 def _common(p: argparse.ArgumentParser, src: bool) -> None:
     if src:
-        p.add_argument("src", type=Path, help="Replica scene folder or folder of mesh files")
+        p.add_argument("src", type=Path, help="Replica scene folder, folder of mesh files, or a "
+                       "recorded sequence folder (vMAP Replica layout or ScanNet export)")  # fmt: skip
+        g = p.add_argument_group("sequence source (as priorlib-map reads it)")
+        g.add_argument("--layout", choices=["auto", "replica", "scannet"], default=None,
+                       help="sequence layout (auto: a sequence when traj_w_c.txt or "
+                       "intrinsic/intrinsic_depth.txt exists)")  # fmt: skip
+        g.add_argument("--intrinsics", type=float, nargs=4, default=None,
+                       metavar=("FX", "FY", "CX", "CY"), help="camera intrinsics (default: "
+                       "camera.json, else Replica's 600 600 599.5 339.5)")  # fmt: skip
+        g.add_argument("--erode", type=int, default=None, metavar="PX",
+                       help="drop object depths within PX pixels of another id (0 = off)")  # fmt: skip
+        g.add_argument("--ignore", type=int, nargs="*", default=None, metavar="ID",
+                       help="instance ids that are not objects (default: 0)")  # fmt: skip
     p.add_argument("--workflow", type=Path, default=None, help="workflow YAML (workflows/*.yaml)")
     p.add_argument("--object", action="append", dest="objects", metavar="ID",
                    help="only this object (repeatable)")  # fmt: skip
@@ -93,6 +105,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=60, help="frames on one circle")
     p.add_argument("--width", type=int, default=600, help="image width (Replica's camera scaled)")
     p.add_argument("--elevation", type=float, default=30.0, help="camera elevation, degrees")
+    p.add_argument("--azimuth", type=float, nargs=2, default=(0.0, 360.0),
+                   metavar=("START", "SPAN"), help="arc of the poses, degrees (default 0 360)")  # fmt: skip
     p.set_defaults(func=cmd_make_sequence)
     for spec in registry.EXTRA_COMMANDS:
         registry.load(spec)(sub)
@@ -111,6 +125,11 @@ def _workflow(args, workdir: Path | None):
     try:  # the configs check their values (ValueError) as a workflow file's are
         wf.execution = replace(wf.execution, executor=args.executor, scheduler=args.scheduler,
                                workers=args.workers)  # fmt: skip
+        if hasattr(args, "layout"):  # commands that take a source
+            ign = None if args.ignore is None else sorted({0, *args.ignore})
+            seq = replace(wf.ingest.sequence, layout=args.layout, erode=args.erode,
+                          intrinsics=args.intrinsics, ignore_ids=ign)  # fmt: skip
+            wf.ingest = replace(wf.ingest, sequence=seq)
         for name, cfg in wf.stages.items():
             st = registry.stage(name)
             if hasattr(st, "cli_overrides"):
@@ -179,7 +198,8 @@ def cmd_status(args) -> int:
 def cmd_make_sequence(args) -> int:
     from pipeline.sequence import SequenceSpec, make_sequence
 
-    spec = SequenceSpec(frames=args.frames, width=args.width, elevation=args.elevation)
+    spec = SequenceSpec(frames=args.frames, width=args.width, elevation=args.elevation,
+                        azimuth_start=args.azimuth[0], azimuth_span=args.azimuth[1])  # fmt: skip
     summary = make_sequence(args.scene, args.out, spec)
     print(json.dumps(summary))
     return 0

@@ -95,14 +95,17 @@ class Event:
     worker: str = ""  # host:pid of the process that ran it (set by run_task)
 
 
-def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str) -> dict[str, str] | None:
-    """Input digests of a stage for an object, or None if an upstream output is missing/dropped."""
+def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str,
+                    aliases: dict[str, str] | None = None) -> dict[str, str] | None:  # fmt: skip
+    """Input digests of a stage for an object, or None if an upstream output is missing/dropped.
+    ``aliases``: upstream name → the stage whose output stands in for it (a sequence object's
+    ``frames`` for ``render``, :data:`pipeline.registry.UPSTREAM_ALIASES`)."""
     inputs = {}
     for up in stage.upstream:
         if up == "ingest":
             inputs[up] = raw_digest
             continue
-        rec = read_done(object_dir(workdir, obj_id, up))
+        rec = read_done(object_dir(workdir, obj_id, (aliases or {}).get(up, up)))
         if rec is None or rec.get("status") != "ok":
             return None
         inputs[up] = rec["digest"]
@@ -124,7 +127,8 @@ def plan_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str,
                raw_digest: str) -> Event | Pending:  # fmt: skip
     """What one stage of one object needs: an Event (blocked, or cached: its key matches) or
     the :class:`Pending` work."""
-    inputs = expected_inputs(workdir, obj.id, stage, raw_digest)
+    aliases = registry.aliases_of(obj)
+    inputs = expected_inputs(workdir, obj.id, stage, raw_digest, aliases)
     if inputs is None:
         return Event(obj.id, stage.name, "blocked", message="upstream output missing or dropped")
     key = stage_key(stage, cfg, inputs)
@@ -133,7 +137,8 @@ def plan_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str,
     if rec is not None and rec.get("key") == key:
         return Event(obj.id, stage.name, "cached" if rec["status"] == "ok" else "dropped",
                      message=rec.get("reason", ""))  # fmt: skip
-    in_dirs = {u: (Path(raw_path) if u == "ingest" else object_dir(workdir, obj.id, u))
+    in_dirs = {u: (Path(raw_path) if u == "ingest" else
+                   object_dir(workdir, obj.id, aliases.get(u, u)))
                for u in stage.upstream}  # fmt: skip
     return Pending(obj, key, inputs, final, in_dirs)
 
@@ -259,8 +264,9 @@ def global_entries(workdir: Path, objects, upstream: tuple[str, ...]) -> list[In
         if not o.keep:
             continue
         dirs, recs = {}, {}
+        aliases = registry.aliases_of(o.info)
         for st in upstream:
-            d = object_dir(workdir, o.info.id, st)
+            d = object_dir(workdir, o.info.id, aliases.get(st, st))
             rec = read_done(d)
             if rec is None or rec.get("status") != "ok":
                 break
@@ -304,7 +310,8 @@ def tasks_for(workdir: Path, objects, stages: list[str], wf, only: list[str] | N
             raise InputError(workdir, f"unknown object id(s) {missing}; known: {sorted(ids)}")
     configs = {n: to_dict(wf.stages[n]) for n in stages}
     return [
-        ObjectTask(str(workdir), to_dict(o.info), o.path, o.digest, stages, configs, threads)
+        ObjectTask(str(workdir), to_dict(o.info), o.path, o.digest,
+                   [s for s in stages if s in registry.chain_of(o.info)], configs, threads)
         for o in objects
         if o.keep and (not only or o.info.id in only)
-    ]
+    ]  # fmt: skip

@@ -3,7 +3,7 @@
 Per object it copies the fitted model (``fit/model.safetensors`` via
 ``online.model.store.load_state``: parameters + metadata), the model's world box, the
 canonical-to-world transform (identity unless the clean stage records one), the cleaned mesh's
-SHA-256, the class name, the render poses and K and a thumbnail (``render/views.h5``); then it
+SHA-256 (for a sequence object: its frames output's digest), its provenance (``provenance``), the class name, the render poses and K and a thumbnail (``render/views.h5``); then it
 stacks all view embeddings (``embed/embeddings.npy``) into ``/index``. One writer, a temporary
 name, then a rename: readers see the old library or the new one.
 
@@ -113,6 +113,8 @@ class IndexStage(GlobalStage):
     version = 1
     config_cls = IndexConfig
     upstream = ("clean", "render", "fit", "embed")
+    """A sequence object's ``frames`` output stands in for clean and render
+    (:data:`pipeline.registry.UPSTREAM_ALIASES`)."""
 
     def run(
         self, entries: list[IndexEntry], config: IndexConfig, out_path: Path, build_meta: dict
@@ -211,6 +213,22 @@ def _write_object(g, e: IndexEntry, config: IndexConfig, crop: CropConfig, kw: d
     a["model_meta"] = _json(meta)
     a["model_bytes"] = int(sum(t.nbytes for t in tensors.values()))
     a["model_params"] = int(sum(t.size for t in tensors.values()))
+    a["provenance"] = _json(provenance(e, clean_meta))
+
+
+def provenance(e: IndexEntry, clean_meta: dict) -> dict:
+    """Where an object came from: ``source`` (``mesh`` or ``sequence``), the source ``path``,
+    its content ``digest`` (the ingest digest of the object's raw data), ``instance_id``, the
+    sequence ``frames`` used (empty for a mesh) and the ``frame`` its model lives in."""
+    if isinstance(clean_meta.get("provenance"), dict):  # the frames stage of a sequence
+        return dict(clean_meta["provenance"])
+    src = str(e.obj.source)
+    path = src.rsplit("#", 1)[0] if e.obj.instance_id is not None else src
+    return {"source": "mesh", "path": path,
+            "digest": str(e.records["clean"].get("inputs", {}).get("ingest", "")),
+            "instance_id": e.obj.instance_id, "frames": [],
+            "frame": "the source's world frame" if e.obj.instance_id is not None
+            else "the mesh file's coordinates"}  # fmt: skip
 
 
 def _write_index(f, entries, embs, info: dict, kw: dict) -> int:

@@ -31,6 +31,7 @@ from online.configs import config_hash, to_dict
 from online.errors import InputError
 from online.sequence import VMAP_BACKGROUND_CLASS_IDS
 from pipeline.plyio import read_ply, split_quads
+from pipeline.seqsource import SequenceIngestConfig
 from pipeline.stage import ObjectInfo
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
@@ -46,6 +47,8 @@ class IngestConfig:
     """Class names that are background too (matched case-insensitively)."""
     default_gray: float = 0.7
     """Colour given to meshes of a folder source that have neither vertex colours nor texture."""
+    sequence: SequenceIngestConfig = field(default_factory=SequenceIngestConfig)
+    """How a recorded RGB-D sequence source is read (:mod:`pipeline.seqsource`)."""
 
 
 @dataclass
@@ -242,7 +245,11 @@ def read_folder(src: Path, cfg: IngestConfig):
 # ---------------------------------------------------------------- the ingest step
 
 
-def _source_stamp(src: Path) -> dict:
+def _source_stamp(src: Path, cfg: IngestConfig | None = None) -> dict:
+    from pipeline.seqsource import is_sequence, source_stamp
+
+    if cfg is not None and is_sequence(src, cfg.sequence):
+        return source_stamp(src)
     files = [src / "habitat" / "mesh_semantic.ply", src / "habitat" / "info_semantic.json"]
     if not is_replica(src):
         files = sorted(p for p in src.iterdir() if p.is_file())
@@ -259,7 +266,7 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         raise InputError(src, "source does not exist")
     out = workdir / "ingest"
     manifest_path = out / "manifest.json"
-    stamp = {"source": str(src), "files": _source_stamp(src) if src.is_dir() else {},
+    stamp = {"source": str(src), "files": _source_stamp(src, cfg) if src.is_dir() else {},
              "config": config_hash(cfg)}  # fmt: skip
     old = read_cached_json(manifest_path)  # a corrupt manifest: ingest again
     if old is not None:
@@ -268,20 +275,25 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         ):
             return [_from_json(o) for o in old["objects"]]
     if not src.is_dir():
-        raise InputError(src, "source must be a Replica scene folder or a folder of meshes")
-    reader = read_replica if is_replica(src) else read_folder
+        raise InputError(src, "source must be a Replica scene folder, a folder of meshes or a "
+                         "sequence folder")  # fmt: skip
+    from pipeline.seqsource import SEQUENCE_ARRAYS, is_sequence, read_sequence
+
+    sequence = is_sequence(src, cfg.sequence)
+    reader = read_sequence if sequence else read_replica if is_replica(src) else read_folder
     found = list(reader(src, cfg))
     if not any(o.keep for o, _ in found):
         raise InputError(src, "scene holds no objects (only background / class-less instances)")
     for obj, arrays in found:
         if arrays is None:
             continue
-        obj.digest = array_digest(arrays["vertices"], arrays["faces"], arrays["colors"])
+        names = SEQUENCE_ARRAYS if sequence else ("vertices", "faces", "colors")
+        obj.digest = array_digest(*(arrays[k] for k in names))
         obj.path = str(out / f"{obj.info.id}.npz")
         if not _same_digest(obj.path, obj.digest):
             with atomic_path(obj.path) as tmp:
-                np.savez(tmp, digest=obj.digest, **arrays)
-    kind = "replica" if reader is read_replica else "folder"
+                (np.savez_compressed if sequence else np.savez)(tmp, digest=obj.digest, **arrays)
+    kind = "sequence" if sequence else "replica" if reader is read_replica else "folder"
     doc = {"stamp": stamp, "kind": kind, "config": to_dict(cfg),
            "objects": [_to_json(o) for o, _ in found]}  # fmt: skip
     write_text(manifest_path, json.dumps(doc, indent=1))

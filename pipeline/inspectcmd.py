@@ -24,6 +24,8 @@ def describe(path: str | Path) -> dict:
                 "model_bytes": r.model_bytes,
                 "source_mesh_sha256": r.source_mesh_sha256,
                 "instance_id": r.instance_id,
+                "source": r.source_kind,
+                "provenance": r.provenance,
             })  # fmt: skip
     keys = ("schema", "schema_version", "priorlib_version", "n_objects", "has_embeddings",
             "clip_model", "clip_pretrained", "embedding_dim", "n_views", "no_embeddings_reason")  # fmt: skip
@@ -42,13 +44,17 @@ def print_table(doc: dict) -> None:
     title = (f"{doc['path']}: {doc['n_objects']} objects, {doc['bytes'] / 1e6:.1f} MB, "
              f"schema {doc['schema_version']}, embeddings {emb}")  # fmt: skip
     t = Table()
-    for col, just in (("id", "left"), ("class", "left"), ("size (m)", "right"),
+    for col, just in (("id", "left"), ("class", "left"), ("source", "left"), ("size (m)", "right"),
                       ("views", "right"), ("model", "right")):  # fmt: skip
         t.add_column(col, justify=just)
     for o in doc["objects"]:
         size = " × ".join(f"{v:.2f}" for v in o["size_m"])
         model = f"{o['model_params'] / 1e3:.0f}k params, {o['model_bytes'] / 1024:.0f} KiB"
-        t.add_row(o["id"], o["class_name"], size, str(o["views"]), model)
+        src = o.get("source", "mesh")
+        if src == "sequence":
+            fr = o["provenance"].get("frames") or []
+            src += f" #{o['instance_id']}, {len(fr)} frames"
+        t.add_row(o["id"], o["class_name"], src, size, str(o["views"]), model)
     console = Console()
     console.print(title, highlight=False, soft_wrap=True)
     console.print(t)

@@ -10,10 +10,40 @@ import importlib
 PER_OBJECT_STAGES: dict[str, str] = {
     "clean": "pipeline.clean:CleanStage",
     "render": "pipeline.render.stage:RenderStage",
+    "frames": "pipeline.seqviews:FramesStage",
     "fit": "pipeline.fit:FitStage",
     "embed": "pipeline.embed:EmbedStage",
 }
 """Stage name → ``module:Class`` of a :class:`pipeline.stage.Stage` subclass."""
+
+SOURCE_CHAINS: dict[str, tuple[str, ...]] = {
+    "mesh": ("clean", "render", "fit", "embed"),
+    "sequence": ("frames", "fit", "embed"),
+}
+"""Per-object stages of each source kind (an object's ``extra["kind"]``, default ``mesh``):
+a mesh is cleaned and rendered; a recorded sequence's object has real frames instead, chosen
+by the ``frames`` stage (:mod:`pipeline.seqviews`)."""
+
+UPSTREAM_ALIASES: dict[str, dict[str, str]] = {"sequence": {"clean": "frames", "render": "frames"}}
+"""Per source kind: upstream stage name → the stage whose output stands in for it (fit and
+embed read ``render/views.h5``; a sequence object's views are ``frames/views.h5``)."""
+
+
+def source_kind(obj) -> str:
+    """``mesh`` or ``sequence``: the source kind of an object (ObjectInfo or its dict)."""
+    extra = obj.get("extra", {}) if isinstance(obj, dict) else obj.extra
+    return str((extra or {}).get("kind", "mesh"))
+
+
+def chain_of(obj) -> tuple[str, ...]:
+    """The per-object stages of an object's source kind, in run order."""
+    return SOURCE_CHAINS[source_kind(obj)]
+
+
+def aliases_of(obj) -> dict[str, str]:
+    """The upstream aliases of an object's source kind (:data:`UPSTREAM_ALIASES`)."""
+    return UPSTREAM_ALIASES.get(source_kind(obj), {})
+
 
 GLOBAL_STAGES: dict[str, str] = {
     "index": "pipeline.index:IndexStage",

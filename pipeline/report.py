@@ -59,13 +59,13 @@ def object_status(workdir: Path, o, wf) -> dict:
            "reason": o.reason, "stages": {}}  # fmt: skip
     if not o.keep:
         return row
-    for name in registry.PER_OBJECT_STAGES:
+    for name in registry.chain_of(o.info):
         if row["kept"] is False:  # dropped by an earlier stage: later stages do not apply
             break
         stage = registry.stage(name)
         d = object_dir(workdir, o.info.id, name)
         rec = read_done(d)
-        inputs = expected_inputs(workdir, o.info.id, stage, o.digest)
+        inputs = expected_inputs(workdir, o.info.id, stage, o.digest, registry.aliases_of(o.info))
         st = {"path": None}
         if rec is None:
             st["state"] = "missing" if inputs is not None else "blocked"
@@ -119,7 +119,10 @@ def print_status(doc: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    names = list(registry.PER_OBJECT_STAGES)
+    used = {n for r in doc["objects"] for n in r["stages"]}  # a source kind's stages only
+    names = [n for n in registry.PER_OBJECT_STAGES if n in used] or list(
+        registry.SOURCE_CHAINS["mesh"]
+    )
     t = Table(title=f"{doc['workdir']} ({doc['workflow']})")
     for c in ["id", "class", *names, "note"]:
         t.add_column(c)

@@ -36,6 +36,12 @@ class SequenceSpec:
     """Camera elevation above the objects' centre, degrees."""
     margin: float = 1.3
     """Distance factor over the one that just fits the objects' bounding sphere in view."""
+    azimuth_start: float = 0.0
+    """Azimuth of the first pose, degrees (0: +x of the objects' centre)."""
+    azimuth_span: float = 360.0
+    """Degrees of the circle the poses cover: pose i at start + span · i / frames (an arc of
+    less than 360 sees some sides only: two trajectories, one of the fronts, one of the
+    backs)."""
 
 
 def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = None) -> dict:
@@ -48,6 +54,9 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
     spec = spec or SequenceSpec()
     if not -90.0 < spec.elevation < 90.0:  # also refuses NaN
         raise InputError(None, f"elevation must be in (-90, 90) degrees, got {spec.elevation}")
+    if not (np.isfinite(spec.azimuth_start) and 0 < spec.azimuth_span <= 360):
+        raise InputError(None, f"need a finite azimuth start and a span in (0, 360] degrees, got "
+                         f"{spec.azimuth_start}, {spec.azimuth_span}")  # fmt: skip
     if spec.frames < 1 or not 8 <= spec.width <= 8192:
         raise InputError(None, f"need frames >= 1 and width in 8..8192, got {spec.frames}, "
                          f"{spec.width}")  # fmt: skip
@@ -71,7 +80,7 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
     frames, classes, seen = [], [], set()
     el = np.deg2rad(spec.elevation)
     for i in range(spec.frames):
-        a = 2 * np.pi * i / spec.frames
+        a = np.deg2rad(spec.azimuth_start) + np.deg2rad(spec.azimuth_span) * i / spec.frames
         eye = centre + dist * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
         T = look_at(eye, centre)
         o, d = camera_rays(K, T, W, H)
