@@ -90,6 +90,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="ground-truth retrieval and registration (the paper's tables): each "
                    "object starts from the library object of its instance id, in its stored "
                    "frame (a library built from this scene); no encoder needed")  # fmt: skip
+    p.add_argument("--save-models", action="store_true",
+                   help="also write each object's model, box, frame and keyframe poses into "
+                   "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)")  # fmt: skip
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     return p
@@ -200,7 +203,11 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
-    _write_output(args, mapper, cfg, log, len(idx), t_map)
+    cam = None
+    if args.save_models and idx:
+        d0, K0, _ = seq.depth_frame(idx[0])
+        cam = (d0.shape, K0)
+    _write_output(args, mapper, cfg, log, len(idx), t_map, cam)
     n_obj = len([k for k in log if k != BACKGROUND])
     extra = " and the background" if BACKGROUND in log else ""
     if n_obj == 0:
@@ -236,6 +243,8 @@ def _check_flags(args) -> None:
             raise InputError(None, f"--device: {exc}") from exc
     if args.intrinsics and not (args.intrinsics[0] > 0 and args.intrinsics[1] > 0):
         raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {args.intrinsics[:2]}")
+    if args.save_models and args.method != "neural":
+        raise InputError(None, "--save-models saves the neural object models (--method neural)")
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
     if args.async_priors and (args.encoder is None or args.oracle_priors):
@@ -313,8 +322,10 @@ def _mesh(args, mapper, iid: int):
     return mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
 
 
-def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> None:
-    """meshes/, report.json and config.yaml into ``args.out``, atomically."""
+def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
+                  cam=None) -> None:  # fmt: skip
+    """meshes/, report.json, config.yaml (and models/ with ``--save-models``: ``cam`` =
+    (image hw, K)) into ``args.out``, atomically."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
 
@@ -341,6 +352,11 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
+        if args.save_models and cam is not None:
+            from online.savemodels import save_models
+
+            save_models(tmp, mapper, log, cam[0], cam[1], str(args.sequence.resolve()),
+                        BACKGROUND)  # fmt: skip
 
 
 def _priors(args):

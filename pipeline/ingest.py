@@ -246,9 +246,10 @@ def read_folder(src: Path, cfg: IngestConfig):
 
 
 def _source_stamp(src: Path, cfg: IngestConfig | None = None) -> dict:
+    from pipeline.mapsource import is_map_output
     from pipeline.seqsource import is_sequence, source_stamp
 
-    if cfg is not None and is_sequence(src, cfg.sequence):
+    if is_map_output(src) or (cfg is not None and is_sequence(src, cfg.sequence)):
         return source_stamp(src)
     files = [src / "habitat" / "mesh_semantic.ply", src / "habitat" / "info_semantic.json"]
     if not is_replica(src):
@@ -277,23 +278,28 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
     if not src.is_dir():
         raise InputError(src, "source must be a Replica scene folder, a folder of meshes or a "
                          "sequence folder")  # fmt: skip
+    from pipeline.mapsource import is_map_output, read_map
     from pipeline.seqsource import SEQUENCE_ARRAYS, is_sequence, read_sequence
 
-    sequence = is_sequence(src, cfg.sequence)
-    reader = read_sequence if sequence else read_replica if is_replica(src) else read_folder
+    saved_map = is_map_output(src)
+    sequence = not saved_map and is_sequence(src, cfg.sequence)
+    reader = (read_map if saved_map else read_sequence if sequence else
+              read_replica if is_replica(src) else read_folder)  # fmt: skip
     found = list(reader(src, cfg))
     if not any(o.keep for o, _ in found):
         raise InputError(src, "scene holds no objects (only background / class-less instances)")
     for obj, arrays in found:
         if arrays is None:
             continue
-        names = SEQUENCE_ARRAYS if sequence else ("vertices", "faces", "colors")
+        names = (("model",) if saved_map else SEQUENCE_ARRAYS if sequence else
+                 ("vertices", "faces", "colors"))  # fmt: skip
         obj.digest = array_digest(*(arrays[k] for k in names))
         obj.path = str(out / f"{obj.info.id}.npz")
         if not _same_digest(obj.path, obj.digest):
             with atomic_path(obj.path) as tmp:
                 (np.savez_compressed if sequence else np.savez)(tmp, digest=obj.digest, **arrays)
-    kind = "sequence" if sequence else "replica" if reader is read_replica else "folder"
+    kind = ("map" if saved_map else "sequence" if sequence else
+            "replica" if reader is read_replica else "folder")  # fmt: skip
     doc = {"stamp": stamp, "kind": kind, "config": to_dict(cfg),
            "objects": [_to_json(o) for o, _ in found]}  # fmt: skip
     write_text(manifest_path, json.dumps(doc, indent=1))

@@ -11,6 +11,7 @@ PER_OBJECT_STAGES: dict[str, str] = {
     "clean": "pipeline.clean:CleanStage",
     "render": "pipeline.render.stage:RenderStage",
     "frames": "pipeline.seqviews:FramesStage",
+    "synth": "pipeline.mapsource:SynthStage",
     "fit": "pipeline.fit:FitStage",
     "embed": "pipeline.embed:EmbedStage",
 }
@@ -19,18 +20,23 @@ PER_OBJECT_STAGES: dict[str, str] = {
 SOURCE_CHAINS: dict[str, tuple[str, ...]] = {
     "mesh": ("clean", "render", "fit", "embed"),
     "sequence": ("frames", "fit", "embed"),
+    "map": ("synth", "embed"),
 }
 """Per-object stages of each source kind (an object's ``extra["kind"]``, default ``mesh``):
 a mesh is cleaned and rendered; a recorded sequence's object has real frames instead, chosen
-by the ``frames`` stage (:mod:`pipeline.seqviews`)."""
+by the ``frames`` stage (:mod:`pipeline.seqviews`); a map's saved model is not refitted, the
+``synth`` stage renders it (:mod:`pipeline.mapsource`)."""
 
-UPSTREAM_ALIASES: dict[str, dict[str, str]] = {"sequence": {"clean": "frames", "render": "frames"}}
+UPSTREAM_ALIASES: dict[str, dict[str, str]] = {
+    "sequence": {"clean": "frames", "render": "frames"},
+    "map": {"clean": "synth", "render": "synth", "fit": "synth"},
+}
 """Per source kind: upstream stage name → the stage whose output stands in for it (fit and
 embed read ``render/views.h5``; a sequence object's views are ``frames/views.h5``)."""
 
 
 def source_kind(obj) -> str:
-    """``mesh`` or ``sequence``: the source kind of an object (ObjectInfo or its dict)."""
+    """``mesh``, ``sequence`` or ``map``: the source kind of an object (ObjectInfo or its dict)."""
     extra = obj.get("extra", {}) if isinstance(obj, dict) else obj.extra
     return str((extra or {}).get("kind", "mesh"))
 

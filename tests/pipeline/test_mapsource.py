@@ -1,0 +1,106 @@
+"""``priorlib-map --save-models`` and ``priorlib build MAP_OUT``: library entries from a map's
+models, without refitting."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+pytest.importorskip("open3d")
+pytest.importorskip("h5py")
+
+WORKFLOW = """
+name: maptest
+embed: {clip_model: ViT-B-32, download: false, optional: true}
+synth: {size: 64}
+"""
+
+
+@pytest.fixture(scope="module")
+def mapped(tmp_path_factory):
+    from online.mapcmd import main as map_main
+    from pipeline.sequence import SequenceSpec, make_sequence
+    from pipeline.synth import SceneSpec, write_scene
+
+    root = tmp_path_factory.mktemp("mapsrc")
+    write_scene(root / "scene", SceneSpec(n_objects=1, traps=False))
+    make_sequence(root / "scene", root / "seq", SequenceSpec(frames=4, width=200))
+    (root / "wf.yaml").write_text(WORKFLOW)
+    out = root / "map"
+    assert map_main([str(root / "seq"), "-o", str(out), "--save-models", "--rays", "256",
+                     "--keyframe-every", "2", "--quiet", "--voxel", "0.02"]) == 0  # fmt: skip
+    return root, out
+
+
+def test_save_models_writes_model_box_frame_and_keyframe_poses(mapped):
+    from online.model.store import load_state
+    from online.sequence import VmapReplicaSequence
+
+    root, out = mapped
+    rep = json.loads((out / "report.json").read_text())["objects"]
+    assert sorted(rep) == ["3"]
+    _, meta = load_state(out / "models" / "obj_0003" / "model.safetensors")
+    assert meta["keyframes"] == rep["3"]["keyframes"] == [0, 2]
+    assert meta["instance_id"] == 3 and meta["frames_seen"] == 4
+    np.testing.assert_array_equal(meta["T_world_model"], np.eye(4))  # no prior: world frame
+    seq = VmapReplicaSequence(root / "seq")
+    np.testing.assert_allclose(meta["views"]["T_world_cam"], [seq.poses[0], seq.poses[2]])
+    np.testing.assert_allclose(meta["views"]["K"][0], seq.K)
+    assert meta["views"]["hw"] == [113, 200] and len(meta["box_min"]) == 3
+
+
+def test_build_from_map_output_does_not_refit(mapped, tmp_path):
+    from online.library import Library
+    from online.model.store import load_state
+    from pipeline.cli import main
+    from pipeline.inspectcmd import describe
+
+    root, out = mapped
+    lib = tmp_path / "lib.h5"
+    argv = ["build", str(out), "-o", str(lib), "--workflow", str(root / "wf.yaml"), "--quiet"]
+    assert main(argv) == 0
+    run = json.loads((tmp_path / "lib.h5.work" / "last_run.json").read_text())["events"]
+    assert [(e["stage"], e["action"]) for e in run] == [("synth", "ran"), ("embed", "ran")]
+    saved, _ = load_state(out / "models" / "obj_0003" / "model.safetensors")
+    with Library(lib) as L:
+        tensors, _ = L.model_state("obj_0003")
+        assert sorted(tensors) == sorted(saved)
+        for k in saved:  # the map's parameters, bit for bit
+            np.testing.assert_array_equal(tensors[k], saved[k])
+        r = L.info("obj_0003")
+        assert r.n_views == 2 and r.instance_id == 3
+    p = describe(lib)["objects"][0]["provenance"]
+    assert p["source"] == "sequence" and p["route"] == "map" and p["frames"] == [0, 2]
+    assert p["path"] == str((root / "seq").resolve()) and p["map"] == str(out)
+    # the library serves as oracle prior for the same instance
+    from online.mapcmd import main as map_main
+
+    o2 = tmp_path / "map2"
+    assert map_main([str(root / "seq"), "-o", str(o2), "--library", str(lib), "--oracle-priors",
+                     "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"]) == 0  # fmt: skip
+    tries = json.loads((o2 / "report.json").read_text())["objects"]["3"]["prior"]
+    assert tries[0]["match"] == "obj_0003" and tries[0]["accepted"]
+
+
+def test_bad_map_outputs(mapped, tmp_path, capsys):
+    from online.mapcmd import main as map_main
+    from pipeline.cli import main
+
+    root, out = mapped
+    bad = tmp_path / "map"
+    shutil.copytree(out, bad)
+    (bad / "models" / "obj_0003" / "model.safetensors").write_bytes(b"not a model")
+    lib = tmp_path / "lib.h5"
+    assert main(["build", str(bad), "-o", str(lib), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "obj_0003/model.safetensors" in err[0], err
+    assert not lib.exists() and not (tmp_path / "lib.h5.work").exists()
+    shutil.rmtree(bad / "models" / "obj_0003")
+    assert main(["build", str(bad), "-o", str(lib), "--quiet"]) == 2
+    assert "holds no saved models" in capsys.readouterr().err
+    assert map_main([str(root / "seq"), "-o", str(tmp_path / "t"), "--method", "tsdf",
+                     "--save-models", "--quiet"]) == 2  # fmt: skip
+    assert "--save-models" in capsys.readouterr().err
