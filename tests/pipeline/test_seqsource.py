@@ -159,13 +159,12 @@ def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
     assert rep["3"]["prior"][0]["match"] == "obj_0003" and rep["3"]["prior"][0]["accepted"]
 
 
-def test_mixed_library_mesh_and_sequence(seq_root, tmp_path):
-    """One library written by the index stage from a mesh build's and a sequence build's
-    objects: each keeps its own provenance, inspect shows both."""
+def test_mixed_library_mesh_and_sequence(seq_root, tmp_path, capsys):
+    """A mesh build's and a sequence build's libraries merged into one (``priorlib merge``):
+    each object keeps its own provenance and parameters, inspect shows both; an id in both
+    libraries is refused."""
+    from online.library import Library
     from pipeline.cli import main
-    from pipeline.dag import global_entries
-    from pipeline.index import IndexConfig, IndexStage
-    from pipeline.ingest import read_manifest
     from pipeline.inspectcmd import describe
     from tests.libhelpers import sample_dir
 
@@ -177,19 +176,29 @@ def test_mixed_library_mesh_and_sequence(seq_root, tmp_path):
         main(["build", str(meshes), "-o", str(tmp_path / "m.h5"), "--workflow", wf, "--quiet"]) == 0
     )
     assert _build(seq_root, seq_root / "seq", tmp_path / "s.h5") == 0
-    up = IndexStage.upstream
-    entries = []
-    for w in ("m.h5.work", "s.h5.work"):
-        entries += global_entries(tmp_path / w, read_manifest(tmp_path / w), up)
-    IndexStage().run(entries, IndexConfig(), tmp_path / "mixed.h5", {"source": "mixed"})
-    doc = describe(tmp_path / "mixed.h5")
+    mixed = tmp_path / "mixed.h5"
+    assert main(["merge", str(tmp_path / "m.h5"), str(tmp_path / "s.h5"), "-o", str(mixed)]) == 0
+    doc = describe(mixed)
     kinds = {o["id"]: o["source"] for o in doc["objects"]}
     assert kinds == {"bunny": "mesh", "obj_0003": "sequence", "obj_0004": "sequence"}
     mesh = next(o for o in doc["objects"] if o["id"] == "bunny")["provenance"]
     assert mesh["path"] == str((meshes / "bunny.obj").resolve()) and mesh["frames"] == []
-    assert len(mesh["digest"]) == 64
-    out = json.loads(json.dumps(doc))  # JSON-able, as inspect --json prints it
-    assert out["objects"][0]["provenance"]["source"] in ("mesh", "sequence")
+    assert len(mesh["digest"]) == 64 and mesh["instance_id"] is None
+    seq_doc = describe(tmp_path / "s.h5")["objects"]
+    assert [o for o in doc["objects"] if o["source"] == "sequence"] == seq_doc
+    with Library(mixed) as L, Library(tmp_path / "s.h5") as S:
+        a, b = L.model_state("obj_0003")[0], S.model_state("obj_0003")[0]
+        assert all(np.array_equal(a[k], b[k]) for k in b)
+    # the inspect --json printout carries the provenance
+    from pipeline.inspectcmd import main as inspect_main
+
+    capsys.readouterr()
+    assert inspect_main(type("A", (), {"library": mixed, "json": True})()) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert {o["id"]: o["provenance"]["source"] for o in printed["objects"]} == kinds
+    assert main(["merge", str(tmp_path / "s.h5"), str(tmp_path / "s.h5"), "-o",
+                 str(tmp_path / "x.h5")]) == 2  # fmt: skip
+    assert "also in" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
 
 
 def _bad(seq_root, tmp_path, edit):
