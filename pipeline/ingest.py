@@ -33,6 +33,7 @@ from online.configs import config_hash, to_dict
 from online.errors import InputError
 from online.sequence import VMAP_BACKGROUND_CLASS_IDS
 from pipeline.plyio import read_ply, split_quads
+from pipeline.seqsource import SequenceIngestConfig
 from pipeline.stage import ObjectInfo
 
 MESH_SUFFIXES = (".obj", ".ply", ".glb", ".gltf", ".off", ".stl")
@@ -48,6 +49,8 @@ class IngestConfig:
     """Class names that are background too (matched case-insensitively)."""
     default_gray: float = 0.7
     """Colour given to meshes of a folder source that have neither vertex colours nor texture."""
+    sequence: SequenceIngestConfig = field(default_factory=SequenceIngestConfig)
+    """How a recorded RGB-D sequence source is read (:mod:`pipeline.seqsource`)."""
 
 
 @dataclass
@@ -272,7 +275,12 @@ def folder_ids(src: Path, files: list[Path]) -> dict[Path, str]:
 # ---------------------------------------------------------------- the ingest step
 
 
-def _source_stamp(src: Path) -> dict:
+def _source_stamp(src: Path, cfg: IngestConfig | None = None) -> dict:
+    from pipeline.mapsource import is_map_output
+    from pipeline.seqsource import is_sequence, source_stamp
+
+    if is_map_output(src) or (cfg is not None and is_sequence(src, cfg.sequence)):
+        return source_stamp(src)
     files = [src / "habitat" / "mesh_semantic.ply", src / "habitat" / "info_semantic.json"]
     if not is_replica(src):
         files = sorted(p for p in src.iterdir() if p.is_file())
@@ -289,7 +297,7 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         raise InputError(src, "source does not exist")
     out = workdir / "ingest"
     manifest_path = out / "manifest.json"
-    stamp = {"source": str(src), "files": _source_stamp(src) if src.is_dir() else {},
+    stamp = {"source": str(src), "files": _source_stamp(src, cfg) if src.is_dir() else {},
              "config": config_hash(cfg)}  # fmt: skip
     old = read_cached_json(manifest_path)  # a corrupt manifest: ingest again
     if old is not None:
@@ -298,20 +306,30 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         ):
             return [_from_json(o) for o in old["objects"]]
     if not src.is_dir():
-        raise InputError(src, "source must be a Replica scene folder or a folder of meshes")
-    reader = read_replica if is_replica(src) else read_folder
+        raise InputError(src, "source must be a Replica scene folder, a folder of meshes or a "
+                         "sequence folder")  # fmt: skip
+    from pipeline.mapsource import is_map_output, read_map
+    from pipeline.seqsource import SEQUENCE_ARRAYS, is_sequence, read_sequence
+
+    saved_map = is_map_output(src)
+    sequence = not saved_map and is_sequence(src, cfg.sequence)
+    reader = (read_map if saved_map else read_sequence if sequence else
+              read_replica if is_replica(src) else read_folder)  # fmt: skip
     found = list(reader(src, cfg))
     if not any(o.keep for o, _ in found):
         raise InputError(src, "scene holds no objects (only background / class-less instances)")
     for obj, arrays in found:
         if arrays is None:
             continue
-        obj.digest = array_digest(arrays["vertices"], arrays["faces"], arrays["colors"])
+        names = (("model",) if saved_map else SEQUENCE_ARRAYS if sequence else
+                 ("vertices", "faces", "colors"))  # fmt: skip
+        obj.digest = array_digest(*(arrays[k] for k in names))
         obj.path = str(out / f"{obj.info.id}.npz")
         if not _same_digest(obj.path, obj.digest):
             with atomic_path(obj.path) as tmp:
-                np.savez(tmp, digest=obj.digest, **arrays)
-    kind = "replica" if reader is read_replica else "folder"
+                (np.savez_compressed if sequence else np.savez)(tmp, digest=obj.digest, **arrays)
+    kind = ("map" if saved_map else "sequence" if sequence else
+            "replica" if reader is read_replica else "folder")  # fmt: skip
     doc = {"stamp": stamp, "kind": kind, "config": to_dict(cfg),
            "objects": [_to_json(o) for o, _ in found]}  # fmt: skip
     write_text(manifest_path, json.dumps(doc, indent=1))
