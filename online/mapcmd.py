@@ -5,8 +5,10 @@ Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a Sca
 atomically (a temporary folder renamed into place):
 
 * ``OUT/meshes/obj_<id>.ply`` (or ``.glb``): each object's surface, world frame, coloured;
-* ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
-  the wall-clock seconds of mapping (reading frames included) and of mesh extraction;
+* ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries,
+  steps taken and frames paused (``--pause``); the wall-clock seconds of mapping (reading
+  frames included), the median / 95th percentile of one frame's mapping, and of mesh
+  extraction;
 * ``OUT/config.yaml``: the mapper settings used.
 
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
@@ -72,6 +74,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
+    p.add_argument("--pause", action=argparse.BooleanOptionalAction, default=None,
+                   help="pause converged objects out of view until seen again (default: on, "
+                   "MapperConfig.pause)")  # fmt: skip
     g = p.add_mutually_exclusive_group()
     g.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
     g.add_argument("--grid", type=int, default=None, help="mesh grid points per axis (RO-MAP: 64)")
@@ -124,6 +129,8 @@ def _config(args):
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     if args.background:
         cfg = replace(cfg, background=True)
+    if args.pause is not None:
+        cfg = replace(cfg, pause=args.pause)
     return cfg
 
 
@@ -135,7 +142,7 @@ def _tsdf_config(args):
 
     for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
                     ("--keyframe-every", args.keyframe_every), ("--device", args.device),
-                    ("--steps-per-frame", args.steps_per_frame)):  # fmt: skip
+                    ("--steps-per-frame", args.steps_per_frame), ("--pause", args.pause)):  # fmt: skip
         if v is not None:
             raise InputError(None, f"{flag} is for --method neural, not tsdf")
     cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
@@ -198,9 +205,9 @@ def run(args: argparse.Namespace) -> int:
             raise
         raise InputError(args.config, f"bad mapper settings: {exc}") from exc
     t0 = time.perf_counter()
-    log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
+    log, frame_s = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
-    _write_output(args, mapper, cfg, log, len(idx), t_map)
+    _write_output(args, mapper, cfg, log, len(idx), t_map, frame_s)
     n_obj = len([k for k in log if k != BACKGROUND])
     extra = " and the background" if BACKGROUND in log else ""
     if n_obj == 0:
@@ -284,6 +291,7 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
 
     priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
+    frame_s: list[float] = []
     for i in _progress(idx, args.quiet):
         frame = seq[i].astuple()
         if args.erode:
@@ -291,7 +299,9 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
                      *frame[2:])  # fmt: skip
         if priors is not None:
             priors.collect(mapper, i)
+        t0 = time.perf_counter()
         rep = mapper.add_frame(*frame)
+        frame_s.append(time.perf_counter() - t0)
         for iid in rep["observed"]:
             o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})
             o["frames"].append(i)
@@ -302,7 +312,11 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
             o["restarts"] += iid in rep["restarts"]
     if priors is not None:
         priors.close(mapper, len(seq))
-    return log
+    for iid, o in log.items():  # what each neural track cost (the TSDF has no steps)
+        t = getattr(mapper, "tracks", {}).get(iid)
+        if t is not None:
+            o["steps"], o["frames_paused"] = t.steps, t.frames_paused
+    return log, frame_s
 
 
 def _mesh(args, mapper, iid: int):
@@ -313,8 +327,10 @@ def _mesh(args, mapper, iid: int):
     return mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
 
 
-def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> None:
-    """meshes/, report.json and config.yaml into ``args.out``, atomically."""
+def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
+                  frame_s: list[float]) -> None:  # fmt: skip
+    """meshes/, report.json and config.yaml into ``args.out``, atomically; ``frame_s``: the
+    seconds of each frame's ``add_frame`` (frame reading, erosion and prior tries left out)."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
 
@@ -333,6 +349,8 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
         timing = {"map_seconds": round(t_map, 3),
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
+                  "frame_seconds_median": round(float(np.median(frame_s)), 4) if frame_s else None,
+                  "frame_seconds_p95": round(float(np.percentile(frame_s, 95)), 4) if frame_s else None,
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "erode": args.erode, "frames_used": n_frames, "timing": timing,

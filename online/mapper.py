@@ -18,6 +18,18 @@ K, ``T_world_cam`` — and:
    its current observation, its newest keyframe (vMAP's two newest) and random older keyframes
    (``keyframes_per_step``, 6 views in all).
    Sampling, losses and learning rates are the library fit's (:mod:`online.model.fit`).
+4. **pausing** (``pause``; the paper's future work: "optimization can be paused after
+   converging on the currently stored keyframes"): an object not observed in a frame whose
+   loss has stopped improving is not stepped — no ray pools, no stacking, no optimiser state
+   touched. Criterion: over the steps it took since it was last observed (all of them drawn
+   from its stored keyframes), with L₁ the mean loss of the last ``pause_window`` steps and
+   L₀ the mean of the ``pause_window`` steps before them,
+
+       pause  ⇔  L₀ − L₁ < ``pause_tol`` · L₀    (relative improvement below the threshold).
+
+   It resumes the moment it is observed again (a new keyframe comes only with an observation,
+   a prior with :meth:`ObjectMapper.add_prior`, which also resumes it); its history restarts
+   then. ``Track.steps`` / ``Track.frames_paused`` count what it cost.
 
 Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
 (not detailed). Here a box is fixed while an object's observed points stay inside it; when more
@@ -102,6 +114,13 @@ class MapperConfig:
         default_factory=lambda: ModelConfig(log2_table_size=16, hidden=64)
     )
     """The background's architecture: the object model with 2^16 entries per level (a room)."""
+    pause: bool = True
+    """Pause objects not observed in the current frame whose loss over their stored keyframes
+    has stopped improving (module docstring, 4.); they resume when observed again."""
+    pause_window: int = 15
+    """N of the pause criterion: mean loss of the last N steps against the N before."""
+    pause_tol: float = 0.02
+    """Pause when the relative improvement of that mean, (L₀ − L₁) / L₀, is below this."""
     seed: int = 0
     """Seed of the models' initialisation and of the ray sampling."""
     model: ModelConfig = field(default_factory=ModelConfig)
@@ -129,6 +148,23 @@ class Track:
     """World → the model's frame: identity, or the inverse registration of a library prior."""
     synthetic: list[RayPool] = field(default_factory=list)
     """Ray pools of the views synthesized from the prior (its frame), empty without one."""
+    steps: int = 0
+    """Optimisation steps taken (all, box restarts and priors included)."""
+    frames_paused: int = 0
+    """Frames in which it had keyframes but was paused (not stepped)."""
+    paused: bool = False
+    """Paused now: not stepped until observed again."""
+    unseen_losses: list[float] = field(default_factory=list)
+    """Losses of the steps since it was last observed (the pause criterion's history)."""
+
+    def converged(self, window: int, tol: float) -> bool:
+        """L₀ − L₁ < tol · L₀ over the last 2 ``window`` unobserved steps (module docstring)."""
+        h = self.unseen_losses
+        if len(h) < 2 * window:
+            return False
+        l0 = float(np.mean(h[-2 * window : -window]))
+        l1 = float(np.mean(h[-window:]))
+        return l0 - l1 < tol * l0
 
 
 class ObjectMapper:
@@ -141,6 +177,9 @@ class ObjectMapper:
                c.background_keyframe_every) < 1:  # fmt: skip
             raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
                              f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
+        if c.pause_window < 1 or not c.pause_tol >= 0:
+            raise ValueError(f"pause_window must be >= 1 and pause_tol >= 0, got "
+                             f"{c.pause_window}, {c.pause_tol}")  # fmt: skip
         if (
             min(c.steps_per_frame, c.transfer_steps, c.batch) < 0
             or c.min_pixels < 1
@@ -161,7 +200,7 @@ class ObjectMapper:
         """Take one frame: color (H, W, 3) in [0, 1] (or uint8), depth (H, W) z-depth in
         metres (0 = none), instances (H, W) ids, K (3, 3), T_world_cam (4, 4) camera-to-world
         (module docstring). Returns a report: frame index, observed / new / keyframed /
-        restarted object ids, the objects' losses of the last step."""
+        restarted / stepped / paused object ids, the stepped objects' losses of the last step."""
         depth, instances = np.asarray(depth), np.asarray(instances)
         H, W = depth.shape if depth.ndim == 2 else (-1, -1)
         if depth.ndim != 2 or np.shape(color) != (H, W, 3) or instances.shape != (H, W):
@@ -171,7 +210,8 @@ class ObjectMapper:
             raise ValueError(f"need K (3, 3) and T_world_cam (4, 4), got {np.shape(K)}, "
                              f"{np.shape(T_world_cam)}")  # fmt: skip
         self.frame += 1
-        rep = {"frame": self.frame, "observed": [], "new": [], "keyframes": [], "restarts": []}
+        rep = {"frame": self.frame, "observed": [], "new": [], "keyframes": [], "restarts": [],
+               "stepped": [], "paused": []}  # fmt: skip
         current: dict[int, RayPool] = {}
         for iid in np.unique(instances):
             iid = int(iid)
@@ -186,7 +226,7 @@ class ObjectMapper:
             self._observe(track, view, self.cfg.keyframe_every, rep, current)
         if self.cfg.background:
             self._observe_background(color, depth, instances, K, T_world_cam, rep, current)
-        rep["loss"] = self._optimise(current)
+        rep["loss"] = self._optimise(current, rep)
         return rep
 
     def _observe_background(self, color, depth, instances, K, T_world_cam, rep, current) -> None:
@@ -212,6 +252,7 @@ class ObjectMapper:
         pool = RayPool(view, track.model.box_min, track.model.box_max)
         current[track.id] = pool
         track.frames_seen += 1
+        track.paused, track.unseen_losses = False, []
         rep["observed"].append(track.id)
         if track.frames_seen == 1 or self.frame % every == 0:
             self._add_keyframe(track, view, pool)
@@ -300,6 +341,7 @@ class ObjectMapper:
         t = self.tracks.get(iid) or self._start(iid, prior)
         move = np.linalg.inv(T) @ np.linalg.inv(t.T_model_world)  # old model frame → the prior's
         t.model, t.opt, t.T_model_world = prior, ObjectOptState(), np.linalg.inv(T)
+        t.paused, t.unseen_losses = False, []
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
         t.keyframes = [(v, RayPool(v, lo, hi)) for v in views]
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
@@ -320,11 +362,19 @@ class ObjectMapper:
         return res
 
     # --- fitting -----------------------------------------------------------------------------
-    def _optimise(self, current: dict[int, RayPool]) -> dict[int, float]:
-        """``steps_per_frame`` steps of every tracked object: objects with a prior first, then
-        the others (two slices of one stack, gradients of both before the one optimiser step);
-        the background (another architecture) in a stack of its own."""
+    def _optimise(self, current: dict[int, RayPool], rep: dict) -> dict[int, float]:
+        """``steps_per_frame`` steps of every tracked object but the paused: objects with a
+        prior first, then the others (two slices of one stack, gradients of both before the
+        one optimiser step); the background (another architecture) in a stack of its own.
+        Then the unobserved ones that have converged are paused (module docstring, 4.)."""
         live = [t for t in self.tracks.values() if t.keyframes or t.id in current]
+        c = self.cfg
+        for t in live:
+            if t.paused and t.id not in current:
+                t.frames_paused += 1
+                rep["paused"].append(t.id)
+        live = [t for t in live if not (t.paused and t.id not in current)]
+        rep["stepped"] = [t.id for t in live] if c.steps_per_frame else []
         objs = [t for t in live if t.id != BACKGROUND]
         objs = [t for t in objs if t.synthetic] + [t for t in objs if not t.synthetic]
         b = self.cfg.batch or (len(objs) if self.device.type == "cuda" else 1)
@@ -332,7 +382,11 @@ class ObjectMapper:
         for i in range(0, len(objs), max(1, b)):
             losses.update(self._optimise_stack(objs[i : i + max(1, b)], current))
         bg = [t for t in live if t.id == BACKGROUND]
-        return {**losses, **(self._optimise_stack(bg, current) if bg else {})}
+        losses.update(self._optimise_stack(bg, current) if bg else {})
+        for t in live:
+            if c.pause and t.id not in current and t.converged(c.pause_window, c.pause_tol):
+                t.paused = True
+        return losses
 
     def _optimise_stack(self, tracks: list[Track], current: dict[int, RayPool]):
         from online.model.fit import step_loss
@@ -345,7 +399,7 @@ class ObjectMapper:
         n_prior = sum(1 for t in tracks if t.synthetic)
         chunks = [c for c in (slice(0, n_prior), slice(n_prior, len(tracks))) if c.stop > c.start]
         plans = [self._plan(tracks[c], current) for c in chunks]
-        logs = []
+        per_step = []
         for _ in range(self.cfg.steps_per_frame):
             opt.zero_grad()
             logs = []
@@ -353,12 +407,18 @@ class ObjectMapper:
                 draws = [plan(t) for t in tracks[c]]
                 loss, lg = step_loss(model, draws, [t.gen for t in tracks[c]], fc, c)
                 loss.backward()
-                logs.append(lg["total"])
+                logs.append(lg["total"].detach())
             opt.step()
+            per_step.append(torch.cat(logs))
         for t, single, state in zip(tracks, model.split(), opt.states()):
             t.model, t.opt = single, state
-        total = torch.cat(logs)
-        return {t.id: float(total[k]) for k, t in enumerate(tracks)}
+        hist = torch.stack(per_step).cpu().numpy()  # (steps, objects)
+        for k, t in enumerate(tracks):
+            t.steps += len(hist)
+            if t.id not in current:
+                t.unseen_losses.extend(hist[:, k].tolist())
+                del t.unseen_losses[: -2 * self.cfg.pause_window]
+        return {t.id: float(hist[-1, k]) for k, t in enumerate(tracks)}
 
     def _plan(self, tracks: list[Track], current: dict[int, RayPool]):
         """The per-step ray draw of a chunk of tracks (all with a prior, or all without):

@@ -243,6 +243,11 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     doc = json.loads((out / "report.json").read_text())
     assert sorted(doc["objects"]) == ["1", "2"] and doc["frames_used"] == len(frames)
     assert doc["objects"]["1"]["keyframes"] == [0, 6, 12, 18, 24, 30]
+    # always in view: stepped every frame, never paused; per-frame timing beside the total
+    assert [doc["objects"][k]["steps"] for k in "12"] == [3 * len(frames)] * 2
+    assert [doc["objects"][k]["frames_paused"] for k in "12"] == [0, 0]
+    tm = doc["timing"]
+    assert 0 < tm["frame_seconds_median"] <= tm["frame_seconds_p95"] <= tm["map_seconds"]
     for iid, gt in zip((1, 2), meshes):
         m = trimesh.load(out / "meshes" / f"obj_{iid}.ply", process=False, force="mesh")
         q = mesh_metrics(m, gt, n_points=5000)
@@ -438,3 +443,66 @@ def test_async_prior_search_starts_priors_between_frames(scene, bunny_prior):
     ps.attempt(mapper, 1, frames[3], log, 3)  # a prior is on: no more tries
     ps.close(mapper, 4)
     assert len(log) == 3
+
+
+def _hide(frame, iid: int):
+    """The frame with object ``iid`` out of view: its pixels nothing (id 0, no depth)."""
+    color, depth, inst, K, T = frame
+    gone = inst == iid
+    return color, np.where(gone, 0.0, depth), np.where(gone, 0, inst), K, T
+
+
+def test_pause_criterion_on_worked_histories():
+    """L₀ − L₁ < tol · L₀ over two windows of the unobserved steps' losses."""
+    from online.mapper import Track
+
+    t = Track(1, None, None, [], 0, None, None)
+    t.unseen_losses = [1.0] * 5
+    assert not t.converged(3, 0.02)  # fewer than 2 N steps: never
+    t.unseen_losses = [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]  # L₀ = 5, L₁ = 2: improving by 60 %
+    assert not t.converged(3, 0.02) and t.converged(3, 0.7)  # 3 < 0.7 · 5
+    t.unseen_losses = [1.0, 1.1, 0.9, 1.0, 0.99, 1.0]  # L₀ = 1, L₁ = 0.9967: 0.3 % better
+    assert t.converged(3, 0.02) and not t.converged(3, 0.001)
+    t.unseen_losses = [1.0, 1.0, 1.0, 1.2, 1.2, 1.2]  # worse: converged at any tolerance
+    assert t.converged(3, 0.0)
+
+
+def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeypatch):
+    """Object 2 leaves view for frames 6–13. With N = 3 and a tolerance every history meets
+    (pause_tol = 1: L₀ − L₁ < L₀ for positive losses), it is stepped unobserved in frames 6
+    and 7 (3 + 3 = 2 N steps on its keyframes), then paused in frames 8–13 — out of the stacked
+    step, its model and optimiser untouched — and stepped again from frame 14, when seen.
+    Object 1, always in view, is never paused. Without pausing, object 2 is stepped throughout."""
+    from online.model.field import ObjectModel
+
+    _, frames = scene
+    seq = [f if not 6 <= i < 14 else _hide(f, 2) for i, f in enumerate(frames[:16])]
+    fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
+    cfg = MapperConfig(keyframe_every=4, fit=fit, batch=2, pause_window=3, pause_tol=1.0)
+    stacked: list[int] = []
+    real_stack = ObjectModel.stack
+    monkeypatch.setattr(ObjectModel, "stack",
+                        staticmethod(lambda ms: stacked.append(len(ms)) or real_stack(ms)))  # fmt: skip
+    mapper = ObjectMapper(cfg)
+    reps, params = [], {}
+    for i, f in enumerate(seq):
+        stacked.clear()
+        reps.append(mapper.add_frame(*f))
+        params[i] = {k: v.clone() for k, v in mapper.tracks[2].model.state_dict().items()}
+        assert stacked == ([1] if 8 <= i < 14 else [2]), (i, stacked)
+    assert [r["frame"] for r in reps if 2 in r["paused"]] == list(range(8, 14))
+    assert all(r["stepped"] == [1, 2] for i, r in enumerate(reps) if not 8 <= i < 14)
+    assert all(r["stepped"] == [1] and 2 not in r["loss"] for r in reps[8:14])
+    t1, t2 = mapper.tracks[1], mapper.tracks[2]
+    assert (t1.steps, t1.frames_paused) == (16 * 3, 0)
+    assert (t2.steps, t2.frames_paused, t2.opt.step) == ((16 - 6) * 3, 6, (16 - 6) * 3)
+    for k in params[7]:  # paused: bit for bit the model of frame 7, changed again at frame 14
+        for i in range(8, 14):
+            torch.testing.assert_close(params[i][k], params[7][k], rtol=0, atol=0)
+    assert any(not torch.equal(params[14][k], params[13][k]) for k in params[14])
+    off = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, pause=False, pause_window=3,
+                                    pause_tol=1.0))  # fmt: skip
+    assert all(off.add_frame(*f)["paused"] == [] for f in seq)
+    assert off.tracks[2].steps == 16 * 3
+    with pytest.raises(ValueError, match="pause_window"):
+        ObjectMapper(MapperConfig(pause_window=0))
