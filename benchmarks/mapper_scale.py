@@ -1,0 +1,378 @@
+"""Mapping a room of many objects: pausing on vs off vs the TSDF baseline, at scale.
+
+Scene (``scene``): ``--objects`` (44) objects of varied size (longest side 8–24 cm, drawn
+uniformly) standing on a ring of radius 2 m on the floor, each a real mesh scaled and turned
+about z — pymeshlab's sample bunny, cow, airplane, bone and trimesh's capsule, cylinder,
+icosphere and box, in turn (``--shapes meshes``; exact ray casting with Open3D) — or analytic
+ellipsoids of the same sizes (``--shapes ellipsoids``: no Open3D, for the GPU image).
+
+Trajectory (``trajectory``): ``--frames`` (600) frames of a camera 0.5 m above the floor
+walking 1.2 times round a ring of radius 1.3 m inside the objects' ring, looking outwards at
+them (yaw swinging ± 20° every 100 frames, 60° horizontal field of view, ``--width`` ×
+3/4 pixels): 2–4 objects are in view at a time, each for a part of the walk, those of the
+first fifth twice (they leave view, pause and are seen again).
+
+Runs, each in its own process one after the other (its peak RSS its own): the mapper with
+pausing (``MapperConfig.pause``), without, and object-level TSDF fusion (5 mm,
+:mod:`online.tsdf`). The mapper runs at ``--rays`` (512) rays per object and step and
+``--steps`` (3) steps per frame, a keyframe every ``--keyframe-every`` (10) frames: small
+settings so that all three runs fit well under an hour on 2 shared CPU cores (the paper's
+9600 rays cost ~0.36 s per object and step there). Recorded per run: total mapping time
+(``add_frame`` only; rendering left out), per-frame median / p95, peak RSS (and GPU memory),
+objects stepped and in view per frame, and the scene's mean accuracy / completion / CR@1cm
+(:func:`online.evaluate.evaluate_objects`, 10k points per mesh, 5 mm meshes) under the
+**whole** protocol and the **seen** one (culled to what the frames saw, τ = 2 cm).
+
+    python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 160] [--rays 512]
+
+Prints a table, writes ``benchmarks/results/mapper_scale.json`` and a plot of per-frame time
+against frame index (``mapper_scale.png``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+SHAPES = ["bunny.obj", "cow.obj", "airplane.obj", "bone.ply", "capsule", "cylinder", "sphere",
+          "box"]  # fmt: skip
+RING = 2.5
+"""Radius of the objects' ring (m)."""
+WALK = 1.8
+"""Radius of the camera's ring (m)."""
+
+
+def placements(n: int, seed: int = 0) -> list[tuple[float, float, float]]:
+    """(x, y, size) of ``n`` objects on the ring: even angles with ± 20 % jitter of the spacing,
+    sizes (longest side) uniform in [0.10, 0.28] m."""
+    rng = np.random.default_rng(seed)
+    step = 2 * np.pi / n
+    a = step * (np.arange(n) + rng.uniform(-0.2, 0.2, n))
+    size = rng.uniform(0.10, 0.28, n)
+    return [(RING * np.cos(t), RING * np.sin(t), s) for t, s in zip(a, size)]
+
+
+def _shape(name: str):
+    import trimesh
+
+    if name.endswith((".obj", ".ply")):
+        import pymeshlab
+
+        d = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
+        m = trimesh.load(d / name, process=False, force="mesh")
+        v = np.asarray(m.vertices)
+        return trimesh.Trimesh(
+            np.stack([v[:, 0], -v[:, 2], v[:, 1]], 1), m.faces, process=False
+        )  # y-up → z-up
+    return {"capsule": lambda: trimesh.creation.capsule(height=1.0, radius=0.4),
+            "cylinder": lambda: trimesh.creation.cylinder(radius=0.5, height=0.8, sections=48),
+            "sphere": lambda: trimesh.creation.icosphere(subdivisions=4),
+            "box": lambda: trimesh.creation.box((1.0, 0.6, 0.4))}[name]()  # fmt: skip
+
+
+def scene(n: int, shapes: str = "meshes", seed: int = 0) -> list:
+    """Ground-truth meshes (world frame, metres) of the ring's ``n`` objects; for
+    ``shapes="ellipsoids"`` also [(centre, radii)] (the ellipsoid renderer's input).
+    Returns (meshes, ellipsoids or None)."""
+    import trimesh
+
+    rng = np.random.default_rng(seed + 1)
+    out, ells = [], []
+    for k, (x, y, size) in enumerate(placements(n, seed)):
+        if shapes == "ellipsoids":
+            from benchmarks.gpu_check import ellipsoid_mesh
+
+            r = size / 2 * np.array([1.0, rng.uniform(0.4, 1.0), rng.uniform(0.4, 1.0)])
+            c = (x, y, r[2])
+            ells.append((c, tuple(r)))
+            out.append(ellipsoid_mesh(c, r))
+            continue
+        m = _shape(SHAPES[k % len(SHAPES)])
+        v = (m.vertices - m.bounds.mean(0)) / m.extents.max() * size
+        a = rng.uniform(0, 2 * np.pi)
+        R = np.array([[np.cos(a), -np.sin(a), 0], [np.sin(a), np.cos(a), 0], [0, 0, 1]])
+        v = v @ R.T
+        v = v + np.array([x, y, -v[:, 2].min()])  # standing on the floor
+        out.append(trimesh.Trimesh(v, m.faces, process=False))
+    return out, (ells if shapes == "ellipsoids" else None)
+
+
+def trajectory(n_frames: int, loops: float = 1.2) -> list[np.ndarray]:
+    """Camera-to-world poses (4, 4) of the walk (module docstring)."""
+    from online.camera import look_at
+
+    out = []
+    for i in range(n_frames):
+        phi = 2 * np.pi * loops * i / n_frames
+        yaw = np.deg2rad(20.0) * np.sin(2 * np.pi * i / 100)
+        eye = np.array([WALK * np.cos(phi), WALK * np.sin(phi), 0.5])
+        target = np.array([RING * np.cos(phi + yaw), RING * np.sin(phi + yaw), 0.08])
+        out.append(look_at(eye, target))
+    return out
+
+
+class Renderer:
+    """Frames (color (H, W, 3), depth (H, W), instances (H, W), K, T) of the scene: instance
+    k + 1 for object k, 0 = nothing; colours :func:`online.model.raycast.pattern_colors`."""
+
+    def __init__(self, meshes, ells, width: int):
+        from online.camera import intrinsics_from_fov
+
+        self.W, self.H = width, width * 3 // 4
+        self.K = intrinsics_from_fov(self.W, self.H, 60.0)
+        self.meshes, self.ells = meshes, ells
+        if ells is None:
+            import open3d as o3d
+
+            from online.model.raycast import pattern_colors
+
+            self.o3d = o3d
+            self.rc = o3d.t.geometry.RaycastingScene()
+            for m in meshes:
+                self.rc.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
+                                      o3d.core.Tensor(np.asarray(m.faces, np.uint32)))  # fmt: skip
+            self.cols = [pattern_colors(m.vertices) for m in meshes]
+
+    def __call__(self, T: np.ndarray):
+        from online.camera import camera_rays
+
+        W, H, K = self.W, self.H, self.K
+        if self.ells is not None:
+            from online.model.raycast import ellipsoid_frame
+
+            return (*ellipsoid_frame(self.ells, K, T, W, H), K, T)
+        o, d = camera_rays(K, T, W, H)
+        ans = self.rc.cast_rays(self.o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
+        t = ans["t_hit"].numpy()
+        hit = np.isfinite(t)
+        gid = ans["geometry_ids"].numpy().astype(np.int64)
+        prim = ans["primitive_ids"].numpy().astype(np.int64)
+        uv = ans["primitive_uvs"].numpy()
+        color = np.zeros((H * W, 3), np.float32)
+        for g in np.unique(gid[hit]):
+            sel = hit & (gid == g)
+            tri = np.asarray(self.meshes[g].faces)[prim[sel]]
+            b1, b2 = uv[sel, :1], uv[sel, 1:]
+            c = self.cols[g]
+            color[sel] = (1 - b1 - b2) * c[tri[:, 0]] + b1 * c[tri[:, 1]] + b2 * c[tri[:, 2]]
+        depth = np.where(hit, t, 0.0).astype(np.float32).reshape(H, W)  # t is z-depth
+        inst = np.where(hit, gid + 1, 0).reshape(H, W)
+        return color.reshape(H, W, 3), depth, inst, K, T
+
+
+def run(spec: dict) -> dict:
+    """One run (``spec["method"]``: pause, no-pause or tsdf) in this process: maps the walk,
+    then scores the meshes. Returns the timings, counts and metrics."""
+    import torch
+
+    from online.evaluate import evaluate_objects
+
+    torch.set_num_threads(spec["threads"])
+    meshes, ells = scene(spec["objects"], spec["shapes"], spec["seed"])
+    render = Renderer(meshes, ells, spec["width"])
+    poses = trajectory(spec["frames"])
+    cuda = spec["device"].startswith("cuda")
+    if spec["method"] == "tsdf":
+        from online.tsdf import ObjectTSDF, TSDFConfig
+
+        mapper = ObjectTSDF(TSDFConfig(voxel=0.005))
+    else:
+        from online.mapper import MapperConfig, ObjectMapper
+        from online.model.config import FitConfig
+
+        fit = FitConfig(rays=spec["rays"], holdout_views=0, device=spec["device"])
+        mapper = ObjectMapper(MapperConfig(steps_per_frame=spec["steps"], fit=fit,
+                                           keyframe_every=spec["keyframe_every"],
+                                           pause=spec["method"] == "pause"))  # fmt: skip
+    if cuda:
+        torch.cuda.reset_peak_memory_stats()
+    frame_s, stepped, in_view = [], [], []
+    for T in poses:
+        f = render(T)
+        t0 = time.perf_counter()
+        rep = mapper.add_frame(*f)
+        if cuda:
+            torch.cuda.synchronize()
+        frame_s.append(time.perf_counter() - t0)
+        in_view.append(len(rep["observed"]))
+        stepped.append(len(rep.get("stepped", rep["observed"])))
+    out = {**spec, "map_s": float(np.sum(frame_s)), "frame_s": frame_s,
+           "frame_median_s": float(np.median(frame_s)),
+           "frame_p95_s": float(np.percentile(frame_s, 95)),
+           "stepped": stepped, "in_view": in_view,
+           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}  # fmt: skip
+    if cuda:
+        out["peak_gpu_mb"] = torch.cuda.max_memory_allocated() / 2**20
+    if spec["method"] != "tsdf":
+        ts = mapper.tracks
+        out["steps"] = {str(k): t.steps for k, t in sorted(ts.items())}
+        out["frames_paused"] = {str(k): t.frames_paused for k, t in sorted(ts.items())}
+    ids = mapper.ids() if spec["method"] == "tsdf" else sorted(mapper.tracks)
+    t0 = time.perf_counter()
+    pred = {k: mapper.mesh(k, voxel=0.005) for k in ids}
+    out["mesh_s"] = time.perf_counter() - t0
+    pred = {k: m for k, m in pred.items() if len(m.faces)}
+    gt = {k + 1: m for k, m in enumerate(meshes)}
+    out["objects_mapped"] = len(pred)
+    for name, frames in (("whole", None), ("seen", "frames")):
+        if frames:  # the frames again (depth, K, T), rendered rather than kept in memory
+            frames = ((render(T)[1], render.K, T) for T in poses)
+        ev = evaluate_objects(pred, gt, frames=frames)
+        out[name] = {"mean": ev["mean"], "n_objects": ev["n_objects"],
+                     "missing": ev["missing"], "unseen": ev["unseen"],
+                     "objects": {str(k): v for k, v in ev["objects"].items()}}  # fmt: skip
+    return out
+
+
+def _spawn(spec: dict, log) -> dict:
+    cmd = [sys.executable, __file__, "--one", json.dumps(spec)]
+    load = os.getloadavg()[0]
+    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
+    if res.returncode != 0:
+        raise RuntimeError(f"{spec['method']}: {res.stderr[-3000:]}")
+    out = json.loads(res.stdout.strip().splitlines()[-1])
+    out["load_before"], out["load_after"] = load, os.getloadavg()[0]
+    print(f"{spec['method']}: {out['map_s']:.1f} s mapping", file=log, flush=True)
+    return out
+
+
+def summarise(runs: dict) -> dict:
+    """Speed-up of pausing and its quality against no pausing (the issue's test: total time
+    ≥ 4×; whole-object accuracy and completion within 5 % or 0.05 cm)."""
+    p, n = runs["pause"], runs["no-pause"]
+    s = {"speedup_total": n["map_s"] / p["map_s"],
+         "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
+         "mean_stepped": {k: float(np.mean(r["stepped"])) for k, r in runs.items()},
+         "mean_in_view": float(np.mean(p["in_view"]))}  # fmt: skip
+    ok = s["speedup_total"] >= 4
+    for m in ("accuracy_cm", "completion_cm"):
+        a, b = p["whole"]["mean"][m], n["whole"]["mean"][m]
+        s[f"whole_{m}_delta"] = a - b
+        within = a - b <= max(0.05 * b, 0.05)
+        s[f"whole_{m}_within"] = bool(within)
+        ok &= within
+    if len(p["frame_s"]) > 2:  # per-frame time against objects in view / stepped
+        f = np.asarray(p["frame_s"])
+        s["corr_time_in_view"] = float(np.corrcoef(f, p["in_view"])[0, 1])
+        s["corr_time_stepped"] = float(np.corrcoef(f, p["stepped"])[0, 1])
+    s["meets_issue_13"] = bool(ok)
+    return s
+
+
+def plot(runs: dict, path: Path) -> None:
+    """Per-frame seconds against frame index, one line per run (log scale), and the objects in
+    view / stepped below (PIL; no plotting package needed)."""
+    from PIL import Image, ImageDraw
+
+    Wp, Hp, L, R, T, B = 1000, 620, 70, 20, 30, 40
+    img = Image.new("RGB", (Wp, Hp), "white")
+    d = ImageDraw.Draw(img)
+    top_h = 360
+    n = max(len(r["frame_s"]) for r in runs.values())
+    allf = np.concatenate([np.asarray(r["frame_s"]) for r in runs.values()])
+    lo, hi = np.log10(max(allf.min(), 1e-4)), np.log10(allf.max())
+    lo, hi = np.floor(lo), np.ceil(hi)
+
+    def xy(i, v):
+        y = (np.log10(max(v, 1e-4)) - lo) / max(hi - lo, 1e-9)
+        return L + (Wp - L - R) * i / max(n - 1, 1), T + top_h * (1 - y)
+
+    for e in range(int(lo), int(hi) + 1):
+        y = xy(0, 10.0**e)[1]
+        d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
+        d.text((5, y - 6), f"{10.0**e:g} s", fill="black")
+    colours = {"pause": (200, 30, 30), "no-pause": (30, 60, 200), "tsdf": (40, 150, 40)}
+    for k, r in runs.items():
+        d.line([xy(i, v) for i, v in enumerate(r["frame_s"])], fill=colours.get(k, "black"))
+    d.text((L, 8), "seconds per frame (log) vs frame index: " + ", ".join(
+        f"{k} ({'red' if k == 'pause' else 'blue' if k == 'no-pause' else 'green'})"
+        for k in runs), fill="black")  # fmt: skip
+    y0, h = T + top_h + 40, Hp - (T + top_h + 40) - B
+    m = max(max(r["stepped"]) for r in runs.values() if "steps" in r) or 1
+    d.text((L, y0 - 16), f"objects stepped per frame (pause red, no-pause blue), in view (grey); "
+           f"0..{m}", fill="black")  # fmt: skip
+    for key, colour, src in (("in_view", (150, 150, 150), "pause"),
+                             ("stepped", colours["no-pause"], "no-pause"),
+                             ("stepped", colours["pause"], "pause")):  # fmt: skip
+        if src in runs:
+            v = runs[src][key]
+            d.line([(L + (Wp - L - R) * i / max(n - 1, 1), y0 + h * (1 - c / m))
+                    for i, c in enumerate(v)], fill=colour)  # fmt: skip
+    d.text((L, Hp - 20), f"frame 0 .. {n - 1}", fill="black")
+    img.save(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--objects", type=int, default=44, help="objects on the ring (>= 40)")
+    ap.add_argument("--frames", type=int, default=600, help="frames of the walk")
+    ap.add_argument("--width", type=int, default=160, help="image width (height 3/4 of it)")
+    ap.add_argument("--rays", type=int, default=512, help="rays per object and step")
+    ap.add_argument("--steps", type=int, default=3, help="steps per frame")
+    ap.add_argument("--keyframe-every", type=int, default=10, help="keyframe interval")
+    ap.add_argument("--shapes", choices=["meshes", "ellipsoids"], default="meshes")
+    ap.add_argument("--methods", default="pause,no-pause,tsdf", help="runs, in this order")
+    ap.add_argument("--device", default="cpu", help="torch device of the mapper")
+    ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_scale.json"
+    )
+    ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args()
+    if args.one:
+        print(json.dumps(run(json.loads(args.one))))
+        return
+    spec = {k: v for k, v in vars(args).items() if k not in ("out", "one", "methods")}
+    runs = {m: _spawn({**spec, "method": m}, sys.stderr) for m in args.methods.split(",")}
+    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
+                       "python": sys.version},
+           "args": {k: str(v) for k, v in vars(args).items()}, "runs": runs,
+           "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+    if "pause" in runs and "no-pause" in runs:
+        doc["summary"] = summarise(runs)
+    print_table(doc)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=1))
+    plot(runs, args.out.with_suffix(".png"))
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+
+
+def print_table(doc: dict) -> None:
+    runs = doc["runs"]
+    r0 = next(iter(runs.values()))
+    print(f"\nmapper at scale: {r0['objects']} objects, {r0['frames']} frames of "
+          f"{r0['width']}×{r0['width'] * 3 // 4}, {r0['rays']} rays × {r0['steps']} steps, "
+          f"{r0['device']}")  # fmt: skip
+    print(f"{'run':<10}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
+          f"{'whole acc':>10}{'comp':>7}{'CR@1':>7}{'seen acc':>9}{'comp':>7}{'CR@1':>7}")  # fmt: skip
+    for k, r in runs.items():
+        w, s = r["whole"]["mean"], r["seen"]["mean"]
+        print(f"{k:<10}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
+              f"{r['peak_rss_mb']:>9.0f}{np.mean(r['stepped']):>9.1f}"
+              f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
+              f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
+              f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}")  # fmt: skip
+    s = doc.get("summary")
+    if s:
+        print(f"pausing: {s['speedup_total']:.2f}× total, {s['speedup_median_frame']:.2f}× "
+              f"median frame; objects stepped per frame {s['mean_stepped']['pause']:.1f} vs "
+              f"{s['mean_stepped']['no-pause']:.1f} (in view {s['mean_in_view']:.1f}); whole "
+              f"acc Δ {s['whole_accuracy_cm_delta']:+.3f} cm, comp Δ "
+              f"{s['whole_completion_cm_delta']:+.3f} cm; meets issue 13: {s['meets_issue_13']}")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()
