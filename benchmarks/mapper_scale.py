@@ -8,14 +8,14 @@ ellipsoids of the same sizes (``--shapes ellipsoids``: no Open3D, for the GPU im
 
 Trajectory (``trajectory``): ``--frames`` (600) frames of a camera 0.5 m above the floor
 walking 1.2 times round a ring of radius 1.3 m inside the objects' ring, looking outwards at
-them (yaw swinging ± 20° every 100 frames, 60° horizontal field of view, ``--width`` ×
+them (yaw swinging ± 20° every 100 frames, 60° horizontal field of view, ``--width`` (192) ×
 3/4 pixels): 2–4 objects are in view at a time, each for a part of the walk, those of the
 first fifth twice (they leave view, pause and are seen again).
 
 Runs, each in its own process one after the other (its peak RSS its own): the mapper with
 pausing (``MapperConfig.pause``), without, and object-level TSDF fusion (5 mm,
-:mod:`online.tsdf`). The mapper runs at ``--rays`` (512) rays per object and step and
-``--steps`` (3) steps per frame, a keyframe every ``--keyframe-every`` (10) frames: small
+:mod:`online.tsdf`). The mapper runs at ``--rays`` (256) rays per object and step and
+``--steps`` (2) steps per frame, a keyframe every ``--keyframe-every`` (10) frames: small
 settings so that all three runs fit well under an hour on 2 shared CPU cores (the paper's
 9600 rays cost ~0.36 s per object and step there). Recorded per run: total mapping time
 (``add_frame`` only; rendering left out), per-frame median / p95, peak RSS (and GPU memory),
@@ -23,7 +23,7 @@ objects stepped and in view per frame, and the scene's mean accuracy / completio
 (:func:`online.evaluate.evaluate_objects`, 10k points per mesh, 5 mm meshes) under the
 **whole** protocol and the **seen** one (culled to what the frames saw, τ = 2 cm).
 
-    python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 160] [--rays 512]
+    python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 192] [--rays 256] [--parallel]
 
 Prints a table, writes ``benchmarks/results/mapper_scale.json`` and a plot of per-frame time
 against frame index (``mapper_scale.png``).
@@ -177,8 +177,6 @@ def run(spec: dict) -> dict:
     then scores the meshes. Returns the timings, counts and metrics."""
     import torch
 
-    from online.evaluate import evaluate_objects
-
     torch.set_num_threads(spec["threads"])
     meshes, ells = scene(spec["objects"], spec["shapes"], spec["seed"])
     render = Renderer(meshes, ells, spec["width"])
@@ -198,17 +196,21 @@ def run(spec: dict) -> dict:
                                            pause=spec["method"] == "pause"))  # fmt: skip
     if cuda:
         torch.cuda.reset_peak_memory_stats()
-    frame_s, stepped, in_view = [], [], []
+    frame_s, cpu_s, stepped, in_view = [], [], [], []
     for T in poses:
         f = render(T)
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         rep = mapper.add_frame(*f)
         if cuda:
             torch.cuda.synchronize()
         frame_s.append(time.perf_counter() - t0)
+        cpu_s.append(time.process_time() - c0)
         in_view.append(len(rep["observed"]))
         stepped.append(len(rep.get("stepped", rep["observed"])))
     out = {**spec, "map_s": float(np.sum(frame_s)), "frame_s": frame_s,
+           "map_cpu_s": float(np.sum(cpu_s)), "frame_cpu_s": cpu_s,
+           "frame_cpu_median_s": float(np.median(cpu_s)),
+           "frame_cpu_p95_s": float(np.percentile(cpu_s, 95)),
            "frame_median_s": float(np.median(frame_s)),
            "frame_p95_s": float(np.percentile(frame_s, 95)),
            "stepped": stepped, "in_view": in_view,
@@ -219,7 +221,18 @@ def run(spec: dict) -> dict:
         ts = mapper.tracks
         out["steps"] = {str(k): t.steps for k, t in sorted(ts.items())}
         out["frames_paused"] = {str(k): t.frames_paused for k, t in sorted(ts.items())}
-    ids = mapper.ids() if spec["method"] == "tsdf" else sorted(mapper.tracks)
+    try:
+        _score(out, mapper, meshes, render, poses)
+    except Exception as exc:  # keep the timings of a long run; say what failed
+        out["score_error"] = f"{type(exc).__name__}: {exc}"
+    return out
+
+
+def _score(out: dict, mapper, meshes, render, poses) -> None:
+    """Meshes (5 mm) of every mapped object and their whole / seen metrics into ``out``."""
+    from online.evaluate import evaluate_objects
+
+    ids = mapper.ids() if out["method"] == "tsdf" else sorted(mapper.tracks)
     t0 = time.perf_counter()
     pred = {k: mapper.mesh(k, voxel=0.005) for k in ids}
     out["mesh_s"] = time.perf_counter() - t0
@@ -233,18 +246,25 @@ def run(spec: dict) -> dict:
         out[name] = {"mean": ev["mean"], "n_objects": ev["n_objects"],
                      "missing": ev["missing"], "unseen": ev["unseen"],
                      "objects": {str(k): v for k, v in ev["objects"].items()}}  # fmt: skip
-    return out
 
 
-def _spawn(spec: dict, log) -> dict:
+def _spawn(spec: dict):
+    """Start one run in a fresh process; returns (Popen, load average at its start)."""
     cmd = [sys.executable, __file__, "--one", json.dumps(spec)]
     load = os.getloadavg()[0]
-    res = subprocess.run(cmd, capture_output=True, text=True, check=False)
-    if res.returncode != 0:
-        raise RuntimeError(f"{spec['method']}: {res.stderr[-3000:]}")
-    out = json.loads(res.stdout.strip().splitlines()[-1])
+    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), load
+
+
+def _collect(spec: dict, proc, load: float, part: Path) -> dict:
+    """Wait for a run, keep its result (also as ``part``, in case a later run fails)."""
+    stdout, stderr = proc.communicate()
+    if proc.returncode != 0:
+        raise RuntimeError(f"{spec['method']}: {stderr[-3000:]}")
+    out = json.loads(stdout.strip().splitlines()[-1])
     out["load_before"], out["load_after"] = load, os.getloadavg()[0]
-    print(f"{spec['method']}: {out['map_s']:.1f} s mapping", file=log, flush=True)
+    part.write_text(json.dumps(out))
+    print(f"{spec['method']}: {out['map_s']:.1f} s mapping ({out['map_cpu_s']:.1f} CPU s)",
+          file=sys.stderr, flush=True)  # fmt: skip
     return out
 
 
@@ -253,10 +273,11 @@ def summarise(runs: dict) -> dict:
     ≥ 4×; whole-object accuracy and completion within 5 % or 0.05 cm)."""
     p, n = runs["pause"], runs["no-pause"]
     s = {"speedup_total": n["map_s"] / p["map_s"],
+         "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
          "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
          "mean_stepped": {k: float(np.mean(r["stepped"])) for k, r in runs.items()},
          "mean_in_view": float(np.mean(p["in_view"]))}  # fmt: skip
-    ok = s["speedup_total"] >= 4
+    ok = min(s["speedup_total"], s["speedup_total_cpu"]) >= 4
     for m in ("accuracy_cm", "completion_cm"):
         a, b = p["whole"]["mean"][m], n["whole"]["mean"][m]
         s[f"whole_{m}_delta"] = a - b
@@ -318,15 +339,18 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--objects", type=int, default=44, help="objects on the ring (>= 40)")
     ap.add_argument("--frames", type=int, default=600, help="frames of the walk")
-    ap.add_argument("--width", type=int, default=160, help="image width (height 3/4 of it)")
-    ap.add_argument("--rays", type=int, default=512, help="rays per object and step")
-    ap.add_argument("--steps", type=int, default=3, help="steps per frame")
+    ap.add_argument("--width", type=int, default=192, help="image width (height 3/4 of it)")
+    ap.add_argument("--rays", type=int, default=256, help="rays per object and step")
+    ap.add_argument("--steps", type=int, default=2, help="steps per frame")
     ap.add_argument("--keyframe-every", type=int, default=10, help="keyframe interval")
     ap.add_argument("--shapes", choices=["meshes", "ellipsoids"], default="meshes")
     ap.add_argument("--methods", default="pause,no-pause,tsdf", help="runs, in this order")
     ap.add_argument("--device", default="cpu", help="torch device of the mapper")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--parallel", action="store_true",
+                    help="run the methods side by side (on a loaded machine: compare their CPU "
+                    "seconds, recorded beside wall time)")  # fmt: skip
     ap.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_scale.json"
     )
@@ -335,14 +359,25 @@ def main() -> None:
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
-    spec = {k: v for k, v in vars(args).items() if k not in ("out", "one", "methods")}
-    runs = {m: _spawn({**spec, "method": m}, sys.stderr) for m in args.methods.split(",")}
+    spec = {k: v for k, v in vars(args).items() if k not in ("out", "one", "methods", "parallel")}
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    runs, todo = {}, [{**spec, "method": m} for m in args.methods.split(",")]
+    part = lambda s: args.out.with_name(f"{args.out.stem}.{s['method']}.json")  # noqa: E731
+    if args.parallel:  # side by side: compare CPU seconds, not wall time
+        started = [(s, *_spawn(s)) for s in todo]
+        runs = {s["method"]: _collect(s, p, ld, part(s)) for s, p, ld in started}
+    else:
+        for s in todo:
+            runs[s["method"]] = _collect(s, *_spawn(s), part(s))
     doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                        "python": sys.version},
            "args": {k: str(v) for k, v in vars(args).items()}, "runs": runs,
            "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
     if "pause" in runs and "no-pause" in runs:
-        doc["summary"] = summarise(runs)
+        try:
+            doc["summary"] = summarise(runs)
+        except KeyError as exc:  # a run without scores (its score_error says why)
+            doc["summary"] = {"error": f"no scores: {exc}"}
     print_table(doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
@@ -356,18 +391,19 @@ def print_table(doc: dict) -> None:
     print(f"\nmapper at scale: {r0['objects']} objects, {r0['frames']} frames of "
           f"{r0['width']}×{r0['width'] * 3 // 4}, {r0['rays']} rays × {r0['steps']} steps, "
           f"{r0['device']}")  # fmt: skip
-    print(f"{'run':<10}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
+    print(f"{'run':<10}{'CPU s':>8}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
           f"{'whole acc':>10}{'comp':>7}{'CR@1':>7}{'seen acc':>9}{'comp':>7}{'CR@1':>7}")  # fmt: skip
     for k, r in runs.items():
-        w, s = r["whole"]["mean"], r["seen"]["mean"]
-        print(f"{k:<10}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
+        w, s = (r.get(k, {}).get("mean", {}) for k in ("whole", "seen"))
+        print(f"{k:<10}{r['map_cpu_s']:>8.1f}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
               f"{r['peak_rss_mb']:>9.0f}{np.mean(r['stepped']):>9.1f}"
               f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
               f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
               f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}")  # fmt: skip
     s = doc.get("summary")
-    if s:
-        print(f"pausing: {s['speedup_total']:.2f}× total, {s['speedup_median_frame']:.2f}× "
+    if s and "error" not in s:
+        print(f"pausing: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
+              f"seconds), {s['speedup_median_frame']:.2f}× "
               f"median frame; objects stepped per frame {s['mean_stepped']['pause']:.1f} vs "
               f"{s['mean_stepped']['no-pause']:.1f} (in view {s['mean_in_view']:.1f}); whole "
               f"acc Δ {s['whole_accuracy_cm_delta']:+.3f} cm, comp Δ "
