@@ -19,7 +19,14 @@ batched fitting of K = 1, 4, 8 objects.
 * Batched: K objects stacked in one model and one optimiser; throughput = K · steps/s, compared
   with fitting the same K objects one by one at K = 1.
 
-Prints a table and writes ``benchmarks/results/fit.json`` (``fit_cuda.json`` on a GPU).
+* FLOP rate (CPU): the fused step's useful floating-point work per step (:func:`step_flops`,
+  counted per sample point: both hash grids and both MLP heads, forward and backward) over
+  its median step time, beside the machine's measured fp32 ``torch.mm`` rate on the same
+  threads (:func:`matmul_rate`): at the MLP's own shapes (N × 64 @ 64 × 32, N the step's
+  points) and at 2048² (near the cores' peak). ``--flops-only`` measures just these.
+
+Prints a table and writes ``benchmarks/results/fit.json`` (``fit_cuda.json`` on a GPU;
+``fit_flops.json`` with ``--flops-only``).
 """
 
 from __future__ import annotations
@@ -104,6 +111,82 @@ def one(spec: dict) -> dict:
     return out
 
 
+def step_flops(model_cfg=None, fit_cfg=None) -> dict:
+    """Floating-point operations of one fit step (one object), counted per sample point.
+
+    With L levels of F features (LF = L·F grid outputs) and hidden width h:
+
+    * a hash-grid pass: forward 8 corners × (2 multiplies for the trilinear weight + 2F for
+      weight × feature, accumulated) = 8(2 + 2F) per level; backward (the table's gradient;
+      points need none) 8 × 2F per level: ``G = L · 8 (2 + 4F)`` (1280 at L = 16, F = 2);
+    * an MLP of layer sizes d₀ … d_m: forward Σ 2 dᵢ dᵢ₊₁, backward twice that (input and
+      weight gradients): ``3 Σ 2 dᵢ dᵢ₊₁`` (occupancy LF → h → 1: 6336; colour 2LF → h → 3:
+      12864);
+    * every point (object-ray: n_surface + n_near per ray; mask-0: n_free) runs the shape
+      grid and the occupancy head; object-ray points also the appearance grid and the colour
+      head. Activations, losses, sampling, index hashing and the optimiser are not counted
+      (they are not multiply-adds of the model).
+
+    Returns points, object points, flops per step and its parts."""
+    from online.model.config import FitConfig, ModelConfig
+
+    mc, fc = model_cfg or ModelConfig(), fit_cfg or FitConfig()
+    LF, h = mc.n_levels * mc.n_features, mc.hidden
+
+    def mlp(sizes):
+        return 3 * sum(2 * a * b for a, b in zip(sizes, sizes[1:]))
+
+    grid = mc.n_levels * 8 * (2 + 4 * mc.n_features)
+    occ = mlp([LF] + [h] * mc.occ_layers + [1])
+    col = mlp([LF * (2 if mc.color_uses_shape else 1)] + [h] * mc.color_layers + [3])
+    n_obj_rays = fc.rays_masked
+    n_obj = n_obj_rays * (fc.n_surface + fc.n_near)
+    n_all = n_obj + (fc.rays - n_obj_rays) * fc.n_free
+    total = n_all * (grid + occ) + n_obj * (grid + col)
+    return {"points": n_all, "object_points": n_obj, "grid_per_point": grid,
+            "occ_mlp_per_point": occ, "color_mlp_per_point": col, "flops": total}  # fmt: skip
+
+
+def matmul_rate(threads: int, n_points: int, reps: int = 5) -> dict:
+    """Measured fp32 ``torch.mm`` GFLOP/s on ``threads`` threads: the MLP's first-layer shape
+    (n_points × 64 @ 64 × 32) and a 2048² square; best of ``reps`` (after one warm-up)."""
+    import torch
+
+    torch.set_num_threads(threads)
+    out = {}
+    for name, (m, k, n) in (("mlp_shape", (n_points, 64, 32)), ("square_2048", (2048,) * 3)):
+        a, b = torch.randn(m, k), torch.randn(k, n)
+        c = torch.mm(a, b)
+        best = float("inf")
+        for _ in range(reps):
+            t0 = time.perf_counter()
+            torch.mm(a, b, out=c)
+            best = min(best, time.perf_counter() - t0)
+        out[name] = {"shape": [m, k, n], "seconds": best, "gflops": 2 * m * k * n / best / 1e9}
+    return out
+
+
+def flops_summary(fast_row: dict, threads: int) -> dict:
+    """The fused step's achieved GFLOP/s and its share of the measured matmul rates."""
+    f = step_flops()
+    achieved = f["flops"] / fast_row["median_step_s"] / 1e9
+    mm = _spawn({"matmul": True, "threads": threads, "points": f["points"]})
+    return {**f, "median_step_s": fast_row["median_step_s"], "achieved_gflops": achieved,
+            "matmul": mm,
+            "percent_of_mlp_shape_mm": 100 * achieved / mm["mlp_shape"]["gflops"],
+            "percent_of_square_mm": 100 * achieved / mm["square_2048"]["gflops"]}  # fmt: skip
+
+
+def _print_flops(fl: dict, threads: int) -> None:
+    mm = fl["matmul"]
+    print(f"fused CPU step: {fl['flops'] / 1e9:.2f} GFLOP per step ({fl['points']} points, "
+          f"{fl['object_points']} on object rays) in {1e3 * fl['median_step_s']:.1f} ms = "
+          f"{fl['achieved_gflops']:.1f} GFLOP/s; fp32 torch.mm on {threads} threads: "
+          f"{mm['mlp_shape']['gflops']:.1f} GFLOP/s at {mm['mlp_shape']['shape']} "
+          f"({fl['percent_of_mlp_shape_mm']:.0f} %), {mm['square_2048']['gflops']:.1f} GFLOP/s "
+          f"at 2048² ({fl['percent_of_square_mm']:.0f} %)")  # fmt: skip
+
+
 def _spawn(spec: dict) -> dict:
     load = os.getloadavg()[0]
     cmd = [sys.executable, __file__, "--one", json.dumps(spec)]
@@ -125,12 +208,28 @@ def main() -> None:
     ap.add_argument("--ref-steps", type=int, default=5, help="timed steps of the torch reference")
     ap.add_argument("--batches", default="1,4,8", help="K values of the batched runs")
     ap.add_argument("--no-full", action="store_true", help="skip the real 500-step fit")
+    ap.add_argument("--flops-only", action="store_true",
+                    help="only the fused CPU step's FLOP rate vs torch.mm (fit_flops.json)")  # fmt: skip
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
-        print(json.dumps(one(json.loads(args.one))))
+        spec = json.loads(args.one)
+        res = matmul_rate(spec["threads"], spec["points"]) if spec.get("matmul") else one(spec)
+        print(json.dumps(res))
         return
     gpu = args.device.startswith("cuda")
+    if args.flops_only:
+        fast = _spawn({**dict(device="cpu", threads=args.threads, size=args.size, K=1),
+                       "backend": "cpu", "steps": args.steps})  # fmt: skip
+        fl = flops_summary(fast, args.threads)
+        _print_flops(fl, args.threads)
+        dest = ROOT / "benchmarks" / "results" / "fit_flops.json"
+        dest.write_text(json.dumps({"machine": {"platform": platform.platform(),
+                                                "cpus": os.cpu_count(), "load": os.getloadavg()},
+                                    "args": vars(args), "fast_row": fast, "flops": fl,
+                                    "time": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=1))  # fmt: skip
+        print(f"wrote {dest}")
+        return
     base = dict(device=args.device, threads=args.threads, size=args.size, K=1)
     impls = ["torch", "cuda"] if gpu else ["torch", "cpu"]
     fast = impls[1]
@@ -175,6 +274,9 @@ def main() -> None:
         print(f"fast path {args.threads} threads / 1 thread: {summary['thread_scaling']:.2f}× "
               f"(objects side by side, one per core, could gain at most "
               f"{args.threads / summary['thread_scaling']:.2f}× over one by one)")  # fmt: skip
+    if not gpu:
+        summary["flops"] = flops_summary(fst, args.threads)
+        _print_flops(summary["flops"], args.threads)
     if full:
         q = full["quality"]
         summary["full_fit"] = full
