@@ -34,7 +34,8 @@ def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
         f"for m in {BLOCK!r}: sys.modules[m] = None\n"
         f"sys.argv = ['gpu_check', '--device', 'cpu', '--steps', '1', '--full-steps', '30',"
         f" '--size', '48', '--mapper-objects', '1,2', '--mapper-frames', '2', '--mapper-size', '64',"
-        f" '--out', {str(out)!r}]\n"
+        f" '--scale-objects', '3', '--scale-frames', '4', '--scale-width', '96', '--scale-rays', '64',"
+        f" '--scale-steps', '1', '--out', {str(out)!r}]\n"
         f"runpy.run_path({str(ROOT / 'benchmarks' / 'gpu_check.py')!r}, run_name='__main__')\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
@@ -45,3 +46,7 @@ def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
     assert [b["K"] for b in doc["batched"]] == [1, 4, 8]
     assert doc["impls"][1]["backend_used"] == "cpu"
     assert [m["objects"] for m in doc["mapper"]] == [1, 2] and doc["mapper"][1]["speedup"] > 0
+    sc = doc["scale"]  # the scale run, ellipsoid scene: both methods mapped, timed and scored
+    assert sorted(sc["runs"]) == ["no-pause", "pause"] and "speedup_total" in sc["summary"]
+    for r in sc["runs"].values():
+        assert len(r["frame_s"]) == 4 and r["shapes"] == "ellipsoids" and "score_error" not in r
