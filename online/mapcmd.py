@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
     p.add_argument("--pause", action=argparse.BooleanOptionalAction, default=None,
-                   help="pause converged objects out of view until seen again (default: on, "
+                   help="pause converged objects out of view until seen again (default: off, "
                    "MapperConfig.pause)")  # fmt: skip
     g = p.add_mutually_exclusive_group()
     g.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")

@@ -114,9 +114,10 @@ class MapperConfig:
         default_factory=lambda: ModelConfig(log2_table_size=16, hidden=64)
     )
     """The background's architecture: the object model with 2^16 entries per level (a room)."""
-    pause: bool = True
+    pause: bool = False
     """Pause objects not observed in the current frame whose loss over their stored keyframes
-    has stopped improving (module docstring, 4.); they resume when observed again."""
+    has stopped improving (module docstring, 4.); they resume when observed again. Off until
+    ``benchmarks/mapper_scale.py`` has shown at scale that it costs no accuracy."""
     pause_window: int = 15
     """N of the pause criterion: mean loss of the last N steps against the N before."""
     pause_tol: float = 0.02

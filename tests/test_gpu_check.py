@@ -50,3 +50,35 @@ def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
     assert sorted(sc["runs"]) == ["no-pause", "pause"] and "speedup_total" in sc["summary"]
     for r in sc["runs"].values():
         assert len(r["frame_s"]) == 4 and r["shapes"] == "ellipsoids" and "score_error" not in r
+
+
+def test_scale_run_on_the_ellipsoid_walk_without_open3d():
+    """gpu_check's scale run (benchmarks/mapper_scale.run, ellipsoid scene, pausing on and
+    off) in a tiny size on the CPU: every frame timed, objects in view and stepped counted,
+    both runs scored; pausing never steps more objects than no pausing."""
+    code = (
+        "import sys, json\n"
+        f"for m in {BLOCK!r}: sys.modules[m] = None\n"
+        "from benchmarks.gpu_check import scale_run\n"
+        "print(json.dumps(scale_run('cpu', 3, 6, 96, 64, 1)))\n"
+    )
+    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
+                         timeout=900)  # fmt: skip
+    assert res.returncode == 0, res.stderr[-3000:]
+    sc = json.loads(res.stdout.strip().splitlines()[-1])
+    p, n = sc["runs"]["pause"], sc["runs"]["no-pause"]
+    assert len(p["frame_s"]) == len(n["frame_s"]) == 6 and p["in_view"] == n["in_view"]
+    assert all(a <= b for a, b in zip(p["stepped"], n["stepped"]))
+    assert sum(n["steps"].values()) == sum(n["stepped"])  # 1 step per stepped object and frame
+    assert "score_error" not in p and p["whole"]["n_objects"] >= 1
+    assert sc["summary"]["speedup_total"] > 0
+
+
+def test_the_scale_scene_has_40_objects_of_varied_size_on_the_ring():
+    from benchmarks.mapper_scale import RING, placements, trajectory
+
+    pl = np.array(placements(44))
+    assert len(pl) == 44 and 0.10 <= pl[:, 2].min() and pl[:, 2].max() <= 0.28
+    np.testing.assert_allclose(np.hypot(pl[:, 0], pl[:, 1]), RING)
+    T = trajectory(600)
+    assert len(T) == 600 and all(abs(t[2, 3] - 0.5) < 1e-9 for t in T)

@@ -478,7 +478,8 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
     _, frames = scene
     seq = [f if not 6 <= i < 14 else _hide(f, 2) for i, f in enumerate(frames[:16])]
     fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
-    cfg = MapperConfig(keyframe_every=4, fit=fit, batch=2, pause_window=3, pause_tol=1.0)
+    cfg = MapperConfig(keyframe_every=4, fit=fit, batch=2, pause=True, pause_window=3,
+                       pause_tol=1.0)  # fmt: skip
     stacked: list[int] = []
     real_stack = ObjectModel.stack
     monkeypatch.setattr(ObjectModel, "stack",
@@ -500,8 +501,7 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
         for i in range(8, 14):
             torch.testing.assert_close(params[i][k], params[7][k], rtol=0, atol=0)
     assert any(not torch.equal(params[14][k], params[13][k]) for k in params[14])
-    off = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, pause=False, pause_window=3,
-                                    pause_tol=1.0))  # fmt: skip
+    off = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, pause_window=3, pause_tol=1.0))
     assert all(off.add_frame(*f)["paused"] == [] for f in seq)
     assert off.tracks[2].steps == 16 * 3
     with pytest.raises(ValueError, match="pause_window"):
