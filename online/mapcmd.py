@@ -5,8 +5,10 @@ Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a Sca
 atomically (a temporary folder renamed into place):
 
 * ``OUT/meshes/obj_<id>.ply`` (or ``.glb``): each object's surface, world frame, coloured;
-* ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
-  the wall-clock seconds of mapping (reading frames included) and of mesh extraction;
+* ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries,
+  steps taken and frames paused (``--pause``); the wall-clock seconds of mapping (reading
+  frames included), the median / 95th percentile of one frame's mapping, and of mesh
+  extraction;
 * ``OUT/config.yaml``: the mapper settings used.
 
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
@@ -80,6 +82,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
+    p.add_argument("--pause", action=argparse.BooleanOptionalAction, default=None,
+                   help="pause converged objects out of view until seen again (default: off, "
+                   "MapperConfig.pause)")  # fmt: skip
     g = p.add_mutually_exclusive_group()
     g.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
     g.add_argument("--grid", type=int, default=None, help="mesh grid points per axis (RO-MAP: 64)")
@@ -148,6 +153,8 @@ def _config(args):
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     if args.background:
         cfg = replace(cfg, background=True)
+    if args.pause is not None:
+        cfg = replace(cfg, pause=args.pause)
     return cfg
 
 
@@ -159,7 +166,7 @@ def _tsdf_config(args):
 
     for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
                     ("--keyframe-every", args.keyframe_every), ("--device", args.device),
-                    ("--steps-per-frame", args.steps_per_frame)):  # fmt: skip
+                    ("--steps-per-frame", args.steps_per_frame), ("--pause", args.pause)):  # fmt: skip
         if v is not None:
             raise InputError(None, f"{flag} is for --method neural, not tsdf")
     cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
@@ -226,7 +233,7 @@ def run(args: argparse.Namespace) -> int:
             raise
         raise InputError(args.config, f"bad mapper settings: {exc}") from exc
     t0 = time.perf_counter()
-    log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
+    log, frame_s = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
     run_info = {"camera": camera, "frame_numbers": [seq.number(i) for i in idx],
                 "run": _run_record(args)}  # fmt: skip
@@ -234,7 +241,7 @@ def run(args: argparse.Namespace) -> int:
     if args.save_models and idx:
         d0, K0, _ = seq.depth_frame(idx[0])
         cam = (d0.shape, K0)
-    _write_output(args, mapper, cfg, log, len(idx), t_map, run_info, cam)
+    _write_output(args, mapper, cfg, log, len(idx), t_map, frame_s, run_info, cam)
     n_obj = len([k for k in log if k != BACKGROUND])
     empty = {k: o["no_surface"] for k, o in sorted(log.items()) if "no_surface" in o}
     extra = " and the background" if BACKGROUND in log else ""
@@ -336,6 +343,7 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
     args.prior_kind = getattr(priors, "kind", None)
     log: dict[int, dict] = {}
     n = -1
+    frame_s: list[float] = []
     for i in _progress(idx, args.quiet):
         n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
         frame = seq[i].astuple()
@@ -344,7 +352,9 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
                      *frame[2:])  # fmt: skip
         if priors is not None:
             priors.collect(mapper, n)
+        t0 = time.perf_counter()
         rep = mapper.add_frame(*frame)
+        frame_s.append(time.perf_counter() - t0)
         for iid in rep["observed"]:
             o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})
             o["frames"].append(n)
@@ -355,7 +365,11 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
             o["restarts"] += iid in rep["restarts"]
     if priors is not None:
         priors.close(mapper, n + 1)
-    return log
+    for iid, o in log.items():  # what each neural track cost (the TSDF has no steps)
+        t = getattr(mapper, "tracks", {}).get(iid)
+        if t is not None:
+            o["steps"], o["frames_paused"] = t.steps, t.frames_paused
+    return log, frame_s
 
 
 def _run_record(args) -> dict:
@@ -382,9 +396,10 @@ def _mesh(args, mapper, iid: int):
 
 
 def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
-                  run_info: dict, cam=None) -> None:  # fmt: skip
+                  frame_s: list[float], run_info: dict, cam=None) -> None:  # fmt: skip
     """meshes/, report.json, config.yaml (and models/ with ``--save-models``: ``cam`` =
-    (image hw, K)) into ``args.out``, atomically."""
+    (image hw, K)) into ``args.out``, atomically; ``frame_s``: the seconds of each frame's
+    ``add_frame`` (frame reading, erosion and prior tries left out)."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
 
@@ -400,14 +415,14 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
                 o["no_surface"] = f"its mesh cannot be extracted: {exc}"
                 continue
             o["faces"] = int(len(mesh.faces))
-            if args.method != "tsdf":
-                o["steps"] = int(mapper.tracks[iid].steps)
             if len(mesh.faces):
                 mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
             else:
                 o["no_surface"] = _why_empty(args, mapper, iid, o)
         timing = {"map_seconds": round(t_map, 3),
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
+                  "frame_seconds_median": round(float(np.median(frame_s)), 4) if frame_s else None,
+                  "frame_seconds_p95": round(float(np.percentile(frame_s, 95)), 4) if frame_s else None,
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
         no_surface = {("background" if k == BACKGROUND else str(k)): o["no_surface"]
                       for k, o in sorted(log.items()) if "no_surface" in o}  # fmt: skip
