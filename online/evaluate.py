@@ -8,7 +8,11 @@ mean over the evaluated objects. Three protocols, chosen by :class:`EvalConfig` 
 * **seen**: both meshes culled to what the input frames saw first (:func:`seen_vertices`,
   ESLAM's culling with the paper's τ = 2 cm for objects);
 * **vmap**: vMAP's protocol: every object (no cleaning, the caller's choice), 10k points,
-  the reconstruction cropped to the ground-truth box enlarged by 1/0.9, no culling.
+  the reconstruction cut to the ground truth's oriented box enlarged by 1/0.9
+  (:func:`online.metrics.crop_to_oriented_box`, as vMAP's ``eval_3D_obj.py``), no culling.
+
+``n_points = 0`` scores the full meshes (:func:`online.metrics.surface_metrics`: every vertex,
+exact point–triangle distances) instead of samples.
 
 Culling (ESLAM): a vertex p is seen in a frame (depth D, K, ``T_world_cam``) when, with
 p_c = T_world_cam⁻¹ p and (u, v) = (fx x/z + cx, fy y/z + cy),
@@ -31,7 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import project
-from online.metrics import crop_to_box, point_metrics, sample_points
+from online.metrics import crop_to_oriented_box, point_metrics, sample_points, surface_metrics
 
 __all__ = [
     "EvalConfig",
@@ -50,11 +54,12 @@ class EvalConfig:
     """How reconstructed objects are scored."""
 
     n_points: int = 10000
-    """Points sampled on each mesh (vMAP: 10,000)."""
+    """Points sampled on each mesh (vMAP: 10,000); 0: the full meshes (every vertex)."""
     thresholds: tuple[float, ...] = (0.01, 0.05)
     """Completion-ratio distances in metres (1 cm, 5 cm)."""
     crop: bool = False
-    """Crop the reconstruction to the ground-truth box enlarged by 1/0.9 first (vMAP does)."""
+    """Cut the reconstruction to the ground truth's oriented box enlarged by 1/0.9 first
+    (vMAP does)."""
     tau: float = 0.02
     """Culling tolerance in metres for the seen protocol (paper: 2 cm for objects)."""
     seed: int = 0
@@ -171,11 +176,15 @@ def evaluate_objects(pred: dict, gt: dict, cfg: EvalConfig | None = None,
             missing.append(k)
             continue
         if cfg.crop:
-            p = crop_to_box(p, g.bounds[0], g.bounds[1])
-        g_pts = sample_points(g, cfg.n_points, cfg.seed)
+            p = crop_to_oriented_box(p, g)
         ok = len(p.faces) > 0 and p.area > 0
-        p_pts = sample_points(p, cfg.n_points, cfg.seed + 1) if ok else np.zeros((0, 3))
-        rows[k] = {**point_metrics(p_pts, g_pts, cfg.thresholds),
+        if cfg.n_points == 0:
+            m = surface_metrics(p, g, cfg.thresholds)
+        else:
+            g_pts = sample_points(g, cfg.n_points, cfg.seed)
+            p_pts = sample_points(p, cfg.n_points, cfg.seed + 1) if ok else np.zeros((0, 3))
+            m = point_metrics(p_pts, g_pts, cfg.thresholds)
+        rows[k] = {**m,
                    "gt_faces": int(len(g.faces)), "pred_faces": int(len(p.faces))}  # fmt: skip
         meshes[k] = (p, g)
     mean = {}

@@ -10,7 +10,19 @@ atomically (a temporary folder renamed into place):
 * ``OUT/config.yaml``: the mapper settings used.
 
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
-fusion (:mod:`online.tsdf`, one Open3D volume per object at ``--voxel``), into the same output.
+fusion (:mod:`online.tsdf`, one Open3D volume per object at ``--voxel``), into the same output;
+``--method tsdf-scene`` fuses every pixel into one scene volume (the paper's scene-level TSDF
+row, Table 3: 1 cm by default) into ``OUT/meshes/scene.ply``.
+
+Meshes: marching cubes at ``--voxel`` (5 mm; ``--max-side 256``: at most 256 points per axis,
+the paper's vMAP protocol) over each model's box, or on ``--grid`` points per axis over the
+object's own box with the paper's 10 % margin (RO-MAP's 64³); ``--keep-cavities`` (or
+``fill_cavities: false`` in ``--config``) turns the one mesh post-processing off.
+
+``--seeds N`` maps the sequence N times with the mapper seeds s, s + 1, ... (s: the config's
+``seed``) into ``OUT/seed_<k>/`` (each a complete output as above) and lists them in
+``OUT/seeds.json``; ``priorlib evaluate`` and ``priorlib compare`` then give the mean and
+spread over the runs (the paper averages its scene-level results over 5 runs).
 
 With ``--library`` and ``--encoder`` (the ONNX image tower the library was embedded with:
 ``priorlib export-clip``), each new object's first ``--prior-tries`` keyframes are matched to the
@@ -34,7 +46,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
-from online.tsdf import BACKGROUND  # == online.mapper.BACKGROUND (tested), without torch
+from online.tsdf import BACKGROUND, SCENE  # BACKGROUND == online.mapper's (tested), no torch
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -57,9 +69,10 @@ def build_parser() -> argparse.ArgumentParser:
         help="instance ids that are not objects (default: 0)",
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
-    p.add_argument("--method", choices=["neural", "tsdf"], default="neural",
+    p.add_argument("--method", choices=["neural", "tsdf", "tsdf-scene"], default="neural",
                    help="neural: the object models (default); tsdf: the paper's baseline, "
-                   "object-level TSDF fusion (Open3D) at --voxel")  # fmt: skip
+                   "object-level TSDF fusion (Open3D) at --voxel; tsdf-scene: one TSDF volume "
+                   "for the whole scene (Table 3's TSDF row, 1 cm)")  # fmt: skip
     p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
                    help="camera intrinsics (default: Replica's 600 600 599.5 339.5)")  # fmt: skip
     p.add_argument("--config", type=Path, default=None,
@@ -73,8 +86,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--voxel", type=float, default=0.005, help="mesh voxel size in metres")
-    g.add_argument("--grid", type=int, default=None, help="mesh grid points per axis (RO-MAP: 64)")
+    g.add_argument("--voxel", type=float, default=None,
+                   help="mesh voxel size in metres (0.005; tsdf-scene: 0.01)")  # fmt: skip
+    g.add_argument("--grid", type=int, default=None,
+                   help="mesh grid points per axis over the object's box + 10 %% (RO-MAP: 64)")  # fmt: skip
+    p.add_argument("--max-side", type=int, default=None, metavar="N",
+                   help="at most N mesh points per axis at --voxel (the vMAP protocol: 256)")  # fmt: skip
+    p.add_argument("--keep-cavities", action="store_true",
+                   help="do not fill enclosed empty space before meshing (no post-processing)")  # fmt: skip
+    p.add_argument("--seeds", type=int, default=1, metavar="N",
+                   help="map N times with seeds s, s+1, ... into OUT/seed_<k>/ (default 1)")  # fmt: skip
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
     p.add_argument("--background", action="store_true",
                    help="also map the background (ignored ids) into meshes/background.*")  # fmt: skip
@@ -124,6 +145,10 @@ def _config(args):
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     if args.background:
         cfg = replace(cfg, background=True)
+    if args.keep_cavities:
+        cfg = replace(cfg, fill_cavities=False)
+    if getattr(args, "seed", None) is not None:
+        cfg = replace(cfg, seed=args.seed)
     return cfg
 
 
@@ -135,9 +160,12 @@ def _tsdf_config(args):
 
     for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
                     ("--keyframe-every", args.keyframe_every), ("--device", args.device),
-                    ("--steps-per-frame", args.steps_per_frame)):  # fmt: skip
+                    ("--steps-per-frame", args.steps_per_frame), ("--max-side", args.max_side),
+                    ("--keep-cavities", args.keep_cavities or None)):  # fmt: skip
         if v is not None:
-            raise InputError(None, f"{flag} is for --method neural, not tsdf")
+            raise InputError(None, f"{flag} is for --method neural, not {args.method}")
+    if args.method == "tsdf-scene" and args.background:
+        raise InputError(None, "--background: the tsdf-scene volume holds the background already")
     cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
     cfg = replace(cfg, voxel=args.voxel, background=cfg.background or args.background,
                   background_voxel=args.background_voxel)  # fmt: skip
@@ -183,9 +211,43 @@ def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 
 
 
 def run(args: argparse.Namespace) -> int:
+    _check_flags(args)
+    if args.voxel is None and args.grid is None:
+        args.voxel = 0.01 if args.method == "tsdf-scene" else 0.005
+    if args.seeds > 1:
+        return _run_seeds(args)
+    return _run_one(args)
+
+
+def _run_seeds(args: argparse.Namespace) -> int:
+    """``--seeds N``: N complete runs into ``OUT/seed_<k>/`` with seeds s + k, and
+    ``OUT/seeds.json`` = {"seeds": [s, ...], "runs": ["seed_0", ...]}, all atomically."""
+    from copy import copy
+
+    from online.atomic import atomic_dir, check_out_dir
+
+    check_out_dir(args.out, "seeds.json")
+    base = 0 if args.method != "neural" else _config(args).seed
+    seeds = [base + k for k in range(args.seeds)]
+    with atomic_dir(args.out, "seeds.json") as tmp:
+        for k, s in enumerate(seeds):
+            sub = copy(args)
+            sub.out, sub.seed, sub.seeds = tmp / f"seed_{k}", s, 1
+            print(f"priorlib-map: run {k + 1}/{len(seeds)}, seed {s}", file=sys.stderr)
+            _run_one(sub)
+        doc = {"seeds": seeds, "runs": [f"seed_{k}" for k in range(len(seeds))],
+               "method": args.method}  # fmt: skip
+        (tmp / "seeds.json").write_text(json.dumps(doc, indent=1))
+    if args.method != "neural":
+        print(f"priorlib-map: note: {args.method} is deterministic: the {len(seeds)} runs are "
+              "the same", file=sys.stderr)  # fmt: skip
+    print(f"{args.out}: {len(seeds)} runs (seeds {seeds})")
+    return 0
+
+
+def _run_one(args: argparse.Namespace) -> int:
     from online.atomic import check_out_dir
 
-    _check_flags(args)
     check_out_dir(args.out, "report.json")
     seq = _open_sequence(args)
     idx = list(range(0, len(seq), max(1, args.stride)))
@@ -201,8 +263,15 @@ def run(args: argparse.Namespace) -> int:
     log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
     _write_output(args, mapper, cfg, log, len(idx), t_map)
-    n_obj = len([k for k in log if k != BACKGROUND])
+    n_obj = len([k for k in log if k not in (BACKGROUND, SCENE)])
     extra = " and the background" if BACKGROUND in log else ""
+    if args.method == "tsdf-scene":
+        faces = log.get(SCENE, {}).get("faces", 0)
+        if faces == 0:
+            print(f"priorlib-map: warning: the scene volume is empty ({len(idx)} frames, no "
+                  "depth fused or no surface)", file=sys.stderr)  # fmt: skip
+        print(f"{args.out}: one scene mesh ({faces} faces) from {len(idx)} frames")
+        return 0
     if n_obj == 0:
         print(f"priorlib-map: warning: no object was observed in {len(idx)} frames (an object "
               f"needs >= {cfg.min_pixels} pixels with depth in its mask; ignored ids "
@@ -222,7 +291,8 @@ def _check_flags(args) -> None:
                         ("--rays", args.rays, 1), ("--keyframe-every", args.keyframe_every, 1),
                         ("--steps-per-frame", args.steps_per_frame, 0), ("--stride", args.stride, 1),
                         ("--frames", args.frames, 0), ("--background-voxel", args.background_voxel, 1e-6),
-                        ("--prior-tries", args.prior_tries, 0)):  # fmt: skip
+                        ("--prior-tries", args.prior_tries, 0), ("--seeds", args.seeds, 1),
+                        ("--max-side", args.max_side, 2)):  # fmt: skip
         if v is not None and v < lo:
             raise InputError(None, f"{flag} must be >= {lo:g}, got {v}")
     if args.device is not None:
@@ -262,11 +332,11 @@ def _open_sequence(args):
 
 def _make_mapper(args, seq, idx):
     """(config, mapper) of ``--method``: the neural :class:`ObjectMapper` or the TSDF."""
-    if args.method == "tsdf":
-        from online.tsdf import ObjectTSDF
+    if args.method in ("tsdf", "tsdf-scene"):
+        from online.tsdf import ObjectTSDF, SceneTSDF
 
         cfg = _tsdf_config(args)
-        return cfg, ObjectTSDF(cfg)
+        return cfg, (ObjectTSDF if args.method == "tsdf" else SceneTSDF)(cfg)
     from dataclasses import replace
 
     from online.mapper import ObjectMapper
@@ -305,12 +375,13 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
     return log
 
 
-def _mesh(args, mapper, iid: int):
-    if args.method == "tsdf":
+def _mesh(args, mapper, cfg, iid: int):
+    if args.method != "neural":
         return mapper.mesh(iid)
     if iid == BACKGROUND:
-        return mapper.mesh(iid, voxel=args.background_voxel)
-    return mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
+        return mapper.mesh(iid, voxel=args.background_voxel, max_side=args.max_side)
+    return mapper.mesh(iid, voxel=args.voxel, grid=args.grid, max_side=args.max_side,
+                       fill_cavities=cfg.fill_cavities)  # fmt: skip
 
 
 def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> None:
@@ -322,9 +393,9 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
     with atomic_dir(args.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
-            name = "background" if iid == BACKGROUND else f"obj_{iid}"
+            name = {BACKGROUND: "background", SCENE: "scene"}.get(iid, f"obj_{iid}")
             try:
-                mesh = _mesh(args, mapper, iid)
+                mesh = _mesh(args, mapper, cfg, iid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
                 o["faces"], o["mesh_error"] = 0, str(exc)
                 continue
@@ -336,9 +407,13 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "erode": args.erode, "frames_used": n_frames, "timing": timing,
-               "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
+               "objects": {str(k): v for k, v in sorted(log.items()) if k >= 0}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
+        if SCENE in log:
+            doc["scene"] = log[SCENE]
+        if getattr(args, "seed", None) is not None:
+            doc["seed"] = args.seed
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
 

@@ -104,6 +104,10 @@ class MapperConfig:
     """The background's architecture: the object model with 2^16 entries per level (a room)."""
     seed: int = 0
     """Seed of the models' initialisation and of the ray sampling."""
+    fill_cavities: bool = True
+    """Fill enclosed empty space of an object's occupancy before marching cubes
+    (:mod:`online.model.extract`; the background never). The paper disables all mesh
+    post-processing (its profile ``workflows/paper-map.yaml`` sets false)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """The object model (the library's)."""
     fit: FitConfig = field(default_factory=lambda: FitConfig(holdout_views=0))
@@ -129,6 +133,9 @@ class Track:
     """World → the model's frame: identity, or the inverse registration of a library prior."""
     synthetic: list[RayPool] = field(default_factory=list)
     """Ray pools of the views synthesized from the prior (its frame), empty without one."""
+    seen_box: tuple[np.ndarray, np.ndarray] | None = None
+    """(min xyz, max xyz) world bounds of every point it was observed with, for meshes on the
+    object's own box (:meth:`ObjectMapper.object_box`)."""
 
 
 class ObjectMapper:
@@ -181,6 +188,10 @@ class ObjectMapper:
                 continue
             pts = backproject_depth(np.where(m, depth, 0.0), K, T_world_cam)
             track = self._track_for(iid, pts, rep)
+            lo, hi = pts.min(0), pts.max(0)
+            if track.seen_box is not None:
+                lo, hi = np.minimum(lo, track.seen_box[0]), np.maximum(hi, track.seen_box[1])
+            track.seen_box = (lo, hi)
             T_obj = track.T_model_world @ np.asarray(T_world_cam, np.float64)
             view = _crop_view(color, depth, inst_mask, K, T_obj, track.model)
             self._observe(track, view, self.cfg.keyframe_every, rep, current)
@@ -388,16 +399,32 @@ class ObjectMapper:
         return draw
 
     # --- results -----------------------------------------------------------------------------
-    def mesh(self, iid: int, voxel: float = 0.005, grid: int | None = None):
-        """The object's surface (marching cubes of its model at ``voxel`` metres, or ``grid``
-        points per axis as RO-MAP's 64³, coloured), world frame. The background's
-        (``BACKGROUND``) keeps its enclosed space (a room is one big cavity)."""
+    def object_box(self, iid: int) -> tuple[np.ndarray, np.ndarray]:
+        """The object's own box in its model's frame: the bounds of every point it was
+        observed with, with the model's margin (``centre ± (1 + 10 %) · half extent``,
+        :func:`~online.model.field.box_from_points`), not grown by ``box_growth``; a prior's
+        (and the background's) is its model's box."""
+        t = self.tracks[iid]
+        if t.synthetic or iid == BACKGROUND or t.seen_box is None:
+            return t.model.box_min.copy(), t.model.box_max.copy()
+        return box_from_points(np.stack(t.seen_box), t.model.cfg)
+
+    def mesh(self, iid: int, voxel: float = 0.005, grid: int | None = None,
+             max_side: int | None = None, fill_cavities: bool = True):  # fmt: skip
+        """The object's surface, coloured, world frame: marching cubes of its model at
+        ``voxel`` metres over its model's box (at most ``max_side`` points per axis), or on
+        ``grid`` points per axis over its own box (:meth:`object_box`; RO-MAP's 64³ spans
+        the object's box with the paper's 10 % margin). ``fill_cavities`` fills enclosed
+        empty space first (:mod:`online.model.extract`); the background's (``BACKGROUND``)
+        never is (a room is one big cavity)."""
         from online.model.extract import extract_mesh
 
         if iid not in self.tracks:
             raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
         t = self.tracks[iid]
-        mesh = extract_mesh(t.model, voxel=voxel, grid=grid, fill_cavities=iid != BACKGROUND)
+        box = self.object_box(iid) if grid is not None else None
+        mesh = extract_mesh(t.model, voxel=voxel, grid=grid, max_side=max_side, box=box,
+                            fill_cavities=fill_cavities and iid != BACKGROUND)  # fmt: skip
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 
 

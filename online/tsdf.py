@@ -18,6 +18,11 @@ as from the whole image (tested) at a fraction of the cost.
 Background (``background=True``): the pixels of ``ignore_ids`` go to one more volume, track id
 ``BACKGROUND``, with its own voxel (``background_voxel``).
 
+Scene level (:class:`SceneTSDF`, ``priorlib-map --method tsdf-scene``): the paper's TSDF row of
+Table 3 is one volume for the whole scene at 1 cm — every pixel with depth, objects and
+background alike, masks unused — meshed by marching cubes with no post-processing, track id
+``SCENE`` (``meshes/scene.ply``).
+
 :class:`ObjectTSDF` has the mapper's interface (``add_frame`` returns the same report keys,
 ``mesh`` a :class:`trimesh.Trimesh` in the world frame), so ``priorlib-map --method tsdf``
 writes the same output for ``priorlib evaluate``.
@@ -32,10 +37,12 @@ import numpy as np
 from online.camera import backproject_depth, invert_pose
 from online.views import to_uint8
 
-__all__ = ["TSDFConfig", "ObjectTSDF"]
+__all__ = ["TSDFConfig", "ObjectTSDF", "SceneTSDF", "SCENE"]
 
 BACKGROUND = -1
 """Track id of the background volume (as :data:`online.mapper.BACKGROUND`)."""
+SCENE = -2
+"""Track id of the single scene volume of :class:`SceneTSDF`."""
 
 
 @dataclass
@@ -182,6 +189,30 @@ class ObjectTSDF:
         rgb = to_uint8(c)
         rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
         return trimesh.Trimesh(v, f, vertex_colors=rgba, process=False)
+
+
+class SceneTSDF(ObjectTSDF):
+    """One TSDF volume for the whole scene (track id ``SCENE``) at ``cfg.voxel`` (the paper's
+    scene-level baseline: 1 cm): every pixel with depth in (0, ``max_depth``] is fused, the
+    instance masks are not used. Same interface as :class:`ObjectTSDF`."""
+
+    def add_frame(
+        self,
+        color: np.ndarray,  # (H, W, 3) float in [0, 1] or uint8 (/ 255)
+        depth: np.ndarray,  # (H, W) float z-depth in metres, 0 = invalid
+        instances: np.ndarray,  # (H, W) int instance ids (unused but checked)
+        K: np.ndarray,  # (3, 3)
+        T_world_cam: np.ndarray,  # (4, 4) camera-to-world
+    ) -> dict:
+        """Fuse one frame into the scene volume. Returns ``{"observed": [SCENE] (or [] when
+        no pixel has depth), "keyframes": [], "restarts": []}``."""
+        color, depth, instances = _check_frame(color, depth, instances, K, T_world_cam)
+        valid = (depth > 0) & (depth <= self.cfg.max_depth)
+        if not valid.any():
+            return {"observed": [], "keyframes": [], "restarts": []}
+        self._fuse(SCENE, color, depth, valid, K, invert_pose(T_world_cam), T_world_cam)
+        self.frames[SCENE] = self.frames.get(SCENE, 0) + 1
+        return {"observed": [SCENE], "keyframes": [], "restarts": []}
 
 
 def _canonical(v: np.ndarray, f: np.ndarray, c: np.ndarray):

@@ -4,7 +4,9 @@ Each RUN is a ``priorlib evaluate`` output folder (with ``metrics.json``) or a `
 folder holding one in ``eval/``. For every protocol that all runs were scored under, one row per
 run: the mean accuracy, completion and completion ratios **over the objects every run
 reconstructed** (means over different object sets are not comparable: a method that leaves out
-its hardest object looks better), then how many objects it scored and missed. The object-level
+its hardest object looks better), then how many objects it scored and missed. A
+``priorlib-map --seeds N`` folder is one row: the mean ± sample standard deviation of its
+runs' means (the paper averages its scene-level results over 5 runs). The object-level
 rows stay in each run's own ``summary.md``. The method of a map (``report.json``) names its row
 beside its folder. Writes the tables as Markdown to ``-o`` (atomically) and prints them.
 Exit 2 when a run has no metrics, the runs were scored against different scenes or share no
@@ -33,8 +35,24 @@ def register(subparsers) -> None:
     p.set_defaults(func=run)
 
 
-def load_run(path: Path) -> tuple[str, dict]:
-    """(row label, metrics.json document) of one run folder."""
+def load_run(path: Path, eval_root: Path | None = None) -> tuple[str, list[dict]]:
+    """(row label, its metrics.json documents) of one run folder: one document, or one per
+    run of a ``priorlib-map --seeds N`` folder (``seeds.json``; each run's ``eval/``, or
+    ``eval_root/<run>`` where ``priorlib evaluate -o`` put them)."""
+    if (path / "seeds.json").is_file():
+        runs = read_json(path / "seeds.json", what="seeds.json").get("runs")
+        if not (isinstance(runs, list) and runs and all(isinstance(r, str) for r in runs)):
+            raise InputError(path / "seeds.json", "'runs' must be a non-empty list of folders")
+        docs = [_load_one(eval_root / r if eval_root else path / r)[1] for r in runs]
+        label = _load_one(eval_root / runs[0] if eval_root else path / runs[0])[0]
+        label = label.replace(runs[0], path.name, 1)
+        return f"{label} x{len(runs)}", docs
+    label, doc = _load_one(path)
+    return label, [doc]
+
+
+def _load_one(path: Path) -> tuple[str, dict]:
+    """(row label, metrics.json document) of one evaluated map."""
     for metrics in (path / "metrics.json", path / "eval" / "metrics.json"):
         if metrics.is_file():
             break
@@ -72,30 +90,50 @@ def _check_doc(path: Path, doc: dict) -> None:
                              "to their metrics, 'missing' be a list")  # fmt: skip
 
 
-def compare(docs: list[tuple[str, dict]], protocols=None) -> dict:
+def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
     """Per protocol shared by all runs: the common objects and each run's means over them.
 
-    Returns ``{protocol: {"common": [ids], "rows": [{"run", "n_objects", "missing",
-    <metric>: mean over common}]}}``.
+    A run is (label, documents): one evaluation, or one per seed. Over the objects every
+    document of every run scored (``common``), each document's mean m_s; the run's row holds
+    mean_s m_s and, over S > 1 documents, the spread ``<metric>_std`` = sqrt(Σ (m_s − m̄)² /
+    (S − 1)) (sample standard deviation; 0 for one document).
+
+    Returns ``{protocol: {"common": [ids], "rows": [{"run", "runs", "n_objects", "missing",
+    <metric>, <metric>_std}]}}`` (``n_objects`` / ``missing``: means over the documents).
     """
-    shared = [p for p in docs[0][1] if not p.endswith("_path")
-              and all(isinstance(d.get(p), dict) for _, d in docs)]  # fmt: skip
+    docs = [d for _, ds in groups for d in ds]
+    shared = [p for p in docs[0] if not p.endswith("_path")
+              and all(isinstance(d.get(p), dict) for d in docs)]  # fmt: skip
     if protocols is not None:
         shared = [p for p in shared if p in protocols]
     out = {}
     for proto in shared:
-        common = set.intersection(*(set(d[proto]["objects"]) for _, d in docs))
+        common = set.intersection(*(set(d[proto]["objects"]) for d in docs))
         common = sorted(common, key=lambda k: (not k.lstrip("-").isdigit(), k.zfill(8)))
         rows = []
-        for label, d in docs:
-            objs = d[proto]["objects"]
-            row = {"run": label, "n_objects": len(objs), "missing": len(d[proto]["missing"])}
+        for label, ds in groups:
+            row = {"run": label, "runs": len(ds),
+                   "n_objects": float(np.mean([len(d[proto]["objects"]) for d in ds])),
+                   "missing": float(np.mean([len(d[proto]["missing"]) for d in ds]))}  # fmt: skip
             for _, key in _COLS:
-                vals = [objs[k][key] for k in common]
-                row[key] = float(np.mean(vals)) if vals else float("nan")
+                per = [float(np.mean([d[proto]["objects"][k][key] for k in common]))
+                       if common else float("nan") for d in ds]  # fmt: skip
+                row[key] = float(np.mean(per))
+                row[f"{key}_std"] = float(np.std(per, ddof=1)) if len(per) > 1 else 0.0
             rows.append(row)
         out[proto] = {"common": common, "rows": rows}
     return out
+
+
+def _cells(r: dict) -> list[str]:
+    """The metric cells of a row: ``mean`` or, for several runs, ``mean ± spread``."""
+    if r["runs"] == 1:
+        return [f"{r[k]:.2f}" for _, k in _COLS]
+    return [f"{r[k]:.2f} ± {r[k + '_std']:.2f}" for _, k in _COLS]
+
+
+def _count(v: float) -> str:
+    return f"{v:g}" if float(v).is_integer() else f"{v:.1f}"
 
 
 def to_markdown(table: dict) -> str:
@@ -106,8 +144,10 @@ def to_markdown(table: dict) -> str:
                   "| run | " + " | ".join(c for c, _ in _COLS) + " | objects | missing |",
                   "|---" * (len(_COLS) + 3) + "|"]  # fmt: skip
         for r in t["rows"]:
-            vals = " | ".join(f"{r[k]:.2f}" for _, k in _COLS)
-            lines.append(f"| {r['run']} | {vals} | {r['n_objects']} | {r['missing']} |")
+            lines.append(f"| {r['run']} | {' | '.join(_cells(r))} | {_count(r['n_objects'])} | "
+                         f"{_count(r['missing'])} |")  # fmt: skip
+        if any(r["runs"] > 1 for r in t["rows"]):
+            lines += ["", "x N: mean ± sample standard deviation over N runs (seeds)."]
         lines.append("")
     return "\n".join(lines)
 
@@ -116,7 +156,7 @@ def run(args: argparse.Namespace) -> int:
     from online.atomic import write_text
 
     docs = [load_run(p) for p in args.runs]
-    scenes = {str(Path(d["scene_path"]).resolve()) for _, d in docs}
+    scenes = {str(Path(d["scene_path"]).resolve()) for _, ds in docs for d in ds}
     if len(scenes) > 1:
         raise InputError(args.runs[0], f"the runs were scored against different scenes: "
                          f"{sorted(scenes)}")  # fmt: skip
@@ -126,11 +166,12 @@ def run(args: argparse.Namespace) -> int:
     md = to_markdown(table)
     if args.out is not None:
         write_text(args.out, md)
-    _print(table)
+    print_table(table)
     return 0
 
 
-def _print(table: dict) -> None:
+def print_table(table: dict) -> None:
+    """The :func:`compare` result as rich tables on stdout."""
     from rich.console import Console
     from rich.table import Table
 
@@ -140,6 +181,5 @@ def _print(table: dict) -> None:
         for col in (*(c for c, _ in _COLS), "objects", "missing"):
             tab.add_column(col, justify="right")
         for r in t["rows"]:
-            tab.add_row(r["run"], *(f"{r[k]:.2f}" for _, k in _COLS), str(r["n_objects"]),
-                        str(r["missing"]))  # fmt: skip
+            tab.add_row(r["run"], *_cells(r), _count(r["n_objects"]), _count(r["missing"]))
         Console().print(tab)

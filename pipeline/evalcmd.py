@@ -8,11 +8,17 @@ the ground-truth objects of a Replica-format scene, a ScanNet scan, or a folder 
   and stray pieces go, as in the paper's evaluation), nothing culled;
 * ``seen``: the same, with both meshes culled to what the sequence's frames saw (τ = 2 cm);
   the sequence defaults to the one named in ``MAP/report.json``;
-* ``vmap``: every non-background object uncleaned, the reconstruction cropped to the box,
-  10k points (vMAP's protocol);
+* ``vmap``: every non-background object uncleaned, the reconstruction cut to the ground
+  truth's oriented box enlarged by 1/0.9, always 10k points (vMAP's protocol, Table 2);
 * ``scene`` / ``scene-seen``: scene level (the paper's Table 3): every mesh of the map, the
   background's (``priorlib-map --background``) included, against the whole scene mesh,
   ``--scene-points`` (200k) points, nothing culled / both culled with τ = 3 cm.
+
+``--points 0`` scores whole / seen on the full meshes (every vertex, exact point–triangle
+distances) instead of 10k samples. A MAP written with ``priorlib-map --seeds N``
+(``seeds.json``) is scored run by run (``MAP/seed_<k>/eval``, or ``OUT/seed_<k>``) and the mean
+± standard deviation over the runs is printed (``priorlib compare`` puts such groups side by
+side).
 
 Writes, atomically, ``OUT/metrics.json`` (per protocol: each object's accuracy, completion,
 CR@1/5 cm and the means), ``OUT/summary.md`` (the same as Markdown tables), ``OUT/config.yaml``, ``OUT/heatmaps/obj_<id>_{accuracy,completion}.ply``
@@ -33,6 +39,8 @@ import numpy as np
 from online.errors import InputError
 
 PROTOCOLS = ("whole", "seen", "vmap", "scene", "scene-seen")
+VMAP_POINTS = 10000
+"""Points per mesh of the vmap protocol (vMAP's ``eval_3D_obj.py``: N = 10k for objects)."""
 _EL = np.radians(35.0)  # elevation of the contact sheet's camera
 
 
@@ -50,7 +58,8 @@ def register(subparsers) -> None:
                    help="protocols (default: whole, and seen when a sequence is known)")  # fmt: skip
     p.add_argument("--only", type=int, nargs="+", default=None, metavar="ID",
                    help="score only these instance ids (e.g. RO-MAP's object subsets)")  # fmt: skip
-    p.add_argument("--points", type=int, default=10000, help="points sampled per mesh")
+    p.add_argument("--points", type=int, default=10000,
+                   help="points sampled per mesh (0: the full meshes; vmap: always 10000)")  # fmt: skip
     p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
     p.add_argument("--scene-points", type=int, default=200000, help="points per scene mesh")
     p.add_argument("--scene-tau", type=float, default=0.03, help="scene culling tolerance")
@@ -104,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
     from pipeline.groundtruth import load_reconstructions
 
     _check_flags(args)
+    if (args.map / "seeds.json").is_file():
+        return _run_seeds(args)
     check_out_dir(args.out or args.map / "eval", "metrics.json")
     pred = load_reconstructions(args.map)
     seq_path = _sequence_path(args)
@@ -136,9 +147,33 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _run_seeds(args: argparse.Namespace) -> int:
+    """A ``--seeds`` map: each run scored as a map of its own, then the mean ± spread."""
+    from copy import copy
+
+    from online.atomic import read_json
+    from pipeline.comparecmd import compare, load_run, print_table
+
+    doc = read_json(args.map / "seeds.json", what="seeds.json")
+    runs = doc.get("runs")
+    if not (isinstance(runs, list) and runs and all(isinstance(r, str) for r in runs)):
+        raise InputError(args.map / "seeds.json", "'runs' must be a non-empty list of folders")
+    for r in runs:
+        if not (args.map / r / "report.json").is_file():
+            raise InputError(args.map / r, "listed in seeds.json but not a priorlib-map output")
+    for r in runs:
+        sub = copy(args)
+        sub.map, sub.out, sub.quiet = args.map / r, (args.out / r if args.out else None), True
+        run(sub)
+    group = load_run(args.map, args.out)
+    if not args.quiet:
+        print_table(compare([group], args.protocol))
+    return 0
+
+
 def _check_flags(args) -> None:
     """Numeric options out of range: InputError (exit 2) before anything is read."""
-    for flag, v, ok in (("--points", args.points, args.points >= 1),
+    for flag, v, ok in (("--points", args.points, args.points >= 0),
                         ("--scene-points", args.scene_points, args.scene_points >= 1),
                         ("--stride", args.stride, args.stride >= 1),
                         ("--heat-max", args.heat_max, args.heat_max > 0),
@@ -171,7 +206,9 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     if args.only is not None:
         gt = {k: v for k, v in gt.items() if k in set(args.only)}
     pcfg = EvalConfig(**{**cfg.__dict__, "crop": not clean})
-    objs = {k: v for k, v in pred.items() if k != "background"}
+    if not clean:
+        pcfg.n_points = VMAP_POINTS
+    objs = {k: v for k, v in pred.items() if isinstance(k, int)}
     if args.only is not None:
         objs = {k: v for k, v in objs.items() if k in set(args.only)}
     res = evaluate_objects(objs, gt, pcfg, frames)

@@ -28,8 +28,9 @@ SCANNET_BACKGROUND = ("wall", "floor", "ceiling")
 
 
 def load_reconstructions(map_dir: Path) -> dict:
-    """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``, and the background's
-    (``background.ply|.glb``) under ``"background"``."""
+    """``{instance id: trimesh}`` of ``map_dir/meshes/obj_<id>.ply|.glb``, the background's
+    (``background.ply|.glb``) under ``"background"`` and a scene-level mesh
+    (``scene.ply|.glb``, ``priorlib-map --method tsdf-scene``) under ``"scene"``."""
     if not (map_dir / "meshes").is_dir():
         raise InputError(map_dir, "no meshes/ folder: not an output of priorlib-map")
     return load_meshes(map_dir / "meshes")
@@ -43,7 +44,7 @@ def load_meshes(folder: Path) -> dict:
 
     out = {}
     for path in sorted(folder.iterdir()):
-        m = re.fullmatch(r"(?:obj_(\d+)|background)\.(ply|glb)", path.name)
+        m = re.fullmatch(r"(?:obj_(\d+)|(background|scene))\.(ply|glb)", path.name)
         if m is None:
             continue
         try:
@@ -52,7 +53,7 @@ def load_meshes(folder: Path) -> dict:
             raise InputError(path, f"cannot read mesh ({exc})") from exc
         if not np.isfinite(np.asarray(mesh.vertices)).all():
             raise InputError(path, "mesh has non-finite vertices")
-        out[int(m.group(1)) if m.group(1) else "background"] = mesh
+        out[int(m.group(1)) if m.group(1) else m.group(2)] = mesh
     return out
 
 

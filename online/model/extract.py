@@ -1,8 +1,16 @@
 """Mesh extraction from an object model: marching cubes on its occupancy (level 0.5).
 
-The box [b_min, b_max] is sampled on a regular grid — ``voxel`` metres apart (5 mm default,
-as vMAP) or ``grid`` points per axis (64³, RO-MAP's protocol) — padded with one layer of
-empty cells so surfaces touching the box still close; vertices are placed in the scene's
+The box [b_min, b_max] (the model's, or a given ``box``) is sampled on a regular grid —
+``voxel`` metres apart (5 mm default) or ``grid`` points per axis (64³, RO-MAP's protocol) —
+padded with one layer of empty cells so surfaces touching the box still close. Per axis d,
+
+    voxel mode:  n_d = min(max(ceil((hi_d − lo_d) / voxel) + 1, 2), max_side),
+                 spacing_d = voxel, or (hi_d − lo_d) / (n_d − 1) where the cap applies;
+    grid mode:   n_d = grid,  spacing_d = (hi_d − lo_d) / (grid − 1)
+
+(``max_side`` = 256: the paper's vMAP protocol, "5 mm but at most 256 points per side"; vMAP
+itself always meshes 256³). Vertices are placed in the scene's world frame and coloured by
+the appearance head; vertices are placed in the scene's
 world frame and coloured by the appearance head. Faces wind counter-clockwise seen from
 outside (normals point towards decreasing occupancy).
 
@@ -18,29 +26,52 @@ from __future__ import annotations
 import numpy as np
 import torch
 
-__all__ = ["occupancy_grid", "extract_mesh"]
+__all__ = ["grid_layout", "occupancy_grid", "extract_mesh"]
 
 
-@torch.no_grad()
-def occupancy_grid(model, voxel: float | None = None, grid: int | None = None, chunk: int = 262144):
-    """Occupancy of a single-object model on a regular grid over its box.
-
-    Exactly one of ``voxel`` (metres) or ``grid`` (points per axis) must be given.
-    Returns: occ (nx, ny, nz) float32, origin (3,) world of index (0, 0, 0), spacing (3,).
-    """
+def grid_layout(lo: np.ndarray, hi: np.ndarray, voxel: float | None = None,
+                grid: int | None = None, max_side: int | None = None):  # fmt: skip
+    """Points per axis n (3,) int and spacing (3,) float64 of the grid over [lo, hi] (3,)
+    (the module docstring's formulas). Exactly one of ``voxel`` or ``grid``."""
     if (voxel is None) == (grid is None):
         raise ValueError(f"give exactly one of voxel or grid, got voxel={voxel}, grid={grid}")
-    lo, hi = model.box_min, model.box_max
+    lo, hi = np.asarray(lo, np.float64), np.asarray(hi, np.float64)
     if voxel is not None:
-        if voxel <= 0:
+        if not voxel > 0:
             raise ValueError(f"voxel must be > 0, got {voxel}")
-        n = np.maximum(np.ceil((hi - lo) / voxel).astype(int) + 1, 2)
+        n = np.maximum(np.ceil((hi - lo) / voxel - 1e-9).astype(int) + 1, 2)
         spacing = np.full(3, float(voxel))
+        if max_side is not None:
+            if max_side < 2:
+                raise ValueError(f"max_side must be ≥ 2, got {max_side}")
+            capped = n > max_side
+            n = np.minimum(n, max_side)
+            spacing = np.where(capped, (hi - lo) / (n - 1), spacing)
     else:
         if grid < 2:
             raise ValueError(f"grid must be ≥ 2, got {grid}")
         n = np.full(3, int(grid))
         spacing = (hi - lo) / (n - 1)
+    return n, spacing
+
+
+@torch.no_grad()
+def occupancy_grid(model, voxel: float | None = None, grid: int | None = None, chunk: int = 262144,
+                   max_side: int | None = None, box=None):  # fmt: skip
+    """Occupancy of a single-object model on a regular grid over its box (or ``box`` =
+    (lo (3,), hi (3,)) in the model's frame).
+
+    Exactly one of ``voxel`` (metres) or ``grid`` (points per axis) must be given;
+    ``max_side`` caps the points per axis in voxel mode (:func:`grid_layout`).
+    Returns: occ (nx, ny, nz) float32, origin (3,) world of index (0, 0, 0), spacing (3,).
+    """
+    if box is None:
+        lo, hi = model.box_min, model.box_max
+    else:
+        lo, hi = (np.asarray(b, np.float64).reshape(3) for b in box)
+        if not np.all(hi > lo):
+            raise ValueError(f"empty box: min {lo.tolist()} max {hi.tolist()}")
+    n, spacing = grid_layout(lo, hi, voxel, grid, max_side)
     if int(np.prod(n)) > 512**3:
         raise ValueError(f"grid {n.tolist()} too large (voxel {voxel}); use a larger voxel")
     axes = [lo[d] + spacing[d] * np.arange(n[d]) for d in range(3)]
@@ -67,12 +98,15 @@ def extract_mesh(
     level: float = 0.5,
     color: bool = True,
     fill_cavities: bool = True,
+    max_side: int | None = None,
+    box=None,
 ):
     """Marching-cubes mesh of a single-object model, in world coordinates.
 
     Args: voxel (metres) or grid (points per axis; overrides voxel when given); level: the
     occupancy iso-value; color: colour vertices with the appearance head; fill_cavities: see
-    the module docstring.
+    the module docstring; max_side: at most this many points per axis in voxel mode; box:
+    (lo, hi) to mesh instead of the model's box.
     Returns: ``trimesh.Trimesh`` (vertex colours uint8 RGBA when ``color``); empty when the
     occupancy never crosses ``level``.
     """
@@ -81,7 +115,7 @@ def extract_mesh(
 
     if grid is not None:
         voxel = None
-    occ, origin, spacing = occupancy_grid(model, voxel=voxel, grid=grid)
+    occ, origin, spacing = occupancy_grid(model, voxel=voxel, grid=grid, max_side=max_side, box=box)
     vol = np.pad(occ, 1, constant_values=0.0)
     if fill_cavities:
         from scipy.ndimage import binary_fill_holes
