@@ -233,6 +233,7 @@ def _run_seeds(args: argparse.Namespace) -> int:
         for k, s in enumerate(seeds):
             sub = copy(args)
             sub.out, sub.seed, sub.seeds = tmp / f"seed_{k}", s, 1
+            sub.shown = args.out / f"seed_{k}"  # the path once in place, for messages
             print(f"priorlib-map: run {k + 1}/{len(seeds)}, seed {s}", file=sys.stderr)
             _run_one(sub)
         doc = {"seeds": seeds, "runs": [f"seed_{k}" for k in range(len(seeds))],
@@ -279,7 +280,7 @@ def _run_one(args: argparse.Namespace) -> int:
     if args.background and BACKGROUND not in log:
         print("priorlib-map: warning: --background, but no frame had background pixels with "
               "depth", file=sys.stderr)  # fmt: skip
-    print(f"{args.out}: {n_obj} objects{extra} from {len(idx)} frames")
+    print(f"{getattr(args, 'shown', args.out)}: {n_obj} objects{extra} from {len(idx)} frames")
     return 0
 
 

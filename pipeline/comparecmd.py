@@ -175,6 +175,9 @@ def print_table(table: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
+    console = Console()
+    if not console.is_terminal:  # a pipe or a file: no wrapping inside "mean ± spread" cells
+        console = Console(width=160)
     for proto, t in table.items():
         tab = Table(title=f"{proto}: means over {len(t['common'])} common objects")
         tab.add_column("run", no_wrap=True)
@@ -182,4 +185,4 @@ def print_table(table: dict) -> None:
             tab.add_column(col, justify="right")
         for r in t["rows"]:
             tab.add_row(r["run"], *_cells(r), _count(r["n_objects"]), _count(r["missing"]))
-        Console().print(tab)
+        console.print(tab)
