@@ -164,3 +164,21 @@ def test_the_1cm_scene_tsdf_by_hand():
     np.testing.assert_allclose(np.diff(np.unique(np.round(vo[:, 0], 6))), 0.005, atol=1e-6)
     # no depth: nothing fused, said
     assert scene.add_frame(color, np.zeros((H, W)), inst, K, np.eye(4))["observed"] == []
+
+
+def test_the_paper_map_profile_holds_the_papers_values():
+    """workflows/paper-map.yaml, read as priorlib-map --config reads it, against the
+    supplementary's numbers (§3.1, §3.4)."""
+    from pathlib import Path
+
+    from online.mapcmd import load_config
+
+    c = load_config(Path(__file__).parents[2] / "workflows" / "paper-map.yaml")
+    assert (c.keyframe_every, c.max_keyframes, c.steps_per_frame, c.keyframes_per_step) == (
+        25, 20, 3, 6)  # fmt: skip
+    assert (c.min_pixels, c.background_keyframe_every, c.model.box_margin) == (100, 50, 0.1)
+    assert c.fill_cavities is False  # no mesh post-processing
+    f = c.fit
+    assert (f.rays, f.n_surface, f.n_near) == (9600, 13, 1)
+    assert 3 * f.sigma == pytest.approx(0.05)
+    assert (f.lr_grid, f.lr_mlp, f.weight_decay) == (5e-3, 3.5e-4, 0.1)
