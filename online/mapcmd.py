@@ -271,7 +271,8 @@ def _run_one(args: argparse.Namespace) -> int:
         if faces == 0:
             print(f"priorlib-map: warning: the scene volume is empty ({len(idx)} frames, no "
                   "depth fused or no surface)", file=sys.stderr)  # fmt: skip
-        print(f"{args.out}: one scene mesh ({faces} faces) from {len(idx)} frames")
+        shown = getattr(args, "shown", args.out)
+        print(f"{shown}: one scene mesh ({faces} faces) from {len(idx)} frames")
         return 0
     if n_obj == 0:
         print(f"priorlib-map: warning: no object was observed in {len(idx)} frames (an object "
@@ -408,7 +409,8 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "erode": args.erode, "frames_used": n_frames, "timing": timing,
-               "objects": {str(k): v for k, v in sorted(log.items()) if k >= 0}}  # fmt: skip
+               "objects": {str(k): v for k, v in sorted(log.items())
+                           if k not in (BACKGROUND, SCENE)}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         if SCENE in log:

@@ -18,6 +18,8 @@ from online.mapcmd import main
         (["--intrinsics", "0", "0", "1", "1"], "FX and FY must be > 0"),
         (["--erode", "-1"], "--erode must be >= 0"),
         (["--oracle-priors"], "--oracle-priors needs --library"),
+        (["--seeds", "0"], "--seeds must be >= 1, got 0"),
+        (["--max-side", "1"], "--max-side must be >= 2, got 1"),
     ],
 )
 def test_bad_flags_exit_2_before_reading_anything(tmp_path, capsys, flags, message):

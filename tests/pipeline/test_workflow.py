@@ -10,7 +10,12 @@ from pipeline.workflow import load_workflow, workflow_from_dict
 ROOT = Path(__file__).resolve().parents[2]
 
 
-@pytest.mark.parametrize("path", sorted((ROOT / "workflows").glob("*.yaml")), ids=lambda p: p.name)
+BUILD_WORKFLOWS = sorted(p for p in (ROOT / "workflows").glob("*.yaml")
+                         if not p.name.endswith("-map.yaml"))  # fmt: skip
+"""Build workflows; ``*-map.yaml`` are priorlib-map configs (tests/online/test_protocols.py)."""
+
+
+@pytest.mark.parametrize("path", BUILD_WORKFLOWS, ids=lambda p: p.name)
 def test_bundled_workflows_load(path):
     wf = load_workflow(path)
     assert wf.name and set(wf.stages) >= {"clean", "render"}
