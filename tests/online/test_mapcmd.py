@@ -23,6 +23,8 @@ from online.mapcmd import main
         (["--async-priors"], "--async-priors goes with --library"),
         (["--library", "l.h5", "--retrieval", "clip"], "--retrieval clip needs --encoder"),
         (["--library", "l.h5", "--oracle-priors", "--retrieval", "geometry"], "no --retrieval"),
+        (["--seeds", "0"], "--seeds must be >= 1, got 0"),
+        (["--max-side", "1"], "--max-side must be >= 2, got 1"),
     ],
 )
 def test_bad_flags_exit_2_before_reading_anything(tmp_path, capsys, flags, message):
