@@ -78,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
     p.add_argument("--background", action="store_true",
                    help="also map the background (ignored ids) into meshes/background.*")  # fmt: skip
+    p.add_argument("--background-box", type=float, nargs=6, default=None,
+                   metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="world box of the background model (a bound per scene, as vMAP's "
+                   "configs); default: from its first observation, grown online")  # fmt: skip
     p.add_argument("--background-voxel", type=float, default=0.02,
                    help="background mesh voxel size in metres")  # fmt: skip
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
@@ -124,6 +128,9 @@ def _config(args):
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     if args.background:
         cfg = replace(cfg, background=True)
+    if args.background_box is not None:
+        b = args.background_box
+        cfg = replace(cfg, background_box=(tuple(b[:3]), tuple(b[3:])))
     return cfg
 
 
@@ -135,7 +142,8 @@ def _tsdf_config(args):
 
     for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
                     ("--keyframe-every", args.keyframe_every), ("--device", args.device),
-                    ("--steps-per-frame", args.steps_per_frame)):  # fmt: skip
+                    ("--steps-per-frame", args.steps_per_frame),
+                    ("--background-box", args.background_box)):  # fmt: skip
         if v is not None:
             raise InputError(None, f"{flag} is for --method neural, not tsdf")
     cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
@@ -159,27 +167,6 @@ def load_config(path: Path, cls=None):
         return from_dict(cls or MapperConfig, data if data is not None else {})
     except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
         raise InputError(path, f"not a mapper config ({' '.join(str(exc).split())})") from exc
-
-
-def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 0.5,
-                   margin: float = 0.05) -> tuple[tuple, tuple]:  # fmt: skip
-    """A box for the background model from the sequence itself (vMAP sets one per scene): the
-    ``q`` / 100 − ``q`` percentiles of the background points of every ``every``-th frame, each
-    side widened by ``margin`` of the extent. Returns (min xyz, max xyz)."""
-    from online.camera import backproject_depth
-
-    pts = []
-    for i in idx[::every]:
-        f = seq[i]
-        bg = np.isin(f.instances, list(ignore_ids)) & (f.depth > 0)
-        p = backproject_depth(np.where(bg, f.depth, 0.0), f.K, f.T_world_cam)
-        pts.append(p[:: max(1, len(p) // 20000)])
-    pts = np.concatenate(pts) if pts else np.zeros((0, 3))
-    if len(pts) < 100:
-        raise InputError(seq.root, "too few background pixels with depth for --background")
-    lo, hi = np.percentile(pts, q, axis=0), np.percentile(pts, 100 - q, axis=0)
-    pad = (hi - lo) * margin + 0.01
-    return tuple((lo - pad).tolist()), tuple((hi + pad).tolist())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -236,6 +223,11 @@ def _check_flags(args) -> None:
             raise InputError(None, f"--device: {exc}") from exc
     if args.intrinsics and not (args.intrinsics[0] > 0 and args.intrinsics[1] > 0):
         raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {args.intrinsics[:2]}")
+    if args.background_box is not None:
+        b = np.asarray(args.background_box)
+        if not (np.isfinite(b).all() and (b[3:] > b[:3]).all()):
+            raise InputError(None, f"--background-box: need X0 Y0 Z0 < X1 Y1 Z1, finite, got "
+                             f"{b.tolist()}")  # fmt: skip
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
     if args.async_priors and (args.encoder is None or args.oracle_priors):
@@ -267,13 +259,10 @@ def _make_mapper(args, seq, idx):
 
         cfg = _tsdf_config(args)
         return cfg, ObjectTSDF(cfg)
-    from dataclasses import replace
 
     from online.mapper import ObjectMapper
 
     cfg = _config(args)
-    if cfg.background and cfg.background_box is None:
-        cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
     return cfg, ObjectMapper(cfg)
 
 
@@ -338,9 +327,18 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                "erode": args.erode, "frames_used": n_frames, "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
-            doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
+            doc["background"] = {**log[BACKGROUND], "box": _background_box(mapper)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
         (tmp / "config.yaml").write_text(dump_yaml(cfg))
+
+
+def _background_box(mapper):
+    """The background model's final (min xyz, max xyz) box (given, or grown online), None for
+    the TSDF (no box)."""
+    t = getattr(mapper, "tracks", {}).get(BACKGROUND)
+    if t is None:
+        return None
+    return (np.asarray(t.model.box_min).tolist(), np.asarray(t.model.box_max).tolist())
 
 
 def _priors(args):

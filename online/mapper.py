@@ -9,8 +9,10 @@ K, ``T_world_cam`` — and:
    model whose box is the observation's back-projected points with the model's 10 % margin,
    grown by ``box_growth`` about its centre (the object is still being discovered);
 2. **keyframes** (vMAP's criterion, as the paper): the first observation of an object and every
-   ``keyframe_every``-th frame (25) are kept, at most ``max_keyframes`` (20) per object, the
-   oldest but the first dropped. A view is stored cropped to the image of the model's box and
+   ``keyframe_every``-th frame (25) are kept — frames of the stream, or with
+   ``keyframe_count="object"`` the object's own observations as vMAP counts — at most
+   ``max_keyframes`` (20) per object, the oldest but the first dropped (``keyframe_prune``:
+   vMAP's random one but the two newest). A view is stored cropped to the image of the model's box and
    the instance mask (its K shifted), with its :class:`~online.model.sampling.RayPool`;
 3. **fitting**: ``steps_per_frame`` (3) steps for all tracked objects at once — their models
    stacked (:meth:`ObjectModel.stack`) ``batch`` at a time (all on a GPU, one on the CPU), one
@@ -46,6 +48,7 @@ when to try is the caller's (the paper suggests a separate thread).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 import torch
@@ -69,8 +72,17 @@ class MapperConfig:
 
     keyframe_every: int = 25
     """Every n-th frame is a keyframe for the objects it shows (vMAP: 25)."""
+    keyframe_count: Literal["frame", "object"] = "frame"
+    """What ``keyframe_every`` counts. ``frame``: frame f of the stream is a keyframe for the
+    objects it shows when f % n = 0 (and an object's first observation is one). ``object``
+    (vMAP): an object's k-th observation (k = 0, 1, ...) is a keyframe when k % n = 0, so an
+    object seen in frames 7, 9, 40, ... keyframes its 1st, 26th, 51st ... view."""
     max_keyframes: int = 20
     """Keyframes kept per object (vMAP: 20)."""
+    keyframe_prune: Literal["oldest", "random"] = "oldest"
+    """Which keyframe goes when more than ``max_keyframes`` are kept. ``oldest``: the oldest
+    but the first; ``random`` (vMAP): one drawn uniformly among all but the two newest (the
+    first too), with the track's seeded generator."""
     steps_per_frame: int = 3
     """Optimisation steps per frame, all objects at once (paper: 3)."""
     keyframes_per_step: int = 6
@@ -213,7 +225,9 @@ class ObjectMapper:
         current[track.id] = pool
         track.frames_seen += 1
         rep["observed"].append(track.id)
-        if track.frames_seen == 1 or self.frame % every == 0:
+        k = track.frames_seen - 1  # this observation's number for the track
+        count = k if self.cfg.keyframe_count == "object" else self.frame
+        if k == 0 or count % every == 0:
             self._add_keyframe(track, view, pool)
             rep["keyframes"].append(track.id)
 
@@ -267,7 +281,11 @@ class ObjectMapper:
 
     def _add_keyframe(self, track: Track, view: ViewSet, pool: RayPool) -> None:
         track.keyframes.append((view, pool))
-        if len(track.keyframes) > self.cfg.max_keyframes:
+        if len(track.keyframes) <= self.cfg.max_keyframes:
+            return
+        if self.cfg.keyframe_prune == "random" and len(track.keyframes) > 2:
+            del track.keyframes[int(track.rng.integers(0, len(track.keyframes) - 2))]
+        else:
             del track.keyframes[1]  # the oldest but the first
 
     # --- priors ------------------------------------------------------------------------------
