@@ -175,6 +175,9 @@ def run(args: argparse.Namespace) -> int:
     _check_flags(args)
     check_out_dir(args.out, "report.json")
     seq = _open_sequence(args)
+    if getattr(seq, "has_labels", True) is False:
+        print(f"priorlib-map: warning: {args.sequence / 'label-filt'} not found: ScanNet's walls "
+              "and floors stay objects unless --ignore names their ids", file=sys.stderr)  # fmt: skip
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
         idx = idx[: args.frames]

@@ -27,11 +27,22 @@ import numpy as np
 from online.atomic import atomic_dir
 from online.errors import InputError
 
-__all__ = ["VMAP_BACKGROUND_CLASS_IDS", "REPLICA_K", "Frame", "VmapReplicaSequence",
+__all__ = ["VMAP_BACKGROUND_CLASS_IDS", "VMAP_BACKGROUND_CLASS_NAMES",
+           "VMAP_SCANNET_BACKGROUND_LABELS", "REPLICA_K", "Frame", "VmapReplicaSequence",
            "write_vmap_replica", "ScanNetSequence", "filter_object_depth", "erode_object_depth"]  # fmt: skip
 
 VMAP_BACKGROUND_CLASS_IDS = (5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79)
 """Replica class ids vMAP treats as background (walls, floor, ceiling, ...)."""
+
+VMAP_BACKGROUND_CLASS_NAMES = ("beam", "blinds", "curtain", "ceiling", "floor", "pillar", "vent",
+                               "wall", "wall-plug", "window", "rug", "switch")  # fmt: skip
+"""The names of :data:`VMAP_BACKGROUND_CLASS_IDS` in Replica's class table (vMAP's comment in
+its ``dataset.py``), to find them in a scene whose class numbering differs."""
+
+VMAP_SCANNET_BACKGROUND_LABELS = (0, 1, 3, 16, 21, 41, 128, 161, 232)
+"""ScanNet ``label-filt`` ids vMAP sends to the background (its ``dataset.py``, ids of
+scannetv2-labels.combined.tsv): 0 unannotated, 1 wall, 3 floor, 16 window, 21 curtain, 41
+ceiling, 128 shower walls, 161 doorframe, 232 light switch."""
 
 REPLICA_K = np.array([[600.0, 0.0, 599.5], [0.0, 600.0, 339.5], [0.0, 0.0, 1.0]])
 """Intrinsics of Replica's sequences (1200×680)."""
@@ -81,35 +92,32 @@ class _Sequence:
 class VmapReplicaSequence(_Sequence):
     """A sequence in vMAP's Replica layout (module docstring): ``len(seq)``, ``seq[i]``, iteration.
 
+    As lenient as vMAP's reader: the frame count is the number of ``depth/depth_{i}.png`` files
+    (rows of ``traj_w_c.txt`` beyond it are fine, fewer are an error), and the trajectory may
+    hold one 4×4 matrix per line (16 numbers) or per 4 lines (4 numbers each).
+
+    Background classes: ``background_class_ids`` if given; else, when ``info_semantic.json``
+    (Replica's class table, ``classes[]`` with ``id`` and ``name``) lies in the folder, the ids
+    whose name is one of :data:`VMAP_BACKGROUND_CLASS_NAMES` (a scene numbering its classes
+    otherwise keeps its objects); else Replica's ids :data:`VMAP_BACKGROUND_CLASS_IDS`.
+
     Args: root folder; K (3, 3) intrinsics (Replica's by default); background_class_ids;
     max_depth (metres).
     """
 
     def __init__(self, root: str | Path, K: np.ndarray | None = None,
-                 background_class_ids=VMAP_BACKGROUND_CLASS_IDS, max_depth: float = MAX_DEPTH):  # fmt: skip
+                 background_class_ids=None, max_depth: float = MAX_DEPTH):  # fmt: skip
         self.root = Path(root)
         traj = self.root / "traj_w_c.txt"
         if not traj.is_file():
             raise InputError(traj, "not found: not a vMAP Replica sequence")
-        import warnings
-
-        try:
-            with warnings.catch_warnings():  # numpy warns on an empty file: an error here
-                warnings.simplefilter("ignore", UserWarning)
-                rows = np.loadtxt(traj, ndmin=2)
-        except ValueError as exc:
-            raise InputError(traj, f"not a list of 4×4 matrices ({exc})") from exc
-        if rows.size == 0:
-            raise InputError(traj, "holds no poses")
-        if rows.shape[1] != 16:
-            raise InputError(traj, f"each line must hold 16 numbers, got {rows.shape[1]}")
-        bad = np.flatnonzero(~np.isfinite(rows).all(1))
-        if len(bad):
-            raise InputError(traj, f"line {bad[0] + 1} holds a non-finite number")
-        self.poses = rows.reshape(-1, 4, 4)
-        n_rgb = len(list((self.root / "rgb").glob("rgb_*.png")))
-        if n_rgb > len(self.poses):
-            raise InputError(traj, f"{len(self.poses)} poses for {n_rgb} frames in rgb/")
+        poses = read_trajectory(traj)
+        n = len(list((self.root / "depth").glob("depth_*.png")))
+        if n == 0:
+            raise InputError(self.root / "depth", "no depth_<i>.png frames")
+        if n > len(poses):
+            raise InputError(traj, f"{len(poses)} poses for {n} frames in depth/")
+        self.poses = poses[:n]
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
         if self.K.shape != (3, 3):
             raise ValueError(f"K must be (3, 3), got {self.K.shape}")
@@ -120,6 +128,8 @@ class VmapReplicaSequence(_Sequence):
             except (ValueError, KeyError, TypeError) as exc:
                 raise InputError(cam, f"needs a 3×3 'K' ({exc})") from exc
             _check_intrinsics(cam, self.K)
+        if background_class_ids is None:
+            background_class_ids = background_classes_by_name(self.root / "info_semantic.json")
         self.background = set(int(c) for c in background_class_ids)
         self.max_depth = max_depth
 
@@ -154,6 +164,44 @@ class VmapReplicaSequence(_Sequence):
         return d
 
 
+def read_trajectory(path: Path) -> np.ndarray:
+    """(N, 4, 4) camera-to-world poses of a trajectory file: one row-major 4×4 per line (16
+    numbers) or per 4 lines (4 numbers each, N = lines / 4); InputError naming the file."""
+    import warnings
+
+    try:
+        with warnings.catch_warnings():  # numpy warns on an empty file: an error here
+            warnings.simplefilter("ignore", UserWarning)
+            rows = np.loadtxt(path, ndmin=2)
+    except ValueError as exc:
+        raise InputError(path, f"not a list of 4×4 matrices ({exc})") from exc
+    if rows.size == 0:
+        raise InputError(path, "holds no poses")
+    if rows.shape[1] == 4 and len(rows) % 4 == 0:
+        rows = rows.reshape(-1, 16)
+    if rows.shape[1] != 16:
+        raise InputError(path, "each line must hold 16 numbers (a 4×4 matrix) or 4 (a row of "
+                         f"one; lines a multiple of 4), got {rows.shape[1]} × {len(rows)} lines")  # fmt: skip
+    bad = np.flatnonzero(~np.isfinite(rows).all(1))
+    if len(bad):
+        raise InputError(path, f"pose {bad[0]} holds a non-finite number")
+    return rows.reshape(-1, 4, 4)
+
+
+def background_classes_by_name(info: Path) -> tuple[int, ...]:
+    """The class ids of a Replica class table (``info_semantic.json``: ``classes[]`` with
+    ``id``, ``name``) whose names are vMAP's background classes
+    (:data:`VMAP_BACKGROUND_CLASS_NAMES`); Replica's ids when the file is absent."""
+    if not info.is_file():
+        return VMAP_BACKGROUND_CLASS_IDS
+    try:
+        classes = json.loads(info.read_text())["classes"]
+        table = {int(c["id"]): str(c["name"]).strip().lower() for c in classes}
+    except (ValueError, KeyError, TypeError) as exc:
+        raise InputError(info, f"needs 'classes' with 'id' and 'name' ({exc})") from exc
+    return tuple(sorted(i for i, n in table.items() if n in VMAP_BACKGROUND_CLASS_NAMES))
+
+
 def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
     from PIL import Image, UnidentifiedImageError
 
@@ -172,12 +220,14 @@ def _read(path: Path, dtypes, ndim: int) -> np.ndarray:
     return a
 
 
-def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
+def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None) -> None:
     """Write frames ((color (H, W, 3) in [0, 1], depth (H, W) metres, instances (H, W), K (3, 3),
     T_world_cam (4, 4)) tuples or :class:`Frame`) in vMAP's Replica layout, atomically (a
     temporary folder renamed into place), with the first frame's K in ``camera.json``.
-    ``classes``: optional per-frame (H, W) class-id images. Depth is stored in millimetres
-    (uint16, so ≤ 65.535 m). A frame of other shapes is a ValueError naming it."""
+    ``classes``: optional per-frame (H, W) class-id images; ``class_table``: optional
+    ``[{"id", "name"}, ...]`` written as ``info_semantic.json`` (background classes by name).
+    Depth is stored in millimetres (uint16, so ≤ 65.535 m). A frame of other shapes is a
+    ValueError naming it."""
     from PIL import Image
 
     with atomic_dir(root, "traj_w_c.txt") as tmp:
@@ -201,6 +251,9 @@ def write_vmap_replica(root: str | Path, frames, classes=None) -> None:
         np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
         if K0 is not None:
             (tmp / "camera.json").write_text(json.dumps({"K": K0.tolist()}))
+        if class_table is not None:
+            table = [{"id": int(c["id"]), "name": str(c["name"])} for c in class_table]
+            (tmp / "info_semantic.json").write_text(json.dumps({"classes": table}))
 
 
 def _check_intrinsics(path: Path, K: np.ndarray) -> None:
@@ -286,14 +339,28 @@ def erode_object_depth(depth: np.ndarray, instances: np.ndarray, pixels: int,
 class ScanNetSequence(_Sequence):
     """A ScanNet scan exported by its SensReader (``color/{i}.jpg``, ``depth/{i}.png`` uint16 mm,
     ``pose/{i}.txt`` 4×4 camera-to-world, ``intrinsic/intrinsic_depth.txt``,
-    ``instance-filt/{i}.png`` instance ids), at the depth camera's resolution: colour is resized
-    (bilinear) and instances (nearest) to the depth image, K is the depth intrinsics. Frames
-    whose pose is not finite (ScanNet marks lost tracking with −inf) are left out. With
+    ``instance-filt/{i}.png`` instance ids, optional ``label-filt/{i}.png`` label ids), read as
+    vMAP reads it:
+
+    * at the depth camera's resolution: colour resized (bilinear), instances and labels
+      (nearest) to the depth image, K the depth intrinsics;
+    * ``edge`` pixels (vMAP: 10) cropped from each side (invalid values on the colour image's
+      border), K's principal point shifted by ``edge``;
+    * depths beyond ``max_depth`` (vMAP and the paper: 6 m) invalid;
+    * with ``label-filt/``, pixels whose label is one of ``background_labels``
+      (:data:`VMAP_SCANNET_BACKGROUND_LABELS`: walls, floor, ceiling, ...) become id 0; without
+      it only ``ignore_ids`` of the mapper keep them out (:attr:`has_labels` says which);
+    * instance ids are ``instance-filt``'s: the scan's aggregation ``objectId + 1``, what
+      ``priorlib evaluate`` uses (vMAP adds one more: its id k is this reader's k − 1).
+
+    Frames whose pose is not finite (ScanNet marks lost tracking with −inf) are left out. With
     ``filter_depth`` (default, as the paper on ScanNet) :func:`filter_object_depth` cleans each
-    frame's depth.
+    frame's depth (after the background labels).
     """
 
-    def __init__(self, root: str | Path, filter_depth: bool = True):
+    def __init__(self, root: str | Path, filter_depth: bool = True, edge: int = 10,
+                 max_depth: float = 6.0,
+                 background_labels=VMAP_SCANNET_BACKGROUND_LABELS):  # fmt: skip
         self.root = Path(root)
         kpath = self.root / "intrinsic" / "intrinsic_depth.txt"
         if not kpath.is_file():
@@ -302,8 +369,15 @@ class ScanNetSequence(_Sequence):
             K4 = np.loadtxt(kpath).reshape(4, 4)
         except ValueError as exc:
             raise InputError(kpath, f"not a 4×4 matrix ({exc})") from exc
+        if edge < 0:
+            raise ValueError(f"edge must be >= 0, got {edge}")
+        self.edge, self.max_depth = int(edge), float(max_depth)
         self.K = K4[:3, :3].copy()
         _check_intrinsics(kpath, self.K)
+        self.K[0, 2] -= self.edge
+        self.K[1, 2] -= self.edge
+        self.has_labels = (self.root / "label-filt").is_dir()
+        self.background_labels = tuple(int(v) for v in background_labels)
         names = list((self.root / "pose").glob("*.txt"))
         odd = [p for p in names if not p.stem.isdigit()]
         if odd:
@@ -325,21 +399,40 @@ class ScanNetSequence(_Sequence):
                              "(ScanNet marks lost tracking with -inf)")  # fmt: skip
         self.filter_depth = filter_depth
 
-    def __getitem__(self, i: int) -> Frame:
+    def _depth(self, n: int) -> np.ndarray:
+        """Frame n's depth in metres, cropped and capped."""
+        path = self.root / "depth" / f"{n}.png"
+        depth = _read(path, (np.uint16, np.int32), 2)
+        e = self.edge
+        if min(depth.shape) <= 2 * e:
+            raise InputError(path, f"{depth.shape} is too small for the {e}-pixel edge crop")
+        d = depth[e : depth.shape[0] - e, e : depth.shape[1] - e].astype(np.float32) / 1000.0
+        d[(d > self.max_depth) | ~np.isfinite(d)] = 0.0
+        return d
+
+    def _resized(self, path: Path, dtypes, ndim: int, H: int, W: int, bilinear: bool):
+        """An image at the depth resolution (H, W), cropped by the edge."""
         from PIL import Image
 
+        a = _read(path, dtypes, ndim)
+        if a.shape[:2] != (H, W):
+            mode = Image.Resampling.BILINEAR if bilinear else Image.Resampling.NEAREST
+            a = np.asarray(Image.fromarray(a).resize((W, H), mode))
+        e = self.edge
+        return a[e : H - e, e : W - e]
+
+    def __getitem__(self, i: int) -> Frame:
         self._check(i)
         n = self.ids[i]
-        depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
-        H, W = depth.shape
-        color = _read(self.root / "color" / f"{n}.jpg", (np.uint8,), 3)
-        inst = _read(self.root / "instance-filt" / f"{n}.png", (np.uint8, np.uint16, np.int32), 2)
-        if color.shape[:2] != (H, W):
-            color = np.asarray(Image.fromarray(color).resize((W, H), Image.Resampling.BILINEAR))
-        if inst.shape != (H, W):
-            inst = np.asarray(Image.fromarray(inst).resize((W, H), Image.Resampling.NEAREST))
+        d = self._depth(n)
+        H, W = d.shape[0] + 2 * self.edge, d.shape[1] + 2 * self.edge
+        color = self._resized(self.root / "color" / f"{n}.jpg", (np.uint8,), 3, H, W, True)
+        ints = (np.uint8, np.uint16, np.int32)
+        inst = self._resized(self.root / "instance-filt" / f"{n}.png", ints, 2, H, W, False)
         inst = inst.astype(np.int64)
-        d = depth.astype(np.float32) / 1000.0
+        if self.has_labels:
+            lab = self._resized(self.root / "label-filt" / f"{n}.png", ints, 2, H, W, False)
+            inst[np.isin(lab, self.background_labels)] = 0
         if self.filter_depth:
             d = filter_object_depth(d, inst)
         return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(),
@@ -352,6 +445,4 @@ class ScanNetSequence(_Sequence):
         if self.filter_depth:
             f = self[i]
             return f.depth, f.K, f.T_world_cam
-        n = self.ids[i]
-        depth = _read(self.root / "depth" / f"{n}.png", (np.uint16, np.int32), 2)
-        return depth.astype(np.float32) / 1000.0, self.K.copy(), self.poses[i].copy()
+        return self._depth(self.ids[i]), self.K.copy(), self.poses[i].copy()

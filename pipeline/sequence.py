@@ -3,7 +3,8 @@
 Renders a Replica-format scene (``habitat/mesh_semantic.ply`` + ``info_semantic.json``) along a
 circle around its objects into vMAP's Replica sequence layout (:mod:`online.sequence`): colour
 (vertex colours interpolated), z-depth, instance ids (the faces' ``object_id``), class ids
-(``id_to_label``) and ``traj_w_c.txt``. Exact ray casting (Open3D), one-sided like Replica's
+(``id_to_label``), the scene's class table (``info_semantic.json``: background classes by
+name) and ``traj_w_c.txt``. Exact ray casting (Open3D), one-sided like Replica's
 surfaces (a wall seen from behind lets the view through). Cameras: ``frames`` poses on a
 circle at ``elevation`` degrees, looking at the centre of the non-background objects (the box
 of their 2–98 % vertex percentiles, so stray faces do not count), at a distance that fits
@@ -89,7 +90,9 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
         seen.update(np.unique(inst[hit & obj[np.where(hit, prim, 0)]]).tolist())
         frames.append((color.reshape(H, W, 3), depth.reshape(H, W), inst.reshape(H, W), K, T))
         classes.append(cls.reshape(H, W))
-    write_vmap_replica(out, frames, classes)
+    table = [c for c in m["info"].get("classes") or [] if isinstance(c, dict)
+             and "id" in c and "name" in c]  # fmt: skip
+    write_vmap_replica(out, frames, classes, class_table=table or None)
     return {"frames": spec.frames, "width": W, "height": H, "K": K.tolist(),
             "objects_seen": sorted(int(x) for x in seen)}  # fmt: skip
 

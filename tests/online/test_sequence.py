@@ -56,11 +56,11 @@ def test_bad_sequences_name_the_file(tmp_path):
         seq[1]
     traj = tmp_path / "seq" / "traj_w_c.txt"
     good = traj.read_text()
-    for text, msg in (("1 2 3\n", "each line must hold 16 numbers, got 3"),
+    for text, msg in (("1 2 3\n", "each line must hold 16 numbers .* got 3 × 1 lines"),
                       ("", "holds no poses"),
                       (good.splitlines()[0] + "\n" + " ".join(["nan"] * 16) + "\n",
-                       "line 2 holds a non-finite number"),
-                      (good.splitlines()[0] + "\n", "1 poses for 2 frames in rgb/")):  # fmt: skip
+                       "pose 1 holds a non-finite number"),
+                      (good.splitlines()[0] + "\n", "1 poses for 2 frames in depth/")):  # fmt: skip
         traj.write_text(text)
         with pytest.raises(InputError, match=msg):
             VmapReplicaSequence(tmp_path / "seq")
@@ -148,7 +148,7 @@ def test_scannet_export_is_read_at_depth_resolution(tmp_path):
     from online.sequence import ScanNetSequence
 
     truth = _scannet(tmp_path / "scan")
-    seq = ScanNetSequence(tmp_path / "scan", filter_depth=False)
+    seq = ScanNetSequence(tmp_path / "scan", filter_depth=False, edge=0)
     assert len(seq) == 2  # frame 1 has no pose
     for f, (depth, inst, rgb, T) in zip(seq, [truth[0], truth[2]]):
         assert f.depth.shape == f.instances.shape == (8, 10) and f.color.shape == (8, 10, 3)
@@ -159,9 +159,9 @@ def test_scannet_export_is_read_at_depth_resolution(tmp_path):
     np.testing.assert_allclose(seq.K, [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]])
     from online.sequence import filter_object_depth
 
-    raw, filtered = seq[0], ScanNetSequence(tmp_path / "scan")[0]  # default: the paper's filter
+    raw, filtered = seq[0], ScanNetSequence(tmp_path / "scan", edge=0)[0]  # the paper's filter
     np.testing.assert_array_equal(filtered.depth, filter_object_depth(raw.depth, raw.instances))
-    for s, f in ((seq, raw), (ScanNetSequence(tmp_path / "scan"), filtered)):  # depth only
+    for s, f in ((seq, raw), (ScanNetSequence(tmp_path / "scan", edge=0), filtered)):
         d, K, T = s.depth_frame(0)
         np.testing.assert_array_equal(d, f.depth)
         np.testing.assert_array_equal(T, f.T_world_cam)
@@ -217,3 +217,106 @@ def test_intrinsics_must_be_usable(tmp_path):
         cam.write_text(json.dumps({"K": K.tolist()}).replace("NaN", "NaN"))
         with pytest.raises(InputError, match="camera.json: intrinsics must be finite"):
             VmapReplicaSequence(tmp_path / "seq")
+
+
+def test_vmap_reader_is_as_lenient_as_vmaps(tmp_path):
+    """The frame count is the number of depth/ files (extra pose rows are fine); a trajectory
+    of 4×4 blocks (4 numbers a line) reads as one of 16 numbers a line."""
+    frames = _frames(3)
+    write_vmap_replica(tmp_path / "seq", frames)
+    traj = tmp_path / "seq" / "traj_w_c.txt"
+    poses = np.loadtxt(traj).reshape(-1, 4, 4)
+    extra = np.concatenate([poses, poses[:2] + 7.0])  # 5 poses for 3 frames
+    np.savetxt(traj, extra.reshape(-1, 4))  # 20 lines of 4 numbers
+    seq = VmapReplicaSequence(tmp_path / "seq")
+    assert len(seq) == 3
+    for f, (_, _, _, _, T) in zip(seq, frames):
+        np.testing.assert_allclose(f.T_world_cam, T)
+    np.savetxt(traj, extra.reshape(-1, 4)[:-1])  # 19 lines of 4: not whole matrices
+    with pytest.raises(InputError, match="lines a multiple of 4"):
+        VmapReplicaSequence(tmp_path / "seq")
+    for p in (tmp_path / "seq" / "depth").iterdir():
+        p.unlink()
+    np.savetxt(traj, extra.reshape(-1, 16))
+    with pytest.raises(InputError, match="depth: no depth_<i>.png frames"):
+        VmapReplicaSequence(tmp_path / "seq")
+
+
+def test_background_classes_by_name_where_names_exist(tmp_path):
+    """A scene numbering its classes otherwise than Replica: class 93 is 'teddy bear' here
+    (Replica's 93 is 'wall') and 7 is 'wall'. With its class table beside the frames, the teddy
+    stays an object and the wall goes to the background; without, Replica's ids apply."""
+    from online.sequence import background_classes_by_name
+
+    H, W = 6, 8
+    inst = np.zeros((H, W), np.int64)
+    inst[:, :4], inst[:, 4:] = 1, 2  # instance 1: the teddy, 2: the wall
+    cls = np.where(inst == 1, 93, 7)
+    frame = (np.zeros((H, W, 3)), np.ones((H, W)), inst, REPLICA_K, np.eye(4))
+    table = [{"id": 93, "name": "teddy bear"}, {"id": 7, "name": "Wall"},
+             {"id": 40, "name": "floor"}]  # fmt: skip
+    write_vmap_replica(tmp_path / "named", [frame], [cls], class_table=table)
+    assert background_classes_by_name(tmp_path / "named" / "info_semantic.json") == (7, 40)
+    f = VmapReplicaSequence(tmp_path / "named")[0]
+    assert np.array_equal(f.instances, np.where(inst == 2, 0, inst))
+    write_vmap_replica(tmp_path / "plain", [frame], [cls])
+    f = VmapReplicaSequence(tmp_path / "plain")[0]  # Replica's numbering: 93 is a wall
+    assert np.array_equal(f.instances, np.where(inst == 1, 0, inst))
+    (tmp_path / "named" / "info_semantic.json").write_text('{"classes": [{"id": 1}]}')
+    with pytest.raises(InputError, match="info_semantic.json: needs 'classes' with 'id' and"):
+        VmapReplicaSequence(tmp_path / "named")
+
+
+def _scannet_labelled(root, H=30, W=40):
+    """One ScanNet frame at depth resolution H×W (colour at 2×): instance-filt ids 1 (a chair,
+    label 2), 2 (a wall, label 1), 3 (a floor, label 3), 0 unannotated (label 0); depth 1 m,
+    the chair's right half at 7 m (beyond the 6 m cap)."""
+    from PIL import Image
+
+    for d in ("color", "depth", "pose", "intrinsic", "instance-filt", "label-filt"):
+        (root / d).mkdir(parents=True)
+    K = np.array([[30.0, 0, 19.5, 0], [0, 30.0, 14.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.savetxt(root / "intrinsic" / "intrinsic_depth.txt", K)
+    inst = np.zeros((H, W), np.uint8)
+    inst[10:20, 12:28] = 1
+    inst[:8, :] = 2
+    inst[24:, :] = 3
+    label = np.choose(inst, [0, 2, 1, 3]).astype(np.uint16)
+    depth = np.full((H, W), 1000, np.uint16)
+    depth[10:20, 20:28] = 7000
+    Image.fromarray(depth).save(root / "depth" / "0.png")
+    up = lambda a: np.repeat(np.repeat(a, 2, 0), 2, 1)  # noqa: E731
+    Image.fromarray(up(inst)).save(root / "instance-filt" / "0.png")
+    Image.fromarray(up(label)).save(root / "label-filt" / "0.png")
+    Image.fromarray(np.full((2 * H, 2 * W, 3), 128, np.uint8)).save(root / "color" / "0.jpg")
+    np.savetxt(root / "pose" / "0.txt", np.eye(4))
+    return inst, depth
+
+
+def test_scannet_labels_edge_crop_and_depth_cap_as_vmap(tmp_path):
+    """By hand, vMAP's ScanNet reading: 10 pixels cropped from each side (30×40 → 10×20, the
+    principal point 19.5, 14.5 → 9.5, 4.5); the wall (label 1), the floor (3) and the
+    unannotated pixels (0) become background 0 by label-filt; the chair keeps its
+    instance-filt id 1; its half at 7 m is beyond the 6 m cap (depth 0)."""
+    from online.sequence import ScanNetSequence
+
+    inst, depth = _scannet_labelled(tmp_path / "scan")
+    seq = ScanNetSequence(tmp_path / "scan", filter_depth=False)
+    assert seq.has_labels
+    f = seq[0]
+    assert f.depth.shape == f.instances.shape == (10, 20) and f.color.shape == (10, 20, 3)
+    np.testing.assert_allclose(f.K, [[30.0, 0, 9.5], [0, 30.0, 4.5], [0, 0, 1]])
+    want = np.zeros((10, 20), np.int64)
+    want[0:10, 2:18] = 1  # rows 10..19, cols 12..27 of the full image
+    assert np.array_equal(f.instances, want)
+    want_d = np.ones((10, 20), np.float32)
+    want_d[0:10, 10:18] = 0.0  # cols 20..27 at 7 m
+    np.testing.assert_array_equal(f.depth, want_d)
+    d, K, _ = seq.depth_frame(0)
+    np.testing.assert_array_equal(d, f.depth)
+    raw = ScanNetSequence(tmp_path / "scan", filter_depth=False, edge=0, max_depth=8.0,
+                          background_labels=())[0]  # fmt: skip
+    assert raw.depth.shape == (30, 40) and np.array_equal(raw.instances, inst)
+    assert raw.depth.max() == pytest.approx(7.0)
+    with pytest.raises(InputError, match=r"too small for the 20-pixel edge crop"):
+        ScanNetSequence(tmp_path / "scan", edge=20)[0]
