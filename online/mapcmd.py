@@ -44,9 +44,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--layout",
-        choices=["auto", "replica", "scannet"],
+        choices=["auto", "replica", "scannet", "niceslam"],
         default="auto",
-        help="sequence layout (auto: ScanNet when intrinsic/intrinsic_depth.txt exists)",
+        help="sequence layout (auto: ScanNet when intrinsic/intrinsic_depth.txt exists, "
+        "NICE-SLAM's Replica when traj.txt and results/ do: refused, it has no instance masks)",
     )
     p.add_argument(
         "--ignore",
@@ -248,6 +249,10 @@ def _open_sequence(args):
     )
     if scannet:
         return ScanNetSequence(args.sequence)
+    from online.niceslam import is_niceslam_replica, no_masks_error
+
+    if args.layout == "niceslam" or (args.layout == "auto" and is_niceslam_replica(args.sequence)):
+        raise no_masks_error(args.sequence)
     K = None
     if args.intrinsics:
         fx, fy, cx, cy = args.intrinsics

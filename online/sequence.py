@@ -110,6 +110,10 @@ class VmapReplicaSequence(_Sequence):
         self.root = Path(root)
         traj = self.root / "traj_w_c.txt"
         if not traj.is_file():
+            from online.niceslam import is_niceslam_replica, no_masks_error
+
+            if is_niceslam_replica(self.root):  # depth at 6553.5 per metre, not millimetres
+                raise no_masks_error(self.root)
             raise InputError(traj, "not found: not a vMAP Replica sequence")
         poses = read_trajectory(traj)
         n = len(list((self.root / "depth").glob("depth_*.png")))
