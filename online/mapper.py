@@ -221,7 +221,7 @@ class ObjectMapper:
     def _observe(self, track: Track, view: ViewSet, every: int, rep: dict, current: dict) -> None:
         """A track's observation this frame: its ray pool, and a keyframe on its first frame and
         every ``every``-th."""
-        pool = RayPool(view, track.model.box_min, track.model.box_max)
+        pool = self._pool(view, track.model.box_min, track.model.box_max)
         current[track.id] = pool
         track.frames_seen += 1
         rep["observed"].append(track.id)
@@ -230,6 +230,12 @@ class ObjectMapper:
         if k == 0 or count % every == 0:
             self._add_keyframe(track, view, pool)
             rep["keyframes"].append(track.id)
+
+    def _pool(self, view: ViewSet, lo: np.ndarray, hi: np.ndarray) -> RayPool:
+        """A view's ray pool in box [lo, hi], with the fit's mask-0 rule (``fit.free_space``)."""
+        fc = self.cfg.fit
+        return RayPool(view, lo, hi, free_margin=fc.free_margin if fc.free_space == "to_depth"
+                       else None)  # fmt: skip
 
     def _start(self, iid: int, model: ObjectModel) -> Track:
         seed = [self.cfg.seed, iid % (1 << 32)]  # BACKGROUND (-1) → 2^32 − 1
@@ -263,7 +269,7 @@ class ObjectMapper:
                                seed=self.cfg.seed)  # fmt: skip
             t.opt = ObjectOptState()
             lo, hi = t.model.box_min, t.model.box_max
-            t.keyframes = [(v, RayPool(v, lo, hi)) for v, _ in t.keyframes]
+            t.keyframes = [(v, self._pool(v, lo, hi)) for v, _ in t.keyframes]
             t.restarts += 1
             rep["restarts"].append(iid)
         return t
@@ -319,7 +325,7 @@ class ObjectMapper:
         move = np.linalg.inv(T) @ np.linalg.inv(t.T_model_world)  # old model frame → the prior's
         t.model, t.opt, t.T_model_world = prior, ObjectOptState(), np.linalg.inv(T)
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
-        t.keyframes = [(v, RayPool(v, lo, hi)) for v in views]
+        t.keyframes = [(v, self._pool(v, lo, hi)) for v in views]
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
 
     def try_prior(self, iid: int, model: ObjectModel, K: np.ndarray, T_lib_cam: np.ndarray,
@@ -439,7 +445,9 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     point shifted by the crop's corner.
 
     ``mask`` is the instance's whole mask: its pixels without depth (holes, filtered outliers)
-    are then neither object rays (no depth) nor mask-0 rays (they are the object's)."""
+    are then neither object rays (no depth) nor mask-0 rays (they are the object's). The depth
+    outside the mask is kept: a mask-0 ray's measured depth bounds its empty segment under
+    vMAP's occluder rule (``FitConfig.free_space``)."""
     H, W = depth.shape
     x0, y0, x1, y1 = box_image_rect(model.box_min, model.box_max, K, T_world_cam, W, H)
     if x1 < x0 or y1 < y0:  # the box is off the image (cannot hold the observed mask)
@@ -454,7 +462,7 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     Kc[1, 2] -= y0
     return ViewSet(
         color=to_uint8(np.asarray(color)[ys, xs])[None],  # bytes: what the ray pool keeps
-        depth=np.where(mask, depth, 0.0).astype(np.float32)[None, ys, xs],
+        depth=np.asarray(depth, np.float32)[None, ys, xs],
         mask=np.asarray(mask, bool)[None, ys, xs],
         K=Kc[None],
         T_world_cam=np.asarray(T_world_cam, np.float64)[None],

@@ -13,6 +13,10 @@ fit:
   rays: 9600
   n_surface: 13
   n_near: 1
+  n_free: 14                # paper: 14 points per ray of the current views (24 only for synthesized ones)
+  n_synthetic: 24
+  free_space: to_depth      # vMAP's occluder rule: a mask-0 ray is empty only up to its depth + 5 cm
+  free_margin: 0.05         # vMAP's other_eps
   sigma: 0.1                # paper: "a larger σ = 10cm on ScanNet"
   lr_grid: 5.0e-3
   lr_mlp: 3.5e-4

@@ -30,7 +30,11 @@ class ModelConfig:
     n_features: int = 2
     """Features per level F (per grid); a grid outputs L·F features."""
     log2_table_size: int = 11
-    """log2 of the entries per level T: 16 × 2 × 2^11 = 65,536 parameters per grid (paper: ~65k)."""
+    """log2 of the entries per level T (at most 16 × 2 × 2^11 = 65,536 parameters per grid).
+    With ``base_resolution`` 4 the 4 coarsest levels are dense and smaller (64, 216, 512, 1336
+    entries), so a grid holds 2 × (2128 + 12 × 2048) = 53,408 parameters; the paper's "around
+    65k" is tiny-cuda-nn's layout at base resolution 16 (all 16 levels hashed: 65,536), which
+    did not converge here (``base_resolution``)."""
     base_resolution: int = 4
     """Coarsest level resolution N_min. Not tiny-cuda-nn's 16: with 2^11 entries a 16³ level is
     already hashed, and fits then get stuck with the whole box occupied; 4 keeps the 4 coarsest
@@ -91,7 +95,22 @@ class FitConfig:
     n_near: int = 1
     """Points per object ray drawn uniformly between the box entry and D(u) − 3σ (paper: 1)."""
     n_free: int = 24
-    """Points per mask-0 ray, stratified uniformly in the box (paper: 24, as for synthesized views)."""
+    """Points per mask-0 ray, stratified uniformly on its empty segment (``free_space``). The
+    paper gives 24 uniform points for synthesized views and 14 per ray of the current views;
+    priorlib's default gives mask-0 rays the 24 (the paper profile: 14)."""
+    n_synthetic: int = 24
+    """Points per ray of a view synthesized from a prior, stratified uniformly in the box
+    (paper: 24)."""
+    free_space: Literal["box", "to_depth"] = "box"
+    """Where a mask-0 ray is empty. ``box``: on its whole box segment [t_near, t_far], even
+    behind another object occluding this one. ``to_depth`` (vMAP's rule: its other-object
+    pixels are sampled up to their depth + ``other_eps`` with an opacity target 0): a ray with
+    measured depth D is empty on [t_near, min(t_far, D + free_margin)] only — what lies behind
+    the occluder is unknown — and one whose D + free_margin ≤ t_near (an occluder in front of
+    the whole box) is not drawn; rays without depth stay box-long."""
+    free_margin: float = 0.05
+    """Metres behind a mask-0 ray's depth still taken as empty under ``to_depth`` (vMAP's
+    ``other_eps``: 5 cm)."""
     sigma: float = 0.05 / 3.0
     """σ of the surface samples in metres (paper: 3σ = 5 cm on Replica)."""
     lr_grid: float = 5e-3
@@ -135,6 +154,9 @@ class FitConfig:
             raise ValueError(f"steps must be ≥ 0 and rays ≥ 1, got {self.steps}, {self.rays}")
         if not 0.0 < self.masked_fraction <= 1.0:
             raise ValueError(f"masked_fraction must be in (0, 1], got {self.masked_fraction}")
+        if self.free_margin < 0 or self.n_synthetic < 1:
+            raise ValueError(f"need free_margin >= 0 and n_synthetic >= 1, got "
+                             f"{self.free_margin}, {self.n_synthetic}")  # fmt: skip
         if self.n_surface < 1 or self.n_near < 0 or self.n_free < 1:
             raise ValueError(
                 f"bad samples per ray: surface {self.n_surface}, near {self.n_near}, free {self.n_free}"

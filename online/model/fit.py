@@ -27,7 +27,7 @@ from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.losses import ray_losses, total_loss
 from online.model.render import composite
-from online.model.sampling import RayPool, ray_box, surface_t, uniform_t
+from online.model.sampling import RayPool, free_segment, ray_box, surface_t, uniform_t
 from online.views import ViewSet
 
 __all__ = [
@@ -105,8 +105,8 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
 
     draws, gens: per object of ``objs`` (object RayBatch, free RayBatch or None[, synthesized
     RayBatch]), generator; every object draws the same numbers of rays (the stack's tensors are
-    (K, R, ...)). Rays of synthesized views (paper §3.2) are sampled like mask-0 rays (``n_free``
-    points uniform in the box) but keep their rendered colour / depth / mask targets."""
+    (K, R, ...)). Rays of synthesized views (paper §3.2) are sampled like mask-0 rays
+    (``n_synthetic`` points uniform in the box) but keep their rendered colour / depth / mask targets."""
     K = len(draws)
     bmin, bmax = model.boxes_min[objs], model.boxes_max[objs]
     obj = [d[0] for d in draws]
@@ -126,7 +126,7 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
     if has_synth:  # rays of synthesized views: uniform in the box, with their targets
         os_, ds = _stack(synth, "origins"), _stack(synth, "dirs")
         s0, s1, _ = ray_box(os_, ds, bmin, bmax)
-        ts = torch.stack([uniform_t(s0[k], s1[k], cfg.n_free, gens[k]) for k in range(K)])
+        ts = torch.stack([uniform_t(s0[k], s1[k], cfg.n_synthetic, gens[k]) for k in range(K)])
         Rs, Ss = ts.shape[1:]
         pts.append((os_[:, :, None] + ds[:, :, None] * ts[..., None]).reshape(K, Rs * Ss, 3))
         n_col += Rs * Ss
@@ -134,8 +134,7 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
     has_free = all(f is not None for f in free)
     if has_free:
         of, df = _stack(free, "origins"), _stack(free, "dirs")
-        f0, f1, _ = ray_box(of, df, bmin, bmax)
-        tf = torch.stack([uniform_t(f0[k], f1[k], cfg.n_free, gens[k]) for k in range(K)])
+        tf = free_t(free, bmin, bmax, cfg, gens)
         Ru, Su = tf.shape[1:]
         pts.append((of[:, :, None] + df[:, :, None] * tf[..., None]).reshape(K, Ru * Su, 3))
     occ, col = model.query(torch.cat(pts, dim=1), n_color=n_col, objs=objs)
@@ -156,6 +155,20 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
         om = occ[:, n_col:].reshape(K, Ru, Su)
         parts.append(losses(om, tf, None, z3, zeros, zeros, cfg.var_eps))
     return total_loss(parts, cfg.w_color, cfg.w_depth, cfg.w_mask)
+
+
+def free_t(
+    free: list, bmin: torch.Tensor, bmax: torch.Tensor, cfg: FitConfig, gens
+) -> torch.Tensor:
+    """Sample depths of mask-0 rays: per object k (free[k] a RayBatch, gens[k] its generator),
+    ``cfg.n_free`` stratified points on each ray's empty segment — its box segment, cut at the
+    measured depth + ``free_margin`` under ``free_space="to_depth"`` (vMAP's occluder rule,
+    :func:`online.model.sampling.free_segment`). bmin, bmax (K, 3). Returns (K, R, n_free)."""
+    of, df = _stack(free, "origins"), _stack(free, "dirs")
+    f0, f1, _ = ray_box(of, df, bmin, bmax)
+    margin = cfg.free_margin if cfg.free_space == "to_depth" else None
+    f0, f1 = free_segment(f0, f1, _stack(free, "depth"), margin)
+    return torch.stack([uniform_t(f0[k], f1[k], cfg.n_free, gens[k]) for k in range(len(free))])
 
 
 def _losses_reference(occ, t, col, color, depth, mask, var_eps):

@@ -149,3 +149,17 @@ def test_a_given_background_box_is_used_as_is(tmp_path):
     box = json.loads((out / "report.json").read_text())["background"]["box"]
     assert box == [[-3.0, -3.0, 0.0], [3.0, 3.0, 4.0]]
     assert main([str(seq), "-o", str(out), "--background-box", "0", "0", "0", "1", "-1", "1"]) == 2
+
+
+def test_keyframes_keep_the_depth_the_occluder_rule_needs():
+    """A keyframe of object 1 keeps the depth its mask-0 pixels measured (object 2 at 1 m, the
+    background at 2 m): under ``free_space="to_depth"`` (the paper profile) its pool bounds
+    mask-0 rays by it; the object's own rays are unchanged."""
+    fit = FitConfig(rays=64, holdout_views=0, backend="cpu", free_space="to_depth")
+    m = ObjectMapper(MapperConfig(steps_per_frame=1, fit=fit))
+    m.add_frame(*_frame(0, (1, 2)))
+    view, pool = m.tracks[1].keyframes[0]
+    d = view.depth[0]
+    assert (d[view.mask[0]] == 1.0).all() and set(np.unique(d[~view.mask[0]])) <= {1.0, 2.0}
+    assert pool.free_margin == 0.05 and pool.n_free > 0
+    assert set(np.unique(pool.free_depth)) <= {1.0, 2.0}

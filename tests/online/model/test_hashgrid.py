@@ -23,6 +23,8 @@ def test_default_layout_is_papers_65k_and_tcnn_sizes():
     # about 65k per grid (the paper): 12 hashed levels of 2^11 + 4 smaller dense ones
     assert lay.n_params == 2 * int(lay.sizes.sum())
     assert 12 * 2048 * 2 < lay.n_params < 65536
+    # by hand: dense levels of res 4, 6, 8, 11 → 64, 216, 512, 1331 → 1336 (ceil8) entries
+    assert lay.n_params == 2 * (64 + 216 + 512 + 1336 + 12 * 2048) == 53_408
     # tcnn: scale = 2^(l log2 b) N_min − 1, res = ceil(scale) + 1, size = min(ceil8(res³), T)
     for lv in range(lay.n_levels):
         scale = np.exp2(lv * np.log2(1.4)) * 4 - 1
