@@ -8,7 +8,7 @@ The scene of ``tests/online/test_mapper.py`` with a harder occlusion: pymeshlab'
 frames), 160×120, keyframes every 6 frames, 3 steps × 2048 rays per frame; accuracy /
 completion (cm) and CR@1cm of each object's mesh (4 mm voxels, 5000 points) against its mesh.
 
-    python benchmarks/mapper_protocol.py [--frames 36] [--seeds 0,1]
+    python benchmarks/mapper_protocol.py [--frames 36] [--seeds 0,1] [--variants 0,1,2,3]
 
 Prints a table and writes ``benchmarks/results/mapper_protocol.json``.
 """
@@ -30,8 +30,9 @@ VARIANTS = {
     "default (box, frame/oldest)": dict(),
     "occluder rule (to_depth)": dict(free_space="to_depth"),
     "vMAP keyframes (object/random)": dict(keyframe_count="object", keyframe_prune="random"),
-    "both (paper profile rules)": dict(free_space="to_depth", keyframe_count="object",
-                                       keyframe_prune="random"),  # fmt: skip
+    "both (paper profile rules)": dict(
+        free_space="to_depth", keyframe_count="object", keyframe_prune="random"
+    ),  # fmt: skip
 }
 
 
@@ -69,6 +70,7 @@ def main() -> None:
     ap.add_argument("--frames", type=int, default=36)
     ap.add_argument("--seeds", default="0,1")
     ap.add_argument("--max-keyframes", type=int, default=4, help="small, so pruning happens")
+    ap.add_argument("--variants", default="0,1,2,3", help="which rows of VARIANTS (0-based)")
     ap.add_argument("--out", type=Path,
                     default=ROOT / "benchmarks" / "results" / "mapper_protocol.json")  # fmt: skip
     args = ap.parse_args()
@@ -78,7 +80,9 @@ def main() -> None:
         m.vertices = m.vertices + np.array([dx, 0.0, 0.0])
     frames = (meshes, _sequence(meshes, args.frames))
     rows = []
-    for name, variant in VARIANTS.items():
+    chosen = [list(VARIANTS)[int(i)] for i in args.variants.split(",")]
+    for name in chosen:
+        variant = VARIANTS[name]
         for seed in (int(s) for s in args.seeds.split(",")):
             r = run(frames, variant, seed, args.max_keyframes)
             rows.append({"variant": name, "seed": seed, **{str(k): v for k, v in r.items()}})
@@ -86,9 +90,11 @@ def main() -> None:
                 f"obj {i} acc {r[i]['accuracy_cm']:.2f} comp {r[i]['completion_cm']:.2f} "
                 f"CR1 {r[i]['cr_1cm']:.1f}" for i in (1, 2)) + f"  {r['seconds']:.0f} s",
                 flush=True)  # fmt: skip
-    print(f"\n{'variant':32} {'acc cm':>7} {'comp cm':>8} {'CR@1cm':>7}  (mean over objects, seeds)")
+    print(
+        f"\n{'variant':32} {'acc cm':>7} {'comp cm':>8} {'CR@1cm':>7}  (mean over objects, seeds)"
+    )
     means = {}
-    for name in VARIANTS:
+    for name in chosen:
         sel = [r for r in rows if r["variant"] == name]
         m = {k: float(np.mean([r[o][k] for r in sel for o in ("1", "2")]))
              for k in ("accuracy_cm", "completion_cm", "cr_1cm")}  # fmt: skip
