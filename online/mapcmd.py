@@ -66,9 +66,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--layout",
-        choices=["auto", "replica", "scannet"],
+        choices=["auto", "replica", "scannet", "niceslam"],
         default="auto",
-        help="sequence layout (auto: ScanNet when intrinsic/intrinsic_depth.txt exists)",
+        help="sequence layout (auto: ScanNet when intrinsic/intrinsic_depth.txt exists, "
+        "NICE-SLAM's Replica when traj.txt and results/ do: refused, it has no instance masks)",
     )
     p.add_argument(
         "--ignore",
@@ -112,6 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
     p.add_argument("--background", action="store_true",
                    help="also map the background (ignored ids) into meshes/background.*")  # fmt: skip
+    p.add_argument("--background-box", type=float, nargs=6, default=None,
+                   metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+                   help="world box of the background model (a bound per scene, as vMAP's "
+                   "configs); default: from its first observation, grown online")  # fmt: skip
     p.add_argument("--background-voxel", type=float, default=0.02,
                    help="background mesh voxel size in metres")  # fmt: skip
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
@@ -180,6 +185,9 @@ def _config(args):
         cfg = replace(cfg, fill_cavities=False)
     if getattr(args, "seed", None) is not None:
         cfg = replace(cfg, seed=args.seed)
+    if args.background_box is not None:
+        b = args.background_box
+        cfg = replace(cfg, background_box=(tuple(b[:3]), tuple(b[3:])))
     return cfg
 
 
@@ -193,7 +201,8 @@ def _tsdf_config(args):
                     ("--keyframe-every", args.keyframe_every), ("--device", args.device),
                     ("--steps-per-frame", args.steps_per_frame), ("--pause", args.pause),
                     ("--max-side", args.max_side),
-                    ("--keep-cavities", args.keep_cavities or None)):  # fmt: skip
+                    ("--keep-cavities", args.keep_cavities or None),
+                    ("--background-box", args.background_box)):  # fmt: skip
         if v is not None:
             raise InputError(None, f"{flag} is for --method neural, not {args.method}")
     if args.method == "tsdf-scene" and args.background:
@@ -219,27 +228,6 @@ def load_config(path: Path, cls=None):
         return from_dict(cls or MapperConfig, data if data is not None else {})
     except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
         raise InputError(path, f"not a mapper config ({' '.join(str(exc).split())})") from exc
-
-
-def background_box(seq, idx: list[int], ignore_ids, every: int = 10, q: float = 0.5,
-                   margin: float = 0.05) -> tuple[tuple, tuple]:  # fmt: skip
-    """A box for the background model from the sequence itself (vMAP sets one per scene): the
-    ``q`` / 100 − ``q`` percentiles of the background points of every ``every``-th frame, each
-    side widened by ``margin`` of the extent. Returns (min xyz, max xyz)."""
-    from online.camera import backproject_depth
-
-    pts = []
-    for i in idx[::every]:
-        f = seq[i]
-        bg = np.isin(f.instances, list(ignore_ids)) & (f.depth > 0)
-        p = backproject_depth(np.where(bg, f.depth, 0.0), f.K, f.T_world_cam)
-        pts.append(p[:: max(1, len(p) // 20000)])
-    pts = np.concatenate(pts) if pts else np.zeros((0, 3))
-    if len(pts) < 100:
-        raise InputError(seq.root, "too few background pixels with depth for --background")
-    lo, hi = np.percentile(pts, q, axis=0), np.percentile(pts, 100 - q, axis=0)
-    pad = (hi - lo) * margin + 0.01
-    return tuple((lo - pad).tolist()), tuple((hi + pad).tolist())
 
 
 def run(args: argparse.Namespace) -> int:
@@ -287,6 +275,9 @@ def _run_one(args: argparse.Namespace) -> int:
 
     check_writable(args.out)  # read-only or full: said now, not after the mapping
     seq = _open_sequence(args)
+    if getattr(seq, "has_labels", True) is False:
+        print(f"priorlib-map: warning: {args.sequence / 'label-filt'} not found: ScanNet's walls "
+              "and floors stay objects unless --ignore names their ids", file=sys.stderr)  # fmt: skip
     camera = seq.camera()  # the images must fit the camera: checked before any work
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
@@ -362,6 +353,11 @@ def _check_flags(args) -> None:
         raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {args.intrinsics[:2]}")
     if args.save_models and args.method != "neural":
         raise InputError(None, "--save-models saves the neural object models (--method neural)")
+    if args.background_box is not None:
+        b = np.asarray(args.background_box)
+        if not (np.isfinite(b).all() and (b[3:] > b[:3]).all()):
+            raise InputError(None, f"--background-box: need X0 Y0 Z0 < X1 Y1 Z1, finite, got "
+                             f"{b.tolist()}")  # fmt: skip
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
     if args.async_priors and (args.library is None or args.oracle_priors):
@@ -385,6 +381,10 @@ def _open_sequence(args):
     )
     if scannet:
         return ScanNetSequence(args.sequence)
+    from online.niceslam import is_niceslam_replica, no_masks_error
+
+    if args.layout == "niceslam" or (args.layout == "auto" and is_niceslam_replica(args.sequence)):
+        raise no_masks_error(args.sequence)
     K = None
     if args.intrinsics:
         fx, fy, cx, cy = args.intrinsics
@@ -404,8 +404,6 @@ def _make_mapper(args, seq, idx):
     from online.mapper import ObjectMapper
 
     cfg = _config(args)
-    if cfg.background and cfg.background_box is None:
-        cfg = replace(cfg, background_box=background_box(seq, idx, cfg.ignore_ids))
     return cfg, ObjectMapper(cfg)
 
 
@@ -510,7 +508,7 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
         if getattr(args, "prior_kind", None):
             doc["priors"] = prior_report(args.prior_kind, log)
         if BACKGROUND in log:
-            doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
+            doc["background"] = {**log[BACKGROUND], "box": _background_box(mapper)}
         if SCENE in log:
             doc["scene"] = log[SCENE]
         if getattr(args, "seed", None) is not None:
@@ -534,6 +532,15 @@ def _why_empty(args, mapper, iid: int, o: dict) -> str:
     return (f"its model had {t.steps} optimisation step(s) over {n} frame(s) seen, "
             f"{len(o['keyframes'])} keyframe(s): too few to learn its occupancy (map more "
             "frames or raise --steps-per-frame)")  # fmt: skip
+
+
+def _background_box(mapper):
+    """The background model's final (min xyz, max xyz) box (given, or grown online), None for
+    the TSDF (no box)."""
+    t = getattr(mapper, "tracks", {}).get(BACKGROUND)
+    if t is None:
+        return None
+    return (np.asarray(t.model.box_min).tolist(), np.asarray(t.model.box_max).tolist())
 
 
 def _priors(args):

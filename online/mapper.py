@@ -9,8 +9,10 @@ K, ``T_world_cam`` — and:
    model whose box is the observation's back-projected points with the model's 10 % margin,
    grown by ``box_growth`` about its centre (the object is still being discovered);
 2. **keyframes** (vMAP's criterion, as the paper): the first observation of an object and every
-   ``keyframe_every``-th frame (25) are kept, at most ``max_keyframes`` (20) per object, the
-   oldest but the first dropped. A view is stored cropped to the image of the model's box and
+   ``keyframe_every``-th frame (25) are kept — frames of the stream, or with
+   ``keyframe_count="object"`` the object's own observations as vMAP counts — at most
+   ``max_keyframes`` (20) per object, the oldest but the first dropped (``keyframe_prune``:
+   vMAP's random one but the two newest). A view is stored cropped to the image of the model's box and
    the instance mask (its K shifted), with its :class:`~online.model.sampling.RayPool`;
 3. **fitting**: ``steps_per_frame`` (3) steps for all tracked objects at once — their models
    stacked (:meth:`ObjectModel.stack`) ``batch`` at a time (all on a GPU, one on the CPU), one
@@ -58,6 +60,7 @@ when to try is the caller's (the paper suggests a separate thread).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
+from typing import Literal
 
 import numpy as np
 import torch
@@ -81,8 +84,17 @@ class MapperConfig:
 
     keyframe_every: int = 25
     """Every n-th frame is a keyframe for the objects it shows (vMAP: 25)."""
+    keyframe_count: Literal["frame", "object"] = "frame"
+    """What ``keyframe_every`` counts. ``frame``: frame f of the stream is a keyframe for the
+    objects it shows when f % n = 0 (and an object's first observation is one). ``object``
+    (vMAP): an object's k-th observation (k = 0, 1, ...) is a keyframe when k % n = 0, so an
+    object seen in frames 7, 9, 40, ... keyframes its 1st, 26th, 51st ... view."""
     max_keyframes: int = 20
     """Keyframes kept per object (vMAP: 20)."""
+    keyframe_prune: Literal["oldest", "random"] = "oldest"
+    """Which keyframe goes when more than ``max_keyframes`` are kept. ``oldest``: the oldest
+    but the first; ``random`` (vMAP): one drawn uniformly among all but the two newest (the
+    first too), with the track's seeded generator."""
     steps_per_frame: int = 3
     """Optimisation steps per frame, all objects at once (paper: 3)."""
     keyframes_per_step: int = 6
@@ -261,14 +273,22 @@ class ObjectMapper:
     def _observe(self, track: Track, view: ViewSet, every: int, rep: dict, current: dict) -> None:
         """A track's observation this frame: its ray pool, and a keyframe on its first frame and
         every ``every``-th."""
-        pool = RayPool(view, track.model.box_min, track.model.box_max)
+        pool = self._pool(view, track.model.box_min, track.model.box_max)
         current[track.id] = pool
         track.frames_seen += 1
         track.paused, track.unseen_losses = False, []
         rep["observed"].append(track.id)
-        if track.frames_seen == 1 or self.frame % every == 0:
+        k = track.frames_seen - 1  # this observation's number for the track
+        count = k if self.cfg.keyframe_count == "object" else self.frame
+        if k == 0 or count % every == 0:
             self._add_keyframe(track, view, pool)
             rep["keyframes"].append(track.id)
+
+    def _pool(self, view: ViewSet, lo: np.ndarray, hi: np.ndarray) -> RayPool:
+        """A view's ray pool in box [lo, hi], with the fit's mask-0 rule (``fit.free_space``)."""
+        fc = self.cfg.fit
+        return RayPool(view, lo, hi, free_margin=fc.free_margin if fc.free_space == "to_depth"
+                       else None)  # fmt: skip
 
     def _start(self, iid: int, model: ObjectModel) -> Track:
         seed = [self.cfg.seed, iid % (1 << 32)]  # BACKGROUND (-1) → 2^32 − 1
@@ -302,7 +322,7 @@ class ObjectMapper:
                                seed=self.cfg.seed)  # fmt: skip
             t.opt = ObjectOptState()
             lo, hi = t.model.box_min, t.model.box_max
-            t.keyframes = [(v, RayPool(v, lo, hi)) for v, _ in t.keyframes]
+            t.keyframes = [(v, self._pool(v, lo, hi)) for v, _ in t.keyframes]
             t.restarts += 1
             rep["restarts"].append(iid)
         return t
@@ -320,7 +340,11 @@ class ObjectMapper:
 
     def _add_keyframe(self, track: Track, view: ViewSet, pool: RayPool) -> None:
         track.keyframes.append((view, pool))
-        if len(track.keyframes) > self.cfg.max_keyframes:
+        if len(track.keyframes) <= self.cfg.max_keyframes:
+            return
+        if self.cfg.keyframe_prune == "random" and len(track.keyframes) > 2:
+            del track.keyframes[int(track.rng.integers(0, len(track.keyframes) - 2))]
+        else:
             del track.keyframes[1]  # the oldest but the first
 
     # --- priors ------------------------------------------------------------------------------
@@ -355,7 +379,7 @@ class ObjectMapper:
         t.model, t.opt, t.T_model_world = prior, ObjectOptState(), np.linalg.inv(T)
         t.paused, t.unseen_losses = False, []
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
-        t.keyframes = [(v, RayPool(v, lo, hi)) for v in views]
+        t.keyframes = [(v, self._pool(v, lo, hi)) for v in views]
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
 
     def try_prior(self, iid: int, model: ObjectModel, K: np.ndarray, T_lib_cam: np.ndarray,
@@ -509,7 +533,9 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     point shifted by the crop's corner.
 
     ``mask`` is the instance's whole mask: its pixels without depth (holes, filtered outliers)
-    are then neither object rays (no depth) nor mask-0 rays (they are the object's)."""
+    are then neither object rays (no depth) nor mask-0 rays (they are the object's). The depth
+    outside the mask is kept: a mask-0 ray's measured depth bounds its empty segment under
+    vMAP's occluder rule (``FitConfig.free_space``)."""
     H, W = depth.shape
     x0, y0, x1, y1 = box_image_rect(model.box_min, model.box_max, K, T_world_cam, W, H)
     if x1 < x0 or y1 < y0:  # the box is off the image (cannot hold the observed mask)
@@ -524,7 +550,7 @@ def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSe
     Kc[1, 2] -= y0
     return ViewSet(
         color=to_uint8(np.asarray(color)[ys, xs])[None],  # bytes: what the ray pool keeps
-        depth=np.where(mask, depth, 0.0).astype(np.float32)[None, ys, xs],
+        depth=np.asarray(depth, np.float32)[None, ys, xs],
         mask=np.asarray(mask, bool)[None, ys, xs],
         K=Kc[None],
         T_world_cam=np.asarray(T_world_cam, np.float64)[None],

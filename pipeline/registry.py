@@ -63,6 +63,7 @@ EXTRA_COMMANDS: list[str] = [
     "pipeline.evalcmd:register",
     "pipeline.comparecmd:register",
     "pipeline.mergecmd:register",
+    "pipeline.niceslam:register",
 ]
 """``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the
 function sets ``func=`` on its parser, called as ``func(args) -> int``."""

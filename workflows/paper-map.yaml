@@ -1,14 +1,17 @@
-# The paper's online mapping settings (supplementary §3.1), for priorlib-map --config:
-#   priorlib-map vmap/room0 -o room0 --config workflows/paper-map.yaml
-# Keys are MapperConfig's (a run's config.yaml has them all); keys left out keep their
-# defaults, which are the paper's / vMAP's where the paper gives a value. Mesh resolution and
-# the evaluation protocols' mesh options are flags (docs/reproduce.md says which per table).
-keyframe_every: 25          # vMAP's criterion: every 25th frame (objects)
-max_keyframes: 20           # buffer of 20 keyframes
+# The paper's mapper settings (supplementary §3; vMAP's where the paper reuses vMAP's), for
+#   priorlib-map SEQ -o OUT --config workflows/paper-map.yaml [--background --background-box ...]
+# Replica. For ScanNet use workflows/paper-map-scannet.yaml (σ = 10 cm). Keys are
+# online.mapper.MapperConfig's (a run's config.yaml has them all); keys left out keep their
+# defaults. Mesh resolution and the evaluation protocols' mesh options are flags
+# (docs/reproduce.md says which per table).
+keyframe_every: 25          # vMAP: every 25th observation of an object ...
+keyframe_count: object      # ... counted per object, as vMAP (default: frames of the stream)
+max_keyframes: 20           # buffer of 20
+keyframe_prune: random      # vMAP: a random keyframe goes, never the two newest (default: the oldest but the first)
+background_keyframe_every: 50
 steps_per_frame: 3          # 3 optimisation steps per frame
 keyframes_per_step: 6       # 9600 rays among 6 keyframes per step
 min_pixels: 100             # frames whose mask has >= 100 pixels
-background_keyframe_every: 50   # every 50th frame for the background
 fill_cavities: false        # "disable any mesh post-processing" (priorlib's default fills cavities)
 seed: 0                     # --seeds N maps with seeds 0 .. N-1 (the paper: 5 runs)
 model:
@@ -17,7 +20,12 @@ fit:
   rays: 9600
   n_surface: 13             # 14 points per ray: 13 near the surface ...
   n_near: 1                 # ... and 1 nearer the camera
-  sigma: 0.016666666666666666   # 3σ = 5 cm on Replica (ScanNet: σ = 10 cm, set fit.sigma: 0.1)
+  n_free: 14                # paper: 14 points per ray of the current views (24 only for synthesized ones)
+  n_synthetic: 24
+  free_space: to_depth      # vMAP's occluder rule: a mask-0 ray is empty only up to its depth + 5 cm
+  free_margin: 0.05         # vMAP's other_eps
+  sigma: 0.016666666666666666   # 3σ = 5 cm (Replica; ScanNet: paper-map-scannet.yaml, σ = 10 cm)
   lr_grid: 5.0e-3           # AdamW, feature grids
   lr_mlp: 3.5e-4            # AdamW, MLPs
   weight_decay: 0.1
+  holdout_views: 0

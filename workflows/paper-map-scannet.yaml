@@ -1,0 +1,28 @@
+# The paper's mapper settings (supplementary §3; vMAP's where the paper reuses vMAP's), for
+#   priorlib-map SEQ -o OUT --config workflows/paper-map-scannet.yaml [--background --background-box ...]
+# ScanNet: as workflows/paper-map.yaml with the paper's σ = 10 cm for its noisy depth. Keys: online.mapper.MapperConfig.
+keyframe_every: 25          # vMAP: every 25th observation of an object ...
+keyframe_count: object      # ... counted per object, as vMAP (default: frames of the stream)
+max_keyframes: 20           # buffer of 20
+keyframe_prune: random      # vMAP: a random keyframe goes, never the two newest (default: the oldest but the first)
+background_keyframe_every: 50
+steps_per_frame: 3
+keyframes_per_step: 6
+min_pixels: 100
+fill_cavities: false        # "disable any mesh post-processing"
+seed: 0
+model:
+  box_margin: 0.1
+fit:
+  rays: 9600
+  n_surface: 13
+  n_near: 1
+  n_free: 14                # paper: 14 points per ray of the current views (24 only for synthesized ones)
+  n_synthetic: 24
+  free_space: to_depth      # vMAP's occluder rule: a mask-0 ray is empty only up to its depth + 5 cm
+  free_margin: 0.05         # vMAP's other_eps
+  sigma: 0.1                # paper: "a larger σ = 10cm on ScanNet"
+  lr_grid: 5.0e-3
+  lr_mlp: 3.5e-4
+  weight_decay: 0.1
+  holdout_views: 0
