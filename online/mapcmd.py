@@ -399,8 +399,6 @@ def _make_mapper(args, seq, idx):
 
         cfg = _tsdf_config(args)
         return cfg, (ObjectTSDF if args.method == "tsdf" else SceneTSDF)(cfg)
-    from dataclasses import replace
-
     from online.mapper import ObjectMapper
 
     cfg = _config(args)
