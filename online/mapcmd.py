@@ -4,7 +4,8 @@ Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a Sca
 :mod:`online.sequence`; ScanNet depth gets the paper's outlier filter), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
 atomically (a temporary folder renamed into place):
 
-* ``OUT/meshes/obj_<id>.ply`` (or ``.glb``): each object's surface, world frame, coloured;
+* ``OUT/meshes/obj_<id>.ply`` (or ``.glb``, Y-up as glTF: :mod:`online.gltf`): each object's
+  surface, world frame, coloured;
 * ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
   the wall-clock seconds of mapping (reading frames included) and of mesh extraction;
 * ``OUT/config.yaml``: the mapper settings used.
@@ -317,6 +318,7 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
     """meshes/, report.json and config.yaml into ``args.out``, atomically."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
+    from online.gltf import export_mesh
 
     t0 = time.perf_counter()
     with atomic_dir(args.out, "report.json") as tmp:
@@ -330,7 +332,7 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                 continue
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
-                mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
+                export_mesh(mesh, tmp / "meshes" / f"{name}.{args.format}")  # GLB: Y-up
         timing = {"map_seconds": round(t_map, 3),
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
                   "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip

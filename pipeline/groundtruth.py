@@ -37,9 +37,10 @@ def load_reconstructions(map_dir: Path) -> dict:
 
 def load_meshes(folder: Path) -> dict:
     """The ``obj_<id>.ply|.glb`` (and ``background.ply|.glb``) meshes of a folder, as
-    :func:`load_reconstructions` returns them. Unreadable or non-finite meshes raise
+    :func:`load_reconstructions` returns them, in the scene frame (GLB files are Y-up glTF:
+    :func:`online.gltf.load_mesh`). Unreadable or non-finite meshes raise
     InputError naming the file."""
-    import trimesh
+    from online.gltf import load_mesh
 
     out = {}
     for path in sorted(folder.iterdir()):
@@ -47,7 +48,7 @@ def load_meshes(folder: Path) -> dict:
         if m is None:
             continue
         try:
-            mesh = trimesh.load(path, force="mesh", process=False)
+            mesh = load_mesh(path)  # a GLB is Y-up: rotated back into the scene frame
         except Exception as exc:  # trimesh raises many kinds on a corrupt file
             raise InputError(path, f"cannot read mesh ({exc})") from exc
         if not np.isfinite(np.asarray(mesh.vertices)).all():

@@ -64,6 +64,7 @@ def _load_from_library(path: Path, object_id: str, backend: str):
 
 def run(args: argparse.Namespace) -> int:
     from online.atomic import atomic_path
+    from online.gltf import export_mesh
     from online.model.extract import extract_mesh
 
     out: Path = args.output
@@ -86,6 +87,6 @@ def run(args: argparse.Namespace) -> int:
     if len(mesh.faces) == 0:
         raise InputError(args.source, f"object {args.object_id!r}: the model's surface is empty")
     with atomic_path(out) as tmp:
-        mesh.export(tmp, file_type=suffix[1:])
+        export_mesh(mesh, tmp, file_type=suffix[1:])  # GLB: Y-up (online.gltf)
     print(f"{out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
     return 0

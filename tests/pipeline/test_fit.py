@@ -116,9 +116,15 @@ def test_mesh_command_from_work_directory(views_h5, tmp_path):
     assert _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(glb), "--voxel", "0.01"]) == 0
     a = trimesh.load(ply, process=False)
     assert len(a.faces) > 100 and a.visual.vertex_colors.shape[0] == len(a.vertices)
-    b = trimesh.load(glb, force="mesh", process=False)
+    b = trimesh.load(glb, force="mesh", process=False)  # as a glTF viewer sees it: Y-up
     assert len(b.faces) > 50
-    np.testing.assert_allclose(a.bounds, b.bounds, atol=0.02)  # same world frame
+    # glTF (x, y, z) = scene (x, z, -y): scene up (+z) is glTF +y
+    lo, hi = a.bounds
+    np.testing.assert_allclose(b.bounds[0], [lo[0], lo[2], -hi[1]], atol=0.02)
+    np.testing.assert_allclose(b.bounds[1], [hi[0], hi[2], -lo[1]], atol=0.02)
+    from online.gltf import load_mesh
+
+    np.testing.assert_allclose(load_mesh(glb).bounds, a.bounds, atol=0.02)  # back in the scene
     with pytest.raises(InputError, match="no fitted model"):
         _mesh_cli(["mesh", str(work), "obj_9999", "-o", str(ply)])
     with pytest.raises(InputError, match=r"\.ply or \.glb"):
