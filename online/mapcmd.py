@@ -7,7 +7,8 @@ atomically (a temporary folder renamed into place):
 * ``OUT/meshes/obj_<id>.ply`` (or ``.glb``, Y-up as glTF: :mod:`online.gltf`): each object's
   surface, world frame, coloured;
 * ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
-  the wall-clock seconds of mapping (reading frames included) and of mesh extraction;
+  the wall-clock seconds of mapping (reading frames included; per frame in
+  ``timing.frame_seconds``) and of mesh extraction;
 * ``OUT/config.yaml``: the mapper settings used.
 
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
@@ -199,9 +200,10 @@ def run(args: argparse.Namespace) -> int:
             raise
         raise InputError(args.config, f"bad mapper settings: {exc}") from exc
     t0 = time.perf_counter()
-    log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
+    frame_s: list[float] = []
+    log = _map_frames(args, seq, idx, mapper, cfg.ignore_ids, frame_s)
     t_map = time.perf_counter() - t0
-    _write_output(args, mapper, cfg, log, len(idx), t_map)
+    _write_output(args, mapper, cfg, log, len(idx), t_map, frame_s)
     n_obj = len([k for k in log if k != BACKGROUND])
     extra = " and the background" if BACKGROUND in log else ""
     if n_obj == 0:
@@ -278,14 +280,16 @@ def _make_mapper(args, seq, idx):
     return cfg, ObjectMapper(cfg)
 
 
-def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
+def _map_frames(args, seq, idx, mapper, ignore, frame_s: list | None = None) -> dict[int, dict]:
     """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
-    Returns per track id its frames, keyframes, restarts and prior tries."""
+    Returns per track id its frames, keyframes, restarts and prior tries; appends each frame's
+    wall-clock seconds (reading it included) to ``frame_s``."""
     from online.sequence import erode_object_depth
 
     priors = _priors(args) if args.library else None
     log: dict[int, dict] = {}
     for i in _progress(idx, args.quiet):
+        t0 = time.perf_counter()
         frame = seq[i].astuple()
         if args.erode:
             frame = (frame[0], erode_object_depth(frame[1], frame[2], args.erode, ignore),
@@ -301,6 +305,8 @@ def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
                 if priors is not None and iid != BACKGROUND:
                     priors.attempt(mapper, iid, frame, o["prior"], i)
             o["restarts"] += iid in rep["restarts"]
+        if frame_s is not None:
+            frame_s.append(time.perf_counter() - t0)
     if priors is not None:
         priors.close(mapper, len(seq))
     return log
@@ -314,7 +320,8 @@ def _mesh(args, mapper, iid: int):
     return mapper.mesh(iid, voxel=args.voxel, grid=args.grid)
 
 
-def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> None:
+def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
+                  frame_s: list | None = None) -> None:  # fmt: skip
     """meshes/, report.json and config.yaml into ``args.out``, atomically."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
@@ -335,7 +342,8 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float) -> 
                 export_mesh(mesh, tmp / "meshes" / f"{name}.{args.format}")  # GLB: Y-up
         timing = {"map_seconds": round(t_map, 3),
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
-                  "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
+                  "mesh_seconds": round(time.perf_counter() - t0, 3),
+                  "frame_seconds": [round(t, 4) for t in frame_s or []]}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "erode": args.erode, "frames_used": n_frames, "timing": timing,
                "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip

@@ -26,6 +26,7 @@ EXTRA_COMMANDS: list[str] = [
     "pipeline.export_clip:register",
     "pipeline.evalcmd:register",
     "pipeline.comparecmd:register",
+    "pipeline.htmlreport:register",
 ]
 """``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the
 function sets ``func=`` on its parser, called as ``func(args) -> int``."""
