@@ -23,10 +23,11 @@ QUIET_PIP := 2>&1 | { grep -v "is ignored: it is neither a file nor a directory"
 .PHONY: setup demo test test-fast lint format bench clean-demo
 
 $(STAMP): pyproject.toml Makefile scripts/system_deps.sh
+	@echo "setup: Debian packages (scripts/system_deps.sh), then $(VENV) with $(TORCH) and priorlib[all,dev]"
 	bash scripts/system_deps.sh
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/python -m pip install -q $(TORCH) $(QUIET_PIP)
-	$(BIN)/python -m pip install -q -e '.[all]' $(QUIET_PIP)
+	$(BIN)/python -m pip install -q -e '.[all,dev]' $(QUIET_PIP)
 	touch $(STAMP)
 
 setup: $(STAMP)
@@ -46,6 +47,8 @@ demo: setup
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_tsdf --method tsdf --background --format glb
 	$(BIN)/priorlib evaluate demo_out/map_tsdf --scene assets/demo_scene --protocol whole seen scene-seen
 	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_tsdf -o demo_out/compare.md
+	$(BIN)/priorlib report demo_out/library.h5 demo_out/map demo_out/map_priors demo_out/map_tsdf \
+		-o demo_out/report.html
 
 test: setup
 	$(BIN)/python -m pytest -q --timeout 1800

@@ -23,7 +23,12 @@ from pipeline import registry
 def _common(p: argparse.ArgumentParser, src: bool) -> None:
     if src:
         p.add_argument("src", type=Path, help="Replica scene folder or folder of mesh files")
-    p.add_argument("--workflow", type=Path, default=None, help="workflow YAML (workflows/*.yaml)")
+    p.add_argument(
+        "--workflow",
+        type=Path,
+        default=None,
+        help="workflow YAML, or a shipped one by name: demo, paper, slurm",
+    )
     p.add_argument("--object", action="append", dest="objects", metavar="ID",
                    help="only this object (repeatable)")  # fmt: skip
     p.add_argument("--executor", choices=["local", "dask"], default=None)

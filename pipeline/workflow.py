@@ -105,15 +105,38 @@ def workflow_from_dict(data: dict | None, where: str = "workflow") -> Workflow:
     )
 
 
+def shipped_workflows() -> dict[str, Path]:
+    """``{name: path}`` of the workflows installed with the package (``demo``, ``paper``,
+    ``slurm``: the repository's ``workflows/*.yaml``)."""
+    from importlib import resources
+
+    folder = resources.files("pipeline") / "workflows"
+    if not folder.is_dir():
+        return {}
+    return {Path(f.name).stem: Path(str(f)) for f in folder.iterdir() if f.name.endswith(".yaml")}
+
+
+def resolve_workflow(path: str | Path) -> Path:
+    """A workflow file: ``path`` itself when it exists, else a shipped workflow by name
+    (``paper`` or ``paper.yaml``); InputError naming the shipped ones otherwise."""
+    p = Path(path)
+    if p.is_file():
+        return p
+    shipped = shipped_workflows()
+    if p.parent == Path(".") and p.stem in shipped and p.suffix in ("", ".yaml"):
+        return shipped[p.stem]
+    raise InputError(p, f"workflow file does not exist (shipped workflows by name: "
+                     f"{', '.join(sorted(shipped)) or 'none installed'})")  # fmt: skip
+
+
 def load_workflow(path: str | Path | None) -> Workflow:
-    """Read a workflow YAML file (None → all defaults)."""
+    """Read a workflow YAML file, or a shipped one by name (:func:`resolve_workflow`;
+    None → all defaults)."""
     import yaml
 
     if path is None:
         return workflow_from_dict({})
-    path = Path(path)
-    if not path.is_file():
-        raise InputError(path, "workflow file does not exist")
+    path = resolve_workflow(path)
     try:
         data = yaml.safe_load(path.read_text()) or {}
     except yaml.YAMLError as exc:

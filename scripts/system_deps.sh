@@ -1,14 +1,31 @@
 #!/usr/bin/env bash
-# Debian packages the real backends need at run time:
-#   libusb-1.0-0  open3d 0.20 links it
-#   libllvm19     Mitsuba's llvm_ad_rgb variant (the LLVM 15 of Debian 12 aborts)
-#   libgomp1 libegl1 libgl1 libxrender1 libxi6 libxkbcommon0 libsm6   bpy / open3d / pymeshlab
-# Installs only what is missing; needs root (or sudo) when something is.
+# Debian packages priorlib needs at run time, each with why; prints them, installs only what is
+# missing (needs root, or sudo, when something is).
 set -euo pipefail
-pkgs=(libusb-1.0-0 libllvm19 libgomp1 libegl1 libgl1 libxrender1 libxi6 libxkbcommon0 libsm6)
+deps=(
+  "libusb-1.0-0|open3d 0.20 links it"
+  "libllvm19|Mitsuba's llvm_ad_rgb variant (the LLVM 15 of Debian 12 aborts)"
+  "libgomp1|loaded by bpy / open3d / pymeshlab"
+  "libegl1|loaded by bpy / open3d / pymeshlab"
+  "libgl1|loaded by bpy / open3d / pymeshlab"
+  "libxrender1|loaded by bpy / open3d / pymeshlab"
+  "libxi6|loaded by bpy / open3d / pymeshlab"
+  "libxkbcommon0|loaded by bpy / open3d / pymeshlab"
+  "libsm6|loaded by bpy / open3d / pymeshlab"
+  "chromium|headless browser the tests open 'priorlib report' pages in (not needed to run priorlib)"
+)
 missing=()
-for p in "${pkgs[@]}"; do
-  dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" || missing+=("$p")
+echo "Debian packages priorlib uses:"
+for d in "${deps[@]}"; do
+  p=${d%%|*}
+  why=${d#*|}
+  if dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    state="installed"
+  else
+    state="missing"
+    missing+=("$p")
+  fi
+  printf '  %-14s %-9s %s\n' "$p" "$state" "$why"
 done
 [ ${#missing[@]} -eq 0 ] && exit 0
 echo "installing Debian packages: ${missing[*]}"

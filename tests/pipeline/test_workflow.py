@@ -37,3 +37,22 @@ def test_roundtrip_of_resolved_workflow():
     wf = workflow_from_dict({"render": {"views": 7}})
     again = workflow_from_dict(wf.to_dict())
     assert again.to_dict() == wf.to_dict() and again.stages["render"].views == 7
+
+
+def test_shipped_workflows_load_by_name():
+    """``--workflow paper`` works without the repository: the workflows are package data
+    (``pipeline/workflows`` is the repository's ``workflows/``)."""
+    from pathlib import Path
+
+    from online.errors import InputError
+    from pipeline.workflow import load_workflow, resolve_workflow, shipped_workflows
+
+    root = Path(__file__).resolve().parents[2] / "workflows"
+    assert set(shipped_workflows()) == {p.stem for p in root.glob("*.yaml")} >= {"demo", "paper"}
+    for name in ("paper", "paper.yaml"):
+        assert resolve_workflow(name).read_text() == (root / "paper.yaml").read_text()
+    assert load_workflow("paper").to_dict() == load_workflow(root / "paper.yaml").to_dict()
+    with pytest.raises(InputError, match="shipped workflows by name: demo, paper, slurm"):
+        resolve_workflow("papr")
+    with pytest.raises(InputError, match="does not exist"):
+        resolve_workflow("some/dir/paper")  # a path is a path, never a name
