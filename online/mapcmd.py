@@ -4,7 +4,7 @@ Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a Sca
 :mod:`online.sequence`; ScanNet depth gets the paper's outlier filter), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
 atomically (a temporary folder renamed into place):
 
-* ``OUT/meshes/obj_<id>.ply`` (or ``.glb``, Y-up as glTF: :mod:`online.gltf`): each object's
+* ``OUT/meshes/obj_<id>.ply`` (``obj_0004``: :mod:`online.ids`) (or ``.glb``, Y-up as glTF: :mod:`online.gltf`): each object's
   surface, world frame, coloured;
 * ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries;
   the wall-clock seconds of mapping (reading frames included; per frame in
@@ -36,11 +36,13 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.ids import instance_arg
 from online.tsdf import BACKGROUND  # == online.mapper.BACKGROUND (tested), without torch
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="priorlib-map", description=__doc__.split("\n\n")[0])
+def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
+    """The parser of ``priorlib-map`` (also ``priorlib map``: ``prog``)."""
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     p.add_argument(
         "sequence", type=Path, help="sequence folder (vMAP Replica layout or a ScanNet export)"
     )
@@ -52,11 +54,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--ignore",
-        type=int,
+        type=instance_arg,
         nargs="*",
         default=None,
         metavar="ID",
-        help="instance ids that are not objects (default: 0)",
+        help="instance ids that are not objects, 4 or obj_0004 (default: 0)",
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     p.add_argument("--method", choices=["neural", "tsdf"], default="neural",
@@ -94,15 +96,17 @@ def build_parser() -> argparse.ArgumentParser:
                    "frame (a library built from this scene); no encoder needed")  # fmt: skip
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p
+    from online.cliformat import finish_parser, version
+
+    return finish_parser(p, version())
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
+    args = build_parser(prog).parse_args(argv)
     try:
         return run(args)
     except InputError as exc:
-        print(f"priorlib-map: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return 2
 
 
@@ -326,12 +330,13 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
     from online.gltf import export_mesh
+    from online.ids import object_name
 
     t0 = time.perf_counter()
     with atomic_dir(args.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
-            name = "background" if iid == BACKGROUND else f"obj_{iid}"
+            name = "background" if iid == BACKGROUND else object_name(iid)
             try:
                 mesh = _mesh(args, mapper, iid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
@@ -346,7 +351,7 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
                   "frame_seconds": [round(t, 4) for t in frame_s or []]}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "erode": args.erode, "frames_used": n_frames, "timing": timing,
-               "objects": {str(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
+               "objects": {object_name(k): v for k, v in sorted(log.items()) if k != BACKGROUND}}  # fmt: skip
         if BACKGROUND in log:
             doc["background"] = {**log[BACKGROUND], "box": getattr(cfg, "background_box", None)}
         (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
@@ -378,9 +383,9 @@ def _jsonable(v):
 def _progress(it, quiet: bool):
     if quiet:
         return it
-    from tqdm import tqdm
+    from online.progress import progress
 
-    return tqdm(it, desc="mapping", unit="frame")
+    return progress(it, desc="mapping", unit="frame")
 
 
 if __name__ == "__main__":

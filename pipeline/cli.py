@@ -17,6 +17,7 @@ import sys
 from pathlib import Path
 
 from online.errors import BusyError, InputError, MissingExtraError
+from online.ids import canonical_id
 from pipeline import registry
 
 
@@ -29,8 +30,8 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
         default=None,
         help="workflow YAML, or a shipped one by name: demo, paper, slurm",
     )
-    p.add_argument("--object", action="append", dest="objects", metavar="ID",
-                   help="only this object (repeatable)")  # fmt: skip
+    p.add_argument("--object", action="append", dest="objects", metavar="ID", type=canonical_id,
+                   help="only this object: obj_0004 or its instance number 4 (repeatable)")  # fmt: skip
     p.add_argument("--executor", choices=["local", "dask"], default=None)
     p.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (0 = one per core)")
@@ -83,7 +84,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_status)
     p = sub.add_parser("make-scene", help="write a small Replica-format test scene (with traps)")
-    p.add_argument("out", type=Path)
+    p.add_argument("-o", "--out", dest="out_opt", type=Path, default=None, help="scene folder")
+    p.add_argument("out", type=Path, nargs="?", default=None,
+                   help="scene folder (deprecated: use -o)")  # fmt: skip
     p.add_argument("--objects", type=int, default=4, help="number of real objects")
     p.add_argument("--resolution", type=int, default=12, help="quads per side of each grid")
     p.add_argument("--seed", type=int, default=0)
@@ -101,7 +104,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_make_sequence)
     for spec in registry.EXTRA_COMMANDS:
         registry.load(spec)(sub)
-    return parser
+    sub.add_parser("map", help="map a sequence online: the same command as priorlib-map "
+                   "(priorlib map --help)", add_help=False)  # fmt: skip
+    from online.cliformat import finish_parser, version
+
+    return finish_parser(parser, version())
 
 
 def _workflow(args, workdir: Path | None):
@@ -193,6 +200,12 @@ def cmd_make_sequence(args) -> int:
 def cmd_make_scene(args) -> int:
     from pipeline.synth import SceneSpec, write_scene
 
+    if (args.out is None) == (args.out_opt is None):
+        raise InputError(None, "make-scene: give the scene folder once, as -o OUT")
+    if args.out is not None:
+        print("priorlib: warning: make-scene OUT is deprecated, use make-scene -o OUT",
+              file=sys.stderr)  # fmt: skip
+    args.out = args.out if args.out is not None else args.out_opt
     spec = SceneSpec(n_objects=args.objects, resolution=args.resolution, seed=args.seed,
                      traps=not args.no_traps)  # fmt: skip
     truth = write_scene(args.out, spec)
@@ -201,6 +214,11 @@ def cmd_make_scene(args) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else list(argv)
+    if argv[:1] == ["map"]:  # one tool: priorlib map == priorlib-map (online imports no pipeline)
+        from online.mapcmd import main as map_main
+
+        return map_main(argv[1:], prog="priorlib map")
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

@@ -31,6 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.ids import instance_arg
 
 PROTOCOLS = ("whole", "seen", "vmap", "scene", "scene-seen")
 _EL = np.radians(35.0)  # elevation of the contact sheet's camera
@@ -48,7 +49,7 @@ def register(subparsers) -> None:
     p.add_argument("-o", "--out", type=Path, default=None, help="output folder (MAP/eval)")
     p.add_argument("--protocol", nargs="+", choices=PROTOCOLS, default=None,
                    help="protocols (default: whole, and seen when a sequence is known)")  # fmt: skip
-    p.add_argument("--only", type=int, nargs="+", default=None, metavar="ID",
+    p.add_argument("--only", type=instance_arg, nargs="+", default=None, metavar="ID",
                    help="score only these instance ids (e.g. RO-MAP's object subsets)")  # fmt: skip
     p.add_argument("--points", type=int, default=10000, help="points sampled per mesh")
     p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
@@ -91,9 +92,10 @@ def _open_sequence(path: Path):
 
 def _frames(seq, stride: int):
     """(depth, K, T_world_cam) of every ``stride``-th frame, with a progress bar."""
-    from tqdm import tqdm
+    from online.progress import progress
 
-    for i in tqdm(range(0, len(seq), max(1, stride)), desc="culling", unit="frame", leave=False):
+    for i in progress(range(0, len(seq), max(1, stride)), desc="culling", unit="frame",
+                      leave=False):  # fmt: skip
         yield seq.depth_frame(i)
 
 
@@ -120,7 +122,10 @@ def run(args: argparse.Namespace) -> int:
         frames = _frames(seq, args.stride) if proto.endswith("seen") else None
         res = _score(proto, pred, args, cfg, gts, frames)
         meshes = res.pop("meshes")
-        res["objects"] = {str(k): v for k, v in res["objects"].items()}
+        res["objects"] = {_name(k): v for k, v in res["objects"].items()}
+        for key in ("missing", "unseen", "extra"):  # one id form: obj_0004 (online.ids)
+            if key in res:
+                res[key] = [_name(k) for k in res[key]]
         doc[proto] = res
         if proto == protocols[0]:
             heat = meshes
@@ -175,7 +180,7 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     if args.only is not None:
         objs = {k: v for k, v in objs.items() if k in set(args.only)}
     res = evaluate_objects(objs, gt, pcfg, frames)
-    return {**res, "left_out": {str(k): v for k, v in sorted(left.items())}}
+    return {**res, "left_out": {_name(k): v for k, v in sorted(left.items())}}
 
 
 def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> None:
@@ -188,7 +193,7 @@ def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> Non
         acc, comp = p.copy(), g.copy()
         acc.visual.vertex_colors = _u8(error_colors(vertex_errors(p, g), heat_max))
         comp.visual.vertex_colors = _u8(error_colors(vertex_errors(g, p), heat_max))
-        name = k if isinstance(k, str) else f"obj_{k}"
+        name = _name(k)
         acc.export(out / "heatmaps" / f"{name}_accuracy.ply")
         comp.export(out / "heatmaps" / f"{name}_completion.ply")
         tiles.append((k, [g, p, acc, comp]))
@@ -197,6 +202,13 @@ def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> Non
 
         Image.fromarray(_sheet(tiles, f"{proto}: ground truth | reconstruction | accuracy | "
                                f"completion (red >= {heat_max * 100:g} cm)")).save(out / "sheet.png")  # fmt: skip
+
+
+def _name(k) -> str:
+    """``obj_0004`` of instance 4; ``scene`` / ``background`` as they are."""
+    from online.ids import object_name
+
+    return k if isinstance(k, str) else object_name(k)
 
 
 def _vertex_colors(mesh) -> np.ndarray:

@@ -28,6 +28,7 @@ from string import Template
 import numpy as np
 
 from online.errors import InputError
+from online.ids import instance_number
 from pipeline.htmlplots import bar_chart, file_data_uri, img, line_plot, png_data_uri
 
 TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
@@ -269,7 +270,7 @@ def map_section(path: Path, size: int = 160) -> str:
         acc = [p for p in tries if p.get("accepted")]
         prior = (f"{len(tries)} tried, {len(acc)} accepted"
                  + (f" ({_e(acc[0].get('match'))})" if acc else "")) if tries else "-"  # fmt: skip
-        key = "background" if k == "background" else int(k)
+        key = "background" if k == "background" else instance_number(k)
         mesh = meshes.get(key)
         pic = (img(png_data_uri(turntable(mesh, size)), f"{k} turntable", "turn")
                if mesh is not None and len(mesh.faces) else

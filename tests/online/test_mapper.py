@@ -241,10 +241,10 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
             *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
-    assert sorted(doc["objects"]) == ["1", "2"] and doc["frames_used"] == len(frames)
-    assert doc["objects"]["1"]["keyframes"] == [0, 6, 12, 18, 24, 30]
+    assert sorted(doc["objects"]) == ["obj_0001", "obj_0002"] and doc["frames_used"] == len(frames)
+    assert doc["objects"]["obj_0001"]["keyframes"] == [0, 6, 12, 18, 24, 30]
     for iid, gt in zip((1, 2), meshes):
-        m = trimesh.load(out / "meshes" / f"obj_{iid}.ply", process=False, force="mesh")
+        m = trimesh.load(out / "meshes" / f"obj_{iid:04d}.ply", process=False, force="mesh")
         q = mesh_metrics(m, gt, n_points=5000)
         assert q["accuracy_cm"] <= 1.0 and q["cr_5cm"] >= 95.0, q
     assert "keyframe_every: 6" in (out / "config.yaml").read_text()
@@ -254,7 +254,9 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
                  "0.004", "--quiet", *argv[-5:]]) == 0  # fmt: skip
     assert (again / "config.yaml").read_text() == (out / "config.yaml").read_text()
     for iid in (1, 2):
-        a, b = (trimesh.load(d / "meshes" / f"obj_{iid}.ply", process=False) for d in (out, again))
+        a, b = (
+            trimesh.load(d / "meshes" / f"obj_{iid:04d}.ply", process=False) for d in (out, again)
+        )
         np.testing.assert_array_equal(a.vertices, b.vertices)
     bad = tmp_path / "bad.yaml"
     bad.write_text("keyframe_evry: 3\n")

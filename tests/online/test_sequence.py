@@ -190,7 +190,7 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
     assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
-    assert "too large" in doc["objects"]["1"]["mesh_error"]
+    assert "too large" in doc["objects"]["obj_0001"]["mesh_error"]
 
 
 def test_writer_refuses_frames_of_other_shapes(tmp_path):

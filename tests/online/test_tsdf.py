@@ -149,14 +149,14 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
             "--quiet", *intr]  # fmt: skip
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
-    assert doc["method"] == "tsdf" and sorted(doc["objects"]) == ["1", "2"]
+    assert doc["method"] == "tsdf" and sorted(doc["objects"]) == ["obj_0001", "obj_0002"]
     t = doc["timing"]
     assert t["map_seconds"] > 0 and t["mesh_seconds"] > 0
     assert t["seconds_per_frame"] == pytest.approx(t["map_seconds"] / len(frames), abs=1e-3)
-    assert len(doc["objects"]["1"]["frames"]) == len(frames)
+    assert len(doc["objects"]["obj_0001"]["frames"]) == len(frames)
     assert "voxel: 0.004" in (out / "config.yaml").read_text()
     for iid, gt in zip((1, 2), meshes):
-        m = trimesh.load(out / "meshes" / f"obj_{iid}.ply", process=False, force="mesh")
+        m = trimesh.load(out / "meshes" / f"obj_{iid:04d}.ply", process=False, force="mesh")
         assert m.visual.vertex_colors[:, :3].std() > 10  # fused colour, not a constant
         q = mesh_metrics(m, gt, n_points=5000)
         assert q["accuracy_cm"] <= 0.35 and q["cr_5cm"] >= 99.0, q
@@ -170,7 +170,7 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
     assert main([*argv[:2], str(eroded), *argv[3:], "--erode", "2"]) == 0
     assert json.loads((eroded / "report.json").read_text())["erode"] == 2
     for iid, gt in zip((1, 2), meshes):
-        a, b = (trimesh.load(d / "meshes" / f"obj_{iid}.ply", process=False) for d in (out, eroded))
+        a, b = (trimesh.load(d / "meshes" / f"obj_{iid:04d}.ply", process=False) for d in (out, eroded))
         assert len(b.vertices) < 0.95 * len(a.vertices)
         assert mesh_metrics(b, gt, n_points=5000)["accuracy_cm"] <= 0.35
     for flag in (

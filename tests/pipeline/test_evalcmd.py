@@ -37,7 +37,7 @@ def test_ground_truth_scores_zero_and_traps_are_left_out(replica_scene, tmp_path
         res = doc[proto]
         assert res["n_objects"] == len(gt) and res["missing"] == [] and res["unseen"] == []
         for k, m in res["objects"].items():
-            rho = 4000 / (gt[int(k)].area * 1e4)  # points per cm²
+            rho = 4000 / (gt[int(k.removeprefix("obj_"))].area * 1e4)  # points per cm²
             floor, cr1 = 0.5 / np.sqrt(rho), 100 * (1 - np.exp(-np.pi * rho))
             assert 0.8 * floor < m["accuracy_cm"] < 1.2 * floor, (k, m, floor)
             assert 0.8 * floor < m["completion_cm"] < 1.2 * floor, (k, m, floor)
@@ -55,9 +55,9 @@ def test_ground_truth_scores_zero_and_traps_are_left_out(replica_scene, tmp_path
     for kind, word in (("tiny", "tiny"), ("flat", "flat"), ("background", "background"),
                        ("no_class", "no class")):  # fmt: skip
         for iid in truth[kind]:
-            assert word in left[str(iid)], (kind, left)
+            assert word in left[f"obj_{iid:04d}"], (kind, left)
     k = next(iter(gt))
-    heat = trimesh.load(mapdir / "eval" / "heatmaps" / f"obj_{k}_accuracy.ply", process=False)
+    heat = trimesh.load(mapdir / "eval" / "heatmaps" / f"obj_{k:04d}_accuracy.ply", process=False)
     blue = np.array([59, 76, 192])  # error_colors(0)
     assert np.abs(heat.visual.vertex_colors[:, :3].astype(int) - blue).max(axis=1).mean() < 30
     from PIL import Image
@@ -192,7 +192,7 @@ def test_scannet_scan_ground_truth(replica_scene, tmp_path, cli):
     assert set(res["objects"]) == {str(k) for k in gt}
     assert set(res["missing"]) == set(truth["tiny"]) | set(truth["flat"]) | set(truth["no_class"])
     for iid in truth["background"]:
-        assert res["left_out"][str(iid)].startswith("background: label"), res["left_out"]
+        assert res["left_out"][f"obj_{iid:04d}"].startswith("background: label"), res["left_out"]
     for k, m in res["objects"].items():
         assert (m["cr_5cm"] < 99.9) == (int(k) in truth["outlier_faces"]), (k, m)
     assert doc["scene"]["n_objects"] == 1

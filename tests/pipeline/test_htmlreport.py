@@ -72,7 +72,17 @@ def runs(tmp_path_factory):
                                   "embed": {"clip_model": "test-tiny"},
                                   "execution": {"workers": 1}}))  # fmt: skip
     lib = root / "lib.h5"
-    run_cli("build", scene, "-o", lib, "--workflow", wf, "--quiet", check=True)
+    run_cli(
+        "build",
+        scene,
+        "-o",
+        lib,
+        "--workflow",
+        wf,
+        "--quiet",
+        check=True,
+        env={"PRIORLIB_ALLOW_TEST_MODEL": "1"},
+    )  # the random-weight test encoder
     seq = root / "seq"
     run_cli("make-sequence", scene, "-o", seq, "--frames", 6, "--width", 160, check=True)
     _map(seq, "-o", root / "neural", "--frames", 3, "--rays", 256, "--steps-per-frame", 1,

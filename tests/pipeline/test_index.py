@@ -496,14 +496,14 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
             "--rays", "256", "--keyframe-every", "1", "--quiet", "--intrinsics",
             *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
     assert main(argv) == 0
-    tries = json.loads((out / "report.json").read_text())["objects"]["5"]["prior"]
+    tries = json.loads((out / "report.json").read_text())["objects"]["obj_0005"]["prior"]
     assert len(tries) == 2 and all(t["match"] == e.obj.id for t in tries), tries
     assert all(t["score"] > 0.99 and not t["accepted"] for t in tries), tries
     # in the worker thread (--async-priors): the same tries, each applied before a later frame
     # (or at the end); the mapping itself is unchanged
     out2 = tmp_path / "out2"
     assert main([argv[0], "-o", str(out2), *argv[3:], "--async-priors"]) == 0
-    tries2 = json.loads((out2 / "report.json").read_text())["objects"]["5"]["prior"]
+    tries2 = json.loads((out2 / "report.json").read_text())["objects"]["obj_0005"]["prior"]
     assert [{k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries2] == [
         {k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries]  # fmt: skip
     assert all(t["applied_frame"] > t["frame"] for t in tries2), tries2
@@ -539,9 +539,10 @@ def test_map_command_with_oracle_priors(built, tmp_path):
             "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())["objects"]
-    assert doc[str(iid)]["prior"] == [{"frame": 0, "match": e.obj.id, "oracle": True,
+    assert doc[f"obj_{iid:04d}"]["prior"] == [{"frame": 0, "match": e.obj.id, "oracle": True,
                                        "accepted": True}]  # fmt: skip
-    assert doc["77"]["prior"][0]["match"] is None and not doc["77"]["prior"][0]["accepted"]
+    assert doc["obj_0077"]["prior"][0]["match"] is None
+    assert not doc["obj_0077"]["prior"][0]["accepted"]
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
     mapper.add_frame(*frames[0])
     tries = []
