@@ -152,12 +152,9 @@ def _progress(it, total: int, show: bool, stages: list[str]):
     if not show or total == 0:
         yield from it
         return
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    from online.progress import progress
 
-    cols = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-            TimeElapsedColumn())  # fmt: skip
-    with Progress(*cols, transient=False) as bar:
-        t = bar.add_task(" → ".join(stages), total=total)
+    with progress(total=total, desc=" → ".join(stages), unit="object") as bar:
         for events in it:
-            bar.advance(t)
+            bar.update(1)
             yield events

@@ -159,7 +159,8 @@ class EmbedStage(Stage):
 def embed_views_file(views_path: Path, model, cfg: EmbedConfig) -> tuple[np.ndarray, np.ndarray]:
     """Embed every view of a views file → ``(embeddings (V, D) float32, valid (V,) bool)``."""
     import h5py
-    from tqdm import tqdm
+
+    from online.progress import progress
 
     try:
         with h5py.File(views_path, "r") as f:
@@ -169,9 +170,8 @@ def embed_views_file(views_path: Path, model, cfg: EmbedConfig) -> tuple[np.ndar
     emb = np.zeros((n, model.dim), np.float32)
     valid = np.zeros(n, bool)
     step = max(1, cfg.batch_size)
-    for i in tqdm(
-        range(0, n, step), desc=f"embed {views_path.parent.parent.name}", leave=False, disable=None
-    ):
+    for i in progress(range(0, n, step), desc=f"embed {views_path.parent.parent.name}",
+                      unit="batch", leave=False, disable=None):  # fmt: skip
         idx = np.arange(i, min(i + step, n))
         v = read_views(views_path, idx)
         x, ok = prepare_batch(v.color, v.mask, cfg.crop, model.preprocess)

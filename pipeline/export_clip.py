@@ -133,7 +133,8 @@ def register(subparsers) -> None:
     p.add_argument("--clip-pretrained", help="pretrained tag (default: the model's)")
     p.add_argument("--clip-weights", help="local OpenCLIP checkpoint file")
     p.add_argument("--batch", type=int, default=None, help="fixed batch size (default: dynamic)")
-    p.add_argument("--external-data", choices=("auto", "always", "never"), default="auto")
+    p.add_argument("--external-data", choices=("auto", "always", "never"), default="auto",
+                   help="weights in OUTPUT.data beside the .onnx (auto: when they are large)")  # fmt: skip
     p.add_argument("--no-download", action="store_true", help="never download weights")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=main)

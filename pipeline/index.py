@@ -118,7 +118,8 @@ class IndexStage(GlobalStage):
         self, entries: list[IndexEntry], config: IndexConfig, out_path: Path, build_meta: dict
     ) -> dict:
         import h5py
-        from tqdm import tqdm
+
+        from online.progress import progress
 
         out_path = Path(out_path)
         entries = sorted(entries, key=lambda e: e.obj.id)
@@ -135,7 +136,7 @@ class IndexStage(GlobalStage):
         with atomic_path(out_path) as tmp:
             with h5py.File(tmp, "w", libver=("v110", "v110")) as f:
                 objs = f.create_group("objects")
-                for e in tqdm(entries, desc="index", leave=False, disable=None):
+                for e in progress(entries, desc="index", unit="object", leave=False, disable=None):
                     _write_object(objs.create_group(e.obj.id), e, config, crop, kw)
                 n_views = _write_index(f, entries, embs, emb_info, kw)
                 _write_root_attrs(f, len(entries), n_views, emb_info, build_meta)

@@ -285,9 +285,9 @@ def fit_objects(
     t_start = time.perf_counter()
     it = range(cfg.steps)
     if progress:
-        from tqdm import tqdm
+        from online.progress import progress as _bar
 
-        it = tqdm(it, desc=f"fit K={model.K}", unit="step", leave=False)
+        it = _bar(it, desc=f"fit K={model.K}", unit="step", leave=False)
     step_s = []
     for step in it:
         t_step = time.perf_counter()

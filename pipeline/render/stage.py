@@ -100,9 +100,10 @@ class _progress:
         self.total, self.desc = total, desc
 
     def __enter__(self):
-        from tqdm import tqdm
+        from online.progress import progress
 
-        self.bar = tqdm(total=self.total, desc=self.desc, unit="view", leave=False, disable=None)
+        self.bar = progress(total=self.total, desc=self.desc, unit="view", leave=False,
+                            disable=None)  # fmt: skip
         return lambda: self.bar.update(1)
 
     def __exit__(self, *exc):
