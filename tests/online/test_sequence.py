@@ -189,7 +189,7 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     argv = [str(tmp_path / "scan"), "-o", str(out), "--rays", "128", "--quiet", "--ignore", "2"]
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
-    assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
+    assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["obj_0001"]
     assert "too large" in doc["objects"]["obj_0001"]["mesh_error"]
 
 

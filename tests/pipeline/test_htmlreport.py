@@ -3,6 +3,7 @@ headless Chromium (no console errors, every image decodes and is not blank, a sc
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
@@ -59,8 +60,8 @@ def _map(*args) -> None:
 
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
-    """A real small library (built with a fast workflow), a neural map and a TSDF map of a
-    sequence of the same scene, both scored."""
+    """A real small library (built with a fast workflow) and two TSDF maps (two voxel sizes) of
+    a sequence of the same scene, both scored."""
     from pipeline.synth import SceneSpec, write_scene
 
     root = tmp_path_factory.mktemp("report")
@@ -68,7 +69,7 @@ def runs(tmp_path_factory):
     write_scene(scene, SceneSpec(n_objects=2, resolution=8, seed=3))
     wf = root / "wf.yaml"
     wf.write_text(yaml.safe_dump({"render": {"views": 6, "resolution": 64},
-                                  "fit": {"steps": 20, "rays": 512},
+                                  "fit": {"steps": 60, "rays": 1024},
                                   "embed": {"clip_model": "test-tiny"},
                                   "execution": {"workers": 1}}))  # fmt: skip
     lib = root / "lib.h5"
@@ -85,10 +86,9 @@ def runs(tmp_path_factory):
     )  # the random-weight test encoder
     seq = root / "seq"
     run_cli("make-sequence", scene, "-o", seq, "--frames", 6, "--width", 160, check=True)
-    _map(seq, "-o", root / "neural", "--frames", 3, "--rays", 256, "--steps-per-frame", 1,
-         "--keyframe-every", 2, "--voxel", 0.01)  # fmt: skip
-    _map(seq, "-o", root / "tsdf", "--method", "tsdf", "--voxel", 0.01)
-    for m in ("neural", "tsdf"):
+    _map(seq, "-o", root / "fine", "--method", "tsdf", "--voxel", 0.01)
+    _map(seq, "-o", root / "coarse", "--method", "tsdf", "--voxel", 0.02)
+    for m in ("fine", "coarse"):
         run_cli("evaluate", root / m, "--scene", scene, "--protocol", "whole", "seen",
                 "--points", 2000, "--quiet", check=True)  # fmt: skip
     return root, lib
@@ -132,7 +132,13 @@ def test_library_report_in_a_browser(runs, tmp_path):
         for what in ("thumbnail", "contact sheet"):
             assert f'alt="{oid} {what}"' in text
     assert text.count("fit loss") == len(ids) and text.count("mesh vs source") == len(ids)
-    assert "held-out views" in text and "CR@1cm" in text
+    for oid in ids:  # what the fit stage recorded is on the page
+        fit = json.loads((root / "lib.h5.work" / "objects" / oid / "fit" / "fit_report.json")
+                         .read_text())  # fmt: skip
+        if fit.get("heldout"):
+            assert f"depth MAE {fit['heldout']['depth_mae_cm']:.2f} cm" in text, oid
+    rows = re.findall(r"<td>mesh vs source</td><td>([^<]*(?:<span[^>]*>[^<]*</span>)?)", text)
+    assert len(rows) == len(ids) and all("CR@1cm" in r or "is empty" in r for r in rows), rows
     assert "Dropped instances" in text and "tiny:" in text  # the scene's traps, with reasons
     doc = _open(out, "report_library.png", tmp_path)
     assert len(doc["images"]) == 2 * len(ids) and doc["svgs"] == len(ids)
@@ -142,7 +148,7 @@ def test_library_report_in_a_browser(runs, tmp_path):
 def test_map_and_compare_reports_in_a_browser(runs, tmp_path):
     root, _ = runs
     out = tmp_path / "map.html"
-    run_cli("report", root / "neural", "-o", out, check=True)
+    run_cli("report", root / "fine", "-o", out, check=True)
     text = out.read_text()
     _self_contained(text)
     assert "Map " in text and "Evaluation " in text and "time per frame" in text
@@ -154,9 +160,9 @@ def test_map_and_compare_reports_in_a_browser(runs, tmp_path):
     assert any(i["alt"] == "heat-map sheet" for i in doc["images"])
 
     out = tmp_path / "compare.html"
-    run_cli("report", root / "neural" / "eval", root / "tsdf" / "eval", "-o", out, check=True)
+    run_cli("report", root / "fine" / "eval", root / "coarse", "-o", out, check=True)
     text = out.read_text()
     _self_contained(text)
-    assert "Comparison" in text and "(neural)" in text and "(tsdf)" in text
+    assert "Comparison" in text and "fine (tsdf)" in text and "coarse (tsdf)" in text
     doc = _open(out, "report_compare.png", tmp_path)
-    assert doc["svgs"] == 2  # one bar chart per shared protocol
+    assert doc["svgs"] == 1 + 2  # coarse's time per frame, a bar chart per shared protocol
