@@ -90,12 +90,12 @@ def _open_sequence(path: Path):
     return VmapReplicaSequence(path)
 
 
-def _frames(seq, stride: int):
+def _frames(seq, stride: int, quiet: bool = False):
     """(depth, K, T_world_cam) of every ``stride``-th frame, with a progress bar."""
     from online.progress import progress
 
     for i in progress(range(0, len(seq), max(1, stride)), desc="culling", unit="frame",
-                      leave=False):  # fmt: skip
+                      leave=False, disable=quiet):  # fmt: skip
         yield seq.depth_frame(i)
 
 
@@ -119,7 +119,7 @@ def run(args: argparse.Namespace) -> int:
     doc, heat = {"map_path": str(args.map), "scene_path": str(args.scene)}, {}
     gts: dict = {}
     for proto in protocols:
-        frames = _frames(seq, args.stride) if proto.endswith("seen") else None
+        frames = _frames(seq, args.stride, args.quiet) if proto.endswith("seen") else None
         res = _score(proto, pred, args, cfg, gts, frames)
         meshes = res.pop("meshes")
         res["objects"] = {_name(k): v for k, v in res["objects"].items()}

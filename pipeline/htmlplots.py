@@ -117,9 +117,10 @@ def line_plot(series: dict[str, tuple[list, list]], xlabel: str, ylabel: str,
 def bar_chart(groups: list[str], series: dict[str, list[float]], ylabel: str,
               width: int = 460, height: int = 230) -> str:  # fmt: skip
     """An SVG grouped bar chart: one group per entry of ``groups``, one bar per series (its
-    values in group order; non-finite values draw no bar). Returns the ``<svg>`` markup."""
+    values in group order; non-finite values draw no bar); a bar is ``v / (1.1 · max) · h``
+    high. Returns the ``<svg>`` markup."""
     vals = [v for vs in series.values() for v in vs if math.isfinite(v)]
-    ymax = max(vals + [0.0]) or 1.0
+    ymax = 1.1 * max(vals + [0.0]) or 1.0  # 10 % headroom above the tallest bar
     x0, y0, w, h = 56, 10, width - 70, height - 62
     n_s = max(len(series), 1)
     gw = w / max(len(groups), 1)

@@ -3,7 +3,7 @@
 Each PATH is a library file (``LIB.h5``, with its build's work directory ``LIB.h5.work`` when it
 is there), a ``priorlib-map`` output folder (with its ``eval/`` when scored) or a ``priorlib
 evaluate`` output folder. The page has one section per PATH and, for two or more scored runs,
-the ``priorlib compare`` table with a bar chart. Everything is inside the one HTML file: images
+the ``priorlib compare`` table with a bar chart, first. Everything is inside the one HTML file: images
 are PNG data URIs, plots inline SVG, the style sheet inlined from the package's template; it
 loads nothing from the network and runs no script.
 
@@ -97,9 +97,10 @@ def build_page(kinds: list[tuple[Path, str]], workdir: Path | None = None, size:
         else:
             body.append(eval_section(path))
             runs.append(path)
-    if len(runs) >= 2:
-        body.append(compare_section(runs))
-    title = "priorlib report: " + ", ".join(p.name for p, _ in kinds)
+    if len(runs) >= 2:  # the summary first, the runs' own sections below
+        body.insert(0, compare_section(runs))
+    names = [p.parent.name if p.name == "eval" else p.name for p, _ in kinds]
+    title = "priorlib report: " + ", ".join(names)
     template = Template(resources.files("pipeline").joinpath("templates/report.html").read_text())
     return template.substitute(title=html.escape(title), body="\n".join(body),
                                version=html.escape(_version()))  # fmt: skip

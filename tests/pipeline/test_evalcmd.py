@@ -89,8 +89,11 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     cli("evaluate", exact, "--scene", src, "--protocol", "vmap", "--quiet", check=True)
     vm = json.loads((exact / "eval" / "metrics.json").read_text())["vmap"]
     for k, m in vm["objects"].items():
-        assert (m["cr_5cm"] < 99.9) == (int(k) in truth["outlier_faces"]), (k, m)
-    assert set(truth["tiny"]) | set(truth["flat"]) <= set(vm["missing"])
+        assert (m["cr_5cm"] < 99.9) == (int(k.removeprefix("obj_")) in truth["outlier_faces"]), (
+            k,
+            m,
+        )
+    assert {f"obj_{i:04d}" for i in set(truth["tiny"]) | set(truth["flat"])} <= set(vm["missing"])
     # ground truth given as a folder of meshes (other datasets): here the cleaned objects
     # themselves, so the scores equal those against the Replica scene, object for object
     cli("evaluate", shifted, "--scene", exact, "--protocol", "whole", "-o", tmp_path / "byfolder",
@@ -101,7 +104,8 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     cli("evaluate", shifted, "--scene", exact, "--protocol", "whole", "--only", *some, "-o",
         tmp_path / "some", "--quiet", check=True)  # fmt: skip
     sub = json.loads((tmp_path / "some" / "metrics.json").read_text())["whole"]
-    assert sub["objects"] == {str(k): doc_whole["objects"][str(k)] for k in some}
+    names = [f"obj_{k:04d}" for k in some]  # --only took the instance numbers
+    assert sub["objects"] == {n: doc_whole["objects"][n] for n in names}
     assert sub["extra"] == [] and sub["n_objects"] == 2
     res = cli("evaluate", shifted, "--scene", tmp_path / "seq_none")
     assert res.returncode == 2 and "neither a Replica scene" in res.stderr
@@ -116,7 +120,9 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "scene", "--quiet", check=True)
     doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
     res = doc["seen"]
-    assert res["n_objects"] >= 2 and set(res["objects"]) <= {str(k) for k in truth["objects"]}
+    assert res["n_objects"] >= 2 and set(res["objects"]) <= {
+        f"obj_{k:04d}" for k in truth["objects"]
+    }
     assert res["mean"]["cr_5cm"] > 50.0, res  # 48 steps: coarse, but the same objects
     # scene level: the floor and wall are most of the scene; without the background mesh its
     # completion collapses

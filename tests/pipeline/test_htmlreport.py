@@ -33,10 +33,10 @@ def test_line_plot_maps_data_to_the_box_by_hand():
 
 
 def test_bar_chart_heights_by_hand():
-    # 460 × 230: box y0 = 10, h = 168; the largest value fills it
+    # 460 × 230: box y0 = 10, h = 168; the axis ends 10 % above the largest value (2.2)
     svg = bar_chart(["acc"], {"r1": [2.0], "r2": [1.0]}, "cm")
     bars = re.findall(r'height="([\d.]+)" fill="#\w+"><title>([^<]*)</title>', svg)
-    assert bars == [("168.0", "2"), ("84.0", "1")]
+    assert bars == [("152.7", "2"), ("76.4", "1")]  # 2 / 2.2 · 168, 1 / 2.2 · 168
 
 
 def test_bad_inputs_exit_2_naming_the_path(tmp_path):
@@ -69,21 +69,13 @@ def runs(tmp_path_factory):
     write_scene(scene, SceneSpec(n_objects=2, resolution=8, seed=3))
     wf = root / "wf.yaml"
     wf.write_text(yaml.safe_dump({"render": {"views": 6, "resolution": 64},
-                                  "fit": {"steps": 60, "rays": 1024},
+                                  "fit": {"steps": 30, "rays": 512},
                                   "embed": {"clip_model": "test-tiny"},
                                   "execution": {"workers": 1}}))  # fmt: skip
     lib = root / "lib.h5"
-    run_cli(
-        "build",
-        scene,
-        "-o",
-        lib,
-        "--workflow",
-        wf,
-        "--quiet",
-        check=True,
-        env={"PRIORLIB_ALLOW_TEST_MODEL": "1"},
-    )  # the random-weight test encoder
+    test_model = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}  # the random-weight test encoder
+    run_cli("build", scene, "-o", lib, "--workflow", wf, "--quiet", check=True, timeout=1800,
+            env=test_model)  # fmt: skip
     seq = root / "seq"
     run_cli("make-sequence", scene, "-o", seq, "--frames", 6, "--width", 160, check=True)
     _map(seq, "-o", root / "fine", "--method", "tsdf", "--voxel", 0.01)
