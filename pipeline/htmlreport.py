@@ -215,10 +215,17 @@ def _mesh_vs_source(base: Path, n_points: int = 5000) -> str:
     import trimesh
 
     from online.metrics import mesh_metrics
+    from pipeline.dag import read_done
 
     pred, src = base / "fit" / "mesh.ply", base / "clean" / "mesh.ply"
-    if not (pred.is_file() and src.is_file()):
-        return "no preview mesh (fit.preview_mesh off) or no clean mesh"
+    if not src.is_file():
+        return '<span class="bad">no cleaned source mesh in the work directory</span>'
+    if not pred.is_file():
+        done = read_done(base / "fit") or {}
+        if done.get("summary", {}).get("preview_faces") == 0:  # the fit found no surface
+            return ('<span class="bad">the fit\'s preview mesh is empty: no surface at the '
+                    "preview grid</span>")  # fmt: skip
+        return "no preview mesh (fit.preview_mesh is off)"
     p = trimesh.load(pred, force="mesh", process=False)
     g = trimesh.load(src, force="mesh", process=False)
     if len(p.faces) == 0:

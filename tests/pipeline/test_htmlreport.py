@@ -130,7 +130,12 @@ def test_library_report_in_a_browser(runs, tmp_path):
         if fit.get("heldout"):
             assert f"depth MAE {fit['heldout']['depth_mae_cm']:.2f} cm" in text, oid
     rows = re.findall(r"<td>mesh vs source</td><td>([^<]*(?:<span[^>]*>[^<]*</span>)?)", text)
-    assert len(rows) == len(ids) and all("CR@1cm" in r or "is empty" in r for r in rows), rows
+    assert len(rows) == len(ids), rows
+    for oid, r in zip(ids, rows):  # metrics, or the fit's empty surface said as such
+        done = json.loads((root / "lib.h5.work" / "objects" / oid / "fit" / "done.json")
+                          .read_text())  # fmt: skip
+        empty = done["summary"]["preview_faces"] == 0
+        assert ("is empty" in r) if empty else ("CR@1cm" in r), (oid, r)
     assert "Dropped instances" in text and "tiny:" in text  # the scene's traps, with reasons
     doc = _open(out, "report_library.png", tmp_path)
     assert len(doc["images"]) == 2 * len(ids) and doc["svgs"] == len(ids)
