@@ -248,7 +248,7 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
     draw = ImageDraw.Draw(im)
     draw.text((4, 3), title, fill=(230, 230, 230))
     for r, (k, _) in enumerate(tiles):
-        label = k if isinstance(k, str) else f"obj {k}"
+        label = _name(k)
         draw.text((4, head + r * (size + gap) + size // 2), label, fill=(230, 230, 230))
     return np.asarray(im)
 

@@ -365,7 +365,8 @@ def eval_section(path: Path) -> str:
         out.append(_table(["object"] + [c for c, _ in METRIC_COLUMNS], rows) if rows
                    else '<p class="bad">no object scored</p>')  # fmt: skip
         if res.get("missing"):
-            out.append(f'<p class="bad">not reconstructed: {_e(res["missing"])}</p>')
+            out.append(f'<p class="bad">not reconstructed: {_e(", ".join(map(str, res["missing"])))}'
+                       "</p>")  # fmt: skip
         left = res.get("left_out") or {}
         if left:
             out.append("<p>left out of the ground truth: " + "; ".join(
