@@ -4,11 +4,12 @@ Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a Sca
 :mod:`online.sequence`; ScanNet depth gets the paper's outlier filter), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
 atomically (a temporary folder renamed into place):
 
-* ``OUT/meshes/obj_<id>.ply`` (or ``.glb``): each object's surface, world frame, coloured;
+* ``OUT/meshes/obj_<id>.ply`` (``obj_0004``: :mod:`online.ids`) (or ``.glb``, Y-up as glTF: :mod:`online.gltf`): each object's
+  surface, world frame, coloured;
 * ``OUT/report.json``: per object the frames it was seen in, keyframes, restarts, prior tries,
-  steps taken and frames paused (``--pause``); the wall-clock seconds of mapping (reading
-  frames included), the median / 95th percentile of one frame's mapping, and of mesh
-  extraction;
+  steps taken and frames paused (``--pause``);
+  the wall-clock seconds of mapping (reading frames included), each frame's ``add_frame`` seconds
+  (``timing.frame_seconds``, with their median and 95th percentile) and of mesh extraction;
 * ``OUT/config.yaml``: the mapper settings used.
 
 ``--method tsdf`` maps the same frames with the paper's baseline instead, object-level TSDF
@@ -56,11 +57,13 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.ids import instance_arg, object_name
 from online.tsdf import BACKGROUND, SCENE  # BACKGROUND == online.mapper's (tested), no torch
 
 
-def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="priorlib-map", description=__doc__.split("\n\n")[0])
+def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
+    """The parser of ``priorlib-map`` (also ``priorlib map``: ``prog``)."""
+    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
     p.add_argument(
         "sequence", type=Path, help="sequence folder (vMAP Replica layout or a ScanNet export)"
     )
@@ -73,11 +76,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument(
         "--ignore",
-        type=int,
+        type=instance_arg,
         nargs="*",
         default=None,
         metavar="ID",
-        help="instance ids that are not objects (default: 0)",
+        help="instance ids that are not objects, 4 or obj_0004 (default: 0)",
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
     p.add_argument("--method", choices=["neural", "tsdf", "tsdf-scene"], default="neural",
@@ -138,16 +141,19 @@ def build_parser() -> argparse.ArgumentParser:
                    "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)")  # fmt: skip
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    return p
+    from online.cliformat import finish_parser, version
+
+    return finish_parser(p, version())
 
 
-def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
+    args = build_parser(prog).parse_args(argv)
     args.argv = list(sys.argv[1:] if argv is None else argv)
+    args.prog = prog
     try:
         return run(args)
     except InputError as exc:
-        print(f"priorlib-map: {exc}", file=sys.stderr)
+        print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # the disk filled up, or turned read-only, during the work
         from online.outcheck import os_error_line
@@ -405,9 +411,10 @@ def _make_mapper(args, seq, idx):
     return cfg, ObjectMapper(cfg)
 
 
-def _map_frames(args, seq, idx, mapper, ignore) -> dict[int, dict]:
+def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[float]]:
     """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
-    Returns per track id its frames, keyframes, restarts and prior tries."""
+    Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
+    paused; each frame's ``add_frame`` seconds)."""
     from online.sequence import erode_object_depth
 
     priors = _priors(args) if args.library else None
@@ -450,7 +457,7 @@ def _run_record(args) -> dict:
     def path(p):
         return None if p is None else str(Path(p).resolve())
 
-    return {"priorlib_version": priorlib_version(), "command": ["priorlib-map", *getattr(args, "argv", [])],
+    return {"priorlib_version": priorlib_version(), "command": [getattr(args, "prog", "priorlib-map"), *getattr(args, "argv", [])],
             "library": path(args.library), "encoder": path(args.encoder),
             "oracle_priors": bool(args.oracle_priors), "layout": args.layout,
             "stride": args.stride, "frames_limit": args.frames, "voxel": args.voxel,
@@ -474,12 +481,13 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
     ``add_frame`` (frame reading, erosion and prior tries left out)."""
     from online.atomic import atomic_dir
     from online.configs import dump_yaml
+    from online.gltf import export_mesh
 
     t0 = time.perf_counter()
     with atomic_dir(args.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
         for iid, o in sorted(log.items()):
-            name = {BACKGROUND: "background", SCENE: "scene"}.get(iid, f"obj_{iid}")
+            name = {BACKGROUND: "background", SCENE: "scene"}.get(iid) or object_name(iid)
             try:
                 mesh = _mesh(args, mapper, cfg, iid)
             except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
@@ -488,20 +496,21 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
                 continue
             o["faces"] = int(len(mesh.faces))
             if len(mesh.faces):
-                mesh.export(tmp / "meshes" / f"{name}.{args.format}", file_type=args.format)
+                export_mesh(mesh, tmp / "meshes" / f"{name}.{args.format}")  # GLB: Y-up
             else:
                 o["no_surface"] = _why_empty(args, mapper, iid, o)
         timing = {"map_seconds": round(t_map, 3),
                   "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
                   "frame_seconds_median": round(float(np.median(frame_s)), 4) if frame_s else None,
                   "frame_seconds_p95": round(float(np.percentile(frame_s, 95)), 4) if frame_s else None,
-                  "mesh_seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
-        no_surface = {("background" if k == BACKGROUND else str(k)): o["no_surface"]
+                  "mesh_seconds": round(time.perf_counter() - t0, 3),
+                  "frame_seconds": [round(t, 4) for t in frame_s]}  # fmt: skip
+        no_surface = {("background" if k == BACKGROUND else object_name(k)): o["no_surface"]
                       for k, o in sorted(log.items()) if "no_surface" in o}  # fmt: skip
         doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
                "no_surface": no_surface,
                "erode": args.erode, "frames_used": n_frames, **run_info, "timing": timing,
-               "objects": {str(k): v for k, v in sorted(log.items())
+               "objects": {object_name(k): v for k, v in sorted(log.items())
                            if k not in (BACKGROUND, SCENE)}}  # fmt: skip
         if getattr(args, "prior_kind", None):
             doc["priors"] = prior_report(args.prior_kind, log)
@@ -593,9 +602,9 @@ def _jsonable(v):
 def _progress(it, quiet: bool):
     if quiet:
         return it
-    from tqdm import tqdm
+    from online.progress import progress
 
-    return tqdm(it, desc="mapping", unit="frame")
+    return progress(it, desc="mapping", unit="frame")
 
 
 if __name__ == "__main__":

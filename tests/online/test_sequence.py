@@ -192,13 +192,13 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     argv = [str(tmp_path / "scan"), "-o", str(out), "--rays", "128", "--quiet", "--ignore", "2"]
     assert main(argv) == 1  # its one object has no mesh: said, exit 1, the report written
     doc = json.loads((out / "report.json").read_text())
-    assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["1"]
+    assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["obj_0001"]
     # frames by file number: 1 has no finite pose, so the frames used are files 0 and 2
-    assert doc["frame_numbers"] == [0, 2] and doc["objects"]["1"]["frames"] == [0, 2]
+    assert doc["frame_numbers"] == [0, 2] and doc["objects"]["obj_0001"]["frames"] == [0, 2]
     assert doc["camera"]["width"] == 64 and doc["camera"]["height"] == 48
     assert doc["camera"]["K"] == [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]]
-    assert "too large" in doc["objects"]["1"]["mesh_error"]
-    assert "cannot be extracted" in doc["no_surface"]["1"]
+    assert "too large" in doc["objects"]["obj_0001"]["mesh_error"]
+    assert "cannot be extracted" in doc["no_surface"]["obj_0001"]
 
 
 def test_writer_refuses_frames_of_other_shapes(tmp_path):
