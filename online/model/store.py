@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import atomic_path
 from online.errors import InputError
 
 __all__ = ["MODEL_SCHEMA", "save_model", "load_state", "model_from_state", "load_model",
@@ -86,8 +85,9 @@ def check_state_shapes(shapes: dict[str, tuple[int, ...]], cfg) -> None:
 def save_model(path: str | Path, model, meta: dict | None = None) -> None:
     """Write a single-object model (K = 1) and ``meta`` (JSON-able; e.g. ``views`` poses/K)
     to ``path`` atomically."""
-    from safetensors.numpy import save_file
+    from safetensors.numpy import save
 
+    from online.atomic import write_bytes
     from online.configs import to_dict
 
     if model.K != 1:
@@ -102,8 +102,9 @@ def save_model(path: str | Path, model, meta: dict | None = None) -> None:
         box_min=model.box_min.tolist(),
         box_max=model.box_max.tolist(),
     )
-    with atomic_path(path) as tmp:
-        save_file(tensors, str(tmp), metadata={"priorlib": json.dumps(info)})
+    # bytes, then the one atomic writer of every output: the same file mode (0666 & ~umask)
+    # as the others (safetensors' own save_file creates its files 0600)
+    write_bytes(path, save(tensors, metadata={"priorlib": json.dumps(info)}))
 
 
 def load_state(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:

@@ -75,3 +75,29 @@ def test_save_refuses_stacks(tmp_path):
     with pytest.raises(ValueError, match="K=2"):
         save_model(tmp_path / "x.safetensors", m)
     assert not (tmp_path / "x.safetensors").exists()
+
+
+def test_model_file_has_the_mode_of_every_other_output(tmp_path):
+    """model.safetensors was written 0600 (safetensors' own writer) while every other output
+    is 0666 & ~umask: now one mode for all, under any umask."""
+    import os
+    import stat
+
+    from online.atomic import write_text
+    from online.model.config import ModelConfig
+    from online.model.field import ObjectModel
+
+    m = ObjectModel(ModelConfig(n_levels=2, log2_table_size=6, hidden=8), np.zeros(3), np.ones(3))
+    for umask in (0o022, 0o002, 0o077):
+        old = os.umask(umask)
+        try:
+            save_model(tmp_path / f"m{umask}.safetensors", m)
+            write_text(tmp_path / f"other{umask}.json", "{}")
+        finally:
+            os.umask(old)
+        mode = stat.S_IMODE(os.stat(tmp_path / f"m{umask}.safetensors").st_mode)
+        assert (
+            mode == 0o666 & ~umask == stat.S_IMODE(os.stat(tmp_path / f"other{umask}.json").st_mode)
+        )
+    tensors, meta = load_state(tmp_path / "m18.safetensors")  # 0o022 == 18: still readable
+    assert meta["model_config"]["n_levels"] == 2 and tensors["shape_grid"].ndim == 1
