@@ -58,7 +58,12 @@ ROOT_ATTRS = (
     "build_config",
     "no_embeddings_reason",
 )
+
 """Attributes every library has at its root."""
+
+OPTIONAL_ROOT_ATTRS = ("clip_weights",)
+"""Root attributes newer libraries carry (older ones lack them): ``clip_weights`` = JSON
+``{"origin": file | cache | download | random | "", "sha256": the checkpoint's digest}``."""
 OBJECT_ATTRS = (
     "class_name",
     "source",
@@ -243,7 +248,7 @@ class Library:
     def attrs(self) -> dict:
         """Root attributes, JSON ones decoded."""
         out = {k: _s(v) for k, v in self._f.attrs.items()}
-        for k in ("preprocess", "crop", "build_config"):
+        for k in ("preprocess", "crop", "build_config", "clip_weights"):
             if isinstance(out.get(k), str) and out[k]:
                 out[k] = json.loads(out[k])
         for k, v in out.items():

@@ -71,6 +71,19 @@ class ClipImageModel:
     """Where the weights came from: a path, ``cache:PATH``, ``download:PATH`` or ``random``."""
     device: str = "cpu"
     """torch device the module lives on."""
+    weights_sha256: str = ""
+    """SHA-256 of the checkpoint file the weights were loaded from ("" for the test model)."""
+
+    @property
+    def weights_origin(self) -> str:
+        """``file`` (``--clip-weights``), ``cache`` (open_clip's cache), ``download`` or
+        ``random`` (the test model)."""
+        if self.source == "random":
+            return "random"
+        for k in ("cache", "download"):
+            if self.source.startswith(k):
+                return k
+        return "file"
 
     def embed(self, inputs: np.ndarray, batch_size: int = 8) -> np.ndarray:
         """(B, 3, S, S) float32 → (B, D) float32 unit embeddings."""
@@ -284,4 +297,14 @@ def _load_open_clip(name, pretrained, weights, download, cache_dir, device) -> C
             .embed(np.zeros((1, 3, pre.size, pre.size), np.float32))
             .shape[1]
         )
-    return ClipImageModel(tower, name, tag, dim, pre, source, device)
+    return ClipImageModel(tower, name, tag, dim, pre, source, device, _weights_digest(path))
+
+
+def _weights_digest(path: str) -> str:
+    """SHA-256 of a local checkpoint file ("" when ``path`` is not a file, e.g. a tag that
+    open_clip downloaded)."""
+    if not path or not Path(path).is_file():
+        return ""
+    from pipeline.dag import file_digest
+
+    return file_digest(Path(path))

@@ -145,6 +145,8 @@ class EmbedStage(Stage):
             "crop": asdict(cfg.crop),
             "valid": [bool(v) for v in valid],
             "weights_source": model.source,
+            "weights_origin": model.weights_origin,
+            "weights_sha256": model.weights_sha256,
         }
         write_text(ctx.out_dir / EMBED_META, json.dumps(meta, indent=1))
         return {

@@ -120,6 +120,33 @@ def export_onnx(
     }
 
 
+def _differs(digest: str, want: dict) -> str:
+    return (f"checkpoint sha256 {digest[:16]}… differs from the one the library was embedded "
+            f"with ({want['sha256'][:16]}…): its embeddings would not match this encoder")  # fmt: skip
+
+
+def _check_library_weights(args, want: dict) -> bool:
+    """Check ``--clip-weights`` against the checkpoint a library was embedded with (its
+    ``clip_weights`` digest): a local checkpoint must be given again, and must be the same
+    file content; returns whether a download may be tried (never for local weights)."""
+    origin, digest = want.get("origin", ""), want.get("sha256", "")
+    if args.clip_weights:
+        if digest:
+            from pipeline.dag import file_digest
+
+            path = Path(args.clip_weights)
+            if not path.is_file():
+                raise InputError(path, "no such CLIP weights file (--clip-weights)")
+            got = file_digest(path)
+            if got != digest:
+                raise InputError(path, _differs(got, want))
+        return False
+    if origin == "file":
+        raise InputError(args.library, "was embedded with a local checkpoint (sha256 "
+                         f"{digest[:16]}…): give that file with --clip-weights PATH")  # fmt: skip
+    return origin != "cache"  # weights found in the cache are looked for there, not downloaded
+
+
 def register(subparsers) -> None:
     """Add ``priorlib export-clip``."""
     p = subparsers.add_parser(
@@ -143,6 +170,8 @@ def main(args) -> int:
     from pipeline.clip_model import DEFAULT_MODEL, load_clip
 
     name, tag = args.clip_model, args.clip_pretrained or ""
+    download = not args.no_download and os.environ.get("HF_HUB_OFFLINE") != "1"
+    want = {}
     if args.library:
         from online.library import Library
 
@@ -152,7 +181,11 @@ def main(args) -> int:
         if name and name != a["clip_model"]:
             raise InputError(args.library, f"built with {a['clip_model']!r}, not {name!r}")
         name, tag = a["clip_model"], tag or a["clip_pretrained"]
-    model = load_clip(name or DEFAULT_MODEL, tag, args.clip_weights, download=not args.no_download)
+        want = a.get("clip_weights") if isinstance(a.get("clip_weights"), dict) else {}
+        download = download and _check_library_weights(args, want)
+    model = load_clip(name or DEFAULT_MODEL, tag, args.clip_weights, download=download)
+    if want.get("sha256") and model.weights_sha256 and model.weights_sha256 != want["sha256"]:
+        raise InputError(args.clip_weights or args.library, _differs(model.weights_sha256, want))
     summary = export_onnx(model, args.output, args.batch, args.external_data)
     if args.json:
         print(json.dumps(summary, indent=1))

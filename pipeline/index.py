@@ -175,8 +175,15 @@ def _check_embeddings(entries, embs) -> dict:
                 raise InputError(entries[0].dirs["embed"].parent.parent,
                                  f"objects were embedded with different {k}: {sorted(vals)}; "
                                  "rerun the embed stage")  # fmt: skip
+        digests = {m.get("weights_sha256", "") for m in metas}
+        if len(digests) > 1:
+            raise InputError(entries[0].dirs["embed"].parent.parent,
+                             "objects were embedded with different CLIP checkpoints "
+                             f"(sha256 {sorted(d[:12] for d in digests)}): rerun the embed stage")  # fmt: skip
         m0 = metas[0]
         info.update(has=True, **{k: m0[k] for k in keys})
+        info["weights"] = {"origin": m0.get("weights_origin", ""),
+                           "sha256": m0.get("weights_sha256", "")}  # fmt: skip
         return info
     if any(have):
         missing = [e.obj.id for e, h in zip(entries, have) if not h]
@@ -252,6 +259,19 @@ def _write_index(f, entries, embs, info: dict, kw: dict) -> int:
     return v_max
 
 
+def _without_weight_paths(build_meta: dict, info: dict) -> dict:
+    """The build record with a local checkpoint's path replaced by its digest: the library
+    names the weights it was embedded with by content (``sha256:...``), not by a path."""
+    import copy
+
+    meta = copy.deepcopy(build_meta)
+    embed = (meta.get("workflow") or {}).get("embed")
+    if isinstance(embed, dict) and embed.get("clip_weights"):
+        digest = (info.get("weights") or {}).get("sha256", "")
+        embed["clip_weights"] = f"sha256:{digest}" if digest else "local file"
+    return meta
+
+
 def _str_dtype():
     import h5py
 
@@ -271,5 +291,6 @@ def _write_root_attrs(f, n: int, n_views: int, info: dict, build_meta: dict) -> 
     a["n_views"] = int(n_views)
     a["preprocess"] = _json(info["preprocess"]) if info["preprocess"] else ""
     a["crop"] = _json(info["crop"])
-    a["build_config"] = _json(build_meta or {})
+    a["build_config"] = _json(_without_weight_paths(build_meta or {}, info))
+    a["clip_weights"] = _json(info.get("weights") or {"origin": "", "sha256": ""})
     a["no_embeddings_reason"] = "" if info["has"] else str(info["reason"] or "embedding optional")

@@ -11,7 +11,14 @@ import numpy as np
 import pytest
 
 from online.errors import InputError
-from online.library import INDEX_DATASETS, OBJECT_ATTRS, OBJECT_DATASETS, ROOT_ATTRS, Library
+from online.library import (
+    INDEX_DATASETS,
+    OBJECT_ATTRS,
+    OBJECT_DATASETS,
+    OPTIONAL_ROOT_ATTRS,
+    ROOT_ATTRS,
+    Library,
+)
 from pipeline.index import IndexConfig, IndexStage
 
 pytest.importorskip("open_clip")
@@ -88,7 +95,7 @@ def test_golden_schema(built):
             golden[f"objects/{i}/model/{name}"] = ("dataset", t.dtype.str, t.shape)
     assert items == golden
     root_attrs = attrs["/"]
-    assert set(root_attrs) == set(ROOT_ATTRS)
+    assert set(root_attrs) == set(ROOT_ATTRS) | set(OPTIONAL_ROOT_ATTRS)
     assert root_attrs["schema"] == "priorlib.library" and root_attrs["schema_version"] == 1
     assert root_attrs["n_objects"] == 3 and bool(root_attrs["has_embeddings"])
     assert (root_attrs["clip_model"], root_attrs["embedding_dim"], root_attrs["n_views"]) == (
@@ -552,3 +559,53 @@ def test_map_command_with_oracle_priors(built, tmp_path):
         torch.testing.assert_close(p, q)
     np.testing.assert_allclose(mapper.tracks[iid].T_model_world, np.eye(4))
     assert main(argv[:3] + ["--oracle-priors", "--quiet"]) == 2  # no library
+
+
+def test_export_clip_needs_the_local_checkpoint_a_library_was_embedded_with(built, tmp_path):
+    """A library embedded with a local checkpoint records its SHA-256 (not its path):
+    export-clip then needs --clip-weights (no download attempt), refuses a checkpoint of other
+    content, and exports with the same one."""
+    import time
+
+    from pipeline import export_clip
+    from pipeline.index import _without_weight_paths
+
+    _, _, lib0, _ = built
+    with Library(lib0) as L:
+        assert L.attrs["clip_weights"] == {"origin": "random", "sha256": ""}  # the test model
+    ckpt, other = tmp_path / "clip.safetensors", tmp_path / "other.safetensors"
+    ckpt.write_bytes(b"the checkpoint's bytes")
+    other.write_bytes(b"another checkpoint")
+    digest = hashlib.sha256(ckpt.read_bytes()).hexdigest()
+    lib = tmp_path / "lib.h5"
+    shutil.copy(lib0, lib)
+    with h5py.File(lib, "r+") as f:
+        f.attrs["clip_weights"] = json.dumps({"origin": "file", "sha256": digest})
+    p = _parser(export_clip.register)
+    out = tmp_path / "clip.onnx"
+    t0 = time.perf_counter()
+    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(out)])
+    with pytest.raises(
+        InputError,
+        match=rf"lib.h5: was embedded with a local checkpoint \(sha256 {digest[:16]}…\): give that file with --clip-weights",
+    ):
+        args.func(args)
+    assert time.perf_counter() - t0 < 5.0  # no download tried
+    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(out),
+                         "--clip-weights", str(other)])  # fmt: skip
+    with pytest.raises(
+        InputError,
+        match=rf"other.safetensors: checkpoint sha256 .* differs from the one the library was embedded with \({digest[:16]}…\)",
+    ):
+        args.func(args)
+    assert not out.exists()
+    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(out),
+                         "--clip-weights", str(ckpt)])  # fmt: skip
+    assert args.func(args) == 0 and out.is_file()
+    # the build record names the checkpoint by digest, never by path
+    meta = {"workflow": {"embed": {"clip_weights": "/home/me/secret/clip.bin"}}, "source": "s"}
+    info = {"weights": {"origin": "file", "sha256": digest}}
+    assert (
+        _without_weight_paths(meta, info)["workflow"]["embed"]["clip_weights"] == f"sha256:{digest}"
+    )
+    assert meta["workflow"]["embed"]["clip_weights"] == "/home/me/secret/clip.bin"  # a copy
