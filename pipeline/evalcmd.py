@@ -197,14 +197,14 @@ def run(args: argparse.Namespace) -> int:
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
     # the paths' keys end in _path: "scene" is also a protocol's name
     doc, heat = {"map_path": str(args.map), "scene_path": str(args.scene)}, {}
-    if culling is not None:
-        doc["culling"] = culling
     gts: dict = {}
     for proto in protocols:
         frames = _frames(seq, idx) if proto.endswith("seen") else None
         res = _score(proto, pred, args, cfg, gts, frames)
         meshes = res.pop("meshes")
         res["objects"] = {str(k): v for k, v in res["objects"].items()}
+        if proto.endswith("seen"):
+            res["culling"] = culling  # the camera and frames culling used
         doc[proto] = res
         if proto == protocols[0]:
             heat = meshes

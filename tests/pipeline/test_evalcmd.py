@@ -218,13 +218,15 @@ def test_seen_protocol_uses_the_camera_and_frames_the_map_used(replica_scene, tm
     cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "--quiet", check=True)
     doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
     assert doc["seen"]["n_objects"] == len(gt) and doc["seen"]["unseen"] == []
-    assert doc["culling"]["camera"]["K"] == info["K"] and doc["culling"]["frames"] == 6
+    assert (
+        doc["seen"]["culling"]["camera"]["K"] == info["K"] and doc["seen"]["culling"]["frames"] == 6
+    )
     all_faces = sum(m["gt_faces"] for m in doc["seen"]["objects"].values())
     # the map used one frame file only: culling sees one side of each object
     (mapdir / "report.json").write_text(json.dumps({**report, "frame_numbers": [3]}))
     cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "--quiet", check=True)
     one = json.loads((mapdir / "eval" / "metrics.json").read_text())
-    assert one["culling"]["frames"] == 1
+    assert one["seen"]["culling"]["frames"] == 1
     assert sum(m["gt_faces"] for m in one["seen"]["objects"].values()) < 0.9 * all_faces
     # a frame the sequence does not have: not the sequence the map ran on
     (mapdir / "report.json").write_text(json.dumps({**report, "frame_numbers": [0, 9]}))
