@@ -209,8 +209,6 @@ def run(args: argparse.Namespace) -> int:
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
     # the paths' keys end in _path: "scene" is also a protocol's name
     doc, heat = {"map_path": str(args.map), "scene_path": str(args.scene)}, {}
-    if culling is not None:
-        doc["culling"] = culling
     gts: dict = {}
     for proto in protocols:
         frames = _frames(seq, idx, args.quiet) if proto.endswith("seen") else None
@@ -220,6 +218,8 @@ def run(args: argparse.Namespace) -> int:
         for key in ("missing", "unseen", "extra"):  # one id form: obj_0004 (online.ids)
             if key in res:
                 res[key] = [_name(k) for k in res[key]]
+        if proto.endswith("seen"):
+            res["culling"] = culling  # the camera and frames culling used
         doc[proto] = res
         if proto == protocols[0]:
             heat = meshes
