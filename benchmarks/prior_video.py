@@ -121,7 +121,7 @@ def main() -> int:
     runs = {"scratch": [], "prior_video": ["--library", str(w / "lib_video.h5"), "--oracle-priors"],
             "prior_meshes": ["--library", str(w / "lib_meshes.h5"), "--oracle-priors"]}  # fmt: skip
     if args.report_only:
-        t = json.loads(args.out.read_text())["seconds"] if args.out.is_file() else {}
+        t = json.loads(args.out.read_text()).get("seconds", {}) if args.out.is_file() else {}
         info = json.loads((w / "scene" / "habitat" / "info_semantic.json").read_text())
         objects = {o["id"]: o["class_name"] for o in info["objects"] if o["class_id"] != 40}
     else:
