@@ -195,12 +195,16 @@ def test_scannet_scan_ground_truth(replica_scene, tmp_path, cli):
         check=True)  # fmt: skip
     doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
     res = doc["whole"]
-    assert set(res["objects"]) == {str(k) for k in gt}
-    assert set(res["missing"]) == set(truth["tiny"]) | set(truth["flat"]) | set(truth["no_class"])
+    assert set(res["objects"]) == {f"obj_{k:04d}" for k in gt}
+    lost = set(truth["tiny"]) | set(truth["flat"]) | set(truth["no_class"])
+    assert set(res["missing"]) == {f"obj_{k:04d}" for k in lost}
     for iid in truth["background"]:
         assert res["left_out"][f"obj_{iid:04d}"].startswith("background: label"), res["left_out"]
     for k, m in res["objects"].items():
-        assert (m["cr_5cm"] < 99.9) == (int(k) in truth["outlier_faces"]), (k, m)
+        assert (m["cr_5cm"] < 99.9) == (int(k.removeprefix("obj_")) in truth["outlier_faces"]), (
+            k,
+            m,
+        )
     assert doc["scene"]["n_objects"] == 1
     (scan / "scene0000_00.aggregation.json").unlink()
     res = cli("evaluate", mapdir, "--scene", scan)
