@@ -170,7 +170,9 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
     assert main([*argv[:2], str(eroded), *argv[3:], "--erode", "2"]) == 0
     assert json.loads((eroded / "report.json").read_text())["erode"] == 2
     for iid, gt in zip((1, 2), meshes):
-        a, b = (trimesh.load(d / "meshes" / f"obj_{iid:04d}.ply", process=False) for d in (out, eroded))
+        a, b = (
+            trimesh.load(d / "meshes" / f"obj_{iid:04d}.ply", process=False) for d in (out, eroded)
+        )
         assert len(b.vertices) < 0.95 * len(a.vertices)
         assert mesh_metrics(b, gt, n_points=5000)["accuracy_cm"] <= 0.35
     for flag in (
