@@ -192,11 +192,7 @@ def scale_run(device: str, objects: int, frames: int, width: int, rays: int, ste
     spec = dict(objects=objects, frames=frames, width=width, rays=rays, steps=steps,
                 keyframe_every=10, shapes="ellipsoids", device=device, threads=2, seed=0)  # fmt: skip
     runs = {m: run({**spec, "method": m}) for m in ("pause", "no-pause")}
-    try:
-        summary = summarise(runs)
-    except KeyError as exc:
-        summary = {"error": f"no scores: {exc}"}
-    return {"runs": runs, "summary": summary}
+    return {"runs": runs, "summary": summarise(runs)}
 
 
 def main() -> None:

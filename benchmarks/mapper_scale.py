@@ -278,8 +278,12 @@ def summarise(runs: dict) -> dict:
          "mean_stepped": {k: float(np.mean(r["stepped"])) for k, r in runs.items()},
          "mean_in_view": float(np.mean(p["in_view"]))}  # fmt: skip
     ok = min(s["speedup_total"], s["speedup_total_cpu"]) >= 4
+    pm, nm = (r.get("whole", {}).get("mean", {}) for r in (p, n))
     for m in ("accuracy_cm", "completion_cm"):
-        a, b = p["whole"]["mean"][m], n["whole"]["mean"][m]
+        if m not in pm or m not in nm:  # nothing scored (no mesh, or a scoring error)
+            s[f"whole_{m}_within"], ok = None, False
+            continue
+        a, b = pm[m], nm[m]
         s[f"whole_{m}_delta"] = a - b
         within = a - b <= max(0.05 * b, 0.05)
         s[f"whole_{m}_within"] = bool(within)
@@ -374,10 +378,7 @@ def main() -> None:
            "args": {k: str(v) for k, v in vars(args).items()}, "runs": runs,
            "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
     if "pause" in runs and "no-pause" in runs:
-        try:
-            doc["summary"] = summarise(runs)
-        except KeyError as exc:  # a run without scores (its score_error says why)
-            doc["summary"] = {"error": f"no scores: {exc}"}
+        doc["summary"] = summarise(runs)
     print_table(doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
@@ -401,13 +402,14 @@ def print_table(doc: dict) -> None:
               f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
               f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}")  # fmt: skip
     s = doc.get("summary")
-    if s and "error" not in s:
+    if s:
         print(f"pausing: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
               f"seconds), {s['speedup_median_frame']:.2f}× "
               f"median frame; objects stepped per frame {s['mean_stepped']['pause']:.1f} vs "
               f"{s['mean_stepped']['no-pause']:.1f} (in view {s['mean_in_view']:.1f}); whole "
-              f"acc Δ {s['whole_accuracy_cm_delta']:+.3f} cm, comp Δ "
-              f"{s['whole_completion_cm_delta']:+.3f} cm; meets issue 13: {s['meets_issue_13']}")  # fmt: skip
+              f"acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f} cm, comp Δ "
+              f"{s.get('whole_completion_cm_delta', np.nan):+.3f} cm; meets issue 13: "
+              f"{s['meets_issue_13']}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -60,7 +60,7 @@ def test_scale_run_on_the_ellipsoid_walk_without_open3d():
         "import sys, json\n"
         f"for m in {BLOCK!r}: sys.modules[m] = None\n"
         "from benchmarks.gpu_check import scale_run\n"
-        "print(json.dumps(scale_run('cpu', 3, 6, 96, 64, 1)))\n"
+        "print(json.dumps(scale_run('cpu', 3, 6, 96, 256, 2)))\n"
     )
     res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
                          timeout=900)  # fmt: skip
@@ -69,8 +69,10 @@ def test_scale_run_on_the_ellipsoid_walk_without_open3d():
     p, n = sc["runs"]["pause"], sc["runs"]["no-pause"]
     assert len(p["frame_s"]) == len(n["frame_s"]) == 6 and p["in_view"] == n["in_view"]
     assert all(a <= b for a, b in zip(p["stepped"], n["stepped"]))
-    assert sum(n["steps"].values()) == sum(n["stepped"])  # 1 step per stepped object and frame
-    assert "score_error" not in p and p["whole"]["n_objects"] >= 1
+    assert sum(n["steps"].values()) == 2 * sum(n["stepped"])  # 2 steps per stepped object, frame
+    assert sum(p["in_view"]) > 0 and "score_error" not in p
+    for r in (p, n):  # scored: every ground-truth object is either scored or missing
+        assert r["whole"]["n_objects"] + len(r["whole"]["missing"]) == 3
     assert sc["summary"]["speedup_total"] > 0
 
 
