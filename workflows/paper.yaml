@@ -18,4 +18,5 @@ fit:
   lr_grid: 5.0e-3
   lr_mlp: 3.5e-4
   weight_decay: 0.1
+  holdout_views: 0      # the paper samples all 40 views (priorlib's default holds 2 out to report a held-out depth error)
   batch: 0              # objects fitted together: 0 = auto (8 on a GPU, 1 on the CPU)
