@@ -320,7 +320,7 @@ def _run_one(args: argparse.Namespace) -> int:
               f"needs >= {cfg.min_pixels} pixels with depth in its mask; ignored ids "
               f"{list(cfg.ignore_ids)})", file=sys.stderr)  # fmt: skip
     for k, why in empty.items():
-        name = "background" if k == BACKGROUND else f"obj_{k}"
+        name = "background" if k == BACKGROUND else object_name(k)
         print(f"priorlib-map: warning: {name} has no surface: {why}", file=sys.stderr)
     if args.background and BACKGROUND not in log:
         print("priorlib-map: warning: --background, but no frame had background pixels with "
@@ -582,9 +582,9 @@ def prior_report(kind: str, log: dict) -> dict:
             continue
         for e in o.get("prior", []):
             for c in e.pop("candidates", []):
-                tries.setdefault(str(iid), []).append({"frame": e["frame"], **c})
+                tries.setdefault(object_name(iid), []).append({"frame": e["frame"], **c})
             if e.get("accepted"):
-                accepted[str(iid)] = e.get("match")
+                accepted[object_name(iid)] = e.get("match")
     secs = [c["seconds"] for t in tries.values() for c in t]
     return {"retrieval": kind, "tries": tries, "n_tries": len(secs),
             "seconds_per_try": round(float(np.mean(secs)), 4) if secs else None,

@@ -113,7 +113,14 @@ def shipped_workflows() -> dict[str, Path]:
     folder = resources.files("pipeline") / "workflows"
     if not folder.is_dir():
         return {}
-    return {Path(f.name).stem: Path(str(f)) for f in folder.iterdir() if f.name.endswith(".yaml")}
+    return {Path(f.name).stem: Path(str(f)) for f in folder.iterdir()
+            if f.name.endswith(".yaml") and not _is_mapper_config(f.name)}  # fmt: skip
+
+
+def _is_mapper_config(name: str) -> bool:
+    """``paper-map.yaml``, ``paper-map-scannet.yaml``: priorlib-map configs shipped beside the
+    build workflows (``priorlib-map --config``), not build workflows."""
+    return "-map" in Path(name).stem
 
 
 def resolve_workflow(path: str | Path) -> Path:

@@ -179,6 +179,8 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
     argv = [str(tmp_path / "seq"), "-o", "OUT", "--library", str(library), "--rays", "256",
             "--keyframe-every", "1", "--steps-per-frame", "1", "--quiet", "--prior-tries", "2",
             "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    from online.ids import object_name
+
     docs = []
     for name, extra in (("out", []), ("async", ["--async-priors", "--retrieval", "geometry"])):
         argv[2] = str(tmp_path / name)
@@ -187,9 +189,9 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
     for doc in docs:
         p = doc["priors"]
         assert p["retrieval"] == "geometry"
-        assert set(p["accepted"].items()) <= {(str(k), v) for k, v in OWN.items()}, p
+        assert set(p["accepted"].items()) <= {(object_name(k), v) for k, v in OWN.items()}, p
         n = 0
-        for iid in ("1", "2"):
+        for iid in ("obj_0001", "obj_0002"):
             tries = p["tries"][iid]
             n += len(tries)
             assert len(tries) in (2, 4) and {t["frame"] for t in tries} <= {0, 1}, tries
@@ -197,7 +199,7 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
             assert (iid in p["accepted"]) == any(t["accepted"] for t in tries)
             assert all("candidates" not in e for e in doc["objects"][iid]["prior"])
         assert p["n_tries"] == n and p["seconds_per_try"] > 0
-    assert all("applied_frame" in e for e in docs[1]["objects"]["1"]["prior"])
+    assert all("applied_frame" in e for e in docs[1]["objects"]["obj_0001"]["prior"])
     for bad in (["--retrieval", "clip"], ["--retrieval", "geometry", "--encoder", "x.onnx"]):
         argv[2] = str(tmp_path / "bad")
         assert main(argv + bad) == 2

@@ -291,12 +291,12 @@ def test_objects_without_a_surface_are_named_and_fail_the_run(scene, tmp_path, c
     assert main([str(tmp_path / "seq"), "-o", str(out), "--steps-per-frame", "0", "--quiet"]) == 1
     err = capsys.readouterr().err
     doc = json.loads((out / "report.json").read_text())
-    assert sorted(doc["no_surface"]) == ["1", "2"]
-    for k in ("1", "2"):
+    assert sorted(doc["no_surface"]) == ["obj_0001", "obj_0002"]
+    for k in ("obj_0001", "obj_0002"):
         why = doc["no_surface"][k]
         assert why.startswith("its model had 0 optimisation step(s) over 4 frame(s) seen"), why
         assert doc["objects"][k]["faces"] == 0 and doc["objects"][k]["steps"] == 0
-        assert f"obj_{k} has no surface: {why}" in err
+        assert f"{k} has no surface: {why}" in err
     assert "none of the 2 objects has a surface" in err
     assert list((out / "meshes").iterdir()) == []
 

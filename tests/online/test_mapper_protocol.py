@@ -10,6 +10,7 @@ import pytest
 
 from online.mapper import BACKGROUND, MapperConfig, ObjectMapper
 from online.model.config import FitConfig
+from tests.maphelpers import assert_map_ran
 
 H, W = 24, 32
 K = np.array([[40.0, 0.0, 15.5], [0.0, 40.0, 11.5], [0.0, 0.0, 1.0]])
@@ -122,13 +123,13 @@ def test_the_background_box_never_reads_a_later_frame(tmp_path, monkeypatch):
     out = tmp_path / "map"
     args = ["--background", "--rays", "64", "--steps-per-frame", "1", "--quiet", "--device",
             "cpu", "--voxel", "0.05", "--background-voxel", "0.25", "--config", _small(tmp_path)]  # fmt: skip
-    assert mapcmd.main([str(seq), "-o", str(out), "--frames", "3", *args]) == 0
+    assert_map_ran(mapcmd.main([str(seq), "-o", str(out), "--frames", "3", *args]), out)
     assert reads == [("frame", i) for i in range(3)]
     import json
 
     box3 = json.loads((out / "report.json").read_text())["background"]["box"]
     reads.clear()
-    assert mapcmd.main([str(seq), "-o", str(out), *args]) == 0
+    assert_map_ran(mapcmd.main([str(seq), "-o", str(out), *args]), out)
     assert reads == [("frame", i) for i in range(4)]
     box4 = json.loads((out / "report.json").read_text())["background"]["box"]
     assert box3[1][2] < 7.0 < 8.0 <= box4[1][2], (box3, box4)
@@ -141,9 +142,10 @@ def test_a_given_background_box_is_used_as_is(tmp_path):
     seq = tmp_path / "seq"
     write_vmap_replica(seq, [_frame(f) for f in range(2)])
     out = tmp_path / "map"
-    assert main([str(seq), "-o", str(out), "--background", "--rays", "64", "--steps-per-frame",
-                 "0", "--quiet", "--config", _small(tmp_path), "--voxel", "0.05", "--background-voxel", "0.25",
-                 "--background-box", "-3", "-3", "0", "3", "3", "4"]) == 0  # fmt: skip
+    rc = main([str(seq), "-o", str(out), "--background", "--rays", "64", "--steps-per-frame",
+               "0", "--quiet", "--config", _small(tmp_path), "--voxel", "0.05", "--background-voxel", "0.25",
+               "--background-box", "-3", "-3", "0", "3", "3", "4"])  # fmt: skip
+    assert_map_ran(rc, out)
     import json
 
     box = json.loads((out / "report.json").read_text())["background"]["box"]

@@ -101,7 +101,8 @@ def _scannet(root, n=3, H=8, W=10):
     rng = np.random.default_rng(1)
     for d in ("color", "depth", "pose", "intrinsic", "instance-filt"):
         (root / d).mkdir(parents=True)
-    K = np.array([[5.0, 0, 4.5, 0], [0, 5.0, 3.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    cx, cy = (W - 1) / 2, (H - 1) / 2  # the principal point at the image centre
+    K = np.array([[5.0, 0, cx, 0], [0, 5.0, cy, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
     np.savetxt(root / "intrinsic" / "intrinsic_depth.txt", K)
     truth = []
     for i in range(n):
@@ -195,8 +196,9 @@ def test_map_command_reads_a_scannet_export(tmp_path):
     assert doc["frames_used"] == 2 and sorted(doc["objects"]) == ["obj_0001"]
     # frames by file number: 1 has no finite pose, so the frames used are files 0 and 2
     assert doc["frame_numbers"] == [0, 2] and doc["objects"]["obj_0001"]["frames"] == [0, 2]
-    assert doc["camera"]["width"] == 64 and doc["camera"]["height"] == 48
-    assert doc["camera"]["K"] == [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]]
+    # vMAP's 10-pixel edge crop: 64×48 → 44×28, the principal point 31.5, 23.5 → 21.5, 13.5
+    assert doc["camera"]["width"] == 44 and doc["camera"]["height"] == 28
+    assert doc["camera"]["K"] == [[5.0, 0, 21.5], [0, 5.0, 13.5], [0, 0, 1]]
     assert "too large" in doc["objects"]["obj_0001"]["mesh_error"]
     assert "cannot be extracted" in doc["no_surface"]["obj_0001"]
 
@@ -249,7 +251,7 @@ def test_images_must_fit_the_camera(tmp_path):
                             "source": "--intrinsics"}  # fmt: skip
     assert seq.numbers() == [0, 1, 2] and seq.index_of(2) == 2 and seq.index_of(3) is None
     _scannet(tmp_path / "scan", n=3)
-    scan = ScanNetSequence(tmp_path / "scan")
+    scan = ScanNetSequence(tmp_path / "scan", edge=0)
     assert scan.numbers() == [0, 2] and scan.index_of(2) == 1 and scan.index_of(1) is None
     scan.K = np.array([[5.0, 0, 40.0], [0, 5.0, 3.5], [0, 0, 1]])  # cx beyond the 10 columns
     with pytest.raises(InputError, match="depth/0.png: images are 10×8"):
@@ -324,7 +326,7 @@ def test_background_classes_by_name_where_names_exist(tmp_path):
     inst = np.zeros((H, W), np.int64)
     inst[:, :4], inst[:, 4:] = 1, 2  # instance 1: the teddy, 2: the wall
     cls = np.where(inst == 1, 93, 7)
-    frame = (np.zeros((H, W, 3)), np.ones((H, W)), inst, REPLICA_K, np.eye(4))
+    frame = (np.zeros((H, W, 3)), np.ones((H, W)), inst, K_SMALL, np.eye(4))
     table = [{"id": 93, "name": "teddy bear"}, {"id": 7, "name": "Wall"},
              {"id": 40, "name": "floor"}]  # fmt: skip
     write_vmap_replica(tmp_path / "named", [frame], [cls], class_table=table)

@@ -20,6 +20,7 @@ from online.library import (
     Library,
 )
 from pipeline.index import IndexConfig, IndexStage
+from tests.maphelpers import assert_map_ran
 
 pytest.importorskip("open_clip")
 pytest.importorskip("online.model.store")
@@ -502,14 +503,14 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     argv = [str(tmp_path / "seq"), "-o", str(out), "--library", str(lib), "--encoder", str(onnx),
             "--rays", "256", "--keyframe-every", "1", "--quiet", "--intrinsics",
             *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
-    assert main(argv) == 0
+    assert_map_ran(main(argv), out)
     tries = json.loads((out / "report.json").read_text())["objects"]["obj_0005"]["prior"]
     assert len(tries) == 2 and all(t["match"] == e.obj.id for t in tries), tries
     assert all(t["score"] > 0.99 and not t["accepted"] for t in tries), tries
     # in the worker thread (--async-priors): the same tries, each applied before a later frame
     # (or at the end); the mapping itself is unchanged
     out2 = tmp_path / "out2"
-    assert main([argv[0], "-o", str(out2), *argv[3:], "--async-priors"]) == 0
+    assert_map_ran(main([argv[0], "-o", str(out2), *argv[3:], "--async-priors"]), out2)
     tries2 = json.loads((out2 / "report.json").read_text())["objects"]["obj_0005"]["prior"]
     assert [{k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries2] == [
         {k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries]  # fmt: skip
@@ -545,7 +546,7 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     argv = [str(tmp_path / "seq"), "-o", str(out), "--library", str(lib), "--oracle-priors",
             "--steps-per-frame", "0", "--keyframe-every", "1", "--voxel", "0.01", "--quiet",
             "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
-    assert main(argv) == 0
+    assert_map_ran(main(argv), out)
     doc = json.loads((out / "report.json").read_text())["objects"]
     assert doc[f"obj_{iid:04d}"]["prior"] == [{"frame": 0, "match": e.obj.id, "oracle": True,
                                        "accepted": True}]  # fmt: skip

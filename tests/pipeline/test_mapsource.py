@@ -9,6 +9,8 @@ import shutil
 import numpy as np
 import pytest
 
+from tests.maphelpers import assert_map_ran
+
 pytest.importorskip("open3d")
 pytest.importorskip("h5py")
 
@@ -30,8 +32,9 @@ def mapped(tmp_path_factory):
     make_sequence(root / "scene", root / "seq", SequenceSpec(frames=4, width=200))
     (root / "wf.yaml").write_text(WORKFLOW)
     out = root / "map"
-    assert map_main([str(root / "seq"), "-o", str(out), "--save-models", "--rays", "256",
-                     "--keyframe-every", "2", "--quiet", "--voxel", "0.02"]) == 0  # fmt: skip
+    rc = map_main([str(root / "seq"), "-o", str(out), "--save-models", "--rays", "256",
+                   "--keyframe-every", "2", "--quiet", "--voxel", "0.02"])  # fmt: skip
+    assert_map_ran(rc, out)
     return root, out
 
 
@@ -41,9 +44,9 @@ def test_save_models_writes_model_box_frame_and_keyframe_poses(mapped):
 
     root, out = mapped
     rep = json.loads((out / "report.json").read_text())["objects"]
-    assert sorted(rep) == ["3"]
+    assert sorted(rep) == ["obj_0003"]
     _, meta = load_state(out / "models" / "obj_0003" / "model.safetensors")
-    assert meta["keyframes"] == rep["3"]["keyframes"] == [0, 2]
+    assert meta["keyframes"] == rep["obj_0003"]["keyframes"] == [0, 2]
     assert meta["instance_id"] == 3 and meta["frames_seen"] == 4
     np.testing.assert_array_equal(meta["T_world_model"], np.eye(4))  # no prior: world frame
     seq = VmapReplicaSequence(root / "seq")
@@ -79,9 +82,10 @@ def test_build_from_map_output_does_not_refit(mapped, tmp_path):
     from online.mapcmd import main as map_main
 
     o2 = tmp_path / "map2"
-    assert map_main([str(root / "seq"), "-o", str(o2), "--library", str(lib), "--oracle-priors",
-                     "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"]) == 0  # fmt: skip
-    tries = json.loads((o2 / "report.json").read_text())["objects"]["3"]["prior"]
+    rc = map_main([str(root / "seq"), "-o", str(o2), "--library", str(lib), "--oracle-priors",
+                   "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"])  # fmt: skip
+    assert_map_ran(rc, o2)
+    tries = json.loads((o2 / "report.json").read_text())["objects"]["obj_0003"]["prior"]
     assert tries[0]["match"] == "obj_0003" and tries[0]["accepted"]
 
 

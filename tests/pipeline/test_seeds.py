@@ -8,6 +8,8 @@ import json
 import numpy as np
 import pytest
 
+from tests.maphelpers import assert_map_ran
+
 
 def _metrics(d, objects, scene="scene", proto="scene"):
     (d / "eval").mkdir(parents=True)
@@ -106,9 +108,9 @@ def test_seeds_map_evaluate_compare(replica_scene, tmp_path, cli):
     assert "over N runs" in md
     # the neural mapper: one run per seed, the seed in each report and config
     neural = tmp_path / "neural"
-    assert main([str(seq), "-o", str(neural), "--seeds", "2", "--frames", "2", "--rays", "256",
-                 "--steps-per-frame", "1", "--keep-cavities", "--voxel", "0.02",
-                 "--quiet"]) == 0  # fmt: skip
+    rc = main([str(seq), "-o", str(neural), "--seeds", "2", "--frames", "2", "--rays", "256",
+               "--steps-per-frame", "1", "--keep-cavities", "--voxel", "0.02", "--quiet"])  # fmt: skip
+    assert_map_ran(rc, neural)
     assert json.loads((neural / "seeds.json").read_text())["seeds"] == [0, 1]
     for k in (0, 1):
         assert json.loads((neural / f"seed_{k}" / "report.json").read_text())["seed"] == k

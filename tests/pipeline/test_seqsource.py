@@ -11,6 +11,7 @@ import pytest
 from PIL import Image
 
 from pipeline.seqviews import select_frames, union_rect
+from tests.maphelpers import assert_map_ran
 
 pytest.importorskip("open3d")
 pytest.importorskip("h5py")
@@ -153,10 +154,14 @@ def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
     from online.mapcmd import main as map_main
 
     out = tmp_path / "map"
-    assert map_main([str(seq), "-o", str(out), "--library", str(lib), "--oracle-priors",
-                     "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"]) == 0  # fmt: skip
+    rc = map_main([str(seq), "-o", str(out), "--library", str(lib), "--oracle-priors",
+                   "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"])  # fmt: skip
+    assert_map_ran(rc, out)
     rep = json.loads((out / "report.json").read_text())["objects"]
-    assert rep["3"]["prior"][0]["match"] == "obj_0003" and rep["3"]["prior"][0]["accepted"]
+    assert (
+        rep["obj_0003"]["prior"][0]["match"] == "obj_0003"
+        and rep["obj_0003"]["prior"][0]["accepted"]
+    )
 
 
 def test_mixed_library_mesh_and_sequence(seq_root, tmp_path, capsys):

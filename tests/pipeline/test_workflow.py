@@ -11,8 +11,8 @@ ROOT = Path(__file__).resolve().parents[2]
 
 
 BUILD_WORKFLOWS = sorted(p for p in (ROOT / "workflows").glob("*.yaml")
-                         if not p.name.endswith("-map.yaml"))  # fmt: skip
-"""Build workflows; ``*-map.yaml`` are priorlib-map configs (tests/online/test_protocols.py)."""
+                         if "-map" not in p.stem)  # fmt: skip
+"""Build workflows; ``*-map*.yaml`` are priorlib-map configs (tests/online/test_protocols.py)."""
 
 
 @pytest.mark.parametrize("path", BUILD_WORKFLOWS, ids=lambda p: p.name)
@@ -53,7 +53,11 @@ def test_shipped_workflows_load_by_name():
     from pipeline.workflow import load_workflow, resolve_workflow, shipped_workflows
 
     root = Path(__file__).resolve().parents[2] / "workflows"
-    assert set(shipped_workflows()) == {p.stem for p in root.glob("*.yaml")} >= {"demo", "paper"}
+    assert (
+        set(shipped_workflows())
+        == {p.stem for p in root.glob("*.yaml") if "-map" not in p.stem}
+        >= {"demo", "paper"}
+    )
     for name in ("paper", "paper.yaml"):
         assert resolve_workflow(name).read_text() == (root / "paper.yaml").read_text()
     assert load_workflow("paper").to_dict() == load_workflow(root / "paper.yaml").to_dict()
