@@ -31,6 +31,7 @@ import numpy as np
 from online.atomic import TMP_PREFIX, atomic_path, read_cached_json, read_json, write_text
 from online.configs import config_hash, to_dict
 from online.errors import InputError
+from online.gltf import GLTF_TO_SCENE
 from online.sequence import VMAP_BACKGROUND_CLASS_IDS
 from pipeline.plyio import read_ply, split_quads
 from pipeline.seqsource import SequenceIngestConfig
@@ -204,6 +205,8 @@ def load_mesh_file(path: Path, cfg: IngestConfig) -> dict:
     if not isinstance(mesh, trimesh.Trimesh):
         raise InputError(path, "file holds no triangle mesh")
     v = np.asarray(mesh.vertices, np.float64)
+    if path.suffix.lower() in (".glb", ".gltf"):  # glTF is Y-up: into the Z-up scene frame
+        v = v @ GLTF_TO_SCENE[:3, :3].T
     f = np.asarray(mesh.faces, np.int64)
     _check_arrays(path, v, f, "mesh")
     colors = _vertex_colors(mesh, cfg, path)

@@ -162,3 +162,22 @@ def test_non_integer_object_ids_name_the_file(tmp_path):
     with pytest.raises(InputError, match="'object_id' holds non-integer values") as e:
         ingest(src, tmp_path / "wd", IngestConfig())
     assert e.value.path.name == "mesh_semantic.ply"
+
+
+def test_gltf_meshes_are_read_into_the_z_up_scene_frame(tmp_path):
+    """glTF is Y-up: a crate 0.2 × 0.3 × 0.1 m (x, y, z in the Z-up scene frame, its top at
+    z = 0.1) written as GLB by priorlib (rotated to Y-up) is ingested with the same extents and
+    the same top, not lying on its side (0.2 × 0.1 × 0.3)."""
+    from online.gltf import export_mesh
+
+    src = tmp_path / "meshes"
+    src.mkdir()
+    crate = trimesh.creation.box((0.2, 0.3, 0.1))
+    crate.apply_translation((0, 0, 0.05))  # standing on z = 0
+    export_mesh(crate, src / "crate.glb")
+    raw = load_raw(
+        {o.info.id: o for o in ingest(src, tmp_path / "wd", IngestConfig())}["crate"].path
+    )
+    v = raw["vertices"]
+    np.testing.assert_allclose(v.max(0) - v.min(0), [0.2, 0.3, 0.1], atol=1e-6)
+    np.testing.assert_allclose(v[:, 2].max(), 0.1, atol=1e-6)
