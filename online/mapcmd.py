@@ -161,7 +161,7 @@ def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
         line = os_error_line(exc)
         if line is None:
             raise
-        print(f"priorlib-map: error: {line}", file=sys.stderr)
+        print(f"{prog}: error: {line}", file=sys.stderr)
         return 1
 
 

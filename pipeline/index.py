@@ -13,7 +13,6 @@ numbers), so an incremental rebuild leaves the other objects' data identical.
 
 from __future__ import annotations
 
-import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,6 +23,7 @@ from online.atomic import atomic_path, read_json
 from online.crop import CropConfig, thumbnail
 from online.errors import InputError
 from online.library import SCHEMA, SCHEMA_VERSION, priorlib_version
+from pipeline.dag import file_digest
 from pipeline.embed import read_embed_output
 from pipeline.stage import GlobalStage, IndexEntry
 
@@ -36,15 +36,6 @@ class IndexConfig:
     """Side of the per-object thumbnail in pixels."""
     compression: int = 4
     """gzip level of the thumbnails and the embedding matrix (0: none)."""
-
-
-def file_sha256(path: Path) -> str:
-    """SHA-256 of a file's bytes."""
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
 
 
 def _json(obj) -> str:
@@ -226,7 +217,7 @@ def _write_object(g, e: IndexEntry, config: IndexConfig, crop: CropConfig, kw: d
     a["source"] = str(e.obj.source)
     mesh = clean_dir / "mesh.ply"
     a["source_mesh_sha256"] = (
-        file_sha256(mesh) if mesh.is_file() else str(e.records["clean"]["digest"])
+        file_digest(mesh) if mesh.is_file() else str(e.records["clean"]["digest"])
     )
     a["clean_digest"] = str(e.records["clean"].get("digest", ""))
     a["instance_id"] = -1 if e.obj.instance_id is None else int(e.obj.instance_id)
