@@ -232,7 +232,7 @@ def _score(out: dict, mapper, meshes, render, poses) -> None:
     """Meshes (5 mm) of every mapped object and their whole / seen metrics into ``out``."""
     from online.evaluate import evaluate_objects
 
-    ids = mapper.ids() if out["method"] == "tsdf" else sorted(mapper.tracks)
+    ids = mapper.ids if out["method"] == "tsdf" else sorted(mapper.tracks)
     t0 = time.perf_counter()
     pred = {k: mapper.mesh(k, voxel=0.005) for k in ids}
     out["mesh_s"] = time.perf_counter() - t0
@@ -358,12 +358,16 @@ def main() -> None:
     ap.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_scale.json"
     )
+    ap.add_argument("--reuse", action="store_true",
+                    help="take a method's run from its part file (mapper_scale.<method>.json) "
+                    "when there is one, instead of running it again")  # fmt: skip
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
-    spec = {k: v for k, v in vars(args).items() if k not in ("out", "one", "methods", "parallel")}
+    spec = {k: v for k, v in vars(args).items()
+            if k not in ("out", "one", "methods", "parallel", "reuse")}  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
     runs, todo = {}, [{**spec, "method": m} for m in args.methods.split(",")]
     part = lambda s: args.out.with_name(f"{args.out.stem}.{s['method']}.json")  # noqa: E731
@@ -372,6 +376,10 @@ def main() -> None:
         runs = {s["method"]: _collect(s, p, ld, part(s)) for s, p, ld in started}
     else:
         for s in todo:
+            if args.reuse and part(s).is_file():
+                runs[s["method"]] = json.loads(part(s).read_text())
+                print(f"{s['method']}: reused {part(s)}", file=sys.stderr)
+                continue
             runs[s["method"]] = _collect(s, *_spawn(s), part(s))
     doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                        "python": sys.version},
