@@ -147,7 +147,7 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
 
 @pytest.mark.slow
 @pytest.mark.xfail(
-    reason="measured on this branch: the bunny's own prior registers with "
+    reason="measured: the bunny's own prior registers with "
     "fitness 0.47-0.67 < 0.8 here (test_mapper's bunny prior passes)",
     strict=False,
 )
