@@ -156,13 +156,9 @@ def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
     except OSError as exc:  # the disk filled up, or turned read-only, during the work
-        from online.outcheck import os_error_line
+        from online.outcheck import disk_error_exit
 
-        line = os_error_line(exc)
-        if line is None:
-            raise
-        print(f"{prog}: error: {line}", file=sys.stderr)
-        return 1
+        return disk_error_exit(exc, prog)
 
 
 def _config(args):

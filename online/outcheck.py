@@ -64,3 +64,15 @@ def os_error_line(exc: OSError) -> str | None:
         return None
     where = exc.filename or ""
     return f"{where}: cannot be written: {exc.strerror or exc}" if where else str(exc)
+
+
+def disk_error_exit(exc: OSError, prog: str) -> int:
+    """A command's answer to an OSError during the work: a disk error (:func:`os_error_line`)
+    is printed as ``PROG: error: LINE`` and gives exit 1; any other OSError is re-raised."""
+    import sys
+
+    line = os_error_line(exc)
+    if line is None:
+        raise exc
+    print(f"{prog}: error: {line}", file=sys.stderr)
+    return 1

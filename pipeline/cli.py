@@ -276,13 +276,9 @@ def main(argv: list[str] | None = None) -> int:
         print("priorlib: interrupted", file=sys.stderr)
         return 130
     except OSError as exc:  # the disk filled up, or turned read-only, during the work
-        from online.outcheck import os_error_line
+        from online.outcheck import disk_error_exit
 
-        line = os_error_line(exc)
-        if line is None:
-            raise
-        print(f"priorlib: error: {line}", file=sys.stderr)
-        return 1
+        return disk_error_exit(exc, "priorlib")
 
 
 if __name__ == "__main__":
