@@ -65,8 +65,8 @@ def one(spec: dict) -> dict:
 
     torch.set_num_threads(spec["threads"])
     from online.model.config import FitConfig, ModelConfig
-    from online.model.fit import fit_objects
-    from online.model.raycast import raycast_views
+    from online.model.fitting import fit_objects
+    from online.raycast import raycast_views
 
     meshes = [_mesh(i) for i in range(spec["K"])]
     views = [
@@ -99,8 +99,8 @@ def one(spec: dict) -> dict:
         out["peak_gpu_mb"] = torch.cuda.max_memory_allocated() / 2**20
         out["gpu"] = torch.cuda.get_device_name()
     if spec.get("full"):
-        from online.metrics import mesh_metrics
         from online.model.extract import extract_mesh
+        from pipeline.evaluation.metrics import mesh_metrics
 
         t1 = time.perf_counter()
         mesh = extract_mesh(res[0].model, voxel=0.005)

@@ -44,7 +44,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from online.model.raycast import ellipsoid_views  # noqa: E402
+from online.raycast import ellipsoid_views  # noqa: E402
 from online.views import ViewSet  # noqa: E402
 
 OBJECTS = [  # (centre, radii) in metres: small library objects at different places
@@ -98,7 +98,7 @@ def timed_fit(views: list[ViewSet], backend: str, device: str, steps: int) -> di
     import torch
 
     from online.model.config import FitConfig, ModelConfig
-    from online.model.fit import fit_objects
+    from online.model.fitting import fit_objects
 
     cfg = FitConfig(steps=steps + 3, backend=backend, device=device, holdout_views=0)
     if device.startswith("cuda"):
@@ -115,10 +115,10 @@ def timed_fit(views: list[ViewSet], backend: str, device: str, steps: int) -> di
 
 def full_fit(views: ViewSet, gt, device: str, steps: int) -> dict:
     """A real fit (paper settings) and its mesh metrics against the ellipsoid."""
-    from online.metrics import mesh_metrics
     from online.model.config import FitConfig, ModelConfig
     from online.model.extract import extract_mesh
-    from online.model.fit import fit_object
+    from online.model.fitting import fit_object
+    from pipeline.evaluation.metrics import mesh_metrics
 
     t0 = time.perf_counter()
     res = fit_object(views, ModelConfig(), FitConfig(steps=steps, device=device), progress=False)
@@ -138,7 +138,7 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
     from online.camera import intrinsics_from_fov, look_at
     from online.mapper import MapperConfig, ObjectMapper
     from online.model.config import FitConfig
-    from online.model.raycast import ellipsoid_frame
+    from online.raycast import ellipsoid_frame
 
     ells = [((0.25 * k, 0.0, 0.1), (0.06, 0.05, 0.08)) for k in range(n_objects)]
     centre = np.array([0.125 * (n_objects - 1), 0.0, 0.1])

@@ -40,8 +40,8 @@ def run(frames, variant: dict, seed: int, max_keyframes: int) -> dict:
     import torch
 
     from online.mapper import MapperConfig, ObjectMapper
-    from online.metrics import mesh_metrics
     from online.model.config import FitConfig
+    from pipeline.evaluation.metrics import mesh_metrics
 
     torch.manual_seed(seed)
     fit_kw = {k: v for k, v in variant.items() if k == "free_space"}

@@ -20,7 +20,7 @@ settings so that all three runs fit well under an hour on 2 shared CPU cores (th
 9600 rays cost ~0.36 s per object and step there). Recorded per run: total mapping time
 (``add_frame`` only; rendering left out), per-frame median / p95, peak RSS (and GPU memory),
 objects stepped and in view per frame, and the scene's mean accuracy / completion / CR@1cm
-(:func:`online.evaluate.evaluate_objects`, 10k points per mesh, 5 mm meshes) under the
+(:func:`pipeline.evaluation.objects.evaluate_objects`, 10k points per mesh, 5 mm meshes) under the
 **whole** protocol and the **seen** one (culled to what the frames saw, τ = 2 cm).
 
     python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 192] [--rays 256] [--parallel]
@@ -125,7 +125,7 @@ def trajectory(n_frames: int, loops: float = 1.2) -> list[np.ndarray]:
 
 class Renderer:
     """Frames (color (H, W, 3), depth (H, W), instances (H, W), K, T) of the scene: instance
-    k + 1 for object k, 0 = nothing; colours :func:`online.model.raycast.pattern_colors`."""
+    k + 1 for object k, 0 = nothing; colours :func:`online.raycast.pattern_colors`."""
 
     def __init__(self, meshes, ells, width: int):
         from online.camera import intrinsics_from_fov
@@ -136,7 +136,7 @@ class Renderer:
         if ells is None:
             import open3d as o3d
 
-            from online.model.raycast import pattern_colors
+            from online.raycast import pattern_colors
 
             self.o3d = o3d
             self.rc = o3d.t.geometry.RaycastingScene()
@@ -150,7 +150,7 @@ class Renderer:
 
         W, H, K = self.W, self.H, self.K
         if self.ells is not None:
-            from online.model.raycast import ellipsoid_frame
+            from online.raycast import ellipsoid_frame
 
             return (*ellipsoid_frame(self.ells, K, T, W, H), K, T)
         o, d = camera_rays(K, T, W, H)
@@ -230,7 +230,7 @@ def run(spec: dict) -> dict:
 
 def _score(out: dict, mapper, meshes, render, poses) -> None:
     """Meshes (5 mm) of every mapped object and their whole / seen metrics into ``out``."""
-    from online.evaluate import evaluate_objects
+    from pipeline.evaluation.objects import evaluate_objects
 
     ids = mapper.ids if out["method"] == "tsdf" else sorted(mapper.tracks)
     t0 = time.perf_counter()

@@ -53,7 +53,7 @@ def write_mesh_scene(out: Path, names=MESHES, size: float = 0.35, spacing: float
     import trimesh
 
     from online.atomic import atomic_dir, write_text
-    from pipeline.plyio import write_replica_ply
+    from pipeline.sources.plyio import write_replica_ply
 
     src = Path(pymeshlab.__file__).parent / "tests" / "sample_meshes"
     hues = np.array([[0.9, 0.4, 0.3], [0.3, 0.7, 0.4], [0.3, 0.5, 0.9], [0.85, 0.75, 0.3]])
@@ -169,7 +169,7 @@ def _write_result(args, w: Path, runs: dict, t: dict, objects: dict) -> None:
                            "workflow": WORKFLOW.strip(), "objects": objects,
                            "arc_a_deg": [200, 340], "arc_b_deg": [20, 160]},
               "seconds": t, "runs": {}}  # fmt: skip
-    from pipeline.comparecmd import compare, load_run
+    from pipeline.evaluation.compare import compare, load_run
 
     table = compare([load_run(w / f"map_{n}") for n in runs])
     result["compare"] = table

@@ -37,7 +37,7 @@ sys.path.insert(0, str(ROOT))
 from online.views import write_views  # noqa: E402
 from pipeline.render import render_views  # noqa: E402
 from pipeline.render.cameras import cameras_for  # noqa: E402
-from pipeline.render.config import RenderConfig  # noqa: E402
+from pipeline.render.render_config import RenderConfig  # noqa: E402
 from pipeline.render.sheet import write_contact_sheet  # noqa: E402
 from pipeline.render.testmeshes import benchmark_mesh  # noqa: E402
 

@@ -47,7 +47,7 @@ def one(mode: str, views: int, resolution: int, faces: int) -> dict:
 
     from online.views import write_views
     from pipeline.render import render_object
-    from pipeline.render.config import RenderConfig
+    from pipeline.render.render_config import RenderConfig
     from pipeline.render.sheet import write_contact_sheet
     from pipeline.render.testmeshes import benchmark_mesh
 

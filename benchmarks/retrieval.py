@@ -126,7 +126,7 @@ def library_bytes(n_views: int, res: int) -> dict:
     os.environ.setdefault("PRIORLIB_ALLOW_TEST_MODEL", "1")
     import h5py
 
-    from pipeline.index import IndexConfig, IndexStage
+    from pipeline.stages.index import IndexConfig, IndexStage
     from tests.libhelpers import make_objects
 
     with tempfile.TemporaryDirectory() as tmp:

@@ -87,7 +87,7 @@ def bench_scene(name: str, lib_path: Path, seq_path: Path, every: int, tries: in
     from online.geometry_retrieval import GeometrySearch
     from online.library import Library
     from online.mapper import MapperConfig
-    from online.sequence import VmapReplicaSequence
+    from online.sequences import VmapReplicaSequence
 
     seq = VmapReplicaSequence(seq_path)
     lib = Library(lib_path)

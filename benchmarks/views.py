@@ -31,7 +31,7 @@ def make_file(path: Path, size: int, n_views: int) -> None:
     import pymeshlab
     import trimesh
 
-    from online.model.raycast import pattern_colors, raycast_views
+    from online.raycast import pattern_colors, raycast_views
     from online.views import write_views
 
     m = trimesh.load(Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "bunny.obj",
@@ -48,7 +48,7 @@ def one(path: str, uint8: bool) -> dict:
     import resource
 
     from online.model.config import ModelConfig
-    from online.model.fit import object_box
+    from online.model.fitting import object_box
     from online.model.sampling import RayPool
     from online.views import read_views
 

@@ -1,6 +1,6 @@
 """The query image encoder: an ONNX export of the CLIP image tower, run with onnxruntime.
 
-No torch and no open_clip here: ``priorlib export-clip`` (:mod:`pipeline.export_clip`) writes
+No torch and no open_clip here: ``priorlib export-clip`` (:mod:`pipeline.commands.export_clip`) writes
 the ``.onnx`` file (with external data for large models) and records in its metadata what this
 module needs: the model name, the embedding dim and the preprocessing (:class:`online.crop.Preprocess`).
 The graph maps ``image`` (B, 3, S, S) float32 (normalised, see :mod:`online.crop`) to

@@ -1,6 +1,6 @@
 """The object library file (HDF5): schema constants and the read-only :class:`Library`.
 
-Written once by the index stage (:mod:`pipeline.index`), read by everything online. The layout
+Written once by the index stage (:mod:`pipeline.stages.index`), read by everything online. The layout
 is documented in ``docs/library.md`` and pinned by a golden test; in short::
 
     /                       attrs: schema, schema_version, priorlib_version, n_objects,

@@ -1,7 +1,7 @@
 """``priorlib-map SEQUENCE -o OUT [--library LIB.h5 --encoder CLIP.onnx]``: map a sequence.
 
 Reads a posed RGB-D sequence with instance masks (vMAP's Replica layout or a ScanNet export,
-:mod:`online.sequence`; ScanNet depth gets the paper's outlier filter), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
+:mod:`online.sequences`; ScanNet depth gets the paper's outlier filter), maps every object (:class:`online.mapper.ObjectMapper`) and writes,
 atomically (a temporary folder renamed into place):
 
 * ``OUT/meshes/obj_<id>.ply`` (``obj_0004``: :mod:`online.ids`) (or ``.glb``, Y-up as glTF: :mod:`online.gltf`): each object's
@@ -344,7 +344,7 @@ def _check_flags(args) -> None:
             raise InputError(None, f"{flag} must be >= {lo:g}, got {v}")
     if args.device is not None:
         from online.model.config import check_device_name
-        from online.model.fit import resolve_device
+        from online.model.fitting import resolve_device
 
         try:
             check_device_name(args.device)
@@ -376,14 +376,14 @@ def _check_flags(args) -> None:
 
 def _open_sequence(args):
     """The sequence of ``args.sequence``: a ScanNet export (``--layout``) or vMAP's Replica."""
-    from online.sequence import ScanNetSequence, VmapReplicaSequence
+    from online.sequences import ScanNetSequence, VmapReplicaSequence
 
     scannet = args.layout == "scannet" or (
         args.layout == "auto" and (args.sequence / "intrinsic" / "intrinsic_depth.txt").is_file()
     )
     if scannet:
         return ScanNetSequence(args.sequence)
-    from online.niceslam import is_niceslam_replica, no_masks_error
+    from online.sequences.niceslam import is_niceslam_replica, no_masks_error
 
     if args.layout == "niceslam" or (args.layout == "auto" and is_niceslam_replica(args.sequence)):
         raise no_masks_error(args.sequence)
@@ -411,7 +411,7 @@ def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[f
     """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
     paused; each frame's ``add_frame`` seconds)."""
-    from online.sequence import erode_object_depth
+    from online.sequences import erode_object_depth
 
     priors = _priors(args) if args.library else None
     args.prior_kind = getattr(priors, "kind", None)

@@ -19,7 +19,7 @@ K, ``T_world_cam`` — and:
    forward / backward, :class:`StackedAdamW` with per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
    its current observation, its newest keyframe (vMAP's two newest) and random older keyframes
    (``keyframes_per_step``, 6 views in all).
-   Sampling, losses and learning rates are the library fit's (:mod:`online.model.fit`).
+   Sampling, losses and learning rates are the library fit's (:mod:`online.model.fitting`).
 4. **pausing** (``pause``; the paper's future work: "optimization can be paused after
    converging on the currently stored keyframes"): an object not observed in a frame whose
    loss has stopped improving is not stepped — no ray pools, no stacking, no optimiser state
@@ -208,7 +208,7 @@ class ObjectMapper:
             raise ValueError(f"steps_per_frame, transfer_steps, batch >= 0, min_pixels >= 1, "
                              f"box_growth >= 1 needed, got {c.steps_per_frame}, "
                              f"{c.transfer_steps}, {c.batch}, {c.min_pixels}, {c.box_growth}")  # fmt: skip
-        from online.model.fit import resolve_device
+        from online.model.fitting import resolve_device
 
         self.device = resolve_device(c.fit.device)
         self.tracks: dict[int, Track] = {}
@@ -425,7 +425,7 @@ class ObjectMapper:
         return losses
 
     def _optimise_stack(self, tracks: list[Track], current: dict[int, RayPool]):
-        from online.model.fit import step_loss
+        from online.model.fitting import step_loss
 
         if not tracks or self.cfg.steps_per_frame == 0:
             return {}

@@ -14,7 +14,7 @@ own frame), and in its metadata
   ``sequence`` (the mapped folder).
 
 ``priorlib build OUT -o LIB.h5`` turns them into library entries without refitting
-(:mod:`pipeline.mapsource`).
+(:mod:`pipeline.sources.map_source`).
 """
 
 from __future__ import annotations

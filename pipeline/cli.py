@@ -18,7 +18,7 @@ from pathlib import Path
 
 from online.errors import BusyError, InputError, MissingExtraError
 from online.ids import canonical_id
-from pipeline import registry
+from pipeline.engine import registry
 
 
 def _common(p: argparse.ArgumentParser, src: bool) -> None:
@@ -123,7 +123,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _workflow(args, workdir: Path | None):
     from online.configs import replace
-    from pipeline.workflow import load_workflow
+    from pipeline.engine.workflow import load_workflow
 
     saved = workdir / "workflow.yaml" if workdir is not None else None
     if args.workflow is None and saved is not None and saved.is_file():
@@ -169,7 +169,7 @@ def _finish(result) -> int:
 
 
 def cmd_stage(args) -> int:
-    from pipeline.build import recorded_source, run
+    from pipeline.engine.build import recorded_source, run
 
     if args.stage == "clean":
         src, workdir = args.src, args.workdir
@@ -185,7 +185,7 @@ def cmd_stage(args) -> int:
 
 
 def cmd_build(args) -> int:
-    from pipeline.build import run
+    from pipeline.engine.build import run
 
     lib = Path(args.library)
     if lib.is_dir():
@@ -215,7 +215,7 @@ def _say_skipped_embeddings(workdir: Path) -> None:
 
 
 def cmd_status(args) -> int:
-    from pipeline.report import print_status, status
+    from pipeline.engine.status import print_status, status
 
     if not (Path(args.workdir) / "ingest" / "manifest.json").is_file():
         raise InputError(args.workdir, "not a priorlib work directory (no ingest/manifest.json)")
@@ -228,7 +228,7 @@ def cmd_status(args) -> int:
 
 
 def cmd_make_sequence(args) -> int:
-    from pipeline.sequence import SequenceSpec, make_sequence
+    from pipeline.scenes.make_sequence import SequenceSpec, make_sequence
 
     spec = SequenceSpec(frames=args.frames, width=args.width, elevation=args.elevation,
                         azimuth_start=args.azimuth[0], azimuth_span=args.azimuth[1])  # fmt: skip
@@ -238,7 +238,7 @@ def cmd_make_sequence(args) -> int:
 
 
 def cmd_make_scene(args) -> int:
-    from pipeline.synth import SceneSpec, write_scene
+    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     if (args.out is None) == (args.out_opt is None):
         raise InputError(None, "make-scene: give the scene folder once, as -o OUT")

@@ -15,7 +15,7 @@ ROOT = Path(__file__).resolve().parents[1]
 @pytest.fixture
 def replica_scene(tmp_path):
     """A small Replica-format scene with traps; returns (path, truth)."""
-    from pipeline.synth import SceneSpec, write_scene
+    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     path = tmp_path / "scene"
     truth = write_scene(path, SceneSpec(n_objects=4, resolution=10, seed=1))

@@ -14,7 +14,7 @@ import numpy as np
 
 from online.camera import intrinsics_from_fov, look_at
 from online.views import ViewSet, write_views
-from pipeline.stage import IndexEntry, ObjectInfo, StageContext
+from pipeline.engine.stage import IndexEntry, ObjectInfo, StageContext
 
 
 def sample_dir() -> Path:
@@ -56,8 +56,8 @@ def ring_poses(centre, radius: float, n: int, seed: int = 0, elev=(15.0, 60.0)) 
 
 def render(mesh, poses: np.ndarray, res: int = 96, fov: float = 45.0) -> ViewSet:
     """Ray-cast ``mesh`` (trimesh with vertex colours) from each pose: colour, z-depth, mask
-    (:func:`online.model.raycast.render_mesh`)."""
-    from online.model.raycast import render_mesh
+    (:func:`online.raycast.render_mesh`)."""
+    from online.raycast import render_mesh
 
     vc = np.asarray(mesh.visual.vertex_colors[:, :3], np.float32) / 255.0
     K = intrinsics_from_fov(res, res, fov)
@@ -101,14 +101,14 @@ def write_fit(d: Path, mesh, views: ViewSet, seed: int = 0) -> None:
 
 def stage_record(d: Path) -> dict:
     """A ``done.json``-like record with the folder digest (as the DAG runner computes it)."""
-    from pipeline.dag import dir_digest
+    from pipeline.engine.dag import dir_digest
 
     return {"status": "ok", "digest": dir_digest(d), "summary": {}}
 
 
 def make_object(root: Path, obj: ObjectInfo, mesh, poses, res=96, embed_cfg=None) -> IndexEntry:
     """Every upstream output of the index for one object, under ``root/objects/<id>/``."""
-    from pipeline.embed import EmbedConfig, EmbedStage
+    from pipeline.stages.embed import EmbedConfig, EmbedStage
 
     base = root / "objects" / obj.id
     write_clean(base / "clean", mesh, obj)

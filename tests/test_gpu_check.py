@@ -16,7 +16,7 @@ BLOCK = ("open3d", "pymeshlab", "numba", "bpy", "mitsuba", "open_clip", "embreex
 def test_ellipsoid_views_are_exact():
     """Back-projected depth lands on the ellipsoid: |(p − c) / r| = 1."""
     from online.camera import backproject_depth
-    from online.model.raycast import ellipsoid_views
+    from online.raycast import ellipsoid_views
 
     c, r = (0.8, 0.1, 0.7), (0.05, 0.06, 0.08)
     v = ellipsoid_views(c, r, n_views=4, size=48)

@@ -11,12 +11,12 @@ from __future__ import annotations
 
 import importlib
 
-from pipeline.render.config import BACKENDS, RenderConfig
+from pipeline.render.render_config import BACKENDS, RenderConfig
 
 __all__ = ["BACKENDS", "RenderConfig", "render_views", "render_object"]
 
 _MODULES = {
-    "raycast": "pipeline.render.raycast",
+    "raycast": "pipeline.render.raycast_backend",
     "mitsuba": "pipeline.render.mitsuba_backend",
     "blender": "pipeline.render.blender_backend",
 }

@@ -87,7 +87,7 @@ def sample_cameras(
 
 
 def cameras_for(mesh, cfg) -> tuple[np.ndarray, np.ndarray]:
-    """The cameras of :class:`~pipeline.render.config.RenderConfig` ``cfg`` for a ``RenderMesh``."""
+    """The cameras of :class:`~pipeline.render.render_config.RenderConfig` ``cfg`` for a ``RenderMesh``."""
     return sample_cameras(
         mesh.center,
         max(mesh.radius, 1e-9),

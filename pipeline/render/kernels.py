@@ -1,7 +1,7 @@
 """Per-ray loops of the ray-cast backend, compiled with numba when it is installed.
 
 Each function has the same meaning with and without numba (the plain-numpy versions are in
-:mod:`pipeline.render.raycast`); numba only fuses the passes over the rays. Compiled code is
+:mod:`pipeline.render.raycast_backend`); numba only fuses the passes over the rays. Compiled code is
 cached on disk (``cache=True``), so only the first process on a machine pays the compile.
 """
 

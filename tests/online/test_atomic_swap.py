@@ -152,7 +152,7 @@ def test_priorlib_map_into_a_symlink_updates_the_target(tmp_path):
     import json
 
     from online.mapcmd import main
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
     from tests.online.test_mapper import _meshes, _sequence
 
     frames = _sequence(_meshes(), 4)

@@ -16,14 +16,14 @@ def tiny():
     import torch
 
     torch.set_num_threads(2)
-    from pipeline.clip_model import build_test_model
+    from pipeline.stages.clip_model import build_test_model
 
     return build_test_model()
 
 
 @pytest.fixture(scope="module")
 def exported(tiny, tmp_path_factory):
-    from pipeline.export_clip import export_onnx
+    from pipeline.commands.export_clip import export_onnx
 
     out = tmp_path_factory.mktemp("onnx") / "enc.onnx"
     summary = export_onnx(tiny, out)
@@ -56,7 +56,7 @@ def test_torch_and_onnxruntime_embeddings_match(tiny, exported):
 
 def test_external_data_and_fixed_batch(tiny, tmp_path):
     from online.encoder import OnnxImageEncoder
-    from pipeline.export_clip import export_onnx
+    from pipeline.commands.export_clip import export_onnx
 
     out = tmp_path / "ext" / "enc.onnx"
     s = export_onnx(tiny, out, batch=4, external_data="always")
@@ -88,7 +88,7 @@ def test_bad_files(tmp_path, tiny):
     import onnx
 
     from online.encoder import OnnxImageEncoder
-    from pipeline.export_clip import export_onnx
+    from pipeline.commands.export_clip import export_onnx
 
     with pytest.raises(InputError, match="no such ONNX"):
         OnnxImageEncoder(tmp_path / "missing.onnx")

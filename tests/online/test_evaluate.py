@@ -1,11 +1,11 @@
-"""online.evaluate: ESLAM culling, the per-object protocols, heat-map colours (worked by hand)."""
+"""pipeline.evaluation.objects: ESLAM culling, the per-object protocols, heat-map colours (worked by hand)."""
 
 import numpy as np
 import pytest
 import trimesh
 from torch.testing import assert_close
 
-from online.evaluate import (
+from pipeline.evaluation.objects import (
     EvalConfig,
     cull_unseen,
     error_colors,
@@ -132,7 +132,7 @@ def test_sample_depth_and_error_colors_refuse_other_shapes():
     import numpy as np
     import pytest
 
-    from online.evaluate import error_colors, sample_depth
+    from pipeline.evaluation.objects import error_colors, sample_depth
 
     with pytest.raises(ValueError, match=r"\(N,\) of one length, got \(5,\), \(1,\)"):
         sample_depth(np.ones((4, 4)), np.zeros(5), np.zeros(1))

@@ -62,13 +62,13 @@ def library(scene, tmp_path_factory):
     import trimesh
 
     from online.model.config import FitConfig
-    from online.model.fit import fit_objects
-    from online.model.raycast import pattern_colors, raycast_views
+    from online.model.fitting import fit_objects
     from online.model.store import save_model
+    from online.raycast import pattern_colors, raycast_views
     from online.views import write_views
-    from pipeline.embed import EmbedConfig, EmbedStage
-    from pipeline.index import IndexConfig, IndexStage
-    from pipeline.stage import IndexEntry, ObjectInfo, StageContext
+    from pipeline.engine.stage import IndexEntry, ObjectInfo, StageContext
+    from pipeline.stages.embed import EmbedConfig, EmbedStage
+    from pipeline.stages.index import IndexConfig, IndexStage
     from tests.libhelpers import stage_record, write_clean
 
     torch.set_num_threads(2)
@@ -171,7 +171,7 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
     library objects each time), their mean seconds, and accepted priors only of the right
     objects; --retrieval clip without --encoder, or geometry with one, exits 2."""
     from online.mapcmd import main
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
 
     _, frames = scene
     write_vmap_replica(tmp_path / "seq", frames[:3])

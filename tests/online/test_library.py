@@ -28,7 +28,7 @@ def lib(tmp_path_factory):
     import torch
 
     torch.set_num_threads(2)
-    from pipeline.index import IndexConfig, IndexStage
+    from pipeline.stages.index import IndexConfig, IndexStage
     from tests.libhelpers import make_objects
 
     root = tmp_path_factory.mktemp("lib")
@@ -41,8 +41,8 @@ def lib(tmp_path_factory):
 @pytest.fixture(scope="module")
 def encoder(tmp_path_factory):
     from online.encoder import OnnxImageEncoder
-    from pipeline.clip_model import build_test_model
-    from pipeline.export_clip import export_onnx
+    from pipeline.commands.export_clip import export_onnx
+    from pipeline.stages.clip_model import build_test_model
 
     out = tmp_path_factory.mktemp("enc") / "enc.onnx"
     export_onnx(build_test_model(), out)

@@ -40,7 +40,7 @@ def test_a_config_out_of_range_names_the_file(tmp_path, capsys):
     seq = tmp_path / "seq"
     import numpy as np
 
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
 
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
     write_vmap_replica(seq, [(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),

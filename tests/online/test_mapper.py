@@ -15,7 +15,7 @@ import torch
 from online.camera import camera_rays, intrinsics_from_fov, look_at
 from online.mapper import MapperConfig, ObjectMapper
 from online.model.config import FitConfig
-from online.model.raycast import pattern_colors
+from online.raycast import pattern_colors
 
 W, H = 160, 120
 
@@ -92,7 +92,7 @@ def test_maps_both_objects_accurately(scene):
     """36 frames, 3 steps each (2048 rays), both objects fitted together: the extracted meshes
     lie on the real surfaces and cover them (measured: bunny acc / comp 0.64 / 0.40 cm, CR@1cm
     94 %; cow 0.29 / 0.26 cm, 99.7 %; asserted: ≤ 0.8 cm, ≥ 85 %, CR@5cm ≥ 95 %)."""
-    from online.metrics import mesh_metrics
+    from pipeline.evaluation.metrics import mesh_metrics
 
     torch.set_num_threads(2)
     meshes, frames = scene
@@ -157,8 +157,8 @@ def bunny_prior(scene):
     """The bunny of the scene as a library prior: moved into its own frame (rotated 90° about
     z, centred at the origin), ray cast from 40 views all around, fitted there (300 steps).
     Returns (FitResult, T_scene_lib)."""
-    from online.model.fit import fit_object
-    from online.model.raycast import raycast_views
+    from online.model.fitting import fit_object
+    from online.raycast import raycast_views
 
     bunny = scene[0][0]
     T = np.eye(4)
@@ -177,7 +177,7 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
     is missing; started from its registered library prior (ground-truth pose, as the paper's
     tables; the prior lives rotated in its own frame) with synthesized keyframes in every step,
     the mapped bunny is complete and accurate in the scene frame."""
-    from online.metrics import mesh_metrics
+    from pipeline.evaluation.metrics import mesh_metrics
 
     torch.set_num_threads(2)
     meshes, _ = scene
@@ -229,8 +229,8 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     import trimesh
 
     from online.mapcmd import main
-    from online.metrics import mesh_metrics
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
+    from pipeline.evaluation.metrics import mesh_metrics
 
     meshes, frames = scene
     write_vmap_replica(tmp_path / "seq", frames)
@@ -283,7 +283,7 @@ def test_objects_without_a_surface_are_named_and_fail_the_run(scene, tmp_path, c
     import json
 
     from online.mapcmd import main
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
 
     _, frames = scene
     write_vmap_replica(tmp_path / "seq", frames[:4])
@@ -417,7 +417,7 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     import copy
     from dataclasses import replace
 
-    from online.metrics import mesh_metrics
+    from pipeline.evaluation.metrics import mesh_metrics
 
     torch.set_num_threads(2)
     _, frames = scene

@@ -103,7 +103,7 @@ def test_the_background_box_never_reads_a_later_frame(tmp_path, monkeypatch):
     box came from percentiles over the whole sequence). Frame 3's background is 4× farther:
     the box grown online holds it at the end, and after frames 0–2 it did not."""
     from online import mapcmd
-    from online.sequence import VmapReplicaSequence, write_vmap_replica
+    from online.sequences import VmapReplicaSequence, write_vmap_replica
 
     frames = [_frame(f, bg_depth=8.0 if f == 3 else 2.0) for f in range(4)]
     seq = tmp_path / "seq"
@@ -137,7 +137,7 @@ def test_the_background_box_never_reads_a_later_frame(tmp_path, monkeypatch):
 
 def test_a_given_background_box_is_used_as_is(tmp_path):
     from online.mapcmd import main
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
 
     seq = tmp_path / "seq"
     write_vmap_replica(seq, [_frame(f) for f in range(2)])

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import trimesh
 
-from online.metrics import crop_to_box, mesh_metrics, point_metrics
+from pipeline.evaluation.metrics import crop_to_box, mesh_metrics, point_metrics
 
 
 def test_identical_meshes_are_perfect():
@@ -52,7 +52,7 @@ def test_point_sets_of_other_shapes_are_refused():
     import numpy as np
     import pytest
 
-    from online.metrics import crop_to_box, point_metrics
+    from pipeline.evaluation.metrics import crop_to_box, point_metrics
 
     with pytest.raises(ValueError, match=r"\(N, 3\) point sets, got \(6, 2\), \(5, 3\)"):
         point_metrics(np.zeros((6, 2)), np.zeros((5, 3)))

@@ -9,8 +9,13 @@ import pytest
 import torch
 import trimesh
 
-from online.metrics import clip_to_halfspace, crop_to_box, crop_to_oriented_box, surface_metrics
 from online.model.extract import grid_layout, occupancy_grid
+from pipeline.evaluation.metrics import (
+    clip_to_halfspace,
+    crop_to_box,
+    crop_to_oriented_box,
+    surface_metrics,
+)
 
 
 def test_the_256_cap_by_hand():
@@ -112,7 +117,7 @@ def test_clip_to_halfspace_cuts_faces_at_the_plane_and_keeps_winding():
 def test_full_mesh_scores_have_no_sampling_floor():
     """A mesh against itself scores 0 cm and 100 % (10k samples do not: their points are
     mm apart); the same mesh 2 cm up: every vertex is exactly 2 cm from the other plane."""
-    from online.metrics import mesh_metrics
+    from pipeline.evaluation.metrics import mesh_metrics
 
     T = np.eye(4)
     g = _plane(1.0, T, n=20)

@@ -1,4 +1,4 @@
-"""online.sequence: vMAP's Replica sequence layout, written and read back."""
+"""online.sequences: vMAP's Replica sequence layout, written and read back."""
 
 from __future__ import annotations
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from online.errors import InputError
-from online.sequence import REPLICA_K, VmapReplicaSequence, write_vmap_replica
+from online.sequences import REPLICA_K, VmapReplicaSequence, write_vmap_replica
 
 K_SMALL = np.array([[10.0, 0.0, 7.5], [0.0, 10.0, 5.5], [0.0, 0.0, 1.0]])
 """A camera of the 16×12 test images."""
@@ -81,7 +81,7 @@ def test_filter_object_depth_worked_examples():
     object 1: 95 depths at 1.0 m and 5 at 3.5 m → mean 1.125, std 0.545 → [0.31, 1.94]: the 3.5 m
     ones go (σ test); object 2: 48 at 1.0, 49 at 2.0 and 3 at 1.45 m → mean 1.50, std 0.49 keeps
     all, but 1.45 m sits alone in bin [1.2, 1.6) with 3 % < 5 %: it goes (histogram test)."""
-    from online.sequence import filter_object_depth
+    from online.sequences import filter_object_depth
 
     d1 = np.r_[np.full(95, 1.0), np.full(5, 3.5)]
     d2 = np.r_[np.full(48, 1.0), np.full(49, 2.0), np.full(3, 1.45)]
@@ -125,7 +125,7 @@ def test_erode_object_depth_worked_examples():
     """By hand, 1 pixel: a 4×4 object on background keeps only its inner 2×2 depths; where
     two objects touch, one column on each side goes; a mask touching the image border keeps its
     border pixels; ignored (background) pixels and all ids are kept."""
-    from online.sequence import erode_object_depth
+    from online.sequences import erode_object_depth
 
     depth = np.full((10, 10), 2.0, np.float32)
     inst = np.zeros((10, 10), np.int64)
@@ -149,7 +149,7 @@ def test_erode_object_depth_worked_examples():
 
 
 def test_scannet_export_is_read_at_depth_resolution(tmp_path):
-    from online.sequence import ScanNetSequence
+    from online.sequences import ScanNetSequence
 
     truth = _scannet(tmp_path / "scan")
     seq = ScanNetSequence(tmp_path / "scan", filter_depth=False, edge=0)
@@ -161,7 +161,7 @@ def test_scannet_export_is_read_at_depth_resolution(tmp_path):
         np.testing.assert_allclose(f.color, np.broadcast_to(rgb, f.color.shape), atol=3 / 255)
         np.testing.assert_allclose(f.T_world_cam, T)
     np.testing.assert_allclose(seq.K, [[5.0, 0, 4.5], [0, 5.0, 3.5], [0, 0, 1]])
-    from online.sequence import filter_object_depth
+    from online.sequences import filter_object_depth
 
     raw, filtered = seq[0], ScanNetSequence(tmp_path / "scan", edge=0)[0]  # the paper's filter
     np.testing.assert_array_equal(filtered.depth, filter_object_depth(raw.depth, raw.instances))
@@ -233,7 +233,7 @@ def test_images_must_fit_the_camera(tmp_path):
     """A sequence without camera.json gets Replica's default camera, which is 1200×680: other
     images are refused (naming the image) instead of mapped with the wrong camera; a given K
     whose principal point lies outside the images is refused too."""
-    from online.sequence import ScanNetSequence
+    from online.sequences import ScanNetSequence
 
     write_vmap_replica(tmp_path / "seq", _frames())
     (tmp_path / "seq" / "camera.json").unlink()
@@ -320,7 +320,7 @@ def test_background_classes_by_name_where_names_exist(tmp_path):
     """A scene numbering its classes otherwise than Replica: class 93 is 'teddy bear' here
     (Replica's 93 is 'wall') and 7 is 'wall'. With its class table beside the frames, the teddy
     stays an object and the wall goes to the background; without, Replica's ids apply."""
-    from online.sequence import background_classes_by_name
+    from online.sequences import background_classes_by_name
 
     H, W = 6, 8
     inst = np.zeros((H, W), np.int64)
@@ -372,7 +372,7 @@ def test_scannet_labels_edge_crop_and_depth_cap_as_vmap(tmp_path):
     principal point 19.5, 14.5 → 9.5, 4.5); the wall (label 1), the floor (3) and the
     unannotated pixels (0) become background 0 by label-filt; the chair keeps its
     instance-filt id 1; its half at 7 m is beyond the 6 m cap (depth 0)."""
-    from online.sequence import ScanNetSequence
+    from online.sequences import ScanNetSequence
 
     inst, depth = _scannet_labelled(tmp_path / "scan")
     seq = ScanNetSequence(tmp_path / "scan", filter_depth=False)

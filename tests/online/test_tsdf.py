@@ -70,7 +70,7 @@ def test_fuses_each_object_from_its_own_mask(scene):
     vertex of one object's mesh is near the other object (masks keep them apart)."""
     from scipy.spatial import cKDTree
 
-    from online.metrics import mesh_metrics
+    from pipeline.evaluation.metrics import mesh_metrics
 
     meshes, frames = scene
     tsdf = _fuse(frames)
@@ -101,7 +101,7 @@ def test_small_observations_ignored_ids_and_the_background(scene):
     """An id with fewer than min_pixels pixels is not fused; ignored ids go to the background
     volume only with background=True (here the cow relabelled 0: it becomes the background)."""
     from online.mapper import BACKGROUND as MAPPER_BACKGROUND
-    from online.metrics import mesh_metrics
+    from pipeline.evaluation.metrics import mesh_metrics
 
     assert BACKGROUND == MAPPER_BACKGROUND
     meshes, frames = scene
@@ -137,8 +137,8 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
     import trimesh
 
     from online.mapcmd import main
-    from online.metrics import mesh_metrics
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
+    from pipeline.evaluation.metrics import mesh_metrics
 
     meshes, frames = scene
     write_vmap_replica(tmp_path / "seq", frames)

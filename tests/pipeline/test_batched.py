@@ -1,4 +1,4 @@
-"""Batched stages in a build (pipeline.batched): the fit stage over groups of objects."""
+"""Batched stages in a build (pipeline.engine.batched): the fit stage over groups of objects."""
 
 import json
 
@@ -6,8 +6,8 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.batched import phases
-from pipeline.workflow import workflow_from_dict
+from pipeline.engine.batched import phases
+from pipeline.engine.workflow import workflow_from_dict
 
 ENV = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}
 FAST = """

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 import trimesh
 
-from pipeline.clean import CleanConfig, clean_arrays, orient_one_side
-from pipeline.stage import Dropped
-from pipeline.synth import make_bin, make_box, make_vase, quad_grid
+from pipeline.engine.stage import Dropped
+from pipeline.scenes.synthetic import make_bin, make_box, make_vase, quad_grid
+from pipeline.stages.clean import CleanConfig, clean_arrays, orient_one_side
 
 
 def _write_with_plyfile(path, parts):
@@ -177,7 +177,7 @@ def test_far_coordinates_keep_float64_precision(tmp_path, cli):
         assert np.abs(world - v_src).max() < 1e-6
         ext = np.asarray(meta["pca_extents"])
         assert np.allclose(ext, 2 * rad, rtol=0.02), ext  # a sphere, not flat
-    from pipeline.index import world_box
+    from pipeline.stages.index import world_box
 
     box = np.array([[-1.0, -2.0, -3.0], [1.0, 2.0, 3.0]])
     T = np.eye(4)

@@ -6,13 +6,13 @@ import shutil
 import numpy as np
 import pytest
 
-from pipeline.plyio import read_ply, write_replica_ply
+from pipeline.sources.plyio import read_ply, write_replica_ply
 
 
 def test_help_lists_the_stages(cli):
     r = cli("--help")
     assert r.returncode == 0
-    from pipeline import registry
+    from pipeline.engine import registry
 
     for name in ["clean", "build", "status", *registry.PER_OBJECT_STAGES, *registry.GLOBAL_STAGES]:
         assert name in r.stdout
@@ -100,7 +100,7 @@ def test_bad_scene_exit_2_names_file_writes_nothing(kind, replica_scene, tmp_pat
 
 
 def test_only_background_scene_is_empty(tmp_path, cli):
-    from pipeline.synth import SceneSpec, write_scene
+    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     write_scene(tmp_path / "s", SceneSpec(n_objects=0, traps=False))
     r = cli("clean", tmp_path / "s", "-o", tmp_path / "wd")

@@ -2,8 +2,8 @@
 
 from pathlib import Path
 
-from pipeline.executors import make_jobqueue_cluster
-from pipeline.workflow import load_workflow
+from pipeline.engine.executors import make_jobqueue_cluster
+from pipeline.engine.workflow import load_workflow
 
 ROOT = Path(__file__).resolve().parents[2]
 

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.dag import read_done
-from pipeline.synth import SceneSpec, write_scene
+from pipeline.engine.dag import read_done
+from pipeline.scenes.synthetic import SceneSpec, write_scene
 from tests.conftest import ROOT
 
 
@@ -78,7 +78,7 @@ def test_changed_scene_object_redoes_only_that_object(tmp_path, cli):
     truth = write_scene(scene, SceneSpec(n_objects=3, resolution=8, seed=2))
     wd = tmp_path / "wd"
     assert cli("clean", scene, "-o", wd, "--quiet").returncode == 0
-    from pipeline.plyio import read_ply, write_replica_ply
+    from pipeline.sources.plyio import read_ply, write_replica_ply
 
     d = read_ply(scene / "habitat" / "mesh_semantic.ply")
     v = np.stack([d.vertex[k] for k in "xyz"], 1)

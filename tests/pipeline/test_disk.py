@@ -73,7 +73,7 @@ def test_build_and_index_refuse_read_only_or_full_outputs(disks, meshes, tmp_pat
 
 
 def test_map_refuses_read_only_or_full_output(disks, tmp_path):
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
 
     ro, full = disks
     K = np.array([[10.0, 0, 7.5], [0, 10.0, 5.5], [0, 0, 1]])

@@ -12,8 +12,8 @@ import pytest
 
 from online.errors import InputError
 from online.views import read_views, write_views
-from pipeline.embed import EmbedConfig, EmbedStage, read_embed_output
-from pipeline.stage import ObjectInfo, StageContext
+from pipeline.engine.stage import ObjectInfo, StageContext
+from pipeline.stages.embed import EmbedConfig, EmbedStage, read_embed_output
 
 pytest.importorskip("open_clip")
 
@@ -44,7 +44,7 @@ def _run(views_dir, tmp_path, cfg):
 
 def test_embeds_every_view_like_the_online_query(views_dir, tmp_path):
     from online.crop import prepare
-    from pipeline.clip_model import build_test_model
+    from pipeline.stages.clip_model import build_test_model
 
     d, views = views_dir
     summary = _run(d, tmp_path, EmbedConfig(clip_model="test-tiny", batch_size=4))
@@ -71,7 +71,7 @@ def test_embeds_every_view_like_the_online_query(views_dir, tmp_path):
 
 
 def test_no_weights_fails_with_how_to(views_dir, tmp_path):
-    from pipeline.clip_model import NoWeightsError
+    from pipeline.stages.clip_model import NoWeightsError
 
     cfg = EmbedConfig(clip_model="ViT-B-32", download=False, cache_dir=str(tmp_path / "cache"))
     with pytest.raises(NoWeightsError) as err:
@@ -106,7 +106,7 @@ def test_bad_weights_path_and_model_name(views_dir, tmp_path):
 
 def test_random_test_model_refused_outside_tests():
     env = {k: v for k, v in os.environ.items() if k != "PRIORLIB_ALLOW_TEST_MODEL"}
-    code = "from pipeline.clip_model import build_test_model as b; b()"
+    code = "from pipeline.stages.clip_model import build_test_model as b; b()"
     p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
                        cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))  # fmt: skip
     assert p.returncode != 0
@@ -147,8 +147,8 @@ def test_local_weights_file_real_architecture_and_onnx(views_dir, tmp_path):
     import torch
 
     from online.encoder import OnnxImageEncoder
-    from pipeline.clip_model import load_clip
-    from pipeline.export_clip import export_onnx
+    from pipeline.commands.export_clip import export_onnx
+    from pipeline.stages.clip_model import load_clip
 
     torch.manual_seed(123)
     ref = open_clip.create_model("ViT-S-32").eval()

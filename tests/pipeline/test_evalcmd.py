@@ -8,7 +8,7 @@ import trimesh
 
 def _gt_as_map(scene, out, shift=(0.0, 0.0, 0.0)):
     """A priorlib-map-like folder whose meshes are the scene's cleaned objects (moved)."""
-    from pipeline.groundtruth import ground_truth
+    from pipeline.evaluation.groundtruth import ground_truth
 
     gt, _ = ground_truth(scene)
     (out / "meshes").mkdir(parents=True)
@@ -157,7 +157,7 @@ def _scannet_scan(scene, out):
     """The Replica-format scene rewritten as a ScanNet scan: one vertex set per instance, two
     over-segments per instance (vertex parity), segGroups with objectId = id − 1 and the class
     name as label."""
-    from pipeline.ingest import load_replica_mesh
+    from pipeline.sources.ingest import load_replica_mesh
 
     m = load_replica_mesh(scene)
     names = {int(o["id"]): o["class_name"] for o in m["info"]["objects"]}

@@ -12,8 +12,8 @@ import torch
 
 from online.configs import from_dict
 from online.errors import InputError
-from pipeline.fit import FitStage, FitStageConfig
-from pipeline.stage import ObjectInfo, StageContext
+from pipeline.engine.stage import ObjectInfo, StageContext
+from pipeline.stages.fit import FitStage, FitStageConfig
 
 
 @pytest.fixture(scope="module")
@@ -21,7 +21,7 @@ def views_h5(tmp_path_factory):
     import pymeshlab
     import trimesh
 
-    from online.model.raycast import raycast_views
+    from online.raycast import raycast_views
     from online.views import write_views
 
     torch.set_num_threads(2)
@@ -95,7 +95,7 @@ def test_fit_stage_bad_inputs(tmp_path, views_h5):
 
 
 def _mesh_cli(argv):
-    from pipeline import meshcmd
+    from pipeline.commands import mesh as meshcmd
 
     parser = argparse.ArgumentParser(prog="priorlib")
     sub = parser.add_subparsers()

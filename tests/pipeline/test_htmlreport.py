@@ -13,7 +13,7 @@ from pathlib import Path
 import pytest
 import yaml
 
-from pipeline.htmlplots import bar_chart, line_plot
+from pipeline.report.plots import bar_chart, line_plot
 from tests.browsercheck import check_page, chromium
 from tests.conftest import ROOT, run_cli
 
@@ -62,7 +62,7 @@ def _map(*args) -> None:
 def runs(tmp_path_factory):
     """A real small library (built with a fast workflow) and two TSDF maps (two voxel sizes) of
     a sequence of the same scene, both scored."""
-    from pipeline.synth import SceneSpec, write_scene
+    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     root = tmp_path_factory.mktemp("report")
     scene = root / "scene"

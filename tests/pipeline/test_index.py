@@ -19,7 +19,7 @@ from online.library import (
     ROOT_ATTRS,
     Library,
 )
-from pipeline.index import IndexConfig, IndexStage
+from pipeline.stages.index import IndexConfig, IndexStage
 from tests.maphelpers import assert_map_ran
 
 pytest.importorskip("open_clip")
@@ -123,7 +123,7 @@ def test_golden_schema(built):
 def test_contents_come_from_the_stage_outputs(built):
     from online.model.store import load_state
     from online.views import read_views
-    from pipeline.embed import read_embed_output
+    from pipeline.stages.embed import read_embed_output
 
     root, entries, lib, _ = built
     with Library(lib) as L:
@@ -194,8 +194,8 @@ def test_incremental_rebuild_leaves_other_objects_identical(built, tmp_path):
 
 
 def test_library_without_embeddings(built, tmp_path):
-    from pipeline.embed import EmbedConfig, EmbedStage
-    from pipeline.stage import IndexEntry, StageContext
+    from pipeline.engine.stage import IndexEntry, StageContext
+    from pipeline.stages.embed import EmbedConfig, EmbedStage
     from tests.libhelpers import stage_record
 
     _, entries, _, _ = built
@@ -229,7 +229,7 @@ def test_library_without_embeddings(built, tmp_path):
 
 
 def test_failed_write_leaves_old_library_and_no_temp_files(built, tmp_path):
-    from pipeline.stage import IndexEntry
+    from pipeline.engine.stage import IndexEntry
 
     _, entries, lib, _ = built
     out = tmp_path / "lib.h5"
@@ -247,7 +247,7 @@ def test_failed_write_leaves_old_library_and_no_temp_files(built, tmp_path):
 
 def _real_weights():
     """(model, tag, weights) of real OpenCLIP weights on this machine, or None."""
-    from pipeline.clip_model import default_pretrained, find_cached
+    from pipeline.stages.clip_model import default_pretrained, find_cached
 
     w = os.environ.get("PRIORLIB_CLIP_WEIGHTS")
     name = os.environ.get("PRIORLIB_CLIP_MODEL", "ViT-B-32")
@@ -268,8 +268,8 @@ def test_new_view_retrieval_with_real_weights(tmp_path):
         pytest.skip("no real OpenCLIP weights here: set PRIORLIB_CLIP_WEIGHTS=/path/to/"
                     "open_clip_model.safetensors (and PRIORLIB_CLIP_MODEL) or fill open_clip's cache")  # fmt: skip
     from online.retrieval import Retriever
-    from pipeline.clip_model import load_clip
-    from pipeline.embed import EmbedConfig
+    from pipeline.stages.clip_model import load_clip
+    from pipeline.stages.embed import EmbedConfig
     from tests.libhelpers import SCENE, load_mesh, make_objects, render, ring_poses
 
     name, tag, weights = real
@@ -301,7 +301,7 @@ def _parser(*registers):
 
 
 def test_inspect_lists_exactly_the_objects(built, capsys):
-    from pipeline import inspectcmd
+    from pipeline.commands import inspect as inspectcmd
 
     _, entries, lib, _ = built
     p = _parser(inspectcmd.register)
@@ -324,7 +324,7 @@ def test_inspect_lists_exactly_the_objects(built, capsys):
 
 def test_export_clip_command_from_a_library(built, tmp_path, capsys):
     from online.encoder import OnnxImageEncoder
-    from pipeline import export_clip
+    from pipeline.commands import export_clip
 
     _, _, lib, _ = built
     p = _parser(export_clip.register)
@@ -347,7 +347,7 @@ def test_export_clip_command_from_a_library(built, tmp_path, capsys):
 
 def _wired() -> str | None:
     """Why the end-to-end build cannot run yet (None: it can)."""
-    from pipeline import registry
+    from pipeline.engine import registry
 
     need = {"render", "fit", "embed"} - set(registry.PER_OBJECT_STAGES)
     if need or "index" not in registry.GLOBAL_STAGES:
@@ -366,7 +366,7 @@ def _fast_workflow(path):
 
     import yaml
 
-    from pipeline import registry
+    from pipeline.engine import registry
 
     fit_fields = {f.name for f in dataclasses.fields(registry.stage("fit").config_cls)}
     fit = {k: v for k, v in {"steps": 5, "rays": 256}.items() if k in fit_fields}
@@ -438,7 +438,7 @@ def test_mesh_source_from_a_library_is_the_stage_model(built, tmp_path):
     import torch
 
     from online.model.store import load_model
-    from pipeline import meshcmd
+    from pipeline.commands import mesh as meshcmd
 
     _, entries, lib, _ = built
     e = entries[1]
@@ -484,9 +484,9 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     retrieves that object (score ≈ 1, through the ONNX encoder); its prior here is an unfitted
     model, so registration rejects it and the object is mapped from scratch."""
     from online.mapcmd import main
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
     from online.views import read_views
-    from pipeline import export_clip
+    from pipeline.commands import export_clip
 
     _, entries, lib, _ = built
     onnx = tmp_path / "clip.onnx"
@@ -530,7 +530,7 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     from online.mapcmd import main
     from online.mapper import MapperConfig, ObjectMapper
     from online.priors import OraclePriors
-    from online.sequence import write_vmap_replica
+    from online.sequences import write_vmap_replica
     from online.views import read_views
 
     _, entries, lib, _ = built
@@ -570,8 +570,8 @@ def test_export_clip_needs_the_local_checkpoint_a_library_was_embedded_with(buil
     content, and exports with the same one."""
     import time
 
-    from pipeline import export_clip
-    from pipeline.index import _without_weight_paths
+    from pipeline.commands import export_clip
+    from pipeline.stages.index import _without_weight_paths
 
     _, _, lib0, _ = built
     with Library(lib0) as L:

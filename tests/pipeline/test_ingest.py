@@ -5,7 +5,7 @@ import pytest
 import trimesh
 
 from online.errors import InputError
-from pipeline.ingest import IngestConfig, ingest, load_raw
+from pipeline.sources.ingest import IngestConfig, ingest, load_raw
 
 
 def test_replica_split_matches_vmap_face_order(replica_scene, tmp_path):
@@ -13,7 +13,7 @@ def test_replica_split_matches_vmap_face_order(replica_scene, tmp_path):
     objs = ingest(scene, tmp_path / "wd", IngestConfig())
     # vMAP's way: trimesh (process=False) + per-face object_id duplicated for both halves
     m = trimesh.load(scene / "habitat" / "mesh_semantic.ply", process=False)
-    from pipeline.plyio import read_ply
+    from pipeline.sources.plyio import read_ply
 
     oid = read_ply(scene / "habitat" / "mesh_semantic.ply").face_props["object_id"]
     oid2 = np.concatenate([oid, oid])
@@ -138,7 +138,7 @@ def test_bad_ply_header_count_names_the_file(replica_scene, tmp_path):
 
 def test_non_integer_object_ids_name_the_file(tmp_path):
     """A float object_id of 3.5 (or NaN) was truncated or dropped silently."""
-    from pipeline.plyio import write_replica_ply
+    from pipeline.sources.plyio import write_replica_ply
 
     v = np.array([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], np.float32)
     src = tmp_path / "s"

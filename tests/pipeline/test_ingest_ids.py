@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import trimesh
 
-from pipeline.ingest import IngestConfig, ingest
+from pipeline.sources.ingest import IngestConfig, ingest
 
 
 def _mesh(path, r=0.1):

@@ -24,8 +24,8 @@ synth: {size: 64}
 @pytest.fixture(scope="module")
 def mapped(tmp_path_factory):
     from online.mapcmd import main as map_main
-    from pipeline.sequence import SequenceSpec, make_sequence
-    from pipeline.synth import SceneSpec, write_scene
+    from pipeline.scenes.make_sequence import SequenceSpec, make_sequence
+    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     root = tmp_path_factory.mktemp("mapsrc")
     write_scene(root / "scene", SceneSpec(n_objects=1, traps=False))
@@ -40,7 +40,7 @@ def mapped(tmp_path_factory):
 
 def test_save_models_writes_model_box_frame_and_keyframe_poses(mapped):
     from online.model.store import load_state
-    from online.sequence import VmapReplicaSequence
+    from online.sequences import VmapReplicaSequence
 
     root, out = mapped
     rep = json.loads((out / "report.json").read_text())["objects"]
@@ -59,7 +59,7 @@ def test_build_from_map_output_does_not_refit(mapped, tmp_path):
     from online.library import Library
     from online.model.store import load_state
     from pipeline.cli import main
-    from pipeline.inspectcmd import describe
+    from pipeline.commands.inspect import describe
 
     root, out = mapped
     lib = tmp_path / "lib.h5"

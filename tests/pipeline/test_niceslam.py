@@ -25,7 +25,7 @@ def _write_niceslam(root, colors, depths_raw, poses):
 def test_niceslam_depth_scale_by_hand(tmp_path):
     """Raw 13107 is 13107 / 6553.5 = 2 m (vMAP's millimetres would say 13.1 m: 6.55×), 65535
     is 10 m, 6553 is 0.99992 m, 3277 is 0.50004 m, 0 is no depth."""
-    from online.niceslam import NiceSlamReplica, is_niceslam_replica
+    from online.sequences.niceslam import NiceSlamReplica, is_niceslam_replica
 
     raw = np.array([[0, 6553, 13107], [65535, 3277, 13107]], np.uint16)
     _write_niceslam(tmp_path / "ns", [np.zeros((2, 3, 3), np.uint8)], [raw], [np.eye(4)] * 2)
@@ -43,8 +43,8 @@ def test_niceslam_depth_scale_by_hand(tmp_path):
 def test_niceslam_folders_are_never_read_as_vmaps(tmp_path, capsys):
     """No instance masks: priorlib-map and the vMAP reader refuse it with the way out."""
     from online.mapcmd import main
-    from online.niceslam import NiceSlamReplica
-    from online.sequence import VmapReplicaSequence
+    from online.sequences import VmapReplicaSequence
+    from online.sequences.niceslam import NiceSlamReplica
 
     raw = np.full((4, 5), 13107, np.uint16)
     _write_niceslam(tmp_path / "ns", [np.zeros((4, 5, 3), np.uint8)], [raw], [np.eye(4)])
@@ -64,7 +64,7 @@ def test_import_renders_the_masks_of_make_sequence(replica_scene, tmp_path, cli)
     imported with --instances-from the scene: the same instance and class images as
     make-sequence rendered, depth to 1 mm, the scene's class table beside them. Poses moved
     by 30 cm are refused (the mesh no longer reproduces the depth)."""
-    from online.sequence import VmapReplicaSequence
+    from online.sequences import VmapReplicaSequence
 
     src, truth = replica_scene
     ref_dir = tmp_path / "ref"

@@ -3,7 +3,7 @@ import pytest
 import trimesh
 
 from online.errors import InputError
-from pipeline.plyio import read_ply, split_quads, write_replica_ply
+from pipeline.sources.plyio import read_ply, split_quads, write_replica_ply
 
 
 def _quad_scene(tmp_path, id_dtype="i4"):

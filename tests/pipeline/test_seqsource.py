@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from pipeline.seqviews import select_frames, union_rect
+from pipeline.stages.frames import select_frames, union_rect
 from tests.maphelpers import assert_map_ran
 
 pytest.importorskip("open3d")
@@ -44,8 +44,8 @@ def test_union_rect_hand_worked():
 
 @pytest.fixture(scope="module")
 def seq_root(tmp_path_factory):
-    from pipeline.sequence import SequenceSpec, make_sequence
-    from pipeline.synth import SceneSpec, write_scene
+    from pipeline.scenes.make_sequence import SequenceSpec, make_sequence
+    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     root = tmp_path_factory.mktemp("seqsrc")
     write_scene(root / "scene", SceneSpec(n_objects=2, traps=False))
@@ -67,9 +67,9 @@ def _last_run(lib):
 
 
 def test_ingest_splits_the_sequence_per_instance(seq_root, tmp_path):
-    from online.sequence import VmapReplicaSequence
-    from pipeline.ingest import IngestConfig, ingest
-    from pipeline.seqsource import SequenceIngestConfig, frame_crop, load_track
+    from online.sequences import VmapReplicaSequence
+    from pipeline.sources.ingest import IngestConfig, ingest
+    from pipeline.sources.sequence_source import SequenceIngestConfig, frame_crop, load_track
 
     cfg = IngestConfig(sequence=SequenceIngestConfig(min_pixels=10))
     objs = ingest(seq_root / "seq", tmp_path / "work", cfg)
@@ -131,7 +131,7 @@ def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
     assert _build(seq_root, seq, lib) == 0
     assert set(_last_run(lib).values()) == {"cached"}
 
-    from pipeline.inspectcmd import describe
+    from pipeline.commands.inspect import describe
 
     doc = describe(lib)
     manifest = json.loads((tmp_path / "lib.h5.work" / "ingest" / "manifest.json").read_text())
@@ -170,7 +170,7 @@ def test_mixed_library_mesh_and_sequence(seq_root, tmp_path, capsys):
     libraries is refused."""
     from online.library import Library
     from pipeline.cli import main
-    from pipeline.inspectcmd import describe
+    from pipeline.commands.inspect import describe
     from tests.libhelpers import sample_dir
 
     meshes = tmp_path / "meshes"
@@ -195,7 +195,7 @@ def test_mixed_library_mesh_and_sequence(seq_root, tmp_path, capsys):
         a, b = L.model_state("obj_0003")[0], S.model_state("obj_0003")[0]
         assert all(np.array_equal(a[k], b[k]) for k in b)
     # the inspect --json printout carries the provenance
-    from pipeline.inspectcmd import main as inspect_main
+    from pipeline.commands.inspect import main as inspect_main
 
     capsys.readouterr()
     assert inspect_main(type("A", (), {"library": mixed, "json": True})()) == 0

@@ -3,15 +3,15 @@
 import numpy as np
 
 from online.camera import backproject_depth
-from online.sequence import VmapReplicaSequence
+from online.sequences import VmapReplicaSequence
 
 
 def test_sequence_of_a_scene(replica_scene, tmp_path, cli):
-    """Frames read back through online.sequence: the objects' instance ids, background classes
+    """Frames read back through online.sequences: the objects' instance ids, background classes
     turned to 0, and depth that lands on the object's own triangles."""
     import trimesh
 
-    from pipeline.ingest import load_replica_mesh
+    from pipeline.sources.ingest import load_replica_mesh
 
     src, truth = replica_scene
     out = tmp_path / "seq"

@@ -5,7 +5,7 @@ from pathlib import Path
 import pytest
 
 from online.errors import InputError
-from pipeline.workflow import load_workflow, workflow_from_dict
+from pipeline.engine.workflow import load_workflow, workflow_from_dict
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -50,7 +50,7 @@ def test_shipped_workflows_load_by_name():
     from pathlib import Path
 
     from online.errors import InputError
-    from pipeline.workflow import load_workflow, resolve_workflow, shipped_workflows
+    from pipeline.engine.workflow import load_workflow, resolve_workflow, shipped_workflows
 
     root = Path(__file__).resolve().parents[2] / "workflows"
     assert (

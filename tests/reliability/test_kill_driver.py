@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pipeline.synth import SceneSpec, write_scene
+from pipeline.scenes.synthetic import SceneSpec, write_scene
 from tests.conftest import ROOT, run_cli
 
 pytestmark = pytest.mark.slow

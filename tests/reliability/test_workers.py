@@ -1,4 +1,4 @@
-"""pipeline.workers: a worker process dies with its parent (fast; the builds: test_kill_driver)."""
+"""pipeline.engine.workers: a worker process dies with its parent (fast; the builds: test_kill_driver)."""
 
 from __future__ import annotations
 
@@ -19,7 +19,7 @@ time.sleep(120)
 """
 _CHILD = """
 import os, time
-from pipeline.workers import die_with_parent
+from pipeline.engine.workers import die_with_parent
 die_with_parent(os.getppid())
 print("armed", flush=True)
 time.sleep(120)

@@ -32,7 +32,7 @@ def bunny():
 
 @pytest.fixture(scope="session")
 def bunny_views(bunny):
-    from online.model.raycast import raycast_views
+    from online.raycast import raycast_views
 
     return raycast_views(bunny.vertices, bunny.faces, n_views=40, size=96, seed=0)
 
@@ -45,7 +45,7 @@ FIT_RAYS = 2048
 def bunny_fit(bunny_views):
     """The bunny fitted at reduced settings (250 steps × 2048 rays, 40 views of 96², fast CPU path)."""
     from online.model.config import FitConfig, ModelConfig
-    from online.model.fit import fit_object
+    from online.model.fitting import fit_object
 
     cfg = FitConfig(steps=FIT_STEPS, rays=FIT_RAYS, backend="cpu", seed=0)
     return fit_object(bunny_views, ModelConfig(), cfg, progress=False)

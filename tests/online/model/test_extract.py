@@ -17,7 +17,7 @@ def test_mesh_in_world_frame_outward_and_coloured(bunny_fit, bunny):
     assert mesh.volume == pytest.approx(bunny.volume, rel=0.1)
     rgb = mesh.visual.vertex_colors[:, :3].astype(float) / 255
     # colours come from the appearance head: they follow the render's colour pattern
-    from online.model.raycast import pattern_colors
+    from online.raycast import pattern_colors
 
     err = np.abs(rgb - pattern_colors(mesh.vertices)).mean()
     assert err < 0.1, err

@@ -7,15 +7,15 @@ import pytest
 import torch
 
 from online.model.config import FitConfig, ModelConfig
-from online.model.fit import fit_object, fit_objects, split_views
+from online.model.fitting import fit_object, fit_objects, split_views
 
 
 @pytest.mark.slow
 def test_fitted_bunny_meets_the_quality_targets(bunny_fit, bunny):
     """Issue 4: accuracy ≤ 0.5 cm, completion ≤ 0.5 cm, CR@1cm ≥ 90 % (5 mm marching cubes),
     here at reduced settings (250 steps × 2048 rays, 40 views of 96²)."""
-    from online.metrics import mesh_metrics
     from online.model.extract import extract_mesh
+    from pipeline.evaluation.metrics import mesh_metrics
 
     mesh = extract_mesh(bunny_fit.model, voxel=0.005)
     m = mesh_metrics(mesh, bunny, n_points=10000, seed=0)

@@ -16,7 +16,7 @@ import pytest
 import torch
 
 from online.model.config import FitConfig
-from online.model.fit import free_t
+from online.model.fitting import free_t
 from online.model.sampling import RayPool, free_segment
 from online.views import ViewSet
 

@@ -33,8 +33,8 @@ def test_cuda_encode_matches_reference():
 def test_fit_runs_on_gpu():
     """Analytic ellipsoid views (no Open3D or pymeshlab: the GPU image has neither)."""
     from online.model.config import FitConfig
-    from online.model.fit import fit_object
-    from online.model.raycast import ellipsoid_views
+    from online.model.fitting import fit_object
+    from online.raycast import ellipsoid_views
 
     views = ellipsoid_views((0.3, -0.2, 0.8), (0.075, 0.05, 0.04), n_views=40, size=96)
     res = fit_object(views, fit_cfg=FitConfig(steps=100, rays=4096, device="cuda"))

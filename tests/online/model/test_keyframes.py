@@ -32,7 +32,7 @@ def test_scale_intrinsics_keeps_pixel_centres():
 
 def _agreement(syn, vertices, faces, colors):
     """Per view: mask IoU, median |Δz| and mean |Δcolour| against exact ray casts of a mesh."""
-    from online.model.raycast import render_mesh
+    from online.raycast import render_mesh
 
     out = []
     for i in range(syn.n_views):
@@ -51,7 +51,7 @@ def test_synthesized_keyframes_show_the_moved_object(bunny_fit, bunny):
     pose composition is right), and that agreement is good: mask IoU ≥ 0.85, median depth
     error ≤ 4 mm, colour error < 0.1 (the prior is fitted at reduced settings: IoU ≈ 0.91,
     2 mm measured)."""
-    from online.model.raycast import pattern_colors
+    from online.raycast import pattern_colors
 
     T = _rigid()
     idx = [0, 7, 15, 22]

@@ -47,7 +47,7 @@ def test_uniform_samples_are_stratified_in_segment():
 
 def test_ray_pool_rays_hit_the_observed_surface(bunny_views, bunny):
     from online.model.config import ModelConfig
-    from online.model.fit import object_box
+    from online.model.fitting import object_box
 
     vs = bunny_views
     lo, hi = object_box(vs, np.arange(vs.n_views), ModelConfig())
@@ -97,7 +97,7 @@ def test_free_pixels_are_those_of_testing_every_pixel(bunny_views, inside):
 
     from online.camera import camera_rays
     from online.model.config import ModelConfig
-    from online.model.fit import object_box
+    from online.model.fitting import object_box
     from online.model.sampling import ray_box_np
 
     lo, hi = object_box(bunny_views, np.arange(bunny_views.n_views), ModelConfig())

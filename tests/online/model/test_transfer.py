@@ -26,8 +26,8 @@ def _surface(views):
 def test_transferred_bunny_keeps_its_surface(bunny_fit, bunny_views, bunny):
     """The bunny model (0.20 / 0.20 cm) distilled into a box 1.5× as large: measured 0.29 /
     0.22 cm against the real bunny, occupancy within 0.06 of the old near the surface."""
-    from online.metrics import mesh_metrics
     from online.model.extract import extract_mesh
+    from pipeline.evaluation.metrics import mesh_metrics
 
     torch.set_num_threads(2)
     old, new = bunny_fit.model, _bigger(bunny_fit.model)

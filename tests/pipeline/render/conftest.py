@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pipeline.render.config import RenderConfig
+from pipeline.render.render_config import RenderConfig
 from pipeline.render.testmeshes import hemisphere, open_cut, sample_mesh
 
 

@@ -15,7 +15,7 @@ import pytest
 
 from pipeline.render import render_views
 from pipeline.render.cameras import cameras_for
-from pipeline.render.raycast import RaycastRenderer
+from pipeline.render.raycast_backend import RaycastRenderer
 from tests.pipeline.render.conftest import mask_iou, small_cfg
 
 BACKENDS = ("raycast", "mitsuba", "blender")

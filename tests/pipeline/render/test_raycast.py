@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from online.camera import backproject_depth, intrinsics_from_fov
-from pipeline.render import raycast
+from pipeline.render import raycast_backend as raycast
 from pipeline.render.mesh import mesh_from_arrays
 from tests.pipeline.render.conftest import mask_iou, small_cfg
 from tests.pipeline.render.onesided_helpers import bowl_cameras, bowl_reference

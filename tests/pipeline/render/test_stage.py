@@ -15,11 +15,11 @@ from online.camera import intrinsics_from_fov
 from online.configs import from_dict
 from online.errors import InputError, MissingExtraError
 from online.views import read_views
+from pipeline.engine.stage import ObjectInfo, StageContext
 from pipeline.render import render_views
-from pipeline.render.config import RenderConfig
-from pipeline.render.stage import RenderStage
+from pipeline.render.render_config import RenderConfig
 from pipeline.render.testmeshes import sample_mesh_dir
-from pipeline.stage import ObjectInfo, StageContext
+from pipeline.stages.render import RenderStage
 
 
 def _ctx(tmp_path, mesh_path, **cfg):

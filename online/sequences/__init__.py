@@ -1,0 +1,47 @@
+"""Posed RGB-D sequences with instance masks on disk, read frame by frame as :class:`Frame`.
+
+One reader per layout, all with the same interface (:class:`~online.sequences.base.SequenceReader`:
+``len``, ``seq[i] -> Frame``, ``depth_frame``, ``number``, ``camera``):
+
+- :mod:`online.sequences.replica`: vMAP's Replica layout (and :func:`write_vmap_replica`);
+- :mod:`online.sequences.scannet`: ScanNet exports;
+- :mod:`online.sequences.niceslam`: NICE-SLAM's Replica layout (no instance masks: detected
+  and refused for mapping, read by ``priorlib import-niceslam``).
+
+A new layout is a new module here with a :class:`SequenceReader` subclass, and a branch in
+``online.mapcmd``'s reader choice (``--layout``).
+"""
+
+from online.sequences.base import (
+    MAX_DEPTH,
+    REPLICA_K,
+    VMAP_BACKGROUND_CLASS_IDS,
+    VMAP_BACKGROUND_CLASS_NAMES,
+    VMAP_SCANNET_BACKGROUND_LABELS,
+    SequenceReader,
+    read_trajectory,
+)
+from online.sequences.frame import Frame, erode_object_depth, filter_object_depth
+from online.sequences.replica import (
+    VmapReplicaSequence,
+    background_classes_by_name,
+    write_vmap_replica,
+)
+from online.sequences.scannet import ScanNetSequence
+
+__all__ = [
+    "MAX_DEPTH",
+    "REPLICA_K",
+    "VMAP_BACKGROUND_CLASS_IDS",
+    "VMAP_BACKGROUND_CLASS_NAMES",
+    "VMAP_SCANNET_BACKGROUND_LABELS",
+    "Frame",
+    "ScanNetSequence",
+    "SequenceReader",
+    "VmapReplicaSequence",
+    "background_classes_by_name",
+    "erode_object_depth",
+    "filter_object_depth",
+    "read_trajectory",
+    "write_vmap_replica",
+]

@@ -1,0 +1,403 @@
+"""``priorlib report PATH [PATH ...] -o report.html``: one self-contained page to look at.
+
+Each PATH is a library file (``LIB.h5``, with its build's work directory ``LIB.h5.work`` when it
+is there), a ``priorlib-map`` output folder (with its ``eval/`` when scored) or a ``priorlib
+evaluate`` output folder. The page has one section per PATH and, for two or more scored runs,
+the ``priorlib compare`` table with a bar chart, first. Everything is inside the one HTML file: images
+are PNG data URIs, plots inline SVG, the style sheet inlined from the package's template; it
+loads nothing from the network and runs no script.
+
+* library: per object its thumbnail, the render stage's contact sheet, the fit loss curve, the
+  held-out view error, the fit's preview mesh against the cleaned source mesh (accuracy,
+  completion, CR@1 cm; :func:`pipeline.evaluation.metrics.mesh_metrics`), its source and embeddings (or why
+  none); the instances that were dropped, with their reasons.
+* map: per object four turntable views of its mesh (the project's ray caster,
+  :func:`online.raycast.render_mesh`), frames, keyframes, restarts, priors tried and
+  accepted, faces; the time per frame (a plot, from ``report.json``'s ``timing.frame_seconds``).
+* evaluation: every protocol's table, what the ground truth left out, and the heat-map sheet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import html
+from importlib import resources
+from pathlib import Path
+from string import Template
+
+import numpy as np
+
+from online.errors import InputError
+from online.ids import instance_number
+from pipeline.report.plots import bar_chart, file_data_uri, img, line_plot, png_data_uri
+
+TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
+"""Degrees around the scene's up axis (+z) of the turntable cameras; −90° looks from −y."""
+
+
+def register(subparsers) -> None:
+    """Add the ``report`` subcommand."""
+    p = subparsers.add_parser("report", help="one self-contained HTML page of libraries, maps, "
+                              "evaluations", description=__doc__.split("\n\n")[0],
+                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)  # fmt: skip
+    p.add_argument("paths", type=Path, nargs="+", metavar="PATH",
+                   help="library .h5, priorlib-map folder or priorlib evaluate folder")  # fmt: skip
+    p.add_argument("-o", "--out", type=Path, required=True, help="the HTML file to write")
+    p.add_argument("--workdir", type=Path, default=None,
+                   help="a library's work directory (default: LIB.h5.work when it exists)")  # fmt: skip
+    p.add_argument("--size", type=int, default=160, help="turntable image size in pixels")
+    p.set_defaults(func=run)
+
+
+def kind_of(path: Path) -> str:
+    """``library``, ``map`` or ``eval`` (InputError naming ``path`` for anything else)."""
+    if path.is_file():
+        with open(path, "rb") as f:
+            if f.read(8) == b"\x89HDF\r\n\x1a\n":
+                return "library"
+        raise InputError(path, "not a library file (no HDF5 signature)")
+    if (path / "report.json").is_file():
+        return "map"
+    if (path / "metrics.json").is_file():
+        return "eval"
+    if not path.exists():
+        raise InputError(path, "no such file or folder")
+    raise InputError(path, "neither a library .h5, a priorlib-map folder (report.json) nor a "
+                     "priorlib evaluate folder (metrics.json)")  # fmt: skip
+
+
+def run(args: argparse.Namespace) -> int:
+    from online.atomic import write_text
+
+    if args.out.suffix.lower() not in (".html", ".htm"):
+        raise InputError(args.out, "the report is HTML: -o must end in .html")
+    if args.out.is_dir():
+        raise InputError(args.out, "is a folder: -o names the HTML file")
+    if args.size < 32:
+        raise InputError(None, f"--size must be >= 32, got {args.size}")
+    kinds = [(p, kind_of(p)) for p in args.paths]
+    page = build_page(kinds, workdir=args.workdir, size=args.size)
+    write_text(args.out, page)
+    print(f"{args.out}: {', '.join(f'{k} {p}' for p, k in kinds)} "
+          f"({len(page.encode()) / 1e6:.1f} MB)")  # fmt: skip
+    return 0
+
+
+def build_page(kinds: list[tuple[Path, str]], workdir: Path | None = None, size: int = 160) -> str:
+    """The whole HTML document of :func:`run`."""
+    body, runs = [], []
+    for path, kind in kinds:
+        if kind == "library":
+            body.append(library_section(path, workdir))
+        elif kind == "map":
+            body.append(map_section(path, size))
+            if (path / "eval" / "metrics.json").is_file():
+                body.append(eval_section(path / "eval"))
+                runs.append(path)
+        else:
+            body.append(eval_section(path))
+            runs.append(path)
+    if len(runs) >= 2:  # the summary first, the runs' own sections below
+        body.insert(0, compare_section(runs))
+    names = [p.parent.name if p.name == "eval" else p.name for p, _ in kinds]
+    title = "priorlib report: " + ", ".join(names)
+    template = Template(resources.files("pipeline.report").joinpath("templates/report.html").read_text())
+    return template.substitute(title=html.escape(title), body="\n".join(body),
+                               version=html.escape(_version()))  # fmt: skip
+
+
+def _version() -> str:
+    from online.library import priorlib_version
+
+    return priorlib_version()
+
+
+def _e(v) -> str:
+    return html.escape(str(v))
+
+
+def _table(header: list[str], rows: list[list], cls: str = "") -> str:
+    head = "".join(f"<th>{_e(h)}</th>" for h in header)
+    body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
+    c = f' class="{cls}"' if cls else ""
+    return f"<table{c}><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
+
+
+def _read_json(path: Path) -> dict | None:
+    from online.atomic import read_json
+
+    return read_json(path, what=path.name) if path.is_file() else None
+
+
+# --- library -----------------------------------------------------------------------------------
+
+
+def library_section(path: Path, workdir: Path | None = None) -> str:
+    """The section of a library file: a header, one card per object, the dropped instances."""
+    from online.library import Library
+
+    work = workdir or path.with_name(path.name + ".work")
+    has_work = (work / "ingest" / "manifest.json").is_file()
+    with Library(path) as lib:
+        a = lib.attrs
+        emb = (f"{_e(a.get('clip_model'))} ({_e(a.get('clip_pretrained'))}), dim "
+               f"{_e(a.get('embedding_dim'))}" if lib.has_embeddings
+               else f"none: {_e(a.get('no_embeddings_reason') or 'no reason recorded')}")  # fmt: skip
+        out = [f'<section class="library"><h2>Library {_e(path)}</h2>',
+               f"<p>{len(lib.ids)} objects, {path.stat().st_size / 1e6:.1f} MB, schema "
+               f"{_e(a.get('schema_version'))}, built by priorlib {_e(a.get('priorlib_version'))}."
+               f"</p><p>Embeddings: {emb}</p>"]  # fmt: skip
+        if not has_work:
+            out.append(f'<p class="note">No work directory at {_e(work)}: the contact sheets, '
+                       "fit loss curves and mesh metrics live there (pass --workdir).</p>")  # fmt: skip
+        for oid in lib.ids:
+            out.append(_object_card(lib, oid, work if has_work else None))
+    if has_work:
+        out.append(_dropped(work))
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def _object_card(lib, oid: str, work: Path | None) -> str:
+    r = lib.info(oid)
+    size = " × ".join(f"{v:.2f}" for v in r.size)
+    rows = [["class", _e(r.class_name)], ["instance", _e(r.instance_id)],
+            ["size (m)", size], ["views", _e(r.n_views)],
+            ["model", f"{r.model_params / 1e3:.0f}k parameters, {r.model_bytes / 1024:.0f} KiB"],
+            ["source", f"{_e(r.source)} <small>sha256 {_e(r.source_mesh_sha256[:12])}</small>"]]  # fmt: skip
+    figs = [f"<figure>{img(png_data_uri(lib.thumbnail(oid)), f'{oid} thumbnail', 'thumb')}"
+            "<figcaption>thumbnail</figcaption></figure>"]  # fmt: skip
+    if work is not None:
+        base = work / "objects" / oid
+        fit = _read_json(base / "fit" / "fit_report.json")
+        if fit is not None:
+            figs.append(_loss_plot(fit))
+            h = fit.get("heldout") or {}
+            if h:
+                rows.append(["held-out views", f"depth MAE {h['depth_mae_cm']:.2f} cm (median "
+                             f"{h['depth_median_cm']:.2f}), colour MAE {h['color_mae']:.3f}, "
+                             f"mask accuracy {100 * h['mask_acc']:.1f} % over views "
+                             f"{_e(h.get('views'))}"])  # fmt: skip
+        else:
+            rows.append(["fit", "no fit_report.json"])
+        rows.append(["mesh vs source", _mesh_vs_source(base)])
+        embed = _read_json(base / "embed" / "embed.json")
+        if embed is not None and not embed.get("embeddings"):
+            why = embed.get("reason") or "no reason recorded"
+            same = why == lib.attrs.get("no_embeddings_reason")
+            rows.append(["embeddings", "none (the library's reason above)" if same
+                         else "none: " + _e(why)])  # fmt: skip
+        elif embed is not None:
+            rows.append(["embeddings", f"{_e(embed.get('clip_model'))}"])
+        sheet = base / "render" / "contact_sheet.png"
+        if sheet.is_file():
+            figs.append(f"<figure>{img(file_data_uri(sheet), f'{oid} contact sheet', 'sheet')}"
+                        "<figcaption>render contact sheet</figcaption></figure>")  # fmt: skip
+    return (
+        f'<div class="card" id="{_e(oid)}"><h3>{_e(oid)}</h3>'
+        f'{_table(["", ""], rows, "kv")}<div class="figs">{"".join(figs)}</div></div>'
+    )
+
+
+def _loss_plot(fit: dict) -> str:
+    curve = fit.get("loss_curve") or []
+    if not curve:
+        return '<p class="note">no loss curve recorded</p>'
+    steps = [c["step"] for c in curve]
+    series = {k: (steps, [c[k] for c in curve]) for k in ("total", "color", "depth", "mask")
+              if k in curve[0]}  # fmt: skip
+    svg = line_plot(series, "step", "loss", log_y=True)
+    return f"<figure>{svg}<figcaption>fit loss ({fit.get('steps')} steps)</figcaption></figure>"
+
+
+def _mesh_vs_source(base: Path, n_points: int = 5000) -> str:
+    """The fit's preview mesh against the cleaned mesh, as one table cell."""
+    import trimesh
+
+    from pipeline.engine.dag import read_done
+    from pipeline.evaluation.metrics import mesh_metrics
+
+    pred, src = base / "fit" / "mesh.ply", base / "clean" / "mesh.ply"
+    if not src.is_file():
+        return '<span class="bad">no cleaned source mesh in the work directory</span>'
+    if not pred.is_file():
+        done = read_done(base / "fit") or {}
+        if done.get("summary", {}).get("preview_faces") == 0:  # the fit found no surface
+            return ('<span class="bad">the fit\'s preview mesh is empty: no surface at the '
+                    "preview grid</span>")  # fmt: skip
+        return "no preview mesh (fit.preview_mesh is off)"
+    p = trimesh.load(pred, force="mesh", process=False)
+    g = trimesh.load(src, force="mesh", process=False)
+    if len(p.faces) == 0:
+        return '<span class="bad">the preview mesh is empty</span>'
+    m = mesh_metrics(p, g, n_points=n_points)
+    return (f"accuracy {m['accuracy_cm']:.2f} cm, completion {m['completion_cm']:.2f} cm, "
+            f"CR@1cm {m['cr_1cm']:.1f} % (preview mesh vs cleaned source, {n_points} points)")  # fmt: skip
+
+
+def _dropped(work: Path) -> str:
+    doc = _read_json(work / "reports" / "clean_report.json")
+    if doc is None:
+        return '<p class="note">no clean report in the work directory</p>'
+    rows = [[_e(r["id"]), _e(r["class_name"]), _e(r["stage"]), _e(r["reason"])]
+            for r in doc["instances"] if r["kept"] is False]  # fmt: skip
+    if not rows:
+        return "<h3>Dropped instances</h3><p>none</p>"
+    return f"<h3>Dropped instances ({len(rows)} of {doc['n_instances']})</h3>" + _table(
+        ["id", "class", "stage", "reason"], rows
+    )
+
+
+# --- map ---------------------------------------------------------------------------------------
+
+
+def map_section(path: Path, size: int = 160) -> str:
+    """The section of a ``priorlib-map`` output."""
+    from pipeline.evaluation.groundtruth import load_reconstructions
+
+    rep = _read_json(path / "report.json")
+    meshes = load_reconstructions(path)
+    t = rep.get("timing", {})
+    out = [f'<section class="map"><h2>Map {_e(path)}</h2>',
+           f"<p>method {_e(rep.get('method'))}, {_e(rep.get('frames_used'))} frames of "
+           f"{_e(rep.get('sequence'))}; mapping {t.get('map_seconds', float('nan')):.1f} s "
+           f"({t.get('seconds_per_frame', float('nan')):.3f} s per frame), meshing "
+           f"{t.get('mesh_seconds', float('nan')):.1f} s.</p>"]  # fmt: skip
+    fs = t.get("frame_seconds") or []
+    if fs:
+        svg = line_plot({"s": (list(range(len(fs))), fs)}, "frame (of those used)", "seconds")
+        out.append(f"<figure>{svg}<figcaption>time per frame</figcaption></figure>")
+    else:
+        out.append('<p class="note">report.json has no per-frame times</p>')
+    rows = []
+    objs = dict(rep.get("objects", {}))
+    if "background" in rep:
+        objs["background"] = rep["background"]
+    for k, o in objs.items():
+        tries = o.get("prior") or []
+        acc = [p for p in tries if p.get("accepted")]
+        prior = (f"{len(tries)} tried, {len(acc)} accepted"
+                 + (f" ({_e(acc[0].get('match'))})" if acc else "")) if tries else "-"  # fmt: skip
+        key = "background" if k == "background" else instance_number(k)
+        mesh = meshes.get(key)
+        pic = (img(png_data_uri(turntable(mesh, size)), f"{k} turntable", "turn")
+               if mesh is not None and len(mesh.faces) else
+               f'<span class="bad">no mesh{": " + _e(o["mesh_error"]) if o.get("mesh_error") else ""}</span>')  # fmt: skip
+        rows.append([_e(k), str(len(o.get("frames", []))), str(len(o.get("keyframes", []))),
+                     _e(o.get("restarts", 0)), prior, _e(o.get("faces", "-")), pic])  # fmt: skip
+    if not rows:
+        out.append('<p class="bad">no object was mapped</p>')
+    else:
+        out.append(_table(["object", "frames", "keyframes", "restarts", "priors", "faces",
+                           "mesh (turntable)"], rows))  # fmt: skip
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def turntable(mesh, size: int = 160, elevation: float = 30.0) -> np.ndarray:
+    """(size, 4·size, 3) uint8: the mesh from :data:`TURNTABLE_AZIMUTHS` around its box centre,
+    ``elevation`` degrees above the horizon, the bounding sphere filling the view; shaded by
+    ``0.35 + 0.65 |n · d|`` (n the face normal of the hit, d the ray direction)."""
+    from online.camera import intrinsics_from_fov, look_at
+    from online.raycast import render_mesh
+
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    col = _vertex_colors(mesh)
+    lo, hi = mesh.bounds
+    c, rad = (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
+    K = intrinsics_from_fov(size, size, 50.0)
+    el = np.radians(elevation)
+    dist = rad / np.sin(np.radians(25.0))
+    poses = np.stack([look_at(c + dist * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a),
+                                                   np.sin(el)]), c)
+                      for a in np.radians(TURNTABLE_AZIMUTHS)])  # fmt: skip
+    views = render_mesh(v, f, col, K, poses)
+    tiles = []
+    for i in range(len(poses)):
+        shade = _depth_shading(views.depth[i], K)
+        im = views.color_float(i) * shade[..., None]
+        tiles.append(np.where(views.mask[i][..., None], im, 0.93))
+    return np.clip(np.round(np.concatenate(tiles, 1) * 255), 0, 255).astype(np.uint8)
+
+
+def _depth_shading(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """(H, W) ``0.35 + 0.65 |n · d|`` of the normals of the back-projected depth."""
+    H, W = depth.shape
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(depth)], -1)
+    p = d * depth[..., None]
+    n = np.cross(np.gradient(p, axis=1), np.gradient(p, axis=0))
+    n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
+    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
+    return 0.35 + 0.65 * np.abs((n * dn).sum(-1))
+
+
+def _vertex_colors(mesh) -> np.ndarray:
+    vis = mesh.visual if mesh.visual.kind != "texture" else mesh.visual.to_color()
+    vc = getattr(vis, "vertex_colors", None)
+    if vc is None or len(vc) != len(mesh.vertices):
+        return np.full((len(mesh.vertices), 3), 0.7, np.float32)
+    return np.asarray(vc, np.float32)[:, :3] / 255.0
+
+
+# --- evaluation and comparison -----------------------------------------------------------------
+
+
+def eval_section(path: Path) -> str:
+    """The section of a ``priorlib evaluate`` output: every protocol's table, the heat maps."""
+    from pipeline.evaluation.compare import METRIC_COLUMNS, _check_doc
+
+    doc = _read_json(path / "metrics.json")
+    _check_doc(path / "metrics.json", doc)
+    protos = [k for k in doc if not k.endswith("_path")]
+    out = [f'<section class="eval"><h2>Evaluation {_e(path)}</h2>',
+           f"<p>{_e(doc['map_path'])} against {_e(doc['scene_path'])}: "
+           f"{', '.join(protos)}.</p>"]  # fmt: skip
+    for proto in protos:
+        res = doc[proto]
+        rows = [[_e(k)] + [f"{m[key]:.2f}" for _, key in METRIC_COLUMNS]
+                for k, m in res["objects"].items()]  # fmt: skip
+        if res.get("mean"):
+            rows.append(["<b>mean</b>"] + [f"<b>{res['mean'][key]:.2f}</b>"
+                                           for _, key in METRIC_COLUMNS])  # fmt: skip
+        out.append(f"<h3>{_e(proto)}: {len(res['objects'])} objects</h3>")
+        out.append(_table(["object"] + [c for c, _ in METRIC_COLUMNS], rows) if rows
+                   else '<p class="bad">no object scored</p>')  # fmt: skip
+        if res.get("missing"):
+            out.append(f'<p class="bad">not reconstructed: {_e(", ".join(map(str, res["missing"])))}'
+                       "</p>")  # fmt: skip
+        left = res.get("left_out") or {}
+        if left:
+            out.append("<p>left out of the ground truth: " + "; ".join(
+                f"{_e(k)} ({_e(v)})" for k, v in left.items()) + "</p>")  # fmt: skip
+    sheet = path / "sheet.png"
+    if sheet.is_file():
+        out.append(f"<figure>{img(file_data_uri(sheet), 'heat-map sheet', 'wide')}<figcaption>"
+                   f"{_e(protos[0])}: ground truth | reconstruction | accuracy | completion "
+                   "heat maps (blue 0, red at the heat maximum)</figcaption></figure>")  # fmt: skip
+    out.append("</section>")
+    return "\n".join(out)
+
+
+def compare_section(runs: list[Path]) -> str:
+    """``priorlib compare`` of the runs: per shared protocol the table and a bar chart."""
+    from pipeline.evaluation.compare import METRIC_COLUMNS, compare, load_run
+
+    docs = [load_run(p) for p in runs]
+    table = compare(docs)
+    out = ['<section class="compare"><h2>Comparison</h2>']
+    if not table:
+        out.append('<p class="bad">the runs share no evaluated protocol</p>')
+    for proto, t in table.items():
+        rows = [[_e(r["run"])] + [f"{r[k]:.2f}" for _, k in METRIC_COLUMNS]
+                + [str(r["n_objects"]), str(r["missing"])] for r in t["rows"]]  # fmt: skip
+        out.append(f"<h3>{_e(proto)}: means over {len(t['common'])} common objects</h3>")
+        out.append(_table(["run"] + [c for c, _ in METRIC_COLUMNS] + ["objects", "missing"],
+                          rows))  # fmt: skip
+        cm = [(c, k) for c, k in METRIC_COLUMNS if k.endswith("_cm")]
+        svg = bar_chart([c for c, _ in cm], {r["run"]: [r[k] for _, k in cm] for r in t["rows"]},
+                        "cm (lower is better)")  # fmt: skip
+        out.append(f"<figure>{svg}<figcaption>{_e(proto)}: accuracy and completion"
+                   "</figcaption></figure>")  # fmt: skip
+    out.append("</section>")
+    return "\n".join(out)
