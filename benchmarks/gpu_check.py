@@ -158,7 +158,7 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
         ts = []
         for f in frames:
             t0 = time.perf_counter()
-            m.add_frame(*f)
+            m.add_frame(f)
             if device.startswith("cuda"):
                 import torch
 
@@ -172,7 +172,7 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
         m, ts = ObjectTSDF(), []
         for f in frames:
             t0 = time.perf_counter()
-            m.add_frame(*f)
+            m.add_frame(f)
             ts.append(time.perf_counter() - t0)
         return float(np.median(ts[1:] if len(ts) > 1 else ts))
 

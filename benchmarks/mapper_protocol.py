@@ -52,7 +52,7 @@ def run(frames, variant: dict, seed: int, max_keyframes: int) -> dict:
     mapper = ObjectMapper(cfg)
     t0 = time.perf_counter()
     for f in frames[1]:
-        mapper.add_frame(*f)
+        mapper.add_frame(f)
     out = {"seconds": round(time.perf_counter() - t0, 2)}
     for iid, gt in zip((1, 2), frames[0]):
         q = mesh_metrics(mapper.mesh(iid, voxel=0.004), gt, n_points=5000, seed=seed)

@@ -200,7 +200,7 @@ def run(spec: dict) -> dict:
     for T in poses:
         f = render(T)
         t0, c0 = time.perf_counter(), time.process_time()
-        rep = mapper.add_frame(*f)
+        rep = mapper.add_frame(f)
         if cuda:
             torch.cuda.synchronize()
         frame_s.append(time.perf_counter() - t0)

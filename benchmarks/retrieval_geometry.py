@@ -75,7 +75,7 @@ def run_object(search, seq, iid: int, frames: list[int], tries: int) -> dict:
     log = []
     for i in frames[:tries]:
         entry = {"frame": i}
-        found = search(iid, seq[i].astuple(), entry)
+        found = search(iid, seq[i], entry)
         log.append(entry)
         if found is not None:
             break

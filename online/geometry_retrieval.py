@@ -167,7 +167,7 @@ class GeometrySearch:
         return sorted(scored, key=lambda s: -s[1])
 
     def __call__(self, iid: int, frame, entry: dict):
-        """One try for object ``iid`` in ``frame`` = (color, depth, instances, K, T_world_cam):
+        """One try for object ``iid`` in ``frame`` (a :class:`~online.sequences.Frame`):
         register the shortlist's best ``candidates``; fills ``entry`` (match, score, accepted,
         fitness, mask_ratio, ``candidates``: one record per registration) and returns
         ``((model, K, T_lib_cam, hw), T_scene_lib)`` of the accepted candidate with the best
@@ -176,7 +176,7 @@ class GeometrySearch:
         from online.priors import check_prior
         from online.register import RegistrationConfig
 
-        color, depth, inst, Kc, Tc = frame
+        color, depth, inst, Kc, Tc = frame.color, frame.depth, frame.instances, frame.K, frame.T_world_cam
         t0 = time.perf_counter()
         ranked = self.rank(color, depth, np.asarray(inst) == iid, Kc, Tc)
         entry["shortlist_seconds"] = round(time.perf_counter() - t0, 4)

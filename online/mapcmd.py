@@ -411,7 +411,7 @@ def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[f
     """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
     paused; each frame's ``add_frame`` seconds)."""
-    from online.sequences import erode_object_depth
+    from online.sequences.frame import eroded
 
     priors = _priors(args) if args.library else None
     args.prior_kind = getattr(priors, "kind", None)
@@ -420,14 +420,11 @@ def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[f
     frame_s: list[float] = []
     for i in _progress(idx, args.quiet):
         n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
-        frame = seq[i].astuple()
-        if args.erode:
-            frame = (frame[0], erode_object_depth(frame[1], frame[2], args.erode, ignore),
-                     *frame[2:])  # fmt: skip
+        frame = eroded(seq[i], args.erode, ignore)
         if priors is not None:
             priors.collect(mapper, n)
         t0 = time.perf_counter()
-        rep = mapper.add_frame(*frame)
+        rep = mapper.add_frame(frame)
         frame_s.append(time.perf_counter() - t0)
         for iid in rep["observed"]:
             o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})

@@ -70,6 +70,7 @@ from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayBatch, RayPool
+from online.sequences.frame import Frame, check_frame
 from online.views import ViewSet, to_uint8
 
 __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
@@ -215,20 +216,13 @@ class ObjectMapper:
         self.frame = -1
 
     # --- frames ------------------------------------------------------------------------------
-    def add_frame(self, color: np.ndarray, depth: np.ndarray, instances: np.ndarray,
-                  K: np.ndarray, T_world_cam: np.ndarray) -> dict:  # fmt: skip
-        """Take one frame: color (H, W, 3) in [0, 1] (or uint8), depth (H, W) z-depth in
-        metres (0 = none), instances (H, W) ids, K (3, 3), T_world_cam (4, 4) camera-to-world
-        (module docstring). Returns a report: frame index, observed / new / keyframed /
-        restarted / stepped / paused object ids, the stepped objects' losses of the last step."""
-        depth, instances = np.asarray(depth), np.asarray(instances)
-        H, W = depth.shape if depth.ndim == 2 else (-1, -1)
-        if depth.ndim != 2 or np.shape(color) != (H, W, 3) or instances.shape != (H, W):
-            raise ValueError(f"need color (H, W, 3), depth (H, W), instances (H, W); got "
-                             f"{np.shape(color)}, {depth.shape}, {instances.shape}")  # fmt: skip
-        if np.shape(K) != (3, 3) or np.shape(T_world_cam) != (4, 4):
-            raise ValueError(f"need K (3, 3) and T_world_cam (4, 4), got {np.shape(K)}, "
-                             f"{np.shape(T_world_cam)}")  # fmt: skip
+    def add_frame(self, frame: Frame) -> dict:
+        """Take one :class:`~online.sequences.Frame` (colour (H, W, 3) in [0, 1] or uint8,
+        z-depth (H, W) in metres with 0 = none, instance ids (H, W), K (3, 3), T_world_cam
+        (4, 4) camera-to-world; module docstring). Returns a report: frame index, observed /
+        new / keyframed / restarted / stepped / paused object ids, the stepped objects' losses
+        of the last step."""
+        color, depth, instances, K, T_world_cam = check_frame(frame)
         self.frame += 1
         rep = {"frame": self.frame, "observed": [], "new": [], "keyframes": [], "restarts": [],
                "stepped": [], "paused": []}  # fmt: skip

@@ -19,21 +19,23 @@ or geometric (:meth:`PriorSearch.from_geometry`, :mod:`online.geometry_retrieval
 
 from __future__ import annotations
 
+import copy
 import time
 from concurrent.futures import Future, ThreadPoolExecutor
 
 import numpy as np
 
 from online.camera import backproject_depth
+from online.sequences.frame import Frame
 
 __all__ = ["check_prior", "PriorSearch", "OraclePriors"]
 
 
 def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple[int, int],
-                frame: tuple, reg=None, n_views: int = 8,
+                frame: Frame, reg=None, n_views: int = 8,
                 points: np.ndarray | None = None) -> dict:  # fmt: skip
     """Register candidate prior ``model`` (fit views K (V, 3, 3), T_lib_cam (V, 4, 4), hw) to
-    object ``iid``'s observation in ``frame`` = (color, depth, instances, K, T_world_cam):
+    object ``iid``'s observation in ``frame`` (a :class:`~online.sequences.Frame`):
     Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
     back-projected from ``n_views`` views synthesized at its fit poses), accepted when the ICP
     fitness ≥ 0.8 and ≥ 90 % of the prior's points, moved into the scene, fall inside the mask
@@ -46,7 +48,7 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     from online.register import RegistrationConfig, register, reprojection_ratio
 
     reg = reg or RegistrationConfig()
-    _, depth, inst, Kc, Tc = frame
+    depth, inst, Kc, Tc = frame.depth, frame.instances, frame.K, frame.T_world_cam
     mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
     obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
     if points is None:
@@ -111,7 +113,7 @@ class PriorSearch:
         if self.pool is None:
             self._apply(mapper, iid, self._run(iid, frame, entry))
             return
-        frame = tuple(np.array(a, copy=True) for a in frame)  # the worker's own copy
+        frame = copy.deepcopy(frame)  # the worker's own copy
         self._pending.append((iid, entry, self.pool.submit(self._run, iid, frame, entry)))
 
     def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
@@ -158,8 +160,7 @@ class _LibrarySearch:
     def __call__(self, iid: int, frame, entry: dict):
         from online.model.keyframes import library_prior
 
-        color, _, inst, _, _ = frame
-        m = self.retriever.match(color, np.asarray(inst) == iid)
+        m = self.retriever.match(frame.color, np.asarray(frame.instances) == iid)
         if m is None:
             return None
         entry.update(match=m.object_id, score=round(m.score, 4))

@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import backproject_depth, invert_pose
+from online.sequences.frame import Frame, check_frame
 from online.views import to_uint8
 
 __all__ = ["TSDFConfig", "ObjectTSDF", "SceneTSDF", "SCENE"]
@@ -105,17 +106,10 @@ class ObjectTSDF:
             self.volumes[iid] = vol
         return vol
 
-    def add_frame(
-        self,
-        color: np.ndarray,  # (H, W, 3) float in [0, 1] or uint8 (/ 255)
-        depth: np.ndarray,  # (H, W) float z-depth in metres, 0 = invalid
-        instances: np.ndarray,  # (H, W) int instance ids
-        K: np.ndarray,  # (3, 3)
-        T_world_cam: np.ndarray,  # (4, 4) camera-to-world
-    ) -> dict:
+    def add_frame(self, frame: Frame) -> dict:
         """Fuse one frame. Returns ``{"observed": ids fused, "keyframes": [], "restarts": []}``
         (the mapper's report keys; TSDF fusion has neither keyframes nor box updates)."""
-        color, depth, instances = _check_frame(color, depth, instances, K, T_world_cam)
+        color, depth, instances, K, T_world_cam = check_frame(frame)
         valid = (depth > 0) & (depth <= self.cfg.max_depth)
         ids, counts = np.unique(instances[valid], return_counts=True)
         ignore = np.asarray(self.cfg.ignore_ids)
@@ -196,17 +190,10 @@ class SceneTSDF(ObjectTSDF):
     scene-level baseline: 1 cm): every pixel with depth in (0, ``max_depth``] is fused, the
     instance masks are not used. Same interface as :class:`ObjectTSDF`."""
 
-    def add_frame(
-        self,
-        color: np.ndarray,  # (H, W, 3) float in [0, 1] or uint8 (/ 255)
-        depth: np.ndarray,  # (H, W) float z-depth in metres, 0 = invalid
-        instances: np.ndarray,  # (H, W) int instance ids (unused but checked)
-        K: np.ndarray,  # (3, 3)
-        T_world_cam: np.ndarray,  # (4, 4) camera-to-world
-    ) -> dict:
+    def add_frame(self, frame: Frame) -> dict:
         """Fuse one frame into the scene volume. Returns ``{"observed": [SCENE] (or [] when
         no pixel has depth), "keyframes": [], "restarts": []}``."""
-        color, depth, instances = _check_frame(color, depth, instances, K, T_world_cam)
+        color, depth, instances, K, T_world_cam = check_frame(frame)
         valid = (depth > 0) & (depth <= self.cfg.max_depth)
         if not valid.any():
             return {"observed": [], "keyframes": [], "restarts": []}
@@ -224,21 +211,3 @@ def _canonical(v: np.ndarray, f: np.ndarray, c: np.ndarray):
     rank[order] = np.arange(len(order))
     f = rank[f]
     return v[order], f[np.lexsort(f.T[::-1])], c[order]
-
-
-def _check_frame(color, depth, instances, K, T_world_cam):
-    """The frame's arrays as fusion wants them: colour float32 (H, W, 3) in [0, 1] (uint8 is
-    scaled), depth float32 (H, W) with non-finite values 0."""
-    depth = np.asarray(depth, np.float32)
-    instances = np.asarray(instances)
-    color = np.asarray(color)
-    if depth.ndim != 2 or instances.shape != depth.shape or color.shape != (*depth.shape, 3):
-        raise ValueError(f"color (H, W, 3), depth and instances (H, W) must agree, got "
-                         f"{color.shape}, {depth.shape}, {instances.shape}")  # fmt: skip
-    if np.shape(K) != (3, 3) or np.shape(T_world_cam) != (4, 4):
-        raise ValueError(f"K must be (3, 3) and T_world_cam (4, 4), got {np.shape(K)}, "
-                         f"{np.shape(T_world_cam)}")  # fmt: skip
-    if color.dtype == np.uint8:
-        color = color.astype(np.float32) / np.float32(255.0)
-    color = np.asarray(color, np.float32)
-    return color, np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0), instances

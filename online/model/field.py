@@ -16,13 +16,16 @@ A model with K = 1 is one object (what :mod:`online.model.store` saves).
 from __future__ import annotations
 
 import math
+import warnings
+from functools import cache
 
 import numpy as np
 import torch
 from torch import nn
 
+from online.model import _backend, hashgrid_cpu, hashgrid_cuda
 from online.model.config import ModelConfig
-from online.model.hashgrid import GridLayout, encode, init_params, resolve_backend
+from online.model.hashgrid import GridLayout, check_inputs, encode_reference, init_params
 
 __all__ = ["ObjectModel", "StackedMLP", "box_from_points"]
 
@@ -343,3 +346,56 @@ class ObjectModel(nn.Module):
                 out.load_object_state(m.object_state(j), k)
                 k += 1
         return out.to(models[0].device)
+
+
+BACKENDS = ("torch", "cpu", "cuda")
+
+
+@cache
+def _warn_once(msg: str) -> None:
+    warnings.warn(msg, RuntimeWarning, stacklevel=3)
+
+
+def resolve_backend(backend: str, device: torch.device | str) -> str:
+    """Pick an implementation: ``auto`` → ``cuda`` on a GPU, else ``cpu`` when its kernel builds,
+    else ``torch`` (with a warning). An explicit ``cpu`` that cannot build also falls back."""
+    device = torch.device(device)
+    if backend not in ("auto",) + BACKENDS:
+        raise ValueError(
+            f"unknown hash-grid backend {backend!r}; known: auto, {', '.join(BACKENDS)}"
+        )
+    if backend == "auto":
+        backend = "cuda" if device.type == "cuda" else "cpu"
+    if backend == "cuda" and device.type != "cuda":
+        raise ValueError(f"backend 'cuda' needs a CUDA device, got {device}")
+    if backend == "cpu":
+        if device.type != "cpu":
+            raise ValueError(f"backend 'cpu' runs on the CPU, got device {device}")
+
+        if not _backend.available():
+            _warn_once(
+                "fast CPU hash-grid kernel unavailable "
+                f"({_backend.build_error()}); using the (slower) torch reference"
+            )
+            return "torch"
+    return backend
+
+
+def encode(
+    x: torch.Tensor, params: torch.Tensor, layout: GridLayout, backend: str = "torch"
+) -> torch.Tensor:
+    """Hash encoding of K grids with the named implementation (see :func:`resolve_backend`).
+
+    Args: x (K, N, 3) float32 in [0, 1]; params (K, n_params) float32.
+    Returns: (K, N, L·F) float32. Only ``params`` receives gradients (all backends).
+    """
+    check_inputs(x, params, layout)
+    if backend == "torch":
+        return encode_reference(x, params, layout)
+    if backend == "cpu":
+
+        return hashgrid_cpu.encode(x, params, layout)
+    if backend == "cuda":
+
+        return hashgrid_cuda.encode(x, params, layout)
+    raise ValueError(f"unknown hash-grid backend {backend!r}; known: {', '.join(BACKENDS)}")

@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import torch
 
-from online.model import hashgrid_cpu
+from online.model import _backend, hashgrid_cpu
 from online.model.hashgrid import GridLayout
 
 __all__ = ["mlp_heads"]
@@ -133,7 +133,7 @@ def mlp_heads(
         split: the colour head's input is [h_a, h_s] (else h_a alone).
     Returns: logits (K, N, 1) = MLP_occ(h_s), raw colour (K, n, 3) = MLP_col([h_a, h_s]).
     """
-    hashgrid_cpu._check_cpu(x, shape_grid, app_grid)
+    _backend.check_cpu(x, shape_grid, app_grid)
     if not 0 <= n <= x.shape[1]:
         raise ValueError(f"n must be in [0, N={x.shape[1]}], got {n}")
     (ow, ob), (cw, cb) = occ, col

@@ -19,23 +19,20 @@ are one flat vector (level-major, then entry, then feature), exactly tiny-cuda-n
 tables can be moved between the implementations.
 
 This module is the ground truth the fast paths (:mod:`online.model.hashgrid_cpu`,
-:mod:`online.model.hashgrid_cuda`) are tested against; :func:`encode` dispatches between them.
+:mod:`online.model.hashgrid_cuda`) are tested against; the model picks one (:func:`online.model.field.resolve_backend`).
 """
 
 from __future__ import annotations
 
-import warnings
 from dataclasses import dataclass
-from functools import cache
 
 import numpy as np
 import torch
 
 from online.model.config import ModelConfig
 
-__all__ = ["GridLayout", "encode", "encode_reference", "resolve_backend", "BACKENDS"]
+__all__ = ["GridLayout", "encode_reference", "init_params", "level_table", "check_inputs"]
 
-BACKENDS = ("torch", "cpu", "cuda")
 PRIMES = (1, 2654435761, 805459861)
 
 
@@ -108,7 +105,7 @@ class GridLayout:
         return self.n_levels * self.n_features
 
 
-def _check(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) -> None:
+def check_inputs(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) -> None:
     if x.ndim != 3 or x.shape[-1] != 3:
         raise ValueError(f"x must be (K, N, 3), got {tuple(x.shape)}")
     if params.ndim != 2 or params.shape[0] != x.shape[0] or params.shape[1] != layout.n_params:
@@ -135,7 +132,7 @@ def encode_reference(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) 
         params: (K, n_params) float32 flat tables.
     Returns: (K, N, L·F) float32.
     """
-    _check(x, params, layout)
+    check_inputs(x, params, layout)
     K, N, _ = x.shape
     F = layout.n_features
     x = x.detach().clamp(0.0, 1.0)
@@ -163,57 +160,10 @@ def encode_reference(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) 
     return torch.cat(outs, dim=-1)
 
 
-@cache
-def _warn_once(msg: str) -> None:
-    warnings.warn(msg, RuntimeWarning, stacklevel=3)
 
 
-def resolve_backend(backend: str, device: torch.device | str) -> str:
-    """Pick an implementation: ``auto`` → ``cuda`` on a GPU, else ``cpu`` when its kernel builds,
-    else ``torch`` (with a warning). An explicit ``cpu`` that cannot build also falls back."""
-    device = torch.device(device)
-    if backend not in ("auto",) + BACKENDS:
-        raise ValueError(
-            f"unknown hash-grid backend {backend!r}; known: auto, {', '.join(BACKENDS)}"
-        )
-    if backend == "auto":
-        backend = "cuda" if device.type == "cuda" else "cpu"
-    if backend == "cuda" and device.type != "cuda":
-        raise ValueError(f"backend 'cuda' needs a CUDA device, got {device}")
-    if backend == "cpu":
-        if device.type != "cpu":
-            raise ValueError(f"backend 'cpu' runs on the CPU, got device {device}")
-        from online.model import hashgrid_cpu
-
-        if not hashgrid_cpu.available():
-            _warn_once(
-                "fast CPU hash-grid kernel unavailable "
-                f"({hashgrid_cpu.build_error()}); using the (slower) torch reference"
-            )
-            return "torch"
-    return backend
 
 
-def encode(
-    x: torch.Tensor, params: torch.Tensor, layout: GridLayout, backend: str = "torch"
-) -> torch.Tensor:
-    """Hash encoding of K grids with the named implementation (see :func:`resolve_backend`).
-
-    Args: x (K, N, 3) float32 in [0, 1]; params (K, n_params) float32.
-    Returns: (K, N, L·F) float32. Only ``params`` receives gradients (all backends).
-    """
-    _check(x, params, layout)
-    if backend == "torch":
-        return encode_reference(x, params, layout)
-    if backend == "cpu":
-        from online.model import hashgrid_cpu
-
-        return hashgrid_cpu.encode(x, params, layout)
-    if backend == "cuda":
-        from online.model import hashgrid_cuda
-
-        return hashgrid_cuda.encode(x, params, layout)
-    raise ValueError(f"unknown hash-grid backend {backend!r}; known: {', '.join(BACKENDS)}")
 
 
 def init_params(

@@ -1,5 +1,5 @@
 """Fast CPU path of the fit's rendering and losses: eqs. (1)–(6) fused per ray in the C++
-library of :mod:`online.model.hashgrid_cpu` (one pass forward, one pass backward, instead of
+library (:mod:`online.model._backend`) (one pass forward, one pass backward, instead of
 ~60 small torch ops and their autograd nodes per step).
 
 Same formulas as :func:`online.model.render.composite` + :func:`online.model.losses.ray_losses`
@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import torch
 
-from online.model import hashgrid_cpu
+from online.model import _backend
 
 __all__ = ["ray_losses_fused", "MAX_SAMPLES"]
 
@@ -32,8 +32,8 @@ class _RenderLoss(torch.autograd.Function):
         K, R, S = occ.shape
         ins = [v.detach().contiguous() if v is not None else None for v in (occ, t, col, C, D, M)]
         outs = [torch.empty((K, R)) for _ in range(3)]
-        rc = hashgrid_cpu._load().priorlib_render_loss_forward(
-            *map(_p, ins), K * R, S, eps, *map(_p, outs), hashgrid_cpu._threads()
+        rc = _backend.load().priorlib_render_loss_forward(
+            *map(_p, ins), K * R, S, eps, *map(_p, outs), _backend.threads()
         )
         if rc != 0:
             raise ValueError(f"at most {MAX_SAMPLES} samples per ray, got {S}")
@@ -53,9 +53,9 @@ class _RenderLoss(torch.autograd.Function):
         ]
         d_occ = torch.empty_like(occ)
         d_col = torch.empty_like(col) if col is not None else None
-        hashgrid_cpu._load().priorlib_render_loss_backward(
+        _backend.load().priorlib_render_loss_backward(
             *map(_p, (occ, t, col, C, D, M)), K * R, S, ctx.eps, *map(_p, gs), _p(d_occ),
-            _p(d_col), hashgrid_cpu._threads(),
+            _p(d_col), _backend.threads(),
         )  # fmt: skip
         return d_occ, None, d_col, None, None, None, None
 
@@ -91,7 +91,7 @@ def ray_losses_fused(
             f"targets must be (K, R, 3), (K, R), (K, R) with K, R = {K}, {R}: got "
             f"{tuple(target_color.shape)}, {tuple(target_depth.shape)}, {tuple(target_mask.shape)}"
         )
-    hashgrid_cpu._check_cpu(occ, t, *(v for v in (color,) if v is not None))
+    _backend.check_cpu(occ, t, *(v for v in (color,) if v is not None))
     m = target_mask.to(torch.float32)
     l_col, l_depth, l_mask = _RenderLoss.apply(
         occ, t, color, target_color.float(), target_depth.float(), m, float(var_eps)

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
+
+from online.shapes import check_shape
 
 
 @dataclass
@@ -22,9 +24,38 @@ class Frame:
     T_world_cam: np.ndarray
     """(4, 4) float64 camera-to-world."""
 
-    def astuple(self):
-        """(color, depth, instances, K, T_world_cam): the arguments of ``ObjectMapper.add_frame``."""
-        return self.color, self.depth, self.instances, self.K, self.T_world_cam
+    @property
+    def hw(self) -> tuple[int, int]:
+        """(H, W) of the images."""
+        return tuple(np.shape(self.depth)[:2])
+
+
+def check_frame(frame: Frame):
+    """A frame's fields as mapping and fusion use them, checked: colour float32 (H, W, 3) in
+    [0, 1] (uint8 is scaled by 1/255), depth float32 (H, W) with non-finite values 0, instances
+    (H, W), K (3, 3) and T_world_cam (4, 4) float64. ValueError naming the field otherwise.
+
+    Returns (color, depth, instances, K, T_world_cam)."""
+    if not isinstance(frame, Frame):
+        raise TypeError(f"need an online.sequences.Frame, got {type(frame).__name__}")
+    depth = np.asarray(check_shape(frame.depth, ("H", "W"), "depth"), np.float32)
+    H, W = depth.shape
+    instances = np.asarray(check_shape(frame.instances, (H, W), "instances"))
+    color = np.asarray(check_shape(frame.color, (H, W, 3), "color"))
+    K = np.asarray(check_shape(frame.K, (3, 3), "K"), np.float64)
+    T = np.asarray(check_shape(frame.T_world_cam, (4, 4), "T_world_cam"), np.float64)
+    if color.dtype == np.uint8:
+        color = color.astype(np.float32) / np.float32(255.0)
+    color = np.asarray(color, np.float32)
+    return color, np.nan_to_num(depth, nan=0.0, posinf=0.0, neginf=0.0), instances, K, T
+
+
+def eroded(frame: Frame, pixels: int, ignore_ids=(0,)) -> Frame:
+    """The frame with object depths near another id dropped (:func:`erode_object_depth`; 0
+    pixels: the frame itself)."""
+    if pixels <= 0:
+        return frame
+    return replace(frame, depth=erode_object_depth(frame.depth, frame.instances, pixels, ignore_ids))
 
 
 def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float = 1.5,

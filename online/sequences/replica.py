@@ -148,8 +148,8 @@ def background_classes_by_name(info: Path) -> tuple[int, ...]:
 
 
 def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None) -> None:
-    """Write frames ((color (H, W, 3) in [0, 1], depth (H, W) metres, instances (H, W), K (3, 3),
-    T_world_cam (4, 4)) tuples or :class:`Frame`) in vMAP's Replica layout, atomically (a
+    """Write :class:`Frame` s (colour in [0, 1], z-depth in metres, instance ids, K,
+    T_world_cam) in vMAP's Replica layout, atomically (a
     temporary folder renamed into place), with the first frame's K in ``camera.json``.
     ``classes``: optional per-frame (H, W) class-id images; ``class_table``: optional
     ``[{"id", "name"}, ...]`` written as ``info_semantic.json`` (background classes by name).
@@ -162,7 +162,9 @@ def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None)
             (tmp / d).mkdir()
         poses, K0 = [], None
         for i, f in enumerate(frames):
-            color, depth, inst, K, T = f.astuple() if isinstance(f, Frame) else f
+            if not isinstance(f, Frame):
+                raise TypeError(f"frame {i}: need an online.sequences.Frame, got {type(f).__name__}")
+            color, depth, inst, K, T = f.color, f.depth, f.instances, f.K, f.T_world_cam
             check_frame_shapes(i, color, depth, inst, K, T)
             K0 = np.asarray(K, np.float64) if K0 is None else K0
             rgb = np.clip(np.round(np.asarray(color) * 255), 0, 255).astype(np.uint8)

@@ -49,11 +49,9 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
     """Convert (module docstring). frames: the first N (0 = all); K (3, 3): the camera
     (Replica's by default). Returns a summary (frames, size, objects seen, the share of pixels
     with depth that agree with the mesh)."""
-    import open3d as o3d
-
     from online.camera import camera_rays
-    from online.raycast import cast_one_sided
-    from online.sequences import write_vmap_replica
+    from online.raycast import OneSidedCaster
+    from online.sequences import Frame, write_vmap_replica
     from online.sequences.niceslam import NiceSlamReplica
     from pipeline.scenes.make_sequence import _labels
     from pipeline.sources.ingest import load_replica_mesh
@@ -64,8 +62,7 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
     m = load_replica_mesh(Path(scene))
     V, tris, oid = m["vertices"], m["triangles"], m["object_id"]
     labels = _labels(m["info"], oid)
-    rc = o3d.t.geometry.RaycastingScene()
-    rc.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(tris.astype(np.uint32)))
+    caster = OneSidedCaster(V, tris)
     n = len(seq) if frames <= 0 else min(frames, len(seq))
     classes = _ClassImages()
     stats = {"agree": 0, "valid": 0, "seen": set(), "hw": None}
@@ -75,8 +72,8 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
             color, depth, Ki, T = seq.rgbd(i)
             H, W = depth.shape
             o, d = camera_rays(Ki, T, W, H)
-            t, prim, _ = cast_one_sided(rc, o, d)
-            hit = np.isfinite(t)
+            t, prim, _ = caster.trace_world(o, d)
+            hit = prim >= 0
             inst = np.zeros(H * W, np.int64)
             inst[hit] = oid[prim[hit]]
             cls = np.zeros(H * W, np.int64)
@@ -96,7 +93,7 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
             stats["hw"] = (H, W)
             classes.pending[i] = cls.reshape(H, W)
             keep = np.where(valid & ~agree, 0.0, dz).reshape(H, W)
-            yield color, keep.astype(np.float32), inst.reshape(H, W), Ki, T
+            yield Frame(color, keep.astype(np.float32), inst.reshape(H, W), Ki, T)
 
     table = [c for c in m["info"].get("classes") or [] if isinstance(c, dict)
              and "id" in c and "name" in c]  # fmt: skip

@@ -1,11 +1,11 @@
-"""The default backend: exact ray casting with Open3D's ``RaycastingScene`` (Embree inside).
+"""The default backend: exact ray casting with priorlib's one caster
+(:class:`online.raycast.OneSidedCaster`, Open3D's ``RaycastingScene``, Embree inside).
 
 One ray per pixel, through the pixel centre (``d = R·K⁻¹[u, v, 1]ᵀ``, so ``t`` = z-depth).
-
-One-sided surfaces: a hit whose face normal ``n_f = (v1 − v0) × (v2 − v0)`` satisfies
-``n_f · d > 0`` is a back face; the ray passes through it and is cast again from just past the
-hit (``t ← t + t_hit + ε``, ε = 2·10⁻⁵ ρ with ρ the bounding radius), vectorised over the rays
-still going, until it reaches a front face, misses, or has crossed ``max_passes`` back faces.
+One-sided surfaces by the caster's rule (:mod:`online.raycast.onesided`: back faces passed
+through, ε = 2·10⁻⁵ ρ, at most 32 casts); here with its back-face test compiled
+(:func:`kernels.back_faces`, same result) and only the pixels that can see a front face cast
+(:meth:`RaycastRenderer.footprint`).
 
 Colour at a front hit with barycentrics (1 − u − v, u, v) of vertices (0, 1, 2):
 ``albedo = (1 − u − v)·c0 + u·c1 + v·c2``; with ``shading="headlight"``
@@ -20,6 +20,7 @@ import time
 import numpy as np
 
 from online.camera import invert_pose, project
+from online.raycast import OneSidedCaster
 from pipeline.render import kernels
 from pipeline.render.common import ViewBuffer, check_cameras, local_pose
 from pipeline.render.mesh import RenderMesh
@@ -29,14 +30,11 @@ class RaycastRenderer:
     """One mesh in an Open3D ray-casting scene, in the mesh's centred frame."""
 
     def __init__(self, mesh: RenderMesh, cfg):
-        import open3d as o3d
-
         self.cfg = cfg
         self.offset = mesh.center
         local = mesh.translated(-self.offset)
         self.hull = _hull_points(local.vertices)  # (P, 3) enough for the image footprint
         fn = local.face_normals()  # (F, 3) float64
-        self.face_normals = fn.astype(np.float32)  # (F, 3)
         # for the front-face footprint: n_f, n_f · v0 and the rounding scale |n_f| (|v0| + 1)
         self.face_normals_f64 = np.ascontiguousarray(fn)
         self.vertices = np.ascontiguousarray(local.vertices, dtype=np.float64)  # (V, 3)
@@ -49,72 +47,24 @@ class RaycastRenderer:
         self.face_vnormals = (
             local.normals[local.faces] if shaded else np.zeros((1, 3, 3), np.float32)
         )
-        self.eps = np.float32(2e-5 * max(mesh.radius, 1e-6))
-        self.scene = o3d.t.geometry.RaycastingScene(nthreads=cfg.threads)
-        self.scene.add_triangles(
-            o3d.core.Tensor(local.vertices.astype(np.float32)),
-            o3d.core.Tensor(local.faces.astype(np.uint32)),
-        )
-        self._o3d = o3d
         self.fast = kernels.AVAILABLE  # numba loops; False = plain numpy (same results)
-        self.n_rays = 0
-        self.cast_seconds = 0.0
+        caster = _CompiledBackFaces if self.fast else OneSidedCaster
+        self.caster = caster(local.vertices, local.faces, center=np.zeros(3),
+                             threads=cfg.threads, max_passes=cfg.max_passes)  # fmt: skip
+        self.face_normals = self.caster.face_normals  # (F, 3) float32
 
-    def _cast(self, rays: np.ndarray):
-        """Cast (R, 6) float32 rays. Returns t (R,) (inf = miss), prim (R,) int32 (−1), uv (R, 2)."""
-        t0 = time.perf_counter()
-        ans = self.scene.cast_rays(
-            self._o3d.core.Tensor.from_numpy(np.ascontiguousarray(rays)), nthreads=self.cfg.threads
-        )
-        t = ans["t_hit"].numpy()
-        prim = ans["primitive_ids"].numpy().view(np.int32)  # INVALID_ID = 2³² − 1 reads as −1
-        uv = ans["primitive_uvs"].numpy()
-        self.cast_seconds += time.perf_counter() - t0
-        self.n_rays += len(rays)
-        return t, prim, uv
+    @property
+    def n_rays(self) -> int:
+        return self.caster.n_rays
 
-    def _back(self, prim: np.ndarray, rays: np.ndarray) -> np.ndarray:
-        """Which hits (prim >= 0) of rays (R, 6) see their face from behind: n_f · d > 0.
-
-        Returns (R,) bool."""
-        back = np.empty(len(prim), bool)
-        if self.fast:
-            kernels.back_faces(prim, rays, self.face_normals, back)
-            return back
-        back[:] = False
-        hit = np.flatnonzero(prim >= 0)
-        back[hit] = np.einsum("ij,ij->i", self.face_normals[prim[hit]], rays[hit, 3:]) > 0
-        return back
+    @property
+    def cast_seconds(self) -> float:
+        return self.caster.cast_seconds
 
     def trace(self, rays: np.ndarray):
-        """First front-face hit of each ray, passing through back faces.
-
-        Args: rays (R, 6) float32 origins and directions (local frame).
-        Returns: t (R,) float32 (inf = miss), prim (R,) int32 (-1 = miss), uv (R, 2) float32.
-        """
-        rays = np.ascontiguousarray(rays, np.float32)
-        if rays.ndim != 2 or rays.shape[1] != 6:
-            raise ValueError(f"rays must be (R, 6), got {rays.shape}")
-        t, prim, uv = self._cast(rays)
-        idx = np.flatnonzero(self._back(prim, rays))
-        t_acc = np.zeros(len(idx), np.float32)
-        for _ in range(self.cfg.max_passes - 1):
-            if len(idx) == 0:
-                break
-            t_acc = t_acc + t[idx] + self.eps
-            sub = rays[idx]
-            sub[:, :3] += t_acc[:, None] * sub[:, 3:]
-            ts, ps, uvs = self._cast(sub)
-            is_back = self._back(ps, sub)
-            front = (ps >= 0) & ~is_back
-            t[idx] = np.where(front, t_acc + ts, np.inf)
-            prim[idx] = np.where(front, ps, -1)
-            uv[idx[front]] = uvs[front]
-            idx, t_acc = idx[is_back], t_acc[is_back]
-            t[idx] = ts[is_back]
-        if len(idx):  # still behind back faces after max_passes: misses
-            t[idx], prim[idx] = np.inf, -1
-        return t, prim, uv
+        """First front-face hit of each ray (:meth:`OneSidedCaster.trace`): rays (R, 6) float32
+        in the local frame → t (R,) float32 (inf = miss), prim (R,) int32 (−1), uv (R, 2)."""
+        return self.caster.trace(rays)
 
     def shade(self, prim: np.ndarray, uv: np.ndarray, dirs: np.ndarray, forward: np.ndarray):
         """Colour of front hits: prim (M,), uv (M, 2), dirs (M, 3), forward (3,). Returns (M, 3)."""
@@ -207,6 +157,15 @@ class RaycastRenderer:
         mask[y, x] = True
         depth[y, x] = t[idx]
         color[y, x] = self.shade(prim[idx], uv[idx], rays[idx, 3:], T[:3, 2])
+
+
+class _CompiledBackFaces(OneSidedCaster):
+    """The caster with its back-face test compiled (:func:`kernels.back_faces`, same result)."""
+
+    def back_faces(self, prim: np.ndarray, rays: np.ndarray) -> np.ndarray:
+        back = np.empty(len(prim), bool)
+        kernels.back_faces(prim, rays, self.face_normals, back)
+        return back
 
 
 class Spans:

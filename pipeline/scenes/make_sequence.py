@@ -4,8 +4,9 @@ Renders a Replica-format scene (``habitat/mesh_semantic.ply`` + ``info_semantic.
 circle around its objects into vMAP's Replica sequence layout (:mod:`online.sequences`): colour
 (vertex colours interpolated), z-depth, instance ids (the faces' ``object_id``), class ids
 (``id_to_label``), the scene's class table (``info_semantic.json``: background classes by
-name) and ``traj_w_c.txt``. Exact ray casting (Open3D), one-sided like Replica's
-surfaces (a wall seen from behind lets the view through). Cameras: ``frames`` poses on a
+name) and ``traj_w_c.txt``. Exact ray casting with priorlib's one caster
+(:mod:`online.raycast.onesided`), one-sided like Replica's surfaces (a wall seen from behind
+lets the view through). Cameras: ``frames`` poses on a
 circle at ``elevation`` degrees, looking at the centre of the non-background objects (the box
 of their 2–98 % vertex percentiles, so stray faces do not count), at a distance that fits
 that box's sphere in view; Replica's camera (1200×680, fx = fy = 600)
@@ -22,7 +23,7 @@ import numpy as np
 
 from online.camera import camera_rays, look_at, scale_intrinsics
 from online.errors import InputError
-from online.sequences import REPLICA_K, VMAP_BACKGROUND_CLASS_IDS, write_vmap_replica
+from online.sequences import REPLICA_K, VMAP_BACKGROUND_CLASS_IDS, Frame, write_vmap_replica
 
 
 @dataclass
@@ -47,9 +48,7 @@ class SequenceSpec:
 
 def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = None) -> dict:
     """Render the sequence (module docstring). Returns a summary (frames, size, objects seen)."""
-    import open3d as o3d
-
-    from online.raycast import cast_one_sided
+    from online.raycast import OneSidedCaster
     from pipeline.sources.ingest import load_replica_mesh
 
     spec = spec or SequenceSpec()
@@ -75,8 +74,7 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
     W, H = spec.width, int(round(680 * s))
     half_fov = np.arctan((H / 2) / K[1, 1])
     dist = spec.margin * radius / np.sin(half_fov)
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(o3d.core.Tensor(V), o3d.core.Tensor(tris.astype(np.uint32)))
+    caster = OneSidedCaster(V, tris)
     col = C.astype(np.float32) / 255.0
     frames, classes, seen = [], [], set()
     el = np.deg2rad(spec.elevation)
@@ -85,8 +83,8 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
         eye = centre + dist * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)])
         T = look_at(eye, centre)
         o, d = camera_rays(K, T, W, H)
-        t, prim, uv = cast_one_sided(scene, o, d)
-        hit = np.isfinite(t)
+        t, prim, uv = caster.trace_world(o, d)
+        hit = prim >= 0
         tri = tris[prim[hit]]
         b1, b2 = uv[hit, :1], uv[hit, 1:]
         color = np.zeros((H * W, 3), np.float32)
@@ -97,7 +95,7 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
         cls[hit] = np.maximum(labels[prim[hit]], 0)
         depth = np.where(hit, t, 0.0).astype(np.float32)
         seen.update(np.unique(inst[hit & obj[np.where(hit, prim, 0)]]).tolist())
-        frames.append((color.reshape(H, W, 3), depth.reshape(H, W), inst.reshape(H, W), K, T))
+        frames.append(Frame(color.reshape(H, W, 3), depth.reshape(H, W), inst.reshape(H, W), K, T))
         classes.append(cls.reshape(H, W))
     table = [c for c in m["info"].get("classes") or [] if isinstance(c, dict)
              and "id" in c and "name" in c]  # fmt: skip

@@ -157,7 +157,7 @@ def test_priorlib_map_into_a_symlink_updates_the_target(tmp_path):
 
     frames = _sequence(_meshes(), 4)
     write_vmap_replica(tmp_path / "seq", frames)
-    K = frames[0][3]
+    K = frames[0].K
     intr = ["--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]
     target = tmp_path / "maps" / "run1"
     link = tmp_path / "map"

@@ -175,7 +175,7 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
 
     _, frames = scene
     write_vmap_replica(tmp_path / "seq", frames[:3])
-    K = frames[0][3]
+    K = frames[0].K
     argv = [str(tmp_path / "seq"), "-o", "OUT", "--library", str(library), "--rays", "256",
             "--keyframe-every", "1", "--steps-per-frame", "1", "--quiet", "--prior-tries", "2",
             "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip

@@ -5,6 +5,7 @@ from __future__ import annotations
 import pytest
 
 from online.mapcmd import main
+from online.sequences.frame import Frame
 
 
 @pytest.mark.parametrize(
@@ -43,7 +44,7 @@ def test_a_config_out_of_range_names_the_file(tmp_path, capsys):
     from online.sequences import write_vmap_replica
 
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
-    write_vmap_replica(seq, [(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
+    write_vmap_replica(seq, [Frame(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
                               K, np.eye(4))])  # fmt: skip
     assert main([str(seq), "-o", str(tmp_path / "o"), "--config", str(bad), "--quiet"]) == 2
     err = capsys.readouterr().err

@@ -6,16 +6,19 @@ apart, seen by a camera circling them at 30° elevation; instance ids are 1 + th
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from online.camera import camera_rays, intrinsics_from_fov, look_at
+from online.camera import intrinsics_from_fov, look_at
 from online.mapper import MapperConfig, ObjectMapper
 from online.model.config import FitConfig
 from online.raycast import pattern_colors
+from online.raycast.meshes import scene_frames
+from online.sequences.frame import Frame
 
 W, H = 160, 120
 
@@ -37,40 +40,17 @@ def _meshes():
 
 
 def _sequence(meshes, n_frames: int, radius: float = 0.55, arc: float = 2 * np.pi, cols=None):
-    """Frames (color, depth, instances, K, T) on an arc of a circle around the origin; colours
-    per vertex (default: :func:`pattern_colors` of each mesh's vertices)."""
-    import open3d as o3d
-
-    scene = o3d.t.geometry.RaycastingScene()
-    cols = cols or [pattern_colors(m.vertices) for m in meshes]
-    for m in meshes:
-        scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
-                            o3d.core.Tensor(np.asarray(m.faces, np.uint32)))  # fmt: skip
+    """Frames on an arc of a circle around the origin (:func:`online.raycast.scene_frames`:
+    one-sided, mesh k → instance k + 1); colours per vertex (default: :func:`pattern_colors`)."""
     K = intrinsics_from_fov(W, H, 60.0)
-    frames = []
+    poses = []
     for i in range(n_frames):
         a = arc * i / n_frames
-        eye = radius * np.array([np.cos(a) * np.cos(np.pi / 6), np.sin(a) * np.cos(np.pi / 6),
-                                 np.sin(np.pi / 6)])  # fmt: skip
-        T = look_at(eye, np.zeros(3))
-        o, d = camera_rays(K, T, W, H)
-        ans = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
-        t = ans["t_hit"].numpy()
-        hit = np.isfinite(t)
-        gid = ans["geometry_ids"].numpy().astype(np.int64)
-        prim = ans["primitive_ids"].numpy().astype(np.int64)
-        uv = ans["primitive_uvs"].numpy()
-        color = np.zeros((H * W, 3), np.float32)
-        for g, m in enumerate(meshes):
-            sel = hit & (gid == g)
-            tri = np.asarray(m.faces)[prim[sel]]
-            b1, b2 = uv[sel, :1], uv[sel, 1:]
-            c = cols[g]
-            color[sel] = (1 - b1 - b2) * c[tri[:, 0]] + b1 * c[tri[:, 1]] + b2 * c[tri[:, 2]]
-        depth = np.where(hit, t, 0.0).astype(np.float32).reshape(H, W)
-        inst = np.where(hit, gid + 1, 0).reshape(H, W)
-        frames.append((color.reshape(H, W, 3), depth, inst, K, T))
-    return frames
+        eye = radius * np.array(
+            [np.cos(a) * np.cos(np.pi / 6), np.sin(a) * np.cos(np.pi / 6), np.sin(np.pi / 6)]
+        )
+        poses.append(look_at(eye, np.zeros(3)))
+    return scene_frames(meshes, K, np.stack(poses), W, H, cols)
 
 
 def _left_third(inst: np.ndarray) -> np.ndarray:
@@ -98,7 +78,7 @@ def test_maps_both_objects_accurately(scene):
     meshes, frames = scene
     cfg = MapperConfig(keyframe_every=6, fit=FitConfig(rays=2048, holdout_views=0, backend="cpu"))
     mapper = ObjectMapper(cfg)
-    reports = [mapper.add_frame(*f) for f in frames]
+    reports = [mapper.add_frame(f) for f in frames]
     assert sorted(mapper.tracks) == [1, 2]
     assert reports[0]["new"] == [1, 2] and reports[0]["keyframes"] == [1, 2]
     assert [r["frame"] for r in reports if 1 in r["keyframes"]] == [0, 6, 12, 18, 24, 30]
@@ -113,17 +93,18 @@ def test_maps_both_objects_accurately(scene):
 def test_observation_rules_and_bad_input(scene):
     """Ignored ids and instances under min_pixels start no track; no steps → no loss; shapes."""
     _, frames = scene
-    color, depth, inst, K, T = frames[0]
+    f0 = frames[0]
+    color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0, ignore_ids=(0, 2)))
-    rep = mapper.add_frame(color, depth, inst, K, T)
+    rep = mapper.add_frame(Frame(color, depth, inst, K, T))
     assert rep["observed"] == [1] and rep["loss"] == {}
     few = np.where((inst == 1) & (np.cumsum(inst == 1).reshape(inst.shape) < 50), 1, 0)
     assert (
-        ObjectMapper(MapperConfig(steps_per_frame=0)).add_frame(color, depth, few, K, T)["observed"]
+        ObjectMapper(MapperConfig(steps_per_frame=0)).add_frame(Frame(color, depth, few, K, T))["observed"]
         == []
     )
     with pytest.raises(ValueError, match=r"instances \(H, W\)"):
-        mapper.add_frame(color, depth, inst[:-1], K, T)
+        mapper.add_frame(Frame(color, depth, inst[:-1], K, T))
     with pytest.raises(KeyError, match="never observed"):
         mapper.mesh(7)
     with pytest.raises(ValueError, match="box_growth"):
@@ -141,7 +122,7 @@ def test_an_object_maps_the_same_alone_or_beside_another(scene):
     alone = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, ignore_ids=(0, 2)))
     for f in frames[:8]:
         for m in (stacked, auto, alone):
-            m.add_frame(*f)
+            m.add_frame(f)
     b = alone.tracks[1].model.state_dict()
     for both in (stacked, auto):
         a = both.tracks[1].model.state_dict()
@@ -191,7 +172,7 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
         if name == "prior":
             mapper.add_prior(1, prior.model, prior.K, prior.T_world_cam, prior.hw, T)
         for f in frames:
-            mapper.add_frame(*f)
+            mapper.add_frame(f)
         out[name] = mesh_metrics(mapper.mesh(1, voxel=0.004), meshes[0], n_points=5000)
         assert mapper.tracks[1].opt.step == 3 * len(frames)  # fitted every frame, not frozen
     s, p = out["scratch"], out["prior"]  # measured: comp 0.57 vs 0.22 cm, CR@1cm 85 vs 100 %
@@ -208,7 +189,7 @@ def test_registration_accepts_the_right_prior_and_rejects_a_wrong_one(scene, bun
     meshes, frames = scene
     prior, T_true = bunny_prior
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
-    mapper.add_frame(*frames[3])
+    mapper.add_frame(frames[3])
     args = (prior.model, prior.K, prior.T_world_cam, prior.hw, frames[3])
     ok = mapper.try_prior(1, *args)
     assert ok["accepted"] and ok["fitness"] >= 0.8 and ok["mask_ratio"] >= 0.9, ok
@@ -235,7 +216,7 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     meshes, frames = scene
     write_vmap_replica(tmp_path / "seq", frames)
     out = tmp_path / "out"
-    K = frames[0][3]
+    K = frames[0].K
     argv = [str(tmp_path / "seq"), "-o", str(out), "--rays", "2048", "--keyframe-every", "6",
             "--voxel", "0.004", "--quiet", "--intrinsics",
             *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
@@ -305,12 +286,13 @@ def test_instance_pixels_without_depth_are_not_free_space(scene):
     """Depth holes inside an object's mask (real sensors, filtered outliers) give neither object
     rays nor mask-0 ("empty") rays."""
     _, frames = scene
-    color, depth, inst, K, T = frames[2]
+    f0 = frames[2]
+    color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     holed = depth.copy()
     ys, xs = np.nonzero(inst == 1)
     holed[ys[::2], xs[::2]] = 0.0  # every other pixel of object 1 loses its depth
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
-    mapper.add_frame(color, holed, inst, K, T)
+    mapper.add_frame(Frame(color, holed, inst, K, T))
     view, pool = mapper.tracks[1].keyframes[0]
     inside = np.flatnonzero(view.mask[0].reshape(-1))
     assert len(np.intersect1d(pool.free_pix, inside)) == 0
@@ -322,16 +304,17 @@ def test_box_restarts_when_the_object_outgrows_it(scene):
     """First seen only in part (the left third of its pixels), then whole: more than 5 % of the
     new points are outside the first box, so the track restarts with a box around both."""
     _, frames = scene
-    color, depth, inst, K, T = frames[0]
+    f0 = frames[0]
+    color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     part = _left_third(inst)
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
-    assert mapper.add_frame(color, depth, part, K, T)["restarts"] == []
+    assert mapper.add_frame(Frame(color, depth, part, K, T))["restarts"] == []
     small = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
-    rep = mapper.add_frame(color, depth, inst, K, T)
+    rep = mapper.add_frame(Frame(color, depth, inst, K, T))
     assert rep["restarts"] == [1] and mapper.tracks[1].restarts == 1
     big = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
     assert (big >= small - 1e-9).all() and big.prod() > 1.5 * small.prod()
-    assert mapper.add_frame(color, depth, inst, K, T)["restarts"] == []  # now it fits
+    assert mapper.add_frame(Frame(color, depth, inst, K, T))["restarts"] == []  # now it fits
 
 
 def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
@@ -345,10 +328,11 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
     from online.mapper import _crop_view, _pools
 
     _, frames = scene
-    color, depth, inst, K, T = frames[0]
+    f0 = frames[0]
+    color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     part = _left_third(inst)
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
-    mapper.add_frame(color, depth, part, K, T)
+    mapper.add_frame(Frame(color, depth, part, K, T))
     small = mapper.tracks[1].model  # the box of the left third
     v = _crop_view(color, depth, inst == 1, K, T, small)
     assert v.mask.sum() == (inst == 1).sum()  # all of it, though two thirds are off the box
@@ -381,8 +365,8 @@ def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
     floor = trimesh.Trimesh([[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
                             [[0, 1, 2], [0, 2, 3]], process=False)  # fmt: skip
     cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
-    frames = [(c, d, np.where(i == 3, 0, i), K, T)
-              for c, d, i, K, T in _sequence([*meshes, floor], 10, cols=cols)]  # fmt: skip
+    frames = [replace(f, instances=np.where(f.instances == 3, 0, f.instances))
+              for f in _sequence([*meshes, floor], 10, cols=cols)]  # fmt: skip
     fit = FitConfig(rays=1024, holdout_views=0, backend="cpu")
     box = ((-0.7, -0.7, z0 - 0.05), (0.7, 0.7, 0.3))
     runs, reps = {}, {}
@@ -390,7 +374,7 @@ def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
         cfg = MapperConfig(keyframe_every=4, steps_per_frame=15, fit=fit, background=bg,
                            background_box=box)  # fmt: skip
         runs[bg] = ObjectMapper(cfg)
-        reps[bg] = [runs[bg].add_frame(*f) for f in frames]
+        reps[bg] = [runs[bg].add_frame(f) for f in frames]
     mapper = runs[True]
     assert BACKGROUND not in runs[False].tracks and sorted(mapper.tracks) == [BACKGROUND, 1, 2]
     assert [r["frame"] for r in reps[True] if BACKGROUND in r["keyframes"]] == [0]
@@ -421,20 +405,21 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
 
     torch.set_num_threads(2)
     _, frames = scene
-    color, depth, inst, K, T = frames[0]
+    f0 = frames[0]
+    color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     part = _left_third(inst)
     fit = FitConfig(rays=2048, holdout_views=0, backend="cpu")
     mapper = ObjectMapper(MapperConfig(steps_per_frame=16, box_growth=1.0, fit=fit,
                                        ignore_ids=(0, 2)))  # fmt: skip
     for _ in range(8):
-        mapper.add_frame(color, depth, part, K, T)
+        mapper.add_frame(Frame(color, depth, part, K, T))
     before = mapper.mesh(1, voxel=0.004)
     assert len(before.faces) > 100
     scratch = copy.deepcopy(mapper)
     scratch.cfg = replace(scratch.cfg, steps_per_frame=0, transfer_steps=0)
     mapper.cfg = replace(mapper.cfg, steps_per_frame=0)  # look right after the update
     for m in (mapper, scratch):
-        assert m.add_frame(color, depth, inst, K, T)["restarts"] == [1]
+        assert m.add_frame(Frame(color, depth, inst, K, T))["restarts"] == [1]
     q = mesh_metrics(mapper.mesh(1, voxel=0.004), before, n_points=5000)
     assert q["accuracy_cm"] < 0.4 and q["completion_cm"] < 0.4, q
     assert len(scratch.mesh(1, voxel=0.004).faces) == 0
@@ -464,7 +449,7 @@ def test_async_prior_search_starts_priors_between_frames(scene, bunny_prior):
     log = []
     for i, f in enumerate(frames[:3]):
         ps.collect(mapper, i)
-        mapper.add_frame(*f)
+        mapper.add_frame(f)
         ps.attempt(mapper, 1, f, log, i)  # queued: the first is held at the gate
     assert not mapper.tracks[1].synthetic and len(log) == 3
     gate.set()
@@ -521,7 +506,7 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
     reps, params = [], {}
     for i, f in enumerate(seq):
         stacked.clear()
-        reps.append(mapper.add_frame(*f))
+        reps.append(mapper.add_frame(f))
         params[i] = {k: v.clone() for k, v in mapper.tracks[2].model.state_dict().items()}
         assert stacked == ([1] if 8 <= i < 14 else [2]), (i, stacked)
     assert [r["frame"] for r in reps if 2 in r["paused"]] == list(range(8, 14))
@@ -535,7 +520,7 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
             torch.testing.assert_close(params[i][k], params[7][k], rtol=0, atol=0)
     assert any(not torch.equal(params[14][k], params[13][k]) for k in params[14])
     off = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, pause_window=3, pause_tol=1.0))
-    assert all(off.add_frame(*f)["paused"] == [] for f in seq)
+    assert all(off.add_frame(f)["paused"] == [] for f in seq)
     assert off.tracks[2].steps == 16 * 3
     with pytest.raises(ValueError, match="pause_window"):
         ObjectMapper(MapperConfig(pause_window=0))

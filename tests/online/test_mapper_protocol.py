@@ -10,6 +10,7 @@ import pytest
 
 from online.mapper import BACKGROUND, MapperConfig, ObjectMapper
 from online.model.config import FitConfig
+from online.sequences.frame import Frame
 from tests.maphelpers import assert_map_ran
 
 H, W = 24, 32
@@ -25,7 +26,7 @@ def _frame(f: int, ids=(1,), bg_depth: float = 2.0):
         inst[6:18, 2 + 13 * j : 12 + 13 * j] = iid
     depth[inst > 0] = 1.0
     color = np.full((H, W, 3), f / 255.0, np.float32)
-    return color, depth, inst, K, np.eye(4)
+    return Frame(color, depth, inst, K, np.eye(4))
 
 
 def _kept(mapper, iid):
@@ -46,7 +47,7 @@ def test_keyframes_counted_per_frame_or_per_object(count, expect):
     3, 7, 11. Object 1 starts at frame 0: frames 0, 4, 8 either way."""
     m = _mapper(keyframe_every=4, keyframe_count=count)
     for f in range(12):
-        m.add_frame(*_frame(f, (1, 2) if f >= 3 else (1,)))
+        m.add_frame(_frame(f, (1, 2) if f >= 3 else (1,)))
     assert _kept(m, 1) == [0, 4, 8]
     assert _kept(m, 2) == expect
 
@@ -60,7 +61,7 @@ def test_background_keyframes_count_its_own_observations():
         c, d, inst, K_, T = _frame(f)
         if f < 2:
             inst = np.ones_like(inst)
-        m.add_frame(c, np.where(inst > 0, 1.0, d).astype(np.float32), inst, K_, T)
+        m.add_frame(Frame(c, np.where(inst > 0, 1.0, d).astype(np.float32), inst, K_, T))
     assert _kept(m, BACKGROUND) == [2, 5, 8]
 
 
@@ -69,14 +70,14 @@ def test_pruning_oldest_but_first_or_random_but_the_two_newest():
     [0, f − 1, f]. ``random`` (vMAP): the two newest always stay, and the first may go."""
     m = _mapper(keyframe_every=1, max_keyframes=3)
     for f in range(8):
-        m.add_frame(*_frame(f))
+        m.add_frame(_frame(f))
         if f >= 2:
             assert _kept(m, 1) == [0, f - 1, f]
     first_dropped = []
     for seed in range(4):
         m = _mapper(keyframe_every=1, max_keyframes=3, keyframe_prune="random", seed=seed)
         for f in range(8):
-            m.add_frame(*_frame(f))
+            m.add_frame(_frame(f))
             kept = _kept(m, 1)
             assert len(kept) == min(f + 1, 3) and kept[-2:] == [max(f - 1, 0), f][-len(kept[-2:]) :]
             assert kept == sorted(kept)
@@ -159,7 +160,7 @@ def test_keyframes_keep_the_depth_the_occluder_rule_needs():
     mask-0 rays by it; the object's own rays are unchanged."""
     fit = FitConfig(rays=64, holdout_views=0, backend="cpu", free_space="to_depth")
     m = ObjectMapper(MapperConfig(steps_per_frame=1, fit=fit))
-    m.add_frame(*_frame(0, (1, 2)))
+    m.add_frame(_frame(0, (1, 2)))
     view, pool = m.tracks[1].keyframes[0]
     d = view.depth[0]
     assert (d[view.mask[0]] == 1.0).all() and set(np.unique(d[~view.mask[0]])) <= {1.0, 2.0}

@@ -10,6 +10,7 @@ import torch
 import trimesh
 
 from online.model.extract import grid_layout, occupancy_grid
+from online.sequences.frame import Frame
 from pipeline.evaluation.metrics import (
     clip_to_halfspace,
     crop_to_box,
@@ -148,7 +149,7 @@ def test_the_1cm_scene_tsdf_by_hand():
     inst = np.zeros((H, W), np.int64)
     inst[:, W // 2 :] = 5
     scene = SceneTSDF(TSDFConfig(voxel=0.01))
-    assert scene.add_frame(color, depth, inst, K, np.eye(4))["observed"] == [SCENE]
+    assert scene.add_frame(Frame(color, depth, inst, K, np.eye(4)))["observed"] == [SCENE]
     m = scene.mesh(SCENE)
     v = np.asarray(m.vertices)
     np.testing.assert_allclose(v[:, 2], 1.0, atol=1e-4)
@@ -163,12 +164,12 @@ def test_the_1cm_scene_tsdf_by_hand():
     assert len(xs) == pytest.approx(98, abs=2)  # 0.984 m / 1 cm
     # the object-level TSDF fuses only id 5 (x > 0), at its own 5 mm
     obj = ObjectTSDF(TSDFConfig(voxel=0.005))
-    assert obj.add_frame(color, depth, inst, K, np.eye(4))["observed"] == [5]
+    assert obj.add_frame(Frame(color, depth, inst, K, np.eye(4)))["observed"] == [5]
     vo = np.asarray(obj.mesh(5).vertices)
     assert vo[:, 0].min() > -0.01
     np.testing.assert_allclose(np.diff(np.unique(np.round(vo[:, 0], 6))), 0.005, atol=1e-6)
     # no depth: nothing fused, said
-    assert scene.add_frame(color, np.zeros((H, W)), inst, K, np.eye(4))["observed"] == []
+    assert scene.add_frame(Frame(color, np.zeros((H, W)), inst, K, np.eye(4)))["observed"] == []
 
 
 def test_the_paper_map_profile_holds_the_papers_values():

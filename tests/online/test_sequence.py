@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
 from online.errors import InputError
 from online.sequences import REPLICA_K, VmapReplicaSequence, write_vmap_replica
+from online.sequences.frame import Frame
 
 K_SMALL = np.array([[10.0, 0.0, 7.5], [0.0, 10.0, 5.5], [0.0, 0.0, 1.0]])
 """A camera of the 16×12 test images."""
@@ -21,17 +24,18 @@ def _frames(n=3, H=12, W=16, seed=0):
         inst = rng.integers(0, 4, (H, W))
         T = np.eye(4)
         T[:3, 3] = [i, 2.0 * i, -1.0]
-        out.append((color, depth, inst, K_SMALL, T))
+        out.append(Frame(color, depth, inst, K_SMALL, T))
     return out
 
 
 def test_round_trip(tmp_path):
     frames = _frames()
-    classes = [np.where(f[2] == 3, 40, 7) for f in frames]  # instance 3 is a wall (class 40)
+    classes = [np.where(f.instances == 3, 40, 7) for f in frames]  # instance 3 is a wall (class 40)
     write_vmap_replica(tmp_path / "seq", frames, classes)
     seq = VmapReplicaSequence(tmp_path / "seq")
     assert len(seq) == 3
-    for (color, depth, inst, _, T), f in zip(frames, seq):
+    for g, f in zip(frames, seq):
+        color, depth, inst, T = g.color, g.depth, g.instances, g.T_world_cam
         np.testing.assert_allclose(f.color, np.round(color * 255) / 255, atol=1e-6)
         want = np.where(depth > 8.0, 0.0, np.round(depth * 1000) / 1000)  # mm, > 8 m invalid
         np.testing.assert_allclose(f.depth, want, atol=1e-6)
@@ -206,10 +210,10 @@ def test_map_command_reads_a_scannet_export(tmp_path):
 def test_writer_refuses_frames_of_other_shapes(tmp_path):
     """A (3, 4) pose or a grey image once went to disk and failed only when read back."""
     f = _frames(1)[0]
-    bad_pose = (f[0], f[1], f[2], f[3], np.asarray(f[4])[:3])
+    bad_pose = replace(f, T_world_cam=np.asarray(f.T_world_cam)[:3])
     with pytest.raises(ValueError, match=r"frame 0: .* got .*\(3, 4\)"):
         write_vmap_replica(tmp_path / "seq", [bad_pose])
-    grey = (np.asarray(f[0])[..., 0], *f[1:])
+    grey = replace(f, color=np.asarray(f.color)[..., 0])
     with pytest.raises(ValueError, match="frame 0: need color"):
         write_vmap_replica(tmp_path / "seq", [grey])
     assert not (tmp_path / "seq").exists()
@@ -304,7 +308,8 @@ def test_vmap_reader_is_as_lenient_as_vmaps(tmp_path):
     np.savetxt(traj, extra.reshape(-1, 4))  # 20 lines of 4 numbers
     seq = VmapReplicaSequence(tmp_path / "seq")
     assert len(seq) == 3
-    for f, (_, _, _, _, T) in zip(seq, frames):
+    for f, g in zip(seq, frames):
+        T = g.T_world_cam
         np.testing.assert_allclose(f.T_world_cam, T)
     np.savetxt(traj, extra.reshape(-1, 4)[:-1])  # 19 lines of 4: not whole matrices
     with pytest.raises(InputError, match="lines a multiple of 4"):
@@ -326,7 +331,7 @@ def test_background_classes_by_name_where_names_exist(tmp_path):
     inst = np.zeros((H, W), np.int64)
     inst[:, :4], inst[:, 4:] = 1, 2  # instance 1: the teddy, 2: the wall
     cls = np.where(inst == 1, 93, 7)
-    frame = (np.zeros((H, W, 3)), np.ones((H, W)), inst, K_SMALL, np.eye(4))
+    frame = Frame(np.zeros((H, W, 3)), np.ones((H, W)), inst, K_SMALL, np.eye(4))
     table = [{"id": 93, "name": "teddy bear"}, {"id": 7, "name": "Wall"},
              {"id": 40, "name": "floor"}]  # fmt: skip
     write_vmap_replica(tmp_path / "named", [frame], [cls], class_table=table)

@@ -5,10 +5,12 @@ Sequences are the mapper tests' (pymeshlab's bunny and cow ray cast by Open3D, i
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
 
+from online.sequences.frame import Frame
 from online.tsdf import BACKGROUND, ObjectTSDF, TSDFConfig
 from tests.online.test_mapper import _meshes, _sequence
 
@@ -22,7 +24,7 @@ def scene():
 def _fuse(frames, **kw) -> ObjectTSDF:
     tsdf = ObjectTSDF(TSDFConfig(**kw))
     for f in frames:
-        tsdf.add_frame(*f)
+        tsdf.add_frame(f)
     return tsdf
 
 
@@ -37,7 +39,7 @@ def test_a_fronto_parallel_plane_lands_at_its_depth_with_its_colour():
     depth = np.ones((H, W), np.float32)
     inst = np.ones((H, W), np.int64)
     tsdf = ObjectTSDF(TSDFConfig(voxel=0.01))
-    rep = tsdf.add_frame(color, depth, inst, K, np.eye(4))
+    rep = tsdf.add_frame(Frame(color, depth, inst, K, np.eye(4)))
     assert rep == {"observed": [1], "keyframes": [], "restarts": []}
     m = tsdf.mesh(1)
     assert len(m.faces) > 100
@@ -47,15 +49,15 @@ def test_a_fronto_parallel_plane_lands_at_its_depth_with_its_colour():
     np.testing.assert_array_equal(np.unique(m.visual.vertex_colors, axis=0), [[51, 102, 153, 255]])
     # uint8 colour in gives the same surface and colour (vertex order is the hash map's)
     u8 = ObjectTSDF(TSDFConfig(voxel=0.01))
-    u8.add_frame(np.full((H, W, 3), (51, 102, 153), np.uint8), depth, inst, K, np.eye(4))
+    u8.add_frame(Frame(np.full((H, W, 3), (51, 102, 153), np.uint8), depth, inst, K, np.eye(4)))
     m8 = u8.mesh(1)
     np.testing.assert_allclose(_sorted(m8.vertices), _sorted(m.vertices), atol=1e-6)
     np.testing.assert_array_equal(np.unique(m8.visual.vertex_colors, axis=0), [[51, 102, 153, 255]])
     # a second frame doubles the weights: with min_weight=2 only then does the surface appear
     two = ObjectTSDF(TSDFConfig(voxel=0.01, min_weight=2))
-    two.add_frame(color, depth, inst, K, np.eye(4))
+    two.add_frame(Frame(color, depth, inst, K, np.eye(4)))
     assert len(two.mesh(1).faces) == 0
-    two.add_frame(color, depth, inst, K, np.eye(4))
+    two.add_frame(Frame(color, depth, inst, K, np.eye(4)))
     np.testing.assert_allclose(_sorted(two.mesh(1).vertices), _sorted(m.vertices), atol=1e-6)
 
 
@@ -105,12 +107,13 @@ def test_small_observations_ignored_ids_and_the_background(scene):
 
     assert BACKGROUND == MAPPER_BACKGROUND
     meshes, frames = scene
-    color, depth, inst, K, T = frames[0]
+    f0 = frames[0]
+    color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     few = np.where(inst == 2, 0, inst)
     ys, xs = np.nonzero(inst == 2)
     few[ys[:99], xs[:99]] = 2  # 99 < 100 pixels
-    assert ObjectTSDF().add_frame(color, depth, few, K, T)["observed"] == [1]
-    relabel = [(c, d, np.where(i == 2, 0, i), k, t) for c, d, i, k, t in frames]
+    assert ObjectTSDF().add_frame(Frame(color, depth, few, K, T))["observed"] == [1]
+    relabel = [replace(f, instances=np.where(f.instances == 2, 0, f.instances)) for f in frames]
     assert _fuse(relabel).ids == [1]
     bg = _fuse(relabel, background=True, background_voxel=0.005)
     assert bg.ids == [BACKGROUND, 1]
@@ -122,9 +125,9 @@ def test_bad_input_is_refused():
     tsdf = ObjectTSDF()
     K, T = np.eye(3), np.eye(4)
     with pytest.raises(ValueError, match=r"\(4, 4, 3\), \(4, 5\)"):
-        tsdf.add_frame(np.zeros((4, 4, 3)), np.zeros((4, 5)), np.zeros((4, 5)), K, T)
+        tsdf.add_frame(Frame(np.zeros((4, 4, 3)), np.zeros((4, 5)), np.zeros((4, 5)), K, T))
     with pytest.raises(ValueError, match="K must be"):
-        tsdf.add_frame(np.zeros((4, 4, 3)), np.zeros((4, 4)), np.zeros((4, 4)), np.eye(4), T)
+        tsdf.add_frame(Frame(np.zeros((4, 4, 3)), np.zeros((4, 4)), np.zeros((4, 4)), np.eye(4), T))
     with pytest.raises(ValueError, match="voxel sizes must be > 0"):
         ObjectTSDF(TSDFConfig(voxel=0.0))
     with pytest.raises(KeyError, match="no volume for id 3"):
@@ -142,7 +145,7 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
 
     meshes, frames = scene
     write_vmap_replica(tmp_path / "seq", frames)
-    K = frames[0][3]
+    K = frames[0].K
     intr = ["--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]
     out = tmp_path / "out"
     argv = [str(tmp_path / "seq"), "-o", str(out), "--method", "tsdf", "--voxel", "0.004",

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import trimesh
 
+from online.sequences.frame import Frame
 from tests.conftest import ROOT
 
 
@@ -77,7 +78,7 @@ def test_map_refuses_read_only_or_full_output(disks, tmp_path):
 
     ro, full = disks
     K = np.array([[10.0, 0, 7.5], [0, 10.0, 5.5], [0, 0, 1]])
-    frames = [(np.zeros((12, 16, 3)), np.ones((12, 16)), np.ones((12, 16), int), K, np.eye(4))]
+    frames = [Frame(np.zeros((12, 16, 3)), np.ones((12, 16)), np.ones((12, 16), int), K, np.eye(4))]
     write_vmap_replica(tmp_path / "seq", frames)
     for out, words in ((ro / "map", ("cannot be written", "Read-only")),
                        (full / "map", ("no room:",))):  # fmt: skip

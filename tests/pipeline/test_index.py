@@ -19,6 +19,7 @@ from online.library import (
     ROOT_ATTRS,
     Library,
 )
+from online.sequences.frame import Frame
 from pipeline.stages.index import IndexConfig, IndexStage
 from tests.maphelpers import assert_map_ran
 
@@ -495,7 +496,7 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     assert args.func(args) == 0
     e = entries[1]
     v = read_views(e.dirs["render"] / "views.h5")
-    frames = [(v.color[i], v.depth[i], v.mask[i].astype(np.int64) * 5, v.K[i], v.T_world_cam[i])
+    frames = [Frame(v.color[i], v.depth[i], v.mask[i].astype(np.int64) * 5, v.K[i], v.T_world_cam[i])
               for i in range(2)]  # fmt: skip
     write_vmap_replica(tmp_path / "seq", frames)
     K = v.K[0]
@@ -539,7 +540,7 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     v = read_views(e.dirs["render"] / "views.h5")
     inst = [np.where(v.mask[i], iid, 0) for i in range(2)]
     inst[1][: v.mask.shape[1] // 2] = np.where(v.mask[1][: v.mask.shape[1] // 2], 77, 0)
-    frames = [(v.color[i], v.depth[i], inst[i], v.K[i], v.T_world_cam[i]) for i in range(2)]
+    frames = [Frame(v.color[i], v.depth[i], inst[i], v.K[i], v.T_world_cam[i]) for i in range(2)]
     write_vmap_replica(tmp_path / "seq", frames)
     K = v.K[0]
     out = tmp_path / "out"
@@ -553,7 +554,7 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     assert doc["obj_0077"]["prior"][0]["match"] is None
     assert not doc["obj_0077"]["prior"][0]["accepted"]
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
-    mapper.add_frame(*frames[0])
+    mapper.add_frame(frames[0])
     tries = []
     OraclePriors(Library(lib)).attempt(mapper, iid, frames[0], tries, 0)
     assert tries[0]["accepted"] and mapper.tracks[iid].synthetic

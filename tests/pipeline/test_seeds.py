@@ -8,6 +8,7 @@ import json
 import numpy as np
 import pytest
 
+from online.sequences.frame import Frame
 from tests.maphelpers import assert_map_ran
 
 
@@ -55,7 +56,7 @@ def test_roamap_grid_spans_the_object_box_with_10_percent(tmp_path):
     inst = np.where((np.abs(x) <= 0.2) & (np.abs(y) <= 0.1), 3, 0)
     depth = np.ones((H, W), np.float32)
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
-    mapper.add_frame(np.full((H, W, 3), 0.5, np.float32), depth, inst, K, np.eye(4))
+    mapper.add_frame(Frame(np.full((H, W, 3), 0.5, np.float32), depth, inst, K, np.eye(4)))
     lo, hi = mapper.object_box(3)
     xs, ys = x[inst == 3], y[inst == 3]
     hx, hy = (xs.max() - xs.min()) / 2, (ys.max() - ys.min()) / 2

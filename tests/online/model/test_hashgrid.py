@@ -6,16 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from online.model import hashgrid_cpu
+from online.model import _backend, field, hashgrid_cpu
 from online.model.config import ModelConfig
-from online.model.hashgrid import (
-    GridLayout,
-    encode,
-    encode_reference,
-    init_params,
-    level_table,
-    resolve_backend,
-)
+from online.model.field import encode, resolve_backend
+from online.model.hashgrid import GridLayout, encode_reference, init_params, level_table
 
 
 def test_default_layout_is_papers_65k_and_tcnn_sizes():
@@ -70,7 +64,7 @@ def test_hashed_index_is_tcnn_prime_hash():
 
 @pytest.mark.parametrize("features", [1, 2, 4])
 def test_fast_cpu_matches_reference_outputs_and_gradients(features):
-    assert hashgrid_cpu.available(), hashgrid_cpu.build_error()
+    assert _backend.available(), _backend.build_error()
     lay = GridLayout(8, features, 9, 4, 1.6)
     g = torch.Generator().manual_seed(0)
     params = init_params(3, lay, 1.0, g).requires_grad_()
@@ -135,10 +129,10 @@ def test_fast_cpu_default_layout_and_levels():
 
 def test_kernel_builds_into_a_fresh_cache(tmp_path, monkeypatch):
     monkeypatch.setenv("PRIORLIB_CACHE", str(tmp_path))
-    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
-    monkeypatch.setattr(hashgrid_cpu, "_error", None)
-    assert hashgrid_cpu.available()
-    path = hashgrid_cpu.library_path()
+    monkeypatch.setattr(_backend, "_lib", None)
+    monkeypatch.setattr(_backend, "_error", None)
+    assert _backend.available()
+    path = _backend.library_path()
     assert path.parent == tmp_path and path.is_file()
     assert not list(tmp_path.glob(".tmp-*"))
 
@@ -155,9 +149,9 @@ def test_kernel_build_retries_without_march_native(tmp_path, monkeypatch):
     cxx.chmod(0o755)
     monkeypatch.setenv("PRIORLIB_CACHE", str(tmp_path / "cache"))
     monkeypatch.setenv("CXX", str(cxx))
-    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
-    monkeypatch.setattr(hashgrid_cpu, "_error", None)
-    assert hashgrid_cpu.available(), hashgrid_cpu.build_error()
+    monkeypatch.setattr(_backend, "_lib", None)
+    monkeypatch.setattr(_backend, "_error", None)
+    assert _backend.available(), _backend.build_error()
     lay = GridLayout(4, 2, 8, 4, 1.5)
     p = init_params(1, lay, 1.0, torch.Generator().manual_seed(0))
     x = torch.rand(1, 100, 3)
@@ -167,14 +161,13 @@ def test_kernel_build_retries_without_march_native(tmp_path, monkeypatch):
 def test_missing_compiler_falls_back_to_torch_with_warning(tmp_path, monkeypatch):
     monkeypatch.setenv("PRIORLIB_CACHE", str(tmp_path))
     monkeypatch.setenv("CXX", "no-such-compiler-xyz")
-    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
-    monkeypatch.setattr(hashgrid_cpu, "_error", None)
-    from online.model import hashgrid
+    monkeypatch.setattr(_backend, "_lib", None)
+    monkeypatch.setattr(_backend, "_error", None)
 
-    hashgrid._warn_once.cache_clear()
+    field._warn_once.cache_clear()
     with pytest.warns(RuntimeWarning, match="torch reference"):
         assert resolve_backend("auto", "cpu") == "torch"
-    assert "no-such-compiler-xyz" in hashgrid_cpu.build_error()
+    assert "no-such-compiler-xyz" in _backend.build_error()
 
 
 def test_bad_inputs_raise_with_shapes():

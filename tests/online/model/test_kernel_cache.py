@@ -14,18 +14,18 @@ import subprocess
 
 import pytest
 
-from online.model import hashgrid, hashgrid_cpu
-from online.model.hashgrid import resolve_backend
+from online.model import _backend, field
+from online.model.field import resolve_backend
 
 
 @pytest.fixture
 def fresh(monkeypatch):
     """No kernel loaded yet in this process, the warning not yet given."""
-    monkeypatch.setattr(hashgrid_cpu, "_lib", None)
-    monkeypatch.setattr(hashgrid_cpu, "_error", None)
-    hashgrid._warn_once.cache_clear()
+    monkeypatch.setattr(_backend, "_lib", None)
+    monkeypatch.setattr(_backend, "_error", None)
+    field._warn_once.cache_clear()
     yield
-    hashgrid._warn_once.cache_clear()
+    field._warn_once.cache_clear()
 
 
 def _falls_back(match: str) -> None:
@@ -40,8 +40,8 @@ def test_world_writable_cache_folder_is_refused(tmp_path, monkeypatch, fresh):
     cache.mkdir()
     cache.chmod(0o777)
     monkeypatch.setenv("PRIORLIB_CACHE", str(cache))
-    assert not hashgrid_cpu.available()
-    assert "writable by others" in hashgrid_cpu.build_error()
+    assert not _backend.available()
+    assert "writable by others" in _backend.build_error()
     assert not list(cache.iterdir()), "nothing is built into (or loaded from) a shared folder"
     _falls_back("writable by others")
 
@@ -52,8 +52,8 @@ def test_cache_folder_of_another_user_is_refused(tmp_path, monkeypatch, fresh):
     cache.mkdir(mode=0o755)
     os.chown(cache, 65534, 65534)  # nobody
     monkeypatch.setenv("PRIORLIB_CACHE", str(cache))
-    assert not hashgrid_cpu.available()
-    assert "owned by uid 65534" in hashgrid_cpu.build_error()
+    assert not _backend.available()
+    assert "owned by uid 65534" in _backend.build_error()
     _falls_back("owned by uid 65534")
 
 
@@ -61,7 +61,7 @@ def test_planted_library_writable_by_others_is_not_loaded(tmp_path, monkeypatch,
     cache = tmp_path / "mine"
     cache.mkdir(mode=0o755)
     monkeypatch.setenv("PRIORLIB_CACHE", str(cache))
-    lib = hashgrid_cpu.library_path()
+    lib = _backend.library_path()
     marker = tmp_path / "ran"
     src = tmp_path / "evil.c"
     src.write_text(
@@ -70,8 +70,8 @@ def test_planted_library_writable_by_others_is_not_loaded(tmp_path, monkeypatch,
     )
     subprocess.run(["gcc", "-shared", "-fPIC", str(src), "-o", str(lib)], check=True)
     lib.chmod(0o666)
-    assert not hashgrid_cpu.available()
-    assert "writable by others" in hashgrid_cpu.build_error()
+    assert not _backend.available()
+    assert "writable by others" in _backend.build_error()
     assert not marker.exists(), "the planted library's code ran"
 
 
@@ -82,12 +82,12 @@ def test_a_library_that_is_not_the_kernel_falls_back_with_a_warning(tmp_path, mo
     cache = tmp_path / "mine"
     cache.mkdir(mode=0o755)
     monkeypatch.setenv("PRIORLIB_CACHE", str(cache))
-    lib = hashgrid_cpu.library_path()
+    lib = _backend.library_path()
     src = tmp_path / "other.c"
     src.write_text("int something_else(void) { return 1; }\n")
     subprocess.run(["gcc", "-shared", "-fPIC", str(src), "-o", str(lib)], check=True)
-    assert not hashgrid_cpu.available()
-    assert "not the priorlib kernel" in hashgrid_cpu.build_error()
+    assert not _backend.available()
+    assert "not the priorlib kernel" in _backend.build_error()
     _falls_back(str(lib))
 
 
@@ -95,6 +95,6 @@ def test_garbage_at_the_kernel_name_falls_back_with_a_warning(tmp_path, monkeypa
     cache = tmp_path / "mine"
     cache.mkdir(mode=0o755)
     monkeypatch.setenv("PRIORLIB_CACHE", str(cache))
-    hashgrid_cpu.library_path().write_bytes(b"\x7fELF truncated")
-    assert not hashgrid_cpu.available()
-    _falls_back(str(hashgrid_cpu.library_path()))
+    _backend.library_path().write_bytes(b"\x7fELF truncated")
+    assert not _backend.available()
+    _falls_back(str(_backend.library_path()))

@@ -33,7 +33,7 @@ def back_face_first_hits(mesh, K, T, cfg) -> int:
         tl = local_pose(t, r.offset)
         d = (pixel_dirs_cam(k, R, R) @ tl[:3, :3].T).astype(np.float32)
         rays = np.concatenate([np.broadcast_to(tl[:3, 3], d.shape), d], 1).astype(np.float32)
-        th, prim, _ = r._cast(rays)
+        th, prim, _ = r.caster.cast(rays)
         hit = np.isfinite(th)
         total += int((np.einsum("ij,ij->i", r.face_normals[prim[hit]], d[hit]) > 0).sum())
     return total

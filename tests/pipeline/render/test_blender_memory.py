@@ -69,7 +69,7 @@ def test_blender_renders_in_a_child_process_after_pymeshlab():
     render in a build): the backend then renders in a spawned Blender process, same images."""
     code = (
         "import pymeshlab, json\n"
-        "from pipeline.render import blender_backend as bb, raycast\n"
+        "from pipeline.render import blender_backend as bb, raycast_backend as raycast\n"
         "from pipeline.render.cameras import cameras_for\n"
         "from pipeline.render.testmeshes import sample_mesh\n"
         "from tests.pipeline.render.conftest import small_cfg\n"
