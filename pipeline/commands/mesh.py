@@ -13,6 +13,7 @@ from pathlib import Path
 
 from online.errors import InputError
 from online.ids import canonical_id
+from pipeline.engine.workdir import WorkDir
 
 
 def register(subparsers) -> None:
@@ -42,7 +43,7 @@ def load_source_model(source: Path, object_id: str, backend: str = "auto"):
     from online.model.store import load_model
 
     if source.is_dir():
-        path = source / "objects" / object_id / "fit" / "model.safetensors"
+        path = WorkDir(source).fitted_model(object_id)
         if not path.is_file():
             raise InputError(path, f"no fitted model for object {object_id!r} (run `priorlib fit`)")
         return load_model(path, backend=backend)[0]

@@ -15,14 +15,13 @@ from pathlib import Path
 from online.atomic import recover_leftovers, resolve_output, write_text
 from online.errors import InputError
 from pipeline.engine import registry
-from pipeline.engine.dag import BuildResult, prepare_workdir, run_global
+from pipeline.engine.dag import BuildResult, run_global
 from pipeline.engine.executors import default_workers, executor_for, executor_session
 from pipeline.engine.lock import WorkdirLock
 from pipeline.engine.tasks import tasks_for
+from pipeline.engine.workdir import WorkDir
 from pipeline.engine.workflow import Workflow, save_workflow
 from pipeline.sources.ingest import ingest
-
-SOURCE_FILE = "source.json"
 
 
 def chain_upto(stage: str | None) -> tuple[list[str], list[str]]:
@@ -40,7 +39,7 @@ def chain_upto(stage: str | None) -> tuple[list[str], list[str]]:
 
 def recorded_source(workdir: Path) -> Path:
     """The source a work directory was built from."""
-    p = Path(workdir) / SOURCE_FILE
+    p = WorkDir(workdir).source
     if not p.is_file():
         raise InputError(
             workdir, "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
@@ -69,26 +68,24 @@ def run(src: str | Path, workdir: str | Path, wf: Workflow, upto: str | None = N
         raise
 
 
-_WORKDIR_MARKS = (SOURCE_FILE, ".lock", "workflow.yaml", "ingest", "objects")
-
-
 def _check_workdir(workdir: Path) -> None:
     """A work directory is new, empty, or one of ours: never write among someone's files."""
     if workdir.exists() and not workdir.is_dir():
         raise InputError(workdir, "exists and is a file, not a work directory")
     if workdir.is_dir() and any(workdir.iterdir()):
-        if not any((workdir / m).exists() for m in _WORKDIR_MARKS):
+        if not WorkDir(workdir).is_ours():
             raise InputError(workdir, "exists and is not a priorlib work directory: remove it "
                              "or choose another folder")  # fmt: skip
 
 
 def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
-    prepare_workdir(workdir)
+    wd = WorkDir(workdir)
+    wd.sweep()
     # temp files of a killed index beside the library
-    recover_leftovers(resolve_output(library or workdir / "library.h5"))
+    recover_leftovers(resolve_output(library or wd.default_library))
     objects = ingest(src, workdir, wf.ingest)
-    write_text(workdir / SOURCE_FILE, json.dumps({"source": str(Path(src).resolve())}))
-    save_workflow(wf, workdir / "workflow.yaml")
+    write_text(wd.source, json.dumps({"source": str(Path(src).resolve())}))
+    save_workflow(wf, wd.workflow)
     per, glob = chain_upto(upto)
     ex = wf.execution
     tasks = tasks_for(workdir, objects, per, wf, only, ex.threads_per_worker)
@@ -100,7 +97,7 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
 
     write_clean_report(workdir, objects, print_table=progress)
     if glob and not result.failed and not only:
-        out = Path(library) if library else workdir / "library.h5"
+        out = Path(library) if library else wd.default_library
         meta = {"workflow": wf.to_dict(), "source": str(src)}
         for name in glob:
             result.global_events.append(
@@ -110,7 +107,7 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     doc = {"finished": time.strftime("%Y-%m-%d %H:%M:%S"), "upto": upto, "only": only,
            "workers": default_workers(len(tasks), ex.workers), "executor": ex.executor,
            "events": result.events, "global_events": result.global_events}  # fmt: skip
-    write_text(workdir / "last_run.json", json.dumps(doc, indent=1))
+    write_text(wd.last_run, json.dumps(doc, indent=1))
     return result
 
 

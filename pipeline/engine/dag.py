@@ -25,17 +25,11 @@ import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
-from online.atomic import read_cached_json, sweep_tmp, write_text
+from online.atomic import read_cached_json, write_text
 from online.configs import config_hash, dump_yaml, to_dict
 from pipeline.engine import registry
 from pipeline.engine.stage import IndexEntry, ObjectInfo, StageContext
-
-DONE = "done.json"
-
-
-def object_dir(workdir: Path, obj_id: str, stage: str) -> Path:
-    """Final output folder of one object's stage."""
-    return Path(workdir) / "objects" / obj_id / stage
+from pipeline.engine.workdir import DONE, WorkDir
 
 
 def read_done(path: Path) -> dict | None:
@@ -134,7 +128,7 @@ def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str,
         if up == "ingest":
             inputs[up] = raw_digest
             continue
-        rec = read_done(object_dir(workdir, obj_id, (aliases or {}).get(up, up)))
+        rec = read_done(WorkDir(workdir).stage(obj_id, (aliases or {}).get(up, up)))
         if rec is None or rec.get("status") != "ok":
             return None
         inputs[up] = rec["digest"]
@@ -161,13 +155,13 @@ def plan_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str,
     if inputs is None:
         return Event(obj.id, stage.name, "blocked", message="upstream output missing or dropped")
     key = stage_key(stage, cfg, inputs)
-    final = object_dir(workdir, obj.id, stage.name)
+    final = WorkDir(workdir).stage(obj.id, stage.name)
     rec = read_done(final)
     if rec is not None and rec.get("key") == key:
         return Event(obj.id, stage.name, "cached" if rec["status"] == "ok" else "dropped",
                      message=rec.get("reason", ""))  # fmt: skip
     in_dirs = {u: (Path(raw_path) if u == "ingest" else
-                   object_dir(workdir, obj.id, aliases.get(u, u)))
+                   WorkDir(workdir).stage(obj.id, aliases.get(u, u)))
                for u in stage.upstream}  # fmt: skip
     return Pending(obj, key, inputs, final, in_dirs)
 
@@ -227,7 +221,7 @@ def global_entries(workdir: Path, objects, upstream: tuple[str, ...]) -> list[In
         dirs, recs = {}, {}
         aliases = registry.aliases_of(o.info)
         for st in upstream:
-            d = object_dir(workdir, o.info.id, aliases.get(st, st))
+            d = WorkDir(workdir).stage(o.info.id, aliases.get(st, st))
             rec = read_done(d)
             if rec is None or rec.get("status") != "ok":
                 break
@@ -243,7 +237,7 @@ def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_met
     entries = global_entries(workdir, objects, stage.upstream)
     inputs = {e.obj.id: {s: r["digest"] for s, r in e.records.items()} for e in entries}
     key = stage_key(stage, cfg, {"objects": json.dumps(inputs, sort_keys=True)})
-    rec_path = Path(workdir) / name / DONE
+    rec_path = WorkDir(workdir).global_stage(name) / DONE
     rec = read_done(rec_path.parent)
     out = str(Path(out_path).resolve())
     if rec and rec.get("key") == key and rec.get("out") == out:
@@ -258,13 +252,8 @@ def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_met
            "objects": sorted(inputs), "summary": summary,
            "seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
     write_text(rec_path, json.dumps(rec, indent=1, default=str))
-    write_text(Path(workdir) / name / "config.yaml", dump_yaml(cfg))
+    write_text(WorkDir(workdir).global_stage(name) / "config.yaml", dump_yaml(cfg))
     return asdict(Event("*", name, "ran", rec["seconds"]))
 
-
-def prepare_workdir(workdir: Path) -> None:
-    """Sweep leftovers of killed builds (call while holding the lock)."""
-    sweep_tmp(Path(workdir) / "objects")
-    sweep_tmp(Path(workdir) / "ingest")
 
 

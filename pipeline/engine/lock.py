@@ -15,13 +15,14 @@ from pathlib import Path
 
 from online.atomic import make_parent
 from online.errors import BusyError
+from pipeline.engine.workdir import WorkDir
 
 
 class WorkdirLock:
     """Context manager holding the work directory's lock; raises :class:`BusyError` if taken."""
 
     def __init__(self, workdir: str | Path):
-        self.path = Path(workdir) / ".lock"
+        self.path = WorkDir(workdir).lock
         self._fd: int | None = None
 
     def __enter__(self) -> WorkdirLock:

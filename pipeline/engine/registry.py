@@ -56,7 +56,9 @@ GLOBAL_STAGES: dict[str, str] = {
 }
 """Stages over all objects at once (run in the driver after the per-object stages)."""
 
-EXTRA_COMMANDS: list[str] = [
+COMMANDS: list[str] = [
+    "pipeline.commands.build:register",
+    "pipeline.commands.scenes:register",
     "pipeline.commands.inspect:register",
     "pipeline.commands.mesh:register",
     "pipeline.commands.export_clip:register",
@@ -66,8 +68,9 @@ EXTRA_COMMANDS: list[str] = [
     "pipeline.commands.import_niceslam:register",
     "pipeline.report.page:register",
 ]
-"""``module:function`` that each add a subcommand: ``register(subparsers) -> None``; the
-function sets ``func=`` on its parser, called as ``func(args) -> int``."""
+"""Every command of ``priorlib``, in ``--help`` order: ``module:function`` that adds its
+subcommands, ``register(subparsers) -> None``; each parser sets ``func=``, called as
+``func(args) -> int``. A new command is one such function and one line here."""
 
 
 def load(spec: str):

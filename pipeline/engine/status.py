@@ -8,7 +8,8 @@ from pathlib import Path
 from online.atomic import write_text
 from online.configs import from_dict
 from pipeline.engine import registry
-from pipeline.engine.dag import expected_inputs, object_dir, read_done, stage_key
+from pipeline.engine.dag import expected_inputs, read_done, stage_key
+from pipeline.engine.workdir import WorkDir
 
 
 def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict:
@@ -19,7 +20,7 @@ def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict
         if not o.keep:
             row.update(kept=False, reason=o.reason, stage="ingest")
         else:
-            rec = read_done(object_dir(workdir, o.info.id, "clean"))
+            rec = read_done(WorkDir(workdir).stage(o.info.id, "clean"))
             if rec is None:
                 row.update(kept=None, reason="not cleaned yet", stage="clean")
             else:
@@ -31,7 +32,7 @@ def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict
         rows.append(row)
     doc = {"workdir": str(workdir), "n_instances": len(rows),
            "n_kept": sum(r["kept"] is True for r in rows), "instances": rows}  # fmt: skip
-    write_text(Path(workdir) / "reports" / "clean_report.json", json.dumps(doc, indent=1))
+    write_text(WorkDir(workdir).clean_report, json.dumps(doc, indent=1))
     if print_table:
         _print_clean(doc)
     return doc
@@ -63,7 +64,7 @@ def object_status(workdir: Path, o, wf) -> dict:
         if row["kept"] is False:  # dropped by an earlier stage: later stages do not apply
             break
         stage = registry.stage(name)
-        d = object_dir(workdir, o.info.id, name)
+        d = WorkDir(workdir).stage(o.info.id, name)
         rec = read_done(d)
         inputs = expected_inputs(workdir, o.info.id, stage, o.digest, registry.aliases_of(o.info))
         st = {"path": None}
@@ -120,13 +121,12 @@ def status(workdir: Path) -> dict:
     from pipeline.sources.ingest import read_manifest
 
     objects = read_manifest(workdir) or []
-    wf_path = Path(workdir) / "workflow.yaml"
+    wf_path = WorkDir(workdir).workflow
     wf = load_workflow(wf_path if wf_path.is_file() else None)
     rows = [object_status(workdir, o, wf) for o in objects]
     doc = {"workdir": str(workdir), "workflow": wf.name, "objects": rows}
     for name in registry.GLOBAL_STAGES:
-        p = Path(workdir) / name / "done.json"
-        doc[name] = read_done(p.parent)
+        doc[name] = read_done(WorkDir(workdir).global_stage(name))
     return doc
 
 

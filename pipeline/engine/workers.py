@@ -24,10 +24,10 @@ import sys
 import threading
 import time
 from collections.abc import Iterator
-from pathlib import Path
 
 from pipeline.engine.dag import Event
 from pipeline.engine.tasks import run_task
+from pipeline.engine.workdir import WorkDir
 
 _PR_SET_PDEATHSIG = 1
 _started = None  # the worker's end of the driver's "task started" queue
@@ -184,7 +184,7 @@ def _lost_event(task, oid: str, pid: int, code: int | None) -> dict:
 def _stage_in_flight(task, oid: str, pid: int) -> str:
     """The stage whose temporary folder (``objects/<id>/.tmp-<stage>.<pid>.*``) the worker left."""
     stages = task.stages if hasattr(task, "stages") else [task.stage]
-    d = Path(task.workdir) / "objects" / oid
+    d = WorkDir(task.workdir).object(oid)
     for name in stages:
         if any(d.glob(f".tmp-{name}.{pid}.*")):
             return name

@@ -29,6 +29,7 @@ import numpy as np
 
 from online.errors import InputError
 from online.ids import instance_number
+from pipeline.engine.workdir import WorkDir
 from pipeline.report.plots import bar_chart, file_data_uri, img, line_plot, png_data_uri
 
 TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
@@ -136,8 +137,8 @@ def library_section(path: Path, workdir: Path | None = None) -> str:
     """The section of a library file: a header, one card per object, the dropped instances."""
     from online.library import Library
 
-    work = workdir or path.with_name(path.name + ".work")
-    has_work = (work / "ingest" / "manifest.json").is_file()
+    work = workdir or WorkDir.for_library(path).root
+    has_work = WorkDir(work).is_built()
     with Library(path) as lib:
         a = lib.attrs
         emb = (f"{_e(a.get('clip_model'))} ({_e(a.get('clip_pretrained'))}), dim "
@@ -168,8 +169,8 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
     figs = [f"<figure>{img(png_data_uri(lib.thumbnail(oid)), f'{oid} thumbnail', 'thumb')}"
             "<figcaption>thumbnail</figcaption></figure>"]  # fmt: skip
     if work is not None:
-        base = work / "objects" / oid
-        fit = _read_json(base / "fit" / "fit_report.json")
+        wd = WorkDir(work)
+        fit = _read_json(WorkDir(work).stage(oid, "fit") / "fit_report.json")
         if fit is not None:
             figs.append(_loss_plot(fit))
             h = fit.get("heldout") or {}
@@ -180,8 +181,8 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
                              f"{_e(h.get('views'))}"])  # fmt: skip
         else:
             rows.append(["fit", "no fit_report.json"])
-        rows.append(["mesh vs source", _mesh_vs_source(base)])
-        embed = _read_json(base / "embed" / "embed.json")
+        rows.append(["mesh vs source", _mesh_vs_source(wd, oid)])
+        embed = _read_json(wd.stage(oid, "embed") / "embed.json")
         if embed is not None and not embed.get("embeddings"):
             why = embed.get("reason") or "no reason recorded"
             same = why == lib.attrs.get("no_embeddings_reason")
@@ -189,7 +190,7 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
                          else "none: " + _e(why)])  # fmt: skip
         elif embed is not None:
             rows.append(["embeddings", f"{_e(embed.get('clip_model'))}"])
-        sheet = base / "render" / "contact_sheet.png"
+        sheet = wd.stage(oid, "render") / "contact_sheet.png"
         if sheet.is_file():
             figs.append(f"<figure>{img(file_data_uri(sheet), f'{oid} contact sheet', 'sheet')}"
                         "<figcaption>render contact sheet</figcaption></figure>")  # fmt: skip
@@ -210,18 +211,18 @@ def _loss_plot(fit: dict) -> str:
     return f"<figure>{svg}<figcaption>fit loss ({fit.get('steps')} steps)</figcaption></figure>"
 
 
-def _mesh_vs_source(base: Path, n_points: int = 5000) -> str:
+def _mesh_vs_source(wd: WorkDir, oid: str, n_points: int = 5000) -> str:
     """The fit's preview mesh against the cleaned mesh, as one table cell."""
     import trimesh
 
     from pipeline.engine.dag import read_done
     from pipeline.evaluation.metrics import mesh_metrics
 
-    pred, src = base / "fit" / "mesh.ply", base / "clean" / "mesh.ply"
+    pred, src = wd.stage(oid, "fit") / "mesh.ply", wd.stage(oid, "clean") / "mesh.ply"
     if not src.is_file():
         return '<span class="bad">no cleaned source mesh in the work directory</span>'
     if not pred.is_file():
-        done = read_done(base / "fit") or {}
+        done = read_done(wd.stage(oid, "fit")) or {}
         if done.get("summary", {}).get("preview_faces") == 0:  # the fit found no surface
             return ('<span class="bad">the fit\'s preview mesh is empty: no surface at the '
                     "preview grid</span>")  # fmt: skip
@@ -236,7 +237,7 @@ def _mesh_vs_source(base: Path, n_points: int = 5000) -> str:
 
 
 def _dropped(work: Path) -> str:
-    doc = _read_json(work / "reports" / "clean_report.json")
+    doc = _read_json(WorkDir(work).clean_report)
     if doc is None:
         return '<p class="note">no clean report in the work directory</p>'
     rows = [[_e(r["id"]), _e(r["class_name"]), _e(r["stage"]), _e(r["reason"])]

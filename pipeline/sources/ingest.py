@@ -33,6 +33,7 @@ from online.errors import InputError
 from online.gltf import GLTF_TO_SCENE
 from online.sequences import VMAP_BACKGROUND_CLASS_IDS
 from pipeline.engine.stage import ObjectInfo
+from pipeline.engine.workdir import WorkDir
 from pipeline.sources.base import IngestedObject, array_digest
 from pipeline.sources.map_source import is_map_output, read_map
 from pipeline.sources.plyio import read_ply, split_quads
@@ -281,8 +282,8 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
     src, workdir = Path(src).resolve(), Path(workdir)
     if not src.exists():
         raise InputError(src, "source does not exist")
-    out = workdir / "ingest"
-    manifest_path = out / "manifest.json"
+    wd = WorkDir(workdir)
+    manifest_path = wd.manifest
     stamp = {"source": str(src), "files": _source_stamp(src, cfg) if src.is_dir() else {},
              "config": config_hash(cfg)}  # fmt: skip
     old = read_cached_json(manifest_path)  # a corrupt manifest: ingest again
@@ -308,7 +309,7 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         names = (("model",) if saved_map else SEQUENCE_ARRAYS if sequence else
                  ("vertices", "faces", "colors"))  # fmt: skip
         obj.digest = array_digest(*(arrays[k] for k in names))
-        obj.path = str(out / f"{obj.info.id}.npz")
+        obj.path = str(wd.raw(obj.info.id))
         if not _same_digest(obj.path, obj.digest):
             with atomic_path(obj.path) as tmp:
                 (np.savez_compressed if sequence else np.savez)(tmp, digest=obj.digest, **arrays)
@@ -354,7 +355,7 @@ def _from_json(d: dict) -> IngestedObject:
 
 def read_manifest(workdir: str | Path) -> list[IngestedObject] | None:
     """The objects of the last ingest of ``workdir`` (None before any)."""
-    p = Path(workdir) / "ingest" / "manifest.json"
+    p = WorkDir(workdir).manifest
     if not p.is_file():
         return None
     doc = read_json(p, what="ingest manifest")

@@ -355,7 +355,7 @@ def _wired() -> str | None:
         return (
             f"stages not registered yet: {sorted(need | ({'index'} - set(registry.GLOBAL_STAGES)))}"
         )
-    cmds = " ".join(registry.EXTRA_COMMANDS)
+    cmds = " ".join(registry.COMMANDS)
     if "inspectcmd" not in cmds or "export_clip" not in cmds:
         return "inspect / export-clip commands not registered yet"
     return None

@@ -1,0 +1,194 @@
+"""The build commands: ``priorlib clean SRC -o WORKDIR``, ``priorlib <stage> WORKDIR``,
+``priorlib build SRC -o LIBRARY`` and ``priorlib status WORKDIR``.
+
+Exit codes: 0 success, 1 a stage failed on an object (see the message), 2 bad input (the
+message names the file and the problem), 3 the work directory is busy with another build.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from online.errors import InputError
+from online.ids import canonical_id
+from pipeline.engine import registry
+from pipeline.engine.workdir import WorkDir
+
+
+def _common(p: argparse.ArgumentParser, src: bool) -> None:
+    if src:
+        p.add_argument("src", type=Path, help="Replica scene folder, folder of mesh files, or a "
+                       "recorded sequence folder (vMAP Replica layout or ScanNet export)")  # fmt: skip
+        g = p.add_argument_group("sequence source (as priorlib-map reads it)")
+        g.add_argument("--layout", choices=["auto", "replica", "scannet"], default=None,
+                       help="sequence layout (auto: a sequence when traj_w_c.txt or "
+                       "intrinsic/intrinsic_depth.txt exists)")  # fmt: skip
+        g.add_argument("--intrinsics", type=float, nargs=4, default=None,
+                       metavar=("FX", "FY", "CX", "CY"), help="camera intrinsics (default: "
+                       "camera.json, else Replica's 600 600 599.5 339.5)")  # fmt: skip
+        g.add_argument("--erode", type=int, default=None, metavar="PX",
+                       help="drop object depths within PX pixels of another id (0 = off)")  # fmt: skip
+        g.add_argument("--ignore", type=int, nargs="*", default=None, metavar="ID",
+                       help="instance ids that are not objects (default: 0)")  # fmt: skip
+    p.add_argument("--workflow", type=Path, default=None,
+                   help="workflow YAML, or a shipped one by name: demo, paper, slurm")  # fmt: skip
+    p.add_argument("--object", action="append", dest="objects", metavar="ID", type=canonical_id,
+                   help="only this object: obj_0004 or its instance number 4 (repeatable)")  # fmt: skip
+    p.add_argument("--executor", choices=["local", "dask"], default=None)
+    p.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786)")
+    p.add_argument("--workers", type=int, default=None, help="worker processes (0 = one per core)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars or tables")
+
+
+def _add_stage_args(p: argparse.ArgumentParser, names) -> None:
+    seen = set()
+    for n in names:
+        st = registry.stage(n)
+        if hasattr(st, "add_cli_args") and type(st).__name__ not in seen:
+            seen.add(type(st).__name__)
+            st.add_cli_args(p)
+
+
+def _workflow(args, workdir: Path | None):
+    from online.configs import replace
+    from pipeline.engine.workflow import load_workflow
+
+    saved = WorkDir(workdir).workflow if workdir is not None else None
+    if args.workflow is None and saved is not None and saved.is_file():
+        wf = load_workflow(saved)
+    else:
+        wf = load_workflow(args.workflow)
+    try:  # the configs check their values (ValueError) as a workflow file's are
+        wf.execution = replace(wf.execution, executor=args.executor, scheduler=args.scheduler,
+                               workers=args.workers)  # fmt: skip
+        if hasattr(args, "layout"):  # commands that take a source
+            ign = None if args.ignore is None else sorted({0, *args.ignore})
+            seq = replace(wf.ingest.sequence, layout=args.layout, erode=args.erode,
+                          intrinsics=args.intrinsics, ignore_ids=ign)  # fmt: skip
+            wf.ingest = replace(wf.ingest, sequence=seq)
+        for name, cfg in wf.stages.items():
+            st = registry.stage(name)
+            if hasattr(st, "cli_overrides"):
+                wf.stages[name] = replace(cfg, **st.cli_overrides(args))
+    except ValueError as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(None, f"bad option value: {exc}") from exc
+    return wf
+
+
+def _check_outputs(workdir: Path, library: Path | None) -> None:
+    """The work directory and the library can be written, with room: before any work."""
+    from online.outcheck import check_writable
+
+    check_writable(workdir, inside=True)
+    if library is not None:
+        check_writable(library)
+
+
+def _finish(result) -> int:
+    failed = result.failed
+    for e in failed:
+        print(f"priorlib: error: {e['object']} ({e['stage']}): {e['message'].splitlines()[0]}",
+              file=sys.stderr)  # fmt: skip
+    if not failed:
+        return 0
+    return 2 if all(e.get("error") == "input" for e in failed) else 1
+
+
+def cmd_stage(args) -> int:
+    from pipeline.engine.build import recorded_source, run
+
+    if args.stage == "clean":
+        src, workdir = args.src, args.workdir
+    else:
+        workdir = args.workdir
+        src = recorded_source(workdir)
+    wf = _workflow(args, workdir)
+    lib = getattr(args, "library", None)
+    _check_outputs(workdir, lib)
+    result = run(src, workdir, wf, upto=args.stage, only=args.objects, library=lib,
+                 progress=not args.quiet)  # fmt: skip
+    return _finish(result)
+
+
+def cmd_build(args) -> int:
+    from pipeline.engine.build import run
+
+    lib = Path(args.library)
+    if lib.is_dir():
+        raise InputError(lib, "is a folder: -o names the library file (LIB.h5)")
+    workdir = args.workdir or WorkDir.for_library(lib).root
+    wf = _workflow(args, workdir)
+    _check_outputs(workdir, lib)
+    result = run(args.src, workdir, wf, upto=None, only=args.objects, library=lib,
+                 progress=not args.quiet)  # fmt: skip
+    code = _finish(result)
+    if code == 0 and result.library:
+        _say_skipped_embeddings(Path(workdir))
+        if not args.quiet:
+            print(f"library: {result.library}", file=sys.stderr)
+    return code
+
+
+def _say_skipped_embeddings(workdir: Path) -> None:
+    """One warning line when the library was built without embeddings, with the reason."""
+    from pipeline.engine.dag import read_done
+
+    summary = (read_done(WorkDir(workdir).global_stage("index")) or {}).get("summary") or {}
+    if summary.get("embeddings") is False and summary.get("objects"):
+        why = summary.get("no_embeddings_reason") or "no CLIP weights"
+        print(f"priorlib: warning: embed skipped (no weights), the library has no embeddings "
+              f"(retrieval refused): {why}", file=sys.stderr)  # fmt: skip
+
+
+def cmd_status(args) -> int:
+    from pipeline.engine.status import print_status, status
+
+    if not WorkDir(args.workdir).is_built():
+        raise InputError(args.workdir, "not a priorlib work directory (no ingest/manifest.json)")
+    doc = status(Path(args.workdir))
+    if args.json:
+        print(json.dumps(doc, indent=1, default=str))
+    else:
+        print_status(doc)
+    return 0
+
+
+def register(sub) -> None:
+    """``clean``, one command per stage, ``build`` and ``status``."""
+    per = list(registry.PER_OBJECT_STAGES)
+    p = sub.add_parser("clean", help="ingest a source and clean every object")
+    _common(p, src=True)
+    p.add_argument("-o", "--out", dest="workdir", type=Path, required=True, help="work directory")
+    _add_stage_args(p, ["clean"])
+    p.set_defaults(func=cmd_stage, stage="clean")
+    for name in per[1:] + list(registry.GLOBAL_STAGES):
+        p = sub.add_parser(
+            name, help=f"run the pipeline up to the {name} stage on a work directory"
+        )
+        p.add_argument("workdir", type=Path)
+        _common(p, src=False)
+        if name in registry.GLOBAL_STAGES:
+            p.add_argument(
+                "-o", "--out", dest="library", type=Path, default=None, help="library file"
+            )
+        _add_stage_args(p, [name])
+        p.set_defaults(func=cmd_stage, stage=name)
+    p = sub.add_parser("build", help="run every stage and write the library")
+    _common(p, src=True)
+    p.add_argument(
+        "-o", "--out", dest="library", type=Path, required=True, help="library file (.h5)"
+    )
+    p.add_argument(
+        "--workdir", type=Path, default=None, help="work directory (default: LIBRARY.work)"
+    )
+    _add_stage_args(p, per + list(registry.GLOBAL_STAGES))
+    p.set_defaults(func=cmd_build)
+    p = sub.add_parser("status", help="which objects are at which stage, what is stale and why")
+    p.add_argument("workdir", type=Path)
+    p.add_argument("--json", action="store_true", help="print one JSON document")
+    p.set_defaults(func=cmd_status)
