@@ -13,6 +13,10 @@ import re
 
 _OBJ = re.compile(r"(?:obj_)?(\d+)")
 
+BACKGROUND = -1
+"""Track id of the background (the mapper's and the TSDF baseline's), never an instance id;
+named ``background`` in tables and file names."""
+
 
 def object_name(instance: int) -> str:
     """``obj_0004`` of instance 4 (zero-padded to 4 digits; wider numbers as they are)."""

@@ -66,6 +66,7 @@ import numpy as np
 import torch
 
 from online.camera import backproject_depth, box_image_rect
+from online.ids import BACKGROUND
 from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
@@ -75,8 +76,6 @@ from online.views import ViewSet, to_uint8
 
 __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
 
-BACKGROUND = -1
-"""Track id of the background model (``MapperConfig.background``)."""
 
 
 @dataclass

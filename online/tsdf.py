@@ -35,13 +35,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import backproject_depth, invert_pose
+from online.ids import BACKGROUND
 from online.sequences.frame import Frame, check_frame
 from online.views import to_uint8
 
 __all__ = ["TSDFConfig", "ObjectTSDF", "SceneTSDF", "SCENE"]
 
-BACKGROUND = -1
-"""Track id of the background volume (as :data:`online.mapper.BACKGROUND`)."""
 SCENE = -2
 """Track id of the single scene volume of :class:`SceneTSDF`."""
 

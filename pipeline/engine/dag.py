@@ -37,24 +37,27 @@ def read_done(path: Path) -> dict | None:
     return read_cached_json(Path(path) / DONE)
 
 
+def _hash_file(h, path: Path) -> None:
+    """Feed a file's bytes to hash ``h``, 1 MiB at a time."""
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+
+
 def dir_digest(path: Path) -> str:
     """SHA-256 over the relative names and bytes of every file in a folder but ``done.json``."""
     h = hashlib.sha256()
     for p in sorted(Path(path).rglob("*")):
         if p.is_file() and p.name != DONE:
             h.update(str(p.relative_to(path)).encode() + b"\0")
-            with open(p, "rb") as f:
-                for chunk in iter(lambda: f.read(1 << 20), b""):
-                    h.update(chunk)
+            _hash_file(h, p)
     return h.hexdigest()
 
 
 def file_digest(path: Path) -> str:
     """SHA-256 of a file's bytes."""
     h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
+    _hash_file(h, path)
     return h.hexdigest()
 
 

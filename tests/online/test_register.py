@@ -34,20 +34,13 @@ def test_register_recovers_known_pose(bunny):
 
 
 def test_reprojection_ratio_true_pose_passes_wrong_pose_fails(bunny):
-    import open3d as o3d
+    from online.raycast import pattern_colors, render_mesh
 
     W = H = 128
     K = intrinsics_from_fov(W, H, 60)
     Twc = look_at([0.0, -0.8, 0.3], bunny.bounds.mean(0))
-    scene = o3d.t.geometry.RaycastingScene()
-    scene.add_triangles(np.asarray(bunny.vertices, np.float32), np.asarray(bunny.faces, np.uint32))
-    from online.camera import camera_rays
-
-    o, d = camera_rays(K, Twc, W, H)
-    hit = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
-    t = hit["t_hit"].numpy().reshape(H, W)
-    depth = np.where(np.isfinite(t), t, 0.0)
-    mask = depth > 0
+    views = render_mesh(bunny.vertices, bunny.faces, pattern_colors(bunny.vertices), K, Twc[None])
+    depth, mask = views.depth[0], views.mask[0]
     pts = trimesh.sample.sample_surface(bunny, 5000, seed=2)[0]
     assert reprojection_ratio(pts, depth, mask, K, Twc) >= 0.9  # the paper's acceptance
     shifted = pts + [0.0, -0.15, 0.0]  # 15 cm towards the camera: in front of the measured surface
