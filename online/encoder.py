@@ -14,7 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from online.crop import CropConfig, Preprocess, prepare_batch
-from online.errors import InputError
+from online.errors import InputError, require
 
 META_PREFIX = "priorlib."
 """Prefix of priorlib's keys in the ONNX model's ``metadata_props``."""
@@ -34,7 +34,6 @@ class OnnxImageEncoder:
     """
 
     def __init__(self, path: str | Path, threads: int = 2, providers: list[str] | None = None):
-        from online.errors import require
 
         ort = require("onnxruntime", "clip", "the ONNX query encoder")
         self.path = Path(path)

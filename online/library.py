@@ -37,6 +37,7 @@ import numpy as np
 
 from online.crop import CropConfig, Preprocess
 from online.errors import InputError
+from online.model.store import check_state_shapes, model_config_of
 
 SCHEMA = "priorlib.library"
 """Value of the root attribute ``schema``."""
@@ -364,7 +365,6 @@ class Library:
 
     def model_state(self, obj_id: str) -> tuple[dict[str, np.ndarray], dict]:
         """``(tensors, meta)`` as ``online.model.store.load_state`` returns them."""
-        from online.model.store import check_state_shapes, model_config_of
 
         g = self._group(obj_id)
         with self._reading(f"the model of {obj_id!r}"):

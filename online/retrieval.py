@@ -20,7 +20,7 @@ from typing import TYPE_CHECKING, Literal, Protocol
 import numpy as np
 
 from online.crop import prepare
-from online.errors import InputError
+from online.errors import InputError, require
 
 if TYPE_CHECKING:
     from online.library import Library
@@ -179,7 +179,6 @@ class HnswIndex:
         valid: np.ndarray | None = None,
         cfg: RetrievalConfig | None = None,
     ):
-        from online.errors import require
 
         hnswlib = require("hnswlib", "ann", "the ANN retrieval index")
         cfg = cfg or RetrievalConfig()

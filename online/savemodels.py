@@ -23,6 +23,8 @@ from pathlib import Path
 
 import numpy as np
 
+from online.model.store import save_model
+
 MODELS = "models"
 """Folder of the saved models inside a map's output."""
 
@@ -32,7 +34,6 @@ def save_models(out: Path, mapper, log: dict, hw: tuple[int, int], K: np.ndarray
     """Write every mapped object's model into ``out/models`` (module docstring). ``log``: the
     per-track report of ``priorlib-map`` (its ``keyframes`` frame numbers, in keyframe order).
     Returns the number of models written."""
-    from online.model.store import save_model
 
     root = Path(out) / MODELS
     root.mkdir(parents=True, exist_ok=True)

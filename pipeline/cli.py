@@ -12,6 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
+from online.cliformat import finish_parser, version
 from online.errors import BusyError, InputError, MissingExtraError
 from pipeline.engine import registry
 
@@ -24,7 +25,6 @@ def build_parser() -> argparse.ArgumentParser:
         registry.load(spec)(sub)
     sub.add_parser("map", help="map a sequence online: the same command as priorlib-map "
                    "(priorlib map --help)", add_help=False)  # fmt: skip
-    from online.cliformat import finish_parser, version
 
     return finish_parser(parser, version())
 

@@ -23,6 +23,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from online.camera import camera_rays
 from online.model import _backend, hashgrid_cpu, hashgrid_cuda
 from online.model.config import ModelConfig
 from online.model.hashgrid import GridLayout, check_inputs, encode_reference, init_params
@@ -268,7 +269,6 @@ class ObjectModel(nn.Module):
     ) -> dict[str, np.ndarray]:
         """Render one camera of a single-object model (K = 1): images color (H, W, 3), depth,
         mask, var (H, W) float32, in the conventions of :mod:`online.camera`."""
-        from online.camera import camera_rays
 
         self._need_single("render_view")
         o, d = camera_rays(K, T_world_cam, width, height)

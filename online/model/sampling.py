@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from online.camera import box_image_rect
 from online.views import ViewSet
 
 __all__ = ["ray_box", "ray_box_np", "uniform_t", "surface_t", "free_segment", "RayBatch",
@@ -201,7 +202,6 @@ class RayPool:
         Only the pixels of :func:`online.camera.box_image_rect` are tested: no pixel outside it
         can see the box, so the set is the same as testing every pixel.
         """
-        from online.camera import box_image_rect
 
         H, W = self.H, self.W
         T = np.eye(4)

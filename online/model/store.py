@@ -18,7 +18,10 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import write_bytes
+from online.configs import from_dict, to_dict
 from online.errors import InputError
+from online.model.config import ModelConfig
 
 __all__ = ["MODEL_SCHEMA", "save_model", "load_state", "model_from_state", "load_model",
            "model_config_of", "state_shapes", "check_state_shapes"]  # fmt: skip
@@ -33,8 +36,6 @@ def model_config_of(meta: dict):
     """The :class:`ModelConfig` of a model's metadata: strict keys, every field in its bounds
     (``ModelConfig`` checks them), and at most :data:`MAX_MODEL_PARAMS` parameters. ValueError
     otherwise; nothing is allocated."""
-    from online.configs import from_dict
-    from online.model.config import ModelConfig
 
     if not isinstance(meta.get("model_config"), dict):
         raise ValueError("model metadata lacks a 'model_config' mapping")
@@ -87,8 +88,6 @@ def save_model(path: str | Path, model, meta: dict | None = None) -> None:
     to ``path`` atomically."""
     from safetensors.numpy import save
 
-    from online.atomic import write_bytes
-    from online.configs import to_dict
 
     if model.K != 1:
         raise ValueError(f"save_model stores one object, got a stack of K={model.K}")

@@ -12,10 +12,16 @@ import json
 import sys
 from pathlib import Path
 
+from online.configs import replace
 from online.errors import InputError
 from online.ids import canonical_id
+from online.outcheck import check_writable
 from pipeline.engine import registry
+from pipeline.engine.build import recorded_source, run
+from pipeline.engine.dag import read_done
+from pipeline.engine.status import print_status, status
 from pipeline.engine.workdir import WorkDir
+from pipeline.engine.workflow import load_workflow
 
 
 def _common(p: argparse.ArgumentParser, src: bool) -> None:
@@ -53,8 +59,6 @@ def _add_stage_args(p: argparse.ArgumentParser, names) -> None:
 
 
 def _workflow(args, workdir: Path | None):
-    from online.configs import replace
-    from pipeline.engine.workflow import load_workflow
 
     saved = WorkDir(workdir).workflow if workdir is not None else None
     if args.workflow is None and saved is not None and saved.is_file():
@@ -82,7 +86,6 @@ def _workflow(args, workdir: Path | None):
 
 def _check_outputs(workdir: Path, library: Path | None) -> None:
     """The work directory and the library can be written, with room: before any work."""
-    from online.outcheck import check_writable
 
     check_writable(workdir, inside=True)
     if library is not None:
@@ -100,7 +103,6 @@ def _finish(result) -> int:
 
 
 def cmd_stage(args) -> int:
-    from pipeline.engine.build import recorded_source, run
 
     if args.stage == "clean":
         src, workdir = args.src, args.workdir
@@ -116,7 +118,6 @@ def cmd_stage(args) -> int:
 
 
 def cmd_build(args) -> int:
-    from pipeline.engine.build import run
 
     lib = Path(args.library)
     if lib.is_dir():
@@ -136,7 +137,6 @@ def cmd_build(args) -> int:
 
 def _say_skipped_embeddings(workdir: Path) -> None:
     """One warning line when the library was built without embeddings, with the reason."""
-    from pipeline.engine.dag import read_done
 
     summary = (read_done(WorkDir(workdir).global_stage("index")) or {}).get("summary") or {}
     if summary.get("embeddings") is False and summary.get("objects"):
@@ -146,7 +146,6 @@ def _say_skipped_embeddings(workdir: Path) -> None:
 
 
 def cmd_status(args) -> int:
-    from pipeline.engine.status import print_status, status
 
     if not WorkDir(args.workdir).is_built():
         raise InputError(args.workdir, "not a priorlib work directory (no ingest/manifest.json)")

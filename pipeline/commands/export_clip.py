@@ -22,6 +22,7 @@ from pathlib import Path
 from online.atomic import make_parent
 from online.encoder import META_PREFIX
 from online.errors import InputError, require
+from pipeline.stages.clip_model import DEFAULT_MODEL, load_clip
 
 EXTERNAL_DATA_BYTES = 1_800_000_000
 """``external_data="auto"`` switches to external data above this many parameter bytes."""
@@ -168,7 +169,6 @@ def register(subparsers) -> None:
 
 
 def main(args) -> int:
-    from pipeline.stages.clip_model import DEFAULT_MODEL, load_clip
 
     name, tag = args.clip_model, args.clip_pretrained or ""
     download = not args.no_download and os.environ.get("HF_HUB_OFFLINE") != "1"

@@ -27,7 +27,13 @@ from pathlib import Path
 
 import numpy as np
 
+from online.camera import camera_rays
 from online.errors import InputError
+from online.raycast import OneSidedCaster
+from online.sequences import Frame, write_vmap_replica
+from online.sequences.niceslam import NiceSlamReplica
+from pipeline.scenes.make_sequence import _labels
+from pipeline.sources.ingest import load_replica_mesh
 
 MIN_AGREEMENT = 0.5
 """Least share of a frame's pixels with depth whose depth the mesh reproduces."""
@@ -49,12 +55,6 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
     """Convert (module docstring). frames: the first N (0 = all); K (3, 3): the camera
     (Replica's by default). Returns a summary (frames, size, objects seen, the share of pixels
     with depth that agree with the mesh)."""
-    from online.camera import camera_rays
-    from online.raycast import OneSidedCaster
-    from online.sequences import Frame, write_vmap_replica
-    from online.sequences.niceslam import NiceSlamReplica
-    from pipeline.scenes.make_sequence import _labels
-    from pipeline.sources.ingest import load_replica_mesh
 
     if not tolerance > 0:
         raise InputError(None, f"tolerance must be > 0 metres, got {tolerance}")

@@ -5,10 +5,11 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+from online.library import Library
+
 
 def describe(path: str | Path) -> dict:
     """A library as a JSON-able dict: file attributes and one record per object."""
-    from online.library import Library
 
     with Library(path) as lib:
         a = lib.attrs

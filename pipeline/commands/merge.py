@@ -17,7 +17,9 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import atomic_path
 from online.errors import InputError
+from online.library import Library
 
 _SAME = ("has_embeddings", "clip_model", "clip_pretrained", "embedding_dim", "preprocess", "crop")
 
@@ -26,8 +28,6 @@ def merge(paths: list[Path], out: Path, compression: int = 4) -> dict:
     """Merge the libraries ``paths`` into ``out`` (module docstring). Returns a summary."""
     import h5py
 
-    from online.atomic import atomic_path
-    from online.library import Library
 
     libs = [Library(p) for p in paths]
     try:

@@ -11,8 +11,11 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from online.atomic import atomic_path
 from online.errors import InputError
+from online.gltf import export_mesh
 from online.ids import canonical_id
+from online.model.store import load_model
 from pipeline.engine.workdir import WorkDir
 
 
@@ -40,7 +43,6 @@ def register(subparsers) -> None:
 
 def load_source_model(source: Path, object_id: str, backend: str = "auto"):
     """The single-object model of ``object_id`` in a work directory or a library file."""
-    from online.model.store import load_model
 
     if source.is_dir():
         path = WorkDir(source).fitted_model(object_id)
@@ -66,8 +68,6 @@ def _load_from_library(path: Path, object_id: str, backend: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    from online.atomic import atomic_path
-    from online.gltf import export_mesh
     from online.model.extract import extract_mesh
 
     out: Path = args.output

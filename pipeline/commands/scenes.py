@@ -9,10 +9,11 @@ import sys
 from pathlib import Path
 
 from online.errors import InputError
+from pipeline.scenes.make_sequence import SequenceSpec, make_sequence
+from pipeline.scenes.synthetic import SceneSpec, write_scene
 
 
 def cmd_make_sequence(args) -> int:
-    from pipeline.scenes.make_sequence import SequenceSpec, make_sequence
 
     spec = SequenceSpec(frames=args.frames, width=args.width, elevation=args.elevation,
                         azimuth_start=args.azimuth[0], azimuth_span=args.azimuth[1])  # fmt: skip
@@ -22,7 +23,6 @@ def cmd_make_sequence(args) -> int:
 
 
 def cmd_make_scene(args) -> int:
-    from pipeline.scenes.synthetic import SceneSpec, write_scene
 
     if (args.out is None) == (args.out_opt is None):
         raise InputError(None, "make-scene: give the scene folder once, as -o OUT")

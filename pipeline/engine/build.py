@@ -12,12 +12,15 @@ import shutil
 import time
 from pathlib import Path
 
-from online.atomic import recover_leftovers, resolve_output, write_text
+from online.atomic import read_json, recover_leftovers, resolve_output, write_text
 from online.errors import InputError
+from online.progress import progress
 from pipeline.engine import registry
+from pipeline.engine.batched import batch_tasks, phases
 from pipeline.engine.dag import BuildResult, run_global
 from pipeline.engine.executors import default_workers, executor_for, executor_session
 from pipeline.engine.lock import WorkdirLock
+from pipeline.engine.status import write_clean_report
 from pipeline.engine.tasks import tasks_for
 from pipeline.engine.workdir import WorkDir
 from pipeline.engine.workflow import Workflow, save_workflow
@@ -44,7 +47,6 @@ def recorded_source(workdir: Path) -> Path:
         raise InputError(
             workdir, "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
         )
-    from online.atomic import read_json
 
     doc = read_json(p, what="the work directory's source record")
     if not isinstance(doc.get("source"), str):
@@ -93,7 +95,6 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     for events in _progress(_run_phases(tasks, per, wf), len(tasks), progress, per):
         result.events.extend(events)
     result.failed = [e for e in result.events if e["action"] == "failed"]
-    from pipeline.engine.status import write_clean_report
 
     write_clean_report(workdir, objects, print_table=progress)
     if glob and not result.failed and not only:
@@ -115,7 +116,6 @@ def _run_phases(tasks: list, per: list[str], wf):
     """Run the per-object stages: each object's whole chain, or, when a stage batches
     (:mod:`pipeline.engine.batched`), in phases — objects whose previous phase did not end "ran" or
     "cached" are left out of the later ones. Yields one list of events per object."""
-    from pipeline.engine.batched import phases
 
     plan = phases(per, wf)
     ex = wf.execution
@@ -132,7 +132,6 @@ def _phases_on(run, plan, tasks: list, alive: dict):
     """The phases of :func:`_run_phases` through ``run``; finished objects' events yielded."""
     from dataclasses import replace
 
-    from pipeline.engine.batched import batch_tasks
 
     for stages, size in plan:
         todo = [replace(t, stages=[s for s in stages if s in registry.chain_of(t.obj)])
@@ -155,7 +154,6 @@ def _progress(it, total: int, show: bool, stages: list[str]):
     if not show or total == 0:
         yield from it
         return
-    from online.progress import progress
 
     with progress(total=total, desc=" → ".join(stages), unit="object") as bar:
         for events in it:

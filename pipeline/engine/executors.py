@@ -10,7 +10,9 @@ import contextlib
 import os
 from collections.abc import Callable, Iterator
 
+from online.errors import require
 from pipeline.engine.tasks import ObjectTask, run_task
+from pipeline.engine.workers import run_pool
 
 
 def default_workers(n_tasks: int, workers: int) -> int:
@@ -29,14 +31,12 @@ def run_local(tasks: list[ObjectTask], workers: int, threads: int) -> Iterator[l
     """On a pool of ``workers`` spawned processes that die with this one; a worker that dies
     (the out-of-memory killer) fails the objects it had in flight, not the build
     (:mod:`pipeline.engine.workers`)."""
-    from pipeline.engine.workers import run_pool
 
     yield from run_pool(tasks, workers, threads)
 
 
 def make_jobqueue_cluster(kind: str, options: dict, jobs: int):
     """A dask-jobqueue cluster (``slurm``, ``pbs``, ``sge``, ``lsf``) asking for ``jobs`` jobs."""
-    from online.errors import require
 
     jq = require("dask_jobqueue", "cluster", f"the '{kind}' cluster profile")
     classes = {

@@ -5,11 +5,13 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from online.atomic import write_text
+from online.atomic import read_cached_json, write_text
 from online.configs import from_dict
 from pipeline.engine import registry
 from pipeline.engine.dag import expected_inputs, read_done, stage_key
 from pipeline.engine.workdir import WorkDir
+from pipeline.engine.workflow import load_workflow
+from pipeline.sources.ingest import read_manifest
 
 
 def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict:
@@ -96,7 +98,6 @@ def _skipped(rec: dict, d: Path) -> str:
     summary = rec.get("summary") or {}
     if rec.get("status") != "ok" or summary.get("embeddings", True) is not False:
         return ""
-    from online.atomic import read_cached_json
 
     meta = read_cached_json(d / "embed.json") or {}
     why = meta.get("reason") or summary.get("reason") or "no CLIP weights"
@@ -117,8 +118,6 @@ def _why_stale(rec: dict, stage, cfg, inputs) -> str:
 
 def status(workdir: Path) -> dict:
     """The status document of a work directory (``priorlib status --json``)."""
-    from pipeline.engine.workflow import load_workflow
-    from pipeline.sources.ingest import read_manifest
 
     objects = read_manifest(workdir) or []
     wf_path = WorkDir(workdir).workflow

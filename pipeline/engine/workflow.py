@@ -21,6 +21,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from online.atomic import write_text
 from online.configs import dump_yaml, from_dict, to_dict
 from online.errors import InputError
 from pipeline.engine import registry
@@ -158,6 +159,5 @@ def load_workflow(path: str | Path | None) -> Workflow:
 
 def save_workflow(wf: Workflow, path: str | Path) -> None:
     """Write the resolved workflow as YAML (atomically)."""
-    from online.atomic import write_text
 
     write_text(path, dump_yaml(wf.to_dict()))

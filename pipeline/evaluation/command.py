@@ -36,9 +36,17 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import atomic_dir, check_out_dir, read_json
+from online.camera import intrinsics_from_fov, look_at
+from online.configs import dump_yaml
 from online.errors import InputError
-from online.ids import instance_arg
+from online.ids import instance_arg, object_name
+from online.progress import progress
+from online.raycast import render_mesh
+from online.sequences import ScanNetSequence, VmapReplicaSequence
 from pipeline.evaluation.compare import METRIC_COLUMNS, compare, load_run, print_table
+from pipeline.evaluation.groundtruth import ground_truth, load_reconstructions, scene_mesh
+from pipeline.evaluation.objects import EvalConfig, error_colors, evaluate_objects, vertex_errors
 
 PROTOCOLS = ("whole", "seen", "vmap", "scene", "scene-seen")
 VMAP_POINTS = 10000
@@ -81,7 +89,6 @@ def _report(args) -> dict:
     report = args.map / "report.json"
     if not report.is_file():
         return {}
-    from online.atomic import read_json
 
     return read_json(report, what="report.json")
 
@@ -133,7 +140,6 @@ def _open_sequence(args, path: Path, report: dict):
     frames are those the map used (report.json's ``frame_numbers``), else all of them; every
     ``--stride``-th of them is culled with.
     """
-    from online.sequences import ScanNetSequence, VmapReplicaSequence
 
     own = _is_reports(args, report, path)
     cam = _report_camera(args, report) if own else None
@@ -183,17 +189,12 @@ def _frame_indices(report: Path, seq, numbers) -> list[int]:
 
 def _frames(seq, idx: list[int], quiet: bool = False):
     """(depth, K, T_world_cam) of the frames ``idx``, with a progress bar."""
-    from online.progress import progress
 
     for i in progress(idx, desc="culling", unit="frame", leave=False, disable=quiet):
         yield seq.depth_frame(i)
 
 
 def run(args: argparse.Namespace) -> int:
-    from online.atomic import atomic_dir, check_out_dir
-    from online.configs import dump_yaml
-    from pipeline.evaluation.groundtruth import load_reconstructions
-    from pipeline.evaluation.objects import EvalConfig
 
     _check_flags(args)
     if (args.map / "seeds.json").is_file():
@@ -240,7 +241,6 @@ def _run_seeds(args: argparse.Namespace) -> int:
     """A ``--seeds`` map: each run scored as a map of its own, then the mean ± spread."""
     from copy import copy
 
-    from online.atomic import read_json
 
     doc = read_json(args.map / "seeds.json", what="seeds.json")
     runs = doc.get("runs")
@@ -277,8 +277,6 @@ def _check_flags(args) -> None:
 def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     """One protocol's :func:`pipeline.evaluation.objects.evaluate_objects` result (ground truths cached
     in ``gts``), with what the ground truth left out and why."""
-    from pipeline.evaluation.groundtruth import ground_truth, scene_mesh
-    from pipeline.evaluation.objects import EvalConfig, evaluate_objects
 
     if proto.startswith("scene"):
         import trimesh
@@ -308,7 +306,6 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
 
 def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> None:
     """Heat-map PLYs and the contact sheet (module docstring)."""
-    from pipeline.evaluation.objects import error_colors, vertex_errors
 
     (out / "heatmaps").mkdir()
     tiles = []
@@ -329,7 +326,6 @@ def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> Non
 
 def _name(k) -> str:
     """``obj_0004`` of instance 4; ``scene`` / ``background`` as they are."""
-    from online.ids import object_name
 
     return k if isinstance(k, str) else object_name(k)
 
@@ -350,8 +346,6 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
     truth's bounding sphere filling the view. Returns (H, W, 3) uint8."""
     from PIL import Image, ImageDraw
 
-    from online.camera import intrinsics_from_fov, look_at
-    from online.raycast import render_mesh
 
     K = intrinsics_from_fov(size, size, 50.0)
     head, gap = 18, 2

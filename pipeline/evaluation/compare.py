@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import read_json
+from online.atomic import read_json, write_text
 from online.errors import InputError
 
 METRIC_COLUMNS = (
@@ -160,7 +160,6 @@ def to_markdown(table: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from online.atomic import write_text
 
     docs = [load_run(p) for p in args.runs]
     scenes = {str(Path(d["scene_path"]).resolve()) for _, ds in docs for d in ds}

@@ -21,7 +21,12 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import read_json
 from online.errors import InputError
+from online.gltf import load_mesh
+from pipeline.engine.stage import Dropped
+from pipeline.sources.ingest import IngestConfig, is_replica, load_replica_mesh, read_replica
+from pipeline.stages.clean import CleanConfig, clean_arrays
 
 SCANNET_BACKGROUND = ("wall", "floor", "ceiling")
 """ScanNet labels that are background, not objects."""
@@ -41,7 +46,6 @@ def load_meshes(folder: Path) -> dict:
     :func:`load_reconstructions` returns them, in the scene frame (GLB files are Y-up glTF:
     :func:`online.gltf.load_mesh`). Unreadable or non-finite meshes raise
     InputError naming the file."""
-    from online.gltf import load_mesh
 
     out = {}
     for path in sorted(folder.iterdir()):
@@ -61,7 +65,6 @@ def load_meshes(folder: Path) -> dict:
 def _gt_folder(scene: Path) -> Path | None:
     """The mesh folder of a ground truth given as meshes (``SCENE/meshes/`` or ``SCENE/``), None
     for a Replica scene or a ScanNet scan."""
-    from pipeline.sources.ingest import is_replica
 
     if is_replica(scene) or _scannet_files(scene) is not None:
         return None
@@ -76,7 +79,6 @@ def scene_mesh(scene: Path):
     meshes, all of them (a ``background`` mesh included)."""
     import trimesh
 
-    from pipeline.sources.ingest import load_replica_mesh
 
     folder = _gt_folder(scene)
     if folder is not None:
@@ -104,9 +106,6 @@ def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], di
     if files is not None:
         return scannet_objects(*files)
 
-    from pipeline.engine.stage import Dropped
-    from pipeline.sources.ingest import IngestConfig, read_replica
-    from pipeline.stages.clean import CleanConfig, clean_arrays
 
     gt, left = {}, {}
     for obj, arrays in read_replica(scene, IngestConfig()):
@@ -153,7 +152,6 @@ def _read_scannet_mesh(path: Path):
 
 
 def _json(path: Path) -> dict:
-    from online.atomic import read_json
 
     return read_json(path)
 

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import importlib
 
+from pipeline.render.cameras import cameras_for
 from pipeline.render.render_config import BACKENDS, RenderConfig
 
 __all__ = ["BACKENDS", "RenderConfig", "render_views", "render_object"]
@@ -39,7 +40,6 @@ def render_views(mesh, K, T_world_cam, width: int, height: int, cfg: RenderConfi
 def render_object(mesh, cfg: RenderConfig, progress=None, uint8_color: bool = False):
     """The ``cfg.views`` seeded cameras around ``mesh`` (:func:`cameras.cameras_for`), rendered
     (:func:`render_views`)."""
-    from pipeline.render.cameras import cameras_for
 
     K, T = cameras_for(mesh, cfg)
     return render_views(mesh, K, T, cfg.resolution, cfg.resolution, cfg, progress, uint8_color)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from online.views import ViewSet, to_uint8
+from pipeline.render import kernels
 
 
 def check_cameras(K: np.ndarray, T_world_cam: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -108,7 +109,6 @@ class ViewBuffer:
         ``numpy_only``: the numpy version, same result)."""
         if not self.uint8:
             return
-        from pipeline.render import kernels
 
         if kernels.AVAILABLE and not numpy_only:
             kernels.quantize_hits(self._scratch, self.mask[i], self.color[i], self.background)

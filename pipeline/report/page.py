@@ -27,9 +27,17 @@ from string import Template
 
 import numpy as np
 
+from online.atomic import read_json, write_text
+from online.camera import intrinsics_from_fov, look_at
 from online.errors import InputError
 from online.ids import instance_number
+from online.library import Library, priorlib_version
+from online.raycast import render_mesh
+from pipeline.engine.dag import read_done
 from pipeline.engine.workdir import WorkDir
+from pipeline.evaluation.compare import METRIC_COLUMNS, _check_doc, compare, load_run
+from pipeline.evaluation.groundtruth import load_reconstructions
+from pipeline.evaluation.metrics import mesh_metrics
 from pipeline.report.plots import bar_chart, file_data_uri, img, line_plot, png_data_uri
 
 TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
@@ -68,7 +76,6 @@ def kind_of(path: Path) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    from online.atomic import write_text
 
     if args.out.suffix.lower() not in (".html", ".htm"):
         raise InputError(args.out, "the report is HTML: -o must end in .html")
@@ -108,7 +115,6 @@ def build_page(kinds: list[tuple[Path, str]], workdir: Path | None = None, size:
 
 
 def _version() -> str:
-    from online.library import priorlib_version
 
     return priorlib_version()
 
@@ -125,7 +131,6 @@ def _table(header: list[str], rows: list[list], cls: str = "") -> str:
 
 
 def _read_json(path: Path) -> dict | None:
-    from online.atomic import read_json
 
     return read_json(path, what=path.name) if path.is_file() else None
 
@@ -135,7 +140,6 @@ def _read_json(path: Path) -> dict | None:
 
 def library_section(path: Path, workdir: Path | None = None) -> str:
     """The section of a library file: a header, one card per object, the dropped instances."""
-    from online.library import Library
 
     work = workdir or WorkDir.for_library(path).root
     has_work = WorkDir(work).is_built()
@@ -215,8 +219,6 @@ def _mesh_vs_source(wd: WorkDir, oid: str, n_points: int = 5000) -> str:
     """The fit's preview mesh against the cleaned mesh, as one table cell."""
     import trimesh
 
-    from pipeline.engine.dag import read_done
-    from pipeline.evaluation.metrics import mesh_metrics
 
     pred, src = wd.stage(oid, "fit") / "mesh.ply", wd.stage(oid, "clean") / "mesh.ply"
     if not src.is_file():
@@ -254,7 +256,6 @@ def _dropped(work: Path) -> str:
 
 def map_section(path: Path, size: int = 160) -> str:
     """The section of a ``priorlib-map`` output."""
-    from pipeline.evaluation.groundtruth import load_reconstructions
 
     rep = _read_json(path / "report.json")
     meshes = load_reconstructions(path)
@@ -299,8 +300,6 @@ def turntable(mesh, size: int = 160, elevation: float = 30.0) -> np.ndarray:
     """(size, 4·size, 3) uint8: the mesh from :data:`TURNTABLE_AZIMUTHS` around its box centre,
     ``elevation`` degrees above the horizon, the bounding sphere filling the view; shaded by
     ``0.35 + 0.65 |n · d|`` (n the face normal of the hit, d the ray direction)."""
-    from online.camera import intrinsics_from_fov, look_at
-    from online.raycast import render_mesh
 
     v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
     col = _vertex_colors(mesh)
@@ -346,7 +345,6 @@ def _vertex_colors(mesh) -> np.ndarray:
 
 def eval_section(path: Path) -> str:
     """The section of a ``priorlib evaluate`` output: every protocol's table, the heat maps."""
-    from pipeline.evaluation.compare import METRIC_COLUMNS, _check_doc
 
     doc = _read_json(path / "metrics.json")
     _check_doc(path / "metrics.json", doc)
@@ -382,7 +380,6 @@ def eval_section(path: Path) -> str:
 
 def compare_section(runs: list[Path]) -> str:
     """``priorlib compare`` of the runs: per shared protocol the table and a bar chart."""
-    from pipeline.evaluation.compare import METRIC_COLUMNS, compare, load_run
 
     docs = [load_run(p) for p in runs]
     table = compare(docs)

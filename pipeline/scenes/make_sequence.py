@@ -23,7 +23,9 @@ import numpy as np
 
 from online.camera import camera_rays, look_at, scale_intrinsics
 from online.errors import InputError
+from online.raycast import OneSidedCaster
 from online.sequences import REPLICA_K, VMAP_BACKGROUND_CLASS_IDS, Frame, write_vmap_replica
+from pipeline.sources.ingest import load_replica_mesh
 
 
 @dataclass
@@ -48,8 +50,6 @@ class SequenceSpec:
 
 def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = None) -> dict:
     """Render the sequence (module docstring). Returns a summary (frames, size, objects seen)."""
-    from online.raycast import OneSidedCaster
-    from pipeline.sources.ingest import load_replica_mesh
 
     spec = spec or SequenceSpec()
     if not -90.0 < spec.elevation < 90.0:  # also refuses NaN

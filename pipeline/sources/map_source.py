@@ -18,6 +18,9 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.model.store import load_state
+from pipeline.engine.stage import ObjectInfo
+from pipeline.sources.base import IngestedObject
 
 
 def is_map_output(src: Path) -> bool:
@@ -28,9 +31,6 @@ def is_map_output(src: Path) -> bool:
 def read_map(src: Path, cfg):
     """One object per saved model (checked: a bad file is an InputError naming it). Yields
     (IngestedObject, {"model": (B,) uint8 file bytes})."""
-    from online.model.store import load_state
-    from pipeline.engine.stage import ObjectInfo
-    from pipeline.sources.base import IngestedObject
 
     dirs = sorted(p for p in (Path(src) / "models").iterdir() if p.is_dir())
     if not dirs:

@@ -13,6 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import atomic_path
 from online.errors import InputError
 
 _TYPES = {
@@ -216,7 +217,6 @@ def write_replica_ply(path: str | Path, vertices, colors, quads, object_id, id_d
 
     Args: vertices (V, 3) float; colors (V, 3) uint8; quads (F, 4) int; object_id (F,) int.
     """
-    from online.atomic import atomic_path
 
     vertices = np.asarray(vertices, np.float32)
     colors = np.asarray(colors, np.uint8)

@@ -37,6 +37,10 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.sequences import ScanNetSequence, VmapReplicaSequence, erode_object_depth
+from online.views import to_uint8
+from pipeline.engine.stage import ObjectInfo
+from pipeline.sources.base import IngestedObject
 
 
 @dataclass
@@ -84,7 +88,6 @@ def is_sequence(src: Path, cfg: SequenceIngestConfig) -> bool:
 
 def open_sequence(src: Path, cfg: SequenceIngestConfig):
     """The reader of :mod:`online.sequences` for ``src`` (as ``priorlib-map`` opens it)."""
-    from online.sequences import ScanNetSequence, VmapReplicaSequence
 
     src = Path(src)
     scannet = cfg.layout == "scannet" or (
@@ -109,7 +112,6 @@ def split_frame(frame, ignore_ids, min_pixels: int) -> Iterator[tuple[int, dict]
     """One frame's instances: ``(instance id, crop)`` for each id (but ``ignore_ids``) with at
     least ``min_pixels`` mask pixels with depth; crop = rect (x0, y0, x1, y1), colour (h, w, 3)
     uint8, depth (h, w) and mask (h, w) of the mask's bounding rectangle, zero off the mask."""
-    from online.views import to_uint8
 
     inst, depth = frame.instances, frame.depth
     for iid in np.unique(inst).tolist():
@@ -132,9 +134,6 @@ def read_sequence(src: Path, cfg):
     """Split a sequence per instance (module docstring). Yields (IngestedObject, arrays).
 
     ``cfg``: the :class:`pipeline.sources.ingest.IngestConfig` (its ``sequence`` section is used)."""
-    from online.sequences import erode_object_depth
-    from pipeline.engine.stage import ObjectInfo
-    from pipeline.sources.base import IngestedObject
 
     sc: SequenceIngestConfig = cfg.sequence
     seq = open_sequence(src, sc)

@@ -36,8 +36,9 @@ from pathlib import Path
 
 import numpy as np
 
-from online.atomic import write_text
+from online.atomic import write_bytes, write_text
 from pipeline.engine.stage import Dropped, Stage, StageContext
+from pipeline.sources.ingest import load_raw
 
 
 @dataclass
@@ -177,7 +178,6 @@ class CleanStage(Stage):
     main_output = "mesh.ply"
 
     def run(self, ctx: StageContext) -> dict:
-        from pipeline.sources.ingest import load_raw
 
         raw = load_raw(ctx.inputs["ingest"])
         mesh, rep = clean_arrays(raw["vertices"], raw["faces"], raw["colors"], ctx.config)
@@ -216,7 +216,6 @@ def recentre(mesh) -> np.ndarray | None:
 
 def write_clean_mesh(path: Path, mesh) -> None:
     """Binary PLY with vertex colours (uchar) and area-weighted vertex normals."""
-    from online.atomic import write_bytes
 
     mesh.vertex_normals  # noqa: B018 - computed (and cached) from the oriented faces
     write_bytes(path, mesh.export(file_type="ply", encoding="binary", vertex_normal=True))

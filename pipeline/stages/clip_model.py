@@ -26,6 +26,7 @@ import numpy as np
 
 from online.crop import Preprocess
 from online.errors import InputError, require
+from pipeline.engine.dag import file_digest
 
 TEST_MODEL = "test-tiny"
 """Model name of the small randomly initialised test encoder."""
@@ -305,6 +306,5 @@ def _weights_digest(path: str) -> str:
     open_clip downloaded)."""
     if not path or not Path(path).is_file():
         return ""
-    from pipeline.engine.dag import file_digest
 
     return file_digest(Path(path))

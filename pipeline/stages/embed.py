@@ -24,8 +24,10 @@ import numpy as np
 from online.atomic import read_json, write_text
 from online.crop import CropConfig, prepare_batch
 from online.errors import InputError
+from online.progress import progress
 from online.views import read_views
 from pipeline.engine.stage import Stage, StageContext
+from pipeline.stages.clip_model import NoWeightsError, load_clip
 
 EMBED_META = "embed.json"
 """Name of the stage's metadata file (always written)."""
@@ -115,7 +117,6 @@ class EmbedStage(Stage):
         }
 
     def run(self, ctx: StageContext) -> dict:
-        from pipeline.stages.clip_model import NoWeightsError, load_clip
 
         cfg: EmbedConfig = ctx.config
         views_path = Path(ctx.inputs["render"]) / "views.h5"
@@ -162,7 +163,6 @@ def embed_views_file(views_path: Path, model, cfg: EmbedConfig) -> tuple[np.ndar
     """Embed every view of a views file → ``(embeddings (V, D) float32, valid (V,) bool)``."""
     import h5py
 
-    from online.progress import progress
 
     try:
         with h5py.File(views_path, "r") as f:

@@ -15,7 +15,11 @@ from __future__ import annotations
 import json
 from dataclasses import dataclass, field
 
+from online.atomic import write_text
+from online.errors import InputError
 from online.model.config import FitConfig, ModelConfig
+from online.model.store import save_model
+from online.views import read_views
 from pipeline.engine.stage import Stage, StageContext
 
 
@@ -101,7 +105,6 @@ class FitStage(Stage):
     def run_batch(self, ctxs: list[StageContext]) -> list[dict]:
         """Fit the objects of ``ctxs`` together (:func:`online.model.fitting.fit_objects`: stacked
         models, one optimiser); each context gets its own outputs."""
-        from online.errors import InputError
         from online.model.fitting import fit_objects
 
         cfg: FitStageConfig = ctxs[0].config
@@ -118,8 +121,6 @@ class FitStage(Stage):
 
 def _read(ctx: StageContext):
     """The object's rendered views, checked."""
-    from online.errors import InputError
-    from online.views import read_views
 
     path = ctx.inputs["render"] / "views.h5"
     if not path.is_file():
@@ -132,8 +133,6 @@ def _read(ctx: StageContext):
 
 def _write(ctx: StageContext, res, cfg: FitStageConfig) -> dict:
     """Write one fitted object's outputs into ``ctx.out_dir``. Returns its summary."""
-    from online.atomic import write_text
-    from online.model.store import save_model
 
     save_model(
         ctx.out_dir / "model.safetensors",

@@ -30,7 +30,12 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import write_text
+from online.camera import backproject_depth
+from online.views import ViewSet, write_views
 from pipeline.engine.stage import Dropped, Stage, StageContext
+from pipeline.render.sheet import write_contact_sheet
+from pipeline.sources.sequence_source import frame_crop, load_track
 
 
 @dataclass
@@ -82,8 +87,6 @@ def union_rect(rects: np.ndarray, margin: float, hw: tuple[int, int]) -> tuple[i
 
 def track_views(track: dict, picks: np.ndarray, margin: float):
     """The :class:`online.views.ViewSet` of the chosen frames of a track, cut to one rectangle."""
-    from online.views import ViewSet
-    from pipeline.sources.sequence_source import frame_crop
 
     H, W = (int(v) for v in track["hw"])
     X0, Y0, X1, Y1 = union_rect(track["rects"][picks], margin, (H, W))
@@ -112,11 +115,6 @@ class FramesStage(Stage):
     main_output = "views.h5"
 
     def run(self, ctx: StageContext) -> dict:
-        from online.atomic import write_text
-        from online.camera import backproject_depth
-        from online.views import write_views
-        from pipeline.render.sheet import write_contact_sheet
-        from pipeline.sources.sequence_source import load_track
 
         cfg: FramesConfig = ctx.config
         raw = Path(ctx.inputs["ingest"])

@@ -23,6 +23,8 @@ from online.atomic import atomic_path, read_json
 from online.crop import CropConfig, thumbnail
 from online.errors import InputError
 from online.library import SCHEMA, SCHEMA_VERSION, priorlib_version
+from online.model.store import load_state
+from online.progress import progress
 from pipeline.engine.dag import file_digest
 from pipeline.engine.stage import GlobalStage, IndexEntry
 from pipeline.stages.embed import read_embed_output
@@ -52,7 +54,6 @@ def _np_default(o):
 
 def load_fit(path: Path) -> tuple[dict[str, np.ndarray], dict]:
     """``(tensors, meta)`` of a fit output's ``model.safetensors``."""
-    from online.model.store import load_state
 
     if not path.is_file():
         raise InputError(path, "missing: the fit stage output has no model.safetensors")
@@ -124,7 +125,6 @@ class IndexStage(GlobalStage):
     ) -> dict:
         import h5py
 
-        from online.progress import progress
 
         out_path = Path(out_path)
         entries = sorted(entries, key=lambda e: e.obj.id)

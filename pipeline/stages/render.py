@@ -6,8 +6,13 @@ import time
 
 import numpy as np
 
+from online.progress import progress
+from online.views import write_views
 from pipeline.engine.stage import Stage, StageContext
+from pipeline.render import render_object
+from pipeline.render.mesh import load_mesh
 from pipeline.render.render_config import BACKENDS, RenderConfig
+from pipeline.render.sheet import write_contact_sheet
 
 
 class RenderStage(Stage):
@@ -59,10 +64,6 @@ class RenderStage(Stage):
 
     def run(self, ctx: StageContext) -> dict:
         """Load and check the mesh (InputError before anything is written), render, write."""
-        from online.views import write_views
-        from pipeline.render import render_object
-        from pipeline.render.mesh import load_mesh
-        from pipeline.render.sheet import write_contact_sheet
 
         cfg: RenderConfig = ctx.config
         mesh = load_mesh(ctx.inputs["clean"] / "mesh.ply")
@@ -100,7 +101,6 @@ class _progress:
         self.total, self.desc = total, desc
 
     def __enter__(self):
-        from online.progress import progress
 
         self.bar = progress(total=self.total, desc=self.desc, unit="view", leave=False,
                             disable=None)  # fmt: skip

@@ -9,6 +9,10 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import write_text
+from online.model.keyframes import synthesize_keyframes
+from online.model.store import load_state, model_from_state
+from online.views import write_views
 from pipeline.engine.stage import Stage, StageContext
 
 
@@ -37,10 +41,6 @@ class SynthStage(Stage):
     main_output = "model.safetensors"
 
     def run(self, ctx: StageContext) -> dict:
-        from online.atomic import write_text
-        from online.model.keyframes import synthesize_keyframes
-        from online.model.store import load_state, model_from_state
-        from online.views import write_views
 
         cfg: SynthConfig = ctx.config
         raw = Path(ctx.inputs["ingest"])
