@@ -120,6 +120,10 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
                    metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
                    help="world box of the background model (a bound per scene, as vMAP's "
                    "configs); default: from its first observation, grown online")  # fmt: skip
+    p.add_argument("--background-kind", choices=["hashgrid", "vmap_mlp"], default=None,
+                   help="the background's model: hashgrid (default: the object model, larger "
+                   "tables) or vmap_mlp (vMAP's MLP with positional encoding, its rays and "
+                   "parameters: the paper's, set by workflows/paper-map*.yaml)")  # fmt: skip
     p.add_argument("--background-voxel", type=float, default=0.02,
                    help="background mesh voxel size in metres")  # fmt: skip
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
@@ -190,6 +194,8 @@ def _config(args):
     if args.background_box is not None:
         b = args.background_box
         cfg = replace(cfg, background_box=(tuple(b[:3]), tuple(b[3:])))
+    if args.background_kind is not None:
+        cfg = replace(cfg, background_kind=args.background_kind)
     return cfg
 
 
@@ -204,7 +210,8 @@ def _tsdf_config(args):
                     ("--steps-per-frame", args.steps_per_frame), ("--pause", args.pause),
                     ("--max-side", args.max_side),
                     ("--keep-cavities", args.keep_cavities or None),
-                    ("--background-box", args.background_box)):  # fmt: skip
+                    ("--background-box", args.background_box),
+                    ("--background-kind", args.background_kind)):  # fmt: skip
         if v is not None:
             raise InputError(None, f"{flag} is for --method neural, not {args.method}")
     if args.method == "tsdf-scene" and args.background:

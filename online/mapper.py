@@ -41,12 +41,20 @@ first learns the old one's occupancy and colour (``transfer_steps`` of
 :func:`online.model.transfer.transfer_model`; 0: from scratch); ``report["restarts"]`` counts
 these box updates.
 
-Background (``background=True``; the paper reuses vMAP's): the pixels of ``ignore_ids`` with
-depth feed one more track, id ``BACKGROUND``, with a larger model (``background_model``: 2^16
-entries per level) in a box given per scene (``background_box``, as vMAP's bound; pixels beyond
-it unused) or grown like an object's, keyframes every ``background_keyframe_every`` (50) frames,
-fitted in a stack of its own each step. Object pixels are neither surface nor empty space for
-it (the background goes on behind objects).
+Background (``background=True``): the pixels of ``ignore_ids`` with depth feed one more track,
+id ``BACKGROUND``, keyframes every ``background_keyframe_every`` (50) frames, with one of two
+models (``background_kind``):
+
+- ``hashgrid`` (default): the object model with 2^16 entries per level (``background_model``)
+  in a box given per scene (``background_box``; pixels beyond it unused) or grown like an
+  object's, fitted like an object in a stack of its own each step. Object pixels are neither
+  surface nor empty space for it (the background goes on behind objects).
+- ``vmap_mlp`` (the paper's: it "reuses vMAP's background model" and its parameters): vMAP's
+  MLP over a positional encoding, its rays, bins, loss and optimiser
+  (:mod:`online.model.background_mlp`, ``background_mlp``), ``iters_per_frame`` (20) AdamW
+  iterations per frame on rays drawn over whole images; object pixels are empty for it up to
+  their depth + 5 cm, as vMAP's "other" pixels. The box (given, or the bounds of every
+  background point seen) is only where it is meshed.
 
 Priors (paper §3.2): :meth:`ObjectMapper.add_prior` starts an object from a registered library
 model — its parameters, frame and box; observations are re-expressed in that frame — and
@@ -66,6 +74,7 @@ import numpy as np
 import torch
 
 from online.camera import backproject_depth, box_image_rect
+from online.model.background_mlp import BackgroundMLP, VmapBackgroundConfig
 from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
@@ -125,7 +134,18 @@ class MapperConfig:
     background_model: ModelConfig = field(
         default_factory=lambda: ModelConfig(log2_table_size=16, hidden=64)
     )
-    """The background's architecture: the object model with 2^16 entries per level (a room)."""
+    """The background's architecture with ``background_kind="hashgrid"``: the object model
+    with 2^16 entries per level (a room)."""
+    background_kind: Literal["hashgrid", "vmap_mlp"] = "hashgrid"
+    """The background's model. ``hashgrid``: ``background_model``, fitted like an object (its
+    rays, sampling, losses, ``steps_per_frame``); object pixels are neither surface nor empty
+    space for it. ``vmap_mlp`` (vMAP's, the paper's): o(p) = sigmoid(10 · MLP(γ(p / s))) with
+    γ vMAP's sines of 21 axes at 2^0 … 2^5 (:mod:`online.model.background_mlp`), vMAP's rays,
+    bins and loss, ``background_mlp.iters_per_frame`` AdamW iterations per frame; object pixels
+    are empty for it up to their depth + 5 cm (vMAP's other pixels)."""
+    background_mlp: VmapBackgroundConfig = field(default_factory=VmapBackgroundConfig)
+    """vMAP's background model and fit (``background_kind="vmap_mlp"``; vMAP's Replica values,
+    ScanNet: ``scale`` 10)."""
     pause: bool = False
     """Pause objects not observed in the current frame whose loss over their stored keyframes
     has stopped improving (module docstring, 4.); they resume when observed again. Off until
@@ -255,9 +275,14 @@ class ObjectMapper:
 
     def _observe_background(self, color, depth, instances, K, T_world_cam, rep, current) -> None:
         """The background's observation: pixels of ``ignore_ids`` with depth (inside the fixed
-        box, if any); the other pixels are neither surface nor empty space for it."""
+        box, if any); the other pixels are neither surface nor empty space for it. vMAP's
+        (``vmap_mlp``): the whole image, object pixels as its "other" pixels, the box only
+        where it is meshed."""
         bg = np.isin(instances, self.cfg.ignore_ids) & (depth > 0)
         pts = backproject_depth(np.where(bg, depth, 0.0), K, T_world_cam)
+        if self.cfg.background_kind == "vmap_mlp":
+            return self._observe_background_mlp(color, depth, instances, K, T_world_cam, pts,
+                                                rep, current)  # fmt: skip
         if self.cfg.background_box is not None:
             lo, hi = (np.asarray(b, np.float64) for b in self.cfg.background_box)
             inside = ((pts >= lo) & (pts <= hi)).all(1)
@@ -270,10 +295,44 @@ class ObjectMapper:
                           np.asarray(T_world_cam, np.float64), track.model)  # fmt: skip
         self._observe(track, view, self.cfg.background_keyframe_every, rep, current)
 
+    def _observe_background_mlp(self, color, depth, instances, K, T_world_cam, pts, rep,
+                                current) -> None:  # fmt: skip
+        """vMAP's background observation: the whole frame (``mask``: its background pixels),
+        when it has ``min_pixels`` background pixels with depth; the mesh box is the given
+        ``background_box`` or the bounds of every background point seen so far."""
+        if len(pts) < self.cfg.min_pixels:
+            return
+        t = self.tracks.get(BACKGROUND)
+        if t is None:
+            rep["new"].append(BACKGROUND)
+            model = BackgroundMLP(self.cfg.background_mlp, pts.min(0), pts.max(0),
+                                  seed=int(np.random.SeedSequence([self.cfg.seed, 2**32 - 1])
+                                           .generate_state(1)[0]))  # fmt: skip
+            t = self._start(BACKGROUND, model.to(self.device))
+        lo, hi = pts.min(0), pts.max(0)
+        if t.seen_box is not None:
+            lo, hi = np.minimum(lo, t.seen_box[0]), np.maximum(hi, t.seen_box[1])
+        t.seen_box = (lo, hi)
+        if self.cfg.background_box is not None:
+            t.model.box_min, t.model.box_max = (np.asarray(b, np.float64).copy()
+                                                for b in self.cfg.background_box)  # fmt: skip
+        else:
+            t.model.set_box(lo, hi)
+        view = ViewSet(color=to_uint8(np.asarray(color))[None],
+                       depth=np.asarray(depth, np.float32)[None],
+                       mask=np.isin(instances, self.cfg.ignore_ids)[None],
+                       K=np.asarray(K, np.float64)[None],
+                       T_world_cam=np.asarray(T_world_cam, np.float64)[None])  # fmt: skip
+        self._observe(t, view, self.cfg.background_keyframe_every, rep, current)
+
     def _observe(self, track: Track, view: ViewSet, every: int, rep: dict, current: dict) -> None:
-        """A track's observation this frame: its ray pool, and a keyframe on its first frame and
-        every ``every``-th."""
-        pool = self._pool(view, track.model.box_min, track.model.box_max)
+        """A track's observation this frame: its ray pool (vMAP's background: the view
+        itself, it draws from whole images), and a keyframe on its first frame and every
+        ``every``-th."""
+        if isinstance(track.model, BackgroundMLP):
+            pool = view
+        else:
+            pool = self._pool(view, track.model.box_min, track.model.box_max)
         current[track.id] = pool
         track.frames_seen += 1
         track.paused, track.unseen_losses = False, []
@@ -418,7 +477,10 @@ class ObjectMapper:
         for i in range(0, len(objs), max(1, b)):
             losses.update(self._optimise_stack(objs[i : i + max(1, b)], current))
         bg = [t for t in live if t.id == BACKGROUND]
-        losses.update(self._optimise_stack(bg, current) if bg else {})
+        if bg and isinstance(bg[0].model, BackgroundMLP):
+            losses.update(self._step_background_mlp(bg[0], current))
+        else:
+            losses.update(self._optimise_stack(bg, current) if bg else {})
         for t in live:
             if c.pause and t.id not in current and t.converged(c.pause_window, c.pause_tol):
                 t.paused = True
@@ -455,6 +517,22 @@ class ObjectMapper:
                 t.unseen_losses.extend(hist[:, k].tolist())
                 del t.unseen_losses[: -2 * self.cfg.pause_window]
         return {t.id: float(hist[-1, k]) for k, t in enumerate(tracks)}
+
+    def _step_background_mlp(self, t: Track, current: dict) -> dict[int, float]:
+        """vMAP's background: ``background_mlp.iters_per_frame`` iterations over its keyframes
+        and the current view (the newest last), as the pause criterion's history too."""
+        if self.cfg.steps_per_frame == 0:
+            return {}
+        views = [v for v, _ in t.keyframes]
+        cur = current.get(t.id)
+        if cur is not None and not any(v is cur for v in views):
+            views.append(cur)
+        hist = t.model.fit_frame(views, t.gen)
+        t.steps += len(hist)
+        if t.id not in current:
+            t.unseen_losses.extend(hist)
+            del t.unseen_losses[: -2 * self.cfg.pause_window]
+        return {t.id: hist[-1]}
 
     def _plan(self, tracks: list[Track], current: dict[int, RayPool]):
         """The per-step ray draw of a chunk of tracks (all with a prior, or all without):

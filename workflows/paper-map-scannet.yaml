@@ -1,11 +1,27 @@
 # The paper's mapper settings (supplementary §3; vMAP's where the paper reuses vMAP's), for
-#   priorlib-map SEQ -o OUT --config workflows/paper-map-scannet.yaml [--background --background-box ...]
-# ScanNet: as workflows/paper-map.yaml with the paper's σ = 10 cm for its noisy depth. Keys: online.mapper.MapperConfig.
+#   priorlib-map SEQ -o OUT --config workflows/paper-map-scannet.yaml [--background [--background-box ...]]
+# ScanNet: as workflows/paper-map.yaml with the paper's σ = 10 cm for its noisy depth and vMAP's
+# ScanNet background scale 10. Keys: online.mapper.MapperConfig.
 keyframe_every: 25          # vMAP: every 25th observation of an object ...
 keyframe_count: object      # ... counted per object, as vMAP (default: frames of the stream)
 max_keyframes: 20           # buffer of 20
 keyframe_prune: random      # vMAP: a random keyframe goes, never the two newest (default: the oldest but the first)
 background_keyframe_every: 50
+background_kind: vmap_mlp   # the paper "reuses vMAP's background model" (default: hashgrid)
+background_mlp:             # vMAP's background parameters (its config_*_vMAP.json)
+  hidden: 128               # hidden_feature_size_bg
+  n_unidir_funcs: 5         # sines at 2^0 .. 2^5 of 21 axes; 2^0 .. 2^3 to the occupancy
+  geometry_funcs: 3
+  scale: 10.0               # bg_scale of vMAP's ScanNet configs
+  lr: 1.0e-3                # AdamW on every parameter
+  weight_decay: 0.013
+  iters_per_frame: 20
+  rays: 1200                # n_per_optim_bg, over ...
+  window: 10                # ... window_size_bg views per iteration
+  n_bins_cam2surface: 5     # n_bins_cam2surface_bg
+  n_bins: 9
+  surface_eps: 0.1
+  other_eps: 0.05           # object pixels: empty up to depth + 5 cm
 steps_per_frame: 3
 keyframes_per_step: 6
 min_pixels: 100

@@ -1,5 +1,5 @@
 # The paper's mapper settings (supplementary §3; vMAP's where the paper reuses vMAP's), for
-#   priorlib-map SEQ -o OUT --config workflows/paper-map.yaml [--background --background-box ...]
+#   priorlib-map SEQ -o OUT --config workflows/paper-map.yaml [--background [--background-box ...]]
 # Replica. For ScanNet use workflows/paper-map-scannet.yaml (σ = 10 cm). Keys are
 # online.mapper.MapperConfig's (a run's config.yaml has them all); keys left out keep their
 # defaults. Mesh resolution and the evaluation protocols' mesh options are flags
@@ -9,6 +9,21 @@ keyframe_count: object      # ... counted per object, as vMAP (default: frames o
 max_keyframes: 20           # buffer of 20
 keyframe_prune: random      # vMAP: a random keyframe goes, never the two newest (default: the oldest but the first)
 background_keyframe_every: 50
+background_kind: vmap_mlp   # the paper "reuses vMAP's background model" (default: hashgrid)
+background_mlp:             # vMAP's background parameters (its config_*_vMAP.json)
+  hidden: 128               # hidden_feature_size_bg
+  n_unidir_funcs: 5         # sines at 2^0 .. 2^5 of 21 axes; 2^0 .. 2^3 to the occupancy
+  geometry_funcs: 3
+  scale: 5.0                # bg_scale (Replica; ScanNet: 10)
+  lr: 1.0e-3                # AdamW on every parameter
+  weight_decay: 0.013
+  iters_per_frame: 20
+  rays: 1200                # n_per_optim_bg, over ...
+  window: 10                # ... window_size_bg views per iteration
+  n_bins_cam2surface: 5     # n_bins_cam2surface_bg
+  n_bins: 9
+  surface_eps: 0.1
+  other_eps: 0.05           # object pixels: empty up to depth + 5 cm
 steps_per_frame: 3          # 3 optimisation steps per frame
 keyframes_per_step: 6       # 9600 rays among 6 keyframes per step
 min_pixels: 100             # frames whose mask has >= 100 pixels

@@ -72,3 +72,54 @@ def test_device_names_and_a_missing_gpu_exit_2(tmp_path, capsys):
     if not torch.cuda.is_available():
         assert main([str(tmp_path / "seq"), "-o", str(tmp_path / "o"), "--device", "cuda"]) == 2
         assert "sees no CUDA GPU" in capsys.readouterr().err
+
+
+def test_background_kind_flag_and_the_paper_profiles():
+    """``--background-kind`` picks the background's model; the paper profiles set vMAP's
+    (its Replica config's values; ScanNet: bg_scale 10) and the flag overrides them; the TSDF
+    methods refuse it."""
+    from pathlib import Path
+
+    from online.mapcmd import _config, build_parser
+    from online.model.background_mlp import VmapBackgroundConfig
+
+    wf = Path(__file__).parents[2] / "workflows"
+
+    def cfg(*flags):
+        return _config(build_parser().parse_args(["seq", "-o", "out", *flags]))
+
+    assert cfg().background_kind == "hashgrid"  # the default stays priorlib's
+    assert cfg("--background-kind", "vmap_mlp").background_kind == "vmap_mlp"
+    for name, scale in (("paper-map.yaml", 5.0), ("paper-map-scannet.yaml", 10.0)):
+        c = cfg("--config", str(wf / name))
+        assert c.background_kind == "vmap_mlp", name
+        b = c.background_mlp
+        assert (b.hidden, b.n_unidir_funcs, b.geometry_funcs, b.scale) == (128, 5, 3, scale)
+        assert (b.lr, b.weight_decay, b.iters_per_frame, b.rays, b.window) == (
+            1e-3, 0.013, 20, 1200, 10)  # fmt: skip
+        assert (b.n_bins_cam2surface, b.n_bins, b.surface_eps, b.other_eps) == (5, 9, 0.1, 0.05)
+        assert b == VmapBackgroundConfig(scale=scale)  # the defaults are vMAP's Replica values
+        assert c.background_keyframe_every == 50 and c.max_keyframes == 20
+        over = cfg("--config", str(wf / name), "--background-kind", "hashgrid")
+        assert over.background_kind == "hashgrid"
+
+
+def test_background_kind_is_for_the_neural_method(tmp_path, capsys):
+    import numpy as np
+
+    from online.sequence import write_vmap_replica
+
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
+    seq = tmp_path / "seq"
+    write_vmap_replica(seq, [(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
+                              K, np.eye(4))])  # fmt: skip
+    out = tmp_path / "o"
+    assert main([str(seq), "-o", str(out), "--method", "tsdf", "--background-kind", "vmap_mlp",
+                 "--quiet"]) == 2  # fmt: skip
+    assert "--background-kind is for --method neural, not tsdf" in capsys.readouterr().err
+    assert not out.exists()
+    bad = tmp_path / "cfg.yaml"
+    bad.write_text("background_kind: vmap_mlp\nbackground_mlp:\n  hidden: 0\n")
+    assert main([str(seq), "-o", str(out), "--config", str(bad), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cfg.yaml" in err and "hidden" in err and not out.exists()
