@@ -124,11 +124,13 @@ class MapperConfig:
     ignore_ids: tuple[int, ...] = (0,)
     """Instance ids that are not objects (no label, background)."""
     background: bool = False
-    """Also map the background — the pixels of ``ignore_ids`` — with one larger model, a track
-    of id ``BACKGROUND`` (the paper reuses vMAP's background model)."""
+    """Also map the background — the pixels of ``ignore_ids`` — with one more model
+    (``background_kind``), a track of id ``BACKGROUND``."""
     background_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
     """(min xyz, max xyz) world box of the background model (vMAP: a bound per scene); pixels
-    beyond it are not used. None: from its first observation, restarted when outgrown."""
+    beyond it are not used by the hash-grid background (vMAP's uses every pixel and is meshed
+    in this box). None: from its first observation, restarted when outgrown (vMAP's: the
+    bounds of every background point seen)."""
     background_keyframe_every: int = 50
     """Keyframe interval of the background (vMAP: 50)."""
     background_model: ModelConfig = field(
