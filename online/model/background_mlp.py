@@ -158,7 +158,8 @@ class BackgroundMLP(nn.Module):
         dims = {"fc1": (self.n_geometry, h), "fc2": (h, h), "fc3": (h + self.n_geometry, h),
                 "fc4": (h, h), "occ": (h, 1), "col1": (h + n_color, h), "col2": (h, 3)}  # fmt: skip
         for name, (a, b) in dims.items():
-            lin = nn.Linear(a, b)
+            with torch.random.fork_rng(devices=[]):  # nn.Linear's own init: global RNG untouched
+                lin = nn.Linear(a, b)
             with torch.no_grad():  # vMAP: xavier-normal weights, nn.Linear's uniform biases
                 lin.weight.normal_(0.0, math.sqrt(2.0 / (a + b)), generator=g)
                 lin.bias.uniform_(-1 / math.sqrt(a), 1 / math.sqrt(a), generator=g)

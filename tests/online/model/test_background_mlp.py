@@ -74,6 +74,21 @@ def test_the_parameter_count_is_the_hand_count_of_vmaps_widths():
     assert hand == 11363
 
 
+def test_the_seed_alone_sets_the_initialisation():
+    """Same seed, same parameters; another seed, others; the global torch RNG is untouched
+    (a background made mid-run changes no object's draw)."""
+    cfg = VmapBackgroundConfig(hidden=32)
+    torch.manual_seed(1)
+    before = torch.rand(3)
+    torch.manual_seed(1)
+    a, b, c = (BackgroundMLP(cfg, np.zeros(3), np.ones(3), seed=s) for s in (7, 7, 8))
+    assert torch.equal(torch.rand(3), before)
+    assert all(torch.equal(p, q) for p, q in zip(a.parameters(), b.parameters()))
+    assert not torch.equal(a.fc1.weight, c.fc1.weight)
+    # xavier-normal weights: std √(2 / (fan_in + fan_out)) = √(2 / (119 + 32)) for fc3 (h = 32)
+    assert float(a.fc3.weight.detach().std()) == pytest.approx(math.sqrt(2 / 151), rel=0.05)
+
+
 def test_bins_as_vmap_samples_them():
     """depth 2 m: a background pixel, an object pixel; and a pixel without depth. ε = 0.1,
     ε_o = 0.05: 5 stratified in [0, 1.9] (bin k: [0.38 k, 0.38 (k+1)]); then the background's
