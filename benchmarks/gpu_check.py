@@ -192,7 +192,7 @@ def scale_run(device: str, objects: int, frames: int, width: int, rays: int, ste
     spec = dict(objects=objects, frames=frames, width=width, rays=rays, steps=steps,
                 keyframe_every=10, shapes="ellipsoids", device=device, threads=2, seed=0)  # fmt: skip
     runs = {m: run({**spec, "method": m}) for m in ("pause", "no-pause")}
-    return {"runs": runs, "summary": summarise(runs)}
+    return {"runs": runs, "summary": summarise(runs["pause"], runs["no-pause"])}
 
 
 def main() -> None:

@@ -13,7 +13,9 @@ them (yaw swinging ± 20° every 100 frames, 60° horizontal field of view, ``--
 first fifth twice (they leave view, pause and are seen again).
 
 Runs, each in its own process one after the other (its peak RSS its own): the mapper with
-pausing (``MapperConfig.pause``), without, and object-level TSDF fusion (5 mm,
+pausing (``MapperConfig.pause``; one run per step budget B of ``--pause-steps``, named
+``pause-B``: an object out of view pauses once it has had B steps on its current keyframe
+set, :mod:`online.pausing`), without (``no-pause``), and object-level TSDF fusion (5 mm,
 :mod:`online.tsdf`). The mapper runs at ``--rays`` (256) rays per object and step and
 ``--steps`` (2) steps per frame, a keyframe every ``--keyframe-every`` (10) frames: small
 settings so that all three runs fit well under an hour on 2 shared CPU cores (the paper's
@@ -23,7 +25,12 @@ objects stepped and in view per frame, and the scene's mean accuracy / completio
 (:func:`online.evaluate.evaluate_objects`, 10k points per mesh, 5 mm meshes) under the
 **whole** protocol and the **seen** one (culled to what the frames saw, τ = 2 cm).
 
-    python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 192] [--rays 256] [--parallel]
+    python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 192] [--rays 256]
+        [--pause-steps 0,100,300] [--parallel] [--reuse]
+
+``--reuse`` takes a run from its part file (``mapper_scale.<run>.json``) only when every
+setting of the run (objects, frames, width, rays, steps, keyframe interval, shapes, device,
+threads, seed, budget) is the one asked for, and says which it reused.
 
 Prints a table, writes ``benchmarks/results/mapper_scale.json`` and a plot of per-frame time
 against frame index (``mapper_scale.png``).
@@ -191,9 +198,11 @@ def run(spec: dict) -> dict:
         from online.model.config import FitConfig
 
         fit = FitConfig(rays=spec["rays"], holdout_views=0, device=spec["device"])
+        pause = spec["method"].startswith("pause")
+        extra = {"pause_steps": spec["pause_steps"]} if "pause_steps" in spec else {}
         mapper = ObjectMapper(MapperConfig(steps_per_frame=spec["steps"], fit=fit,
                                            keyframe_every=spec["keyframe_every"],
-                                           pause=spec["method"] == "pause"))  # fmt: skip
+                                           pause=pause, **extra))  # fmt: skip
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     frame_s, cpu_s, stepped, in_view = [], [], [], []
@@ -219,7 +228,7 @@ def run(spec: dict) -> dict:
         out["peak_gpu_mb"] = torch.cuda.max_memory_allocated() / 2**20
     if spec["method"] != "tsdf":
         ts = mapper.tracks
-        out["steps"] = {str(k): t.steps for k, t in sorted(ts.items())}
+        out["object_steps"] = {str(k): t.steps for k, t in sorted(ts.items())}
         out["frames_paused"] = {str(k): t.frames_paused for k, t in sorted(ts.items())}
     try:
         _score(out, mapper, meshes, render, poses)
@@ -268,14 +277,15 @@ def _collect(spec: dict, proc, load: float, part: Path) -> dict:
     return out
 
 
-def summarise(runs: dict) -> dict:
-    """Speed-up of pausing and its quality against no pausing (the issue's test: total time
-    ≥ 4×; whole-object accuracy and completion within 5 % or 0.05 cm)."""
-    p, n = runs["pause"], runs["no-pause"]
+def summarise(p: dict, n: dict) -> dict:
+    """Speed-up of a pausing run ``p`` and its quality against the run without pausing ``n``
+    (the issue's test: total time ≥ 4×; whole-object accuracy and completion within 5 % or
+    0.05 cm)."""
     s = {"speedup_total": n["map_s"] / p["map_s"],
          "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
          "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
-         "mean_stepped": {k: float(np.mean(r["stepped"])) for k, r in runs.items()},
+         "mean_stepped": float(np.mean(p["stepped"])),
+         "mean_stepped_no_pause": float(np.mean(n["stepped"])),
          "mean_in_view": float(np.mean(p["in_view"]))}  # fmt: skip
     ok = min(s["speedup_total"], s["speedup_total_cpu"]) >= 4
     pm, nm = (r.get("whole", {}).get("mean", {}) for r in (p, n))
@@ -289,15 +299,29 @@ def summarise(runs: dict) -> dict:
         s[f"whole_{m}_within"] = bool(within)
         ok &= within
     if len(p["frame_s"]) > 2:  # per-frame time against objects in view / stepped
-        f = np.asarray(p["frame_s"])
-        s["corr_time_in_view"] = float(np.corrcoef(f, p["in_view"])[0, 1])
-        s["corr_time_stepped"] = float(np.corrcoef(f, p["stepped"])[0, 1])
+        f = np.asarray(p["frame_cpu_s"])
+        s["corr_cpu_time_in_view"] = float(np.corrcoef(f, p["in_view"])[0, 1])
+        s["corr_cpu_time_stepped"] = float(np.corrcoef(f, p["stepped"])[0, 1])
     s["meets_issue_13"] = bool(ok)
     return s
 
 
-def plot(runs: dict, path: Path) -> None:
-    """Per-frame seconds against frame index, one line per run (log scale), and the objects in
+def reusable(spec: dict, stored: dict) -> list[str]:
+    """The settings of ``spec`` that a stored run does not share (empty: reusable). Part files
+    written before the per-object step counts moved to ``object_steps`` hold those under
+    ``steps`` (a dict): their steps per frame are then not checked (the run's ``args`` say)."""
+    bad = []
+    for k, v in spec.items():
+        if k == "steps" and isinstance(stored.get(k), dict) and "object_steps" not in stored:
+            continue
+        if stored.get(k) != v:
+            bad.append(f"{k}: {stored.get(k)!r} != {v!r}")
+    return bad
+
+
+def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
+    """Per-frame seconds (``key``: CPU seconds, the measure that a shared machine's load
+    disturbs least) against frame index, one line per run (log scale), and the objects in
     view / stepped below (PIL; no plotting package needed)."""
     from PIL import Image, ImageDraw
 
@@ -305,8 +329,8 @@ def plot(runs: dict, path: Path) -> None:
     img = Image.new("RGB", (Wp, Hp), "white")
     d = ImageDraw.Draw(img)
     top_h = 360
-    n = max(len(r["frame_s"]) for r in runs.values())
-    allf = np.concatenate([np.asarray(r["frame_s"]) for r in runs.values()])
+    n = max(len(r[key]) for r in runs.values())
+    allf = np.concatenate([np.asarray(r[key]) for r in runs.values()])
     lo, hi = np.log10(max(allf.min(), 1e-4)), np.log10(allf.max())
     lo, hi = np.floor(lo), np.ceil(hi)
 
@@ -318,23 +342,27 @@ def plot(runs: dict, path: Path) -> None:
         y = xy(0, 10.0**e)[1]
         d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
         d.text((5, y - 6), f"{10.0**e:g} s", fill="black")
-    colours = {"pause": (200, 30, 30), "no-pause": (30, 60, 200), "tsdf": (40, 150, 40)}
+    shades = [((200, 30, 30), "red"), ((230, 140, 0), "orange"), ((150, 0, 150), "purple"),
+              ((120, 70, 20), "brown")]  # fmt: skip
+    pauses = [k for k in runs if k.startswith("pause")]
+    colours = {"no-pause": ((30, 60, 200), "blue"), "tsdf": ((40, 150, 40), "green"),
+               **{k: shades[i % len(shades)] for i, k in enumerate(pauses)}}  # fmt: skip
     for k, r in runs.items():
-        d.line([xy(i, v) for i, v in enumerate(r["frame_s"])], fill=colours.get(k, "black"))
-    d.text((L, 8), "seconds per frame (log) vs frame index: " + ", ".join(
-        f"{k} ({'red' if k == 'pause' else 'blue' if k == 'no-pause' else 'green'})"
-        for k in runs), fill="black")  # fmt: skip
+        d.line([xy(i, v) for i, v in enumerate(r[key])], fill=colours.get(k, ("black",))[0])
+    d.text((L, 8), f"{'CPU ' if key == 'frame_cpu_s' else ''}seconds per frame (log) vs frame "
+           f"index: " + ", ".join(f"{k} ({colours.get(k, (0, 'black'))[1]})" for k in runs),
+           fill="black")  # fmt: skip
     y0, h = T + top_h + 40, Hp - (T + top_h + 40) - B
-    m = max(max(r["stepped"]) for r in runs.values() if "steps" in r) or 1
-    d.text((L, y0 - 16), f"objects stepped per frame (pause red, no-pause blue), in view (grey); "
+    mapped = [k for k in runs if k != "tsdf"]
+    m = max((max(runs[k]["stepped"]) for k in mapped), default=1) or 1
+    d.text((L, y0 - 16), f"objects stepped per frame (colours as above), in view (grey); "
            f"0..{m}", fill="black")  # fmt: skip
-    for key, colour, src in (("in_view", (150, 150, 150), "pause"),
-                             ("stepped", colours["no-pause"], "no-pause"),
-                             ("stepped", colours["pause"], "pause")):  # fmt: skip
-        if src in runs:
-            v = runs[src][key]
-            d.line([(L + (Wp - L - R) * i / max(n - 1, 1), y0 + h * (1 - c / m))
-                    for i, c in enumerate(v)], fill=colour)  # fmt: skip
+    lines = [("in_view", (150, 150, 150), k) for k in mapped[:1]]
+    lines += [("stepped", colours.get(k, ("black",))[0], k) for k in mapped]
+    for what, colour, src in lines:
+        v = runs[src][what]
+        d.line([(L + (Wp - L - R) * i / max(n - 1, 1), y0 + h * (1 - c / m))
+                for i, c in enumerate(v)], fill=colour)  # fmt: skip
     d.text((L, Hp - 20), f"frame 0 .. {n - 1}", fill="black")
     img.save(path)
 
@@ -348,7 +376,11 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2, help="steps per frame")
     ap.add_argument("--keyframe-every", type=int, default=10, help="keyframe interval")
     ap.add_argument("--shapes", choices=["meshes", "ellipsoids"], default="meshes")
-    ap.add_argument("--methods", default="pause,no-pause,tsdf", help="runs, in this order")
+    ap.add_argument("--methods", default="pause,no-pause,tsdf",
+                    help="runs, in this order (pause: one per --pause-steps budget)")  # fmt: skip
+    ap.add_argument("--pause-steps", default="300",
+                    help="step budgets B of the pausing runs, comma-separated "
+                    "(MapperConfig.pause_steps)")  # fmt: skip
     ap.add_argument("--device", default="cpu", help="torch device of the mapper")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
@@ -359,34 +391,50 @@ def main() -> None:
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_scale.json"
     )
     ap.add_argument("--reuse", action="store_true",
-                    help="take a method's run from its part file (mapper_scale.<method>.json) "
-                    "when there is one, instead of running it again")  # fmt: skip
+                    help="take a run from its part file (mapper_scale.<run>.json) when its "
+                    "settings are the ones asked for, instead of running it again")  # fmt: skip
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
     spec = {k: v for k, v in vars(args).items()
-            if k not in ("out", "one", "methods", "parallel", "reuse")}  # fmt: skip
+            if k not in ("out", "one", "methods", "parallel", "reuse", "pause_steps")}  # fmt: skip
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    runs, todo = {}, [{**spec, "method": m} for m in args.methods.split(",")]
+    runs, todo = {}, []
+    for m in args.methods.split(","):
+        if m != "pause":
+            todo.append({**spec, "method": m})
+            continue
+        for b in (int(x) for x in args.pause_steps.split(",")):
+            todo.append({**spec, "method": f"pause-{b}", "pause_steps": b})
     part = lambda s: args.out.with_name(f"{args.out.stem}.{s['method']}.json")  # noqa: E731
-    if args.parallel:  # side by side: compare CPU seconds, not wall time
-        started = [(s, *_spawn(s)) for s in todo]
-        runs = {s["method"]: _collect(s, p, ld, part(s)) for s, p, ld in started}
-    else:
-        for s in todo:
-            if args.reuse and part(s).is_file():
-                runs[s["method"]] = json.loads(part(s).read_text())
-                print(f"{s['method']}: reused {part(s)}", file=sys.stderr)
+    fresh = []
+    for s in todo:
+        if args.reuse and part(s).is_file():
+            stored = json.loads(part(s).read_text())
+            bad = reusable(s, stored)
+            if not bad:
+                runs[s["method"]] = stored
+                print(f"{s['method']}: reused {part(s)} (measured at load "
+                      f"{stored.get('load_before', float('nan')):.1f})", file=sys.stderr)  # fmt: skip
                 continue
+            print(f"{s['method']}: not reusing {part(s)}: {'; '.join(bad)}", file=sys.stderr)
+        fresh.append(s)
+    if args.parallel:  # side by side: compare CPU seconds, not wall time
+        started = [(s, *_spawn(s)) for s in fresh]
+        runs.update({s["method"]: _collect(s, p, ld, part(s)) for s, p, ld in started})
+    else:
+        for s in fresh:
             runs[s["method"]] = _collect(s, *_spawn(s), part(s))
+    runs = {s["method"]: runs[s["method"]] for s in todo}  # in the order asked for
     doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
                        "python": sys.version},
            "args": {k: str(v) for k, v in vars(args).items()}, "runs": runs,
            "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
-    if "pause" in runs and "no-pause" in runs:
-        doc["summary"] = summarise(runs)
+    if "no-pause" in runs:
+        doc["summary"] = {k: summarise(r, runs["no-pause"]) for k, r in runs.items()
+                          if k.startswith("pause")}  # fmt: skip
     print_table(doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
@@ -409,15 +457,13 @@ def print_table(doc: dict) -> None:
               f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
               f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
               f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}")  # fmt: skip
-    s = doc.get("summary")
-    if s:
-        print(f"pausing: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
-              f"seconds), {s['speedup_median_frame']:.2f}× "
-              f"median frame; objects stepped per frame {s['mean_stepped']['pause']:.1f} vs "
-              f"{s['mean_stepped']['no-pause']:.1f} (in view {s['mean_in_view']:.1f}); whole "
-              f"acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f} cm, comp Δ "
-              f"{s.get('whole_completion_cm_delta', np.nan):+.3f} cm; meets issue 13: "
-              f"{s['meets_issue_13']}")  # fmt: skip
+    for k, s in doc.get("summary", {}).items():
+        print(f"{k}: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
+              f"seconds), {s['speedup_median_frame']:.2f}× median frame; objects stepped per "
+              f"frame {s['mean_stepped']:.1f} vs {s['mean_stepped_no_pause']:.1f} (in view "
+              f"{s['mean_in_view']:.1f}); whole acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f}"
+              f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; meets issue "
+              f"13: {s['meets_issue_13']}")  # fmt: skip
 
 
 if __name__ == "__main__":

@@ -21,17 +21,12 @@ K, ``T_world_cam`` — and:
    (``keyframes_per_step``, 6 views in all).
    Sampling, losses and learning rates are the library fit's (:mod:`online.model.fit`).
 4. **pausing** (``pause``; the paper's future work: "optimization can be paused after
-   converging on the currently stored keyframes"): an object not observed in a frame whose
-   loss has stopped improving is not stepped — no ray pools, no stacking, no optimiser state
-   touched. Criterion: over the steps it took since it was last observed (all of them drawn
-   from its stored keyframes), with L₁ the mean loss of the last ``pause_window`` steps and
-   L₀ the mean of the ``pause_window`` steps before them,
-
-       pause  ⇔  L₀ − L₁ < ``pause_tol`` · L₀    (relative improvement below the threshold).
-
-   It resumes the moment it is observed again (a new keyframe comes only with an observation,
-   a prior with :meth:`ObjectMapper.add_prior`, which also resumes it); its history restarts
-   then. ``Track.steps`` / ``Track.frames_paused`` count what it cost.
+   converging on the currently stored keyframes"): an object not observed in a frame that
+   has taken ``pause_steps`` (B) steps on its current keyframe set is not stepped — no ray
+   pools, no stacking, no optimiser state touched — until it is observed again
+   (:mod:`online.pausing`: with n the steps since its keyframe set last changed,
+   pause ⇔ n ≥ B, or optionally a loss plateau). ``Track.steps`` / ``Track.frames_paused``
+   count what it cost.
 
 Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
 (not detailed). Here a box is fixed while an object's observed points stay inside it; when more
@@ -70,6 +65,7 @@ from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayBatch, RayPool
+from online.pausing import PauseState
 from online.views import ViewSet, to_uint8
 
 __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
@@ -127,13 +123,19 @@ class MapperConfig:
     )
     """The background's architecture: the object model with 2^16 entries per level (a room)."""
     pause: bool = False
-    """Pause objects not observed in the current frame whose loss over their stored keyframes
-    has stopped improving (module docstring, 4.); they resume when observed again. Off until
-    ``benchmarks/mapper_scale.py`` has shown at scale that it costs no accuracy."""
+    """Pause objects not observed in the current frame once they have had ``pause_steps``
+    steps on their current keyframe set (:mod:`online.pausing`); they resume when observed
+    again. Off until ``benchmarks/mapper_scale.py`` shows at scale that it costs no accuracy."""
+    pause_steps: int = 300
+    """B of the pause criterion: an unobserved object pauses once n ≥ B, n = steps taken
+    since its keyframe set last changed (a keyframe, a box restart, a prior; steps in view
+    count). 0: it pauses the first frame it is not observed."""
     pause_window: int = 15
-    """N of the pause criterion: mean loss of the last N steps against the N before."""
-    pause_tol: float = 0.02
-    """Pause when the relative improvement of that mean, (L₀ − L₁) / L₀, is below this."""
+    """N of the optional plateau test: mean loss L₁ of the last N unobserved steps against
+    the mean L₀ of the N before."""
+    pause_tol: float = 0.0
+    """Also pause when L₀ − L₁ < ``pause_tol`` · L₀ (after at least 2 N unobserved steps);
+    0 (default): the budget alone (the loss is too noisy at few rays, :mod:`online.pausing`)."""
     seed: int = 0
     """Seed of the models' initialisation and of the ray sampling."""
     fill_cavities: bool = True
@@ -172,19 +174,8 @@ class Track:
     """Optimisation steps taken (all, box restarts and priors included)."""
     frames_paused: int = 0
     """Frames in which it had keyframes but was paused (not stepped)."""
-    paused: bool = False
-    """Paused now: not stepped until observed again."""
-    unseen_losses: list[float] = field(default_factory=list)
-    """Losses of the steps since it was last observed (the pause criterion's history)."""
-
-    def converged(self, window: int, tol: float) -> bool:
-        """L₀ − L₁ < tol · L₀ over the last 2 ``window`` unobserved steps (module docstring)."""
-        h = self.unseen_losses
-        if len(h) < 2 * window:
-            return False
-        l0 = float(np.mean(h[-2 * window : -window]))
-        l1 = float(np.mean(h[-window:]))
-        return l0 - l1 < tol * l0
+    pausing: PauseState = field(default_factory=PauseState)
+    """Its pause criterion's state (:mod:`online.pausing`)."""
 
 
 class ObjectMapper:
@@ -197,9 +188,9 @@ class ObjectMapper:
                c.background_keyframe_every) < 1:  # fmt: skip
             raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
                              f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
-        if c.pause_window < 1 or not c.pause_tol >= 0:
-            raise ValueError(f"pause_window must be >= 1 and pause_tol >= 0, got "
-                             f"{c.pause_window}, {c.pause_tol}")  # fmt: skip
+        if c.pause_window < 1 or not c.pause_tol >= 0 or c.pause_steps < 0:
+            raise ValueError(f"pause_window must be >= 1, pause_tol >= 0 and pause_steps >= 0, "
+                             f"got {c.pause_window}, {c.pause_tol}, {c.pause_steps}")  # fmt: skip
         if (
             min(c.steps_per_frame, c.transfer_steps, c.batch) < 0
             or c.min_pixels < 1
@@ -276,12 +267,13 @@ class ObjectMapper:
         pool = self._pool(view, track.model.box_min, track.model.box_max)
         current[track.id] = pool
         track.frames_seen += 1
-        track.paused, track.unseen_losses = False, []
+        track.pausing.observed()
         rep["observed"].append(track.id)
         k = track.frames_seen - 1  # this observation's number for the track
         count = k if self.cfg.keyframe_count == "object" else self.frame
         if k == 0 or count % every == 0:
             self._add_keyframe(track, view, pool)
+            track.pausing.new_keyframes()
             rep["keyframes"].append(track.id)
 
     def _pool(self, view: ViewSet, lo: np.ndarray, hi: np.ndarray) -> RayPool:
@@ -324,6 +316,7 @@ class ObjectMapper:
             lo, hi = t.model.box_min, t.model.box_max
             t.keyframes = [(v, self._pool(v, lo, hi)) for v, _ in t.keyframes]
             t.restarts += 1
+            t.pausing.new_keyframes()
             rep["restarts"].append(iid)
         return t
 
@@ -377,7 +370,7 @@ class ObjectMapper:
         t = self.tracks.get(iid) or self._start(iid, prior)
         move = np.linalg.inv(T) @ np.linalg.inv(t.T_model_world)  # old model frame → the prior's
         t.model, t.opt, t.T_model_world = prior, ObjectOptState(), np.linalg.inv(T)
-        t.paused, t.unseen_losses = False, []
+        t.pausing.new_keyframes()
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
         t.keyframes = [(v, self._pool(v, lo, hi)) for v in views]
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
@@ -402,14 +395,14 @@ class ObjectMapper:
         """``steps_per_frame`` steps of every tracked object but the paused: objects with a
         prior first, then the others (two slices of one stack, gradients of both before the
         one optimiser step); the background (another architecture) in a stack of its own.
-        Then the unobserved ones that have converged are paused (module docstring, 4.)."""
+        Then the unobserved ones that are due are paused (:mod:`online.pausing`)."""
         live = [t for t in self.tracks.values() if t.keyframes or t.id in current]
         c = self.cfg
         for t in live:
-            if t.paused and t.id not in current:
+            if t.pausing.paused and t.id not in current:
                 t.frames_paused += 1
                 rep["paused"].append(t.id)
-        live = [t for t in live if not (t.paused and t.id not in current)]
+        live = [t for t in live if not (t.pausing.paused and t.id not in current)]
         rep["stepped"] = [t.id for t in live] if c.steps_per_frame else []
         objs = [t for t in live if t.id != BACKGROUND]
         objs = [t for t in objs if t.synthetic] + [t for t in objs if not t.synthetic]
@@ -420,8 +413,8 @@ class ObjectMapper:
         bg = [t for t in live if t.id == BACKGROUND]
         losses.update(self._optimise_stack(bg, current) if bg else {})
         for t in live:
-            if c.pause and t.id not in current and t.converged(c.pause_window, c.pause_tol):
-                t.paused = True
+            if c.pause and t.id not in current:
+                t.pausing.paused = t.pausing.due(c.pause_steps, c.pause_window, c.pause_tol)
         return losses
 
     def _optimise_stack(self, tracks: list[Track], current: dict[int, RayPool]):
@@ -451,9 +444,7 @@ class ObjectMapper:
         hist = torch.stack(per_step).cpu().numpy()  # (steps, objects)
         for k, t in enumerate(tracks):
             t.steps += len(hist)
-            if t.id not in current:
-                t.unseen_losses.extend(hist[:, k].tolist())
-                del t.unseen_losses[: -2 * self.cfg.pause_window]
+            t.pausing.record(hist[:, k].tolist(), t.id in current, self.cfg.pause_window)
         return {t.id: float(hist[-1, k]) for k, t in enumerate(tracks)}
 
     def _plan(self, tracks: list[Track], current: dict[int, RayPool]):

@@ -69,7 +69,7 @@ def test_scale_run_on_the_ellipsoid_walk_without_open3d():
     p, n = sc["runs"]["pause"], sc["runs"]["no-pause"]
     assert len(p["frame_s"]) == len(n["frame_s"]) == 6 and p["in_view"] == n["in_view"]
     assert all(a <= b for a, b in zip(p["stepped"], n["stepped"]))
-    assert sum(n["steps"].values()) == 2 * sum(n["stepped"])  # 2 steps per stepped object, frame
+    assert sum(n["object_steps"].values()) == 2 * sum(n["stepped"])  # 2 steps per stepped object, frame
     assert sum(p["in_view"]) > 0 and "score_error" not in p
     for r in (p, n):  # scored: every ground-truth object is either scored or missing
         assert r["whole"]["n_objects"] + len(r["whole"]["missing"]) == 3

@@ -6,6 +6,7 @@ apart, seen by a camera circling them at 30° elevation; instance ids are 1 + th
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -485,34 +486,64 @@ def _hide(frame, iid: int):
     return color, np.where(gone, 0.0, depth), np.where(gone, 0, inst), K, T
 
 
-def test_pause_criterion_on_worked_histories():
+def test_pause_plateau_on_worked_histories():
     """L₀ − L₁ < tol · L₀ over two windows of the unobserved steps' losses."""
-    from online.mapper import Track
+    from online.pausing import plateau
 
-    t = Track(1, None, None, [], 0, None, None)
-    t.unseen_losses = [1.0] * 5
-    assert not t.converged(3, 0.02)  # fewer than 2 N steps: never
-    t.unseen_losses = [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]  # L₀ = 5, L₁ = 2: improving by 60 %
-    assert not t.converged(3, 0.02) and t.converged(3, 0.7)  # 3 < 0.7 · 5
-    t.unseen_losses = [1.0, 1.1, 0.9, 1.0, 0.99, 1.0]  # L₀ = 1, L₁ = 0.9967: 0.3 % better
-    assert t.converged(3, 0.02) and not t.converged(3, 0.001)
-    t.unseen_losses = [1.0, 1.0, 1.0, 1.2, 1.2, 1.2]  # worse: converged at any tolerance
-    assert t.converged(3, 0.0)
+    assert not plateau([1.0] * 5, 3, 0.02)  # fewer than 2 N steps: never
+    h = [6.0, 5.0, 4.0, 3.0, 2.0, 1.0]  # L₀ = 5, L₁ = 2: improving by 60 %
+    assert not plateau(h, 3, 0.02) and plateau(h, 3, 0.7)  # 3 < 0.7 · 5
+    h = [1.0, 1.1, 0.9, 1.0, 0.99, 1.0]  # L₀ = 1, L₁ = 0.9967: 0.3 % better
+    assert plateau(h, 3, 0.02) and not plateau(h, 3, 0.001)
+    assert plateau([1.0, 1.0, 1.0, 1.2, 1.2, 1.2], 3, 0.0)  # worse: at any tolerance
+    assert plateau([9.0, 9.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0], 3, 0.02)  # the last 2 N only
 
 
-def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeypatch):
-    """Object 2 leaves view for frames 6–13. With N = 3 and a tolerance every history meets
-    (pause_tol = 1: L₀ − L₁ < L₀ for positive losses), it is stepped unobserved in frames 6
-    and 7 (3 + 3 = 2 N steps on its keyframes), then paused in frames 8–13 — out of the stacked
-    step, its model and optimiser untouched — and stepped again from frame 14, when seen.
-    Object 1, always in view, is never paused. Without pausing, object 2 is stepped throughout."""
+def test_pause_budget_counts_steps_on_the_keyframe_set():
+    """n counts every step (observed or not) since the keyframe set last changed; due once
+    n ≥ B; a keyframe (or restart, prior) sets n to 0 and resumes; the plateau only with
+    tol > 0."""
+    from online.pausing import PauseState
+
+    p = PauseState()
+    p.record([1.0, 1.0, 1.0], observed=True, window=3)  # in view: n = 3, no unobserved loss
+    assert (p.steps_on_keyframes, p.unseen_losses) == (3, [])
+    p.record([1.0] * 3, observed=False, window=3)  # n = 6
+    assert not p.due(7, 3, 0.0) and p.due(6, 3, 0.0) and p.due(0, 3, 0.0)
+    p.record([1.0] * 3, observed=False, window=3)  # 2 N flat unobserved losses
+    assert p.due(100, 3, 0.02) and not p.due(100, 3, 0.0)  # plateau: only with tol > 0
+    p.record([5.0, 4.0, 3.0, 2.0], observed=False, window=3)  # only the last 2 N kept
+    assert p.unseen_losses == [1.0, 1.0, 5.0, 4.0, 3.0, 2.0] and p.steps_on_keyframes == 13
+    p.paused = True
+    p.observed()  # seen again: resumes, fresh history, n kept (same keyframes)
+    assert (p.paused, p.unseen_losses, p.steps_on_keyframes) == (False, [], 13)
+    p.paused = True
+    p.new_keyframes()
+    assert (p.paused, p.unseen_losses, p.steps_on_keyframes) == (False, [], 0)
+
+
+@pytest.mark.parametrize(
+    "budget, window, tol, first",
+    [(12, 15, 0.0, 8), (9, 15, 0.0, 7), (1000, 3, 1.0, 8)],
+    ids=["budget-12", "budget-9", "plateau"],
+)
+def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeypatch, budget,
+                                                                  window, tol, first):  # fmt: skip
+    """Object 2 leaves view for frames 6–13 (3 steps per frame, keyframes every 4th frame:
+    its last one at frame 4). Budget B: n = 3 (frame 4) + 3 (frame 5) + 3 (frame 6) = 9
+    after frame 6, 12 after frame 7, so with B = 12 it is paused in frames 8–13, with B = 9
+    in 7–13. Plateau instead (B out of reach, N = 3, a tolerance every history meets:
+    pause_tol = 1, L₀ − L₁ < L₀ for positive losses): due after 2 N = 6 unobserved steps,
+    after frame 7. Paused: out of the stacked step, its model and optimiser untouched; it is
+    stepped again from frame 14, when seen. Object 1, always in view, is never paused.
+    Without pausing, object 2 is stepped throughout."""
     from online.model.field import ObjectModel
 
     _, frames = scene
     seq = [f if not 6 <= i < 14 else _hide(f, 2) for i, f in enumerate(frames[:16])]
     fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
-    cfg = MapperConfig(keyframe_every=4, fit=fit, batch=2, pause=True, pause_window=3,
-                       pause_tol=1.0)  # fmt: skip
+    cfg = MapperConfig(keyframe_every=4, fit=fit, batch=2, pause=True, pause_steps=budget,
+                       pause_window=window, pause_tol=tol)  # fmt: skip
     stacked: list[int] = []
     real_stack = ObjectModel.stack
     monkeypatch.setattr(ObjectModel, "stack",
@@ -523,19 +554,23 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
         stacked.clear()
         reps.append(mapper.add_frame(*f))
         params[i] = {k: v.clone() for k, v in mapper.tracks[2].model.state_dict().items()}
-        assert stacked == ([1] if 8 <= i < 14 else [2]), (i, stacked)
-    assert [r["frame"] for r in reps if 2 in r["paused"]] == list(range(8, 14))
-    assert all(r["stepped"] == [1, 2] for i, r in enumerate(reps) if not 8 <= i < 14)
-    assert all(r["stepped"] == [1] and 2 not in r["loss"] for r in reps[8:14])
+        assert stacked == ([1] if first <= i < 14 else [2]), (i, stacked)
+    assert [r["frame"] for r in reps if 2 in r["paused"]] == list(range(first, 14))
+    assert all(r["stepped"] == [1, 2] for i, r in enumerate(reps) if not first <= i < 14)
+    assert all(r["stepped"] == [1] and 2 not in r["loss"] for r in reps[first:14])
     t1, t2 = mapper.tracks[1], mapper.tracks[2]
+    n_paused = 14 - first
     assert (t1.steps, t1.frames_paused) == (16 * 3, 0)
-    assert (t2.steps, t2.frames_paused, t2.opt.step) == ((16 - 6) * 3, 6, (16 - 6) * 3)
-    for k in params[7]:  # paused: bit for bit the model of frame 7, changed again at frame 14
-        for i in range(8, 14):
-            torch.testing.assert_close(params[i][k], params[7][k], rtol=0, atol=0)
+    assert (t2.steps, t2.frames_paused, t2.opt.step) == ((16 - n_paused) * 3, n_paused,
+                                                         (16 - n_paused) * 3)  # fmt: skip
+    for k in params[first - 1]:  # paused: bit for bit the model of the frame before
+        for i in range(first, 14):
+            torch.testing.assert_close(params[i][k], params[first - 1][k], rtol=0, atol=0)
     assert any(not torch.equal(params[14][k], params[13][k]) for k in params[14])
-    off = ObjectMapper(MapperConfig(keyframe_every=4, fit=fit, pause_window=3, pause_tol=1.0))
+    off = ObjectMapper(replace(cfg, pause=False))
     assert all(off.add_frame(*f)["paused"] == [] for f in seq)
     assert off.tracks[2].steps == 16 * 3
     with pytest.raises(ValueError, match="pause_window"):
         ObjectMapper(MapperConfig(pause_window=0))
+    with pytest.raises(ValueError, match="pause_steps"):
+        ObjectMapper(MapperConfig(pause_steps=-1))
