@@ -100,8 +100,8 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
     p.add_argument("--pause", action=argparse.BooleanOptionalAction, default=None,
-                   help="pause converged objects out of view until seen again (default: off, "
-                   "MapperConfig.pause)")  # fmt: skip
+                   help="pause objects out of view once they have had MapperConfig.pause_steps "
+                   "steps on their keyframes, until seen again (default: off, MapperConfig.pause)")  # fmt: skip
     g = p.add_mutually_exclusive_group()
     g.add_argument("--voxel", type=float, default=None,
                    help="mesh voxel size in metres (0.005; tsdf-scene: 0.01)")  # fmt: skip
