@@ -150,7 +150,7 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
         a = 2 * np.pi * i / max(n_frames, 1)
         eye = centre + dist * np.array([np.cos(a) * 0.87, np.sin(a) * 0.87, 0.5])
         T = look_at(eye, centre)
-        frames.append((*ellipsoid_frame(ells, K, T, size, H), K, T))
+        frames.append(ellipsoid_frame(ells, K, T, size, H))
     fit = FitConfig(holdout_views=0, device=device)
 
     def per_frame(ignore) -> float:
@@ -192,7 +192,7 @@ def scale_run(device: str, objects: int, frames: int, width: int, rays: int, ste
     spec = dict(objects=objects, frames=frames, width=width, rays=rays, steps=steps,
                 keyframe_every=10, shapes="ellipsoids", device=device, threads=2, seed=0)  # fmt: skip
     runs = {m: run({**spec, "method": m}) for m in ("pause", "no-pause")}
-    return {"runs": runs, "summary": summarise(runs)}
+    return {"runs": runs, "summary": summarise(runs["pause"], runs["no-pause"])}
 
 
 def main() -> None:

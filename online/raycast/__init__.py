@@ -23,6 +23,7 @@ __all__ = [
     "EPS_REL",
     "MAX_PASSES",
     "OneSidedCaster",
+    "SceneRenderer",
     "ellipsoid_frame",
     "ellipsoid_views",
     "pattern_colors",

@@ -2,7 +2,7 @@
 
 :func:`render_mesh` renders one mesh from given cameras (exact z-depth, vertex colours
 interpolated barycentrically, unlit); :func:`raycast_views` from cameras on a sphere around it;
-:func:`scene_frames` renders several meshes as mapping frames with instance ids (mesh k → id
+:class:`SceneRenderer` (:func:`scene_frames`) renders several meshes as mapping frames with instance ids (mesh k → id
 k + 1). :func:`pattern_colors` is a smooth colour field for meshes without colours.
 """
 
@@ -16,7 +16,7 @@ from online.sequences.frame import Frame
 from online.shapes import check_shape
 from online.views import ViewSet
 
-__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "scene_frames"]
+__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "SceneRenderer", "scene_frames"]
 
 
 def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
@@ -110,36 +110,45 @@ def render_mesh(
     )
 
 
-def scene_frames(meshes, K: np.ndarray, poses: np.ndarray, width: int, height: int,
-                 colors=None) -> list[Frame]:  # fmt: skip
-    """Mapping frames of several meshes seen together: per pixel the nearest front face
-    (:class:`OneSidedCaster` over all of them), its colour, z-depth and instance id k + 1 for
-    mesh k (0: nothing).
+class SceneRenderer:
+    """Several meshes seen together, as mapping frames: per pixel the nearest front face
+    (:class:`OneSidedCaster` over all of them, built once), its colour, z-depth and instance
+    id k + 1 for mesh k (0: nothing).
 
     Args: meshes: objects with ``vertices`` (V, 3) and ``faces`` (F, 3) (trimesh meshes, say);
-    K (3, 3); poses (N, 4, 4) ``T_world_cam``; colors: one (V, 3) array in [0, 1] per mesh
-    (default :func:`pattern_colors` of its vertices). Returns N :class:`Frame`.
+    colors: one (V, 3) array in [0, 1] per mesh (default :func:`pattern_colors` of its
+    vertices).
     """
-    check_shape(poses, ("N", 4, 4), "poses")
-    verts = [np.asarray(m.vertices, np.float64) for m in meshes]
-    cols = colors or [pattern_colors(v) for v in verts]
-    base = np.cumsum([0] + [len(v) for v in verts])
-    faces = np.concatenate([np.asarray(m.faces, np.int64) + b for m, b in zip(meshes, base)])
-    owner = np.concatenate([np.full(len(m.faces), k + 1) for k, m in enumerate(meshes)])
-    caster = OneSidedCaster(np.concatenate(verts), faces)
-    tri_col = np.concatenate([np.asarray(c, np.float32) for c in cols])[caster.faces]
-    frames = []
-    for T in np.asarray(poses, np.float64):
+
+    def __init__(self, meshes, colors=None):
+        verts = [np.asarray(m.vertices, np.float64) for m in meshes]
+        cols = colors or [pattern_colors(v) for v in verts]
+        base = np.cumsum([0] + [len(v) for v in verts])
+        faces = np.concatenate([np.asarray(m.faces, np.int64) + b for m, b in zip(meshes, base)])
+        self.owner = np.concatenate([np.full(len(m.faces), k + 1) for k, m in enumerate(meshes)])
+        self.caster = OneSidedCaster(np.concatenate(verts), faces)
+        self.tri_col = np.concatenate([np.asarray(c, np.float32) for c in cols])[self.caster.faces]
+
+    def frame(self, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int) -> Frame:
+        """The frame seen by camera K (3, 3), T_world_cam (4, 4), width × height pixels."""
+        T = np.asarray(check_shape(T_world_cam, (4, 4), "T_world_cam"), np.float64)
         o, d = camera_rays(K, T, width, height)
-        t, prim, uv = caster.trace_world(o, d)
+        t, prim, uv = self.caster.trace_world(o, d)
         hit = prim >= 0
         color = np.zeros((len(t), 3), np.float32)
-        color[hit] = _interpolate(tri_col[prim[hit]], uv[hit])
+        color[hit] = _interpolate(self.tri_col[prim[hit]], uv[hit])
         depth = np.where(hit, t, 0.0).astype(np.float32)
-        inst = np.where(hit, owner[np.maximum(prim, 0)], 0)
-        frames.append(Frame(color.reshape(height, width, 3), depth.reshape(height, width),
-                            inst.reshape(height, width), np.asarray(K, np.float64), T))  # fmt: skip
-    return frames
+        inst = np.where(hit, self.owner[np.maximum(prim, 0)], 0)
+        return Frame(color.reshape(height, width, 3), depth.reshape(height, width),
+                     inst.reshape(height, width), np.asarray(K, np.float64), T)  # fmt: skip
+
+
+def scene_frames(meshes, K: np.ndarray, poses: np.ndarray, width: int, height: int,
+                 colors=None) -> list[Frame]:  # fmt: skip
+    """:meth:`SceneRenderer.frame` for each of poses (N, 4, 4) ``T_world_cam``."""
+    check_shape(poses, ("N", 4, 4), "poses")
+    scene = SceneRenderer(meshes, colors)
+    return [scene.frame(K, T, width, height) for T in np.asarray(poses, np.float64)]
 
 
 def _interpolate(tri_values: np.ndarray, uv: np.ndarray) -> np.ndarray:
