@@ -37,7 +37,8 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
     back-projected from ``n_views`` views synthesized at its fit poses), accepted when the ICP
     fitness ≥ 0.8 and ≥ 90 % of the prior's points, moved into the scene, fall inside the mask
-    and not in front of the depth (2 cm). ``points`` (M, 3): the prior's points in its frame
+    (within ``reg.mask_pixels`` pixels) and not in front of the depth (2 cm). ``points``
+    (M, 3): the prior's points in its frame
     when already rendered so (e.g. cached by :class:`online.geometry_retrieval.GeometrySearch`).
 
     Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4) (None when nothing to register).
@@ -61,7 +62,7 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
     T = np.linalg.inv(res.T_target_source)  # library frame → scene
     moved = pts @ T[:3, :3].T + T[:3, 3]
-    ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance)
+    ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance, reg.mask_pixels)
     ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
     return {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T}
 

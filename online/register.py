@@ -5,6 +5,14 @@ Paper §3.2: FPFH features, RANSAC and point-to-plane ICP from Open3D; a pose is
 camera, fall inside the object's mask with a depth not in front of the measured depth by more
 than 2 cm. The recipe and its defaults are Open3D's documented ones (``docs``: voxel v,
 normals radius 2v, FPFH radius 5v, RANSAC distance 1.5v, ICP distance 0.4v).
+
+The paper does not say how a point is looked up in the mask; :func:`reprojection_ratio` takes
+the mask pixels within ``mask_pixels`` (1) of the point's nearest pixel, as the mask is only
+known at pixel centres: a point on the object's true silhouette rounds to a pixel outside the
+mask half the time. At the paper's resolutions (Replica 1200 × 680, objects at 1–3 m, a few
+mm per pixel) that band holds a negligible share of the points; in the demo's 480 px frames
+from ~5 m (2 cm per pixel) the ground-truth mesh's own surface points, at the true pose,
+pass the nearest-pixel lookup for only 65–98 % (docs/mapper.md), so a perfect prior would be rejected.
 """
 
 from __future__ import annotations
@@ -28,6 +36,10 @@ class RegistrationConfig:
     """Minimum fraction of reprojected points inside the mask and not in front of the depth."""
     depth_tolerance: float = 0.02
     """Tolerance (metres) of the reprojection depth test."""
+    mask_pixels: int = 1
+    """Pixel tolerance of the reprojection mask lookup (:func:`reprojection_ratio`): a point
+    passes when a mask pixel within this many pixels (Chebyshev) of its nearest pixel holds a
+    depth it is not in front of (0: the nearest pixel only)."""
     ransac_iterations: int = 100000
     """RANSAC max iterations."""
     ransac_confidence: float = 0.999
@@ -110,28 +122,41 @@ def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | N
 
 
 def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
-                       T_world_cam: np.ndarray, tolerance: float = 0.02) -> float:  # fmt: skip
-    """Fraction of points that project inside ``mask`` with z ≥ D(u, v) − tolerance.
+                       T_world_cam: np.ndarray, tolerance: float = 0.02,
+                       pixels: int = 1) -> float:  # fmt: skip
+    """Fraction of points p whose nearest pixel (u, v) has a mask pixel q within ``pixels``
+    (Chebyshev: |q − (u, v)|_∞ ≤ ``pixels``) with z(p) ≥ D(q) − ``tolerance``.
 
-    Points behind the camera or outside the image count as failures (they are not where the
-    observation says the object is). Nearest-pixel lookup.
+    ``pixels`` = 0 is the plain test (inside ``mask`` at the nearest pixel, not in front of
+    its depth); 1 absorbs the mask's pixel quantization (module docstring). A mask pixel
+    without depth (D = 0) passes every point on it. Points behind the camera, or whose
+    nearest pixel is farther than ``pixels`` outside the image, count as failures (they are
+    not where the observation says the object is).
 
     Args: points_world (N, 3); depth (H, W) metres; mask (H, W) bool; K (3, 3); T_world_cam (4, 4).
     """
-    depth = np.asarray(depth)
+    depth = np.asarray(depth, np.float64)
     mask = np.asarray(mask, bool)
     if depth.shape != mask.shape or depth.ndim != 2:
         raise ValueError(f"depth and mask must be the same (H, W), got {depth.shape}, {mask.shape}")
     points_world = np.asarray(points_world, np.float64)
     if points_world.ndim != 2 or points_world.shape[1] != 3:
         raise ValueError(f"points_world must be (N, 3), got {points_world.shape}")
+    if pixels < 0:
+        raise ValueError(f"pixels must be >= 0, got {pixels}")
     if len(points_world) == 0:
         return 0.0
     uv, z = project(points_world, K, T_world_cam)
     H, W = depth.shape
-    u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
-    inside = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    p = int(pixels)
+    # nearest depth each point may be behind: min of D over the mask pixels in the window
+    d_min = np.pad(np.where(mask, depth, np.inf), p, constant_values=np.inf)  # (H + 2p, W + 2p)
+    if p:
+        from scipy.ndimage import minimum_filter
+
+        d_min = minimum_filter(d_min, size=2 * p + 1, mode="constant", cval=np.inf)
+    u, v = np.round(uv[:, 0]).astype(np.int64) + p, np.round(uv[:, 1]).astype(np.int64) + p
+    inside = (z > 0) & (u >= 0) & (u < W + 2 * p) & (v >= 0) & (v < H + 2 * p)
     ok = np.zeros(len(z), bool)
-    ui, vi = u[inside], v[inside]
-    ok[inside] = mask[vi, ui] & (z[inside] >= depth[vi, ui] - tolerance)
+    ok[inside] = z[inside] >= d_min[v[inside], u[inside]] - tolerance
     return float(ok.mean())

@@ -74,6 +74,28 @@ def test_reprojection_ratio_checks_points_before_counting():
                            np.eye(4))  # fmt: skip
 
 
+def test_reprojection_ratio_pixel_tolerance_by_hand():
+    """f = 1, c = (2, 2), camera at the origin looking along +z; a 5 × 5 mask of two pixels:
+    (u, v) = (2, 2) at depth 1 m and (0, 2) at 2 m. Seven points and their nearest pixels:
+    (0, 0, 1) → (2, 2) on the mask; (1, 0, 1) → (3, 2), one pixel off; (2, 0, 1) → (4, 2),
+    two off; (1, 1, 0.9) → (3, 3), one off but 10 cm in front of D = 1; (0.4, 0, 1) → (2, 2);
+    (−6, 0, 2) → (−1, 2), outside the image but one pixel from (0, 2) at its depth; (0, 0, −1)
+    behind the camera. Nearest pixel only: 2 of 7 pass; within one pixel: 4 of 7."""
+    K = np.array([[1.0, 0, 2], [0, 1.0, 2], [0, 0, 1]])
+    depth = np.zeros((5, 5))
+    mask = np.zeros((5, 5), bool)
+    depth[2, 2], depth[2, 0] = 1.0, 2.0  # [v, u]
+    mask[2, 2] = mask[2, 0] = True
+    pts = np.array([[0, 0, 1], [1, 0, 1], [2, 0, 1], [1, 1, 0.9], [0.4, 0, 1], [-6, 0, 2],
+                    [0, 0, -1.0]])  # fmt: skip
+    assert reprojection_ratio(pts, depth, mask, K, np.eye(4), pixels=0) == pytest.approx(2 / 7)
+    assert reprojection_ratio(pts, depth, mask, K, np.eye(4), pixels=1) == pytest.approx(4 / 7)
+    assert reprojection_ratio(pts, depth, mask, K, np.eye(4)) == pytest.approx(4 / 7)  # default
+    assert RegistrationConfig().mask_pixels == 1
+    with pytest.raises(ValueError, match="pixels"):
+        reprojection_ratio(pts, depth, mask, K, np.eye(4), pixels=-1)
+
+
 def test_sparse_source_coarse_features_then_fine_refinement(bunny):
     """A sparse observation (250 points on a 30 cm bunny, ~2 cm apart, as a far view gives)
     onto a dense prior: features and RANSAC at 4 cm, ICP refined on 1 cm clouds
