@@ -146,14 +146,10 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(
-    reason="measured: the bunny's own prior registers with "
-    "fitness 0.47-0.67 < 0.8 here (test_mapper's bunny prior passes)",
-    strict=False,
-)
 def test_the_right_object_is_accepted(scene, library):
-    """The bunny's and the cow's own library objects pass the paper's tests at test_mapper's
-    frame 3."""
+    """The bunny's and the cow's own library objects pass the paper's tests (fitness ≥ 0.8,
+    ≥ 90 % reprojected inside the mask, the lookup with one pixel of tolerance:
+    ``RegistrationConfig.mask_pixels``) at test_mapper's frame 3, and are the prior chosen."""
     from online.library import Library
 
     _, frames = scene
@@ -162,6 +158,8 @@ def test_the_right_object_is_accepted(scene, library):
         for iid, right in OWN.items():
             entry = {}
             assert gs(iid, frames[0], entry) is not None and entry["match"] == right, entry
+            own = next(t for t in entry["candidates"] if t["candidate"] == right)
+            assert own["accepted"] and own["fitness"] >= 0.8 and own["mask_ratio"] >= 0.9, entry
 
 
 @pytest.mark.slow
