@@ -5,7 +5,8 @@ scored from what the library already holds — its fitted model, rendered at ``v
 poses it was fitted on (64 px, as :func:`online.priors.check_prior` does) into points P_o
 (library frame) with colours — and the ``candidates`` best are registered and tested
 (:func:`online.priors.check_prior`: FPFH + RANSAC + ICP, fitness ≥ 0.8, ≥ 90 % of the prior's
-points inside the mask). Of the candidates that pass, the one with the highest fitness is the
+points inside the mask, looked up with one pixel of tolerance:
+:attr:`online.register.RegistrationConfig.mask_pixels`). Of the candidates that pass, the one with the highest fitness is the
 prior; none passing means no prior.
 
 Shortlist score of library object o for observation q, both described by the same two
