@@ -47,12 +47,18 @@ demo: setup
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_geometry --rays 2048 --keyframe-every 4 \
 		--steps-per-frame 6 --library demo_out/library.h5 --retrieval geometry --format glb
 	$(BIN)/priorlib evaluate demo_out/map_geometry --scene assets/demo_scene --protocol whole seen
+	$(BIN)/priorlib make-sequence assets/demo_scene -o demo_out/sequence_video --frames 24 --width 480 \
+		--elevation 45 --azimuth 0 180
+	$(BIN)/priorlib build demo_out/sequence_video -o demo_out/library_video.h5 --workflow workflows/demo.yaml
+	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_video --rays 2048 --keyframe-every 4 \
+		--steps-per-frame 6 --library demo_out/library_video.h5 --oracle-priors --format glb
+	$(BIN)/priorlib evaluate demo_out/map_video --scene assets/demo_scene --protocol whole seen
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_tsdf --method tsdf --background --format glb
 	$(BIN)/priorlib evaluate demo_out/map_tsdf --scene assets/demo_scene --protocol whole seen scene-seen
-	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_geometry demo_out/map_tsdf \
-		-o demo_out/compare.md
+	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_geometry demo_out/map_video \
+		demo_out/map_tsdf -o demo_out/compare.md
 	$(BIN)/priorlib report demo_out/library.h5 demo_out/map demo_out/map_priors demo_out/map_geometry \
-		demo_out/map_tsdf -o demo_out/report.html
+		demo_out/map_video demo_out/map_tsdf -o demo_out/report.html
 
 test: setup
 	$(BIN)/python -m pytest -q --timeout 1800
