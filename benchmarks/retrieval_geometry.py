@@ -148,6 +148,8 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     import torch
 
+    from online.register import RegistrationConfig
+
     torch.set_num_threads(a.threads)
     rows = []
     for name in a.scenes:
@@ -166,6 +168,7 @@ def main(argv=None) -> int:
                        "threads": a.threads, "device": "cpu"},
            "settings": {"keyframe_every": a.keyframe_every, "tries": a.tries,
                         "candidates": 3, "workflow": "workflows/demo.yaml",
+                        "mask_pixels": RegistrationConfig().mask_pixels,
                         "sequence": "make-sequence --frames 24 --width 480"},
            "results": rows}  # fmt: skip
     a.out.parent.mkdir(parents=True, exist_ok=True)
