@@ -2,9 +2,9 @@
 
 For an observed object (its masked pixels with depth in one frame) every library object is
 scored from what the library already holds — its fitted model, rendered at ``views`` of the
-poses it was fitted on (64 px, as :func:`online.priors.check_prior` does) into points P_o
+poses it was fitted on (64 px, as :func:`online.register.check_prior` does) into points P_o
 (library frame) with colours — and the ``candidates`` best are registered and tested
-(:func:`online.priors.check_prior`: FPFH + RANSAC + ICP, fitness ≥ 0.8, ≥ 90 % of the prior's
+(:func:`online.register.check_prior`: FPFH + RANSAC + ICP, fitness ≥ 0.8, ≥ 90 % of the prior's
 points inside the mask, looked up with one pixel of tolerance:
 :attr:`online.register.RegistrationConfig.mask_pixels`). Of the candidates that pass, the one with the highest fitness is the
 prior; none passing means no prior.
@@ -34,6 +34,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import backproject_depth
+from online.model.keyframes import library_prior, synthesize_keyframes
+from online.register import RegistrationConfig, check_prior
 
 __all__ = ["GeometryConfig", "ObjectDescriptor", "describe", "shortlist_score", "GeometrySearch"]
 
@@ -142,7 +144,6 @@ class GeometrySearch:
         return self._desc[oid]
 
     def _prepare(self, oid: str) -> None:
-        from online.model.keyframes import library_prior, synthesize_keyframes
 
         model, K, T, hw = library_prior(self.library, oid)
         pick = np.linspace(0, len(K) - 1, min(self.cfg.views, len(K))).round().astype(int)
@@ -173,9 +174,6 @@ class GeometrySearch:
         fitness, mask_ratio, ``candidates``: one record per registration) and returns
         ``((model, K, T_lib_cam, hw), T_scene_lib)`` of the accepted candidate with the best
         fitness, or None."""
-        from online.model.keyframes import library_prior
-        from online.priors import check_prior
-        from online.register import RegistrationConfig
 
         color, depth, inst, Kc, Tc = frame.color, frame.depth, frame.instances, frame.K, frame.T_world_cam
         t0 = time.perf_counter()

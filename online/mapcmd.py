@@ -28,7 +28,7 @@ object's own box with the paper's 10 % margin (RO-MAP's 64³); ``--keep-cavities
 spread over the runs (the paper averages its scene-level results over 5 runs).
 
 With ``--library``, each new object's first ``--prior-tries`` keyframes are matched to the
-library and registered (:func:`online.priors.check_prior`); an accepted prior is mapped from
+library and registered (:func:`online.register.check_prior`); an accepted prior is mapped from
 then on. ``--retrieval clip`` (with ``--encoder``, the ONNX image tower the library was
 embedded with: ``priorlib export-clip``): CLIP cosine ≥ the library's threshold
 (:class:`online.retrieval.Retriever`), the best match registered. ``--retrieval geometry`` (no
@@ -56,9 +56,25 @@ from pathlib import Path
 
 import numpy as np
 
+from online.atomic import atomic_dir, check_out_dir
+from online.cliformat import finish_parser, version
+from online.configs import dump_yaml, from_dict
+from online.encoder import OnnxImageEncoder
 from online.errors import InputError
+from online.gltf import export_mesh
 from online.ids import instance_arg, object_name
-from online.tsdf import BACKGROUND, SCENE  # BACKGROUND == online.mapper's (tested), no torch
+from online.library import Library, priorlib_version
+from online.outcheck import check_writable
+from online.priors import OraclePriors, PriorSearch
+from online.progress import progress
+from online.sequences import ScanNetSequence, VmapReplicaSequence
+from online.sequences.frame import eroded
+from online.sequences.niceslam import is_niceslam_replica, no_masks_error
+from online.tsdf import (  # BACKGROUND == online.mapper's (tested), no torch
+    BACKGROUND,
+    SCENE,
+    TSDFConfig,
+)
 
 
 def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
@@ -145,7 +161,6 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
                    "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)")  # fmt: skip
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
-    from online.cliformat import finish_parser, version
 
     return finish_parser(p, version())
 
@@ -203,7 +218,6 @@ def _tsdf_config(args):
     """The :class:`online.tsdf.TSDFConfig` of ``--method tsdf``'s flags."""
     from dataclasses import replace
 
-    from online.tsdf import TSDFConfig
 
     for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
                     ("--keyframe-every", args.keyframe_every), ("--device", args.device),
@@ -229,7 +243,6 @@ def load_config(path: Path, cls=None):
     InputError names the file."""
     import yaml
 
-    from online.configs import from_dict
     from online.mapper import MapperConfig
 
     try:
@@ -253,7 +266,6 @@ def _run_seeds(args: argparse.Namespace) -> int:
     ``OUT/seeds.json`` = {"seeds": [s, ...], "runs": ["seed_0", ...]}, all atomically."""
     from copy import copy
 
-    from online.atomic import atomic_dir, check_out_dir
 
     check_out_dir(args.out, "seeds.json")
     base = 0 if args.method != "neural" else _config(args).seed
@@ -277,10 +289,8 @@ def _run_seeds(args: argparse.Namespace) -> int:
 
 
 def _run_one(args: argparse.Namespace) -> int:
-    from online.atomic import check_out_dir
 
     check_out_dir(args.out, "report.json")
-    from online.outcheck import check_writable
 
     check_writable(args.out)  # read-only or full: said now, not after the mapping
     seq = _open_sequence(args)
@@ -383,14 +393,12 @@ def _check_flags(args) -> None:
 
 def _open_sequence(args):
     """The sequence of ``args.sequence``: a ScanNet export (``--layout``) or vMAP's Replica."""
-    from online.sequences import ScanNetSequence, VmapReplicaSequence
 
     scannet = args.layout == "scannet" or (
         args.layout == "auto" and (args.sequence / "intrinsic" / "intrinsic_depth.txt").is_file()
     )
     if scannet:
         return ScanNetSequence(args.sequence)
-    from online.sequences.niceslam import is_niceslam_replica, no_masks_error
 
     if args.layout == "niceslam" or (args.layout == "auto" and is_niceslam_replica(args.sequence)):
         raise no_masks_error(args.sequence)
@@ -418,7 +426,6 @@ def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[f
     """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
     paused; each frame's ``add_frame`` seconds)."""
-    from online.sequences.frame import eroded
 
     priors = _priors(args) if args.library else None
     args.prior_kind = getattr(priors, "kind", None)
@@ -452,7 +459,6 @@ def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[f
 
 def _run_record(args) -> dict:
     """What ran: priorlib's version, the command line, the library, stride, voxel ..."""
-    from online.library import priorlib_version
 
     def path(p):
         return None if p is None else str(Path(p).resolve())
@@ -479,9 +485,6 @@ def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
     """meshes/, report.json, config.yaml (and models/ with ``--save-models``: ``cam`` =
     (image hw, K)) into ``args.out``, atomically; ``frame_s``: the seconds of each frame's
     ``add_frame`` (frame reading, erosion and prior tries left out)."""
-    from online.atomic import atomic_dir
-    from online.configs import dump_yaml
-    from online.gltf import export_mesh
 
     t0 = time.perf_counter()
     with atomic_dir(args.out, "report.json") as tmp:
@@ -552,8 +555,6 @@ def _background_box(mapper):
 
 def _priors(args):
     """The prior source of ``--library``: CLIP retrieval + registration, or the oracle."""
-    from online.library import Library
-    from online.priors import OraclePriors, PriorSearch
 
     library = Library(args.library)
     if args.oracle_priors:
@@ -566,7 +567,6 @@ def _priors(args):
                   f"(--encoder unused)", file=sys.stderr)  # fmt: skip
     if kind == "geometry":
         return PriorSearch.from_geometry(library, args.prior_tries, args.async_priors)
-    from online.encoder import OnnxImageEncoder
 
     return PriorSearch.from_library(library, OnnxImageEncoder(args.encoder), args.prior_tries,
                                     asynchronous=args.async_priors)  # fmt: skip
@@ -602,7 +602,6 @@ def _jsonable(v):
 def _progress(it, quiet: bool):
     if quiet:
         return it
-    from online.progress import progress
 
     return progress(it, desc="mapping", unit="frame")
 

@@ -73,9 +73,11 @@ from online.ids import BACKGROUND
 from online.model.background_mlp import BackgroundMLP, VmapBackgroundConfig
 from online.model.config import FitConfig, ModelConfig
 from online.model.field import ObjectModel, box_from_points
+from online.model.keyframes import check_rigid, synthesize_keyframes
 from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayBatch, RayPool
 from online.pausing import PauseState
+from online.register import check_prior
 from online.sequences.frame import Frame, check_frame
 from online.views import ViewSet, to_uint8
 
@@ -413,7 +415,6 @@ class ObjectMapper:
         (V, 4, 4), images hw, rendered at ``size``) join its sampling: half of each step's views
         and rays (:mod:`online.model.keyframes`; 24 uniform points per ray).
         """
-        from online.model.keyframes import check_rigid, synthesize_keyframes
 
         T = check_rigid(T_scene_lib)
         if model.K != 1:
@@ -433,11 +434,10 @@ class ObjectMapper:
                   hw: tuple[int, int], frame: tuple, reg=None, n_views: int = 8) -> dict:  # fmt: skip
         """Register a candidate prior (e.g. the retrieved library object) to object ``iid``'s
         observation in ``frame`` = (color, depth, instances, K, T_world_cam) with the paper's
-        tests (:func:`online.priors.check_prior`) and start the object from it when they pass.
+        tests (:func:`online.register.check_prior`) and start the object from it when they pass.
 
         Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4).
         """
-        from online.priors import check_prior
 
         res = check_prior(iid, model, K, T_lib_cam, hw, frame, reg, n_views)
         if res["accepted"]:

@@ -21,7 +21,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from online.camera import project
+from online.camera import backproject_depth, project
+from online.model.keyframes import synthesize_keyframes
+from online.sequences.frame import Frame
 
 
 @dataclass
@@ -160,3 +162,39 @@ def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.nda
     ok = np.zeros(len(z), bool)
     ok[inside] = z[inside] >= d_min[v[inside], u[inside]] - tolerance
     return float(ok.mean())
+
+
+def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple[int, int],
+                frame: Frame, reg=None, n_views: int = 8,
+                points: np.ndarray | None = None) -> dict:  # fmt: skip
+    """Register candidate prior ``model`` (fit views K (V, 3, 3), T_lib_cam (V, 4, 4), hw) to
+    object ``iid``'s observation in ``frame`` (a :class:`~online.sequences.Frame`):
+    Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
+    back-projected from ``n_views`` views synthesized at its fit poses), accepted when the ICP
+    fitness ≥ 0.8 and ≥ 90 % of the prior's points, moved into the scene, fall inside the mask
+    (within ``reg.mask_pixels`` pixels) and not in front of the depth (2 cm). ``points``
+    (M, 3): the prior's points in its frame
+    when already rendered so (e.g. cached by :class:`online.geometry_retrieval.GeometrySearch`).
+
+    Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4) (None when nothing to register).
+    """
+
+    reg = reg or RegistrationConfig()
+    depth, inst, Kc, Tc = frame.depth, frame.instances, frame.K, frame.T_world_cam
+    mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
+    obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
+    if points is None:
+        pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
+        syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
+        points = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+                                 for i in range(syn.n_views)])  # fmt: skip
+    pts = np.asarray(points, np.float64)
+    if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
+        return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
+                "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
+    res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
+    T = np.linalg.inv(res.T_target_source)  # library frame → scene
+    moved = pts @ T[:3, :3].T + T[:3, 3]
+    ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance, reg.mask_pixels)
+    ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
+    return {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T}
