@@ -58,22 +58,14 @@ import numpy as np
 
 from online.atomic import atomic_dir, check_out_dir
 from online.cliformat import finish_parser, version
-from online.configs import dump_yaml, from_dict
-from online.encoder import OnnxImageEncoder
 from online.errors import InputError
-from online.gltf import export_mesh
 from online.ids import instance_arg, object_name
-from online.library import Library, priorlib_version
+from online.mapreport import run_record, write_output
+from online.maprun import make_mapper, map_frames, mapper_config, open_sequence
 from online.outcheck import check_writable
-from online.priors import OraclePriors, PriorSearch
-from online.progress import progress
-from online.sequences import ScanNetSequence, VmapReplicaSequence
-from online.sequences.frame import eroded
-from online.sequences.niceslam import is_niceslam_replica, no_masks_error
 from online.tsdf import (  # BACKGROUND == online.mapper's (tested), no torch
     BACKGROUND,
     SCENE,
-    TSDFConfig,
 )
 
 
@@ -180,76 +172,10 @@ def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
         return disk_error_exit(exc, prog)
 
 
-def _config(args):
-    from dataclasses import replace
-
-    from online.mapper import MapperConfig
-
-    cfg = MapperConfig() if args.config is None else load_config(args.config)
-    fit = cfg.fit
-    if args.rays is not None:
-        fit = replace(fit, rays=args.rays)
-    if args.device is not None:
-        fit = replace(fit, device=args.device)
-    cfg = replace(cfg, fit=fit)
-    if args.keyframe_every is not None:
-        cfg = replace(cfg, keyframe_every=args.keyframe_every)
-    if args.steps_per_frame is not None:
-        cfg = replace(cfg, steps_per_frame=args.steps_per_frame)
-    if args.ignore is not None:
-        cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
-    if args.background:
-        cfg = replace(cfg, background=True)
-    if args.pause is not None:
-        cfg = replace(cfg, pause=args.pause)
-    if args.keep_cavities:
-        cfg = replace(cfg, fill_cavities=False)
-    if getattr(args, "seed", None) is not None:
-        cfg = replace(cfg, seed=args.seed)
-    if args.background_box is not None:
-        b = args.background_box
-        cfg = replace(cfg, background_box=(tuple(b[:3]), tuple(b[3:])))
-    if args.background_kind is not None:
-        cfg = replace(cfg, background_kind=args.background_kind)
-    return cfg
 
 
-def _tsdf_config(args):
-    """The :class:`online.tsdf.TSDFConfig` of ``--method tsdf``'s flags."""
-    from dataclasses import replace
 
 
-    for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
-                    ("--keyframe-every", args.keyframe_every), ("--device", args.device),
-                    ("--steps-per-frame", args.steps_per_frame), ("--pause", args.pause),
-                    ("--max-side", args.max_side),
-                    ("--keep-cavities", args.keep_cavities or None),
-                    ("--background-box", args.background_box),
-                    ("--background-kind", args.background_kind)):  # fmt: skip
-        if v is not None:
-            raise InputError(None, f"{flag} is for --method neural, not {args.method}")
-    if args.method == "tsdf-scene" and args.background:
-        raise InputError(None, "--background: the tsdf-scene volume holds the background already")
-    cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
-    cfg = replace(cfg, voxel=args.voxel, background=cfg.background or args.background,
-                  background_voxel=args.background_voxel)  # fmt: skip
-    if args.ignore is not None:
-        cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
-    return cfg
-
-
-def load_config(path: Path, cls=None):
-    """A config (default :class:`online.mapper.MapperConfig`) from YAML (strict keys);
-    InputError names the file."""
-    import yaml
-
-    from online.mapper import MapperConfig
-
-    try:
-        data = yaml.safe_load(path.read_text())
-        return from_dict(cls or MapperConfig, data if data is not None else {})
-    except (OSError, yaml.YAMLError, ValueError, TypeError) as exc:
-        raise InputError(path, f"not a mapper config ({' '.join(str(exc).split())})") from exc
 
 
 def run(args: argparse.Namespace) -> int:
@@ -268,7 +194,7 @@ def _run_seeds(args: argparse.Namespace) -> int:
 
 
     check_out_dir(args.out, "seeds.json")
-    base = 0 if args.method != "neural" else _config(args).seed
+    base = 0 if args.method != "neural" else mapper_config(args).seed
     seeds = [base + k for k in range(args.seeds)]
     rc = 0
     with atomic_dir(args.out, "seeds.json") as tmp:
@@ -293,7 +219,7 @@ def _run_one(args: argparse.Namespace) -> int:
     check_out_dir(args.out, "report.json")
 
     check_writable(args.out)  # read-only or full: said now, not after the mapping
-    seq = _open_sequence(args)
+    seq = open_sequence(args)
     if getattr(seq, "has_labels", True) is False:
         print(f"priorlib-map: warning: {args.sequence / 'label-filt'} not found: ScanNet's walls "
               "and floors stay objects unless --ignore names their ids", file=sys.stderr)  # fmt: skip
@@ -302,21 +228,21 @@ def _run_one(args: argparse.Namespace) -> int:
     if args.frames > 0:
         idx = idx[: args.frames]
     try:
-        cfg, mapper = _make_mapper(args, seq, idx)
+        cfg, mapper = make_mapper(args, seq, idx)
     except ValueError as exc:  # a setting out of range (the configs check themselves)
         if isinstance(exc, InputError):
             raise
         raise InputError(args.config, f"bad mapper settings: {exc}") from exc
     t0 = time.perf_counter()
-    log, frame_s = _map_frames(args, seq, idx, mapper, cfg.ignore_ids)
+    log, frame_s = map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
     run_info = {"camera": camera, "frame_numbers": [seq.number(i) for i in idx],
-                "run": _run_record(args)}  # fmt: skip
+                "run": run_record(args)}  # fmt: skip
     cam = None
     if args.save_models and idx:
         d0, K0, _ = seq.depth_frame(idx[0])
         cam = (d0.shape, K0)
-    _write_output(args, mapper, cfg, log, len(idx), t_map, frame_s, run_info, cam)
+    write_output(args, mapper, cfg, log, len(idx), t_map, frame_s, run_info, cam)
     n_obj = len([k for k in log if k not in (BACKGROUND, SCENE)])
     empty = {k: o["no_surface"] for k, o in sorted(log.items()) if "no_surface" in o}
     extra = " and the background" if BACKGROUND in log else ""
@@ -391,219 +317,28 @@ def _check_flags(args) -> None:
         raise InputError(args.encoder, "--retrieval geometry uses no --encoder")
 
 
-def _open_sequence(args):
-    """The sequence of ``args.sequence``: a ScanNet export (``--layout``) or vMAP's Replica."""
-
-    scannet = args.layout == "scannet" or (
-        args.layout == "auto" and (args.sequence / "intrinsic" / "intrinsic_depth.txt").is_file()
-    )
-    if scannet:
-        return ScanNetSequence(args.sequence)
-
-    if args.layout == "niceslam" or (args.layout == "auto" and is_niceslam_replica(args.sequence)):
-        raise no_masks_error(args.sequence)
-    K = None
-    if args.intrinsics:
-        fx, fy, cx, cy = args.intrinsics
-        K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    return VmapReplicaSequence(args.sequence, K=K)
 
 
-def _make_mapper(args, seq, idx):
-    """(config, mapper) of ``--method``: the neural :class:`ObjectMapper` or the TSDF."""
-    if args.method in ("tsdf", "tsdf-scene"):
-        from online.tsdf import ObjectTSDF, SceneTSDF
-
-        cfg = _tsdf_config(args)
-        return cfg, (ObjectTSDF if args.method == "tsdf" else SceneTSDF)(cfg)
-    from online.mapper import ObjectMapper
-
-    cfg = _config(args)
-    return cfg, ObjectMapper(cfg)
 
 
-def _map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[float]]:
-    """Feed the frames (eroded with ``--erode``) to the mapper, trying priors on keyframes.
-    Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
-    paused; each frame's ``add_frame`` seconds)."""
-
-    priors = _priors(args) if args.library else None
-    args.prior_kind = getattr(priors, "kind", None)
-    log: dict[int, dict] = {}
-    n = -1
-    frame_s: list[float] = []
-    for i in _progress(idx, args.quiet):
-        n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
-        frame = eroded(seq[i], args.erode, ignore)
-        if priors is not None:
-            priors.collect(mapper, n)
-        t0 = time.perf_counter()
-        rep = mapper.add_frame(frame)
-        frame_s.append(time.perf_counter() - t0)
-        for iid in rep["observed"]:
-            o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})
-            o["frames"].append(n)
-            if iid in rep["keyframes"]:
-                o["keyframes"].append(n)
-                if priors is not None and iid != BACKGROUND:
-                    priors.attempt(mapper, iid, frame, o["prior"], n)
-            o["restarts"] += iid in rep["restarts"]
-    if priors is not None:
-        priors.close(mapper, n + 1)
-    for iid, o in log.items():  # what each neural track cost (the TSDF has no steps)
-        t = getattr(mapper, "tracks", {}).get(iid)
-        if t is not None:
-            o["steps"], o["frames_paused"] = t.steps, t.frames_paused
-    return log, frame_s
 
 
-def _run_record(args) -> dict:
-    """What ran: priorlib's version, the command line, the library, stride, voxel ..."""
-
-    def path(p):
-        return None if p is None else str(Path(p).resolve())
-
-    return {"priorlib_version": priorlib_version(), "command": [getattr(args, "prog", "priorlib-map"), *getattr(args, "argv", [])],
-            "library": path(args.library), "encoder": path(args.encoder),
-            "oracle_priors": bool(args.oracle_priors), "layout": args.layout,
-            "stride": args.stride, "frames_limit": args.frames, "voxel": args.voxel,
-            "grid": args.grid, "background_voxel": args.background_voxel,
-            "format": args.format}  # fmt: skip
 
 
-def _mesh(args, mapper, cfg, iid: int):
-    if args.method != "neural":
-        return mapper.mesh(iid)
-    if iid == BACKGROUND:
-        return mapper.mesh(iid, voxel=args.background_voxel, max_side=args.max_side)
-    return mapper.mesh(iid, voxel=args.voxel, grid=args.grid, max_side=args.max_side,
-                       fill_cavities=cfg.fill_cavities)  # fmt: skip
 
 
-def _write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
-                  frame_s: list[float], run_info: dict, cam=None) -> None:  # fmt: skip
-    """meshes/, report.json, config.yaml (and models/ with ``--save-models``: ``cam`` =
-    (image hw, K)) into ``args.out``, atomically; ``frame_s``: the seconds of each frame's
-    ``add_frame`` (frame reading, erosion and prior tries left out)."""
-
-    t0 = time.perf_counter()
-    with atomic_dir(args.out, "report.json") as tmp:
-        (tmp / "meshes").mkdir()
-        for iid, o in sorted(log.items()):
-            name = {BACKGROUND: "background", SCENE: "scene"}.get(iid) or object_name(iid)
-            try:
-                mesh = _mesh(args, mapper, cfg, iid)
-            except ValueError as exc:  # e.g. a box too large for this voxel: report, go on
-                o["faces"], o["mesh_error"] = 0, str(exc)
-                o["no_surface"] = f"its mesh cannot be extracted: {exc}"
-                continue
-            o["faces"] = int(len(mesh.faces))
-            if len(mesh.faces):
-                export_mesh(mesh, tmp / "meshes" / f"{name}.{args.format}")  # GLB: Y-up
-            else:
-                o["no_surface"] = _why_empty(args, mapper, iid, o)
-        timing = {"map_seconds": round(t_map, 3),
-                  "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
-                  "frame_seconds_median": round(float(np.median(frame_s)), 4) if frame_s else None,
-                  "frame_seconds_p95": round(float(np.percentile(frame_s, 95)), 4) if frame_s else None,
-                  "mesh_seconds": round(time.perf_counter() - t0, 3),
-                  "frame_seconds": [round(t, 4) for t in frame_s]}  # fmt: skip
-        no_surface = {("background" if k == BACKGROUND else object_name(k)): o["no_surface"]
-                      for k, o in sorted(log.items()) if "no_surface" in o}  # fmt: skip
-        doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
-               "no_surface": no_surface,
-               "erode": args.erode, "frames_used": n_frames, **run_info, "timing": timing,
-               "objects": {object_name(k): v for k, v in sorted(log.items())
-                           if k not in (BACKGROUND, SCENE)}}  # fmt: skip
-        if getattr(args, "prior_kind", None):
-            doc["priors"] = prior_report(args.prior_kind, log)
-        if BACKGROUND in log:
-            doc["background"] = {**log[BACKGROUND], "box": _background_box(mapper)}
-        if SCENE in log:
-            doc["scene"] = log[SCENE]
-        if getattr(args, "seed", None) is not None:
-            doc["seed"] = args.seed
-        (tmp / "report.json").write_text(json.dumps(doc, indent=1, default=_jsonable))
-        (tmp / "config.yaml").write_text(dump_yaml(cfg))
-        if args.save_models and cam is not None:
-            from online.savemodels import save_models
-
-            save_models(tmp, mapper, log, cam[0], cam[1], str(args.sequence.resolve()),
-                        BACKGROUND)  # fmt: skip
 
 
-def _why_empty(args, mapper, iid: int, o: dict) -> str:
-    """Why an observed object's surface is empty: the steps (neural) or frames (TSDF) it got."""
-    n = len(o["frames"])
-    if args.method == "tsdf":
-        return (f"fused from {n} frame(s), its volume has no zero crossing with weight >= "
-                f"{mapper.cfg.min_weight}")  # fmt: skip
-    t = mapper.tracks[iid]
-    return (f"its model had {t.steps} optimisation step(s) over {n} frame(s) seen, "
-            f"{len(o['keyframes'])} keyframe(s): too few to learn its occupancy (map more "
-            "frames or raise --steps-per-frame)")  # fmt: skip
 
 
-def _background_box(mapper):
-    """The background model's final (min xyz, max xyz) box (given, or grown online), None for
-    the TSDF (no box)."""
-    t = getattr(mapper, "tracks", {}).get(BACKGROUND)
-    if t is None:
-        return None
-    return (np.asarray(t.model.box_min).tolist(), np.asarray(t.model.box_max).tolist())
 
 
-def _priors(args):
-    """The prior source of ``--library``: CLIP retrieval + registration, or the oracle."""
-
-    library = Library(args.library)
-    if args.oracle_priors:
-        return OraclePriors(library)
-    kind = args.retrieval or "auto"
-    if kind == "auto":
-        kind = "clip" if args.encoder is not None and library.has_embeddings else "geometry"
-        if args.encoder is not None and kind == "geometry":
-            print(f"priorlib-map: {args.library}: no embeddings, so geometric retrieval "
-                  f"(--encoder unused)", file=sys.stderr)  # fmt: skip
-    if kind == "geometry":
-        return PriorSearch.from_geometry(library, args.prior_tries, args.async_priors)
-
-    return PriorSearch.from_library(library, OnnxImageEncoder(args.encoder), args.prior_tries,
-                                    asynchronous=args.async_priors)  # fmt: skip
 
 
-def prior_report(kind: str, log: dict) -> dict:
-    """report.json's ``priors``: the retrieval kind and every registration try per object
-    (moved out of the objects' ``prior`` entries, with the frame of its keyframe), their count
-    and mean seconds, and the accepted library object per object."""
-    tries, accepted = {}, {}
-    for iid, o in sorted(log.items()):
-        if iid == BACKGROUND:
-            continue
-        for e in o.get("prior", []):
-            for c in e.pop("candidates", []):
-                tries.setdefault(object_name(iid), []).append({"frame": e["frame"], **c})
-            if e.get("accepted"):
-                accepted[object_name(iid)] = e.get("match")
-    secs = [c["seconds"] for t in tries.values() for c in t]
-    return {"retrieval": kind, "tries": tries, "n_tries": len(secs),
-            "seconds_per_try": round(float(np.mean(secs)), 4) if secs else None,
-            "accepted": accepted}  # fmt: skip
 
 
-def _jsonable(v):
-    if isinstance(v, (np.integer, np.floating)):
-        return v.item()
-    if isinstance(v, np.ndarray):
-        return v.tolist()
-    raise TypeError(f"not JSON-able: {type(v).__name__}")
 
 
-def _progress(it, quiet: bool):
-    if quiet:
-        return it
-
-    return progress(it, desc="mapping", unit="frame")
 
 
 if __name__ == "__main__":

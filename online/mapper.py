@@ -63,19 +63,19 @@ when to try is the caller's (the paper suggests a separate thread).
 from __future__ import annotations
 
 from dataclasses import dataclass, field, replace
-from typing import Literal
 
 import numpy as np
 import torch
 
-from online.camera import backproject_depth, box_image_rect
+from online.camera import backproject_depth
 from online.ids import BACKGROUND
-from online.model.background_mlp import BackgroundMLP, VmapBackgroundConfig
-from online.model.config import FitConfig, ModelConfig
+from online.mapper_config import MapperConfig
+from online.mapper_rays import cat_batches, crop_view, pools
+from online.model.background_mlp import BackgroundMLP
 from online.model.field import ObjectModel, box_from_points
 from online.model.keyframes import check_rigid, synthesize_keyframes
 from online.model.optim import ObjectOptState, StackedAdamW
-from online.model.sampling import RayBatch, RayPool
+from online.model.sampling import RayPool
 from online.pausing import PauseState
 from online.register import check_prior
 from online.sequences.frame import Frame, check_frame
@@ -85,91 +85,6 @@ __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
 
 
 
-@dataclass
-class MapperConfig:
-    """Online mapping settings (defaults: the paper's / vMAP's)."""
-
-    keyframe_every: int = 25
-    """Every n-th frame is a keyframe for the objects it shows (vMAP: 25)."""
-    keyframe_count: Literal["frame", "object"] = "frame"
-    """What ``keyframe_every`` counts. ``frame``: frame f of the stream is a keyframe for the
-    objects it shows when f % n = 0 (and an object's first observation is one). ``object``
-    (vMAP): an object's k-th observation (k = 0, 1, ...) is a keyframe when k % n = 0, so an
-    object seen in frames 7, 9, 40, ... keyframes its 1st, 26th, 51st ... view."""
-    max_keyframes: int = 20
-    """Keyframes kept per object (vMAP: 20)."""
-    keyframe_prune: Literal["oldest", "random"] = "oldest"
-    """Which keyframe goes when more than ``max_keyframes`` are kept. ``oldest``: the oldest
-    but the first; ``random`` (vMAP): one drawn uniformly among all but the two newest (the
-    first too), with the track's seeded generator."""
-    steps_per_frame: int = 3
-    """Optimisation steps per frame, all objects at once (paper: 3)."""
-    keyframes_per_step: int = 6
-    """Views each object draws its rays from per step: the current one + random keyframes."""
-    batch: int = 0
-    """Objects per stacked step; 0 = auto: all of them on a GPU, one at a time on the CPU
-    (measured there: stacking gains nothing, ``benchmarks/mapper.py``). Results do not depend
-    on it (each object has its own samplers and optimiser state)."""
-    min_pixels: int = 100
-    """Pixels with depth an instance needs in a frame to count as observed (paper: 100)."""
-    box_growth: float = 1.5
-    """A new track's model box: the observed box (with margin) scaled by this about its centre."""
-    regrow_fraction: float = 0.05
-    """Give a track a larger box when more than this fraction of points is outside."""
-    transfer_steps: int = 100
-    """Steps distilling the old model into the new box's (:mod:`online.model.transfer`) when a
-    box grows; 0 restarts from scratch."""
-    ignore_ids: tuple[int, ...] = (0,)
-    """Instance ids that are not objects (no label, background)."""
-    background: bool = False
-    """Also map the background — the pixels of ``ignore_ids`` — with one more model
-    (``background_kind``), a track of id ``BACKGROUND``."""
-    background_box: tuple[tuple[float, float, float], tuple[float, float, float]] | None = None
-    """(min xyz, max xyz) world box of the background model (vMAP: a bound per scene); pixels
-    beyond it are not used by the hash-grid background (vMAP's uses every pixel and is meshed
-    in this box). None: from its first observation, restarted when outgrown (vMAP's: the
-    bounds of every background point seen)."""
-    background_keyframe_every: int = 50
-    """Keyframe interval of the background (vMAP: 50)."""
-    background_model: ModelConfig = field(
-        default_factory=lambda: ModelConfig(log2_table_size=16, hidden=64)
-    )
-    """The background's architecture with ``background_kind="hashgrid"``: the object model
-    with 2^16 entries per level (a room)."""
-    background_kind: Literal["hashgrid", "vmap_mlp"] = "hashgrid"
-    """The background's model. ``hashgrid``: ``background_model``, fitted like an object (its
-    rays, sampling, losses, ``steps_per_frame``); object pixels are neither surface nor empty
-    space for it. ``vmap_mlp`` (vMAP's, the paper's): o(p) = sigmoid(10 · MLP(γ(p / s))) with
-    γ vMAP's sines of 21 axes at 2^0 … 2^5 (:mod:`online.model.background_mlp`), vMAP's rays,
-    bins and loss, ``background_mlp.iters_per_frame`` AdamW iterations per frame; object pixels
-    are empty for it up to their depth + 5 cm (vMAP's other pixels)."""
-    background_mlp: VmapBackgroundConfig = field(default_factory=VmapBackgroundConfig)
-    """vMAP's background model and fit (``background_kind="vmap_mlp"``; vMAP's Replica values,
-    ScanNet: ``scale`` 10)."""
-    pause: bool = False
-    """Pause objects not observed in the current frame once they have had ``pause_steps``
-    steps on their current keyframe set (:mod:`online.pausing`); they resume when observed
-    again. Off until ``benchmarks/mapper_scale.py`` shows at scale that it costs no accuracy."""
-    pause_steps: int = 300
-    """B of the pause criterion: an unobserved object pauses once n ≥ B, n = steps taken
-    since its keyframe set last changed (a keyframe, a box restart, a prior; steps in view
-    count). 0: it pauses the first frame it is not observed."""
-    pause_window: int = 15
-    """N of the optional plateau test: mean loss L₁ of the last N unobserved steps against
-    the mean L₀ of the N before."""
-    pause_tol: float = 0.0
-    """Also pause when L₀ − L₁ < ``pause_tol`` · L₀ (after at least 2 N unobserved steps);
-    0 (default): the budget alone (the loss is too noisy at few rays, :mod:`online.pausing`)."""
-    seed: int = 0
-    """Seed of the models' initialisation and of the ray sampling."""
-    fill_cavities: bool = True
-    """Fill enclosed empty space of an object's occupancy before marching cubes
-    (:mod:`online.model.extract`; the background never). The paper disables all mesh
-    post-processing (its profile ``workflows/paper-map.yaml`` sets false)."""
-    model: ModelConfig = field(default_factory=ModelConfig)
-    """The object model (the library's)."""
-    fit: FitConfig = field(default_factory=lambda: FitConfig(holdout_views=0))
-    """Rays per step, sampling, losses, learning rates, backend, device (the library fit's)."""
 
 
 @dataclass
@@ -254,7 +169,7 @@ class ObjectMapper:
                 lo, hi = np.minimum(lo, track.seen_box[0]), np.maximum(hi, track.seen_box[1])
             track.seen_box = (lo, hi)
             T_obj = track.T_model_world @ np.asarray(T_world_cam, np.float64)
-            view = _crop_view(color, depth, inst_mask, K, T_obj, track.model)
+            view = crop_view(color, depth, inst_mask, K, T_obj, track.model)
             self._observe(track, view, self.cfg.keyframe_every, rep, current)
         if self.cfg.background:
             self._observe_background(color, depth, instances, K, T_world_cam, rep, current)
@@ -279,7 +194,7 @@ class ObjectMapper:
         if len(pts) < self.cfg.min_pixels:
             return
         track = self._track_for(BACKGROUND, pts, rep)
-        view = _crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
+        view = crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
                           np.asarray(T_world_cam, np.float64), track.model)  # fmt: skip
         self._observe(track, view, self.cfg.background_keyframe_every, rep, current)
 
@@ -526,7 +441,7 @@ class ObjectMapper:
         fc, n_views = self.cfg.fit, self.cfg.keyframes_per_step
         prior = bool(tracks[0].synthetic)
         n_real_views = (n_views + 1) // 2 if prior else n_views
-        pools = {t.id: _pools(t, current.get(t.id), n_real_views) for t in tracks}
+        pools = {t.id: pools(t, current.get(t.id), n_real_views) for t in tracks}
         real = fc.rays - fc.rays // 2 if prior else fc.rays
         has_free = all(any(p.n_free for p in pools[t.id]) for t in tracks)
         n_free = round(real * (1 - fc.masked_fraction)) if has_free else 0
@@ -534,16 +449,16 @@ class ObjectMapper:
         n_syn_free = round(n_syn * (1 - fc.masked_fraction))
 
         def draw(t: Track):
-            obj, free = _draw(pools[t.id], t.rng, real - n_free, n_free, self.device)
+            obj, free = draw(pools[t.id], t.rng, real - n_free, n_free, self.device)
             if not prior:
                 return obj, free
             pick = t.rng.choice(len(t.synthetic), size=min(n_views // 2 or 1, len(t.synthetic)),
                                 replace=False)  # fmt: skip
             syn = [t.synthetic[i] for i in sorted(pick)]
-            s_obj, s_free = _draw(syn, t.rng, n_syn - n_syn_free, n_syn_free, self.device)
+            s_obj, s_free = draw(syn, t.rng, n_syn - n_syn_free, n_syn_free, self.device)
             if s_free is None:  # no mask-0 pixel in these views: all from the object
-                s_obj = _draw(syn, t.rng, n_syn, 0, self.device)[0]
-            return obj, free, (_cat([s_obj, s_free]) if s_free is not None else s_obj)
+                s_obj = draw(syn, t.rng, n_syn, 0, self.device)[0]
+            return obj, free, (cat_batches([s_obj, s_free]) if s_free is not None else s_obj)
 
         return draw
 
@@ -577,69 +492,11 @@ class ObjectMapper:
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 
 
-def _pools(track: Track, current: RayPool | None, n: int) -> list[RayPool]:
-    """n views of a track: the current observation, the newest keyframe (vMAP always samples
-    the two newest) and random older keyframes; a keyframe that is the current observation
-    counts once."""
-    kf = [p for _, p in track.keyframes if p is not current]
-    out = [current] if current is not None else []
-    if kf and len(out) < n:
-        out.append(kf.pop())
-    k = min(n - len(out), len(kf))
-    pick = track.rng.choice(len(kf), size=k, replace=False) if k > 0 else []
-    return out + [kf[i] for i in sorted(pick)]
 
 
-def _crop_view(color, depth, mask, K, T_world_cam, model: ObjectModel) -> ViewSet:
-    """One observation as a single-view ViewSet cropped to the image of the model's box (the
-    pixels whose rays can cross it) and the instance mask's bounding rectangle, so that a
-    keyframe keeps all its object pixels when a later restart grows the box; K's principal
-    point shifted by the crop's corner.
-
-    ``mask`` is the instance's whole mask: its pixels without depth (holes, filtered outliers)
-    are then neither object rays (no depth) nor mask-0 rays (they are the object's). The depth
-    outside the mask is kept: a mask-0 ray's measured depth bounds its empty segment under
-    vMAP's occluder rule (``FitConfig.free_space``)."""
-    H, W = depth.shape
-    x0, y0, x1, y1 = box_image_rect(model.box_min, model.box_max, K, T_world_cam, W, H)
-    if x1 < x0 or y1 < y0:  # the box is off the image (cannot hold the observed mask)
-        x0, y0, x1, y1 = 0, 0, W - 1, H - 1
-    rows, cols = np.flatnonzero(mask.any(1)), np.flatnonzero(mask.any(0))
-    if len(rows):
-        x0, x1 = min(x0, int(cols[0])), max(x1, int(cols[-1]))
-        y0, y1 = min(y0, int(rows[0])), max(y1, int(rows[-1]))
-    ys, xs = slice(y0, y1 + 1), slice(x0, x1 + 1)
-    Kc = np.array(K, dtype=np.float64)
-    Kc[0, 2] -= x0
-    Kc[1, 2] -= y0
-    return ViewSet(
-        color=to_uint8(np.asarray(color)[ys, xs])[None],  # bytes: what the ray pool keeps
-        depth=np.asarray(depth, np.float32)[None, ys, xs],
-        mask=np.asarray(mask, bool)[None, ys, xs],
-        K=Kc[None],
-        T_world_cam=np.asarray(T_world_cam, np.float64)[None],
-    )
 
 
-def _draw(pools: list[RayPool], rng, n_obj: int, n_free: int, device):
-    """n_obj object rays and n_free mask-0 rays spread evenly over the pools that have such
-    pixels. Returns (object RayBatch, free RayBatch or None)."""
-    with_obj = [p for p in pools if p.n_object]
-    with_free = [p for p in pools if p.n_free]
-    objs = [p.draw(rng, n, 0, device)[0] for p, n in zip(with_obj, _split(n_obj, len(with_obj)))]
-    frees = [p.draw_free(rng, n, device)
-             for p, n in zip(with_free, _split(n_free, len(with_free))) if n]  # fmt: skip
-    return _cat(objs), (_cat(frees) if frees else None)
 
 
-def _split(n: int, parts: int) -> list[int]:
-    """n as ``parts`` near-equal non-negative integers."""
-    if parts == 0:
-        return []
-    base, extra = divmod(n, parts)
-    return [base + (i < extra) for i in range(parts)]
 
 
-def _cat(batches: list[RayBatch]) -> RayBatch:
-    return RayBatch(*(torch.cat([getattr(b, f) for b in batches]) for f in
-                      ("origins", "dirs", "color", "depth", "mask")))  # fmt: skip

@@ -81,7 +81,8 @@ def test_background_kind_flag_and_the_paper_profiles():
     methods refuse it."""
     from pathlib import Path
 
-    from online.mapcmd import _config, build_parser
+    from online.mapcmd import build_parser
+    from online.maprun import mapper_config as _config
     from online.model.background_mlp import VmapBackgroundConfig
 
     wf = Path(__file__).parents[2] / "workflows"

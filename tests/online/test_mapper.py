@@ -325,7 +325,7 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
     from types import SimpleNamespace
 
     from online.camera import box_image_rect
-    from online.mapper import _crop_view, _pools
+    from online.mapper_rays import crop_view, pools
 
     _, frames = scene
     f0 = frames[0]
@@ -334,7 +334,7 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0, box_growth=1.0))
     mapper.add_frame(Frame(color, depth, part, K, T))
     small = mapper.tracks[1].model  # the box of the left third
-    v = _crop_view(color, depth, inst == 1, K, T, small)
+    v = crop_view(color, depth, inst == 1, K, T, small)
     assert v.mask.sum() == (inst == 1).sum()  # all of it, though two thirds are off the box
     x0, y0, x1, y1 = box_image_rect(small.box_min, small.box_max, K, T, W, H)
     assert (inst == 1)[y0 : y1 + 1, x0 : x1 + 1].sum() < 0.8 * (inst == 1).sum()
@@ -343,12 +343,12 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
     cur = kf[-1][1]  # the current observation is also the newest keyframe
     track = SimpleNamespace(keyframes=kf, rng=np.random.default_rng(0))
     for _ in range(20):
-        got = _pools(track, cur, 4)
+        got = pools(track, cur, 4)
         assert got[0] is cur and got[1] is kf[-2][1] and len({id(p) for p in got}) == 4
     other = object()
-    got = _pools(track, other, 3)
+    got = pools(track, other, 3)
     assert got[:2] == [other, kf[-1][1]] and len(got) == 3
-    assert _pools(track, None, 2)[0] is kf[-1][1] and len(_pools(SimpleNamespace(
+    assert pools(track, None, 2)[0] is kf[-1][1] and len(pools(SimpleNamespace(
         keyframes=[], rng=track.rng), other, 6)) == 1  # fmt: skip
 
 

@@ -177,7 +177,7 @@ def test_the_paper_map_profile_holds_the_papers_values():
     supplementary's numbers (§3.1, §3.4)."""
     from pathlib import Path
 
-    from online.mapcmd import load_config
+    from online.maprun import load_config
 
     c = load_config(Path(__file__).parents[2] / "workflows" / "paper-map.yaml")
     assert (c.keyframe_every, c.max_keyframes, c.steps_per_frame, c.keyframes_per_step) == (
