@@ -67,10 +67,10 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 import torch
 
+from online import mapper_rays as rays
 from online.camera import backproject_depth
 from online.ids import BACKGROUND
 from online.mapper_config import MapperConfig
-from online.mapper_rays import cat_batches, crop_view, pools
 from online.model.background_mlp import BackgroundMLP
 from online.model.field import ObjectModel, box_from_points
 from online.model.keyframes import check_rigid, synthesize_keyframes
@@ -169,7 +169,7 @@ class ObjectMapper:
                 lo, hi = np.minimum(lo, track.seen_box[0]), np.maximum(hi, track.seen_box[1])
             track.seen_box = (lo, hi)
             T_obj = track.T_model_world @ np.asarray(T_world_cam, np.float64)
-            view = crop_view(color, depth, inst_mask, K, T_obj, track.model)
+            view = rays.crop_view(color, depth, inst_mask, K, T_obj, track.model)
             self._observe(track, view, self.cfg.keyframe_every, rep, current)
         if self.cfg.background:
             self._observe_background(color, depth, instances, K, T_world_cam, rep, current)
@@ -194,7 +194,7 @@ class ObjectMapper:
         if len(pts) < self.cfg.min_pixels:
             return
         track = self._track_for(BACKGROUND, pts, rep)
-        view = crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
+        view = rays.crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
                           np.asarray(T_world_cam, np.float64), track.model)  # fmt: skip
         self._observe(track, view, self.cfg.background_keyframe_every, rep, current)
 
@@ -430,9 +430,7 @@ class ObjectMapper:
             views.append(cur)
         hist = t.model.fit_frame(views, t.gen)
         t.steps += len(hist)
-        if t.id not in current:
-            t.unseen_losses.extend(hist)
-            del t.unseen_losses[: -2 * self.cfg.pause_window]
+        t.pausing.record(list(hist), t.id in current, self.cfg.pause_window)
         return {t.id: hist[-1]}
 
     def _plan(self, tracks: list[Track], current: dict[int, RayPool]):
@@ -441,7 +439,7 @@ class ObjectMapper:
         fc, n_views = self.cfg.fit, self.cfg.keyframes_per_step
         prior = bool(tracks[0].synthetic)
         n_real_views = (n_views + 1) // 2 if prior else n_views
-        pools = {t.id: pools(t, current.get(t.id), n_real_views) for t in tracks}
+        pools = {t.id: rays.pools(t, current.get(t.id), n_real_views) for t in tracks}
         real = fc.rays - fc.rays // 2 if prior else fc.rays
         has_free = all(any(p.n_free for p in pools[t.id]) for t in tracks)
         n_free = round(real * (1 - fc.masked_fraction)) if has_free else 0
@@ -449,16 +447,16 @@ class ObjectMapper:
         n_syn_free = round(n_syn * (1 - fc.masked_fraction))
 
         def draw(t: Track):
-            obj, free = draw(pools[t.id], t.rng, real - n_free, n_free, self.device)
+            obj, free = rays.draw(pools[t.id], t.rng, real - n_free, n_free, self.device)
             if not prior:
                 return obj, free
             pick = t.rng.choice(len(t.synthetic), size=min(n_views // 2 or 1, len(t.synthetic)),
                                 replace=False)  # fmt: skip
             syn = [t.synthetic[i] for i in sorted(pick)]
-            s_obj, s_free = draw(syn, t.rng, n_syn - n_syn_free, n_syn_free, self.device)
+            s_obj, s_free = rays.draw(syn, t.rng, n_syn - n_syn_free, n_syn_free, self.device)
             if s_free is None:  # no mask-0 pixel in these views: all from the object
-                s_obj = draw(syn, t.rng, n_syn, 0, self.device)[0]
-            return obj, free, (cat_batches([s_obj, s_free]) if s_free is not None else s_obj)
+                s_obj = rays.draw(syn, t.rng, n_syn, 0, self.device)[0]
+            return obj, free, (rays.cat_batches([s_obj, s_free]) if s_free is not None else s_obj)
 
         return draw
 

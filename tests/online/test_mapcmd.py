@@ -113,7 +113,7 @@ def test_background_kind_is_for_the_neural_method(tmp_path, capsys):
 
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
     seq = tmp_path / "seq"
-    write_vmap_replica(seq, [(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
+    write_vmap_replica(seq, [Frame(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
                               K, np.eye(4))])  # fmt: skip
     out = tmp_path / "o"
     assert main([str(seq), "-o", str(out), "--method", "tsdf", "--background-kind", "vmap_mlp",

@@ -19,6 +19,7 @@ from online.model.background_mlp import (
     vmap_bins,
     vmap_loss,
 )
+from online.raycast.meshes import SceneRenderer
 from online.views import ViewSet, to_uint8
 
 PHI = (1 + math.sqrt(5)) / 2
@@ -130,32 +131,29 @@ def test_the_loss_on_hand_worked_rays():
 
 def _room(n: int, W: int = 80, H: int = 60):
     """n views from (0, 0, 1.2) turning about z, 27° down, of the room with the cube at
-    x ∈ [0.75, 1.25] (instance 1; the room instance 0)."""
-    import open3d as o3d
+    x ∈ [0.75, 1.25] (instance 1; the room instance 0), by the one caster (the room's faces
+    turned inward)."""
     import trimesh
 
     room = trimesh.creation.box(extents=(3, 3, 2.5))
     room.apply_translation((0, 0, 1.25))
     cube = trimesh.creation.box(extents=(0.5, 0.5, 0.5))
     cube.apply_translation((1.0, 0, 0.25))
-    scene = o3d.t.geometry.RaycastingScene()
-    for m in (room, cube):
-        scene.add_triangles(o3d.core.Tensor(np.asarray(m.vertices, np.float32)),
-                            o3d.core.Tensor(np.asarray(m.faces, np.uint32)))  # fmt: skip
+    inside = room.copy()
+    inside.invert()  # the walls face the room, as Replica's: one-sided from within
+    scene = SceneRenderer([inside, cube])  # instance 1: the room, 2: the cube
     K = intrinsics_from_fov(W, H, 70.0)
     frames = []
     for i in range(n):
         a = 2 * np.pi * i / n
         eye = np.array([0.0, 0.0, 1.2])
         T = look_at(eye, eye + np.array([np.cos(a), np.sin(a), -0.5]))
+        f = scene.frame(K, T, W, H)
         o, d = camera_rays(K, T, W, H)
-        ans = scene.cast_rays(o3d.core.Tensor(np.concatenate([o, d], 1).astype(np.float32)))
-        t = ans["t_hit"].numpy()
-        p = o + d * np.where(np.isfinite(t), t, 0)[:, None]
+        p = o + d * f.depth.reshape(-1)[:, None]
         color = np.clip(0.5 + 0.4 * np.sin(3 * p), 0, 1).astype(np.float32).reshape(H, W, 3)
-        depth = np.where(np.isfinite(t), t, 0).astype(np.float32).reshape(H, W)
-        inst = (ans["geometry_ids"].numpy() == 1).astype(np.int64).reshape(H, W)
-        frames.append((color, depth, inst, K, T))
+        inst = (f.instances == 2).astype(np.int64)
+        frames.append((color, f.depth, inst, K, T))
     return room, frames
 
 
