@@ -19,6 +19,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from online.shapes import check_shape
+
 __all__ = [
     "intrinsics_from_fov",
     "look_at",
@@ -32,24 +34,10 @@ __all__ = [
 ]
 
 
-def _check_pose(T: np.ndarray, name: str = "T_world_cam", single: bool = False) -> np.ndarray:
-    """T as float64 (..., 4, 4); ``single``: exactly one (4, 4) pose."""
-    T = np.asarray(T, dtype=np.float64)
-    if single and T.shape != (4, 4):
-        raise ValueError(f"{name} must have shape (4, 4) (one camera), got {T.shape}")
-    if T.shape[-2:] != (4, 4):
-        raise ValueError(f"{name} must have shape (..., 4, 4), got {T.shape}")
-    return T
-
-
-def _check_K(K: np.ndarray, single: bool = False) -> np.ndarray:
-    """K as float64 (..., 3, 3); ``single``: exactly one (3, 3) matrix."""
-    K = np.asarray(K, dtype=np.float64)
-    if single and K.shape != (3, 3):
-        raise ValueError(f"K must have shape (3, 3) (one camera), got {K.shape}")
-    if K.shape[-2:] != (3, 3):
-        raise ValueError(f"K must have shape (..., 3, 3), got {K.shape}")
-    return K
+def _matrices(x: np.ndarray, n: int, name: str, single: bool = False) -> np.ndarray:
+    """x as float64 (..., n, n): poses (n = 4) or intrinsics (n = 3); ``single``: exactly one
+    (n, n) matrix (one camera)."""
+    return check_shape(np.asarray(x, np.float64), (n, n) if single else ("...", n, n), name)
 
 
 def intrinsics_from_fov(width: int, height: int, fov_deg: float) -> np.ndarray:
@@ -80,10 +68,9 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
     eye = np.asarray(eye, dtype=np.float64).reshape(-1)
     target = np.asarray(target, dtype=np.float64).reshape(-1)
     up = np.asarray(up, dtype=np.float64).reshape(-1)
-    if eye.shape != (3,) or target.shape != (3,) or up.shape != (3,):
-        raise ValueError(
-            f"eye, target, up must be (3,), got {eye.shape}, {target.shape}, {up.shape}"
-        )
+    check_shape(eye, (3,), "eye")
+    check_shape(target, (3,), "target")
+    check_shape(up, (3,), "up")
     z = target - eye
     n = np.linalg.norm(z)
     if n < 1e-12:
@@ -103,7 +90,7 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: np.ndarray = (0.0, 0.0, 1.0
 def scale_intrinsics(K: np.ndarray, s: float) -> np.ndarray:
     """Intrinsics of the same camera with an image ``s`` times as large (pixel centres at
     integers): ``fx' = s·fx``, ``fy' = s·fy``, ``c' = s·(c + ½) − ½``. K (..., 3, 3) → same."""
-    K = _check_K(K).copy()
+    K = _matrices(K, 3, "K").copy()
     if not s > 0:
         raise ValueError(f"scale must be > 0, got {s}")
     K[..., 0, 0] *= s
@@ -115,7 +102,7 @@ def scale_intrinsics(K: np.ndarray, s: float) -> np.ndarray:
 
 def invert_pose(T: np.ndarray) -> np.ndarray:
     """Inverse of rigid (..., 4, 4) transforms: [R t]⁻¹ = [Rᵀ −Rᵀt]."""
-    T = _check_pose(T, "T")
+    T = _matrices(T, 4, "T")
     R = T[..., :3, :3]
     t = T[..., :3, 3:]
     out = np.zeros_like(T)
@@ -141,8 +128,8 @@ def camera_rays(K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int)
 
     Returns: origins (H*W, 3) float64, directions (H*W, 3) float64.
     """
-    K = _check_K(K, single=True)
-    T = _check_pose(T_world_cam, single=True)
+    K = _matrices(K, 3, "K", single=True)
+    T = _matrices(T_world_cam, 4, "T_world_cam", single=True)
     uv = pixel_grid(width, height)
     pix = np.concatenate([uv, np.ones((uv.shape[0], 1))], axis=1)
     d_cam = pix @ np.linalg.inv(K).T
@@ -157,11 +144,9 @@ def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
     Args: points (N, 3) world; K (3, 3); T_world_cam (4, 4).
     Returns: uv (N, 2) pixel coordinates, z (N,) camera-frame depth (≤ 0 means behind).
     """
-    points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {points.shape}")
-    K = _check_K(K, single=True)
-    T_cw = invert_pose(_check_pose(T_world_cam, single=True))
+    points = check_shape(np.asarray(points, dtype=np.float64), ("N", 3), "points")
+    K = _matrices(K, 3, "K", single=True)
+    T_cw = invert_pose(_matrices(T_world_cam, 4, "T_world_cam", single=True))
     p_cam = points @ T_cw[:3, :3].T + T_cw[:3, 3]
     z = p_cam[:, 2]
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -183,8 +168,8 @@ def box_image_rect(box_min: np.ndarray, box_max: np.ndarray, K: np.ndarray,
     y1 < y0 (the box is beside the image).
     """
     lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
-    if lo.shape != (3,) or hi.shape != (3,):
-        raise ValueError(f"box_min and box_max must be (3,), got {lo.shape}, {hi.shape}")
+    check_shape(lo, (3,), "box_min")
+    check_shape(hi, (3,), "box_max")
     corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
     uv, z = project(corners, K, T_world_cam)
     if not (z > 1e-9).all():
@@ -202,11 +187,9 @@ def backproject_depth(depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray)
     Args: depth (H, W) z-depth in metres; K (3, 3); T_world_cam (4, 4).
     Returns: (M, 3) float64, M = number of pixels with depth > 0, row-major order.
     """
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise ValueError(f"depth must be (H, W), got {depth.shape}")
-    K = _check_K(K, single=True)
-    T = _check_pose(T_world_cam, single=True)
+    depth = check_shape(np.asarray(depth), ("H", "W"), "depth")
+    K = _matrices(K, 3, "K", single=True)
+    T = _matrices(T_world_cam, 4, "T_world_cam", single=True)
     ys, xs = np.nonzero(depth > 0)  # only the valid pixels, row-major
     pix = np.stack([xs, ys, np.ones_like(xs)], axis=-1).astype(np.float64)
     d_world = (pix @ np.linalg.inv(K).T) @ T[:3, :3].T

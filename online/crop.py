@@ -26,6 +26,8 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from online.shapes import check_shape
+
 OPENAI_MEAN = (0.48145466, 0.4578275, 0.40821073)
 OPENAI_STD = (0.26862954, 0.26130258, 0.27577711)
 
@@ -147,8 +149,7 @@ def _weights(n_in: int, n_out: int, interpolation: str) -> np.ndarray:
 
 def resize(img: np.ndarray, size: int, interpolation: str = "bicubic") -> np.ndarray:
     """Resize a square (S, S, 3) float image to (size, size, 3), antialiased, clipped to [0, 1]."""
-    if img.ndim != 3 or img.shape[0] != img.shape[1] or img.shape[2] != 3:
-        raise ValueError(f"img must be (S, S, 3), got {img.shape}")
+    check_shape(img, ("S", "S", 3), "img")
     s = img.shape[0]
     img = np.ascontiguousarray(img, dtype=np.float32)
     if s == size:
@@ -163,8 +164,7 @@ def resize(img: np.ndarray, size: int, interpolation: str = "bicubic") -> np.nda
 def mask_box(mask: np.ndarray) -> tuple[int, int, int, int] | None:
     """Inclusive box ``(r0, r1, c0, c1)`` of a (H, W) bool mask, None when it is empty."""
     mask = np.asarray(mask, bool)
-    if mask.ndim != 2:
-        raise ValueError(f"mask must be (H, W), got {mask.shape}")
+    check_shape(mask, ("H", "W"), "mask")
     rows = np.flatnonzero(mask.any(axis=1))
     if rows.size == 0:
         return None
@@ -184,8 +184,7 @@ def square_crop(color: np.ndarray, mask: np.ndarray, cfg: CropConfig) -> np.ndar
     """
     color = _as_float_color(color)
     mask = np.asarray(mask, bool)
-    if mask.shape != color.shape[:2]:
-        raise ValueError(f"mask must be {color.shape[:2]}, got {mask.shape}")
+    check_shape(mask, color.shape[:2], "mask")
     mask = mask.astype(bool)
     box = mask_box(mask)
     if box is None or int(mask.sum()) < cfg.min_pixels:
@@ -208,8 +207,7 @@ def square_crop(color: np.ndarray, mask: np.ndarray, cfg: CropConfig) -> np.ndar
 def normalize(img: np.ndarray, pre: Preprocess) -> np.ndarray:
     """(S, S, 3) in [0, 1] → (3, S, S) float32, ``(img − mean) / std`` per channel."""
     img = np.asarray(img, np.float32)
-    if img.ndim != 3 or img.shape[2] != 3 or img.shape[0] != img.shape[1]:
-        raise ValueError(f"img must be (S, S, 3), got {img.shape}")
+    check_shape(img, ("S", "S", 3), "img")
     mean = np.asarray(pre.mean, np.float32)
     std = np.asarray(pre.std, np.float32)
     return np.ascontiguousarray(((img - mean) / std).transpose(2, 0, 1), dtype=np.float32)
@@ -238,10 +236,8 @@ def prepare_batch(
         ``(inputs, valid)``: (M, 3, size, size) float32 for the M views whose mask is big enough,
         and (N,) bool saying which views those are.
     """
-    if colors.ndim != 4 or colors.shape[-1] != 3:
-        raise ValueError(f"colors must be (N, H, W, 3), got {colors.shape}")
-    if masks.shape != colors.shape[:3]:
-        raise ValueError(f"masks must be {colors.shape[:3]}, got {masks.shape}")
+    check_shape(colors, ("N", "H", "W", 3), "colors")
+    check_shape(masks, colors.shape[:3], "masks")
     out, valid = [], np.zeros(colors.shape[0], bool)
     for i in range(colors.shape[0]):
         x = prepare(colors[i], masks[i], crop, pre)
@@ -266,8 +262,7 @@ def thumbnail(color: np.ndarray, mask: np.ndarray, size: int, crop: CropConfig) 
 
 
 def _as_float_color(color: np.ndarray) -> np.ndarray:
-    if color.ndim != 3 or color.shape[-1] != 3:
-        raise ValueError(f"color must be (H, W, 3), got {color.shape}")
+    check_shape(color, ("H", "W", 3), "color")
     if color.dtype == np.uint8:
         return color.astype(np.float32) / 255.0
     return np.asarray(color, np.float32)

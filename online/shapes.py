@@ -41,10 +41,15 @@ def shape_matches(shape: Sequence[int], spec: Sequence[int | str]) -> bool:
 
 
 def check_shape(x, spec: Sequence[int | str], name: str = "array"):
-    """``x`` when its shape fits ``spec``; else ValueError ``"{name} must be (N, 3), got (5, 4)"``."""
+    """``x`` when its shape fits ``spec``; else ValueError ``"{name} must be (N, 3), got (5, 4)"``
+    (dimensions written as Python writes a tuple: ``(N,)``, ``(3,)``, ``()``)."""
     shape = tuple(getattr(x, "shape", ()))
     if not shape_matches(shape, spec):
-        want = ", ".join(str(s) for s in spec)
-        got = ", ".join(str(int(s)) for s in shape)
-        raise ValueError(f"{name} must be ({want}), got ({got})")
+        want = _tuple_text([str(s) for s in spec])
+        got = _tuple_text([str(int(s)) for s in shape])
+        raise ValueError(f"{name} must be {want}, got {got}")
     return x
+
+
+def _tuple_text(dims: list[str]) -> str:
+    return f"({dims[0]},)" if len(dims) == 1 else f"({', '.join(dims)})"

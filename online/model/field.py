@@ -26,6 +26,7 @@ from torch import nn
 from online.model import _backend, hashgrid_cpu, hashgrid_cuda
 from online.model.config import ModelConfig
 from online.model.hashgrid import GridLayout, check_inputs, encode_reference, init_params
+from online.shapes import check_shape
 
 __all__ = ["ObjectModel", "StackedMLP", "box_from_points"]
 
@@ -37,7 +38,7 @@ def box_from_points(points: np.ndarray, cfg: ModelConfig) -> tuple[np.ndarray, n
     Returns: box_min (3,), box_max (3,) float64.
     """
     points = np.asarray(points, dtype=np.float64)
-    if points.ndim != 2 or points.shape[1] != 3 or len(points) == 0:
+    if len(check_shape(points, ("M", 3), "points")) == 0:
         raise ValueError(f"points must be (M > 0, 3), got {points.shape}")
     lo, hi = points.min(axis=0), points.max(axis=0)
     c, h = (lo + hi) / 2.0, (hi - lo) / 2.0
@@ -68,9 +69,7 @@ class StackedMLP(nn.Module):
         """x (K', N, dims[0]) → (K', N, dims[-1]) (no activation on the output), with the MLPs
         of objects ``objs`` (K' of them; default all)."""
         w0 = self.weights[0][objs]
-        if x.ndim != 3 or x.shape[0] != w0.shape[0] or x.shape[-1] != w0.shape[1]:
-            raise ValueError(f"x must be (K'={w0.shape[0]}, N, {w0.shape[1]}), "
-                             f"got {tuple(x.shape)}")  # fmt: skip
+        check_shape(x, (w0.shape[0], "N", w0.shape[1]), "x")
         n = len(self.weights)
         for i, (w, b) in enumerate(zip(self.weights, self.biases)):
             x = torch.baddbmm(b[objs], x, w[objs])
@@ -101,8 +100,8 @@ class ObjectModel(nn.Module):
         super().__init__()
         bmin = np.atleast_2d(np.asarray(boxes_min, dtype=np.float64))
         bmax = np.atleast_2d(np.asarray(boxes_max, dtype=np.float64))
-        if bmin.shape != bmax.shape or bmin.ndim != 2 or bmin.shape[1] != 3:
-            raise ValueError(f"boxes must be (K, 3) each, got {bmin.shape} and {bmax.shape}")
+        check_shape(bmin, ("K", 3), "boxes_min")
+        check_shape(bmax, bmin.shape, "boxes_max")
         if not np.all(bmax > bmin):
             raise ValueError(f"empty box: min {bmin.tolist()} max {bmax.tolist()}")
         K = bmin.shape[0]
@@ -163,8 +162,7 @@ class ObjectModel(nn.Module):
         """World points p (K', N, 3) of objects ``objs`` → x (K', N, 3) in box coordinates,
         inside (K', N) bool."""
         kk = len(range(self.K)[objs])
-        if p.ndim != 3 or p.shape[0] != kk or p.shape[-1] != 3:
-            raise ValueError(f"points must be (K={kk}, N, 3), got {tuple(p.shape)}")
+        check_shape(p, (kk, "N", 3), "points")
         lo = self.boxes_min[objs, None, :]
         x = (p - lo) / (self.boxes_max[objs, None, :] - lo)
         inside = ((x >= 0) & (x <= 1)).all(dim=-1)
@@ -242,12 +240,8 @@ class ObjectModel(nn.Module):
         from online.model.render import composite
         from online.model.sampling import ray_box, uniform_t
 
-        if (origins.shape != dirs.shape or origins.ndim != 3 or origins.shape[0] != self.K
-                or origins.shape[-1] != 3):  # fmt: skip
-            raise ValueError(
-                f"origins and dirs must be (K={self.K}, R, 3), got {tuple(origins.shape)}, "
-                f"{tuple(dirs.shape)}"
-            )
+        check_shape(origins, (self.K, "R", 3), "origins")
+        check_shape(dirs, tuple(origins.shape), "dirs")
         outs = []
         for a in range(0, origins.shape[1], chunk):
             o, d = origins[:, a : a + chunk], dirs[:, a : a + chunk]

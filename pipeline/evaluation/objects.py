@@ -35,6 +35,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import project
+from online.shapes import check_shape
 from pipeline.evaluation.metrics import (
     crop_to_oriented_box,
     point_metrics,
@@ -78,13 +79,11 @@ def sample_depth(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     nearest pixel's depth otherwise. Args: depth (H, W); u, v (N,) with 0 ≤ u ≤ W − 1 and
     0 ≤ v ≤ H − 1. Returns (N,) float64 (0 where there is no depth).
     """
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise ValueError(f"depth must be (H, W), got {depth.shape}")
+    depth = check_shape(np.asarray(depth), ("H", "W"), "depth")
     H, W = depth.shape
     u, v = np.asarray(u, np.float64), np.asarray(v, np.float64)
-    if u.ndim != 1 or u.shape != v.shape:
-        raise ValueError(f"u and v must be (N,) of one length, got {u.shape}, {v.shape}")
+    check_shape(u, ("N",), "u")
+    check_shape(v, u.shape, "v")
     x0 = np.clip(np.floor(u).astype(np.int64), 0, W - 1)
     y0 = np.clip(np.floor(v).astype(np.int64), 0, H - 1)
     x1, y1 = np.minimum(x0 + 1, W - 1), np.minimum(y0 + 1, H - 1)
@@ -100,9 +99,7 @@ def sample_depth(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
 def seen_in_frame(points: np.ndarray, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
                   tau: float = 0.02) -> np.ndarray:  # fmt: skip
     """Which world points (N, 3) one frame sees (module docstring's test). Returns (N,) bool."""
-    depth = np.asarray(depth)
-    if depth.ndim != 2:
-        raise ValueError(f"depth must be (H, W), got {depth.shape}")
+    depth = check_shape(np.asarray(depth), ("H", "W"), "depth")
     H, W = depth.shape
     uv, z = project(points, K, T_world_cam)
     with np.errstate(invalid="ignore"):
@@ -121,8 +118,7 @@ def seen_vertices(vertices: np.ndarray, frames: Iterable, tau: float = 0.02) -> 
     Each frame only tests the vertices no earlier frame saw. Returns (V,) bool.
     """
     V = np.asarray(vertices, np.float64)
-    if V.ndim != 2 or V.shape[1] != 3:
-        raise ValueError(f"vertices must be (V, 3), got {V.shape}")
+    check_shape(V, ("V", 3), "vertices")
     seen = np.zeros(len(V), bool)
     for depth, K, T in frames:
         todo = np.flatnonzero(~seen)
@@ -135,8 +131,7 @@ def seen_vertices(vertices: np.ndarray, frames: Iterable, tau: float = 0.02) -> 
 def cull_unseen(mesh, seen: np.ndarray):
     """A copy of ``mesh`` without the faces whose three vertices are all unseen (V,) bool."""
     seen = np.asarray(seen, bool)
-    if seen.shape != (len(mesh.vertices),):
-        raise ValueError(f"seen must be ({len(mesh.vertices)},), got {seen.shape}")
+    check_shape(seen, (len(mesh.vertices),), "seen")
     out = mesh.copy()
     out.update_faces(seen[mesh.faces].any(axis=1))
     out.remove_unreferenced_vertices()
@@ -214,8 +209,7 @@ def error_colors(dist: np.ndarray, vmax: float = 0.02) -> np.ndarray:
     if not vmax > 0:
         raise ValueError(f"vmax must be > 0, got {vmax}")
     dist = np.asarray(dist, np.float64)
-    if dist.ndim != 1:
-        raise ValueError(f"dist must be (N,), got {dist.shape}")
+    check_shape(dist, ("N",), "dist")
     t = np.clip(dist / vmax, 0.0, 1.0) * 2.0
     i = np.minimum(t.astype(np.int64), 1)
     f = (t - i)[:, None]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from online.shapes import check_shape
 from online.views import ViewSet, to_uint8
 
 
@@ -11,10 +12,8 @@ def check_cameras(K: np.ndarray, T_world_cam: np.ndarray) -> tuple[np.ndarray, n
     """Validate stacked cameras: K (N, 3, 3), T_world_cam (N, 4, 4). Returns float64 copies."""
     K = np.asarray(K, dtype=np.float64)
     T = np.asarray(T_world_cam, dtype=np.float64)
-    if K.ndim != 3 or K.shape[1:] != (3, 3):
-        raise ValueError(f"K must be (N, 3, 3), got {K.shape}")
-    if T.ndim != 3 or T.shape[1:] != (4, 4) or len(T) != len(K):
-        raise ValueError(f"T_world_cam must be ({len(K)}, 4, 4), got {T.shape}")
+    check_shape(K, ("N", 3, 3), "K")
+    check_shape(T, (len(K), 4, 4), "T_world_cam")
     if not (np.isfinite(K).all() and np.isfinite(T).all()):
         raise ValueError("K and T_world_cam must be finite")
     return K, T
@@ -35,8 +34,7 @@ def pixel_dirs_cam(K: np.ndarray, width: int, height: int) -> np.ndarray:
     Their z component is 1, so a hit's ray parameter is its z-depth. K (3, 3). Returns:
     (H*W, 3) float64.
     """
-    if np.shape(K) != (3, 3):
-        raise ValueError(f"K must be (3, 3), got {np.shape(K)}")
+    check_shape(np.asarray(K), (3, 3), "K")
     u, v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
     pix = np.stack([u.ravel(), v.ravel(), np.ones(u.size)], axis=1)
     return pix @ np.linalg.inv(np.asarray(K, dtype=np.float64)).T
@@ -49,8 +47,7 @@ def zdepth_from_distance(distance: np.ndarray, K: np.ndarray, z0: float = 0.0) -
     K (3, 3). Returns (H, W) float32.
     """
     distance = np.asarray(distance)
-    if distance.ndim != 2:
-        raise ValueError(f"distance must be (H, W), got {distance.shape}")
+    check_shape(distance, ("H", "W"), "distance")
     H, W = distance.shape
     norm = np.linalg.norm(pixel_dirs_cam(K, W, H), axis=1).reshape(H, W)
     return (z0 + distance / norm).astype(np.float32)
@@ -85,9 +82,9 @@ class ViewBuffer:
         reset to background / 0 outside the mask."""
         mask = np.asarray(mask, bool)
         H, W = self.depth.shape[1:]
-        if np.shape(color) != (H, W, 3) or np.shape(depth) != (H, W) or mask.shape != (H, W):
-            raise ValueError(f"need color ({H}, {W}, 3), depth and mask ({H}, {W}); got "
-                             f"{np.shape(color)}, {np.shape(depth)}, {mask.shape}")  # fmt: skip
+        check_shape(np.asarray(color), (H, W, 3), "color")
+        check_shape(np.asarray(depth), (H, W), "depth")
+        check_shape(mask, (H, W), "mask")
         self.mask[i] = mask
         self.depth[i] = np.where(mask, depth, 0.0)
         c = np.where(mask[..., None], np.clip(color, 0.0, 1.0), self.background)
@@ -127,8 +124,7 @@ def local_pose(T_world_cam: np.ndarray, offset: np.ndarray) -> np.ndarray:
     """Pose (4, 4) in the object-centred frame used inside the renderers (world minus
     ``offset`` (3,)). T_world_cam (4, 4)."""
     T = np.array(T_world_cam, dtype=np.float64)
-    if T.shape != (4, 4) or np.shape(offset) != (3,):
-        raise ValueError(f"T_world_cam must be (4, 4) and offset (3,), got {T.shape}, "
-                         f"{np.shape(offset)}")  # fmt: skip
+    check_shape(T, (4, 4), "T_world_cam")
+    check_shape(np.asarray(offset), (3,), "offset")
     T[:3, 3] -= offset
     return T

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.shapes import check_shape, shape_matches
 
 DEFAULT_ALBEDO = 0.7
 """Grey used for meshes without vertex colours."""
@@ -33,15 +34,10 @@ class RenderMesh:
     """(V, 3) float32 unit vertex normals (for shading only; culling uses the winding)."""
 
     def __post_init__(self) -> None:
-        V = self.vertices.shape[0] if self.vertices.ndim == 2 else -1
-        if self.vertices.ndim != 2 or self.vertices.shape[1] != 3:
-            raise ValueError(f"vertices must be (V, 3), got {self.vertices.shape}")
-        if self.faces.ndim != 2 or self.faces.shape[1] != 3:
-            raise ValueError(f"faces must be (F, 3), got {self.faces.shape}")
-        if self.colors.shape != (V, 3):
-            raise ValueError(f"colors must be {(V, 3)}, got {self.colors.shape}")
-        if self.normals.shape != (V, 3):
-            raise ValueError(f"normals must be {(V, 3)}, got {self.normals.shape}")
+        V = len(check_shape(self.vertices, ("V", 3), "vertices"))
+        check_shape(self.faces, ("F", 3), "faces")
+        check_shape(self.colors, (V, 3), "colors")
+        check_shape(self.normals, (V, 3), "normals")
 
     @property
     def center(self) -> np.ndarray:
@@ -71,7 +67,7 @@ def _vertex_colors(mesh, path: Path) -> np.ndarray:
     if kind == "texture":  # bake the texture to vertex colours (clean meshes carry vertex colours)
         visual = visual.to_color()
     rgba = np.asarray(visual.vertex_colors)
-    if rgba.shape != (len(mesh.vertices), 4):
+    if not shape_matches(rgba.shape, (len(mesh.vertices), 4)):
         raise InputError(path, f"vertex colours have shape {rgba.shape}, expected one per vertex")
     return rgba[:, :3].astype(np.float32) / 255.0
 
@@ -86,11 +82,11 @@ def mesh_from_arrays(
     """
     v = np.asarray(vertices, dtype=np.float64)
     f = np.asarray(faces)
-    if v.ndim != 2 or v.shape[1] != 3 or len(v) == 0:
+    if not shape_matches(v.shape, ("V", 3)) or len(v) == 0:
         raise InputError(path, f"mesh has no vertices (vertex array shape {v.shape})")
     if f.size == 0:
         raise InputError(path, "mesh has no faces")
-    if f.ndim != 2 or f.shape[1] != 3:
+    if not shape_matches(f.shape, ("F", 3)):
         raise InputError(path, f"faces must be triangles, got face array of shape {f.shape}")
     if not np.isfinite(v).all():
         bad = int((~np.isfinite(v).all(axis=1)).sum())
@@ -102,7 +98,7 @@ def mesh_from_arrays(
         c = np.full((len(v), 3), DEFAULT_ALBEDO, np.float32)
     else:
         c = np.asarray(colors, dtype=np.float32)
-        if c.shape != (len(v), 3) or not np.isfinite(c).all():
+        if not shape_matches(c.shape, (len(v), 3)) or not np.isfinite(c).all():
             raise InputError(path, f"vertex colours must be finite and (V, 3), got {c.shape}")
         c = np.clip(c, 0.0, 1.0)
     n = _unit_normals(v, f, normals)
@@ -111,9 +107,7 @@ def mesh_from_arrays(
 
 def _unit_normals(v: np.ndarray, f: np.ndarray, normals) -> np.ndarray:
     if normals is not None:
-        n = np.asarray(normals, dtype=np.float64)
-        if n.shape != v.shape:
-            raise ValueError(f"normals must be {v.shape}, got {n.shape}")
+        n = check_shape(np.asarray(normals, dtype=np.float64), v.shape, "normals")
     else:
         tri = v[f]
         fn = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])

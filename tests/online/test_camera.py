@@ -51,8 +51,8 @@ def test_box_image_rect_by_hand():
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda: project(np.zeros((4, 3)), K[None], np.eye(4)), r"K must have shape \(3, 3\)"),
-        (lambda: project(np.zeros((4, 3)), K, np.eye(4)[None]), r"\(4, 4\) \(one camera\)"),
+        (lambda: project(np.zeros((4, 3)), K[None], np.eye(4)), r"K must be \(3, 3\), got \(1, 3, 3\)"),
+        (lambda: project(np.zeros((4, 3)), K, np.eye(4)[None]), r"T_world_cam must be \(4, 4\), got \(1, 4, 4\)"),
         (lambda: project(np.zeros((4, 2)), K, np.eye(4)), r"points must be \(N, 3\), got \(4, 2\)"),
         (lambda: backproject_depth(np.ones((8, 8)), K, np.eye(4)[None]), r"got \(1, 4, 4\)"),
         (

@@ -134,7 +134,7 @@ def test_sample_depth_and_error_colors_refuse_other_shapes():
 
     from pipeline.evaluation.objects import error_colors, sample_depth
 
-    with pytest.raises(ValueError, match=r"\(N,\) of one length, got \(5,\), \(1,\)"):
+    with pytest.raises(ValueError, match=r"v must be \(5,\), got \(1,\)"):
         sample_depth(np.ones((4, 4)), np.zeros(5), np.zeros(1))
     with pytest.raises(ValueError, match=r"dist must be \(N,\), got \(4, 1\)"):
         error_colors(np.zeros((4, 1)))

@@ -63,13 +63,16 @@ def test_check_shape_message_names_argument_spec_and_shape():
     assert str(e.value) == "x must be (..., 3), got (2, 3, 4)"
     with pytest.raises(ValueError) as e:
         check_shape(np.zeros(3), (3, 3), "K")
-    assert str(e.value) == "K must be (3, 3), got (3)"
+    assert str(e.value) == "K must be (3, 3), got (3,)"  # 1-d shapes as Python writes them
+    with pytest.raises(ValueError) as e:
+        check_shape(np.zeros((4, 1)), ("N",), "dist")
+    assert str(e.value) == "dist must be (N,), got (4, 1)"
     with pytest.raises(ValueError) as e:
         check_shape(np.zeros((8, 9, 3)), ("S", "S", 3), "img")
     assert str(e.value) == "img must be (S, S, 3), got (8, 9, 3)"
 
 
 def test_check_shape_default_name_and_shapeless_input():
-    with pytest.raises(ValueError, match=r"^array must be \(3\), got \(\)$"):
+    with pytest.raises(ValueError, match=r"^array must be \(3,\), got \(\)$"):
         check_shape([1.0, 2.0, 3.0], (3,))  # a list has no .shape: convert first
     assert check_shape(np.float64(2.0), ()) == 2.0  # a 0-d scalar fits ()

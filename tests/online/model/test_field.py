@@ -132,7 +132,7 @@ def test_render_view_shapes_and_empty_outside(bunny_fit, bunny_views):
 
 def test_bad_shapes():
     m = _model(2)
-    with pytest.raises(ValueError, match=r"\(K=2, N, 3\)"):
+    with pytest.raises(ValueError, match=r"points must be \(2, N, 3\), got \(1, 10, 3\)"):
         m.query(torch.zeros(1, 10, 3))
     with pytest.raises(ValueError, match="empty box"):
         ObjectModel(ModelConfig(), np.zeros(3), np.zeros(3))
