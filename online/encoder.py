@@ -15,6 +15,7 @@ import numpy as np
 
 from online.crop import CropConfig, Preprocess, prepare_batch
 from online.errors import InputError
+from online.shapes import check_shape
 
 META_PREFIX = "priorlib."
 """Prefix of priorlib's keys in the ONNX model's ``metadata_props``."""
@@ -71,8 +72,7 @@ class OnnxImageEncoder:
     def embed(self, inputs: np.ndarray) -> np.ndarray:
         """(B, 3, S, S) float32 encoder inputs → (B, D) float32 unit embeddings."""
         s = self.preprocess.size
-        if inputs.ndim != 4 or inputs.shape[1:] != (3, s, s):
-            raise ValueError(f"inputs must be (B, 3, {s}, {s}), got {inputs.shape}")
+        check_shape(inputs, ("B", 3, s, s), "inputs")
         inputs = np.ascontiguousarray(inputs, dtype=np.float32)
         if inputs.shape[0] == 0:
             return np.zeros((0, self.dim), np.float32)

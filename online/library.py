@@ -37,6 +37,7 @@ import numpy as np
 
 from online.crop import CropConfig, Preprocess
 from online.errors import InputError
+from online.shapes import check_shape
 
 SCHEMA = "priorlib.library"
 """Value of the root attribute ``schema``."""
@@ -336,10 +337,12 @@ class Library:
         a = g.attrs
         inst = int(a["instance_id"])
         box, T = g["box"][()], g["T_world_canonical"][()]
-        if np.shape(box) != (2, 3) or not np.isfinite(box).all():
-            raise ValueError(f"box must be finite (2, 3), got {np.shape(box)}")
-        if np.shape(T) != (4, 4) or not np.isfinite(T).all():
-            raise ValueError(f"T_world_canonical must be finite (4, 4), got {np.shape(T)}")
+        check_shape(np.asarray(box), (2, 3), "box")
+        check_shape(np.asarray(T), (4, 4), "T_world_canonical")
+        if not np.isfinite(box).all():
+            raise ValueError(f"box must be finite, got {box.tolist()}")
+        if not np.isfinite(T).all():
+            raise ValueError(f"T_world_canonical must be finite, got {T.tolist()}")
         return ObjectRecord(
             id=obj_id,
             class_name=str(_s(a["class_name"])),

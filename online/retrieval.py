@@ -21,6 +21,7 @@ import numpy as np
 
 from online.crop import prepare
 from online.errors import InputError
+from online.shapes import check_shape
 
 if TYPE_CHECKING:
     from online.library import Library
@@ -91,12 +92,10 @@ class VectorIndex(Protocol):
 
 
 def _check_emb(embeddings: np.ndarray, valid: np.ndarray | None) -> np.ndarray:
-    if embeddings.ndim != 3:
-        raise ValueError(f"embeddings must be (N, V, D), got {embeddings.shape}")
+    check_shape(embeddings, ("N", "V", "D"), "embeddings")
     if valid is None:
         valid = np.ones(embeddings.shape[:2], bool)
-    if valid.shape != embeddings.shape[:2]:
-        raise ValueError(f"valid must be {embeddings.shape[:2]}, got {valid.shape}")
+    check_shape(valid, embeddings.shape[:2], "valid")
     return valid.astype(bool)
 
 
@@ -104,8 +103,7 @@ def _check_q(q: np.ndarray, dim: int) -> np.ndarray:
     q = np.asarray(q, np.float32)
     if q.ndim == 1:
         q = q[None]
-    if q.ndim != 2 or q.shape[1] != dim:
-        raise ValueError(f"queries must be (B, {dim}), got {q.shape}")
+    check_shape(q, ("B", dim), "queries")
     return q
 
 

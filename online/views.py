@@ -29,6 +29,7 @@ import numpy as np
 
 from online.atomic import atomic_path
 from online.errors import InputError
+from online.shapes import check_shape
 
 VIEWS_SCHEMA = "priorlib.views/1"
 
@@ -52,20 +53,13 @@ class ViewSet:
     """Free-form metadata (backend name, timings ...), stored as file attributes."""
 
     def __post_init__(self) -> None:
-        n = self.color.shape[0] if self.color.ndim == 4 else -1
-        if self.color.ndim != 4 or self.color.shape[-1] != 3:
-            raise ValueError(f"color must be (N, H, W, 3), got {self.color.shape}")
+        n, H, W, _ = check_shape(self.color, ("N", "H", "W", 3), "color").shape
         if self.color.dtype != np.uint8 and self.color.dtype.kind != "f":
             raise ValueError(f"color must be float in [0, 1] or uint8, got {self.color.dtype}")
-        H, W = self.color.shape[1:3]
-        if self.depth.shape != (n, H, W):
-            raise ValueError(f"depth must be {(n, H, W)}, got {self.depth.shape}")
-        if self.mask.shape != (n, H, W):
-            raise ValueError(f"mask must be {(n, H, W)}, got {self.mask.shape}")
-        if self.K.shape != (n, 3, 3):
-            raise ValueError(f"K must be {(n, 3, 3)}, got {self.K.shape}")
-        if self.T_world_cam.shape != (n, 4, 4):
-            raise ValueError(f"T_world_cam must be {(n, 4, 4)}, got {self.T_world_cam.shape}")
+        check_shape(self.depth, (n, H, W), "depth")
+        check_shape(self.mask, (n, H, W), "mask")
+        check_shape(self.K, (n, 3, 3), "K")
+        check_shape(self.T_world_cam, (n, 4, 4), "T_world_cam")
 
     @property
     def n_views(self) -> int:

@@ -317,10 +317,7 @@ class ObjectModel(nn.Module):
         with torch.no_grad():
             for name, t in own.items():
                 arr = torch.as_tensor(np.asarray(state[name]), dtype=t.dtype)
-                if tuple(arr.shape) != tuple(t.shape[1:]):
-                    raise ValueError(
-                        f"{name}: expected shape {tuple(t.shape[1:])}, got {tuple(arr.shape)}"
-                    )
+                check_shape(arr, tuple(t.shape[1:]), name)
                 t[k].copy_(arr.to(t.device))
 
     @classmethod

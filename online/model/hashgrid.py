@@ -30,6 +30,7 @@ import numpy as np
 import torch
 
 from online.model.config import ModelConfig
+from online.shapes import check_shape
 
 __all__ = ["GridLayout", "encode_reference", "init_params", "level_table", "check_inputs"]
 
@@ -106,12 +107,8 @@ class GridLayout:
 
 
 def check_inputs(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) -> None:
-    if x.ndim != 3 or x.shape[-1] != 3:
-        raise ValueError(f"x must be (K, N, 3), got {tuple(x.shape)}")
-    if params.ndim != 2 or params.shape[0] != x.shape[0] or params.shape[1] != layout.n_params:
-        raise ValueError(
-            f"params must be (K={x.shape[0]}, {layout.n_params}), got {tuple(params.shape)}"
-        )
+    check_shape(x, ("K", "N", 3), "x")
+    check_shape(params, (x.shape[0], layout.n_params), "params")
 
 
 def _corner_index(c: torch.Tensor, res: int, size: int, hashed: bool) -> torch.Tensor:

@@ -21,6 +21,7 @@ from __future__ import annotations
 import numpy as np
 
 from online.camera import scale_intrinsics
+from online.shapes import check_shape
 from online.views import ViewSet
 
 __all__ = ["check_rigid", "synthesize_keyframes", "library_prior", "library_keyframes"]
@@ -29,8 +30,7 @@ __all__ = ["check_rigid", "synthesize_keyframes", "library_prior", "library_keyf
 def check_rigid(T: np.ndarray, name: str = "T_scene_lib") -> np.ndarray:
     """A 4×4 rigid transform (rotation, det +1, and translation) as float64, else ValueError."""
     T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        raise ValueError(f"{name} must be (4, 4), got {T.shape}")
+    check_shape(T, (4, 4), name)
     R = T[:3, :3]
     if not np.allclose(R.T @ R, np.eye(3), atol=1e-6) or np.linalg.det(R) < 0:
         raise ValueError(f"{name} must be rigid (orthonormal rotation, det +1); got R =\n{R}")
@@ -60,9 +60,8 @@ def synthesize_keyframes(
     """
     K = np.asarray(K, dtype=np.float64)
     T_lib_cam = np.asarray(T_lib_cam, dtype=np.float64)
-    if K.ndim != 3 or K.shape[1:] != (3, 3) or T_lib_cam.shape != (len(K), 4, 4):
-        raise ValueError(f"need K (V, 3, 3) and T_lib_cam (V, 4, 4), got {K.shape}, "
-                         f"{T_lib_cam.shape}")  # fmt: skip
+    check_shape(K, ("V", 3, 3), "K")
+    check_shape(T_lib_cam, (len(K), 4, 4), "T_lib_cam")
     T = check_rigid(T_scene_lib)
     H, W = int(hw[0]), int(hw[1])
     s = 1.0 if size is None else float(size) / max(H, W)

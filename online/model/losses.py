@@ -13,6 +13,8 @@ from __future__ import annotations
 
 import torch
 
+from online.shapes import check_shape
+
 __all__ = ["ray_losses", "total_loss"]
 
 
@@ -30,15 +32,9 @@ def ray_losses(
         color: (..., R, 3) target colour; depth: (..., R) target z-depth; mask: (..., R) {0, 1}.
     Returns: dict color, depth, mask — each (..., R).
     """
-    if depth.shape != rendered["depth"].shape or mask.shape != depth.shape:
-        raise ValueError(
-            f"targets must match the rendered rays {tuple(rendered['depth'].shape)}: depth "
-            f"{tuple(depth.shape)}, mask {tuple(mask.shape)}"
-        )
-    if color.shape != rendered["color"].shape:
-        raise ValueError(
-            f"color must be {tuple(rendered['color'].shape)}, got {tuple(color.shape)}"
-        )
+    check_shape(depth, tuple(rendered["depth"].shape), "depth")
+    check_shape(mask, tuple(rendered["depth"].shape), "mask")
+    check_shape(color, tuple(rendered["color"].shape), "color")
     m = mask.to(rendered["depth"].dtype)
     l_col = m * (color - rendered["color"]).abs().sum(-1)
     std = rendered["var"].detach().clamp_min(0.0).sqrt() + var_eps

@@ -14,13 +14,14 @@ from __future__ import annotations
 
 import torch
 
+from online.shapes import check_shape
+
 __all__ = ["termination_weights", "composite"]
 
 
 def termination_weights(occ: torch.Tensor) -> torch.Tensor:
     """Eq. (1): occ (..., N) in [0, 1] → w (..., N), via an exclusive cumulative product."""
-    if occ.ndim < 1:
-        raise ValueError(f"occ must be (..., N), got {tuple(occ.shape)}")
+    check_shape(occ, ("...", "N"), "occ")
     free = torch.cat([torch.ones_like(occ[..., :1]), 1.0 - occ[..., :-1]], dim=-1)
     return occ * torch.cumprod(free, dim=-1)
 
@@ -37,12 +38,9 @@ def composite(
     Returns: dict weights (..., N), depth (...), mask (...), var (...), color (..., 3) (zeros
     when ``color`` is None).
     """
-    if occ.shape != t.shape:
-        raise ValueError(
-            f"occ and t must have the same shape, got {tuple(occ.shape)}, {tuple(t.shape)}"
-        )
-    if color is not None and color.shape != (*occ.shape, 3):
-        raise ValueError(f"color must be {(*occ.shape, 3)}, got {tuple(color.shape)}")
+    check_shape(t, tuple(occ.shape), "t")
+    if color is not None:
+        check_shape(color, (*occ.shape, 3), "color")
     w = termination_weights(occ)
     depth = (w * t).sum(-1)
     mask = w.sum(-1)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import torch
 
 from online.model import _backend
+from online.shapes import check_shape
 
 __all__ = ["ray_losses_fused", "MAX_SAMPLES"]
 
@@ -77,20 +78,13 @@ def ray_losses_fused(
         target_color (K, R, 3), target_depth (K, R), target_mask (K, R) in {0, 1}.
     Returns: dict color, depth, mask — each (K, R); differentiable in ``occ`` and ``color``.
     """
-    if occ.ndim != 3 or t.shape != occ.shape:
-        raise ValueError(f"occ and t must be (K, R, S), got {tuple(occ.shape)}, {tuple(t.shape)}")
-    K, R, S = occ.shape
-    if color is not None and color.shape != (K, R, S, 3):
-        raise ValueError(f"color must be {(K, R, S, 3)}, got {tuple(color.shape)}")
-    if (
-        target_color.shape != (K, R, 3)
-        or target_depth.shape != (K, R)
-        or target_mask.shape != (K, R)
-    ):
-        raise ValueError(
-            f"targets must be (K, R, 3), (K, R), (K, R) with K, R = {K}, {R}: got "
-            f"{tuple(target_color.shape)}, {tuple(target_depth.shape)}, {tuple(target_mask.shape)}"
-        )
+    K, R, S = check_shape(occ, ("K", "R", "S"), "occ").shape
+    check_shape(t, (K, R, S), "t")
+    if color is not None:
+        check_shape(color, (K, R, S, 3), "color")
+    check_shape(target_color, (K, R, 3), "target_color")
+    check_shape(target_depth, (K, R), "target_depth")
+    check_shape(target_mask, (K, R), "target_mask")
     _backend.check_cpu(occ, t, *(v for v in (color,) if v is not None))
     m = target_mask.to(torch.float32)
     l_col, l_depth, l_mask = _RenderLoss.apply(

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from online.shapes import check_shape
 from online.views import ViewSet
 
 __all__ = ["ray_box", "ray_box_np", "uniform_t", "surface_t", "free_segment", "RayBatch",
@@ -32,14 +33,10 @@ def ray_box(
     Args: origins, dirs (K, R, 3); box_min, box_max (K, 3).
     Returns: t_near (K, R) ≥ 0, t_far (K, R), hit (K, R) bool (t_far > t_near).
     """
-    if origins.shape != dirs.shape or origins.ndim != 3 or origins.shape[-1] != 3:
-        raise ValueError(
-            f"origins, dirs must be (K, R, 3), got {tuple(origins.shape)}, {tuple(dirs.shape)}"
-        )
-    K = origins.shape[0]
-    if tuple(box_min.shape) != (K, 3) or tuple(box_max.shape) != (K, 3):
-        raise ValueError(f"box_min, box_max must be (K={K}, 3), got {tuple(box_min.shape)}, "
-                         f"{tuple(box_max.shape)}")  # fmt: skip
+    K = len(check_shape(origins, ("K", "R", 3), "origins"))
+    check_shape(dirs, tuple(origins.shape), "dirs")
+    check_shape(box_min, (K, 3), "box_min")
+    check_shape(box_max, (K, 3), "box_max")
     d = torch.where(dirs.abs() < 1e-12, torch.full_like(dirs, 1e-12), dirs)
     inv = 1.0 / d
     ta = (box_min[:, None, :] - origins) * inv
@@ -52,12 +49,10 @@ def ray_box(
 def ray_box_np(origins: np.ndarray, dirs: np.ndarray, box_min: np.ndarray, box_max: np.ndarray):
     """NumPy :func:`ray_box` for one box: origins, dirs (R, 3), box_min, box_max (3,) →
     t_near, t_far, hit (R,)."""
-    if np.shape(origins) != np.shape(dirs) or np.ndim(dirs) != 2 or np.shape(dirs)[1] != 3:
-        raise ValueError(f"origins, dirs must be (R, 3), got {np.shape(origins)}, "
-                         f"{np.shape(dirs)}")  # fmt: skip
-    if np.shape(box_min) != (3,) or np.shape(box_max) != (3,):
-        raise ValueError(f"box_min, box_max must be (3,), got {np.shape(box_min)}, "
-                         f"{np.shape(box_max)}")  # fmt: skip
+    check_shape(dirs, ("R", 3), "dirs")
+    check_shape(origins, dirs.shape, "origins")
+    check_shape(np.asarray(box_min), (3,), "box_min")
+    check_shape(np.asarray(box_max), (3,), "box_max")
     t0 = np.zeros(len(dirs))
     t1 = np.full(len(dirs), np.inf)
     for a in range(3):  # per axis: NumPy reduces a length-3 last axis slowly

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from online.model.field import ObjectModel
+from online.shapes import check_shape
 
 __all__ = ["transfer_model"]
 
@@ -48,8 +49,7 @@ def transfer_model(old: ObjectModel, new: ObjectModel, surface: np.ndarray, step
     are the fit's (paper). Returns the last step's loss.
     """
     surface = np.asarray(surface, np.float32)
-    if surface.ndim != 2 or surface.shape[1] != 3:
-        raise ValueError(f"surface must be (S, 3) points, got {surface.shape}")
+    check_shape(surface, ("S", 3), "surface")
     if old.K != 1 or new.K != 1:
         raise ValueError(f"single-object models needed, got K = {old.K} and {new.K}")
     if steps < 0 or n_points < 2:

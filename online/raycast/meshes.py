@@ -64,8 +64,9 @@ def raycast_views(
 
     v = np.asarray(vertices, dtype=np.float32)
     f = np.asarray(faces, dtype=np.uint32)
-    if v.ndim != 2 or v.shape[1] != 3 or f.ndim != 2 or f.shape[1] != 3 or len(f) == 0:
-        raise ValueError(f"need vertices (V, 3) and faces (F > 0, 3), got {v.shape}, {f.shape}")
+    check_shape(v, ("V", 3), "vertices")
+    if len(check_shape(f, ("F", 3), "faces")) == 0:
+        raise ValueError("need faces (F > 0, 3), got none")
     col = pattern_colors(v) if colors is None else np.asarray(colors, dtype=np.float32)
     lo, hi = v.min(0).astype(np.float64), v.max(0).astype(np.float64)
     center, rad = (lo + hi) / 2, np.linalg.norm(hi - lo) / 2

@@ -11,6 +11,7 @@ import numpy as np
 
 from online.errors import InputError
 from online.sequences.frame import Frame
+from online.shapes import check_shape, shape_matches
 
 VMAP_BACKGROUND_CLASS_IDS = (5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79)
 """Replica class ids vMAP treats as background (walls, floor, ceiling, ...)."""
@@ -134,7 +135,7 @@ def read_trajectory(path: Path) -> np.ndarray:
         raise InputError(path, "holds no poses")
     if rows.shape[1] == 4 and len(rows) % 4 == 0:
         rows = rows.reshape(-1, 16)
-    if rows.shape[1] != 16:
+    if not shape_matches(rows.shape, ("N", 16)):
         raise InputError(path, "each line must hold 16 numbers (a 4×4 matrix) or 4 (a row of "
                          f"one; lines a multiple of 4), got {rows.shape[1]} × {len(rows)} lines")  # fmt: skip
     bad = np.flatnonzero(~np.isfinite(rows).all(1))
@@ -162,7 +163,7 @@ def read_image(path: Path, dtypes, ndim: int) -> np.ndarray:
         raise InputError(path, f"not a readable image ({exc})") from exc
     if ndim == 3 and a.ndim == 3 and a.shape[2] == 4:
         a = a[..., :3]
-    if a.ndim != ndim or a.dtype not in dtypes:
+    if not shape_matches(a.shape, ("H", "W", "C")[:ndim]) or a.dtype not in dtypes:
         raise InputError(path, f"expected a {ndim}-D image of {[np.dtype(d).name for d in dtypes]}, "
                          f"got shape {a.shape}, {a.dtype}")  # fmt: skip
     return a
@@ -175,9 +176,10 @@ def check_intrinsics(path: Path, K: np.ndarray) -> None:
 
 
 def check_frame_shapes(i: int, color, depth, inst, K, T) -> None:
-    H, W = np.shape(depth) if np.ndim(depth) == 2 else (-1, -1)
-    if (np.shape(color) != (H, W, 3) or np.shape(inst) != (H, W) or np.shape(K) != (3, 3)
-            or np.shape(T) != (4, 4)):  # fmt: skip
-        raise ValueError(f"frame {i}: need color (H, W, 3), depth (H, W), instances (H, W), K "
-                         f"(3, 3), T (4, 4); got {np.shape(color)}, {np.shape(depth)}, "
-                         f"{np.shape(inst)}, {np.shape(K)}, {np.shape(T)}")  # fmt: skip
+    """ValueError ``frame {i}: color must be (H, W, 3), got …`` unless color (H, W, 3),
+    depth (H, W), instances (H, W), K (3, 3), T (4, 4)."""
+    H, W = check_shape(np.asarray(depth), ("H", "W"), f"frame {i}: depth").shape
+    check_shape(np.asarray(color), (H, W, 3), f"frame {i}: color")
+    check_shape(np.asarray(inst), (H, W), f"frame {i}: instances")
+    check_shape(np.asarray(K), (3, 3), f"frame {i}: K")
+    check_shape(np.asarray(T), (4, 4), f"frame {i}: T_world_cam")

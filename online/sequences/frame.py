@@ -72,9 +72,8 @@ def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float =
     """
     depth = np.asarray(depth, np.float32)
     instances = np.asarray(instances)
-    if depth.shape != instances.shape or depth.ndim != 2:
-        raise ValueError(f"depth and instances must be the same (H, W), got {depth.shape}, "
-                         f"{instances.shape}")  # fmt: skip
+    check_shape(depth, ("H", "W"), "depth")
+    check_shape(instances, depth.shape, "instances")
     out = depth.copy()
     lo, hi = depth_range
     for iid in np.unique(instances):
@@ -107,9 +106,8 @@ def erode_object_depth(depth: np.ndarray, instances: np.ndarray, pixels: int,
 
     depth = np.asarray(depth, np.float32)
     instances = np.asarray(instances)
-    if depth.shape != instances.shape or depth.ndim != 2:
-        raise ValueError(f"depth and instances must be the same (H, W), got {depth.shape}, "
-                         f"{instances.shape}")  # fmt: skip
+    check_shape(depth, ("H", "W"), "depth")
+    check_shape(instances, depth.shape, "instances")
     if pixels < 0:
         raise ValueError(f"pixels must be >= 0, got {pixels}")
     out = depth.copy()

@@ -22,6 +22,7 @@ import numpy as np
 
 from online.errors import InputError
 from online.sequences.base import REPLICA_K, read_image, read_trajectory
+from online.shapes import check_shape, shape_matches
 
 __all__ = ["NICESLAM_DEPTH_SCALE", "is_niceslam_replica", "NiceSlamReplica", "no_masks_error"]
 
@@ -65,8 +66,7 @@ class NiceSlamReplica:
             raise InputError(traj, f"{len(poses)} poses for {n} frames in results/")
         self.poses = poses[:n]
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
-        if self.K.shape != (3, 3):
-            raise ValueError(f"K must be (3, 3), got {self.K.shape}")
+        check_shape(self.K, (3, 3), "K")
         self.max_depth = float(max_depth)
 
     def __len__(self) -> int:
@@ -93,6 +93,6 @@ class NiceSlamReplica:
         d, K, T = self.depth_frame(i)
         path = self.root / "results" / f"frame{i:06d}.jpg"
         color = read_image(path, (np.uint8,), 3)
-        if color.shape[:2] != d.shape:
+        if not shape_matches(color.shape, (*d.shape, "C")):
             raise InputError(path, f"colour {color.shape[:2]} and depth {d.shape} sizes differ")
         return color.astype(np.float32) / 255.0, d, K, T

@@ -39,6 +39,7 @@ from online.sequences.base import (
     read_trajectory,
 )
 from online.sequences.frame import Frame
+from online.shapes import check_shape
 
 
 class VmapReplicaSequence(SequenceReader):
@@ -76,8 +77,7 @@ class VmapReplicaSequence(SequenceReader):
         self.poses = poses[:n]
         self.K = REPLICA_K.copy() if K is None else np.asarray(K, np.float64)
         self.K_source = "replica-default" if K is None else "--intrinsics"
-        if self.K.shape != (3, 3):
-            raise ValueError(f"K must be (3, 3), got {self.K.shape}")
+        check_shape(self.K, (3, 3), "K")
         cam = self.root / "camera.json"
         if K is None and cam.is_file():
             try:

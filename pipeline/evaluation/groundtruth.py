@@ -22,6 +22,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.shapes import shape_matches
 
 SCANNET_BACKGROUND = ("wall", "floor", "ceiling")
 """ScanNet labels that are background, not objects."""
@@ -162,7 +163,7 @@ def scannet_objects(mesh_path: Path, segs_path: Path, agg_path: Path):
     """``({id: trimesh}, {id: reason left out})`` of a ScanNet scan (module docstring)."""
     mesh = _read_scannet_mesh(mesh_path)
     seg = np.asarray(_json(segs_path).get("segIndices", []), dtype=np.int64)
-    if seg.shape != (len(mesh.vertices),):
+    if not shape_matches(seg.shape, (len(mesh.vertices),)):
         raise InputError(segs_path, f"segIndices has {seg.size} entries for "
                          f"{len(mesh.vertices)} vertices")  # fmt: skip
     groups = _json(agg_path).get("segGroups")

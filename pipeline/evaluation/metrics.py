@@ -18,6 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from online.shapes import check_shape
+
 __all__ = [
     "sample_points",
     "point_metrics",
@@ -53,8 +55,8 @@ def point_metrics(
     gt = np.asarray(gt, dtype=np.float64)
     if pred.size == 0:
         pred = pred.reshape(0, 3)
-    if pred.ndim != 2 or pred.shape[1] != 3 or gt.ndim != 2 or gt.shape[1] != 3:
-        raise ValueError(f"pred and gt must be (N, 3) point sets, got {pred.shape}, {gt.shape}")
+    check_shape(pred, ("P", 3), "pred")
+    check_shape(gt, ("G", 3), "gt")
     if len(gt) == 0:
         raise ValueError("ground-truth point set is empty")
     out: dict[str, float] = {}
@@ -76,8 +78,8 @@ def crop_to_box(mesh, box_min: np.ndarray, box_max: np.ndarray, enlarge: float =
     """Faces of ``mesh`` whose vertices all lie in the box (box_min, box_max (3,)) scaled by
     ``enlarge`` about its centre."""
     lo, hi = np.asarray(box_min, np.float64), np.asarray(box_max, np.float64)
-    if lo.shape != (3,) or hi.shape != (3,):
-        raise ValueError(f"box_min and box_max must be (3,), got {lo.shape}, {hi.shape}")
+    check_shape(lo, (3,), "box_min")
+    check_shape(hi, (3,), "box_max")
     c = (lo + hi) / 2
     h = (hi - lo) / 2 * enlarge
     inside = np.all(np.abs(mesh.vertices - c) <= h, axis=1)

@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 from online.camera import intrinsics_from_fov, look_at
+from online.shapes import check_shape
 
 GOLDEN_ANGLE = np.pi * (3.0 - np.sqrt(5.0))
 
@@ -47,9 +48,9 @@ def shell_directions(
 
 def _up_basis(up: np.ndarray) -> np.ndarray:
     """(3, 3) rotation whose third column is ``up`` (maps the z-up frame onto the world)."""
-    up = np.asarray(up, dtype=np.float64)
+    up = check_shape(np.asarray(up, dtype=np.float64), (3,), "up")
     n = np.linalg.norm(up)
-    if up.shape != (3,) or n < 1e-12:
+    if n < 1e-12:
         raise ValueError(f"up must be a non-zero (3,) vector, got {up}")
     z = up / n
     a = np.array([1.0, 0.0, 0.0]) if abs(z[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
@@ -75,8 +76,7 @@ def sample_cameras(
     T_world_cam (N, 4, 4) float64 (OpenCV frame, looking at ``center``).
     """
     center = np.asarray(center, dtype=np.float64).reshape(-1)
-    if center.shape != (3,):
-        raise ValueError(f"center must be (3,), got {center.shape}")
+    check_shape(center, (3,), "center")
     rng = np.random.default_rng(seed)
     dirs = shell_directions(n_views, *elevation_deg, rng) @ _up_basis(np.asarray(up)).T
     dist = fit_distance(radius, fov_deg) * rng.uniform(radius_range[0], radius_range[1], n_views)

@@ -14,6 +14,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.shapes import check_shape
 
 _TYPES = {
     "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
@@ -206,8 +207,7 @@ def _TYPES_NP(el, name):  # noqa: N802 - tiny helper
 def split_quads(faces: np.ndarray) -> np.ndarray:
     """(F, 4) quads → (2F, 3) triangles; triangle i = (q0, q1, q2), i + F = (q2, q3, q0)."""
     faces = np.asarray(faces)
-    if faces.ndim != 2 or faces.shape[1] != 4:
-        raise ValueError(f"quads must be (F, 4), got {faces.shape}")
+    check_shape(faces, ("F", 4), "quads")
     return np.concatenate([faces[:, [0, 1, 2]], faces[:, [2, 3, 0]]], axis=0)
 
 
@@ -222,12 +222,10 @@ def write_replica_ply(path: str | Path, vertices, colors, quads, object_id, id_d
     colors = np.asarray(colors, np.uint8)
     quads = np.asarray(quads, np.int32)
     object_id = np.asarray(object_id)
-    if vertices.ndim != 2 or vertices.shape[1] != 3 or colors.shape != vertices.shape:
-        raise ValueError(f"vertices/colors must be (V, 3), got {vertices.shape}, {colors.shape}")
-    if quads.ndim != 2 or quads.shape[1] != 4 or object_id.shape != (len(quads),):
-        raise ValueError(
-            f"quads must be (F, 4) with (F,) object_id, got {quads.shape}, {object_id.shape}"
-        )
+    check_shape(vertices, ("V", 3), "vertices")
+    check_shape(colors, vertices.shape, "colors")
+    check_shape(quads, ("F", 4), "quads")
+    check_shape(object_id, (len(quads),), "object_id")
     tname = {"i4": "int", "u2": "ushort", "i2": "short", "u4": "uint", "f4": "float"}[id_dtype]
     header = (
         "ply\nformat binary_little_endian 1.0\n"

@@ -37,6 +37,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError
+from online.shapes import shape_matches
 
 
 @dataclass
@@ -145,7 +146,7 @@ def read_sequence(src: Path, cfg):
         f = seq[i]
         if hw is None:
             hw = f.depth.shape
-        elif f.depth.shape != hw:
+        elif not shape_matches(f.depth.shape, hw):
             raise InputError(src, f"frame {i} is {f.depth.shape[::-1]} pixels, frame 0 "
                              f"{hw[::-1]}: all frames must have one size")  # fmt: skip
         if sc.erode:

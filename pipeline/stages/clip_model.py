@@ -26,6 +26,7 @@ import numpy as np
 
 from online.crop import Preprocess
 from online.errors import InputError, require
+from online.shapes import check_shape
 
 TEST_MODEL = "test-tiny"
 """Model name of the small randomly initialised test encoder."""
@@ -90,8 +91,7 @@ class ClipImageModel:
         import torch
 
         s = self.preprocess.size
-        if inputs.ndim != 4 or inputs.shape[1:] != (3, s, s):
-            raise ValueError(f"inputs must be (B, 3, {s}, {s}), got {inputs.shape}")
+        check_shape(inputs, ("B", 3, s, s), "inputs")
         out = []
         with torch.inference_mode():
             for i in range(0, len(inputs), batch_size):

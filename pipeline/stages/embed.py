@@ -24,6 +24,7 @@ import numpy as np
 from online.atomic import read_json, write_text
 from online.crop import CropConfig, prepare_batch
 from online.errors import InputError
+from online.shapes import shape_matches
 from online.views import read_views
 from pipeline.engine.stage import Stage, StageContext
 
@@ -77,7 +78,7 @@ def read_embed_output(folder: str | Path) -> tuple[np.ndarray | None, dict]:
         emb = np.load(path)
     except (OSError, ValueError) as exc:
         raise InputError(path, f"not a readable embeddings file: {exc}") from exc
-    if emb.ndim != 2 or emb.shape[1] != int(meta["dim"]) or emb.shape[0] != len(meta["valid"]):
+    if not shape_matches(emb.shape, (len(meta["valid"]), int(meta["dim"]))):
         raise InputError(
             path, f"embeddings are {emb.shape}, meta says ({len(meta['valid'])}, {meta['dim']})"
         )

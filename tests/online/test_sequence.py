@@ -214,7 +214,7 @@ def test_writer_refuses_frames_of_other_shapes(tmp_path):
     with pytest.raises(ValueError, match=r"frame 0: .* got .*\(3, 4\)"):
         write_vmap_replica(tmp_path / "seq", [bad_pose])
     grey = replace(f, color=np.asarray(f.color)[..., 0])
-    with pytest.raises(ValueError, match="frame 0: need color"):
+    with pytest.raises(ValueError, match=r"frame 0: color must be \(\d+, \d+, 3\), got \(\d+, \d+\)$"):
         write_vmap_replica(tmp_path / "seq", [grey])
     assert not (tmp_path / "seq").exists()
     write_vmap_replica(tmp_path / "seq", [f])

@@ -69,9 +69,9 @@ def test_saturated_occupancy_has_finite_gradients():
 
 
 def test_shape_errors():
-    with pytest.raises(ValueError, match="same shape"):
+    with pytest.raises(ValueError, match=r"t must be \(4, 3\), got \(4, 2\)"):
         composite(torch.zeros(4, 3), torch.zeros(4, 2))
-    with pytest.raises(ValueError, match="color must be"):
+    with pytest.raises(ValueError, match=r"color must be \(4, 3, 3\), got \(4, 3\)"):
         composite(torch.zeros(4, 3), torch.zeros(4, 3), torch.zeros(4, 3))
 
 

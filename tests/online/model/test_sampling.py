@@ -138,9 +138,9 @@ def test_ray_box_refuses_boxes_of_another_stack():
     from online.model.sampling import ray_box, ray_box_np
 
     o = torch.zeros(1, 5, 3)
-    with pytest.raises(ValueError, match=r"must be \(K=1, 3\), got \(3, 3\)"):
+    with pytest.raises(ValueError, match=r"box_min must be \(1, 3\), got \(3, 3\)"):
         ray_box(o, o + 1, torch.zeros(3, 3), torch.ones(3, 3))
-    with pytest.raises(ValueError, match=r"\(K, R, 3\), got \(1, 5, 2\)"):
+    with pytest.raises(ValueError, match=r"origins must be \(K, R, 3\), got \(1, 5, 2\)"):
         ray_box(o[..., :2], o[..., :2], torch.zeros(1, 3), torch.ones(1, 3))
-    with pytest.raises(ValueError, match=r"box_min, box_max must be \(3,\), got \(2,\)"):
+    with pytest.raises(ValueError, match=r"box_min must be \(3,\), got \(2,\)"):
         ray_box_np(np.zeros((5, 3)), np.ones((5, 3)), np.zeros(2), np.ones(3))
