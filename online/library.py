@@ -37,7 +37,7 @@ import numpy as np
 
 from online.crop import CropConfig, Preprocess
 from online.errors import InputError
-from online.shapes import check_shape
+from online.shapes import check_shape, shape_matches
 
 SCHEMA = "priorlib.library"
 """Value of the root attribute ``schema``."""
@@ -228,7 +228,7 @@ class Library:
             idx = self._f["index"]
             shape = idx["embeddings"].shape
             n, d = len(self._ids), self.embedding_dim
-            if len(shape) != 3 or shape[0] != n or shape[2] != d:
+            if not shape_matches(shape, (n, "V", d)):
                 raise InputError(self.path, f"/index/embeddings is {shape}, expected ({n}, V, {d})")
             self._index_ids = [_s(v) for v in idx["object_ids"][()]]
             if sorted(self._index_ids) != self._ids:

@@ -54,7 +54,7 @@ def test_point_sets_of_other_shapes_are_refused():
 
     from pipeline.evaluation.metrics import crop_to_box, point_metrics
 
-    with pytest.raises(ValueError, match=r"\(N, 3\) point sets, got \(6, 2\), \(5, 3\)"):
+    with pytest.raises(ValueError, match=r"pred must be \(P, 3\), got \(6, 2\)"):
         point_metrics(np.zeros((6, 2)), np.zeros((5, 3)))
     assert point_metrics(np.zeros((0,)), np.zeros((5, 3)))["accuracy_cm"] == float("inf")
     with pytest.raises(ValueError, match=r"must be \(3,\), got \(2,\)"):

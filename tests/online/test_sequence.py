@@ -95,7 +95,7 @@ def test_filter_object_depth_worked_examples():
     want = np.r_[np.full(95, 1.0), np.zeros(5), np.full(48, 1.0), np.full(49, 2.0), np.zeros(3),
                  np.full(20, 9.0)].reshape(11, 20)  # fmt: skip
     np.testing.assert_array_equal(out, want)  # id 0 (no object) untouched
-    with pytest.raises(ValueError, match="same"):
+    with pytest.raises(ValueError, match=r"instances must be \(11, 20\), got \(10, 20\)"):
         filter_object_depth(depth, inst[:-1])
 
 
@@ -148,7 +148,7 @@ def test_erode_object_depth_worked_examples():
     out = erode_object_depth(np.ones((6, 8), np.float32), two, 2)
     np.testing.assert_array_equal(np.nonzero((out == 0).all(0))[0], [2, 3, 4, 5])
     np.testing.assert_array_equal(erode_object_depth(depth, inst, 0), depth)
-    with pytest.raises(ValueError, match=r"\(10, 10\), \(9, 10\)"):
+    with pytest.raises(ValueError, match=r"instances must be \(10, 10\), got \(9, 10\)"):
         erode_object_depth(depth, inst[:9], 1)
 
 

@@ -124,7 +124,7 @@ def test_small_observations_ignored_ids_and_the_background(scene):
 def test_bad_input_is_refused():
     tsdf = ObjectTSDF()
     K, T = np.eye(3), np.eye(4)
-    with pytest.raises(ValueError, match=r"\(4, 4, 3\), \(4, 5\)"):
+    with pytest.raises(ValueError, match=r"color must be \(4, 5, 3\), got \(4, 4, 3\)"):
         tsdf.add_frame(Frame(np.zeros((4, 4, 3)), np.zeros((4, 5)), np.zeros((4, 5)), K, T))
     with pytest.raises(ValueError, match="K must be"):
         tsdf.add_frame(Frame(np.zeros((4, 4, 3)), np.zeros((4, 4)), np.zeros((4, 4)), np.eye(4), T))

@@ -80,5 +80,5 @@ def test_bad_inputs_are_named(bunny_fit):
     mirror = np.diag([-1.0, 1, 1, 1])
     with pytest.raises(ValueError, match="det"):
         check_rigid(mirror)
-    with pytest.raises(ValueError, match=r"K \(V, 3, 3\) and T_lib_cam \(V, 4, 4\)"):
+    with pytest.raises(ValueError, match=r"T_lib_cam must be \(2, 4, 4\), got \(1, 4, 4\)"):
         synthesize_keyframes(fit.model, fit.K[:2], fit.T_world_cam[:1], fit.hw, np.eye(4))
