@@ -103,7 +103,7 @@ def test_observation_rules_and_bad_input(scene):
         ObjectMapper(MapperConfig(steps_per_frame=0)).add_frame(Frame(color, depth, few, K, T))["observed"]
         == []
     )
-    with pytest.raises(ValueError, match=r"instances \(H, W\)"):
+    with pytest.raises(ValueError, match=r"instances must be \(120, 160\), got \(119, 160\)"):
         mapper.add_frame(Frame(color, depth, inst[:-1], K, T))
     with pytest.raises(KeyError, match="never observed"):
         mapper.mesh(7)
