@@ -38,6 +38,7 @@ import numpy as np
 from online.crop import CropConfig, Preprocess
 from online.errors import InputError
 from online.model.store import check_state_shapes, model_config_of
+from online.shapes import check_shape, shape_matches
 
 SCHEMA = "priorlib.library"
 """Value of the root attribute ``schema``."""
@@ -228,7 +229,7 @@ class Library:
             idx = self._f["index"]
             shape = idx["embeddings"].shape
             n, d = len(self._ids), self.embedding_dim
-            if len(shape) != 3 or shape[0] != n or shape[2] != d:
+            if not shape_matches(shape, (n, "V", d)):
                 raise InputError(self.path, f"/index/embeddings is {shape}, expected ({n}, V, {d})")
             self._index_ids = [_s(v) for v in idx["object_ids"][()]]
             if sorted(self._index_ids) != self._ids:
@@ -337,10 +338,12 @@ class Library:
         a = g.attrs
         inst = int(a["instance_id"])
         box, T = g["box"][()], g["T_world_canonical"][()]
-        if np.shape(box) != (2, 3) or not np.isfinite(box).all():
-            raise ValueError(f"box must be finite (2, 3), got {np.shape(box)}")
-        if np.shape(T) != (4, 4) or not np.isfinite(T).all():
-            raise ValueError(f"T_world_canonical must be finite (4, 4), got {np.shape(T)}")
+        check_shape(np.asarray(box), (2, 3), "box")
+        check_shape(np.asarray(T), (4, 4), "T_world_canonical")
+        if not np.isfinite(box).all():
+            raise ValueError(f"box must be finite, got {box.tolist()}")
+        if not np.isfinite(T).all():
+            raise ValueError(f"T_world_canonical must be finite, got {T.tolist()}")
         return ObjectRecord(
             id=obj_id,
             class_name=str(_s(a["class_name"])),

@@ -24,6 +24,7 @@ import numpy as np
 from online.atomic import read_json
 from online.errors import InputError
 from online.gltf import load_mesh
+from online.shapes import shape_matches
 from pipeline.engine.stage import Dropped
 from pipeline.sources.ingest import IngestConfig, is_replica, load_replica_mesh, read_replica
 from pipeline.stages.clean import CleanConfig, clean_arrays
@@ -160,7 +161,7 @@ def scannet_objects(mesh_path: Path, segs_path: Path, agg_path: Path):
     """``({id: trimesh}, {id: reason left out})`` of a ScanNet scan (module docstring)."""
     mesh = _read_scannet_mesh(mesh_path)
     seg = np.asarray(_json(segs_path).get("segIndices", []), dtype=np.int64)
-    if seg.shape != (len(mesh.vertices),):
+    if not shape_matches(seg.shape, (len(mesh.vertices),)):
         raise InputError(segs_path, f"segIndices has {seg.size} entries for "
                          f"{len(mesh.vertices)} vertices")  # fmt: skip
     groups = _json(agg_path).get("segGroups")

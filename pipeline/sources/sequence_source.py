@@ -38,6 +38,7 @@ import numpy as np
 
 from online.errors import InputError
 from online.sequences import ScanNetSequence, VmapReplicaSequence, erode_object_depth
+from online.shapes import shape_matches
 from online.views import to_uint8
 from pipeline.engine.stage import ObjectInfo
 from pipeline.sources.base import IngestedObject
@@ -144,7 +145,7 @@ def read_sequence(src: Path, cfg):
         f = seq[i]
         if hw is None:
             hw = f.depth.shape
-        elif f.depth.shape != hw:
+        elif not shape_matches(f.depth.shape, hw):
             raise InputError(src, f"frame {i} is {f.depth.shape[::-1]} pixels, frame 0 "
                              f"{hw[::-1]}: all frames must have one size")  # fmt: skip
         if sc.erode:

@@ -25,6 +25,7 @@ from online.atomic import read_json, write_text
 from online.crop import CropConfig, prepare_batch
 from online.errors import InputError
 from online.progress import progress
+from online.shapes import shape_matches
 from online.views import read_views
 from pipeline.engine.stage import Stage, StageContext
 from pipeline.stages.clip_model import NoWeightsError, load_clip
@@ -79,7 +80,7 @@ def read_embed_output(folder: str | Path) -> tuple[np.ndarray | None, dict]:
         emb = np.load(path)
     except (OSError, ValueError) as exc:
         raise InputError(path, f"not a readable embeddings file: {exc}") from exc
-    if emb.ndim != 2 or emb.shape[1] != int(meta["dim"]) or emb.shape[0] != len(meta["valid"]):
+    if not shape_matches(emb.shape, (len(meta["valid"]), int(meta["dim"]))):
         raise InputError(
             path, f"embeddings are {emb.shape}, meta says ({len(meta['valid'])}, {meta['dim']})"
         )
