@@ -346,9 +346,9 @@ class ObjectMapper:
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
 
     def try_prior(self, iid: int, model: ObjectModel, K: np.ndarray, T_lib_cam: np.ndarray,
-                  hw: tuple[int, int], frame: tuple, reg=None, n_views: int = 8) -> dict:  # fmt: skip
+                  hw: tuple[int, int], frame: Frame, reg=None, n_views: int = 8) -> dict:  # fmt: skip
         """Register a candidate prior (e.g. the retrieved library object) to object ``iid``'s
-        observation in ``frame`` = (color, depth, instances, K, T_world_cam) with the paper's
+        observation in ``frame`` (a :class:`~online.sequences.Frame`) with the paper's
         tests (:func:`online.register.check_prior`) and start the object from it when they pass.
 
         Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4).

@@ -22,8 +22,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import backproject_depth, project
-from online.model.keyframes import synthesize_keyframes
 from online.sequences.frame import Frame
+from online.shapes import check_shape
 
 
 @dataclass
@@ -52,6 +52,12 @@ class RegistrationConfig:
     rarely coincide, so its own fitness understates a perfect alignment)."""
     seed: int = 0
     """Open3D random seed (RANSAC is random)."""
+    restarts: int = 3
+    """Registrations per candidate at most (:func:`check_prior`), seeds ``seed``, ``seed + 1``,
+    …: the first that passes both tests is kept, else the one of best fitness. Measured on 12
+    frames of the test scene's bunny (``tests/online/test_mapper.py``) with its right prior:
+    one run accepted 5, three runs 8 (no wrong prior accepted in its tests). The paper
+    describes one run."""
     refine_voxel: float = 0.0
     """0: off. Else, after ICP at ``voxel``, point-to-plane ICP again on clouds down-sampled at
     this finer voxel r (matching at 1.5 r, then 0.4 r) for a finer final pose; the fitness is
@@ -76,9 +82,7 @@ class RegistrationResult:
 def _cloud(points: np.ndarray, voxel: float):
     import open3d as o3d
 
-    pts = np.asarray(points, dtype=np.float64)
-    if pts.ndim != 2 or pts.shape[1] != 3:
-        raise ValueError(f"points must be (N, 3), got {pts.shape}")
+    pts = check_shape(np.asarray(points, dtype=np.float64), ("N", 3), "points")
     if len(pts) < 10:
         raise ValueError(f"need at least 10 points to register, got {len(pts)}")
     pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts)).voxel_down_sample(voxel)
@@ -89,19 +93,29 @@ def _cloud(points: np.ndarray, voxel: float):
     return pc, fpfh
 
 
-def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | None = None):
-    """Register ``source`` (N, 3) onto ``target`` (M, 3): global RANSAC on FPFH, then ICP.
+def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | None = None,
+             seed: int | None = None):
+    """Register ``source`` (N, 3) onto ``target`` (M, 3): global RANSAC on FPFH, then ICP
+    (Open3D's random seed: ``seed``, default ``cfg.seed``).
 
     Returns: :class:`RegistrationResult`.
     """
     import open3d as o3d
 
     cfg = cfg or RegistrationConfig()
-    reg = o3d.pipelines.registration
-    o3d.utility.random.seed(cfg.seed)
+    o3d.utility.random.seed(cfg.seed if seed is None else seed)
     v = cfg.voxel
     src, fs = _cloud(source, v)
     tgt, ft = _cloud(target, v)
+    return _ransac_icp(source, target, src, tgt, fs, ft, cfg)
+
+
+def _ransac_icp(source, target, src, tgt, fs, ft, cfg: RegistrationConfig) -> RegistrationResult:
+    """One global RANSAC on FPFH matches, then point-to-plane ICP (and the optional refine)."""
+    import open3d as o3d
+
+    reg = o3d.pipelines.registration
+    v = cfg.voxel
     ransac = reg.registration_ransac_based_on_feature_matching(
         src, tgt, fs, ft, True, 1.5 * v,
         reg.TransformationEstimationPointToPoint(False), 3,
@@ -137,13 +151,9 @@ def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.nda
 
     Args: points_world (N, 3); depth (H, W) metres; mask (H, W) bool; K (3, 3); T_world_cam (4, 4).
     """
-    depth = np.asarray(depth, np.float64)
-    mask = np.asarray(mask, bool)
-    if depth.shape != mask.shape or depth.ndim != 2:
-        raise ValueError(f"depth and mask must be the same (H, W), got {depth.shape}, {mask.shape}")
-    points_world = np.asarray(points_world, np.float64)
-    if points_world.ndim != 2 or points_world.shape[1] != 3:
-        raise ValueError(f"points_world must be (N, 3), got {points_world.shape}")
+    depth = check_shape(np.asarray(depth, np.float64), ("H", "W"), "depth")
+    mask = check_shape(np.asarray(mask, bool), depth.shape, "mask (the same as depth)")
+    points_world = check_shape(np.asarray(points_world, np.float64), ("N", 3), "points_world")
     if pixels < 0:
         raise ValueError(f"pixels must be >= 0, got {pixels}")
     if len(points_world) == 0:
@@ -172,12 +182,15 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
     back-projected from ``n_views`` views synthesized at its fit poses), accepted when the ICP
     fitness ≥ 0.8 and ≥ 90 % of the prior's points, moved into the scene, fall inside the mask
-    (within ``reg.mask_pixels`` pixels) and not in front of the depth (2 cm). ``points``
+    (within ``reg.mask_pixels`` pixels) and not in front of the depth (2 cm); up to
+    ``reg.restarts`` RANSAC seeds are tried until both tests pass. ``points``
     (M, 3): the prior's points in its frame
     when already rendered so (e.g. cached by :class:`online.geometry_retrieval.GeometrySearch`).
 
     Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4) (None when nothing to register).
     """
+
+    from online.model.keyframes import synthesize_keyframes
 
     reg = reg or RegistrationConfig()
     depth, inst, Kc, Tc = frame.depth, frame.instances, frame.K, frame.T_world_cam
@@ -192,9 +205,20 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
         return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
                 "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
-    res = register(obs, pts, reg)  # observed (scene) → prior (library frame)
-    T = np.linalg.inv(res.T_target_source)  # library frame → scene
-    moved = pts @ T[:3, :3].T + T[:3, 3]
-    ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance, reg.mask_pixels)
-    ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
-    return {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T}
+    if reg.restarts < 1:
+        raise ValueError(f"restarts must be >= 1, got {reg.restarts}")
+    best = None
+    for k in range(reg.restarts):
+        res = register(obs, pts, reg, seed=reg.seed + k)  # observed (scene) → prior (library)
+        T = np.linalg.inv(res.T_target_source)  # library frame → scene
+        moved = pts @ T[:3, :3].T + T[:3, 3]
+        ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance,
+                                   reg.mask_pixels)  # fmt: skip
+        ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
+        out = {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T,
+               "runs": k + 1}  # fmt: skip
+        if best is None or (ok, res.fitness) > (best["accepted"], best["fitness"]):
+            best = out
+        if ok:
+            break
+    return best

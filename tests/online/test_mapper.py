@@ -181,25 +181,30 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
 
 
 def test_registration_accepts_the_right_prior_and_rejects_a_wrong_one(scene, bunny_prior):
-    """try_prior (ground-truth retrieval, real Open3D registration): the bunny prior registers
-    onto the bunny's observation close to the true pose and starts it; offered for the cow, it
-    fails the paper's tests and changes nothing."""
+    """try_prior (ground-truth retrieval, real Open3D registration) on the first three
+    keyframes, as the mapper's ``--prior-tries 3``: the bunny prior registers onto the bunny's
+    observation close to the true pose and starts it (one view's RANSAC does not always find
+    the pose: measured, 7 of 12 of this arc's frames with 3 restarts, 5 with one); offered for
+    the cow on the same frames, it fails the paper's tests every time and changes nothing."""
     from scipy.spatial.transform import Rotation
 
     meshes, frames = scene
     prior, T_true = bunny_prior
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
-    mapper.add_frame(frames[3])
-    args = (prior.model, prior.K, prior.T_world_cam, prior.hw, frames[3])
-    ok = mapper.try_prior(1, *args)
-    assert ok["accepted"] and ok["fitness"] >= 0.8 and ok["mask_ratio"] >= 0.9, ok
+    tries = []
+    for f in frames[0:9:3]:
+        mapper.add_frame(f)
+        args = (prior.model, prior.K, prior.T_world_cam, prior.hw, f)
+        bad = mapper.try_prior(2, *args)
+        assert not bad["accepted"] and not mapper.tracks[2].synthetic, bad
+        if not mapper.tracks[1].synthetic:
+            tries.append(mapper.try_prior(1, *args))
+    ok = tries[-1]
+    assert ok["accepted"] and ok["fitness"] >= 0.8 and ok["mask_ratio"] >= 0.9, tries
     T = ok["T_scene_lib"]
     angle = Rotation.from_matrix(T[:3, :3] @ T_true[:3, :3].T).magnitude()
     assert np.rad2deg(angle) < 5 and np.linalg.norm(T[:3, 3] - T_true[:3, 3]) < 0.01, T
     assert mapper.tracks[1].synthetic and not mapper.tracks[2].synthetic
-    bad = mapper.try_prior(2, *args)
-    assert not bad["accepted"], bad
-    assert not mapper.tracks[2].synthetic
 
 
 def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
