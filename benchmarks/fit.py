@@ -143,8 +143,14 @@ def step_flops(model_cfg=None, fit_cfg=None) -> dict:
     n_obj = n_obj_rays * (fc.n_surface + fc.n_near)
     n_all = n_obj + (fc.rays - n_obj_rays) * fc.n_free
     total = n_all * (grid + occ) + n_obj * (grid + col)
-    return {"points": n_all, "object_points": n_obj, "grid_per_point": grid,
-            "occ_mlp_per_point": occ, "color_mlp_per_point": col, "flops": total}  # fmt: skip
+    return {
+        "points": n_all,
+        "object_points": n_obj,
+        "grid_per_point": grid,
+        "occ_mlp_per_point": occ,
+        "color_mlp_per_point": col,
+        "flops": total,
+    }
 
 
 def matmul_rate(threads: int, n_points: int, reps: int = 5) -> dict:
@@ -171,20 +177,26 @@ def flops_summary(fast_row: dict, threads: int) -> dict:
     f = step_flops()
     achieved = f["flops"] / fast_row["median_step_s"] / 1e9
     mm = _spawn({"matmul": True, "threads": threads, "points": f["points"]})
-    return {**f, "median_step_s": fast_row["median_step_s"], "achieved_gflops": achieved,
-            "matmul": mm,
-            "percent_of_mlp_shape_mm": 100 * achieved / mm["mlp_shape"]["gflops"],
-            "percent_of_square_mm": 100 * achieved / mm["square_2048"]["gflops"]}  # fmt: skip
+    return {
+        **f,
+        "median_step_s": fast_row["median_step_s"],
+        "achieved_gflops": achieved,
+        "matmul": mm,
+        "percent_of_mlp_shape_mm": 100 * achieved / mm["mlp_shape"]["gflops"],
+        "percent_of_square_mm": 100 * achieved / mm["square_2048"]["gflops"],
+    }
 
 
 def _print_flops(fl: dict, threads: int) -> None:
     mm = fl["matmul"]
-    print(f"fused CPU step: {fl['flops'] / 1e9:.2f} GFLOP per step ({fl['points']} points, "
-          f"{fl['object_points']} on object rays) in {1e3 * fl['median_step_s']:.1f} ms = "
-          f"{fl['achieved_gflops']:.1f} GFLOP/s; fp32 torch.mm on {threads} threads: "
-          f"{mm['mlp_shape']['gflops']:.1f} GFLOP/s at {mm['mlp_shape']['shape']} "
-          f"({fl['percent_of_mlp_shape_mm']:.0f} %), {mm['square_2048']['gflops']:.1f} GFLOP/s "
-          f"at 2048² ({fl['percent_of_square_mm']:.0f} %)")  # fmt: skip
+    print(
+        f"fused CPU step: {fl['flops'] / 1e9:.2f} GFLOP per step ({fl['points']} points, "
+        f"{fl['object_points']} on object rays) in {1e3 * fl['median_step_s']:.1f} ms = "
+        f"{fl['achieved_gflops']:.1f} GFLOP/s; fp32 torch.mm on {threads} threads: "
+        f"{mm['mlp_shape']['gflops']:.1f} GFLOP/s at {mm['mlp_shape']['shape']} "
+        f"({fl['percent_of_mlp_shape_mm']:.0f} %), {mm['square_2048']['gflops']:.1f} GFLOP/s "
+        f"at 2048² ({fl['percent_of_square_mm']:.0f} %)"
+    )
 
 
 def _spawn(spec: dict) -> dict:
@@ -208,8 +220,11 @@ def main() -> None:
     ap.add_argument("--ref-steps", type=int, default=5, help="timed steps of the torch reference")
     ap.add_argument("--batches", default="1,4,8", help="K values of the batched runs")
     ap.add_argument("--no-full", action="store_true", help="skip the real 500-step fit")
-    ap.add_argument("--flops-only", action="store_true",
-                    help="only the fused CPU step's FLOP rate vs torch.mm (fit_flops.json)")  # fmt: skip
+    ap.add_argument(
+        "--flops-only",
+        action="store_true",
+        help="only the fused CPU step's FLOP rate vs torch.mm (fit_flops.json)",
+    )
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
@@ -219,15 +234,32 @@ def main() -> None:
         return
     gpu = args.device.startswith("cuda")
     if args.flops_only:
-        fast = _spawn({**dict(device="cpu", threads=args.threads, size=args.size, K=1),
-                       "backend": "cpu", "steps": args.steps})  # fmt: skip
+        fast = _spawn(
+            {
+                **dict(device="cpu", threads=args.threads, size=args.size, K=1),
+                "backend": "cpu",
+                "steps": args.steps,
+            }
+        )
         fl = flops_summary(fast, args.threads)
         _print_flops(fl, args.threads)
         dest = ROOT / "benchmarks" / "results" / "fit_flops.json"
-        dest.write_text(json.dumps({"machine": {"platform": platform.platform(),
-                                                "cpus": os.cpu_count(), "load": os.getloadavg()},
-                                    "args": vars(args), "fast_row": fast, "flops": fl,
-                                    "time": time.strftime("%Y-%m-%d %H:%M:%S")}, indent=1))  # fmt: skip
+        dest.write_text(
+            json.dumps(
+                {
+                    "machine": {
+                        "platform": platform.platform(),
+                        "cpus": os.cpu_count(),
+                        "load": os.getloadavg(),
+                    },
+                    "args": vars(args),
+                    "fast_row": fast,
+                    "flops": fl,
+                    "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+                },
+                indent=1,
+            )
+        )
         print(f"wrote {dest}")
         return
     base = dict(device=args.device, threads=args.threads, size=args.size, K=1)
@@ -254,10 +286,15 @@ def main() -> None:
         f"{'run':<22}{'steps/s':>9}{'obj·steps/s':>13}{'s/500-step fit':>16}{'peak RSS MB':>13}{'load':>7}"
     )
     for r in rows:
-        name = {"impl": f"impl {r['backend_used']}", "batch": f"batched K={r['K']}",
-                "threads": f"impl {r['backend_used']}, 1 thread"}[r["kind"]]  # fmt: skip
-        print(f"{name:<22}{r['steps_per_s']:>9.2f}{r['object_steps_per_s']:>13.2f}"
-              f"{r['fit_500_s']:>16.1f}{r['peak_rss_mb']:>13.0f}{r['load_before']:>7.2f}")  # fmt: skip
+        name = {
+            "impl": f"impl {r['backend_used']}",
+            "batch": f"batched K={r['K']}",
+            "threads": f"impl {r['backend_used']}, 1 thread",
+        }[r["kind"]]
+        print(
+            f"{name:<22}{r['steps_per_s']:>9.2f}{r['object_steps_per_s']:>13.2f}"
+            f"{r['fit_500_s']:>16.1f}{r['peak_rss_mb']:>13.0f}{r['load_before']:>7.2f}"
+        )
     thr = next((r for r in rows if r["kind"] == "threads"), None)
     summary = {
         "fast_vs_reference": fst["steps_per_s"] / ref["steps_per_s"],
@@ -268,23 +305,31 @@ def main() -> None:
             if r["kind"] == "batch"
         },
     }
-    print(f"fast / reference: {summary['fast_vs_reference']:.1f}×; batched throughput vs one by one: "
-          + ", ".join(f"K={k}: {v:.2f}×" for k, v in summary["batched_throughput_vs_one_by_one"].items()))  # fmt: skip
+    print(
+        f"fast / reference: {summary['fast_vs_reference']:.1f}×; batched throughput vs one by one: "
+        + ", ".join(
+            f"K={k}: {v:.2f}×" for k, v in summary["batched_throughput_vs_one_by_one"].items()
+        )
+    )
     if thr:
-        print(f"fast path {args.threads} threads / 1 thread: {summary['thread_scaling']:.2f}× "
-              f"(objects side by side, one per core, could gain at most "
-              f"{args.threads / summary['thread_scaling']:.2f}× over one by one)")  # fmt: skip
+        print(
+            f"fast path {args.threads} threads / 1 thread: {summary['thread_scaling']:.2f}× "
+            f"(objects side by side, one per core, could gain at most "
+            f"{args.threads / summary['thread_scaling']:.2f}× over one by one)"
+        )
     if not gpu:
         summary["flops"] = flops_summary(fst, args.threads)
         _print_flops(summary["flops"], args.threads)
     if full:
         q = full["quality"]
         summary["full_fit"] = full
-        print(f"real 500-step fit ({full['backend_used']}): loop {full['loop_s']:.1f} s, wall "
-              f"{full['wall_s']:.1f} s (with ray-casting views, setup, held-out eval); mesh: "
-              f"acc {q['accuracy_cm']:.3f} cm, comp {q['completion_cm']:.3f} cm, CR@1cm "
-              f"{q['cr_1cm']:.1f} %; held-out depth MAE {full['heldout']['depth_mae_cm']:.3f} cm, "
-              f"median {full['heldout']['depth_median_cm']:.3f} cm")  # fmt: skip
+        print(
+            f"real 500-step fit ({full['backend_used']}): loop {full['loop_s']:.1f} s, wall "
+            f"{full['wall_s']:.1f} s (with ray-casting views, setup, held-out eval); mesh: "
+            f"acc {q['accuracy_cm']:.3f} cm, comp {q['completion_cm']:.3f} cm, CR@1cm "
+            f"{q['cr_1cm']:.1f} %; held-out depth MAE {full['heldout']['depth_mae_cm']:.3f} cm, "
+            f"median {full['heldout']['depth_median_cm']:.3f} cm"
+        )
     out = {
         "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version},
         "args": vars(args),

@@ -105,9 +105,13 @@ def timed_fit(views: list[ViewSet], backend: str, device: str, steps: int) -> di
         torch.cuda.reset_peak_memory_stats()
     res = fit_objects(views, ModelConfig(), cfg, progress=False)
     rep = res[0].report
-    out = {"K": len(views), "backend": backend, "backend_used": rep["backend"],
-           "median_step_s": rep["median_step_s"],
-           "object_steps_per_s": len(views) / rep["median_step_s"]}  # fmt: skip
+    out = {
+        "K": len(views),
+        "backend": backend,
+        "backend_used": rep["backend"],
+        "median_step_s": rep["median_step_s"],
+        "object_steps_per_s": len(views) / rep["median_step_s"],
+    }
     if device.startswith("cuda"):
         out["peak_gpu_mb"] = torch.cuda.max_memory_allocated() / 2**20
     return out
@@ -125,9 +129,14 @@ def full_fit(views: ViewSet, gt, device: str, steps: int) -> dict:
     wall = time.perf_counter() - t0
     mesh = extract_mesh(res.model, voxel=0.005)
     q = mesh_metrics(mesh, gt, n_points=10000)
-    return {"steps": steps, "wall_s": wall, "loop_s": res.report["seconds"],
-            "backend_used": res.report["backend"], "quality": q,
-            "heldout": res.report["heldout"]}  # fmt: skip
+    return {
+        "steps": steps,
+        "wall_s": wall,
+        "loop_s": res.report["seconds"],
+        "backend_used": res.report["backend"],
+        "quality": q,
+        "heldout": res.report["heldout"],
+    }
 
 
 def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict:
@@ -177,11 +186,17 @@ def mapper_timing(device: str, n_objects: int, n_frames: int, size: int) -> dict
         return float(np.median(ts[1:] if len(ts) > 1 else ts))
 
     batched = per_frame((0,))
-    alone = sum(per_frame(tuple(j for j in range(n_objects + 1) if j != k + 1))
-                for k in range(n_objects))  # fmt: skip
-    return {"objects": n_objects, "frames": n_frames, "batched_s_per_frame": batched,
-            "one_by_one_s_per_frame": alone, "speedup": alone / batched,
-            "tsdf_s_per_frame": tsdf_per_frame()}  # fmt: skip
+    alone = sum(
+        per_frame(tuple(j for j in range(n_objects + 1) if j != k + 1)) for k in range(n_objects)
+    )
+    return {
+        "objects": n_objects,
+        "frames": n_frames,
+        "batched_s_per_frame": batched,
+        "one_by_one_s_per_frame": alone,
+        "speedup": alone / batched,
+        "tsdf_s_per_frame": tsdf_per_frame(),
+    }
 
 
 def scale_run(device: str, objects: int, frames: int, width: int, rays: int, steps: int) -> dict:
@@ -189,8 +204,18 @@ def scale_run(device: str, objects: int, frames: int, width: int, rays: int, ste
     scene (no Open3D): per method the run's record, and the summary (speed-up, quality Δ)."""
     from benchmarks.mapper_scale import run, summarise
 
-    spec = dict(objects=objects, frames=frames, width=width, rays=rays, steps=steps,
-                keyframe_every=10, shapes="ellipsoids", device=device, threads=2, seed=0)  # fmt: skip
+    spec = dict(
+        objects=objects,
+        frames=frames,
+        width=width,
+        rays=rays,
+        steps=steps,
+        keyframe_every=10,
+        shapes="ellipsoids",
+        device=device,
+        threads=2,
+        seed=0,
+    )
     runs = {m: run({**spec, "method": m}) for m in ("pause", "no-pause")}
     return {"runs": runs, "summary": summarise(runs["pause"], runs["no-pause"])}
 
@@ -221,10 +246,15 @@ def main() -> None:
         raise SystemExit("no CUDA device: run with --device cpu for a dry run")
     t0 = time.perf_counter()
     views = [ellipsoid_views(c, r, size=args.size, seed=i) for i, (c, r) in enumerate(OBJECTS)]
-    doc = {"machine": {"platform": platform.platform(), "torch": torch.__version__,
-                       "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None},
-           "args": {k: str(v) for k, v in vars(args).items()},
-           "views_s": time.perf_counter() - t0}  # fmt: skip
+    doc = {
+        "machine": {
+            "platform": platform.platform(),
+            "torch": torch.__version__,
+            "gpu": torch.cuda.get_device_name() if torch.cuda.is_available() else None,
+        },
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "views_s": time.perf_counter() - t0,
+    }
     doc["encoding"] = check_encoding(args.device)
     fast = "cuda" if args.device.startswith("cuda") else "cpu"
     doc["impls"] = [timed_fit(views[:1], be, args.device, args.steps) for be in ("torch", fast)]
@@ -233,11 +263,19 @@ def main() -> None:
         b["throughput_vs_one_by_one"] = b["object_steps_per_s"] / batches[0]["object_steps_per_s"]
     doc["batched"] = batches
     doc["full_fit"] = full_fit(views[0], ellipsoid_mesh(*OBJECTS[0]), args.device, args.full_steps)
-    doc["mapper"] = [mapper_timing(args.device, int(k), args.mapper_frames, args.mapper_size)
-                     for k in args.mapper_objects.split(",")]  # fmt: skip
+    doc["mapper"] = [
+        mapper_timing(args.device, int(k), args.mapper_frames, args.mapper_size)
+        for k in args.mapper_objects.split(",")
+    ]
     if args.scale_frames > 0:
-        doc["scale"] = scale_run(args.device, args.scale_objects, args.scale_frames,
-                                 args.scale_width, args.scale_rays, args.scale_steps)  # fmt: skip
+        doc["scale"] = scale_run(
+            args.device,
+            args.scale_objects,
+            args.scale_frames,
+            args.scale_width,
+            args.scale_rays,
+            args.scale_steps,
+        )
     _print(doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
@@ -247,31 +285,41 @@ def main() -> None:
 def _print(doc: dict) -> None:
     e, f = doc["encoding"], doc["full_fit"]
     print(f"device: {doc['machine']['gpu'] or 'cpu'} (torch {doc['machine']['torch']})")
-    print(f"encoding {e['backend']} vs reference: max |Δ| out {e['max_abs_out']:.2e}, "
-          f"grad {e['max_abs_grad']:.2e} -> {'ok' if e['ok'] else 'MISMATCH'}")  # fmt: skip
+    print(
+        f"encoding {e['backend']} vs reference: max |Δ| out {e['max_abs_out']:.2e}, "
+        f"grad {e['max_abs_grad']:.2e} -> {'ok' if e['ok'] else 'MISMATCH'}"
+    )
     print(f"{'run':<26}{'step ms':>9}{'obj·steps/s':>13}{'vs 1-by-1':>11}")
     for r in doc["impls"]:
         name = f"impl {r['backend']} ({r['backend_used']})"
         print(f"{name:<26}{1e3 * r['median_step_s']:>9.1f}{r['object_steps_per_s']:>13.1f}")
     for r in doc["batched"]:
-        print(f"{'batched K=' + str(r['K']):<26}{1e3 * r['median_step_s']:>9.1f}"
-              f"{r['object_steps_per_s']:>13.1f}{r['throughput_vs_one_by_one']:>10.2f}×")  # fmt: skip
+        print(
+            f"{'batched K=' + str(r['K']):<26}{1e3 * r['median_step_s']:>9.1f}"
+            f"{r['object_steps_per_s']:>13.1f}{r['throughput_vs_one_by_one']:>10.2f}×"
+        )
     for r in doc.get("mapper", []):
-        print(f"mapper, {r['objects']} objects: {r['batched_s_per_frame']:.3f} s/frame batched, "
-              f"{r['one_by_one_s_per_frame']:.3f} one by one ({r['speedup']:.2f}×)")  # fmt: skip
+        print(
+            f"mapper, {r['objects']} objects: {r['batched_s_per_frame']:.3f} s/frame batched, "
+            f"{r['one_by_one_s_per_frame']:.3f} one by one ({r['speedup']:.2f}×)"
+        )
     sc = doc.get("scale")
     if sc:
         for k, r in sc["runs"].items():
             w = r.get("whole", {}).get("mean", {})
-            print(f"scale {k}: {r['objects']} objects, {r['frames']} frames: {r['map_s']:.1f} s, "
-                  f"median {r['frame_median_s']:.3f} s, p95 {r['frame_p95_s']:.3f} s, stepped "
-                  f"{np.mean(r['stepped']):.1f}/frame, peak GPU {r.get('peak_gpu_mb', 0):.0f} MB, "
-                  f"whole acc {w.get('accuracy_cm', np.nan):.3f} cm")  # fmt: skip
+            print(
+                f"scale {k}: {r['objects']} objects, {r['frames']} frames: {r['map_s']:.1f} s, "
+                f"median {r['frame_median_s']:.3f} s, p95 {r['frame_p95_s']:.3f} s, stepped "
+                f"{np.mean(r['stepped']):.1f}/frame, peak GPU {r.get('peak_gpu_mb', 0):.0f} MB, "
+                f"whole acc {w.get('accuracy_cm', np.nan):.3f} cm"
+            )
         if "speedup_total" in sc["summary"]:
             print(f"scale: pausing {sc['summary']['speedup_total']:.2f}× faster in total")
     q = f["quality"]
-    print(f"{f['steps']}-step fit ({f['backend_used']}): loop {f['loop_s']:.1f} s; acc "
-          f"{q['accuracy_cm']:.3f} cm, comp {q['completion_cm']:.3f} cm, CR@1cm {q['cr_1cm']:.1f} %")  # fmt: skip
+    print(
+        f"{f['steps']}-step fit ({f['backend_used']}): loop {f['loop_s']:.1f} s; acc "
+        f"{q['accuracy_cm']:.3f} cm, comp {q['completion_cm']:.3f} cm, CR@1cm {q['cr_1cm']:.1f} %"
+    )
 
 
 if __name__ == "__main__":

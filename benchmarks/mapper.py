@@ -37,17 +37,29 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper.json")
     args = ap.parse_args()
     torch.set_num_threads(os.cpu_count() or 1)
-    rows = [mapper_timing(args.device, int(n), args.frames, args.size)
-            for n in args.objects.split(",")]  # fmt: skip
-    print(f"{'objects':>8} {'batched s/frame':>16} {'one by one s/frame':>19} {'speed-up':>9} "
-          f"{'TSDF s/frame':>13}")  # fmt: skip
+    rows = [
+        mapper_timing(args.device, int(n), args.frames, args.size) for n in args.objects.split(",")
+    ]
+    print(
+        f"{'objects':>8} {'batched s/frame':>16} {'one by one s/frame':>19} {'speed-up':>9} "
+        f"{'TSDF s/frame':>13}"
+    )
     for r in rows:
-        print(f"{r['objects']:>8} {r['batched_s_per_frame']:16.2f} "
-              f"{r['one_by_one_s_per_frame']:19.2f} {r['speedup']:9.2f} "
-              f"{r['tsdf_s_per_frame']:13.4f}")  # fmt: skip
-    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "python": sys.version, "device": args.device},
-           "args": {k: str(v) for k, v in vars(args).items()}, "rows": rows}  # fmt: skip
+        print(
+            f"{r['objects']:>8} {r['batched_s_per_frame']:16.2f} "
+            f"{r['one_by_one_s_per_frame']:19.2f} {r['speedup']:9.2f} "
+            f"{r['tsdf_s_per_frame']:13.4f}"
+        )
+    doc = {
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "python": sys.version,
+            "device": args.device,
+        },
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "rows": rows,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
     print(f"wrote {args.out}")

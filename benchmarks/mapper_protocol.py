@@ -32,7 +32,7 @@ VARIANTS = {
     "vMAP keyframes (object/random)": dict(keyframe_count="object", keyframe_prune="random"),
     "both (paper profile rules)": dict(
         free_space="to_depth", keyframe_count="object", keyframe_prune="random"
-    ),  # fmt: skip
+    ),
 }
 
 
@@ -47,8 +47,7 @@ def run(frames, variant: dict, seed: int, max_keyframes: int) -> dict:
     fit_kw = {k: v for k, v in variant.items() if k == "free_space"}
     map_kw = {k: v for k, v in variant.items() if k != "free_space"}
     fit = FitConfig(rays=2048, holdout_views=0, backend="cpu", **fit_kw)
-    cfg = MapperConfig(keyframe_every=6, max_keyframes=max_keyframes, fit=fit, seed=seed,
-                       **map_kw)  # fmt: skip
+    cfg = MapperConfig(keyframe_every=6, max_keyframes=max_keyframes, fit=fit, seed=seed, **map_kw)
     mapper = ObjectMapper(cfg)
     t0 = time.perf_counter()
     for f in frames[1]:
@@ -71,8 +70,9 @@ def main() -> None:
     ap.add_argument("--seeds", default="0,1")
     ap.add_argument("--max-keyframes", type=int, default=4, help="small, so pruning happens")
     ap.add_argument("--variants", default="0,1,2,3", help="which rows of VARIANTS (0-based)")
-    ap.add_argument("--out", type=Path,
-                    default=ROOT / "benchmarks" / "results" / "mapper_protocol.json")  # fmt: skip
+    ap.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_protocol.json"
+    )
     args = ap.parse_args()
     torch.set_num_threads(2)
     meshes = _meshes()
@@ -86,23 +86,34 @@ def main() -> None:
         for seed in (int(s) for s in args.seeds.split(",")):
             r = run(frames, variant, seed, args.max_keyframes)
             rows.append({"variant": name, "seed": seed, **{str(k): v for k, v in r.items()}})
-            print(f"{name:32} seed {seed}: " + "  ".join(
-                f"obj {i} acc {r[i]['accuracy_cm']:.2f} comp {r[i]['completion_cm']:.2f} "
-                f"CR1 {r[i]['cr_1cm']:.1f}" for i in (1, 2)) + f"  {r['seconds']:.0f} s",
-                flush=True)  # fmt: skip
+            print(
+                f"{name:32} seed {seed}: "
+                + "  ".join(
+                    f"obj {i} acc {r[i]['accuracy_cm']:.2f} comp {r[i]['completion_cm']:.2f} "
+                    f"CR1 {r[i]['cr_1cm']:.1f}"
+                    for i in (1, 2)
+                )
+                + f"  {r['seconds']:.0f} s",
+                flush=True,
+            )
     print(
         f"\n{'variant':32} {'acc cm':>7} {'comp cm':>8} {'CR@1cm':>7}  (mean over objects, seeds)"
     )
     means = {}
     for name in chosen:
         sel = [r for r in rows if r["variant"] == name]
-        m = {k: float(np.mean([r[o][k] for r in sel for o in ("1", "2")]))
-             for k in ("accuracy_cm", "completion_cm", "cr_1cm")}  # fmt: skip
+        m = {
+            k: float(np.mean([r[o][k] for r in sel for o in ("1", "2")]))
+            for k in ("accuracy_cm", "completion_cm", "cr_1cm")
+        }
         means[name] = m
         print(f"{name:32} {m['accuracy_cm']:7.3f} {m['completion_cm']:8.3f} {m['cr_1cm']:7.1f}")
-    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "python": sys.version},
-           "args": {k: str(v) for k, v in vars(args).items()}, "rows": rows, "means": means}  # fmt: skip
+    doc = {
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version},
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "rows": rows,
+        "means": means,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
     print(f"wrote {args.out}")

@@ -53,8 +53,16 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-SHAPES = ["bunny.obj", "cow.obj", "airplane.obj", "bone.ply", "capsule", "cylinder", "sphere",
-          "box"]  # fmt: skip
+SHAPES = [
+    "bunny.obj",
+    "cow.obj",
+    "airplane.obj",
+    "bone.ply",
+    "capsule",
+    "cylinder",
+    "sphere",
+    "box",
+]
 RING = 2.5
 """Radius of the objects' ring (m)."""
 WALK = 1.8
@@ -83,10 +91,12 @@ def _shape(name: str):
         return trimesh.Trimesh(
             np.stack([v[:, 0], -v[:, 2], v[:, 1]], 1), m.faces, process=False
         )  # y-up → z-up
-    return {"capsule": lambda: trimesh.creation.capsule(height=1.0, radius=0.4),
-            "cylinder": lambda: trimesh.creation.cylinder(radius=0.5, height=0.8, sections=48),
-            "sphere": lambda: trimesh.creation.icosphere(subdivisions=4),
-            "box": lambda: trimesh.creation.box((1.0, 0.6, 0.4))}[name]()  # fmt: skip
+    return {
+        "capsule": lambda: trimesh.creation.capsule(height=1.0, radius=0.4),
+        "cylinder": lambda: trimesh.creation.cylinder(radius=0.5, height=0.8, sections=48),
+        "sphere": lambda: trimesh.creation.icosphere(subdivisions=4),
+        "box": lambda: trimesh.creation.box((1.0, 0.6, 0.4)),
+    }[name]()
 
 
 def scene(n: int, shapes: str = "meshes", seed: int = 0) -> list:
@@ -175,9 +185,15 @@ def run(spec: dict) -> dict:
         fit = FitConfig(rays=spec["rays"], holdout_views=0, device=spec["device"])
         pause = spec["method"].startswith("pause")
         extra = {"pause_steps": spec["pause_steps"]} if "pause_steps" in spec else {}
-        mapper = ObjectMapper(MapperConfig(steps_per_frame=spec["steps"], fit=fit,
-                                           keyframe_every=spec["keyframe_every"],
-                                           pause=pause, **extra))  # fmt: skip
+        mapper = ObjectMapper(
+            MapperConfig(
+                steps_per_frame=spec["steps"],
+                fit=fit,
+                keyframe_every=spec["keyframe_every"],
+                pause=pause,
+                **extra,
+            )
+        )
     if cuda:
         torch.cuda.reset_peak_memory_stats()
     frame_s, cpu_s, stepped, in_view = [], [], [], []
@@ -191,14 +207,20 @@ def run(spec: dict) -> dict:
         cpu_s.append(time.process_time() - c0)
         in_view.append(len(rep["observed"]))
         stepped.append(len(rep.get("stepped", rep["observed"])))
-    out = {**spec, "map_s": float(np.sum(frame_s)), "frame_s": frame_s,
-           "map_cpu_s": float(np.sum(cpu_s)), "frame_cpu_s": cpu_s,
-           "frame_cpu_median_s": float(np.median(cpu_s)),
-           "frame_cpu_p95_s": float(np.percentile(cpu_s, 95)),
-           "frame_median_s": float(np.median(frame_s)),
-           "frame_p95_s": float(np.percentile(frame_s, 95)),
-           "stepped": stepped, "in_view": in_view,
-           "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}  # fmt: skip
+    out = {
+        **spec,
+        "map_s": float(np.sum(frame_s)),
+        "frame_s": frame_s,
+        "map_cpu_s": float(np.sum(cpu_s)),
+        "frame_cpu_s": cpu_s,
+        "frame_cpu_median_s": float(np.median(cpu_s)),
+        "frame_cpu_p95_s": float(np.percentile(cpu_s, 95)),
+        "frame_median_s": float(np.median(frame_s)),
+        "frame_p95_s": float(np.percentile(frame_s, 95)),
+        "stepped": stepped,
+        "in_view": in_view,
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
     if cuda:
         out["peak_gpu_mb"] = torch.cuda.max_memory_allocated() / 2**20
     if spec["method"] != "tsdf":
@@ -227,9 +249,13 @@ def _score(out: dict, mapper, meshes, render, poses) -> None:
         if frames:  # the frames again (depth, K, T), rendered rather than kept in memory
             frames = ((render(T)[1], render.K, T) for T in poses)
         ev = evaluate_objects(pred, gt, frames=frames)
-        out[name] = {"mean": ev["mean"], "n_objects": ev["n_objects"],
-                     "missing": ev["missing"], "unseen": ev["unseen"],
-                     "objects": {str(k): v for k, v in ev["objects"].items()}}  # fmt: skip
+        out[name] = {
+            "mean": ev["mean"],
+            "n_objects": ev["n_objects"],
+            "missing": ev["missing"],
+            "unseen": ev["unseen"],
+            "objects": {str(k): v for k, v in ev["objects"].items()},
+        }
 
 
 def _spawn(spec: dict):
@@ -247,8 +273,11 @@ def _collect(spec: dict, proc, load: float, part: Path) -> dict:
     out = json.loads(stdout.strip().splitlines()[-1])
     out["load_before"], out["load_after"] = load, os.getloadavg()[0]
     part.write_text(json.dumps(out))
-    print(f"{spec['method']}: {out['map_s']:.1f} s mapping ({out['map_cpu_s']:.1f} CPU s)",
-          file=sys.stderr, flush=True)  # fmt: skip
+    print(
+        f"{spec['method']}: {out['map_s']:.1f} s mapping ({out['map_cpu_s']:.1f} CPU s)",
+        file=sys.stderr,
+        flush=True,
+    )
     return out
 
 
@@ -256,12 +285,14 @@ def summarise(p: dict, n: dict) -> dict:
     """Speed-up of a pausing run ``p`` and its quality against the run without pausing ``n``
     (the issue's test: total time ≥ 4×; whole-object accuracy and completion within 5 % or
     0.05 cm)."""
-    s = {"speedup_total": n["map_s"] / p["map_s"],
-         "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
-         "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
-         "mean_stepped": float(np.mean(p["stepped"])),
-         "mean_stepped_no_pause": float(np.mean(n["stepped"])),
-         "mean_in_view": float(np.mean(p["in_view"]))}  # fmt: skip
+    s = {
+        "speedup_total": n["map_s"] / p["map_s"],
+        "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
+        "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
+        "mean_stepped": float(np.mean(p["stepped"])),
+        "mean_stepped_no_pause": float(np.mean(n["stepped"])),
+        "mean_in_view": float(np.mean(p["in_view"])),
+    }
     ok = min(s["speedup_total"], s["speedup_total_cpu"]) >= 4
     pm, nm = (r.get("whole", {}).get("mean", {}) for r in (p, n))
     for m in ("accuracy_cm", "completion_cm"):
@@ -317,27 +348,42 @@ def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
         y = xy(0, 10.0**e)[1]
         d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
         d.text((5, y - 6), f"{10.0**e:g} s", fill="black")
-    shades = [((200, 30, 30), "red"), ((230, 140, 0), "orange"), ((150, 0, 150), "purple"),
-              ((120, 70, 20), "brown")]  # fmt: skip
+    shades = [
+        ((200, 30, 30), "red"),
+        ((230, 140, 0), "orange"),
+        ((150, 0, 150), "purple"),
+        ((120, 70, 20), "brown"),
+    ]
     pauses = [k for k in runs if k.startswith("pause")]
-    colours = {"no-pause": ((30, 60, 200), "blue"), "tsdf": ((40, 150, 40), "green"),
-               **{k: shades[i % len(shades)] for i, k in enumerate(pauses)}}  # fmt: skip
+    colours = {
+        "no-pause": ((30, 60, 200), "blue"),
+        "tsdf": ((40, 150, 40), "green"),
+        **{k: shades[i % len(shades)] for i, k in enumerate(pauses)},
+    }
     for k, r in runs.items():
         d.line([xy(i, v) for i, v in enumerate(r[key])], fill=colours.get(k, ("black",))[0])
-    d.text((L, 8), f"{'CPU ' if key == 'frame_cpu_s' else ''}seconds per frame (log) vs frame "
-           f"index: " + ", ".join(f"{k} ({colours.get(k, (0, 'black'))[1]})" for k in runs),
-           fill="black")  # fmt: skip
+    d.text(
+        (L, 8),
+        f"{'CPU ' if key == 'frame_cpu_s' else ''}seconds per frame (log) vs frame "
+        f"index: " + ", ".join(f"{k} ({colours.get(k, (0, 'black'))[1]})" for k in runs),
+        fill="black",
+    )
     y0, h = T + top_h + 40, Hp - (T + top_h + 40) - B
     mapped = [k for k in runs if k != "tsdf"]
     m = max((max(runs[k]["stepped"]) for k in mapped), default=1) or 1
-    d.text((L, y0 - 16), f"objects stepped per frame (colours as above), in view (grey); "
-           f"0..{m}", fill="black")  # fmt: skip
+    d.text(
+        (L, y0 - 16),
+        f"objects stepped per frame (colours as above), in view (grey); 0..{m}",
+        fill="black",
+    )
     lines = [("in_view", (150, 150, 150), k) for k in mapped[:1]]
     lines += [("stepped", colours.get(k, ("black",))[0], k) for k in mapped]
     for what, colour, src in lines:
         v = runs[src][what]
-        d.line([(L + (Wp - L - R) * i / max(n - 1, 1), y0 + h * (1 - c / m))
-                for i, c in enumerate(v)], fill=colour)  # fmt: skip
+        d.line(
+            [(L + (Wp - L - R) * i / max(n - 1, 1), y0 + h * (1 - c / m)) for i, c in enumerate(v)],
+            fill=colour,
+        )
     d.text((L, Hp - 20), f"frame 0 .. {n - 1}", fill="black")
     img.save(path)
 
@@ -351,30 +397,44 @@ def main() -> None:
     ap.add_argument("--steps", type=int, default=2, help="steps per frame")
     ap.add_argument("--keyframe-every", type=int, default=10, help="keyframe interval")
     ap.add_argument("--shapes", choices=["meshes", "ellipsoids"], default="meshes")
-    ap.add_argument("--methods", default="pause,no-pause,tsdf",
-                    help="runs, in this order (pause: one per --pause-steps budget)")  # fmt: skip
-    ap.add_argument("--pause-steps", default="300",
-                    help="step budgets B of the pausing runs, comma-separated "
-                    "(MapperConfig.pause_steps)")  # fmt: skip
+    ap.add_argument(
+        "--methods",
+        default="pause,no-pause,tsdf",
+        help="runs, in this order (pause: one per --pause-steps budget)",
+    )
+    ap.add_argument(
+        "--pause-steps",
+        default="300",
+        help="step budgets B of the pausing runs, comma-separated (MapperConfig.pause_steps)",
+    )
     ap.add_argument("--device", default="cpu", help="torch device of the mapper")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--parallel", action="store_true",
-                    help="run the methods side by side (on a loaded machine: compare their CPU "
-                    "seconds, recorded beside wall time)")  # fmt: skip
+    ap.add_argument(
+        "--parallel",
+        action="store_true",
+        help="run the methods side by side (on a loaded machine: compare their CPU "
+        "seconds, recorded beside wall time)",
+    )
     ap.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_scale.json"
     )
-    ap.add_argument("--reuse", action="store_true",
-                    help="take a run from its part file (mapper_scale.<run>.json) when its "
-                    "settings are the ones asked for, instead of running it again")  # fmt: skip
+    ap.add_argument(
+        "--reuse",
+        action="store_true",
+        help="take a run from its part file (mapper_scale.<run>.json) when its "
+        "settings are the ones asked for, instead of running it again",
+    )
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
-    spec = {k: v for k, v in vars(args).items()
-            if k not in ("out", "one", "methods", "parallel", "reuse", "pause_steps")}  # fmt: skip
+    spec = {
+        k: v
+        for k, v in vars(args).items()
+        if k not in ("out", "one", "methods", "parallel", "reuse", "pause_steps")
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     runs, todo = {}, []
     for m in args.methods.split(","):
@@ -391,8 +451,11 @@ def main() -> None:
             bad = reusable(s, stored)
             if not bad:
                 runs[s["method"]] = stored
-                print(f"{s['method']}: reused {part(s)} (measured at load "
-                      f"{stored.get('load_before', float('nan')):.1f})", file=sys.stderr)  # fmt: skip
+                print(
+                    f"{s['method']}: reused {part(s)} (measured at load "
+                    f"{stored.get('load_before', float('nan')):.1f})",
+                    file=sys.stderr,
+                )
                 continue
             print(f"{s['method']}: not reusing {part(s)}: {'; '.join(bad)}", file=sys.stderr)
         fresh.append(s)
@@ -403,13 +466,16 @@ def main() -> None:
         for s in fresh:
             runs[s["method"]] = _collect(s, *_spawn(s), part(s))
     runs = {s["method"]: runs[s["method"]] for s in todo}  # in the order asked for
-    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "python": sys.version},
-           "args": {k: str(v) for k, v in vars(args).items()}, "runs": runs,
-           "time": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+    doc = {
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version},
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "runs": runs,
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
     if "no-pause" in runs:
-        doc["summary"] = {k: summarise(r, runs["no-pause"]) for k, r in runs.items()
-                          if k.startswith("pause")}  # fmt: skip
+        doc["summary"] = {
+            k: summarise(r, runs["no-pause"]) for k, r in runs.items() if k.startswith("pause")
+        }
     print_table(doc)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
@@ -420,25 +486,33 @@ def main() -> None:
 def print_table(doc: dict) -> None:
     runs = doc["runs"]
     r0 = next(iter(runs.values()))
-    print(f"\nmapper at scale: {r0['objects']} objects, {r0['frames']} frames of "
-          f"{r0['width']}×{r0['width'] * 3 // 4}, {r0['rays']} rays × {r0['steps']} steps, "
-          f"{r0['device']}")  # fmt: skip
-    print(f"{'run':<10}{'CPU s':>8}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
-          f"{'whole acc':>10}{'comp':>7}{'CR@1':>7}{'seen acc':>9}{'comp':>7}{'CR@1':>7}")  # fmt: skip
+    print(
+        f"\nmapper at scale: {r0['objects']} objects, {r0['frames']} frames of "
+        f"{r0['width']}×{r0['width'] * 3 // 4}, {r0['rays']} rays × {r0['steps']} steps, "
+        f"{r0['device']}"
+    )
+    print(
+        f"{'run':<10}{'CPU s':>8}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
+        f"{'whole acc':>10}{'comp':>7}{'CR@1':>7}{'seen acc':>9}{'comp':>7}{'CR@1':>7}"
+    )
     for k, r in runs.items():
         w, s = (r.get(k, {}).get("mean", {}) for k in ("whole", "seen"))
-        print(f"{k:<10}{r['map_cpu_s']:>8.1f}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
-              f"{r['peak_rss_mb']:>9.0f}{np.mean(r['stepped']):>9.1f}"
-              f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
-              f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
-              f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}")  # fmt: skip
+        print(
+            f"{k:<10}{r['map_cpu_s']:>8.1f}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
+            f"{r['peak_rss_mb']:>9.0f}{np.mean(r['stepped']):>9.1f}"
+            f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
+            f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
+            f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}"
+        )
     for k, s in doc.get("summary", {}).items():
-        print(f"{k}: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
-              f"seconds), {s['speedup_median_frame']:.2f}× median frame; objects stepped per "
-              f"frame {s['mean_stepped']:.1f} vs {s['mean_stepped_no_pause']:.1f} (in view "
-              f"{s['mean_in_view']:.1f}); whole acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f}"
-              f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; meets issue "
-              f"13: {s['meets_issue_13']}")  # fmt: skip
+        print(
+            f"{k}: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
+            f"seconds), {s['speedup_median_frame']:.2f}× median frame; objects stepped per "
+            f"frame {s['mean_stepped']:.1f} vs {s['mean_stepped_no_pause']:.1f} (in view "
+            f"{s['mean_in_view']:.1f}); whole acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f}"
+            f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; meets issue "
+            f"13: {s['meets_issue_13']}"
+        )
 
 
 if __name__ == "__main__":

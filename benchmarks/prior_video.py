@@ -62,8 +62,13 @@ def write_mesh_scene(out: Path, names=MESHES, size: float = 0.35, spacing: float
     a, b = np.meshgrid(g, g, indexing="ij")
     fv = np.stack([a.ravel(), b.ravel(), np.zeros(a.size)], 1)
     n = len(g)
-    fq = np.array([[i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1]
-                   for i in range(n - 1) for j in range(n - 1)])  # fmt: skip
+    fq = np.array(
+        [
+            [i * n + j, (i + 1) * n + j, (i + 1) * n + j + 1, i * n + j + 1]
+            for i in range(n - 1)
+            for j in range(n - 1)
+        ]
+    )
     verts.append(fv), cols.append(np.full((len(fv), 3), 150)), quads.append(fq)
     oids.append(np.full(len(fq), 1))
     objects, info = {}, [{"id": 1, "class_id": 40, "class_name": "floor"}]
@@ -84,12 +89,19 @@ def write_mesh_scene(out: Path, names=MESHES, size: float = 0.35, spacing: float
         oids.append(np.full(len(f), iid))
         objects[iid] = name
         info.append({"id": iid, "class_id": 3, "class_name": Path(name).stem})
-    doc = {"classes": [{"id": 40, "name": "floor"}, {"id": 3, "name": "object"}],
-           "objects": info, "id_to_label": [-1, 40] + [3] * len(names)}  # fmt: skip
+    doc = {
+        "classes": [{"id": 40, "name": "floor"}, {"id": 3, "name": "object"}],
+        "objects": info,
+        "id_to_label": [-1, 40] + [3] * len(names),
+    }
     with atomic_dir(out, "habitat") as tmp:
-        write_replica_ply(tmp / "habitat" / "mesh_semantic.ply", np.concatenate(verts),
-                          np.concatenate(cols).astype(np.uint8), np.concatenate(quads),
-                          np.concatenate(oids))  # fmt: skip
+        write_replica_ply(
+            tmp / "habitat" / "mesh_semantic.ply",
+            np.concatenate(verts),
+            np.concatenate(cols).astype(np.uint8),
+            np.concatenate(quads),
+            np.concatenate(oids),
+        )
         write_text(tmp / "habitat" / "info_semantic.json", json.dumps(doc, indent=1))
     return objects
 
@@ -114,12 +126,18 @@ def main() -> int:
     ap.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "prior_video.json"
     )
-    ap.add_argument("--report-only", action="store_true",
-                    help="only compare the runs already in --work and write the JSON")  # fmt: skip
+    ap.add_argument(
+        "--report-only",
+        action="store_true",
+        help="only compare the runs already in --work and write the JSON",
+    )
     args = ap.parse_args()
     w = args.work
-    runs = {"scratch": [], "prior_video": ["--library", str(w / "lib_video.h5"), "--oracle-priors"],
-            "prior_meshes": ["--library", str(w / "lib_meshes.h5"), "--oracle-priors"]}  # fmt: skip
+    runs = {
+        "scratch": [],
+        "prior_video": ["--library", str(w / "lib_video.h5"), "--oracle-priors"],
+        "prior_meshes": ["--library", str(w / "lib_meshes.h5"), "--oracle-priors"],
+    }
     if args.report_only:
         t = json.loads(args.out.read_text()).get("seconds", {}) if args.out.is_file() else {}
         info = json.loads((w / "scene" / "habitat" / "info_semantic.json").read_text())
@@ -130,8 +148,11 @@ def main() -> int:
         f"B mapped from scratch, with priors from A's video, with priors from the meshes "
         f"({args.frames} frames of {args.width} px each):"
     )
-    _run("compare", cli, ["compare", *(str(w / f"map_{n}") for n in runs), "-o",
-                          str(w / "compare.md")])  # fmt: skip
+    _run(
+        "compare",
+        cli,
+        ["compare", *(str(w / f"map_{n}") for n in runs), "-o", str(w / "compare.md")],
+    )
     _write_result(args, w, runs, t, objects)
     return 0
 
@@ -144,31 +165,77 @@ def _experiment(args, w: Path, runs: dict, map_main, cli) -> tuple[dict, dict]:
     t = {}
     objects = write_mesh_scene(w / "scene")
     seq = ["--frames", str(args.frames), "--width", str(args.width), "--elevation", "25"]
-    t["sequence_a"] = _run("make-sequence A", cli, ["make-sequence", str(w / "scene"), "-o",
-                           str(w / "seq_a"), *seq, "--azimuth", "200", "140"])  # fmt: skip
-    t["sequence_b"] = _run("make-sequence B", cli, ["make-sequence", str(w / "scene"), "-o",
-                           str(w / "seq_b"), *seq, "--azimuth", "20", "140"])  # fmt: skip
+    t["sequence_a"] = _run(
+        "make-sequence A",
+        cli,
+        [
+            "make-sequence",
+            str(w / "scene"),
+            "-o",
+            str(w / "seq_a"),
+            *seq,
+            "--azimuth",
+            "200",
+            "140",
+        ],
+    )
+    t["sequence_b"] = _run(
+        "make-sequence B",
+        cli,
+        ["make-sequence", str(w / "scene"), "-o", str(w / "seq_b"), *seq, "--azimuth", "20", "140"],
+    )
     wf = ["--workflow", str(w / "workflow.yaml"), "--quiet"]
-    t["library_meshes"] = _run("build meshes", cli, ["build", str(w / "scene"), "-o",
-                               str(w / "lib_meshes.h5"), *wf])  # fmt: skip
-    t["library_video_a"] = _run("build video", cli, ["build", str(w / "seq_a"), "-o",
-                                str(w / "lib_video.h5"), *wf])  # fmt: skip
-    common = [str(w / "seq_b"), "--rays", str(args.rays), "--keyframe-every", "4", "--voxel",
-              "0.005", "--quiet"]  # fmt: skip
+    t["library_meshes"] = _run(
+        "build meshes", cli, ["build", str(w / "scene"), "-o", str(w / "lib_meshes.h5"), *wf]
+    )
+    t["library_video_a"] = _run(
+        "build video", cli, ["build", str(w / "seq_a"), "-o", str(w / "lib_video.h5"), *wf]
+    )
+    common = [
+        str(w / "seq_b"),
+        "--rays",
+        str(args.rays),
+        "--keyframe-every",
+        "4",
+        "--voxel",
+        "0.005",
+        "--quiet",
+    ]
     for name, extra in runs.items():
         out = w / f"map_{name}"
         t[f"map_{name}"] = _run(f"map {name}", map_main, [*common, "-o", str(out), *extra])
-        t[f"eval_{name}"] = _run(f"evaluate {name}", cli, ["evaluate", str(out), "--scene",
-                                 str(w / "scene"), "--protocol", "whole", "seen", "--quiet"])  # fmt: skip
+        t[f"eval_{name}"] = _run(
+            f"evaluate {name}",
+            cli,
+            [
+                "evaluate",
+                str(out),
+                "--scene",
+                str(w / "scene"),
+                "--protocol",
+                "whole",
+                "seen",
+                "--quiet",
+            ],
+        )
     return t, objects
 
 
 def _write_result(args, w: Path, runs: dict, t: dict, objects: dict) -> None:
     """benchmarks/results/prior_video.json: settings, seconds, compare table, per-run facts."""
-    result = {"settings": {"frames": args.frames, "width": args.width, "rays": args.rays,
-                           "workflow": WORKFLOW.strip(), "objects": objects,
-                           "arc_a_deg": [200, 340], "arc_b_deg": [20, 160]},
-              "seconds": t, "runs": {}}  # fmt: skip
+    result = {
+        "settings": {
+            "frames": args.frames,
+            "width": args.width,
+            "rays": args.rays,
+            "workflow": WORKFLOW.strip(),
+            "objects": objects,
+            "arc_a_deg": [200, 340],
+            "arc_b_deg": [20, 160],
+        },
+        "seconds": t,
+        "runs": {},
+    }
     from pipeline.evaluation.compare import compare, load_run
 
     table = compare([load_run(w / f"map_{n}") for n in runs])
@@ -180,7 +247,7 @@ def _write_result(args, w: Path, runs: dict, t: dict, objects: dict) -> None:
             "seconds_per_frame": rep["timing"]["seconds_per_frame"],
             "priors_accepted": sum(
                 bool(o["prior"] and o["prior"][0].get("accepted")) for o in rep["objects"].values()
-            ),  # fmt: skip
+            ),
             "whole_per_object": m["whole"]["objects"],
         }
     result["compare_md"] = (w / "compare.md").read_text()

@@ -55,9 +55,12 @@ def _timed(fn):
 
 def bench_backend(name: str, mesh, K, T, args) -> dict:
     cfg = RenderConfig(
-        backend=name, views=args.views, resolution=args.resolution, samples=args.samples,
+        backend=name,
+        views=args.views,
+        resolution=args.resolution,
+        samples=args.samples,
         threads=args.threads,
-    )  # fmt: skip
+    )
     R = args.resolution
     runs = {"raycast": args.repeat, "mitsuba": 2, "blender": 1}[name]
     times, cpu, views = [], [], None
@@ -115,9 +118,12 @@ def bench_memory(mesh, args) -> dict:
     from pipeline.render import blender_backend
 
     cfg = RenderConfig(
-        backend="blender", views=args.memory_views, resolution=args.memory_resolution,
-        samples=1, threads=args.threads,
-    )  # fmt: skip
+        backend="blender",
+        views=args.memory_views,
+        resolution=args.memory_resolution,
+        samples=1,
+        threads=args.threads,
+    )
     proc = psutil.Process()
     marks = sorted({1, 10, args.memory_objects})
     rows = []
@@ -130,9 +136,16 @@ def bench_memory(mesh, args) -> dict:
             peak = peak_rss_mb()
             rss = proc.memory_info().rss / 2**20
             d = blender_backend.session().bpy.data
-            rows.append({"objects": i, "peak_rss_mb": peak, "rss_mb": rss,
-                         "bpy_meshes": len(d.meshes), "bpy_materials": len(d.materials),
-                         "bpy_images": len(d.images)})  # fmt: skip
+            rows.append(
+                {
+                    "objects": i,
+                    "peak_rss_mb": peak,
+                    "rss_mb": rss,
+                    "bpy_meshes": len(d.meshes),
+                    "bpy_materials": len(d.materials),
+                    "bpy_images": len(d.images),
+                }
+            )
             print(
                 f"  blender memory after {i} objects: rss {rss:.0f} MB, peak {peak:.0f} MB",
                 flush=True,
@@ -151,11 +164,23 @@ def memory_in_subprocess(args) -> dict:
 
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "memory.json"
-        cmd = [sys.executable, __file__, "--memory-only", "--out", str(out),
-               "--faces", str(args.faces), "--threads", str(args.threads),
-               "--memory-objects", str(args.memory_objects),
-               "--memory-resolution", str(args.memory_resolution),
-               "--memory-views", str(args.memory_views)]  # fmt: skip
+        cmd = [
+            sys.executable,
+            __file__,
+            "--memory-only",
+            "--out",
+            str(out),
+            "--faces",
+            str(args.faces),
+            "--threads",
+            str(args.threads),
+            "--memory-objects",
+            str(args.memory_objects),
+            "--memory-resolution",
+            str(args.memory_resolution),
+            "--memory-views",
+            str(args.memory_views),
+        ]
         subprocess.run(cmd, check=True)
         return json.loads(out.read_text())
 
@@ -187,8 +212,11 @@ def main(argv=None) -> int:
     mesh = benchmark_mesh(args.faces)
     cfg = RenderConfig(views=args.views, resolution=args.resolution)
     K, T = cameras_for(mesh, cfg)
-    print(f"mesh: {len(mesh.faces)} faces; {args.views} views at {args.resolution}²; "
-          f"load average {load0[0]:.2f} on {os.cpu_count()} cores", flush=True)  # fmt: skip
+    print(
+        f"mesh: {len(mesh.faces)} faces; {args.views} views at {args.resolution}²; "
+        f"load average {load0[0]:.2f} on {os.cpu_count()} cores",
+        flush=True,
+    )
     results, rendered = {}, {}
     for name in args.backends.split(","):
         results[name], rendered[name] = bench_backend(name, mesh, K, T, args)
@@ -236,8 +264,10 @@ def print_table(report: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"render: {report['views']} views at {report['resolution']}², "
-                    f"{report['mesh_faces']} faces, {report['threads']} threads")  # fmt: skip
+    t = Table(
+        title=f"render: {report['views']} views at {report['resolution']}², "
+        f"{report['mesh_faces']} faces, {report['threads']} threads"
+    )
     for col in ("backend", "s / object (best)", "median", "s / view", "rays/s", "note"):
         t.add_column(col)
     for name, r in report["backends"].items():
@@ -266,16 +296,24 @@ def print_table(report: dict) -> None:
         )
     mem = report.get("blender_memory")
     if mem:
-        m = Table(title=f"blender memory over objects ({mem['settings']['resolution']}², "
-                        f"{mem['settings']['views']} views each)")  # fmt: skip
+        m = Table(
+            title=f"blender memory over objects ({mem['settings']['resolution']}², "
+            f"{mem['settings']['views']} views each)"
+        )
         for col in ("objects", "peak RSS MB", "RSS MB", "bpy meshes/materials/images"):
             m.add_column(col)
         for row in mem["marks"]:
-            m.add_row(str(row["objects"]), f"{row['peak_rss_mb']:.0f}", f"{row['rss_mb']:.0f}",
-                      f"{row['bpy_meshes']}/{row['bpy_materials']}/{row['bpy_images']}")  # fmt: skip
+            m.add_row(
+                str(row["objects"]),
+                f"{row['peak_rss_mb']:.0f}",
+                f"{row['rss_mb']:.0f}",
+                f"{row['bpy_meshes']}/{row['bpy_materials']}/{row['bpy_images']}",
+            )
         console.print(m)
-    console.print(f"load average: start {report['load_average_start'][0]:.2f}, "
-                  f"end {report['load_average_end'][0]:.2f} ({report['cpu_count']} cores)")  # fmt: skip
+    console.print(
+        f"load average: start {report['load_average_start'][0]:.2f}, "
+        f"end {report['load_average_end'][0]:.2f} ({report['cpu_count']} cores)"
+    )
 
 
 if __name__ == "__main__":

@@ -65,9 +65,14 @@ def one(mode: str, views: int, resolution: int, faces: int) -> dict:
         with h5py.File(Path(tmp) / "views.h5") as f:
             digest = hashlib.sha256(f["color"][...].tobytes()).hexdigest()
     n_bytes = views * resolution * resolution * 3 * (1 if mode == "uint8" else 4)
-    return {"mode": mode, "seconds": seconds, "peak_rss_mb": peak,
-            "peak_rss_before_render_mb": before, "color_buffer_mb": n_bytes / 2**20,
-            "color_sha256": digest}  # fmt: skip
+    return {
+        "mode": mode,
+        "seconds": seconds,
+        "peak_rss_mb": peak,
+        "peak_rss_before_render_mb": before,
+        "color_buffer_mb": n_bytes / 2**20,
+        "color_sha256": digest,
+    }
 
 
 def main(argv=None) -> int:
@@ -88,23 +93,43 @@ def main(argv=None) -> int:
     runs: dict[str, list[dict]] = {"float32": [], "uint8": []}
     for _ in range(args.repeat):
         for mode in runs:
-            cmd = [sys.executable, __file__, "--one", mode, "--views", str(args.views),
-                   "--resolution", str(args.resolution), "--faces", str(args.faces)]  # fmt: skip
+            cmd = [
+                sys.executable,
+                __file__,
+                "--one",
+                mode,
+                "--views",
+                str(args.views),
+                "--resolution",
+                str(args.resolution),
+                "--faces",
+                str(args.faces),
+            ]
             out = subprocess.run(cmd, check=True, capture_output=True, text=True).stdout
             runs[mode].append(json.loads(out.strip().splitlines()[-1]))
     best = {m: min(r, key=lambda x: x["peak_rss_mb"]) for m, r in runs.items()}
     for m in best:
         best[m]["seconds"] = min(x["seconds"] for x in runs[m])
     same = len({x["color_sha256"] for r in runs.values() for x in r}) == 1
-    report = {"benchmark": "render_stage", "views": args.views, "resolution": args.resolution,
-              "faces": args.faces, "cpu_count": os.cpu_count(), "platform": platform.platform(),
-              "load_average_start": load0, "load_average_end": os.getloadavg(),
-              "best": best, "runs": runs, "same_stored_bytes": same}  # fmt: skip
+    report = {
+        "benchmark": "render_stage",
+        "views": args.views,
+        "resolution": args.resolution,
+        "faces": args.faces,
+        "cpu_count": os.cpu_count(),
+        "platform": platform.platform(),
+        "load_average_start": load0,
+        "load_average_end": os.getloadavg(),
+        "best": best,
+        "runs": runs,
+        "same_stored_bytes": same,
+    }
     print(f"{args.views} views at {args.resolution}², {args.faces} faces, best of {args.repeat}")
     print(f"{'colour buffer':<14} {'buffer MB':>10} {'peak RSS MB':>12} {'seconds':>8}")
     for m, r in best.items():
-        print(f"{m:<14} {r['color_buffer_mb']:>10.0f} {r['peak_rss_mb']:>12.0f} "
-              f"{r['seconds']:>8.2f}")  # fmt: skip
+        print(
+            f"{m:<14} {r['color_buffer_mb']:>10.0f} {r['peak_rss_mb']:>12.0f} {r['seconds']:>8.2f}"
+        )
     print(f"stored colour identical: {same}")
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(report, indent=2))

@@ -85,8 +85,10 @@ def bench_case(n, v, d, n_queries, batch, hnsw_budget, cfg_kw):
     q = new_views(truth)
     rows = []
     cfg = RetrievalConfig(**cfg_kw)
-    makers = [("brute", lambda: BruteForceIndex(lib)),
-              ("centroid", lambda: CentroidIndex(lib, None, cfg.shortlist))]  # fmt: skip
+    makers = [
+        ("brute", lambda: BruteForceIndex(lib)),
+        ("centroid", lambda: CentroidIndex(lib, None, cfg.shortlist)),
+    ]
     hnsw_ok = n * v * d <= hnsw_budget
     try:
         import hnswlib  # noqa: F401
@@ -104,18 +106,32 @@ def bench_case(n, v, d, n_queries, batch, hnsw_budget, cfg_kw):
         top1 = objs[:, 0]
         if ref is None:
             ref = top1
-        rows.append({
-            "objects": n, "views": v, "dim": d, "backend": name, "build_s": round(build_s, 2),
-            "ms_median": round(float(np.median(single)), 2),
-            "ms_p95": round(float(np.percentile(single, 95)), 2),
-            "ms_per_query_batched": round(batched, 2), "batch": batch,
-            "recall_at_1_vs_brute": round(float((top1 == ref).mean()), 4),
-            "accuracy_vs_truth": round(float((top1 == truth).mean()), 4),
-        })  # fmt: skip
+        rows.append(
+            {
+                "objects": n,
+                "views": v,
+                "dim": d,
+                "backend": name,
+                "build_s": round(build_s, 2),
+                "ms_median": round(float(np.median(single)), 2),
+                "ms_p95": round(float(np.percentile(single, 95)), 2),
+                "ms_per_query_batched": round(batched, 2),
+                "batch": batch,
+                "recall_at_1_vs_brute": round(float((top1 == ref).mean()), 4),
+                "accuracy_vs_truth": round(float((top1 == truth).mean()), 4),
+            }
+        )
         del index
     if not hnsw_ok:
-        rows.append({"objects": n, "views": v, "dim": d, "backend": "hnsw",
-                     "skipped": "build over budget (--hnsw-budget) or hnswlib missing"})  # fmt: skip
+        rows.append(
+            {
+                "objects": n,
+                "views": v,
+                "dim": d,
+                "backend": "hnsw",
+                "skipped": "build over budget (--hnsw-budget) or hnswlib missing",
+            }
+        )
     return rows, gen_s
 
 
@@ -148,11 +164,14 @@ def library_bytes(n_views: int, res: int) -> dict:
     per = {k: v // n for k, v in parts.items()}
     fixed = size // n - 0  # includes this file's (tiny, D=32) index and HDF5 overhead
     return {
-        "objects": n, "views": n_views, "file_bytes": size, "bytes_per_object_file": fixed,
+        "objects": n,
+        "views": n_views,
+        "file_bytes": size,
+        "bytes_per_object_file": fixed,
         "per_object_datasets": per,
         "index_bytes_per_object": {str(d): n_views * d * 2 for d in (512, 1280)},
         "bytes_per_object_D1280": sum(per.values()) + n_views * 1280 * 2,
-    }  # fmt: skip
+    }
 
 
 def main(argv=None) -> int:
@@ -163,8 +182,12 @@ def main(argv=None) -> int:
     p.add_argument("--queries", type=int, default=200)
     p.add_argument("--batch", type=int, default=8, help="queries per call in the batched timing")
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--hnsw-budget", type=float, default=2.1e8,
-                   help="build HNSW only when objects·views·dim is at most this")  # fmt: skip
+    p.add_argument(
+        "--hnsw-budget",
+        type=float,
+        default=2.1e8,
+        help="build HNSW only when objects·views·dim is at most this",
+    )
     p.add_argument("--no-library", action="store_true", help="skip the library-bytes measurement")
     p.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "retrieval.json")
     a = p.parse_args(argv)
@@ -180,24 +203,34 @@ def main(argv=None) -> int:
     load0 = os.getloadavg()[0]
     for d in a.dims:
         for n in a.objects:
-            r, gen_s = bench_case(n, a.views, d, a.queries, a.batch, a.hnsw_budget,
-                                  {"threads": a.threads})  # fmt: skip
+            r, gen_s = bench_case(
+                n, a.views, d, a.queries, a.batch, a.hnsw_budget, {"threads": a.threads}
+            )
             rows.extend(r)
             notes[f"generate_{n}x{a.views}x{d}_s"] = round(gen_s, 1)
             _print_rows(r)
     lib = None if a.no_library else _library_or_none(a.views)
     doc = {
-        "benchmark": "retrieval", "target": "<= 20 ms per query at 10k objects x 40 views, 2 cores",
-        "machine": {"cpu": platform.processor() or platform.machine(), "cores_used": a.threads,
-                    "loadavg_start": round(load0, 2), "loadavg_end": round(os.getloadavg()[0], 2)},
-        "results": rows, "library_bytes": lib, "notes": notes,
-    }  # fmt: skip
+        "benchmark": "retrieval",
+        "target": "<= 20 ms per query at 10k objects x 40 views, 2 cores",
+        "machine": {
+            "cpu": platform.processor() or platform.machine(),
+            "cores_used": a.threads,
+            "loadavg_start": round(load0, 2),
+            "loadavg_end": round(os.getloadavg()[0], 2),
+        },
+        "results": rows,
+        "library_bytes": lib,
+        "notes": notes,
+    }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc, indent=1))
     if lib:
-        print(f"\nlibrary bytes per object ({lib['views']} views): datasets {lib['per_object_datasets']}, "
-              f"+ index {lib['index_bytes_per_object']} by dim; total at D=1280: "
-              f"{lib['bytes_per_object_D1280'] / 1e3:.0f} kB")  # fmt: skip
+        print(
+            f"\nlibrary bytes per object ({lib['views']} views): datasets {lib['per_object_datasets']}, "
+            f"+ index {lib['index_bytes_per_object']} by dim; total at D=1280: "
+            f"{lib['bytes_per_object_D1280'] / 1e3:.0f} kB"
+        )
     print(f"wrote {a.out}")
     return 0
 
@@ -211,8 +244,10 @@ def _library_or_none(views: int):
 
 
 def _print_rows(rows):
-    hdr = f"{'objects':>8} {'views':>5} {'dim':>5} {'backend':>9} {'build s':>8} {'ms med':>7} " \
-          f"{'ms p95':>7} {'ms/q b8':>8} {'recall@1':>9} {'acc':>6}"  # fmt: skip
+    hdr = (
+        f"{'objects':>8} {'views':>5} {'dim':>5} {'backend':>9} {'build s':>8} {'ms med':>7} "
+        f"{'ms p95':>7} {'ms/q b8':>8} {'recall@1':>9} {'acc':>6}"
+    )
     if not getattr(_print_rows, "done", False):
         print(hdr)
         _print_rows.done = True
@@ -222,9 +257,11 @@ def _print_rows(rows):
                 f"{r['objects']:>8} {r['views']:>5} {r['dim']:>5} {r['backend']:>9}   skipped: {r['skipped']}"
             )
             continue
-        print(f"{r['objects']:>8} {r['views']:>5} {r['dim']:>5} {r['backend']:>9} {r['build_s']:>8.2f} "
-              f"{r['ms_median']:>7.2f} {r['ms_p95']:>7.2f} {r['ms_per_query_batched']:>8.2f} "
-              f"{r['recall_at_1_vs_brute']:>9.3f} {r['accuracy_vs_truth']:>6.3f}")  # fmt: skip
+        print(
+            f"{r['objects']:>8} {r['views']:>5} {r['dim']:>5} {r['backend']:>9} {r['build_s']:>8.2f} "
+            f"{r['ms_median']:>7.2f} {r['ms_p95']:>7.2f} {r['ms_per_query_batched']:>8.2f} "
+            f"{r['recall_at_1_vs_brute']:>9.3f} {r['accuracy_vs_truth']:>6.3f}"
+        )
 
 
 if __name__ == "__main__":

@@ -103,10 +103,15 @@ def bench_scene(name: str, lib_path: Path, seq_path: Path, every: int, tries: in
         right = own.get(iid)
         res = run_object(full, seq, iid, frames, tries)
         res["own"] = right
-        res["outcome"] = ("none" if res["accepted"] is None else
-                          "right" if res["accepted"] == right else "wrong")  # fmt: skip
-        ranks = [c["rank"] for e in res["tries"] for c in e.get("candidates", [])
-                 if c["candidate"] == right]  # fmt: skip
+        res["outcome"] = (
+            "none" if res["accepted"] is None else "right" if res["accepted"] == right else "wrong"
+        )
+        ranks = [
+            c["rank"]
+            for e in res["tries"]
+            for c in e.get("candidates", [])
+            if c["candidate"] == right
+        ]
         res["own_rank"] = min(ranks) if ranks else None
         if right is not None:
             loo = GeometrySearch(lib, ids=[o for o in lib.ids if o != right])
@@ -114,37 +119,53 @@ def bench_scene(name: str, lib_path: Path, seq_path: Path, every: int, tries: in
             r = run_object(loo, seq, iid, frames, tries)
             res["without_own"] = {"accepted": r["accepted"], "tries": r["tries"]}
         objects[str(iid)] = res
-    secs = [c["seconds"] for o in objects.values()
-            for part in (o, o.get("without_own", {})) for e in part.get("tries", [])
-            for c in e.get("candidates", [])]  # fmt: skip
+    secs = [
+        c["seconds"]
+        for o in objects.values()
+        for part in (o, o.get("without_own", {}))
+        for e in part.get("tries", [])
+        for c in e.get("candidates", [])
+    ]
     with_own = [o for o in objects.values() if o["own"] is not None]
     n_right = sum(o["outcome"] == "right" for o in with_own)
     return {
-        "scene": name, "library": str(lib_path), "library_objects": len(lib),
-        "objects_seen": len(objects), "objects_in_library": len(with_own),
-        "right": n_right, "wrong": sum(o["outcome"] == "wrong" for o in objects.values()),
+        "scene": name,
+        "library": str(lib_path),
+        "library_objects": len(lib),
+        "objects_seen": len(objects),
+        "objects_in_library": len(with_own),
+        "right": n_right,
+        "wrong": sum(o["outcome"] == "wrong" for o in objects.values()),
         "none": sum(o["outcome"] == "none" for o in with_own),
         "right_share": n_right / max(len(with_own), 1),
         "loo_accepted": sum(o["without_own"]["accepted"] is not None for o in with_own),
-        "not_in_library_accepted": sum(o["accepted"] is not None for o in objects.values()
-                                       if o["own"] is None),  # fmt: skip
-        "tries": len(secs), "seconds_per_try_mean": float(np.mean(secs)) if secs else None,
+        "not_in_library_accepted": sum(
+            o["accepted"] is not None for o in objects.values() if o["own"] is None
+        ),
+        "tries": len(secs),
+        "seconds_per_try_mean": float(np.mean(secs)) if secs else None,
         "seconds_per_try_median": float(np.median(secs)) if secs else None,
-        "prepare_seconds": t_prep, "objects": objects,
-    }  # fmt: skip
+        "prepare_seconds": t_prep,
+        "objects": objects,
+    }
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenes", nargs="+", default=["demo", "seed3"],
-                   help="demo (assets/demo_scene) and/or seedN (priorlib make-scene --seed N)")  # fmt: skip
+    p.add_argument(
+        "--scenes",
+        nargs="+",
+        default=["demo", "seed3"],
+        help="demo (assets/demo_scene) and/or seedN (priorlib make-scene --seed N)",
+    )
     p.add_argument("--objects", type=int, default=6, help="objects of a make-scene scene")
     p.add_argument("--work", type=Path, default=ROOT / "out" / "retrieval_geometry")
     p.add_argument("--keyframe-every", type=int, default=4)
     p.add_argument("--tries", type=int, default=3)
     p.add_argument("--threads", type=int, default=2)
-    p.add_argument("--out", type=Path,
-                   default=ROOT / "benchmarks" / "results" / "retrieval_geometry.json")  # fmt: skip
+    p.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "retrieval_geometry.json"
+    )
     a = p.parse_args(argv)
     import torch
 
@@ -156,21 +177,35 @@ def main(argv=None) -> int:
         seed = 0 if name == "demo" else int(name.removeprefix("seed"))
         _, lib, seq = prepare(name, a.work, seed, a.objects)
         rows.append(bench_scene(name, lib, seq, a.keyframe_every, a.tries))
-    head = (f"{'scene':8} {'lib':>4} {'seen':>5} {'in lib':>6} {'right':>6} {'wrong':>6} "
-            f"{'none':>5} {'LOO acc':>7} {'tries':>6} {'s/try':>7} {'median':>7}")  # fmt: skip
+    head = (
+        f"{'scene':8} {'lib':>4} {'seen':>5} {'in lib':>6} {'right':>6} {'wrong':>6} "
+        f"{'none':>5} {'LOO acc':>7} {'tries':>6} {'s/try':>7} {'median':>7}"
+    )
     print(head)
     for r in rows:
-        print(f"{r['scene']:8} {r['library_objects']:>4} {r['objects_seen']:>5} "
-              f"{r['objects_in_library']:>6} {r['right']:>6} {r['wrong']:>6} {r['none']:>5} "
-              f"{r['loo_accepted']:>7} {r['tries']:>6} {r['seconds_per_try_mean']:>7.3f} "
-              f"{r['seconds_per_try_median']:>7.3f}")  # fmt: skip
-    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "threads": a.threads, "device": "cpu"},
-           "settings": {"keyframe_every": a.keyframe_every, "tries": a.tries,
-                        "candidates": 3, "workflow": "workflows/demo.yaml",
-                        "mask_pixels": RegistrationConfig().mask_pixels,
-                        "sequence": "make-sequence --frames 24 --width 480"},
-           "results": rows}  # fmt: skip
+        print(
+            f"{r['scene']:8} {r['library_objects']:>4} {r['objects_seen']:>5} "
+            f"{r['objects_in_library']:>6} {r['right']:>6} {r['wrong']:>6} {r['none']:>5} "
+            f"{r['loo_accepted']:>7} {r['tries']:>6} {r['seconds_per_try_mean']:>7.3f} "
+            f"{r['seconds_per_try_median']:>7.3f}"
+        )
+    doc = {
+        "machine": {
+            "platform": platform.platform(),
+            "cpus": os.cpu_count(),
+            "threads": a.threads,
+            "device": "cpu",
+        },
+        "settings": {
+            "keyframe_every": a.keyframe_every,
+            "tries": a.tries,
+            "candidates": 3,
+            "workflow": "workflows/demo.yaml",
+            "mask_pixels": RegistrationConfig().mask_pixels,
+            "sequence": "make-sequence --frames 24 --width 480",
+        },
+        "results": rows,
+    }
     a.out.parent.mkdir(parents=True, exist_ok=True)
     a.out.write_text(json.dumps(doc, indent=1, default=str))
     print(f"wrote {a.out}")

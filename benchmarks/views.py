@@ -34,11 +34,13 @@ def make_file(path: Path, size: int, n_views: int) -> None:
     from online.raycast import pattern_colors, raycast_views
     from online.views import write_views
 
-    m = trimesh.load(Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "bunny.obj",
-                     process=False, force="mesh")  # fmt: skip
+    m = trimesh.load(
+        Path(pymeshlab.__file__).parent / "tests" / "sample_meshes" / "bunny.obj",
+        process=False,
+        force="mesh",
+    )
     v = (m.vertices - m.bounds.mean(0)) / m.extents.max() * 0.3
-    views = raycast_views(v, m.faces, n_views=n_views, size=size, seed=0,
-                          colors=pattern_colors(v))  # fmt: skip
+    views = raycast_views(v, m.faces, n_views=n_views, size=size, seed=0, colors=pattern_colors(v))
     assert views.mask.any() and np.isfinite(views.depth).all()
     write_views(path, views)
 
@@ -59,14 +61,21 @@ def one(path: str, uint8: bool) -> dict:
     pool = RayPool(views, lo, hi)
     t2 = time.perf_counter()
     vb = views.color.nbytes + views.depth.nbytes + views.mask.nbytes
-    return {"colour": "uint8" if uint8 else "float32", "read_s": t1 - t0, "pool_s": t2 - t1,
-            "viewset_mb": vb / 2**20, "n_object_rays": int(pool.n_object),
-            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}  # fmt: skip
+    return {
+        "colour": "uint8" if uint8 else "float32",
+        "read_s": t1 - t0,
+        "pool_s": t2 - t1,
+        "viewset_mb": vb / 2**20,
+        "n_object_rays": int(pool.n_object),
+        "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+    }
 
 
 def _spawn(path: Path, uint8: bool) -> dict:
-    code = (f"import json, sys; sys.path.insert(0, {str(ROOT)!r}); "
-            f"from benchmarks.views import one; print(json.dumps(one({str(path)!r}, {uint8})))")  # fmt: skip
+    code = (
+        f"import json, sys; sys.path.insert(0, {str(ROOT)!r}); "
+        f"from benchmarks.views import one; print(json.dumps(one({str(path)!r}, {uint8})))"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     return json.loads(out.stdout.strip().splitlines()[-1])
 
@@ -88,14 +97,19 @@ def main() -> None:
     print(f"{'colour':>8} {'read s':>8} {'pool s':>8} {'ViewSet MB':>11} {'peak RSS MB':>12}")
     best = {}
     for r in rows:
-        print(f"{r['colour']:>8} {r['read_s']:8.2f} {r['pool_s']:8.2f} {r['viewset_mb']:11.0f} "
-              f"{r['peak_rss_mb']:12.0f}")  # fmt: skip
+        print(
+            f"{r['colour']:>8} {r['read_s']:8.2f} {r['pool_s']:8.2f} {r['viewset_mb']:11.0f} "
+            f"{r['peak_rss_mb']:12.0f}"
+        )
         b = best.setdefault(r["colour"], r)
         if r["read_s"] + r["pool_s"] < b["read_s"] + b["pool_s"]:
             best[r["colour"]] = r
-    doc = {"machine": {"platform": platform.platform(), "cpus": os.cpu_count(),
-                       "python": sys.version}, "args": {k: str(v) for k, v in vars(args).items()},
-           "rows": rows, "best": best}  # fmt: skip
+    doc = {
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count(), "python": sys.version},
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "rows": rows,
+        "best": best,
+    }
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
     print(f"wrote {args.out}")

@@ -136,8 +136,11 @@ def check_out_dir(path: str | Path, owner_file: str | None = None) -> None:
     if path.exists() and not path.is_dir():
         raise InputError(path, "exists and is a file, not an output folder")
     if owner_file and path.is_dir() and any(path.iterdir()) and not (path / owner_file).exists():
-        raise InputError(path, f"exists and is not an output of this command (no {owner_file}): "
-                         "remove it or choose another folder")  # fmt: skip
+        raise InputError(
+            path,
+            f"exists and is not an output of this command (no {owner_file}): "
+            "remove it or choose another folder",
+        )
     make_parent(path)
 
 

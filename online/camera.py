@@ -156,9 +156,15 @@ def project(points: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray):
     return uv, z
 
 
-def box_image_rect(box_min: np.ndarray, box_max: np.ndarray, K: np.ndarray,
-                   T_world_cam: np.ndarray, width: int, height: int,
-                   pad: int = 1) -> tuple[int, int, int, int]:  # fmt: skip
+def box_image_rect(
+    box_min: np.ndarray,
+    box_max: np.ndarray,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    width: int,
+    height: int,
+    pad: int = 1,
+) -> tuple[int, int, int, int]:
     """Pixel rectangle (x0, y0, x1, y1), inclusive, that holds the image of an axis-aligned box
     (box_min, box_max (3,) world) in one camera (K (3, 3), T_world_cam (4, 4)).
 

@@ -16,9 +16,16 @@ class DefaultsFormatter(argparse.RawDescriptionHelpFormatter):
     def _get_help_string(self, action: argparse.Action) -> str:
         text = action.help or ""
         d = action.default
-        if ("default" in text or "%(default)" in text or d is None or d is False
-                or d == argparse.SUPPRESS or d == [] or d == ""
-                or isinstance(action, (argparse._HelpAction, argparse._VersionAction))):  # fmt: skip
+        if (
+            "default" in text
+            or "%(default)" in text
+            or d is None
+            or d is False
+            or d == argparse.SUPPRESS
+            or d == []
+            or d == ""
+            or isinstance(action, (argparse._HelpAction, argparse._VersionAction))
+        ):
             return text
         if not action.option_strings and action.nargs not in ("?", "*"):
             return text  # a required positional has no default

@@ -147,17 +147,26 @@ class GeometrySearch:
 
         model, K, T, hw = library_prior(self.library, oid)
         pick = np.linspace(0, len(K) - 1, min(self.cfg.views, len(K))).round().astype(int)
-        syn = synthesize_keyframes(model, K[pick], T[pick], hw, np.eye(4),
-                                   size=self.cfg.render_size)  # fmt: skip
-        pts = [backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
-               for i in range(syn.n_views)]  # fmt: skip
+        syn = synthesize_keyframes(
+            model, K[pick], T[pick], hw, np.eye(4), size=self.cfg.render_size
+        )
+        pts = [
+            backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+            for i in range(syn.n_views)
+        ]
         cols = [syn.color[i][syn.depth[i] > 0] for i in range(syn.n_views)]
         self._points[oid] = np.concatenate(pts) if pts else np.zeros((0, 3))
         col = np.concatenate(cols) if cols else np.zeros((0, 3))
         self._desc[oid] = describe(self._points[oid], col, self.cfg)
 
-    def rank(self, color: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
-             T_world_cam: np.ndarray) -> list[tuple[str, float]]:  # fmt: skip
+    def rank(
+        self,
+        color: np.ndarray,
+        depth: np.ndarray,
+        mask: np.ndarray,
+        K: np.ndarray,
+        T_world_cam: np.ndarray,
+    ) -> list[tuple[str, float]]:
         """Library objects by shortlist score, best first, for the observation ``mask`` (H, W)
         of a frame (colour (H, W, 3), depth (H, W), K (3, 3), T_world_cam (4, 4))."""
         m = np.asarray(mask, bool) & (np.asarray(depth) > 0)
@@ -175,7 +184,13 @@ class GeometrySearch:
         ``((model, K, T_lib_cam, hw), T_scene_lib)`` of the accepted candidate with the best
         fitness, or None."""
 
-        color, depth, inst, Kc, Tc = frame.color, frame.depth, frame.instances, frame.K, frame.T_world_cam
+        color, depth, inst, Kc, Tc = (
+            frame.color,
+            frame.depth,
+            frame.instances,
+            frame.K,
+            frame.T_world_cam,
+        )
         t0 = time.perf_counter()
         ranked = self.rank(color, depth, np.asarray(inst) == iid, Kc, Tc)
         entry["shortlist_seconds"] = round(time.perf_counter() - t0, 4)
@@ -190,13 +205,20 @@ class GeometrySearch:
         for rank, (oid, score) in enumerate(ranked[: self.cfg.candidates]):
             t1 = time.perf_counter()
             prior = library_prior(self.library, oid)
-            res = check_prior(iid, *prior, frame, reg, n_views=self.cfg.views,
-                              points=self.prior_points(oid))  # fmt: skip
-            tries.append({"candidate": oid, "rank": rank, "shortlist_score": round(score, 4),
-                          "fitness": round(res["fitness"], 4),
-                          "mask_ratio": round(res["mask_ratio"], 4),
-                          "accepted": res["accepted"],
-                          "seconds": round(time.perf_counter() - t1, 4)})  # fmt: skip
+            res = check_prior(
+                iid, *prior, frame, reg, n_views=self.cfg.views, points=self.prior_points(oid)
+            )
+            tries.append(
+                {
+                    "candidate": oid,
+                    "rank": rank,
+                    "shortlist_score": round(score, 4),
+                    "fitness": round(res["fitness"], 4),
+                    "mask_ratio": round(res["mask_ratio"], 4),
+                    "accepted": res["accepted"],
+                    "seconds": round(time.perf_counter() - t1, 4),
+                }
+            )
             if res["accepted"] and (best is None or res["fitness"] > best[2]["fitness"]):
                 best = (oid, prior, res, score)
         entry["candidates"] = tries
@@ -205,6 +227,11 @@ class GeometrySearch:
                 entry.update(match=ranked[0][0], score=round(ranked[0][1], 4))
             return None
         oid, prior, res, score = best
-        entry.update(match=oid, score=round(score, 4), accepted=True,
-                     fitness=res["fitness"], mask_ratio=res["mask_ratio"])  # fmt: skip
+        entry.update(
+            match=oid,
+            score=round(score, 4),
+            accepted=True,
+            fitness=res["fitness"],
+            mask_ratio=res["mask_ratio"],
+        )
         return prior, res["T_scene_lib"]

@@ -324,8 +324,9 @@ class Library:
         except (KeyError, ValueError, TypeError) as exc:  # a dataset or attribute missing
             if isinstance(exc, InputError):
                 raise
-            raise InputError(self.path, f"{what} is incomplete or malformed "
-                             f"({type(exc).__name__}: {exc})") from exc  # fmt: skip
+            raise InputError(
+                self.path, f"{what} is incomplete or malformed ({type(exc).__name__}: {exc})"
+            ) from exc
 
     def info(self, obj_id: str) -> ObjectRecord:
         """Everything about ``obj_id`` except its parameters."""
@@ -379,14 +380,16 @@ class Library:
             try:  # the config bounded and the shapes checked before any tensor is read
                 if not isinstance(meta, dict):
                     raise ValueError("model_meta is not a JSON object")
-                check_state_shapes({n: tuple(d.shape) for n, d in sets.items()},
-                                   model_config_of(meta))  # fmt: skip
+                check_state_shapes(
+                    {n: tuple(d.shape) for n, d in sets.items()}, model_config_of(meta)
+                )
                 bad = [n for n, d in sets.items() if d.dtype.kind != "f"]
                 if bad:
                     raise ValueError(f"{bad[0]} holds {sets[bad[0]].dtype}, not floats")
             except ValueError as exc:
-                raise InputError(self.path, f"object {obj_id!r}: stored model is invalid "
-                                 f"({exc})") from exc  # fmt: skip
+                raise InputError(
+                    self.path, f"object {obj_id!r}: stored model is invalid ({exc})"
+                ) from exc
             return {n: d[()] for n, d in sets.items()}, meta
 
     def load_model(self, obj_id: str, backend: str = "auto", device: str = "cpu"):

@@ -91,66 +91,136 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="instance ids that are not objects, 4 or obj_0004 (default: 0)",
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
-    p.add_argument("--method", choices=["neural", "tsdf", "tsdf-scene"], default="neural",
-                   help="neural: the object models (default); tsdf: the paper's baseline, "
-                   "object-level TSDF fusion (Open3D) at --voxel; tsdf-scene: one TSDF volume "
-                   "for the whole scene (Table 3's TSDF row, 1 cm)")  # fmt: skip
-    p.add_argument("--intrinsics", type=float, nargs=4, default=None, metavar=("FX", "FY", "CX", "CY"),
-                   help="camera intrinsics (default: Replica's 600 600 599.5 339.5)")  # fmt: skip
-    p.add_argument("--config", type=Path, default=None,
-                   help="mapper settings (YAML, e.g. a run's config.yaml); flags override it")  # fmt: skip
-    p.add_argument("--erode", type=int, default=0, metavar="PX",
-                   help="drop object depths within PX pixels of another id (the paper's mask "
-                   "erosion for real sequences; 0 = off)")  # fmt: skip
+    p.add_argument(
+        "--method",
+        choices=["neural", "tsdf", "tsdf-scene"],
+        default="neural",
+        help="neural: the object models (default); tsdf: the paper's baseline, "
+        "object-level TSDF fusion (Open3D) at --voxel; tsdf-scene: one TSDF volume "
+        "for the whole scene (Table 3's TSDF row, 1 cm)",
+    )
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("FX", "FY", "CX", "CY"),
+        help="camera intrinsics (default: Replica's 600 600 599.5 339.5)",
+    )
+    p.add_argument(
+        "--config",
+        type=Path,
+        default=None,
+        help="mapper settings (YAML, e.g. a run's config.yaml); flags override it",
+    )
+    p.add_argument(
+        "--erode",
+        type=int,
+        default=0,
+        metavar="PX",
+        help="drop object depths within PX pixels of another id (the paper's mask "
+        "erosion for real sequences; 0 = off)",
+    )
     p.add_argument("--frames", type=int, default=0, help="use the first N frames (0 = all)")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
     p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
     p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
-    p.add_argument("--pause", action=argparse.BooleanOptionalAction, default=None,
-                   help="pause objects out of view once they have had MapperConfig.pause_steps "
-                   "steps on their keyframes, until seen again (default: off, MapperConfig.pause)")  # fmt: skip
+    p.add_argument(
+        "--pause",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="pause objects out of view once they have had MapperConfig.pause_steps "
+        "steps on their keyframes, until seen again (default: off, MapperConfig.pause)",
+    )
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--voxel", type=float, default=None,
-                   help="mesh voxel size in metres (0.005; tsdf-scene: 0.01)")  # fmt: skip
-    g.add_argument("--grid", type=int, default=None,
-                   help="mesh grid points per axis over the object's box + 10 %% (RO-MAP: 64)")  # fmt: skip
-    p.add_argument("--max-side", type=int, default=None, metavar="N",
-                   help="at most N mesh points per axis at --voxel (the vMAP protocol: 256)")  # fmt: skip
-    p.add_argument("--keep-cavities", action="store_true",
-                   help="do not fill enclosed empty space before meshing (no post-processing)")  # fmt: skip
-    p.add_argument("--seeds", type=int, default=1, metavar="N",
-                   help="map N times with seeds s, s+1, ... into OUT/seed_<k>/ (default 1)")  # fmt: skip
+    g.add_argument(
+        "--voxel",
+        type=float,
+        default=None,
+        help="mesh voxel size in metres (0.005; tsdf-scene: 0.01)",
+    )
+    g.add_argument(
+        "--grid",
+        type=int,
+        default=None,
+        help="mesh grid points per axis over the object's box + 10 %% (RO-MAP: 64)",
+    )
+    p.add_argument(
+        "--max-side",
+        type=int,
+        default=None,
+        metavar="N",
+        help="at most N mesh points per axis at --voxel (the vMAP protocol: 256)",
+    )
+    p.add_argument(
+        "--keep-cavities",
+        action="store_true",
+        help="do not fill enclosed empty space before meshing (no post-processing)",
+    )
+    p.add_argument(
+        "--seeds",
+        type=int,
+        default=1,
+        metavar="N",
+        help="map N times with seeds s, s+1, ... into OUT/seed_<k>/ (default 1)",
+    )
     p.add_argument("--format", choices=["ply", "glb"], default="ply", help="mesh file format")
-    p.add_argument("--background", action="store_true",
-                   help="also map the background (ignored ids) into meshes/background.*")  # fmt: skip
-    p.add_argument("--background-box", type=float, nargs=6, default=None,
-                   metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
-                   help="world box of the background model (a bound per scene, as vMAP's "
-                   "configs); default: from its first observation, grown online")  # fmt: skip
-    p.add_argument("--background-kind", choices=["hashgrid", "vmap_mlp"], default=None,
-                   help="the background's model: hashgrid (default: the object model, larger "
-                   "tables) or vmap_mlp (vMAP's MLP with positional encoding, its rays and "
-                   "parameters: the paper's, set by workflows/paper-map*.yaml)")  # fmt: skip
-    p.add_argument("--background-voxel", type=float, default=0.02,
-                   help="background mesh voxel size in metres")  # fmt: skip
+    p.add_argument(
+        "--background",
+        action="store_true",
+        help="also map the background (ignored ids) into meshes/background.*",
+    )
+    p.add_argument(
+        "--background-box",
+        type=float,
+        nargs=6,
+        default=None,
+        metavar=("X0", "Y0", "Z0", "X1", "Y1", "Z1"),
+        help="world box of the background model (a bound per scene, as vMAP's "
+        "configs); default: from its first observation, grown online",
+    )
+    p.add_argument(
+        "--background-kind",
+        choices=["hashgrid", "vmap_mlp"],
+        default=None,
+        help="the background's model: hashgrid (default: the object model, larger "
+        "tables) or vmap_mlp (vMAP's MLP with positional encoding, its rays and "
+        "parameters: the paper's, set by workflows/paper-map*.yaml)",
+    )
+    p.add_argument(
+        "--background-voxel", type=float, default=0.02, help="background mesh voxel size in metres"
+    )
     p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
     p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
-    p.add_argument("--retrieval", choices=["auto", "clip", "geometry"], default=None,
-                   help="how --library objects are found: clip (--encoder, a library with "
-                   "embeddings), geometry (box extents and colours, no weights needed), auto "
-                   "(default: clip when both are there, else geometry)")  # fmt: skip
+    p.add_argument(
+        "--retrieval",
+        choices=["auto", "clip", "geometry"],
+        default=None,
+        help="how --library objects are found: clip (--encoder, a library with "
+        "embeddings), geometry (box extents and colours, no weights needed), auto "
+        "(default: clip when both are there, else geometry)",
+    )
     p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
-    p.add_argument("--async-priors", action="store_true",
-                   help="retrieve and register in a worker thread while mapping goes on "
-                   "(the paper's suggestion); accepted priors start between frames")  # fmt: skip
-    p.add_argument("--oracle-priors", action="store_true",
-                   help="ground-truth retrieval and registration (the paper's tables): each "
-                   "object starts from the library object of its instance id, in its stored "
-                   "frame (a library built from this scene); no encoder needed")  # fmt: skip
-    p.add_argument("--save-models", action="store_true",
-                   help="also write each object's model, box, frame and keyframe poses into "
-                   "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)")  # fmt: skip
+    p.add_argument(
+        "--async-priors",
+        action="store_true",
+        help="retrieve and register in a worker thread while mapping goes on "
+        "(the paper's suggestion); accepted priors start between frames",
+    )
+    p.add_argument(
+        "--oracle-priors",
+        action="store_true",
+        help="ground-truth retrieval and registration (the paper's tables): each "
+        "object starts from the library object of its instance id, in its stored "
+        "frame (a library built from this scene); no encoder needed",
+    )
+    p.add_argument(
+        "--save-models",
+        action="store_true",
+        help="also write each object's model, box, frame and keyframe poses into "
+        "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)",
+    )
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -172,12 +242,6 @@ def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
         return disk_error_exit(exc, prog)
 
 
-
-
-
-
-
-
 def run(args: argparse.Namespace) -> int:
     _check_flags(args)
     if args.voxel is None and args.grid is None:
@@ -192,7 +256,6 @@ def _run_seeds(args: argparse.Namespace) -> int:
     ``OUT/seeds.json`` = {"seeds": [s, ...], "runs": ["seed_0", ...]}, all atomically."""
     from copy import copy
 
-
     check_out_dir(args.out, "seeds.json")
     base = 0 if args.method != "neural" else mapper_config(args).seed
     seeds = [base + k for k in range(args.seeds)]
@@ -204,12 +267,18 @@ def _run_seeds(args: argparse.Namespace) -> int:
             sub.shown = args.out / f"seed_{k}"  # the path once in place, for messages
             print(f"priorlib-map: run {k + 1}/{len(seeds)}, seed {s}", file=sys.stderr)
             rc = max(rc, _run_one(sub))  # 1 when a run had no surface: said by that run
-        doc = {"seeds": seeds, "runs": [f"seed_{k}" for k in range(len(seeds))],
-               "method": args.method}  # fmt: skip
+        doc = {
+            "seeds": seeds,
+            "runs": [f"seed_{k}" for k in range(len(seeds))],
+            "method": args.method,
+        }
         (tmp / "seeds.json").write_text(json.dumps(doc, indent=1))
     if args.method != "neural":
-        print(f"priorlib-map: note: {args.method} is deterministic: the {len(seeds)} runs are "
-              "the same", file=sys.stderr)  # fmt: skip
+        print(
+            f"priorlib-map: note: {args.method} is deterministic: the {len(seeds)} runs are "
+            "the same",
+            file=sys.stderr,
+        )
     print(f"{args.out}: {len(seeds)} runs (seeds {seeds})")
     return rc
 
@@ -221,8 +290,11 @@ def _run_one(args: argparse.Namespace) -> int:
     check_writable(args.out)  # read-only or full: said now, not after the mapping
     seq = open_sequence(args)
     if getattr(seq, "has_labels", True) is False:
-        print(f"priorlib-map: warning: {args.sequence / 'label-filt'} not found: ScanNet's walls "
-              "and floors stay objects unless --ignore names their ids", file=sys.stderr)  # fmt: skip
+        print(
+            f"priorlib-map: warning: {args.sequence / 'label-filt'} not found: ScanNet's walls "
+            "and floors stay objects unless --ignore names their ids",
+            file=sys.stderr,
+        )
     camera = seq.camera()  # the images must fit the camera: checked before any work
     idx = list(range(0, len(seq), max(1, args.stride)))
     if args.frames > 0:
@@ -236,8 +308,11 @@ def _run_one(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     log, frame_s = map_frames(args, seq, idx, mapper, cfg.ignore_ids)
     t_map = time.perf_counter() - t0
-    run_info = {"camera": camera, "frame_numbers": [seq.number(i) for i in idx],
-                "run": run_record(args)}  # fmt: skip
+    run_info = {
+        "camera": camera,
+        "frame_numbers": [seq.number(i) for i in idx],
+        "run": run_record(args),
+    }
     cam = None
     if args.save_models and idx:
         d0, K0, _ = seq.depth_frame(idx[0])
@@ -249,27 +324,38 @@ def _run_one(args: argparse.Namespace) -> int:
     if args.method == "tsdf-scene":
         faces = log.get(SCENE, {}).get("faces", 0)
         if faces == 0:
-            print(f"priorlib-map: error: the scene volume is empty ({len(idx)} frames, no "
-                  "depth fused or no surface)", file=sys.stderr)  # fmt: skip
+            print(
+                f"priorlib-map: error: the scene volume is empty ({len(idx)} frames, no "
+                "depth fused or no surface)",
+                file=sys.stderr,
+            )
         shown = getattr(args, "shown", args.out)
         print(f"{shown}: one scene mesh ({faces} faces) from {len(idx)} frames")
         return 0 if faces else 1
     if n_obj == 0:
-        print(f"priorlib-map: error: no object was observed in {len(idx)} frames (an object "
-              f"needs >= {cfg.min_pixels} pixels with depth in its mask; ignored ids "
-              f"{list(cfg.ignore_ids)})", file=sys.stderr)  # fmt: skip
+        print(
+            f"priorlib-map: error: no object was observed in {len(idx)} frames (an object "
+            f"needs >= {cfg.min_pixels} pixels with depth in its mask; ignored ids "
+            f"{list(cfg.ignore_ids)})",
+            file=sys.stderr,
+        )
     for k, why in empty.items():
         name = "background" if k == BACKGROUND else object_name(k)
         print(f"priorlib-map: warning: {name} has no surface: {why}", file=sys.stderr)
     if args.background and BACKGROUND not in log:
-        print("priorlib-map: warning: --background, but no frame had background pixels with "
-              "depth", file=sys.stderr)  # fmt: skip
+        print(
+            "priorlib-map: warning: --background, but no frame had background pixels with depth",
+            file=sys.stderr,
+        )
     n_surf = n_obj - len([k for k in empty if k != BACKGROUND])
     shown = getattr(args, "shown", args.out)
     print(f"{shown}: {n_obj} objects{extra} from {len(idx)} frames, {n_surf} with a surface")
     if n_obj and not n_surf:
-        print(f"priorlib-map: error: none of the {n_obj} objects has a surface (see "
-              f"{shown / 'report.json'}: no_surface)", file=sys.stderr)  # fmt: skip
+        print(
+            f"priorlib-map: error: none of the {n_obj} objects has a surface (see "
+            f"{shown / 'report.json'}: no_surface)",
+            file=sys.stderr,
+        )
     return 0 if n_surf else 1
 
 
@@ -277,12 +363,19 @@ def _check_flags(args) -> None:
     """Flag combinations that cannot work: InputError before anything is read."""
     if args.erode < 0:
         raise InputError(None, f"--erode must be >= 0, got {args.erode}")
-    for flag, v, lo in (("--voxel", args.voxel, 1e-6), ("--grid", args.grid, 2),
-                        ("--rays", args.rays, 1), ("--keyframe-every", args.keyframe_every, 1),
-                        ("--steps-per-frame", args.steps_per_frame, 0), ("--stride", args.stride, 1),
-                        ("--frames", args.frames, 0), ("--background-voxel", args.background_voxel, 1e-6),
-                        ("--prior-tries", args.prior_tries, 0), ("--seeds", args.seeds, 1),
-                        ("--max-side", args.max_side, 2)):  # fmt: skip
+    for flag, v, lo in (
+        ("--voxel", args.voxel, 1e-6),
+        ("--grid", args.grid, 2),
+        ("--rays", args.rays, 1),
+        ("--keyframe-every", args.keyframe_every, 1),
+        ("--steps-per-frame", args.steps_per_frame, 0),
+        ("--stride", args.stride, 1),
+        ("--frames", args.frames, 0),
+        ("--background-voxel", args.background_voxel, 1e-6),
+        ("--prior-tries", args.prior_tries, 0),
+        ("--seeds", args.seeds, 1),
+        ("--max-side", args.max_side, 2),
+    ):
         if v is not None and v < lo:
             raise InputError(None, f"{flag} must be >= {lo:g}, got {v}")
     if args.device is not None:
@@ -301,8 +394,9 @@ def _check_flags(args) -> None:
     if args.background_box is not None:
         b = np.asarray(args.background_box)
         if not (np.isfinite(b).all() and (b[3:] > b[:3]).all()):
-            raise InputError(None, f"--background-box: need X0 Y0 Z0 < X1 Y1 Z1, finite, got "
-                             f"{b.tolist()}")  # fmt: skip
+            raise InputError(
+                None, f"--background-box: need X0 Y0 Z0 < X1 Y1 Z1, finite, got {b.tolist()}"
+            )
     if args.oracle_priors and args.library is None:
         raise InputError(None, "--oracle-priors needs --library")
     if args.async_priors and (args.library is None or args.oracle_priors):
@@ -315,30 +409,6 @@ def _check_flags(args) -> None:
         raise InputError(args.library, "--retrieval clip needs --encoder (priorlib export-clip)")
     if args.retrieval == "geometry" and args.encoder is not None:
         raise InputError(args.encoder, "--retrieval geometry uses no --encoder")
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
-
 
 
 if __name__ == "__main__":

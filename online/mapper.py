@@ -84,9 +84,6 @@ from online.views import ViewSet, to_uint8
 __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper"]
 
 
-
-
-
 @dataclass
 class Track:
     """One object being mapped."""
@@ -123,21 +120,31 @@ class ObjectMapper:
     def __init__(self, cfg: MapperConfig | None = None):
         self.cfg = cfg or MapperConfig()
         c = self.cfg
-        if min(c.keyframe_every, c.max_keyframes, c.keyframes_per_step,
-               c.background_keyframe_every) < 1:  # fmt: skip
-            raise ValueError(f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
-                             f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}")  # fmt: skip
+        if (
+            min(
+                c.keyframe_every, c.max_keyframes, c.keyframes_per_step, c.background_keyframe_every
+            )
+            < 1
+        ):
+            raise ValueError(
+                f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
+                f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}"
+            )
         if c.pause_window < 1 or not c.pause_tol >= 0 or c.pause_steps < 0:
-            raise ValueError(f"pause_window must be >= 1, pause_tol >= 0 and pause_steps >= 0, "
-                             f"got {c.pause_window}, {c.pause_tol}, {c.pause_steps}")  # fmt: skip
+            raise ValueError(
+                f"pause_window must be >= 1, pause_tol >= 0 and pause_steps >= 0, "
+                f"got {c.pause_window}, {c.pause_tol}, {c.pause_steps}"
+            )
         if (
             min(c.steps_per_frame, c.transfer_steps, c.batch) < 0
             or c.min_pixels < 1
             or c.box_growth < 1
         ):
-            raise ValueError(f"steps_per_frame, transfer_steps, batch >= 0, min_pixels >= 1, "
-                             f"box_growth >= 1 needed, got {c.steps_per_frame}, "
-                             f"{c.transfer_steps}, {c.batch}, {c.min_pixels}, {c.box_growth}")  # fmt: skip
+            raise ValueError(
+                f"steps_per_frame, transfer_steps, batch >= 0, min_pixels >= 1, "
+                f"box_growth >= 1 needed, got {c.steps_per_frame}, "
+                f"{c.transfer_steps}, {c.batch}, {c.min_pixels}, {c.box_growth}"
+            )
         from online.model.fitting import resolve_device
 
         self.device = resolve_device(c.fit.device)
@@ -153,8 +160,15 @@ class ObjectMapper:
         of the last step."""
         color, depth, instances, K, T_world_cam = check_frame(frame)
         self.frame += 1
-        rep = {"frame": self.frame, "observed": [], "new": [], "keyframes": [], "restarts": [],
-               "stepped": [], "paused": []}  # fmt: skip
+        rep = {
+            "frame": self.frame,
+            "observed": [],
+            "new": [],
+            "keyframes": [],
+            "restarts": [],
+            "stepped": [],
+            "paused": [],
+        }
         current: dict[int, RayPool] = {}
         for iid in np.unique(instances):
             iid = int(iid)
@@ -184,8 +198,9 @@ class ObjectMapper:
         bg = np.isin(instances, self.cfg.ignore_ids) & (depth > 0)
         pts = backproject_depth(np.where(bg, depth, 0.0), K, T_world_cam)
         if self.cfg.background_kind == "vmap_mlp":
-            return self._observe_background_mlp(color, depth, instances, K, T_world_cam, pts,
-                                                rep, current)  # fmt: skip
+            return self._observe_background_mlp(
+                color, depth, instances, K, T_world_cam, pts, rep, current
+            )
         if self.cfg.background_box is not None:
             lo, hi = (np.asarray(b, np.float64) for b in self.cfg.background_box)
             inside = ((pts >= lo) & (pts <= hi)).all(1)
@@ -194,12 +209,19 @@ class ObjectMapper:
         if len(pts) < self.cfg.min_pixels:
             return
         track = self._track_for(BACKGROUND, pts, rep)
-        view = rays.crop_view(color, np.where(bg, depth, 0.0), np.ones_like(bg), K,
-                          np.asarray(T_world_cam, np.float64), track.model)  # fmt: skip
+        view = rays.crop_view(
+            color,
+            np.where(bg, depth, 0.0),
+            np.ones_like(bg),
+            K,
+            np.asarray(T_world_cam, np.float64),
+            track.model,
+        )
         self._observe(track, view, self.cfg.background_keyframe_every, rep, current)
 
-    def _observe_background_mlp(self, color, depth, instances, K, T_world_cam, pts, rep,
-                                current) -> None:  # fmt: skip
+    def _observe_background_mlp(
+        self, color, depth, instances, K, T_world_cam, pts, rep, current
+    ) -> None:
         """vMAP's background observation: the whole frame (``mask``: its background pixels),
         when it has ``min_pixels`` background pixels with depth; the mesh box is the given
         ``background_box`` or the bounds of every background point seen so far."""
@@ -208,24 +230,30 @@ class ObjectMapper:
         t = self.tracks.get(BACKGROUND)
         if t is None:
             rep["new"].append(BACKGROUND)
-            model = BackgroundMLP(self.cfg.background_mlp, pts.min(0), pts.max(0),
-                                  seed=int(np.random.SeedSequence([self.cfg.seed, 2**32 - 1])
-                                           .generate_state(1)[0]))  # fmt: skip
+            model = BackgroundMLP(
+                self.cfg.background_mlp,
+                pts.min(0),
+                pts.max(0),
+                seed=int(np.random.SeedSequence([self.cfg.seed, 2**32 - 1]).generate_state(1)[0]),
+            )
             t = self._start(BACKGROUND, model.to(self.device))
         lo, hi = pts.min(0), pts.max(0)
         if t.seen_box is not None:
             lo, hi = np.minimum(lo, t.seen_box[0]), np.maximum(hi, t.seen_box[1])
         t.seen_box = (lo, hi)
         if self.cfg.background_box is not None:
-            t.model.box_min, t.model.box_max = (np.asarray(b, np.float64).copy()
-                                                for b in self.cfg.background_box)  # fmt: skip
+            t.model.box_min, t.model.box_max = (
+                np.asarray(b, np.float64).copy() for b in self.cfg.background_box
+            )
         else:
             t.model.set_box(lo, hi)
-        view = ViewSet(color=to_uint8(np.asarray(color))[None],
-                       depth=np.asarray(depth, np.float32)[None],
-                       mask=np.isin(instances, self.cfg.ignore_ids)[None],
-                       K=np.asarray(K, np.float64)[None],
-                       T_world_cam=np.asarray(T_world_cam, np.float64)[None])  # fmt: skip
+        view = ViewSet(
+            color=to_uint8(np.asarray(color))[None],
+            depth=np.asarray(depth, np.float32)[None],
+            mask=np.isin(instances, self.cfg.ignore_ids)[None],
+            K=np.asarray(K, np.float64)[None],
+            T_world_cam=np.asarray(T_world_cam, np.float64)[None],
+        )
         self._observe(t, view, self.cfg.background_keyframe_every, rep, current)
 
     def _observe(self, track: Track, view: ViewSet, every: int, rep: dict, current: dict) -> None:
@@ -250,13 +278,15 @@ class ObjectMapper:
     def _pool(self, view: ViewSet, lo: np.ndarray, hi: np.ndarray) -> RayPool:
         """A view's ray pool in box [lo, hi], with the fit's mask-0 rule (``fit.free_space``)."""
         fc = self.cfg.fit
-        return RayPool(view, lo, hi, free_margin=fc.free_margin if fc.free_space == "to_depth"
-                       else None)  # fmt: skip
+        return RayPool(
+            view, lo, hi, free_margin=fc.free_margin if fc.free_space == "to_depth" else None
+        )
 
     def _start(self, iid: int, model: ObjectModel) -> Track:
         seed = [self.cfg.seed, iid % (1 << 32)]  # BACKGROUND (-1) → 2^32 − 1
-        gen = torch.Generator(device=self.device).manual_seed(int(np.random.SeedSequence(
-            seed).generate_state(1)[0]))  # fmt: skip
+        gen = torch.Generator(device=self.device).manual_seed(
+            int(np.random.SeedSequence(seed).generate_state(1)[0])
+        )
         t = Track(iid, model, ObjectOptState(), [], self.frame, np.random.default_rng(seed), gen)
         self.tracks[iid] = t
         return t
@@ -271,18 +301,27 @@ class ObjectMapper:
         lo, hi = t.model.box_min, t.model.box_max
         outside = ((pts < lo) | (pts > hi)).any(1).mean()
         if outside > self.cfg.regrow_fraction:
-            kf = [backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0],
-                                    v.T_world_cam[0]) for v, _ in t.keyframes]  # fmt: skip
+            kf = [
+                backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
+                for v, _ in t.keyframes
+            ]
             allpts = np.concatenate([pts, *kf])
             old, t.model = t.model, self._new_model(allpts, iid)
             if self.cfg.transfer_steps > 0:
                 from online.model.transfer import transfer_model
 
                 fc = self.cfg.fit
-                transfer_model(old, t.model, allpts[:: max(1, len(allpts) // 50000)],
-                               self.cfg.transfer_steps, sigma=fc.sigma, lr_grid=fc.lr_grid,
-                               lr_mlp=fc.lr_mlp, weight_decay=fc.weight_decay,
-                               seed=self.cfg.seed)  # fmt: skip
+                transfer_model(
+                    old,
+                    t.model,
+                    allpts[:: max(1, len(allpts) // 50000)],
+                    self.cfg.transfer_steps,
+                    sigma=fc.sigma,
+                    lr_grid=fc.lr_grid,
+                    lr_mlp=fc.lr_mlp,
+                    weight_decay=fc.weight_decay,
+                    seed=self.cfg.seed,
+                )
             t.opt = ObjectOptState()
             lo, hi = t.model.box_min, t.model.box_max
             t.keyframes = [(v, self._pool(v, lo, hi)) for v, _ in t.keyframes]
@@ -299,8 +338,9 @@ class ObjectMapper:
             lo, hi = box_from_points(pts, mc)
             c, half = (lo + hi) / 2, (hi - lo) / 2 * self.cfg.box_growth
             lo, hi = c - half, c + half
-        return ObjectModel(mc, lo, hi, backend=self.cfg.fit.backend,
-                           seed=self.cfg.seed).to(self.device)  # fmt: skip
+        return ObjectModel(mc, lo, hi, backend=self.cfg.fit.backend, seed=self.cfg.seed).to(
+            self.device
+        )
 
     def _add_keyframe(self, track: Track, view: ViewSet, pool: RayPool) -> None:
         track.keyframes.append((view, pool))
@@ -345,8 +385,17 @@ class ObjectMapper:
         t.keyframes = [(v, self._pool(v, lo, hi)) for v in views]
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
 
-    def try_prior(self, iid: int, model: ObjectModel, K: np.ndarray, T_lib_cam: np.ndarray,
-                  hw: tuple[int, int], frame: Frame, reg=None, n_views: int = 8) -> dict:  # fmt: skip
+    def try_prior(
+        self,
+        iid: int,
+        model: ObjectModel,
+        K: np.ndarray,
+        T_lib_cam: np.ndarray,
+        hw: tuple[int, int],
+        frame: Frame,
+        reg=None,
+        n_views: int = 8,
+    ) -> dict:
         """Register a candidate prior (e.g. the retrieved library object) to object ``iid``'s
         observation in ``frame`` (a :class:`~online.sequences.Frame`) with the paper's
         tests (:func:`online.register.check_prior`) and start the object from it when they pass.
@@ -450,8 +499,9 @@ class ObjectMapper:
             obj, free = rays.draw(pools[t.id], t.rng, real - n_free, n_free, self.device)
             if not prior:
                 return obj, free
-            pick = t.rng.choice(len(t.synthetic), size=min(n_views // 2 or 1, len(t.synthetic)),
-                                replace=False)  # fmt: skip
+            pick = t.rng.choice(
+                len(t.synthetic), size=min(n_views // 2 or 1, len(t.synthetic)), replace=False
+            )
             syn = [t.synthetic[i] for i in sorted(pick)]
             s_obj, s_free = rays.draw(syn, t.rng, n_syn - n_syn_free, n_syn_free, self.device)
             if s_free is None:  # no mask-0 pixel in these views: all from the object
@@ -471,8 +521,14 @@ class ObjectMapper:
             return t.model.box_min.copy(), t.model.box_max.copy()
         return box_from_points(np.stack(t.seen_box), t.model.cfg)
 
-    def mesh(self, iid: int, voxel: float = 0.005, grid: int | None = None,
-             max_side: int | None = None, fill_cavities: bool = True):  # fmt: skip
+    def mesh(
+        self,
+        iid: int,
+        voxel: float = 0.005,
+        grid: int | None = None,
+        max_side: int | None = None,
+        fill_cavities: bool = True,
+    ):
         """The object's surface, coloured, world frame: marching cubes of its model at
         ``voxel`` metres over its model's box (at most ``max_side`` points per axis), or on
         ``grid`` points per axis over its own box (:meth:`object_box`; RO-MAP's 64³ spans
@@ -485,16 +541,12 @@ class ObjectMapper:
             raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
         t = self.tracks[iid]
         box = self.object_box(iid) if grid is not None else None
-        mesh = extract_mesh(t.model, voxel=voxel, grid=grid, max_side=max_side, box=box,
-                            fill_cavities=fill_cavities and iid != BACKGROUND)  # fmt: skip
+        mesh = extract_mesh(
+            t.model,
+            voxel=voxel,
+            grid=grid,
+            max_side=max_side,
+            box=box,
+            fill_cavities=fill_cavities and iid != BACKGROUND,
+        )
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
-
-
-
-
-
-
-
-
-
-

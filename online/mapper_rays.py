@@ -61,9 +61,14 @@ def draw(pools: list[RayPool], rng, n_obj: int, n_free: int, device):
     pixels. Returns (object RayBatch, free RayBatch or None)."""
     with_obj = [p for p in pools if p.n_object]
     with_free = [p for p in pools if p.n_free]
-    objs = [p.draw(rng, n, 0, device)[0] for p, n in zip(with_obj, split_counts(n_obj, len(with_obj)))]
-    frees = [p.draw_free(rng, n, device)
-             for p, n in zip(with_free, split_counts(n_free, len(with_free))) if n]  # fmt: skip
+    objs = [
+        p.draw(rng, n, 0, device)[0] for p, n in zip(with_obj, split_counts(n_obj, len(with_obj)))
+    ]
+    frees = [
+        p.draw_free(rng, n, device)
+        for p, n in zip(with_free, split_counts(n_free, len(with_free)))
+        if n
+    ]
     return cat_batches(objs), (cat_batches(frees) if frees else None)
 
 
@@ -76,5 +81,9 @@ def split_counts(n: int, parts: int) -> list[int]:
 
 
 def cat_batches(batches: list[RayBatch]) -> RayBatch:
-    return RayBatch(*(torch.cat([getattr(b, f) for b in batches]) for f in
-                      ("origins", "dirs", "color", "depth", "mask")))  # fmt: skip
+    return RayBatch(
+        *(
+            torch.cat([getattr(b, f) for b in batches])
+            for f in ("origins", "dirs", "color", "depth", "mask")
+        )
+    )

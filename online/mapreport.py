@@ -23,12 +23,20 @@ def run_record(args) -> dict:
     def path(p):
         return None if p is None else str(Path(p).resolve())
 
-    return {"priorlib_version": priorlib_version(), "command": [getattr(args, "prog", "priorlib-map"), *getattr(args, "argv", [])],
-            "library": path(args.library), "encoder": path(args.encoder),
-            "oracle_priors": bool(args.oracle_priors), "layout": args.layout,
-            "stride": args.stride, "frames_limit": args.frames, "voxel": args.voxel,
-            "grid": args.grid, "background_voxel": args.background_voxel,
-            "format": args.format}  # fmt: skip
+    return {
+        "priorlib_version": priorlib_version(),
+        "command": [getattr(args, "prog", "priorlib-map"), *getattr(args, "argv", [])],
+        "library": path(args.library),
+        "encoder": path(args.encoder),
+        "oracle_priors": bool(args.oracle_priors),
+        "layout": args.layout,
+        "stride": args.stride,
+        "frames_limit": args.frames,
+        "voxel": args.voxel,
+        "grid": args.grid,
+        "background_voxel": args.background_voxel,
+        "format": args.format,
+    }
 
 
 def object_mesh(args, mapper, cfg, iid: int):
@@ -36,12 +44,26 @@ def object_mesh(args, mapper, cfg, iid: int):
         return mapper.mesh(iid)
     if iid == BACKGROUND:
         return mapper.mesh(iid, voxel=args.background_voxel, max_side=args.max_side)
-    return mapper.mesh(iid, voxel=args.voxel, grid=args.grid, max_side=args.max_side,
-                       fill_cavities=cfg.fill_cavities)  # fmt: skip
+    return mapper.mesh(
+        iid,
+        voxel=args.voxel,
+        grid=args.grid,
+        max_side=args.max_side,
+        fill_cavities=cfg.fill_cavities,
+    )
 
 
-def write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
-                  frame_s: list[float], run_info: dict, cam=None) -> None:  # fmt: skip
+def write_output(
+    args,
+    mapper,
+    cfg,
+    log: dict,
+    n_frames: int,
+    t_map: float,
+    frame_s: list[float],
+    run_info: dict,
+    cam=None,
+) -> None:
     """meshes/, report.json, config.yaml (and models/ with ``--save-models``: ``cam`` =
     (image hw, K)) into ``args.out``, atomically; ``frame_s``: the seconds of each frame's
     ``add_frame`` (frame reading, erosion and prior tries left out)."""
@@ -62,19 +84,31 @@ def write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
                 export_mesh(mesh, tmp / "meshes" / f"{name}.{args.format}")  # GLB: Y-up
             else:
                 o["no_surface"] = why_empty(args, mapper, iid, o)
-        timing = {"map_seconds": round(t_map, 3),
-                  "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
-                  "frame_seconds_median": round(float(np.median(frame_s)), 4) if frame_s else None,
-                  "frame_seconds_p95": round(float(np.percentile(frame_s, 95)), 4) if frame_s else None,
-                  "mesh_seconds": round(time.perf_counter() - t0, 3),
-                  "frame_seconds": [round(t, 4) for t in frame_s]}  # fmt: skip
-        no_surface = {("background" if k == BACKGROUND else object_name(k)): o["no_surface"]
-                      for k, o in sorted(log.items()) if "no_surface" in o}  # fmt: skip
-        doc = {"sequence": str(args.sequence.resolve()), "method": args.method,
-               "no_surface": no_surface,
-               "erode": args.erode, "frames_used": n_frames, **run_info, "timing": timing,
-               "objects": {object_name(k): v for k, v in sorted(log.items())
-                           if k not in (BACKGROUND, SCENE)}}  # fmt: skip
+        timing = {
+            "map_seconds": round(t_map, 3),
+            "seconds_per_frame": round(t_map / max(n_frames, 1), 4),
+            "frame_seconds_median": round(float(np.median(frame_s)), 4) if frame_s else None,
+            "frame_seconds_p95": round(float(np.percentile(frame_s, 95)), 4) if frame_s else None,
+            "mesh_seconds": round(time.perf_counter() - t0, 3),
+            "frame_seconds": [round(t, 4) for t in frame_s],
+        }
+        no_surface = {
+            ("background" if k == BACKGROUND else object_name(k)): o["no_surface"]
+            for k, o in sorted(log.items())
+            if "no_surface" in o
+        }
+        doc = {
+            "sequence": str(args.sequence.resolve()),
+            "method": args.method,
+            "no_surface": no_surface,
+            "erode": args.erode,
+            "frames_used": n_frames,
+            **run_info,
+            "timing": timing,
+            "objects": {
+                object_name(k): v for k, v in sorted(log.items()) if k not in (BACKGROUND, SCENE)
+            },
+        }
         if getattr(args, "prior_kind", None):
             doc["priors"] = prior_report(args.prior_kind, log)
         if BACKGROUND in log:
@@ -88,20 +122,23 @@ def write_output(args, mapper, cfg, log: dict, n_frames: int, t_map: float,
         if args.save_models and cam is not None:
             from online.savemodels import save_models
 
-            save_models(tmp, mapper, log, cam[0], cam[1], str(args.sequence.resolve()),
-                        BACKGROUND)  # fmt: skip
+            save_models(tmp, mapper, log, cam[0], cam[1], str(args.sequence.resolve()), BACKGROUND)
 
 
 def why_empty(args, mapper, iid: int, o: dict) -> str:
     """Why an observed object's surface is empty: the steps (neural) or frames (TSDF) it got."""
     n = len(o["frames"])
     if args.method == "tsdf":
-        return (f"fused from {n} frame(s), its volume has no zero crossing with weight >= "
-                f"{mapper.cfg.min_weight}")  # fmt: skip
+        return (
+            f"fused from {n} frame(s), its volume has no zero crossing with weight >= "
+            f"{mapper.cfg.min_weight}"
+        )
     t = mapper.tracks[iid]
-    return (f"its model had {t.steps} optimisation step(s) over {n} frame(s) seen, "
-            f"{len(o['keyframes'])} keyframe(s): too few to learn its occupancy (map more "
-            "frames or raise --steps-per-frame)")  # fmt: skip
+    return (
+        f"its model had {t.steps} optimisation step(s) over {n} frame(s) seen, "
+        f"{len(o['keyframes'])} keyframe(s): too few to learn its occupancy (map more "
+        "frames or raise --steps-per-frame)"
+    )
 
 
 def background_box(mapper):
@@ -127,9 +164,13 @@ def prior_report(kind: str, log: dict) -> dict:
             if e.get("accepted"):
                 accepted[object_name(iid)] = e.get("match")
     secs = [c["seconds"] for t in tries.values() for c in t]
-    return {"retrieval": kind, "tries": tries, "n_tries": len(secs),
-            "seconds_per_try": round(float(np.mean(secs)), 4) if secs else None,
-            "accepted": accepted}  # fmt: skip
+    return {
+        "retrieval": kind,
+        "tries": tries,
+        "n_tries": len(secs),
+        "seconds_per_try": round(float(np.mean(secs)), 4) if secs else None,
+        "accepted": accepted,
+    }
 
 
 def jsonable(v):

@@ -61,21 +61,30 @@ def tsdf_config(args):
     """The :class:`online.tsdf.TSDFConfig` of ``--method tsdf``'s flags."""
     from dataclasses import replace
 
-
-    for flag, v in (("--library", args.library), ("--grid", args.grid), ("--rays", args.rays),
-                    ("--keyframe-every", args.keyframe_every), ("--device", args.device),
-                    ("--steps-per-frame", args.steps_per_frame), ("--pause", args.pause),
-                    ("--max-side", args.max_side),
-                    ("--keep-cavities", args.keep_cavities or None),
-                    ("--background-box", args.background_box),
-                    ("--background-kind", args.background_kind)):  # fmt: skip
+    for flag, v in (
+        ("--library", args.library),
+        ("--grid", args.grid),
+        ("--rays", args.rays),
+        ("--keyframe-every", args.keyframe_every),
+        ("--device", args.device),
+        ("--steps-per-frame", args.steps_per_frame),
+        ("--pause", args.pause),
+        ("--max-side", args.max_side),
+        ("--keep-cavities", args.keep_cavities or None),
+        ("--background-box", args.background_box),
+        ("--background-kind", args.background_kind),
+    ):
         if v is not None:
             raise InputError(None, f"{flag} is for --method neural, not {args.method}")
     if args.method == "tsdf-scene" and args.background:
         raise InputError(None, "--background: the tsdf-scene volume holds the background already")
     cfg = TSDFConfig() if args.config is None else load_config(args.config, TSDFConfig)
-    cfg = replace(cfg, voxel=args.voxel, background=cfg.background or args.background,
-                  background_voxel=args.background_voxel)  # fmt: skip
+    cfg = replace(
+        cfg,
+        voxel=args.voxel,
+        background=cfg.background or args.background,
+        background_voxel=args.background_voxel,
+    )
     if args.ignore is not None:
         cfg = replace(cfg, ignore_ids=tuple(sorted({0, *args.ignore})))
     return cfg
@@ -171,13 +180,17 @@ def prior_search(args):
     if kind == "auto":
         kind = "clip" if args.encoder is not None and library.has_embeddings else "geometry"
         if args.encoder is not None and kind == "geometry":
-            print(f"priorlib-map: {args.library}: no embeddings, so geometric retrieval "
-                  f"(--encoder unused)", file=sys.stderr)  # fmt: skip
+            print(
+                f"priorlib-map: {args.library}: no embeddings, so geometric retrieval "
+                f"(--encoder unused)",
+                file=sys.stderr,
+            )
     if kind == "geometry":
         return PriorSearch.from_geometry(library, args.prior_tries, args.async_priors)
 
-    return PriorSearch.from_library(library, OnnxImageEncoder(args.encoder), args.prior_tries,
-                                    asynchronous=args.async_priors)  # fmt: skip
+    return PriorSearch.from_library(
+        library, OnnxImageEncoder(args.encoder), args.prior_tries, asynchronous=args.async_priors
+    )
 
 
 def frame_progress(it, quiet: bool):

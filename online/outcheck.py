@@ -53,8 +53,11 @@ def check_writable(path: str | Path, need_bytes: int = MIN_FREE, inside: bool = 
             pass
     free = shutil.disk_usage(where).free
     if free < need_bytes:
-        raise InputError(path, f"no room: {free / 2**20:.1f} MiB free in {where}, at least "
-                         f"{need_bytes / 2**20:.0f} MiB needed")  # fmt: skip
+        raise InputError(
+            path,
+            f"no room: {free / 2**20:.1f} MiB free in {where}, at least "
+            f"{need_bytes / 2**20:.0f} MiB needed",
+        )
 
 
 def os_error_line(exc: OSError) -> str | None:

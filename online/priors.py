@@ -33,8 +33,6 @@ from online.retrieval import Retriever
 __all__ = ["PriorSearch", "OraclePriors"]
 
 
-
-
 class PriorSearch:
     """Tries to find priors for new objects (module docstring).
 
@@ -58,12 +56,12 @@ class PriorSearch:
         """CLIP retrieval in ``library`` with ``encoder`` (e.g.
         :class:`online.encoder.OnnxImageEncoder`), the best match checked by :func:`check_prior`."""
 
-        return cls(_LibrarySearch(library, Retriever(library, encoder)), tries, asynchronous,
-                   kind="clip")  # fmt: skip
+        return cls(
+            _LibrarySearch(library, Retriever(library, encoder)), tries, asynchronous, kind="clip"
+        )
 
     @classmethod
-    def from_geometry(cls, library, tries: int = 3, asynchronous: bool = False, cfg=None,
-                      ids=None):  # fmt: skip
+    def from_geometry(cls, library, tries: int = 3, asynchronous: bool = False, cfg=None, ids=None):
         """Geometric retrieval (:class:`online.geometry_retrieval.GeometrySearch`: shortlist by
         extents and colours, the best few registered); no embeddings needed."""
 
@@ -133,13 +131,18 @@ class _LibrarySearch:
         t0 = time.perf_counter()
         prior = library_prior(self.library, m.object_id)
         res = check_prior(iid, *prior, frame)
-        entry.update(accepted=res["accepted"], fitness=res["fitness"],
-                     mask_ratio=res["mask_ratio"])  # fmt: skip
-        entry["candidates"] = [{"candidate": m.object_id, "rank": 0, "shortlist_score": entry["score"],
-                                "fitness": round(res["fitness"], 4),
-                                "mask_ratio": round(res["mask_ratio"], 4),
-                                "accepted": res["accepted"],
-                                "seconds": round(time.perf_counter() - t0, 4)}]  # fmt: skip
+        entry.update(accepted=res["accepted"], fitness=res["fitness"], mask_ratio=res["mask_ratio"])
+        entry["candidates"] = [
+            {
+                "candidate": m.object_id,
+                "rank": 0,
+                "shortlist_score": entry["score"],
+                "fitness": round(res["fitness"], 4),
+                "mask_ratio": round(res["mask_ratio"], 4),
+                "accepted": res["accepted"],
+                "seconds": round(time.perf_counter() - t0, 4),
+            }
+        ]
         return (prior, res["T_scene_lib"]) if res["accepted"] else None
 
 
@@ -165,8 +168,9 @@ class OraclePriors:
         if oid is not None:
             T = self.library.info(oid).T_world_canonical
             mapper.add_prior(iid, *library_prior(self.library, oid), T)
-        tries.append({"frame": frame_index, "match": oid, "oracle": True,
-                      "accepted": oid is not None})  # fmt: skip
+        tries.append(
+            {"frame": frame_index, "match": oid, "oracle": True, "accepted": oid is not None}
+        )
 
     def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
         """Nothing in flight: every attempt is applied at once."""

@@ -12,11 +12,27 @@ BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} {unit} [{ela
 """Every bar's layout (``remaining`` is tqdm's estimate of the time left)."""
 
 
-def progress(iterable=None, *, desc: str, unit: str, total: int | None = None,
-             leave: bool = True, disable: bool | None = False):  # fmt: skip
+def progress(
+    iterable=None,
+    *,
+    desc: str,
+    unit: str,
+    total: int | None = None,
+    leave: bool = True,
+    disable: bool | None = False,
+):
     """A tqdm bar over ``iterable`` (or a manual one of ``total`` steps) on stderr.
     ``disable=None`` hides it when stderr is not a terminal."""
     from tqdm import tqdm
 
-    return tqdm(iterable, desc=desc, unit=unit, total=total, leave=leave, disable=disable,
-                file=sys.stderr, bar_format=BAR_FORMAT, dynamic_ncols=True)  # fmt: skip
+    return tqdm(
+        iterable,
+        desc=desc,
+        unit=unit,
+        total=total,
+        leave=leave,
+        disable=disable,
+        file=sys.stderr,
+        bar_format=BAR_FORMAT,
+        dynamic_ncols=True,
+    )

@@ -93,8 +93,12 @@ def _cloud(points: np.ndarray, voxel: float):
     return pc, fpfh
 
 
-def register(source: np.ndarray, target: np.ndarray, cfg: RegistrationConfig | None = None,
-             seed: int | None = None):
+def register(
+    source: np.ndarray,
+    target: np.ndarray,
+    cfg: RegistrationConfig | None = None,
+    seed: int | None = None,
+):
     """Register ``source`` (N, 3) onto ``target`` (M, 3): global RANSAC on FPFH, then ICP
     (Open3D's random seed: ``seed``, default ``cfg.seed``).
 
@@ -117,19 +121,30 @@ def _ransac_icp(source, target, src, tgt, fs, ft, cfg: RegistrationConfig) -> Re
     reg = o3d.pipelines.registration
     v = cfg.voxel
     ransac = reg.registration_ransac_based_on_feature_matching(
-        src, tgt, fs, ft, True, 1.5 * v,
-        reg.TransformationEstimationPointToPoint(False), 3,
-        [reg.CorrespondenceCheckerBasedOnEdgeLength(0.9), reg.CorrespondenceCheckerBasedOnDistance(1.5 * v)],
+        src,
+        tgt,
+        fs,
+        ft,
+        True,
+        1.5 * v,
+        reg.TransformationEstimationPointToPoint(False),
+        3,
+        [
+            reg.CorrespondenceCheckerBasedOnEdgeLength(0.9),
+            reg.CorrespondenceCheckerBasedOnDistance(1.5 * v),
+        ],
         reg.RANSACConvergenceCriteria(cfg.ransac_iterations, cfg.ransac_confidence),
-    )  # fmt: skip
-    icp = reg.registration_icp(src, tgt, 0.4 * v, ransac.transformation,
-                               reg.TransformationEstimationPointToPlane())  # fmt: skip
+    )
+    icp = reg.registration_icp(
+        src, tgt, 0.4 * v, ransac.transformation, reg.TransformationEstimationPointToPlane()
+    )
     if cfg.refine_voxel > 0:
         r = cfg.refine_voxel
         src, tgt = (_cloud(p, r)[0] for p in (source, target))
         for dist in (1.5 * r, 0.4 * r):
-            icp = reg.registration_icp(src, tgt, dist, icp.transformation,
-                                       reg.TransformationEstimationPointToPlane())  # fmt: skip
+            icp = reg.registration_icp(
+                src, tgt, dist, icp.transformation, reg.TransformationEstimationPointToPlane()
+            )
     T = np.asarray(icp.transformation).copy()
     ev = reg.evaluate_registration(src, tgt, cfg.fitness_distance * v, icp.transformation)
     return RegistrationResult(
@@ -137,9 +152,15 @@ def _ransac_icp(source, target, src, tgt, fs, ft, cfg: RegistrationConfig) -> Re
     )
 
 
-def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.ndarray, K: np.ndarray,
-                       T_world_cam: np.ndarray, tolerance: float = 0.02,
-                       pixels: int = 1) -> float:  # fmt: skip
+def reprojection_ratio(
+    points_world: np.ndarray,
+    depth: np.ndarray,
+    mask: np.ndarray,
+    K: np.ndarray,
+    T_world_cam: np.ndarray,
+    tolerance: float = 0.02,
+    pixels: int = 1,
+) -> float:
     """Fraction of points p whose nearest pixel (u, v) has a mask pixel q within ``pixels``
     (Chebyshev: |q − (u, v)|_∞ ≤ ``pixels``) with z(p) ≥ D(q) − ``tolerance``.
 
@@ -174,9 +195,17 @@ def reprojection_ratio(points_world: np.ndarray, depth: np.ndarray, mask: np.nda
     return float(ok.mean())
 
 
-def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple[int, int],
-                frame: Frame, reg=None, n_views: int = 8,
-                points: np.ndarray | None = None) -> dict:  # fmt: skip
+def check_prior(
+    iid: int,
+    model,
+    K: np.ndarray,
+    T_lib_cam: np.ndarray,
+    hw: tuple[int, int],
+    frame: Frame,
+    reg=None,
+    n_views: int = 8,
+    points: np.ndarray | None = None,
+) -> dict:
     """Register candidate prior ``model`` (fit views K (V, 3, 3), T_lib_cam (V, 4, 4), hw) to
     object ``iid``'s observation in ``frame`` (a :class:`~online.sequences.Frame`):
     Open3D FPFH + RANSAC + ICP of the observed points onto the prior's surface (points
@@ -199,12 +228,21 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
     if points is None:
         pick = np.linspace(0, len(K) - 1, min(n_views, len(K))).round().astype(int)
         syn = synthesize_keyframes(model, K[pick], T_lib_cam[pick], hw, np.eye(4), size=64)
-        points = np.concatenate([backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
-                                 for i in range(syn.n_views)])  # fmt: skip
+        points = np.concatenate(
+            [
+                backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
+                for i in range(syn.n_views)
+            ]
+        )
     pts = np.asarray(points, np.float64)
     if len(obs) < 10 or len(pts) < 10:  # nothing to register (e.g. an empty prior)
-        return {"accepted": False, "fitness": 0.0, "mask_ratio": 0.0, "T_scene_lib": None,
-                "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior"}  # fmt: skip
+        return {
+            "accepted": False,
+            "fitness": 0.0,
+            "mask_ratio": 0.0,
+            "T_scene_lib": None,
+            "reason": f"too few points: {len(obs)} observed, {len(pts)} on the prior",
+        }
     if reg.restarts < 1:
         raise ValueError(f"restarts must be >= 1, got {reg.restarts}")
     best = None
@@ -212,11 +250,15 @@ def check_prior(iid: int, model, K: np.ndarray, T_lib_cam: np.ndarray, hw: tuple
         res = register(obs, pts, reg, seed=reg.seed + k)  # observed (scene) → prior (library)
         T = np.linalg.inv(res.T_target_source)  # library frame → scene
         moved = pts @ T[:3, :3].T + T[:3, 3]
-        ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance,
-                                   reg.mask_pixels)  # fmt: skip
+        ratio = reprojection_ratio(moved, depth, mask, Kc, Tc, reg.depth_tolerance, reg.mask_pixels)
         ok = bool(res.accepted and ratio >= reg.mask_ratio_min)
-        out = {"accepted": ok, "fitness": res.fitness, "mask_ratio": ratio, "T_scene_lib": T,
-               "runs": k + 1}  # fmt: skip
+        out = {
+            "accepted": ok,
+            "fitness": res.fitness,
+            "mask_ratio": ratio,
+            "T_scene_lib": T,
+            "runs": k + 1,
+        }
         if best is None or (ok, res.fitness) > (best["accepted"], best["fitness"]):
             best = out
         if ok:

@@ -29,8 +29,15 @@ MODELS = "models"
 """Folder of the saved models inside a map's output."""
 
 
-def save_models(out: Path, mapper, log: dict, hw: tuple[int, int], K: np.ndarray,
-                sequence: str, background_id: int) -> int:  # fmt: skip
+def save_models(
+    out: Path,
+    mapper,
+    log: dict,
+    hw: tuple[int, int],
+    K: np.ndarray,
+    sequence: str,
+    background_id: int,
+) -> int:
     """Write every mapped object's model into ``out/models`` (module docstring). ``log``: the
     per-track report of ``priorlib-map`` (its ``keyframes`` frame numbers, in keyframe order).
     Returns the number of models written."""
@@ -51,7 +58,7 @@ def save_models(out: Path, mapper, log: dict, hw: tuple[int, int], K: np.ndarray
                 "K": np.repeat(np.asarray(K, np.float64)[None], len(T_model), 0).tolist(),
                 "T_world_cam": T_model.tolist(),
                 "hw": [int(hw[0]), int(hw[1])],
-            },  # fmt: skip
+            },
             "T_world_model": np.linalg.inv(t.T_model_world).tolist(),
             "keyframes": kept,
             "frames_seen": int(t.frames_seen),

@@ -80,8 +80,9 @@ class ObjectTSDF:
     def __init__(self, cfg: TSDFConfig | None = None):
         self.cfg = cfg or TSDFConfig()
         if not self.cfg.voxel > 0 or not self.cfg.background_voxel > 0:
-            raise ValueError(f"voxel sizes must be > 0, got {self.cfg.voxel}, "
-                             f"{self.cfg.background_voxel}")  # fmt: skip
+            raise ValueError(
+                f"voxel sizes must be > 0, got {self.cfg.voxel}, {self.cfg.background_voxel}"
+            )
         if not self.cfg.trunc_voxels > 0:
             raise ValueError(f"trunc_voxels must be > 0, got {self.cfg.trunc_voxels}")
         self.volumes: dict[int, object] = {}
@@ -172,13 +173,17 @@ class ObjectTSDF:
             raise KeyError(f"no volume for id {iid}; have {self.ids}")
         own = self.cfg.background_voxel if iid == BACKGROUND else self.cfg.voxel
         if grid is not None or (voxel is not None and not np.isclose(voxel, own)):
-            raise ValueError(f"a TSDF mesh comes at its fusion voxel ({own} m), got voxel "
-                             f"{voxel}, grid {grid}")  # fmt: skip
+            raise ValueError(
+                f"a TSDF mesh comes at its fusion voxel ({own} m), got voxel {voxel}, grid {grid}"
+            )
         # Open3D keeps weight > threshold; weights count observations (1 each)
         vol = self.volumes[iid]
         m = vol.extract_triangle_mesh(weight_threshold=self.cfg.min_weight - 0.5).to_legacy()
-        v, f, c = _canonical(np.asarray(m.vertices, np.float64),
-                             np.asarray(m.triangles, np.int64), np.asarray(m.vertex_colors))  # fmt: skip
+        v, f, c = _canonical(
+            np.asarray(m.vertices, np.float64),
+            np.asarray(m.triangles, np.int64),
+            np.asarray(m.vertex_colors),
+        )
         rgb = to_uint8(c)
         rgba = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
         return trimesh.Trimesh(v, f, vertex_colors=rgba, process=False)

@@ -18,13 +18,19 @@ from pipeline.engine import registry
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="priorlib", description=__doc__.split("\n\n")[0],
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)  # fmt: skip
+    parser = argparse.ArgumentParser(
+        prog="priorlib",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
     for spec in registry.COMMANDS:
         registry.load(spec)(sub)
-    sub.add_parser("map", help="map a sequence online: the same command as priorlib-map "
-                   "(priorlib map --help)", add_help=False)  # fmt: skip
+    sub.add_parser(
+        "map",
+        help="map a sequence online: the same command as priorlib-map (priorlib map --help)",
+        add_help=False,
+    )
 
     return finish_parser(parser, version())
 

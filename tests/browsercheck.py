@@ -72,15 +72,27 @@ def chromium() -> str | None:
 
 
 def _flags() -> list[str]:
-    flags = ["--headless", "--disable-gpu", "--hide-scrollbars", "--no-first-run",
-             "--disable-extensions", "--enable-logging=stderr", "--v=0"]  # fmt: skip
+    flags = [
+        "--headless",
+        "--disable-gpu",
+        "--hide-scrollbars",
+        "--no-first-run",
+        "--disable-extensions",
+        "--enable-logging=stderr",
+        "--v=0",
+    ]
     if hasattr(os, "geteuid") and os.geteuid() == 0:
         flags.append("--no-sandbox")  # Chromium refuses to run as root with its sandbox
     return flags
 
 
-def check_page(page: Path, screenshot: Path | None = None, width: int = 1280,
-               height: int = 2000, timeout: float = 120) -> dict:  # fmt: skip
+def check_page(
+    page: Path,
+    screenshot: Path | None = None,
+    width: int = 1280,
+    height: int = 2000,
+    timeout: float = 120,
+) -> dict:
     """The checks of the module docstring: ``{"images": [...], "svgs", "sections", "errors":
     [...], "console": [chromium's error lines]}``; saves a PNG to ``screenshot``."""
     exe = chromium()
@@ -95,24 +107,43 @@ def check_page(page: Path, screenshot: Path | None = None, width: int = 1280,
         probe.write_text(text)
         env = {**os.environ, "HOME": tmp}  # a throw-away profile
         flags = [*_flags(), f"--user-data-dir={tmp}/profile"]
-        proc = subprocess.run([exe, *flags, "--virtual-time-budget=10000", "--dump-dom",
-                               probe.as_uri()], capture_output=True, text=True, timeout=timeout,
-                              env=env)  # fmt: skip
+        proc = subprocess.run(
+            [exe, *flags, "--virtual-time-budget=10000", "--dump-dom", probe.as_uri()],
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            env=env,
+        )
         m = re.search(r'<pre id="priorlib-check">(.*?)</pre>', proc.stdout, re.S)
         if m is None:
-            raise RuntimeError(f"the check script did not run (chromium exit {proc.returncode}):"
-                               f"\n{proc.stderr[-2000:]}")  # fmt: skip
+            raise RuntimeError(
+                f"the check script did not run (chromium exit {proc.returncode}):"
+                f"\n{proc.stderr[-2000:]}"
+            )
         import html
 
         doc = json.loads(html.unescape(m.group(1)))
-        doc["console"] = [ln for ln in proc.stderr.splitlines()
-                          if "CONSOLE" in ln and ("ERROR" in ln or "error" in ln.lower())]  # fmt: skip
+        doc["console"] = [
+            ln
+            for ln in proc.stderr.splitlines()
+            if "CONSOLE" in ln and ("ERROR" in ln or "error" in ln.lower())
+        ]
         if screenshot is not None:
             screenshot.parent.mkdir(parents=True, exist_ok=True)
             shot = Path(tmp) / "shot.png"
-            subprocess.run([exe, *flags, f"--window-size={width},{height}",
-                            f"--screenshot={shot}", page.resolve().as_uri()],
-                           capture_output=True, text=True, timeout=timeout, env=env,
-                           check=True)  # fmt: skip
+            subprocess.run(
+                [
+                    exe,
+                    *flags,
+                    f"--window-size={width},{height}",
+                    f"--screenshot={shot}",
+                    page.resolve().as_uri(),
+                ],
+                capture_output=True,
+                text=True,
+                timeout=timeout,
+                env=env,
+                check=True,
+            )
             shutil.copyfile(shot, screenshot)
     return doc

@@ -33,8 +33,14 @@ def sample_meshes() -> Path:
 def run_cli(*args, check: bool | None = None, timeout: float = 600, env: dict | None = None):
     """Run ``priorlib ARGS`` in a fresh interpreter; returns CompletedProcess (text)."""
     e = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
-    proc = subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], capture_output=True,
-                          text=True, timeout=timeout, env=e, cwd=ROOT)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "pipeline", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        env=e,
+        cwd=ROOT,
+    )
     if check is True and proc.returncode != 0:
         raise AssertionError(f"priorlib {args} failed ({proc.returncode}):\n{proc.stderr}")
     return proc

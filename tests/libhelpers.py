@@ -94,9 +94,14 @@ def write_fit(d: Path, mesh, views: ViewSet, seed: int = 0) -> None:
     save_model(
         d / "model.safetensors",
         model,
-        {"views": {"K": views.K.tolist(), "T_world_cam": views.T_world_cam.tolist(),
-                   "hw": list(views.hw)}},
-    )  # fmt: skip
+        {
+            "views": {
+                "K": views.K.tolist(),
+                "T_world_cam": views.T_world_cam.tolist(),
+                "hw": list(views.hw),
+            }
+        },
+    )
 
 
 def stage_record(d: Path) -> dict:
@@ -118,8 +123,13 @@ def make_object(root: Path, obj: ObjectInfo, mesh, poses, res=96, embed_cfg=None
     write_fit(base / "fit", mesh, views)
     (base / "embed").mkdir(parents=True, exist_ok=True)
     cfg = embed_cfg or EmbedConfig(clip_model="test-tiny")
-    ctx = StageContext(obj=obj, out_dir=base / "embed", inputs={"render": base / "render"},
-                       config=cfg, workdir=root)  # fmt: skip
+    ctx = StageContext(
+        obj=obj,
+        out_dir=base / "embed",
+        inputs={"render": base / "render"},
+        config=cfg,
+        workdir=root,
+    )
     EmbedStage().run(ctx)
     dirs = {s: base / s for s in ("clean", "render", "fit", "embed")}
     return IndexEntry(obj=obj, dirs=dirs, records={s: stage_record(p) for s, p in dirs.items()})

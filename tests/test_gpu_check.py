@@ -38,8 +38,9 @@ def test_gpu_check_dry_run_without_the_heavy_packages(tmp_path):
         f" '--scale-steps', '1', '--out', {str(out)!r}]\n"
         f"runpy.run_path({str(ROOT / 'benchmarks' / 'gpu_check.py')!r}, run_name='__main__')\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                         timeout=600)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=600
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     doc = json.loads(out.read_text())
     assert doc["encoding"]["ok"]
@@ -62,14 +63,17 @@ def test_scale_run_on_the_ellipsoid_walk_without_open3d():
         "from benchmarks.gpu_check import scale_run\n"
         "print(json.dumps(scale_run('cpu', 3, 6, 96, 256, 2)))\n"
     )
-    res = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                         timeout=900)  # fmt: skip
+    res = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=900
+    )
     assert res.returncode == 0, res.stderr[-3000:]
     sc = json.loads(res.stdout.strip().splitlines()[-1])
     p, n = sc["runs"]["pause"], sc["runs"]["no-pause"]
     assert len(p["frame_s"]) == len(n["frame_s"]) == 6 and p["in_view"] == n["in_view"]
     assert all(a <= b for a, b in zip(p["stepped"], n["stepped"]))
-    assert sum(n["object_steps"].values()) == 2 * sum(n["stepped"])  # 2 steps per stepped object, frame
+    assert sum(n["object_steps"].values()) == 2 * sum(
+        n["stepped"]
+    )  # 2 steps per stepped object, frame
     assert sum(p["in_view"]) > 0 and "score_error" not in p
     for r in (p, n):  # scored: every ground-truth object is either scored or missing
         assert r["whole"]["n_objects"] + len(r["whole"]["missing"]) == 3

@@ -92,8 +92,11 @@ def test_no_import_cycle_among_project_modules():
 
 def test_online_imports_no_pipeline():
     graph = import_graph(_modules())
-    bad = {m: sorted(d for d in deps if d.startswith("pipeline"))
-           for m, deps in graph.items() if m.startswith("online")}  # fmt: skip
+    bad = {
+        m: sorted(d for d in deps if d.startswith("pipeline"))
+        for m, deps in graph.items()
+        if m.startswith("online")
+    }
     assert not {m: d for m, d in bad.items() if d}
 
 
@@ -104,14 +107,19 @@ def _sources():
 
 
 def test_one_ray_caster():
-    users = sorted(str(p.relative_to(ROOT)) for p, text in _sources()
-                   if ".cast_rays(" in text and p.name != "test_layout.py")  # fmt: skip
+    users = sorted(
+        str(p.relative_to(ROOT))
+        for p, text in _sources()
+        if ".cast_rays(" in text and p.name != "test_layout.py"
+    )
     assert users == ["online/raycast/onesided.py"], users
 
 
 def test_no_work_directory_path_outside_workdir():
-    spelled = re.compile(r'"(objects|ingest|manifest\.json|workflow\.yaml|last_run\.json|\.lock|'
-                         r'source\.json|clean_report\.json|done\.json)"')  # fmt: skip
+    spelled = re.compile(
+        r'"(objects|ingest|manifest\.json|workflow\.yaml|last_run\.json|\.lock|'
+        r'source\.json|clean_report\.json|done\.json)"'
+    )
     hits = []
     for p, text in _sources():
         rel = str(p.relative_to(ROOT))
@@ -124,6 +132,9 @@ def test_no_work_directory_path_outside_workdir():
 
 
 def test_background_is_defined_once():
-    defs = [str(p.relative_to(ROOT)) for p, text in _sources()
-            if re.search(r"^BACKGROUND\s*=", text, re.M)]  # fmt: skip
+    defs = [
+        str(p.relative_to(ROOT))
+        for p, text in _sources()
+        if re.search(r"^BACKGROUND\s*=", text, re.M)
+    ]
     assert defs == ["online/ids.py"], defs

@@ -162,8 +162,13 @@ def _open(path: Path) -> ctypes.CDLL:
     """The library at ``path``, checked to be this kernel (RuntimeError naming it otherwise)."""
     try:
         lib = ctypes.CDLL(str(path))
-        for name in ("priorlib_hg_forward2", "priorlib_hg_backward2", "priorlib_hg_version",
-                     "priorlib_render_loss_forward", "priorlib_render_loss_backward"):  # fmt: skip
+        for name in (
+            "priorlib_hg_forward2",
+            "priorlib_hg_backward2",
+            "priorlib_hg_version",
+            "priorlib_render_loss_forward",
+            "priorlib_render_loss_backward",
+        ):
             getattr(lib, name)
     except (OSError, AttributeError) as exc:
         raise RuntimeError(

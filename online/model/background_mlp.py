@@ -55,8 +55,14 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["BackgroundMLP", "VmapBackgroundConfig", "count_parameters", "unidirections",
-           "vmap_bins", "vmap_loss"]  # fmt: skip
+__all__ = [
+    "BackgroundMLP",
+    "VmapBackgroundConfig",
+    "count_parameters",
+    "unidirections",
+    "vmap_bins",
+    "vmap_loss",
+]
 
 
 @dataclass
@@ -104,16 +110,28 @@ class VmapBackgroundConfig:
     def __post_init__(self) -> None:
         ints = (self.hidden, self.iters_per_frame, self.window, self.n_bins, self.n_unidir_funcs)
         if min(ints) < 1 or self.n_bins_cam2surface < 0 or self.rays < self.window:
-            raise ValueError(f"hidden, iters_per_frame, window, n_bins, n_unidir_funcs >= 1, "
-                             f"n_bins_cam2surface >= 0, rays >= window needed, got {ints}, "
-                             f"{self.n_bins_cam2surface}, {self.rays}")  # fmt: skip
+            raise ValueError(
+                f"hidden, iters_per_frame, window, n_bins, n_unidir_funcs >= 1, "
+                f"n_bins_cam2surface >= 0, rays >= window needed, got {ints}, "
+                f"{self.n_bins_cam2surface}, {self.rays}"
+            )
         if not 0 <= self.geometry_funcs < self.n_unidir_funcs:
-            raise ValueError(f"geometry_funcs must be in [0, n_unidir_funcs), got "
-                             f"{self.geometry_funcs} with n_unidir_funcs {self.n_unidir_funcs}")  # fmt: skip
-        if not (self.scale > 0 and self.lr > 0 and self.weight_decay >= 0 and
-                self.surface_eps > 0 and self.other_eps >= 0 and 0 < self.bound_extent <= 1):  # fmt: skip
-            raise ValueError("scale, lr, surface_eps > 0, weight_decay, other_eps >= 0 and "
-                             f"bound_extent in (0, 1] needed, got {self}")  # fmt: skip
+            raise ValueError(
+                f"geometry_funcs must be in [0, n_unidir_funcs), got "
+                f"{self.geometry_funcs} with n_unidir_funcs {self.n_unidir_funcs}"
+            )
+        if not (
+            self.scale > 0
+            and self.lr > 0
+            and self.weight_decay >= 0
+            and self.surface_eps > 0
+            and self.other_eps >= 0
+            and 0 < self.bound_extent <= 1
+        ):
+            raise ValueError(
+                "scale, lr, surface_eps > 0, weight_decay, other_eps >= 0 and "
+                f"bound_extent in (0, 1] needed, got {self}"
+            )
 
 
 def unidirections() -> np.ndarray:
@@ -155,8 +173,15 @@ class BackgroundMLP(nn.Module):
         n_color = 21 * (cfg.n_unidir_funcs - cfg.geometry_funcs)
         self.directions = nn.Parameter(torch.tensor(unidirections(), dtype=torch.float32))
         self.register_buffer("bands", 2.0 ** torch.arange(cfg.n_unidir_funcs + 1).float())
-        dims = {"fc1": (self.n_geometry, h), "fc2": (h, h), "fc3": (h + self.n_geometry, h),
-                "fc4": (h, h), "occ": (h, 1), "col1": (h + n_color, h), "col2": (h, 3)}  # fmt: skip
+        dims = {
+            "fc1": (self.n_geometry, h),
+            "fc2": (h, h),
+            "fc3": (h + self.n_geometry, h),
+            "fc4": (h, h),
+            "occ": (h, 1),
+            "col1": (h + n_color, h),
+            "col2": (h, 3),
+        }
         for name, (a, b) in dims.items():
             with torch.random.fork_rng(devices=[]):  # nn.Linear's own init: global RNG untouched
                 lin = nn.Linear(a, b)
@@ -212,8 +237,9 @@ class BackgroundMLP(nn.Module):
         loss."""
         c, dev = self.cfg, self.device
         if self.optimizer is None:
-            self.optimizer = torch.optim.AdamW(self.parameters(), lr=c.lr,
-                                               weight_decay=c.weight_decay)  # fmt: skip
+            self.optimizer = torch.optim.AdamW(
+                self.parameters(), lr=c.lr, weight_decay=c.weight_decay
+            )
         n_draw = c.iters_per_frame * c.window
         two = len(views) > 2  # vMAP: with more than 2 views, the two newest always
         ids = torch.randint(0, len(views), (n_draw - 2 * two,), generator=gen, device=dev).tolist()
@@ -264,8 +290,9 @@ def _stratified(lo: torch.Tensor, hi: torch.Tensor, n: int, gen: torch.Generator
     return lo[:, None] + (k + u) * ((hi - lo) / n)[:, None]
 
 
-def vmap_bins(depth: torch.Tensor, bg: torch.Tensor, cfg: VmapBackgroundConfig,
-              gen: torch.Generator) -> torch.Tensor:  # fmt: skip
+def vmap_bins(
+    depth: torch.Tensor, bg: torch.Tensor, cfg: VmapBackgroundConfig, gen: torch.Generator
+) -> torch.Tensor:
     """vMAP's z-depths along rays of measured depth (R,) (0 = none) and background flags (R,)
     (the module docstring). Returns (R, n_bins_cam2surface + n_bins), increasing per ray."""
     nc, nb, eps = cfg.n_bins_cam2surface, cfg.n_bins, cfg.surface_eps
@@ -280,16 +307,24 @@ def vmap_bins(depth: torch.Tensor, bg: torch.Tensor, cfg: VmapBackgroundConfig,
         zv = torch.empty(len(dv), nc + nb, device=depth.device)
         zv[:, :nc] = _stratified(zero[valid], dv - eps, nc, gen)
         b = bg[valid]
-        near = torch.empty(int(b.sum()), nb, device=depth.device).normal_(0.0, eps / 3,
-                                                                          generator=gen)  # fmt: skip
+        near = torch.empty(int(b.sum()), nb, device=depth.device).normal_(
+            0.0, eps / 3, generator=gen
+        )
         zv[b, nc:] = dv[b, None] + near.sort(-1).values.clamp(-eps, eps)
         zv[~b, nc:] = _stratified(dv[~b] - eps, dv[~b] + cfg.other_eps, nb, gen)
         z[valid] = zv
     return z
 
 
-def vmap_loss(occ: torch.Tensor, rgb: torch.Tensor, z: torch.Tensor, depth: torch.Tensor,
-              color: torch.Tensor, bg: torch.Tensor, cfg: VmapBackgroundConfig) -> torch.Tensor:  # fmt: skip
+def vmap_loss(
+    occ: torch.Tensor,
+    rgb: torch.Tensor,
+    z: torch.Tensor,
+    depth: torch.Tensor,
+    color: torch.Tensor,
+    bg: torch.Tensor,
+    cfg: VmapBackgroundConfig,
+) -> torch.Tensor:
     """vMAP's loss (module docstring) of occupancies (R, S) and colours (R, S, 3) at z (R, S),
     for rays with measured depth (R,), colour (R, 3) and background flags (R,). A term with no
     ray to average is 0 (as vMAP)."""

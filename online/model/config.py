@@ -70,20 +70,36 @@ class ModelConfig:
         margins, scales and biases."""
         import math
 
-        ints = ("n_levels", "n_features", "log2_table_size", "base_resolution", "hidden",
-                "occ_layers", "color_layers")  # fmt: skip
+        ints = (
+            "n_levels",
+            "n_features",
+            "log2_table_size",
+            "base_resolution",
+            "hidden",
+            "occ_layers",
+            "color_layers",
+        )
         for name in ints:
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int):
                 raise ValueError(f"{name} must be an integer, got {v!r}")
-        if not (1 <= self.n_levels <= 64 and 1 <= self.n_features <= 32
-                and 1 <= self.log2_table_size <= 24):  # fmt: skip
+        if not (
+            1 <= self.n_levels <= 64
+            and 1 <= self.n_features <= 32
+            and 1 <= self.log2_table_size <= 24
+        ):
             raise ValueError(
                 f"bad grid size: levels {self.n_levels} (1..64), features {self.n_features} "
                 f"(1..32), log2 table {self.log2_table_size} (1..24)"
             )
-        for name in ("per_level_scale", "box_margin", "box_min_pad", "occ_logit_scale",
-                     "occ_bias_init", "init_scale"):  # fmt: skip
+        for name in (
+            "per_level_scale",
+            "box_margin",
+            "box_min_pad",
+            "occ_logit_scale",
+            "occ_bias_init",
+            "init_scale",
+        ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"{name} must be a finite number, got {v!r}")
@@ -100,8 +116,9 @@ class ModelConfig:
                 f"finest grid scale base_resolution · per_level_scale^(n_levels − 1) = "
                 f"2^{finest:.1f} is beyond 2^20"
             )
-        if not (1 <= self.hidden <= 4096 and 0 <= self.occ_layers <= 32
-                and 0 <= self.color_layers <= 32):  # fmt: skip
+        if not (
+            1 <= self.hidden <= 4096 and 0 <= self.occ_layers <= 32 and 0 <= self.color_layers <= 32
+        ):
             raise ValueError(
                 f"bad MLP size: hidden {self.hidden} (1..4096), layers "
                 f"{self.occ_layers}/{self.color_layers} (0..32)"
@@ -188,8 +205,10 @@ class FitConfig:
         if not 0.0 < self.masked_fraction <= 1.0:
             raise ValueError(f"masked_fraction must be in (0, 1], got {self.masked_fraction}")
         if self.free_margin < 0 or self.n_synthetic < 1:
-            raise ValueError(f"need free_margin >= 0 and n_synthetic >= 1, got "
-                             f"{self.free_margin}, {self.n_synthetic}")  # fmt: skip
+            raise ValueError(
+                f"need free_margin >= 0 and n_synthetic >= 1, got "
+                f"{self.free_margin}, {self.n_synthetic}"
+            )
         if self.n_surface < 1 or self.n_near < 0 or self.n_free < 1:
             raise ValueError(
                 f"bad samples per ray: surface {self.n_surface}, near {self.n_near}, free {self.n_free}"

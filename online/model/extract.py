@@ -29,8 +29,13 @@ import torch
 __all__ = ["grid_layout", "occupancy_grid", "extract_mesh"]
 
 
-def grid_layout(lo: np.ndarray, hi: np.ndarray, voxel: float | None = None,
-                grid: int | None = None, max_side: int | None = None):  # fmt: skip
+def grid_layout(
+    lo: np.ndarray,
+    hi: np.ndarray,
+    voxel: float | None = None,
+    grid: int | None = None,
+    max_side: int | None = None,
+):
     """Points per axis n (3,) int and spacing (3,) float64 of the grid over [lo, hi] (3,)
     (the module docstring's formulas). Exactly one of ``voxel`` or ``grid``."""
     if (voxel is None) == (grid is None):
@@ -56,8 +61,14 @@ def grid_layout(lo: np.ndarray, hi: np.ndarray, voxel: float | None = None,
 
 
 @torch.no_grad()
-def occupancy_grid(model, voxel: float | None = None, grid: int | None = None, chunk: int = 262144,
-                   max_side: int | None = None, box=None):  # fmt: skip
+def occupancy_grid(
+    model,
+    voxel: float | None = None,
+    grid: int | None = None,
+    chunk: int = 262144,
+    max_side: int | None = None,
+    box=None,
+):
     """Occupancy of a single-object model on a regular grid over its box (or ``box`` =
     (lo (3,), hi (3,)) in the model's frame).
 

@@ -208,9 +208,15 @@ class ObjectModel(nn.Module):
             return [w[objs] for w in m.weights], [b[objs] for b in m.biases]
 
         logit, raw = mlp_heads(
-            x, n, self.layout, self.shape_grid[objs], self.app_grid[objs],
-            head(self.occ_mlp), head(self.color_mlp), self.cfg.color_uses_shape,
-        )  # fmt: skip
+            x,
+            n,
+            self.layout,
+            self.shape_grid[objs],
+            self.app_grid[objs],
+            head(self.occ_mlp),
+            head(self.color_mlp),
+            self.cfg.color_uses_shape,
+        )
         occ = torch.sigmoid(self.cfg.occ_logit_scale * logit[..., 0]) * inside
         return occ, (torch.sigmoid(raw) if n > 0 else None)
 
@@ -384,9 +390,7 @@ def encode(
     if backend == "torch":
         return encode_reference(x, params, layout)
     if backend == "cpu":
-
         return hashgrid_cpu.encode(x, params, layout)
     if backend == "cuda":
-
         return hashgrid_cuda.encode(x, params, layout)
     raise ValueError(f"unknown hash-grid backend {backend!r}; known: {', '.join(BACKENDS)}")

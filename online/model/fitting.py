@@ -31,9 +31,14 @@ from online.model.sampling import RayPool, free_segment, ray_box, surface_t, uni
 from online.views import ViewSet
 
 __all__ = [
-    "FitResult", "fit_object", "fit_objects", "split_views", "object_box", "resolve_device",
+    "FitResult",
+    "fit_object",
+    "fit_objects",
+    "split_views",
+    "object_box",
+    "resolve_device",
     "step_loss",
-]  # fmt: skip
+]
 
 
 @dataclass
@@ -147,8 +152,15 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
     if has_synth:
         a, b = Rm * Sm, n_col
         tgt = (_stack(synth, "color"), _stack(synth, "depth"), _stack(synth, "mask"))
-        parts.append(losses(occ[:, a:b].reshape(K, Rs, Ss), ts,
-                            col[:, a:b].reshape(K, Rs, Ss, 3), *tgt, cfg.var_eps))  # fmt: skip
+        parts.append(
+            losses(
+                occ[:, a:b].reshape(K, Rs, Ss),
+                ts,
+                col[:, a:b].reshape(K, Rs, Ss, 3),
+                *tgt,
+                cfg.var_eps,
+            )
+        )
     if has_free:
         zeros = occ.new_zeros((K, Ru))
         z3 = occ.new_zeros((K, Ru, 3))
@@ -269,8 +281,9 @@ def fit_objects(
             raise ValueError(f"init model stacks K={model.K}, got {len(views_list)} view sets")
     else:
         if boxes is not None and len(boxes) != len(views_list):
-            raise ValueError(f"one box per view set: got {len(boxes)} boxes for "
-                             f"{len(views_list)} view sets")  # fmt: skip
+            raise ValueError(
+                f"one box per view set: got {len(boxes)} boxes for {len(views_list)} view sets"
+            )
         bxs = boxes or [object_box(v, s[0], model_cfg) for v, s in zip(views_list, splits)]
         model = ObjectModel(
             model_cfg,

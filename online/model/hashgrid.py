@@ -157,12 +157,6 @@ def encode_reference(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) 
     return torch.cat(outs, dim=-1)
 
 
-
-
-
-
-
-
 def init_params(
     K: int, layout: GridLayout, scale: float, generator: torch.Generator | None = None
 ) -> torch.Tensor:

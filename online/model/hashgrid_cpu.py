@@ -50,16 +50,22 @@ def _layout_args(layout: GridLayout):
     return arr.args()
 
 
-
-
-
-
 def _call(name: str, x, a_in, b_in, a_out, b_out, nb: int, layout: GridLayout) -> None:
     K, N, _ = x.shape
     rc = getattr(_backend.load(), name)(
-        _backend.ptr(x), _backend.ptr(a_in), _backend.ptr(b_in), _backend.ptr(a_out), _backend.ptr(b_out), K, N, nb, layout.n_levels,
-        layout.n_features, *_layout_args(layout), _backend.threads(),
-    )  # fmt: skip
+        _backend.ptr(x),
+        _backend.ptr(a_in),
+        _backend.ptr(b_in),
+        _backend.ptr(a_out),
+        _backend.ptr(b_out),
+        K,
+        N,
+        nb,
+        layout.n_levels,
+        layout.n_features,
+        *_layout_args(layout),
+        _backend.threads(),
+    )
     if rc == -1:
         raise ValueError(f"fast CPU kernel supports 1, 2, 4 or 8 features, got {layout.n_features}")
     if rc != 0:
@@ -129,8 +135,6 @@ class _EncodePair(torch.autograd.Function):
         gb = torch.zeros((K, ctx.nb, nf)) if gb is None else gb
         da, db = backward_raw(x, ga.contiguous(), gb.contiguous(), ctx.nb, ctx.layout, ctx.pshape)
         return None, da, db, None, None
-
-
 
 
 def encode(x: torch.Tensor, params: torch.Tensor, layout: GridLayout) -> torch.Tensor:

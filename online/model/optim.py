@@ -45,8 +45,16 @@ class StackedAdamW:
             3.5e-4, 0.1).
     """
 
-    def __init__(self, model, states: list[ObjectOptState], lr_grid: float, lr_mlp: float,
-                 weight_decay: float, betas=(0.9, 0.999), eps: float = 1e-8):  # fmt: skip
+    def __init__(
+        self,
+        model,
+        states: list[ObjectOptState],
+        lr_grid: float,
+        lr_mlp: float,
+        weight_decay: float,
+        betas=(0.9, 0.999),
+        eps: float = 1e-8,
+    ):
         if len(states) != model.K:
             raise ValueError(f"need one state per object: K = {model.K}, got {len(states)}")
         self.model, self.wd, self.betas, self.eps = model, weight_decay, betas, eps
@@ -91,7 +99,9 @@ class StackedAdamW:
         """Each object's state, to keep while the stack is split (numpy copies)."""
         out = []
         for k in range(len(self.steps)):
-            mom = {n: (self.m[n][k].cpu().numpy().copy(), self.v[n][k].cpu().numpy().copy())
-                   for n, _ in self.params}  # fmt: skip
+            mom = {
+                n: (self.m[n][k].cpu().numpy().copy(), self.v[n][k].cpu().numpy().copy())
+                for n, _ in self.params
+            }
             out.append(ObjectOptState(int(self.steps[k]), mom))
         return out

@@ -55,9 +55,15 @@ class _RenderLoss(torch.autograd.Function):
         d_occ = torch.empty_like(occ)
         d_col = torch.empty_like(col) if col is not None else None
         _backend.load().priorlib_render_loss_backward(
-            *map(_p, (occ, t, col, C, D, M)), K * R, S, ctx.eps, *map(_p, gs), _p(d_occ),
-            _p(d_col), _backend.threads(),
-        )  # fmt: skip
+            *map(_p, (occ, t, col, C, D, M)),
+            K * R,
+            S,
+            ctx.eps,
+            *map(_p, gs),
+            _p(d_occ),
+            _p(d_col),
+            _backend.threads(),
+        )
         return d_occ, None, d_col, None, None, None, None
 
 

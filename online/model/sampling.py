@@ -22,8 +22,7 @@ from online.camera import box_image_rect
 from online.shapes import check_shape
 from online.views import ViewSet
 
-__all__ = ["ray_box", "ray_box_np", "uniform_t", "surface_t", "free_segment", "RayBatch",
-           "RayPool"]  # fmt: skip
+__all__ = ["ray_box", "ray_box_np", "uniform_t", "surface_t", "free_segment", "RayBatch", "RayPool"]
 
 
 def ray_box(
@@ -156,8 +155,14 @@ class RayPool:
     (metres) or None.
     """
 
-    def __init__(self, views: ViewSet, box_min: np.ndarray, box_max: np.ndarray, indices=None,
-                 free_margin: float | None = None):  # fmt: skip
+    def __init__(
+        self,
+        views: ViewSet,
+        box_min: np.ndarray,
+        box_max: np.ndarray,
+        indices=None,
+        free_margin: float | None = None,
+    ):
         idx = np.arange(views.n_views) if indices is None else np.asarray(indices, dtype=np.int64)
         H, W = views.hw
         self.H, self.W = H, W
@@ -204,8 +209,9 @@ class RayPool:
         x0, y0, x1, y1 = box_image_rect(box_min, box_max, K, T, W, H)
         if x1 < x0 or y1 < y0:
             return np.zeros(0, np.int64), np.zeros(0)
-        hit, t0 = _rect_hits(self.t[j], self.R[j] @ self.Kinv[j], (x0, y0, x1, y1), box_min,
-                             box_max)  # fmt: skip
+        hit, t0 = _rect_hits(
+            self.t[j], self.R[j] @ self.Kinv[j], (x0, y0, x1, y1), box_min, box_max
+        )
         yy, xx = np.nonzero(hit & ~mask[y0 : y1 + 1, x0 : x1 + 1])
         return (yy + y0).astype(np.int64) * W + (xx + x0), t0[yy, xx]
 
@@ -254,6 +260,10 @@ class RayPool:
         f32 = dict(dtype=torch.float32, device=device)
         j = rng.integers(0, self.n_free, n)
         o, d = self._rays(self.free_view[j], self.free_pix[j])
-        return RayBatch(torch.as_tensor(o, **f32), torch.as_tensor(d, **f32),
-                        torch.zeros((n, 3), **f32), torch.as_tensor(self.free_depth[j], **f32),
-                        torch.zeros(n, **f32))  # fmt: skip
+        return RayBatch(
+            torch.as_tensor(o, **f32),
+            torch.as_tensor(d, **f32),
+            torch.zeros((n, 3), **f32),
+            torch.as_tensor(self.free_depth[j], **f32),
+            torch.zeros(n, **f32),
+        )

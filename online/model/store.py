@@ -23,8 +23,16 @@ from online.configs import from_dict, to_dict
 from online.errors import InputError
 from online.model.config import ModelConfig
 
-__all__ = ["MODEL_SCHEMA", "save_model", "load_state", "model_from_state", "load_model",
-           "model_config_of", "state_shapes", "check_state_shapes"]  # fmt: skip
+__all__ = [
+    "MODEL_SCHEMA",
+    "save_model",
+    "load_state",
+    "model_from_state",
+    "load_model",
+    "model_config_of",
+    "state_shapes",
+    "check_state_shapes",
+]
 
 MODEL_SCHEMA = "priorlib.model/1"
 
@@ -58,11 +66,15 @@ def state_shapes(cfg) -> dict[str, tuple[int, ...]]:
 
     layout = GridLayout.from_config(cfg)
     nf = layout.n_output
-    out: dict[str, tuple[int, ...]] = {"shape_grid": (layout.n_params,),
-                                       "app_grid": (layout.n_params,)}  # fmt: skip
+    out: dict[str, tuple[int, ...]] = {
+        "shape_grid": (layout.n_params,),
+        "app_grid": (layout.n_params,),
+    }
     cin = nf * (2 if cfg.color_uses_shape else 1)
-    for name, dims in (("occ_mlp", [nf] + [cfg.hidden] * cfg.occ_layers + [1]),
-                       ("color_mlp", [cin] + [cfg.hidden] * cfg.color_layers + [3])):  # fmt: skip
+    for name, dims in (
+        ("occ_mlp", [nf] + [cfg.hidden] * cfg.occ_layers + [1]),
+        ("color_mlp", [cin] + [cfg.hidden] * cfg.color_layers + [3]),
+    ):
         for i, (a, b) in enumerate(zip(dims[:-1], dims[1:])):
             out[f"{name}.weights.{i}"] = (a, b)
             out[f"{name}.biases.{i}"] = (1, b)
@@ -75,19 +87,21 @@ def check_state_shapes(shapes: dict[str, tuple[int, ...]], cfg) -> None:
     want = state_shapes(cfg)
     missing, extra = sorted(set(want) - set(shapes)), sorted(set(shapes) - set(want))
     if missing or extra:
-        raise ValueError(f"stored tensors do not match model_config: missing {missing[:4]}, "
-                         f"unexpected {extra[:4]}")  # fmt: skip
+        raise ValueError(
+            f"stored tensors do not match model_config: missing {missing[:4]}, "
+            f"unexpected {extra[:4]}"
+        )
     for name, shape in want.items():
         if tuple(shapes[name]) != shape:
-            raise ValueError(f"{name}: model_config gives shape {shape}, stored "
-                             f"{tuple(shapes[name])}")  # fmt: skip
+            raise ValueError(
+                f"{name}: model_config gives shape {shape}, stored {tuple(shapes[name])}"
+            )
 
 
 def save_model(path: str | Path, model, meta: dict | None = None) -> None:
     """Write a single-object model (K = 1) and ``meta`` (JSON-able; e.g. ``views`` poses/K)
     to ``path`` atomically."""
     from safetensors.numpy import save
-
 
     if model.K != 1:
         raise ValueError(f"save_model stores one object, got a stack of K={model.K}")
@@ -120,8 +134,9 @@ def load_state(path: str | Path) -> tuple[dict[str, np.ndarray], dict]:
                 raise InputError(path, "safetensors file has no priorlib metadata")
             meta = _meta(path, raw)
             try:  # the shapes against the config before any tensor is read
-                check_state_shapes({k: tuple(f.get_slice(k).get_shape()) for k in f.keys()},
-                                   model_config_of(meta))  # fmt: skip
+                check_state_shapes(
+                    {k: tuple(f.get_slice(k).get_shape()) for k in f.keys()}, model_config_of(meta)
+                )
             except ValueError as exc:
                 raise InputError(path, f"model does not match its config ({exc})") from exc
             tensors = {k: f.get_tensor(k) for k in f.keys()}

@@ -40,9 +40,18 @@ def _points(old: ObjectModel, surface: np.ndarray, n: int, sigma: float, gen: to
     return pts[None].to(old.device)
 
 
-def transfer_model(old: ObjectModel, new: ObjectModel, surface: np.ndarray, steps: int = 100,
-                   n_points: int = 8192, sigma: float = 0.05 / 3, lr_grid: float = 5e-3,
-                   lr_mlp: float = 3.5e-4, weight_decay: float = 0.1, seed: int = 0) -> float:  # fmt: skip
+def transfer_model(
+    old: ObjectModel,
+    new: ObjectModel,
+    surface: np.ndarray,
+    steps: int = 100,
+    n_points: int = 8192,
+    sigma: float = 0.05 / 3,
+    lr_grid: float = 5e-3,
+    lr_mlp: float = 3.5e-4,
+    weight_decay: float = 0.1,
+    seed: int = 0,
+) -> float:
     """Distil single-object model ``old`` into ``new`` (module docstring), in place.
 
     Args: surface (S, 3) observed surface points (world); the learning rates and weight decay

@@ -43,8 +43,9 @@ def ellipsoid_views(center, radii, n_views: int = 40, size: int = 256, seed: int
     return ViewSet(color, depth, mask, np.repeat(K[None], n_views, 0), T)
 
 
-def ellipsoid_frame(ellipsoids, K: np.ndarray, T_world_cam: np.ndarray, width: int,
-                    height: int) -> Frame:  # fmt: skip
+def ellipsoid_frame(
+    ellipsoids, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int
+) -> Frame:
     """One mapping frame of several ellipsoids [(centre, radii), ...]: the nearest hit per
     pixel; instance id k + 1 for ellipsoid k (0 = nothing)."""
     o, d = camera_rays(K, T_world_cam, width, height)
@@ -56,6 +57,10 @@ def ellipsoid_frame(ellipsoids, K: np.ndarray, T_world_cam: np.ndarray, width: i
     color[hit] = pattern_colors(o[hit] + t[hit, None] * d[hit])
     depth = np.where(hit, t, 0.0).astype(np.float32)
     inst = np.where(hit, k + 1, 0)
-    return Frame(color.reshape(height, width, 3), depth.reshape(height, width),
-                 inst.reshape(height, width), np.asarray(K, np.float64),
-                 np.asarray(T_world_cam, np.float64))  # fmt: skip
+    return Frame(
+        color.reshape(height, width, 3),
+        depth.reshape(height, width),
+        inst.reshape(height, width),
+        np.asarray(K, np.float64),
+        np.asarray(T_world_cam, np.float64),
+    )

@@ -16,7 +16,14 @@ from online.sequences.frame import Frame
 from online.shapes import check_shape
 from online.views import ViewSet
 
-__all__ = ["pattern_colors", "sphere_poses", "raycast_views", "render_mesh", "SceneRenderer", "scene_frames"]
+__all__ = [
+    "pattern_colors",
+    "sphere_poses",
+    "raycast_views",
+    "render_mesh",
+    "SceneRenderer",
+    "scene_frames",
+]
 
 
 def pattern_colors(points: np.ndarray, period: float = 0.05) -> np.ndarray:
@@ -140,12 +147,18 @@ class SceneRenderer:
         color[hit] = _interpolate(self.tri_col[prim[hit]], uv[hit])
         depth = np.where(hit, t, 0.0).astype(np.float32)
         inst = np.where(hit, self.owner[np.maximum(prim, 0)], 0)
-        return Frame(color.reshape(height, width, 3), depth.reshape(height, width),
-                     inst.reshape(height, width), np.asarray(K, np.float64), T)  # fmt: skip
+        return Frame(
+            color.reshape(height, width, 3),
+            depth.reshape(height, width),
+            inst.reshape(height, width),
+            np.asarray(K, np.float64),
+            T,
+        )
 
 
-def scene_frames(meshes, K: np.ndarray, poses: np.ndarray, width: int, height: int,
-                 colors=None) -> list[Frame]:  # fmt: skip
+def scene_frames(
+    meshes, K: np.ndarray, poses: np.ndarray, width: int, height: int, colors=None
+) -> list[Frame]:
     """:meth:`SceneRenderer.frame` for each of poses (N, 4, 4) ``T_world_cam``."""
     check_shape(poses, ("N", 4, 4), "poses")
     scene = SceneRenderer(meshes, colors)

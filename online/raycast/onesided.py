@@ -40,8 +40,14 @@ class OneSidedCaster:
         max_passes: casts per ray at most (:data:`MAX_PASSES`).
     """
 
-    def __init__(self, vertices: np.ndarray, faces: np.ndarray, center: np.ndarray | None = None,
-                 threads: int = 0, max_passes: int = MAX_PASSES):  # fmt: skip
+    def __init__(
+        self,
+        vertices: np.ndarray,
+        faces: np.ndarray,
+        center: np.ndarray | None = None,
+        threads: int = 0,
+        max_passes: int = MAX_PASSES,
+    ):
         import open3d as o3d
 
         v = check_shape(np.asarray(vertices, np.float64), ("V", 3), "vertices")
@@ -60,8 +66,9 @@ class OneSidedCaster:
         v0, v1, v2 = (local[self.faces[:, k]] for k in range(3))
         self.face_normals = np.cross(v1 - v0, v2 - v0).astype(np.float32)  # (F, 3)
         self.scene = o3d.t.geometry.RaycastingScene(nthreads=self.threads)
-        self.scene.add_triangles(o3d.core.Tensor(local.astype(np.float32)),
-                                 o3d.core.Tensor(self.faces.astype(np.uint32)))  # fmt: skip
+        self.scene.add_triangles(
+            o3d.core.Tensor(local.astype(np.float32)), o3d.core.Tensor(self.faces.astype(np.uint32))
+        )
         self._o3d = o3d
         self.n_rays = 0
         self.cast_seconds = 0.0

@@ -17,8 +17,20 @@ VMAP_BACKGROUND_CLASS_IDS = (5, 12, 30, 31, 40, 60, 92, 93, 95, 97, 98, 79)
 """Replica class ids vMAP treats as background (walls, floor, ceiling, ...)."""
 
 
-VMAP_BACKGROUND_CLASS_NAMES = ("beam", "blinds", "curtain", "ceiling", "floor", "pillar", "vent",
-                               "wall", "wall-plug", "window", "rug", "switch")  # fmt: skip
+VMAP_BACKGROUND_CLASS_NAMES = (
+    "beam",
+    "blinds",
+    "curtain",
+    "ceiling",
+    "floor",
+    "pillar",
+    "vent",
+    "wall",
+    "wall-plug",
+    "window",
+    "rug",
+    "switch",
+)
 """The names of :data:`VMAP_BACKGROUND_CLASS_IDS` in Replica's class table (vMAP's comment in
 its ``dataset.py``), to find them in a scene whose class numbering differs."""
 
@@ -93,13 +105,19 @@ class SequenceReader:
         H, W = shape
         cx, cy = float(self.K[0, 2]), float(self.K[1, 2])
         if self.K_source == "replica-default" and (W, H) != (1200, 680):
-            raise InputError(path, f"images are {W}×{H}, but the sequence gives no camera "
-                             "(no camera.json) and Replica's default is 1200×680: give the "
-                             "camera with --intrinsics FX FY CX CY")  # fmt: skip
+            raise InputError(
+                path,
+                f"images are {W}×{H}, but the sequence gives no camera "
+                "(no camera.json) and Replica's default is 1200×680: give the "
+                "camera with --intrinsics FX FY CX CY",
+            )
         if not (0 < cx < W and 0 < cy < H):
-            raise InputError(path, f"images are {W}×{H}, but the camera ({self.K_source}) has "
-                             f"its principal point at ({cx:g}, {cy:g}), outside them: these "
-                             "intrinsics are not these images' (--intrinsics FX FY CX CY)")  # fmt: skip
+            raise InputError(
+                path,
+                f"images are {W}×{H}, but the camera ({self.K_source}) has "
+                f"its principal point at ({cx:g}, {cy:g}), outside them: these "
+                "intrinsics are not these images' (--intrinsics FX FY CX CY)",
+            )
         self._fitted = shape
 
 
@@ -136,8 +154,11 @@ def read_trajectory(path: Path) -> np.ndarray:
     if rows.shape[1] == 4 and len(rows) % 4 == 0:
         rows = rows.reshape(-1, 16)
     if not shape_matches(rows.shape, ("N", 16)):
-        raise InputError(path, "each line must hold 16 numbers (a 4×4 matrix) or 4 (a row of "
-                         f"one; lines a multiple of 4), got {rows.shape[1]} × {len(rows)} lines")  # fmt: skip
+        raise InputError(
+            path,
+            "each line must hold 16 numbers (a 4×4 matrix) or 4 (a row of "
+            f"one; lines a multiple of 4), got {rows.shape[1]} × {len(rows)} lines",
+        )
     bad = np.flatnonzero(~np.isfinite(rows).all(1))
     if len(bad):
         raise InputError(path, f"pose {bad[0]} holds a non-finite number")
@@ -164,8 +185,11 @@ def read_image(path: Path, dtypes, ndim: int) -> np.ndarray:
     if ndim == 3 and a.ndim == 3 and a.shape[2] == 4:
         a = a[..., :3]
     if not shape_matches(a.shape, ("H", "W", "C")[:ndim]) or a.dtype not in dtypes:
-        raise InputError(path, f"expected a {ndim}-D image of {[np.dtype(d).name for d in dtypes]}, "
-                         f"got shape {a.shape}, {a.dtype}")  # fmt: skip
+        raise InputError(
+            path,
+            f"expected a {ndim}-D image of {[np.dtype(d).name for d in dtypes]}, "
+            f"got shape {a.shape}, {a.dtype}",
+        )
     return a
 
 

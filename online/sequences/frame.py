@@ -55,12 +55,20 @@ def eroded(frame: Frame, pixels: int, ignore_ids=(0,)) -> Frame:
     pixels: the frame itself)."""
     if pixels <= 0:
         return frame
-    return replace(frame, depth=erode_object_depth(frame.depth, frame.instances, pixels, ignore_ids))
+    return replace(
+        frame, depth=erode_object_depth(frame.depth, frame.instances, pixels, ignore_ids)
+    )
 
 
-def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float = 1.5,
-                        bins: int = 15, depth_range: tuple[float, float] = (0.0, 6.0),
-                        min_share: float = 0.05, ignore_ids=(0,)) -> np.ndarray:  # fmt: skip
+def filter_object_depth(
+    depth: np.ndarray,
+    instances: np.ndarray,
+    alpha: float = 1.5,
+    bins: int = 15,
+    depth_range: tuple[float, float] = (0.0, 6.0),
+    min_share: float = 0.05,
+    ignore_ids=(0,),
+) -> np.ndarray:
     """The paper's depth outlier removal for real sequences (ScanNet, §3.3), per object k:
 
     1. drop depths outside [m_k − α s_k, m_k + α s_k] (mean, std of the mask's depths; α = 1.5);
@@ -94,8 +102,9 @@ def filter_object_depth(depth: np.ndarray, instances: np.ndarray, alpha: float =
     return out
 
 
-def erode_object_depth(depth: np.ndarray, instances: np.ndarray, pixels: int,
-                       ignore_ids=(0,)) -> np.ndarray:  # fmt: skip
+def erode_object_depth(
+    depth: np.ndarray, instances: np.ndarray, pixels: int, ignore_ids=(0,)
+) -> np.ndarray:
     """The paper's mask erosion for real sequences (§3.3, "erode object masks by few pixels"):
     depths of object pixels within ``pixels`` (Chebyshev distance) of a pixel of another id are
     dropped (set to 0). Ids and ignored pixels are kept, so the dropped band is neither object

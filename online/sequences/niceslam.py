@@ -39,10 +39,13 @@ def is_niceslam_replica(root: str | Path) -> bool:
 
 def no_masks_error(root: str | Path) -> InputError:
     """The refusal for mapping a NICE-SLAM folder as it is (no instance masks)."""
-    return InputError(root, "NICE-SLAM's Replica layout (results/frame*.jpg, depth*.png at "
-                      "6553.5 per metre, traj.txt) has no instance masks: convert it with "
-                      "'priorlib import-niceslam ROOT --instances-from SCENE -o SEQ' (masks "
-                      "rendered from the Replica scene's semantic mesh) and map SEQ")  # fmt: skip
+    return InputError(
+        root,
+        "NICE-SLAM's Replica layout (results/frame*.jpg, depth*.png at "
+        "6553.5 per metre, traj.txt) has no instance masks: convert it with "
+        "'priorlib import-niceslam ROOT --instances-from SCENE -o SEQ' (masks "
+        "rendered from the Replica scene's semantic mesh) and map SEQ",
+    )
 
 
 class NiceSlamReplica:

@@ -58,8 +58,13 @@ class VmapReplicaSequence(SequenceReader):
     max_depth (metres).
     """
 
-    def __init__(self, root: str | Path, K: np.ndarray | None = None,
-                 background_class_ids=None, max_depth: float = MAX_DEPTH):  # fmt: skip
+    def __init__(
+        self,
+        root: str | Path,
+        K: np.ndarray | None = None,
+        background_class_ids=None,
+        max_depth: float = MAX_DEPTH,
+    ):
         self.root = Path(root)
         traj = self.root / "traj_w_c.txt"
         if not traj.is_file():
@@ -98,17 +103,30 @@ class VmapReplicaSequence(SequenceReader):
         inst_path = self.root / "semantic_instance" / f"semantic_instance_{i}.png"
         inst = read_image(inst_path, (np.uint16, np.uint8, np.int32), 2).astype(np.int64)
         if not color.shape[:2] == depth.shape == inst.shape:
-            odd = (f"depth/depth_{i}.png" if color.shape[:2] == inst.shape else
-                   f"rgb/rgb_{i}.png" if depth.shape == inst.shape else str(inst_path))  # fmt: skip
-            raise InputError(self.root / odd, f"frame {i}: image sizes differ: colour "
-                             f"{color.shape[:2]}, depth {depth.shape}, instances {inst.shape}")  # fmt: skip
+            odd = (
+                f"depth/depth_{i}.png"
+                if color.shape[:2] == inst.shape
+                else f"rgb/rgb_{i}.png"
+                if depth.shape == inst.shape
+                else str(inst_path)
+            )
+            raise InputError(
+                self.root / odd,
+                f"frame {i}: image sizes differ: colour "
+                f"{color.shape[:2]}, depth {depth.shape}, instances {inst.shape}",
+            )
         self._fit_camera(self.depth_path(i), depth.shape)
         cls_path = self.root / "semantic_class" / f"semantic_class_{i}.png"
         if self.background and cls_path.is_file():
             cls = read_image(cls_path, (np.uint8, np.uint16, np.int32), 2)
             inst[np.isin(cls, list(self.background))] = 0
-        return Frame(color.astype(np.float32) / 255.0, self._metres(depth), inst, self.K.copy(),
-                     self.poses[i].copy())  # fmt: skip
+        return Frame(
+            color.astype(np.float32) / 255.0,
+            self._metres(depth),
+            inst,
+            self.K.copy(),
+            self.poses[i].copy(),
+        )
 
     def depth_frame(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(depth (H, W) metres, K, T_world_cam) of frame i, reading only its depth image (for
@@ -127,10 +145,6 @@ class VmapReplicaSequence(SequenceReader):
         return d
 
 
-
-
-
-
 def background_classes_by_name(info: Path) -> tuple[int, ...]:
     """The class ids of a Replica class table (``info_semantic.json``: ``classes[]`` with
     ``id``, ``name``) whose names are vMAP's background classes
@@ -143,8 +157,6 @@ def background_classes_by_name(info: Path) -> tuple[int, ...]:
     except (ValueError, KeyError, TypeError) as exc:
         raise InputError(info, f"needs 'classes' with 'id' and 'name' ({exc})") from exc
     return tuple(sorted(i for i, n in table.items() if n in VMAP_BACKGROUND_CLASS_NAMES))
-
-
 
 
 def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None) -> None:
@@ -163,7 +175,9 @@ def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None)
         poses, K0 = [], None
         for i, f in enumerate(frames):
             if not isinstance(f, Frame):
-                raise TypeError(f"frame {i}: need an online.sequences.Frame, got {type(f).__name__}")
+                raise TypeError(
+                    f"frame {i}: need an online.sequences.Frame, got {type(f).__name__}"
+                )
             color, depth, inst, K, T = f.color, f.depth, f.instances, f.K, f.T_world_cam
             check_frame_shapes(i, color, depth, inst, K, T)
             K0 = np.asarray(K, np.float64) if K0 is None else K0
@@ -172,10 +186,12 @@ def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None)
             mm = np.clip(np.round(np.asarray(depth) * 1000), 0, 65535).astype(np.uint16)
             Image.fromarray(mm).save(tmp / "depth" / f"depth_{i}.png")
             Image.fromarray(np.asarray(inst).astype(np.uint16)).save(
-                tmp / "semantic_instance" / f"semantic_instance_{i}.png")  # fmt: skip
+                tmp / "semantic_instance" / f"semantic_instance_{i}.png"
+            )
             if classes is not None:
                 Image.fromarray(np.asarray(classes[i]).astype(np.uint8)).save(
-                    tmp / "semantic_class" / f"semantic_class_{i}.png")  # fmt: skip
+                    tmp / "semantic_class" / f"semantic_class_{i}.png"
+                )
             poses.append(np.asarray(T, np.float64).reshape(-1))
         np.savetxt(tmp / "traj_w_c.txt", np.array(poses), fmt="%.9g")
         if K0 is not None:
@@ -183,13 +199,3 @@ def write_vmap_replica(root: str | Path, frames, classes=None, class_table=None)
         if class_table is not None:
             table = [{"id": int(c["id"]), "name": str(c["name"])} for c in class_table]
             (tmp / "info_semantic.json").write_text(json.dumps({"classes": table}))
-
-
-
-
-
-
-
-
-
-

@@ -39,9 +39,14 @@ class ScanNetSequence(SequenceReader):
     frame's depth (after the background labels).
     """
 
-    def __init__(self, root: str | Path, filter_depth: bool = True, edge: int = 10,
-                 max_depth: float = 6.0,
-                 background_labels=VMAP_SCANNET_BACKGROUND_LABELS):  # fmt: skip
+    def __init__(
+        self,
+        root: str | Path,
+        filter_depth: bool = True,
+        edge: int = 10,
+        max_depth: float = 6.0,
+        background_labels=VMAP_SCANNET_BACKGROUND_LABELS,
+    ):
         self.root = Path(root)
         kpath = self.root / "intrinsic" / "intrinsic_depth.txt"
         if not kpath.is_file():
@@ -77,8 +82,10 @@ class ScanNetSequence(SequenceReader):
                 self.ids.append(int(p.stem))
                 self.poses.append(T)
         if not self.poses:
-            raise InputError(self.root / "pose", f"none of its {len(names)} poses is finite "
-                             "(ScanNet marks lost tracking with -inf)")  # fmt: skip
+            raise InputError(
+                self.root / "pose",
+                f"none of its {len(names)} poses is finite (ScanNet marks lost tracking with -inf)",
+            )
         self.filter_depth = filter_depth
 
     def _depth(self, n: int) -> np.ndarray:
@@ -128,8 +135,7 @@ class ScanNetSequence(SequenceReader):
             inst[np.isin(lab, self.background_labels)] = 0
         if self.filter_depth:
             d = filter_object_depth(d, inst)
-        return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(),
-                     self.poses[i].copy())  # fmt: skip
+        return Frame(color.astype(np.float32) / 255.0, d, inst, self.K.copy(), self.poses[i].copy())
 
     def depth_frame(self, i: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(depth (H, W) metres, K, T_world_cam) of frame i (filtered as :meth:`__getitem__`;

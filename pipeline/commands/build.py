@@ -26,23 +26,57 @@ from pipeline.engine.workflow import load_workflow
 
 def _common(p: argparse.ArgumentParser, src: bool) -> None:
     if src:
-        p.add_argument("src", type=Path, help="Replica scene folder, folder of mesh files, or a "
-                       "recorded sequence folder (vMAP Replica layout or ScanNet export)")  # fmt: skip
+        p.add_argument(
+            "src",
+            type=Path,
+            help="Replica scene folder, folder of mesh files, or a "
+            "recorded sequence folder (vMAP Replica layout or ScanNet export)",
+        )
         g = p.add_argument_group("sequence source (as priorlib-map reads it)")
-        g.add_argument("--layout", choices=["auto", "replica", "scannet"], default=None,
-                       help="sequence layout (auto: a sequence when traj_w_c.txt or "
-                       "intrinsic/intrinsic_depth.txt exists)")  # fmt: skip
-        g.add_argument("--intrinsics", type=float, nargs=4, default=None,
-                       metavar=("FX", "FY", "CX", "CY"), help="camera intrinsics (default: "
-                       "camera.json, else Replica's 600 600 599.5 339.5)")  # fmt: skip
-        g.add_argument("--erode", type=int, default=None, metavar="PX",
-                       help="drop object depths within PX pixels of another id (0 = off)")  # fmt: skip
-        g.add_argument("--ignore", type=int, nargs="*", default=None, metavar="ID",
-                       help="instance ids that are not objects (default: 0)")  # fmt: skip
-    p.add_argument("--workflow", type=Path, default=None,
-                   help="workflow YAML, or a shipped one by name: demo, paper, slurm")  # fmt: skip
-    p.add_argument("--object", action="append", dest="objects", metavar="ID", type=canonical_id,
-                   help="only this object: obj_0004 or its instance number 4 (repeatable)")  # fmt: skip
+        g.add_argument(
+            "--layout",
+            choices=["auto", "replica", "scannet"],
+            default=None,
+            help="sequence layout (auto: a sequence when traj_w_c.txt or "
+            "intrinsic/intrinsic_depth.txt exists)",
+        )
+        g.add_argument(
+            "--intrinsics",
+            type=float,
+            nargs=4,
+            default=None,
+            metavar=("FX", "FY", "CX", "CY"),
+            help="camera intrinsics (default: camera.json, else Replica's 600 600 599.5 339.5)",
+        )
+        g.add_argument(
+            "--erode",
+            type=int,
+            default=None,
+            metavar="PX",
+            help="drop object depths within PX pixels of another id (0 = off)",
+        )
+        g.add_argument(
+            "--ignore",
+            type=int,
+            nargs="*",
+            default=None,
+            metavar="ID",
+            help="instance ids that are not objects (default: 0)",
+        )
+    p.add_argument(
+        "--workflow",
+        type=Path,
+        default=None,
+        help="workflow YAML, or a shipped one by name: demo, paper, slurm",
+    )
+    p.add_argument(
+        "--object",
+        action="append",
+        dest="objects",
+        metavar="ID",
+        type=canonical_id,
+        help="only this object: obj_0004 or its instance number 4 (repeatable)",
+    )
     p.add_argument("--executor", choices=["local", "dask"], default=None)
     p.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786)")
     p.add_argument("--workers", type=int, default=None, help="worker processes (0 = one per core)")
@@ -66,12 +100,18 @@ def _workflow(args, workdir: Path | None):
     else:
         wf = load_workflow(args.workflow)
     try:  # the configs check their values (ValueError) as a workflow file's are
-        wf.execution = replace(wf.execution, executor=args.executor, scheduler=args.scheduler,
-                               workers=args.workers)  # fmt: skip
+        wf.execution = replace(
+            wf.execution, executor=args.executor, scheduler=args.scheduler, workers=args.workers
+        )
         if hasattr(args, "layout"):  # commands that take a source
             ign = None if args.ignore is None else sorted({0, *args.ignore})
-            seq = replace(wf.ingest.sequence, layout=args.layout, erode=args.erode,
-                          intrinsics=args.intrinsics, ignore_ids=ign)  # fmt: skip
+            seq = replace(
+                wf.ingest.sequence,
+                layout=args.layout,
+                erode=args.erode,
+                intrinsics=args.intrinsics,
+                ignore_ids=ign,
+            )
             wf.ingest = replace(wf.ingest, sequence=seq)
         for name, cfg in wf.stages.items():
             st = registry.stage(name)
@@ -95,8 +135,10 @@ def _check_outputs(workdir: Path, library: Path | None) -> None:
 def _finish(result) -> int:
     failed = result.failed
     for e in failed:
-        print(f"priorlib: error: {e['object']} ({e['stage']}): {e['message'].splitlines()[0]}",
-              file=sys.stderr)  # fmt: skip
+        print(
+            f"priorlib: error: {e['object']} ({e['stage']}): {e['message'].splitlines()[0]}",
+            file=sys.stderr,
+        )
     if not failed:
         return 0
     return 2 if all(e.get("error") == "input" for e in failed) else 1
@@ -112,8 +154,9 @@ def cmd_stage(args) -> int:
     wf = _workflow(args, workdir)
     lib = getattr(args, "library", None)
     _check_outputs(workdir, lib)
-    result = run(src, workdir, wf, upto=args.stage, only=args.objects, library=lib,
-                 progress=not args.quiet)  # fmt: skip
+    result = run(
+        src, workdir, wf, upto=args.stage, only=args.objects, library=lib, progress=not args.quiet
+    )
     return _finish(result)
 
 
@@ -125,8 +168,9 @@ def cmd_build(args) -> int:
     workdir = args.workdir or WorkDir.for_library(lib).root
     wf = _workflow(args, workdir)
     _check_outputs(workdir, lib)
-    result = run(args.src, workdir, wf, upto=None, only=args.objects, library=lib,
-                 progress=not args.quiet)  # fmt: skip
+    result = run(
+        args.src, workdir, wf, upto=None, only=args.objects, library=lib, progress=not args.quiet
+    )
     code = _finish(result)
     if code == 0 and result.library:
         _say_skipped_embeddings(Path(workdir))
@@ -141,8 +185,11 @@ def _say_skipped_embeddings(workdir: Path) -> None:
     summary = (read_done(WorkDir(workdir).global_stage("index")) or {}).get("summary") or {}
     if summary.get("embeddings") is False and summary.get("objects"):
         why = summary.get("no_embeddings_reason") or "no CLIP weights"
-        print(f"priorlib: warning: embed skipped (no weights), the library has no embeddings "
-              f"(retrieval refused): {why}", file=sys.stderr)  # fmt: skip
+        print(
+            f"priorlib: warning: embed skipped (no weights), the library has no embeddings "
+            f"(retrieval refused): {why}",
+            file=sys.stderr,
+        )
 
 
 def cmd_status(args) -> int:

@@ -122,8 +122,10 @@ def export_onnx(
 
 
 def _differs(digest: str, want: dict) -> str:
-    return (f"checkpoint sha256 {digest[:16]}… differs from the one the library was embedded "
-            f"with ({want['sha256'][:16]}…): its embeddings would not match this encoder")  # fmt: skip
+    return (
+        f"checkpoint sha256 {digest[:16]}… differs from the one the library was embedded "
+        f"with ({want['sha256'][:16]}…): its embeddings would not match this encoder"
+    )
 
 
 def _check_library_weights(args, want: dict) -> bool:
@@ -143,8 +145,11 @@ def _check_library_weights(args, want: dict) -> bool:
                 raise InputError(path, _differs(got, want))
         return False
     if origin == "file":
-        raise InputError(args.library, "was embedded with a local checkpoint (sha256 "
-                         f"{digest[:16]}…): give that file with --clip-weights PATH")  # fmt: skip
+        raise InputError(
+            args.library,
+            "was embedded with a local checkpoint (sha256 "
+            f"{digest[:16]}…): give that file with --clip-weights PATH",
+        )
     return origin != "cache"  # weights found in the cache are looked for there, not downloaded
 
 
@@ -161,8 +166,12 @@ def register(subparsers) -> None:
     p.add_argument("--clip-pretrained", help="pretrained tag (default: the model's)")
     p.add_argument("--clip-weights", help="local OpenCLIP checkpoint file")
     p.add_argument("--batch", type=int, default=None, help="fixed batch size (default: dynamic)")
-    p.add_argument("--external-data", choices=("auto", "always", "never"), default="auto",
-                   help="weights in OUTPUT.data beside the .onnx (auto: when they are large)")  # fmt: skip
+    p.add_argument(
+        "--external-data",
+        choices=("auto", "always", "never"),
+        default="auto",
+        help="weights in OUTPUT.data beside the .onnx (auto: when they are large)",
+    )
     p.add_argument("--no-download", action="store_true", help="never download weights")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=main)

@@ -50,8 +50,14 @@ class _ClassImages:
         return self.pending.pop(i)
 
 
-def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames: int = 0,
-                    K: np.ndarray | None = None, tolerance: float = 0.05) -> dict:  # fmt: skip
+def import_niceslam(
+    src: str | Path,
+    scene: str | Path,
+    out: str | Path,
+    frames: int = 0,
+    K: np.ndarray | None = None,
+    tolerance: float = 0.05,
+) -> dict:
     """Convert (module docstring). frames: the first N (0 = all); K (3, 3): the camera
     (Replica's by default). Returns a summary (frames, size, objects seen, the share of pixels
     with depth that agree with the mesh)."""
@@ -83,10 +89,12 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
             agree = valid & hit & (np.abs(np.where(hit, t, 0.0) - dz) <= tolerance)
             share = agree.sum() / max(1, valid.sum())
             if valid.any() and share < MIN_AGREEMENT:
-                raise InputError(seq.root / "results" / f"depth{i:06d}.png",
-                                 f"only {100 * share:.0f} % of its depths lie within "
-                                 f"{100 * tolerance:g} cm of {m['path']} at the frame's pose: is "
-                                 "this the scene of these frames?")  # fmt: skip
+                raise InputError(
+                    seq.root / "results" / f"depth{i:06d}.png",
+                    f"only {100 * share:.0f} % of its depths lie within "
+                    f"{100 * tolerance:g} cm of {m['path']} at the frame's pose: is "
+                    "this the scene of these frames?",
+                )
             stats["agree"] += int(agree.sum())
             stats["valid"] += int(valid.sum())
             stats["seen"].update(np.unique(inst[agree]).tolist())
@@ -95,29 +103,55 @@ def import_niceslam(src: str | Path, scene: str | Path, out: str | Path, frames:
             keep = np.where(valid & ~agree, 0.0, dz).reshape(H, W)
             yield Frame(color, keep.astype(np.float32), inst.reshape(H, W), Ki, T)
 
-    table = [c for c in m["info"].get("classes") or [] if isinstance(c, dict)
-             and "id" in c and "name" in c]  # fmt: skip
+    table = [
+        c
+        for c in m["info"].get("classes") or []
+        if isinstance(c, dict) and "id" in c and "name" in c
+    ]
     write_vmap_replica(out, render(), classes, class_table=table or None)
     H, W = stats["hw"]
-    return {"frames": n, "width": W, "height": H, "K": seq.K.tolist(),
-            "objects_seen": sorted(int(x) for x in stats["seen"] - {0}),
-            "depth_agreeing": round(stats["agree"] / max(1, stats["valid"]), 4)}  # fmt: skip
+    return {
+        "frames": n,
+        "width": W,
+        "height": H,
+        "K": seq.K.tolist(),
+        "objects_seen": sorted(int(x) for x in stats["seen"] - {0}),
+        "depth_agreeing": round(stats["agree"] / max(1, stats["valid"]), 4),
+    }
 
 
 def register(subparsers) -> None:
     """Add the ``import-niceslam`` subcommand."""
-    p = subparsers.add_parser("import-niceslam", description=__doc__.split("\n\n")[0],
-                              help="NICE-SLAM's Replica frames + masks rendered from the scene "
-                              "-> vMAP's sequence layout")  # fmt: skip
+    p = subparsers.add_parser(
+        "import-niceslam",
+        description=__doc__.split("\n\n")[0],
+        help="NICE-SLAM's Replica frames + masks rendered from the scene -> vMAP's sequence layout",
+    )
     p.add_argument("src", type=Path, help="NICE-SLAM Replica folder (results/, traj.txt)")
-    p.add_argument("--instances-from", dest="scene", type=Path, required=True, metavar="SCENE",
-                   help="the Replica scene of these frames (habitat/mesh_semantic.ply)")  # fmt: skip
+    p.add_argument(
+        "--instances-from",
+        dest="scene",
+        type=Path,
+        required=True,
+        metavar="SCENE",
+        help="the Replica scene of these frames (habitat/mesh_semantic.ply)",
+    )
     p.add_argument("-o", "--out", type=Path, required=True, help="output sequence folder")
     p.add_argument("--frames", type=int, default=0, help="the first N frames (0 = all)")
-    p.add_argument("--intrinsics", type=float, nargs=4, default=None,
-                   metavar=("FX", "FY", "CX", "CY"), help="camera (default: Replica's)")  # fmt: skip
-    p.add_argument("--tolerance", type=float, default=0.05,
-                   help="metres between measured and rendered depth for a pixel to agree")  # fmt: skip
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("FX", "FY", "CX", "CY"),
+        help="camera (default: Replica's)",
+    )
+    p.add_argument(
+        "--tolerance",
+        type=float,
+        default=0.05,
+        help="metres between measured and rendered depth for a pixel to agree",
+    )
     p.set_defaults(func=_cmd)
 
 

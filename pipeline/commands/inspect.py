@@ -16,20 +16,32 @@ def describe(path: str | Path) -> dict:
         objects = []
         for oid in lib.ids:
             r = lib.info(oid)
-            objects.append({
-                "id": oid,
-                "class_name": r.class_name,
-                "size_m": [round(float(v), 4) for v in r.size],
-                "views": r.n_views,
-                "model_params": r.model_params,
-                "model_bytes": r.model_bytes,
-                "source_mesh_sha256": r.source_mesh_sha256,
-                "instance_id": r.instance_id,
-                "source": r.source_kind,
-                "provenance": r.provenance,
-            })  # fmt: skip
-    keys = ("schema", "schema_version", "priorlib_version", "n_objects", "has_embeddings",
-            "clip_model", "clip_pretrained", "embedding_dim", "n_views", "no_embeddings_reason")  # fmt: skip
+            objects.append(
+                {
+                    "id": oid,
+                    "class_name": r.class_name,
+                    "size_m": [round(float(v), 4) for v in r.size],
+                    "views": r.n_views,
+                    "model_params": r.model_params,
+                    "model_bytes": r.model_bytes,
+                    "source_mesh_sha256": r.source_mesh_sha256,
+                    "instance_id": r.instance_id,
+                    "source": r.source_kind,
+                    "provenance": r.provenance,
+                }
+            )
+    keys = (
+        "schema",
+        "schema_version",
+        "priorlib_version",
+        "n_objects",
+        "has_embeddings",
+        "clip_model",
+        "clip_pretrained",
+        "embedding_dim",
+        "n_views",
+        "no_embeddings_reason",
+    )
     doc = {"path": str(path), "bytes": Path(path).stat().st_size}
     doc.update({k: a.get(k) for k in keys})
     doc["objects"] = objects
@@ -40,13 +52,24 @@ def print_table(doc: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    emb = (f"{doc['clip_model']} ({doc['clip_pretrained']}), dim {doc['embedding_dim']}"
-           if doc["has_embeddings"] else "none (--json says why)")  # fmt: skip
-    title = (f"{doc['path']}: {doc['n_objects']} objects, {doc['bytes'] / 1e6:.1f} MB, "
-             f"schema {doc['schema_version']}, embeddings {emb}")  # fmt: skip
+    emb = (
+        f"{doc['clip_model']} ({doc['clip_pretrained']}), dim {doc['embedding_dim']}"
+        if doc["has_embeddings"]
+        else "none (--json says why)"
+    )
+    title = (
+        f"{doc['path']}: {doc['n_objects']} objects, {doc['bytes'] / 1e6:.1f} MB, "
+        f"schema {doc['schema_version']}, embeddings {emb}"
+    )
     t = Table()
-    for col, just in (("id", "left"), ("class", "left"), ("source", "left"), ("size (m)", "right"),
-                      ("views", "right"), ("model", "right")):  # fmt: skip
+    for col, just in (
+        ("id", "left"),
+        ("class", "left"),
+        ("source", "left"),
+        ("size (m)", "right"),
+        ("views", "right"),
+        ("model", "right"),
+    ):
         t.add_column(col, justify=just)
     for o in doc["objects"]:
         size = " × ".join(f"{v:.2f}" for v in o["size_m"])

@@ -28,7 +28,6 @@ def merge(paths: list[Path], out: Path, compression: int = 4) -> dict:
     """Merge the libraries ``paths`` into ``out`` (module docstring). Returns a summary."""
     import h5py
 
-
     libs = [Library(p) for p in paths]
     try:
         a0 = libs[0].attrs
@@ -37,8 +36,11 @@ def merge(paths: list[Path], out: Path, compression: int = 4) -> dict:
             a = lib.attrs
             for k in _SAME:
                 if json.dumps(a.get(k), sort_keys=True) != json.dumps(a0.get(k), sort_keys=True):
-                    raise InputError(lib.path, f"{k} is {a.get(k)!r}, {libs[0].path} has "
-                                     f"{a0.get(k)!r}: libraries to merge must be embedded alike")  # fmt: skip
+                    raise InputError(
+                        lib.path,
+                        f"{k} is {a.get(k)!r}, {libs[0].path} has "
+                        f"{a0.get(k)!r}: libraries to merge must be embedded alike",
+                    )
             for oid in lib.ids:
                 if oid in owner:
                     raise InputError(lib.path, f"object {oid!r} is also in {owner[oid]}")
@@ -56,8 +58,14 @@ def merge(paths: list[Path], out: Path, compression: int = 4) -> dict:
                 f.attrs["n_objects"] = len(ids)
                 f.attrs["n_views"] = int(n_views)
                 f.attrs["build_config"] = json.dumps(
-                    {"merged": [{"path": str(lib.path), "build_config": lib.attrs.get("build_config")}
-                                for lib in libs]}, sort_keys=True)  # fmt: skip
+                    {
+                        "merged": [
+                            {"path": str(lib.path), "build_config": lib.attrs.get("build_config")}
+                            for lib in libs
+                        ]
+                    },
+                    sort_keys=True,
+                )
     finally:
         for lib in libs:
             lib.close()
@@ -86,15 +94,22 @@ def _index(f, ids, by_id, a0: dict, compression: int) -> int:
     kw = dict(compression="gzip", compression_opts=compression) if compression else {}
     g.create_dataset("embeddings", data=mat, chunks=(1, v_max, d), track_times=False, **kw)
     g.create_dataset("valid", data=valid, track_times=False)
-    g.create_dataset("object_ids", data=np.array(ids, dtype=object),
-                     dtype=h5py.string_dtype("utf-8"), track_times=False)  # fmt: skip
+    g.create_dataset(
+        "object_ids",
+        data=np.array(ids, dtype=object),
+        dtype=h5py.string_dtype("utf-8"),
+        track_times=False,
+    )
     return v_max
 
 
 def register(subparsers) -> None:
     """Add ``priorlib merge``."""
-    p = subparsers.add_parser("merge", help="one library from several (e.g. meshes + a video)",
-                              description=__doc__.split("\n\n")[0])  # fmt: skip
+    p = subparsers.add_parser(
+        "merge",
+        help="one library from several (e.g. meshes + a video)",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("libraries", type=Path, nargs="+", help="library files (.h5)")
     p.add_argument("-o", "--out", type=Path, required=True, help="the merged library (.h5)")
     p.set_defaults(func=main)

@@ -27,8 +27,9 @@ def register(subparsers) -> None:
         description=__doc__.split("\n\n")[0],
     )
     p.add_argument("source", type=Path, help="work directory (or library file)")
-    p.add_argument("object_id", type=canonical_id,
-                   help="object id: obj_0042, or its instance number 42")  # fmt: skip
+    p.add_argument(
+        "object_id", type=canonical_id, help="object id: obj_0042, or its instance number 42"
+    )
     p.add_argument("-o", "--output", type=Path, required=True, help="OUT.ply or OUT.glb")
     g = p.add_mutually_exclusive_group()
     g.add_argument("--voxel", type=float, default=None, help="voxel size in metres (default 0.005)")

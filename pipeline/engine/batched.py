@@ -77,8 +77,17 @@ def batch_tasks(chain_tasks: list[ObjectTask], stage: str, size: int) -> list[Ba
     for a in range(0, len(chain_tasks), size):
         group = chain_tasks[a : a + size]
         t0 = group[0]
-        out.append(BatchTask(t0.workdir, [t.obj for t in group], [t.raw_path for t in group],
-                             [t.raw_digest for t in group], stage, t0.configs, t0.threads))  # fmt: skip
+        out.append(
+            BatchTask(
+                t0.workdir,
+                [t.obj for t in group],
+                [t.raw_path for t in group],
+                [t.raw_digest for t in group],
+                stage,
+                t0.configs,
+                t0.threads,
+            )
+        )
     return out
 
 
@@ -92,8 +101,17 @@ def run_batch_task(task: BatchTask) -> list[dict]:
     events: dict[str, Event] = {}
     todo: list[tuple[int, Pending]] = []
     for i, obj in enumerate(objs):
-        job = stage_event(obj.id, stage.name, plan_stage, workdir, obj, stage, cfg,
-                          task.raw_paths[i], task.raw_digests[i])  # fmt: skip
+        job = stage_event(
+            obj.id,
+            stage.name,
+            plan_stage,
+            workdir,
+            obj,
+            stage,
+            cfg,
+            task.raw_paths[i],
+            task.raw_digests[i],
+        )
         if isinstance(job, Pending):
             todo.append((i, job))
         else:
@@ -111,8 +129,20 @@ def _run_group(ctx, jobs: list[Pending], index: dict[str, int], task: BatchTask)
     if len(jobs) == 1:
         j = jobs[0]
         i = index[j.obj.id]
-        return [stage_event(j.obj.id, stage.name, run_stage, workdir, j.obj, stage, cfg,
-                            task.raw_paths[i], task.raw_digests[i], configs)]  # fmt: skip
+        return [
+            stage_event(
+                j.obj.id,
+                stage.name,
+                run_stage,
+                workdir,
+                j.obj,
+                stage,
+                cfg,
+                task.raw_paths[i],
+                task.raw_digests[i],
+                configs,
+            )
+        ]
     if not jobs:
         return []
     try:

@@ -54,9 +54,15 @@ def recorded_source(workdir: Path) -> Path:
     return Path(doc["source"])
 
 
-def run(src: str | Path, workdir: str | Path, wf: Workflow, upto: str | None = None,
-        only: list[str] | None = None, library: str | Path | None = None,
-        progress: bool = True) -> BuildResult:  # fmt: skip
+def run(
+    src: str | Path,
+    workdir: str | Path,
+    wf: Workflow,
+    upto: str | None = None,
+    only: list[str] | None = None,
+    library: str | Path | None = None,
+    progress: bool = True,
+) -> BuildResult:
     """Run the pipeline; see the module docstring. Raises InputError/BusyError."""
     workdir = Path(workdir).resolve()
     fresh = not workdir.exists()
@@ -76,8 +82,10 @@ def _check_workdir(workdir: Path) -> None:
         raise InputError(workdir, "exists and is a file, not a work directory")
     if workdir.is_dir() and any(workdir.iterdir()):
         if not WorkDir(workdir).is_ours():
-            raise InputError(workdir, "exists and is not a priorlib work directory: remove it "
-                             "or choose another folder")  # fmt: skip
+            raise InputError(
+                workdir,
+                "exists and is not a priorlib work directory: remove it or choose another folder",
+            )
 
 
 def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
@@ -105,9 +113,15 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
                 run_global(workdir, name, wf.stages[name], objects, out, meta)
             )
         result.library = str(out)
-    doc = {"finished": time.strftime("%Y-%m-%d %H:%M:%S"), "upto": upto, "only": only,
-           "workers": default_workers(len(tasks), ex.workers), "executor": ex.executor,
-           "events": result.events, "global_events": result.global_events}  # fmt: skip
+    doc = {
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+        "upto": upto,
+        "only": only,
+        "workers": default_workers(len(tasks), ex.workers),
+        "executor": ex.executor,
+        "events": result.events,
+        "global_events": result.global_events,
+    }
     write_text(wd.last_run, json.dumps(doc, indent=1))
     return result
 
@@ -132,10 +146,12 @@ def _phases_on(run, plan, tasks: list, alive: dict):
     """The phases of :func:`_run_phases` through ``run``; finished objects' events yielded."""
     from dataclasses import replace
 
-
     for stages, size in plan:
-        todo = [replace(t, stages=[s for s in stages if s in registry.chain_of(t.obj)])
-                for t in tasks if t.obj["id"] in alive]  # fmt: skip
+        todo = [
+            replace(t, stages=[s for s in stages if s in registry.chain_of(t.obj)])
+            for t in tasks
+            if t.obj["id"] in alive
+        ]
         todo = [t for t in todo if t.stages]  # an object whose chain has none of this phase's
         want = {t.obj["id"]: len(t.stages) for t in todo}
         if size > 1:

@@ -66,8 +66,12 @@ _STAT_KEYS = ("size", "mtime_ns", "ctime_ns", "inode")
 
 def _stat(path: Path) -> dict:
     st = path.stat()
-    return {"size": st.st_size, "mtime_ns": st.st_mtime_ns, "ctime_ns": st.st_ctime_ns,
-            "inode": st.st_ino}  # fmt: skip
+    return {
+        "size": st.st_size,
+        "mtime_ns": st.st_mtime_ns,
+        "ctime_ns": st.st_ctime_ns,
+        "inode": st.st_ino,
+    }
 
 
 def file_record(path: Path) -> dict:
@@ -101,11 +105,16 @@ def stage_key(stage, cfg, inputs: dict[str, str]) -> str:
     change the outputs) are left out, so changing them redoes nothing.
     """
     conf = {k: v for k, v in to_dict(cfg).items() if k not in getattr(stage, "key_ignores", ())}
-    blob = json.dumps({"stage": stage.name, "version": stage.version, "config": config_hash(conf),
-                       "inputs": dict(sorted(inputs.items()))}, sort_keys=True)  # fmt: skip
+    blob = json.dumps(
+        {
+            "stage": stage.name,
+            "version": stage.version,
+            "config": config_hash(conf),
+            "inputs": dict(sorted(inputs.items())),
+        },
+        sort_keys=True,
+    )
     return hashlib.sha256(blob.encode()).hexdigest()
-
-
 
 
 @dataclass
@@ -121,8 +130,9 @@ class Event:
     worker: str = ""  # host:pid of the process that ran it (set by run_task)
 
 
-def expected_inputs(workdir: Path, obj_id: str, stage, raw_digest: str,
-                    aliases: dict[str, str] | None = None) -> dict[str, str] | None:  # fmt: skip
+def expected_inputs(
+    workdir: Path, obj_id: str, stage, raw_digest: str, aliases: dict[str, str] | None = None
+) -> dict[str, str] | None:
     """Input digests of a stage for an object, or None if an upstream output is missing/dropped.
     ``aliases``: upstream name → the stage whose output stands in for it (a sequence object's
     ``frames`` for ``render``, :data:`pipeline.engine.registry.UPSTREAM_ALIASES`)."""
@@ -149,8 +159,9 @@ class Pending:
     in_dirs: dict[str, Path]
 
 
-def plan_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str,
-               raw_digest: str) -> Event | Pending:  # fmt: skip
+def plan_stage(
+    workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_digest: str
+) -> Event | Pending:
     """What one stage of one object needs: an Event (blocked, or cached: its key matches) or
     the :class:`Pending` work."""
     aliases = registry.aliases_of(obj)
@@ -161,43 +172,50 @@ def plan_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str,
     final = WorkDir(workdir).stage(obj.id, stage.name)
     rec = read_done(final)
     if rec is not None and rec.get("key") == key:
-        return Event(obj.id, stage.name, "cached" if rec["status"] == "ok" else "dropped",
-                     message=rec.get("reason", ""))  # fmt: skip
-    in_dirs = {u: (Path(raw_path) if u == "ingest" else
-                   WorkDir(workdir).stage(obj.id, aliases.get(u, u)))
-               for u in stage.upstream}  # fmt: skip
+        return Event(
+            obj.id,
+            stage.name,
+            "cached" if rec["status"] == "ok" else "dropped",
+            message=rec.get("reason", ""),
+        )
+    in_dirs = {
+        u: (Path(raw_path) if u == "ingest" else WorkDir(workdir).stage(obj.id, aliases.get(u, u)))
+        for u in stage.upstream
+    }
     return Pending(obj, key, inputs, final, in_dirs)
 
 
-def finish_output(tmp: Path, stage, cfg, job: Pending, status: str, reason: str, summary: dict,
-                  seconds: float) -> Event:  # fmt: skip
+def finish_output(
+    tmp: Path, stage, cfg, job: Pending, status: str, reason: str, summary: dict, seconds: float
+) -> Event:
     """Write ``config.yaml`` and ``done.json`` into a stage's temporary folder (the caller
     renames it into place). Returns the stage's Event."""
     write_text(tmp / "config.yaml", dump_yaml(cfg))
     digest = dir_digest(tmp)
-    record = {"stage": stage.name, "version": stage.version, "key": job.key, "inputs": job.inputs,
-              "digest": digest, "status": status, "reason": reason, "summary": summary,
-              "main_output": stage.main_output, "seconds": round(seconds, 3),
-              "finished": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+    record = {
+        "stage": stage.name,
+        "version": stage.version,
+        "key": job.key,
+        "inputs": job.inputs,
+        "digest": digest,
+        "status": status,
+        "reason": reason,
+        "summary": summary,
+        "main_output": stage.main_output,
+        "seconds": round(seconds, 3),
+        "finished": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
     write_text(tmp / DONE, json.dumps(record, indent=1, default=str))
-    return Event(job.obj.id, stage.name, "ran" if status == "ok" else "dropped",
-                 record["seconds"], reason)  # fmt: skip
+    return Event(
+        job.obj.id, stage.name, "ran" if status == "ok" else "dropped", record["seconds"], reason
+    )
 
 
 def stage_context(job: Pending, tmp: Path, cfg, workdir: Path, configs: dict) -> StageContext:
     """The context a stage's ``run`` gets for a pending output written into ``tmp``."""
-    return StageContext(obj=job.obj, out_dir=tmp, inputs=job.in_dirs, config=cfg,
-                        workdir=workdir, configs=configs)  # fmt: skip
-
-
-
-
-
-
-
-
-
-
+    return StageContext(
+        obj=job.obj, out_dir=tmp, inputs=job.in_dirs, config=cfg, workdir=workdir, configs=configs
+    )
 
 
 @dataclass
@@ -211,8 +229,11 @@ class BuildResult:
 
     def ran(self, stage: str | None = None) -> list[tuple[str, str]]:
         """(object, stage) pairs that did work."""
-        return [(e["object"], e["stage"]) for e in self.events + self.global_events
-                if e["action"] == "ran" and (stage is None or e["stage"] == stage)]  # fmt: skip
+        return [
+            (e["object"], e["stage"])
+            for e in self.events + self.global_events
+            if e["action"] == "ran" and (stage is None or e["stage"] == stage)
+        ]
 
 
 def global_entries(workdir: Path, objects, upstream: tuple[str, ...]) -> list[IndexEntry]:
@@ -251,12 +272,15 @@ def run_global(workdir: Path, name: str, cfg, objects, out_path: Path, build_met
             return asdict(Event("*", name, "cached"))
     t0 = time.perf_counter()
     summary = stage.run(entries, cfg, out_path, build_meta) or {}
-    rec = {"stage": name, "key": key, "out": out, "out_file": file_record(Path(out_path)),
-           "objects": sorted(inputs), "summary": summary,
-           "seconds": round(time.perf_counter() - t0, 3)}  # fmt: skip
+    rec = {
+        "stage": name,
+        "key": key,
+        "out": out,
+        "out_file": file_record(Path(out_path)),
+        "objects": sorted(inputs),
+        "summary": summary,
+        "seconds": round(time.perf_counter() - t0, 3),
+    }
     write_text(rec_path, json.dumps(rec, indent=1, default=str))
     write_text(WorkDir(workdir).global_stage(name) / "config.yaml", dump_yaml(cfg))
     return asdict(Event("*", name, "ran", rec["seconds"]))
-
-
-

@@ -69,8 +69,9 @@ def _dask_client(
     if cluster_kind:
         cluster = make_jobqueue_cluster(cluster_kind, cluster_options or {}, jobs)
     else:
-        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                               dashboard_address=None)  # fmt: skip
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        )
     return Client(cluster), cluster
 
 
@@ -84,9 +85,15 @@ def _run_on(client, tasks: list) -> Iterator[list[dict]]:
         yield fut.result()
 
 
-def run_dask(tasks: list[ObjectTask], scheduler: str | None, workers: int, threads: int,
-             cluster_kind: str | None = None, cluster_options: dict | None = None,
-             jobs: int = 1) -> Iterator[list[dict]]:  # fmt: skip
+def run_dask(
+    tasks: list[ObjectTask],
+    scheduler: str | None,
+    workers: int,
+    threads: int,
+    cluster_kind: str | None = None,
+    cluster_options: dict | None = None,
+    jobs: int = 1,
+) -> Iterator[list[dict]]:
     """On a dask.distributed cluster at ``scheduler``, a jobqueue cluster, or a LocalCluster."""
     client, cluster = _dask_client(scheduler, workers, cluster_kind, cluster_options, jobs)
     try:
@@ -123,8 +130,15 @@ def executor_for(ex, n_tasks: int) -> Callable[[list[ObjectTask]], Iterator[list
     n = default_workers(n_tasks, ex.workers)
     thr = _threads(ex, n)
     if kind == "dask":
-        return lambda ts: run_dask([_with_threads(t, thr) for t in ts], ex.scheduler, n, thr,
-                                   ex.cluster, ex.cluster_options, ex.jobs)  # fmt: skip
+        return lambda ts: run_dask(
+            [_with_threads(t, thr) for t in ts],
+            ex.scheduler,
+            n,
+            thr,
+            ex.cluster,
+            ex.cluster_options,
+            ex.jobs,
+        )
     if kind != "local":
         raise ValueError(f"unknown executor {kind!r} (local or dask)")
     if n == 1:

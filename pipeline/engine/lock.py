@@ -43,8 +43,11 @@ class WorkdirLock:
                 f"({who}); wait for it to finish or use another -o/--workdir"
             ) from None
         os.ftruncate(fd, 0)
-        info = {"pid": os.getpid(), "host": socket.gethostname(),
-                "started": time.strftime("%Y-%m-%d %H:%M:%S")}  # fmt: skip
+        info = {
+            "pid": os.getpid(),
+            "host": socket.gethostname(),
+            "started": time.strftime("%Y-%m-%d %H:%M:%S"),
+        }
         os.write(fd, json.dumps(info).encode())
         self._fd = fd
         return self

@@ -27,13 +27,21 @@ def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict
                 row.update(kept=None, reason="not cleaned yet", stage="clean")
             else:
                 s = rec.get("summary", {})
-                row.update(kept=rec["status"] == "ok", reason=rec.get("reason", ""), stage="clean",
-                           n_vertices=s.get("n_vertices"),
-                           outlier_faces_removed=s.get("outlier_faces_removed", 0),
-                           bad_faces_removed=s.get("bad_faces_removed", 0))  # fmt: skip
+                row.update(
+                    kept=rec["status"] == "ok",
+                    reason=rec.get("reason", ""),
+                    stage="clean",
+                    n_vertices=s.get("n_vertices"),
+                    outlier_faces_removed=s.get("outlier_faces_removed", 0),
+                    bad_faces_removed=s.get("bad_faces_removed", 0),
+                )
         rows.append(row)
-    doc = {"workdir": str(workdir), "n_instances": len(rows),
-           "n_kept": sum(r["kept"] is True for r in rows), "instances": rows}  # fmt: skip
+    doc = {
+        "workdir": str(workdir),
+        "n_instances": len(rows),
+        "n_kept": sum(r["kept"] is True for r in rows),
+        "instances": rows,
+    }
     write_text(WorkDir(workdir).clean_report, json.dumps(doc, indent=1))
     if print_table:
         _print_clean(doc)
@@ -58,8 +66,13 @@ def _print_clean(doc: dict) -> None:
 
 def object_status(workdir: Path, o, wf) -> dict:
     """One instance's state per stage: done / stale (why) / missing / dropped / blocked."""
-    row = {"id": o.info.id, "class_name": o.info.class_name, "kept": o.keep,
-           "reason": o.reason, "stages": {}}  # fmt: skip
+    row = {
+        "id": o.info.id,
+        "class_name": o.info.class_name,
+        "kept": o.keep,
+        "reason": o.reason,
+        "stages": {},
+    }
     if not o.keep:
         return row
     for name in registry.chain_of(o.info):

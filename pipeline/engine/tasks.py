@@ -40,8 +40,9 @@ class ObjectTask:
         return run_object_chain(self)
 
 
-def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_digest: str,
-              configs: dict) -> Event:  # fmt: skip
+def run_stage(
+    workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_digest: str, configs: dict
+) -> Event:
     """Run (or skip, when its key matches) one stage of one object."""
     job = plan_stage(workdir, obj, stage, cfg, raw_path, raw_digest)
     if isinstance(job, Event):
@@ -55,8 +56,7 @@ def run_stage(workdir: Path, obj: ObjectInfo, stage, cfg, raw_path: str, raw_dig
             status, reason, summary = "dropped", d.reason, d.detail
             for p in tmp.iterdir():
                 p.unlink() if p.is_file() else None
-        ev = finish_output(tmp, stage, cfg, job, status, reason, summary,
-                           time.perf_counter() - t0)  # fmt: skip
+        ev = finish_output(tmp, stage, cfg, job, status, reason, summary, time.perf_counter() - t0)
     return ev
 
 
@@ -69,8 +69,9 @@ def stage_event(obj_id: str, name: str, fn, *args):
         return Event(obj_id, name, "failed", message=str(exc), error="input")
     except Exception as exc:
         tb = traceback.format_exc(limit=4)
-        return Event(obj_id, name, "failed", message=f"{type(exc).__name__}: {exc}\n{tb}",
-                     error="internal")  # fmt: skip
+        return Event(
+            obj_id, name, "failed", message=f"{type(exc).__name__}: {exc}\n{tb}", error="internal"
+        )
 
 
 def run_object_chain(task: ObjectTask) -> list[dict]:
@@ -82,8 +83,18 @@ def run_object_chain(task: ObjectTask) -> list[dict]:
     for name in task.stages:
         stage = registry.stage(name)
         cfg = from_dict(stage.config_cls, task.configs.get(name), name)
-        ev = stage_event(obj.id, name, run_stage, workdir, obj, stage, cfg, task.raw_path,
-                         task.raw_digest, task.configs)  # fmt: skip
+        ev = stage_event(
+            obj.id,
+            name,
+            run_stage,
+            workdir,
+            obj,
+            stage,
+            cfg,
+            task.raw_path,
+            task.raw_digest,
+            task.configs,
+        )
         events.append(asdict(ev))
         if ev.action in ("dropped", "failed", "blocked"):
             break
@@ -119,8 +130,15 @@ def tasks_for(workdir: Path, objects, stages: list[str], wf, only: list[str] | N
             raise InputError(workdir, f"unknown object id(s) {missing}; known: {sorted(ids)}")
     configs = {n: to_dict(wf.stages[n]) for n in stages}
     return [
-        ObjectTask(str(workdir), to_dict(o.info), o.path, o.digest,
-                   [s for s in stages if s in registry.chain_of(o.info)], configs, threads)
+        ObjectTask(
+            str(workdir),
+            to_dict(o.info),
+            o.path,
+            o.digest,
+            [s for s in stages if s in registry.chain_of(o.info)],
+            configs,
+            threads,
+        )
         for o in objects
         if o.keep and (not only or o.info.id in only)
-    ]  # fmt: skip
+    ]

@@ -115,8 +115,9 @@ class WorkDir:
 
     def is_ours(self) -> bool:
         """Whether anything of a priorlib work directory is here (so writing is safe)."""
-        return any(p.exists() for p in (self.source, self.lock, self.workflow, self.ingest,
-                                        self.objects))  # fmt: skip
+        return any(
+            p.exists() for p in (self.source, self.lock, self.workflow, self.ingest, self.objects)
+        )
 
     def sweep(self) -> None:
         """Remove leftovers of killed builds (call while holding the lock)."""

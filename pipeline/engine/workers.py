@@ -104,8 +104,9 @@ def _one_pool(tasks: list, workers: int, threads: int):
     running: dict[str, int] = {}  # object id -> pid of the worker that started it
     consumed: set = set()
     n = max(1, min(workers, len(tasks)))
-    with ProcessPoolExecutor(n, mp_context=ctx, initializer=init_worker,
-                             initargs=(threads, os.getpid(), started)) as pool:  # fmt: skip
+    with ProcessPoolExecutor(
+        n, mp_context=ctx, initializer=init_worker, initargs=(threads, os.getpid(), started)
+    ) as pool:
         futures = {pool.submit(run_tracked, t): t for t in tasks}
         procs = dict(getattr(pool, "_processes", None) or {})  # pid -> Process, for exit codes
         try:
@@ -147,8 +148,13 @@ def _one_pool(tasks: list, workers: int, threads: int):
             again.append(task)
     if not lost:  # no task was started (a worker died at start-up): do not loop
         msg = "the worker processes died before starting any object; see the log above"
-        lost = [[Event(o, "*", "failed", message=msg, error="internal").__dict__
-                 for o in task_objects(t)] for t in again]  # fmt: skip
+        lost = [
+            [
+                Event(o, "*", "failed", message=msg, error="internal").__dict__
+                for o in task_objects(t)
+            ]
+            for t in again
+        ]
         again = []
     return lost, again
 

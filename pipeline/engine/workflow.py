@@ -49,14 +49,18 @@ class ExecutionConfig:
 
     def __post_init__(self):
         if self.executor not in ("local", "dask"):
-            raise ValueError(f"execution.executor: unknown executor {self.executor!r} "
-                             "(local or dask)")  # fmt: skip
+            raise ValueError(
+                f"execution.executor: unknown executor {self.executor!r} (local or dask)"
+            )
         if self.cluster not in (None, "slurm", "pbs", "sge", "lsf"):
-            raise ValueError(f"execution.cluster: unknown cluster kind {self.cluster!r} "
-                             "(slurm, pbs, sge or lsf)")  # fmt: skip
+            raise ValueError(
+                f"execution.cluster: unknown cluster kind {self.cluster!r} (slurm, pbs, sge or lsf)"
+            )
         if self.workers < 0 or self.threads_per_worker < 0 or self.jobs < 0:
-            raise ValueError(f"execution: workers, threads_per_worker and jobs must be >= 0, "
-                             f"got {self.workers}, {self.threads_per_worker}, {self.jobs}")  # fmt: skip
+            raise ValueError(
+                f"execution: workers, threads_per_worker and jobs must be >= 0, "
+                f"got {self.workers}, {self.threads_per_worker}, {self.jobs}"
+            )
 
 
 @dataclass
@@ -75,8 +79,12 @@ class Workflow:
     """Stage name → that stage's config (every registered stage, in run order)."""
 
     def to_dict(self) -> dict:
-        d = {"name": self.name, "description": self.description,
-             "ingest": to_dict(self.ingest), "execution": to_dict(self.execution)}  # fmt: skip
+        d = {
+            "name": self.name,
+            "description": self.description,
+            "ingest": to_dict(self.ingest),
+            "execution": to_dict(self.execution),
+        }
         d.update({k: to_dict(v) for k, v in self.stages.items()})
         return d
 
@@ -114,8 +122,11 @@ def shipped_workflows() -> dict[str, Path]:
     folder = resources.files("pipeline") / "workflows"
     if not folder.is_dir():
         return {}
-    return {Path(f.name).stem: Path(str(f)) for f in folder.iterdir()
-            if f.name.endswith(".yaml") and not _is_mapper_config(f.name)}  # fmt: skip
+    return {
+        Path(f.name).stem: Path(str(f))
+        for f in folder.iterdir()
+        if f.name.endswith(".yaml") and not _is_mapper_config(f.name)
+    }
 
 
 def _is_mapper_config(name: str) -> bool:
@@ -133,8 +144,11 @@ def resolve_workflow(path: str | Path) -> Path:
     shipped = shipped_workflows()
     if p.parent == Path(".") and p.stem in shipped and p.suffix in ("", ".yaml"):
         return shipped[p.stem]
-    raise InputError(p, f"workflow file does not exist (shipped workflows by name: "
-                     f"{', '.join(sorted(shipped)) or 'none installed'})")  # fmt: skip
+    raise InputError(
+        p,
+        f"workflow file does not exist (shipped workflows by name: "
+        f"{', '.join(sorted(shipped)) or 'none installed'})",
+    )
 
 
 def load_workflow(path: str | Path | None) -> Workflow:

@@ -56,29 +56,61 @@ _EL = np.radians(35.0)  # elevation of the contact sheet's camera
 
 def register(subparsers) -> None:
     """Add the ``evaluate`` subcommand."""
-    p = subparsers.add_parser("evaluate", help="score mapped object meshes against a scene's "
-                              "ground truth", description=__doc__.split("\n\n")[0])  # fmt: skip
+    p = subparsers.add_parser(
+        "evaluate",
+        help="score mapped object meshes against a scene's ground truth",
+        description=__doc__.split("\n\n")[0],
+    )
     p.add_argument("map", type=Path, help="output folder of priorlib-map (with meshes/)")
-    p.add_argument("--scene", type=Path, required=True,
-                   help="Replica-format scene, ScanNet scan folder, or folder of obj_<id>.ply")  # fmt: skip
-    p.add_argument("--sequence", type=Path, default=None,
-                   help="sequence for the seen protocol (default: MAP/report.json's)")  # fmt: skip
+    p.add_argument(
+        "--scene",
+        type=Path,
+        required=True,
+        help="Replica-format scene, ScanNet scan folder, or folder of obj_<id>.ply",
+    )
+    p.add_argument(
+        "--sequence",
+        type=Path,
+        default=None,
+        help="sequence for the seen protocol (default: MAP/report.json's)",
+    )
     p.add_argument("-o", "--out", type=Path, default=None, help="output folder (MAP/eval)")
-    p.add_argument("--protocol", nargs="+", choices=PROTOCOLS, default=None,
-                   help="protocols (default: whole, and seen when a sequence is known)")  # fmt: skip
-    p.add_argument("--only", type=instance_arg, nargs="+", default=None, metavar="ID",
-                   help="score only these instance ids (e.g. RO-MAP's object subsets)")  # fmt: skip
-    p.add_argument("--points", type=int, default=10000,
-                   help="points sampled per mesh (0: the full meshes; vmap: always 10000)")  # fmt: skip
+    p.add_argument(
+        "--protocol",
+        nargs="+",
+        choices=PROTOCOLS,
+        default=None,
+        help="protocols (default: whole, and seen when a sequence is known)",
+    )
+    p.add_argument(
+        "--only",
+        type=instance_arg,
+        nargs="+",
+        default=None,
+        metavar="ID",
+        help="score only these instance ids (e.g. RO-MAP's object subsets)",
+    )
+    p.add_argument(
+        "--points",
+        type=int,
+        default=10000,
+        help="points sampled per mesh (0: the full meshes; vmap: always 10000)",
+    )
     p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
     p.add_argument("--scene-points", type=int, default=200000, help="points per scene mesh")
     p.add_argument("--scene-tau", type=float, default=0.03, help="scene culling tolerance")
-    p.add_argument("--stride", type=int, default=1,
-                   help="culling uses every k-th of the frames the map used")  # fmt: skip
-    p.add_argument("--intrinsics", type=float, nargs=4, default=None,
-                   metavar=("FX", "FY", "CX", "CY"),
-                   help="the sequence's camera (default: the one MAP/report.json records, "
-                   "else the sequence's camera.json, else Replica's 1200×680)")  # fmt: skip
+    p.add_argument(
+        "--stride", type=int, default=1, help="culling uses every k-th of the frames the map used"
+    )
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("FX", "FY", "CX", "CY"),
+        help="the sequence's camera (default: the one MAP/report.json records, "
+        "else the sequence's camera.json, else Replica's 1200×680)",
+    )
     p.add_argument("--heat-max", type=float, default=0.02, help="red in the heat maps, metres")
     p.add_argument("--quiet", action="store_true", help="no table")
     p.set_defaults(func=run)
@@ -104,8 +136,11 @@ def _sequence_path(args, report: dict) -> Path | None:
     if seq:
         import warnings
 
-        warnings.warn(f"{args.map / 'report.json'}: its sequence {seq} is gone; give --sequence "
-                      "for the seen protocols", stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{args.map / 'report.json'}: its sequence {seq} is gone; give --sequence "
+            "for the seen protocols",
+            stacklevel=2,
+        )
     return None
 
 
@@ -159,17 +194,24 @@ def _open_sequence(args, path: Path, report: dict):
             seq.K_source = "report.json"
     used = seq.camera()  # InputError when the images do not fit the camera
     if cam is not None and (used["width"], used["height"]) != (cam["width"], cam["height"]):
-        raise InputError(seq.depth_path(0), f"images are {used['width']}×{used['height']}, "
-                         f"but the map ran on {cam['width']}×{cam['height']} images "
-                         f"({args.map / 'report.json'})")  # fmt: skip
+        raise InputError(
+            seq.depth_path(0),
+            f"images are {used['width']}×{used['height']}, "
+            f"but the map ran on {cam['width']}×{cam['height']} images "
+            f"({args.map / 'report.json'})",
+        )
     numbers = report.get("frame_numbers") if own else None
     if numbers is None:
         idx = list(range(len(seq)))
     else:
         idx = _frame_indices(args.map / "report.json", seq, numbers)
     idx = idx[:: max(1, args.stride)]
-    record = {"sequence": str(path), "camera": used, "frames": len(idx),
-              "frames_from": "report.json" if numbers is not None else "all"}  # fmt: skip
+    record = {
+        "sequence": str(path),
+        "camera": used,
+        "frames": len(idx),
+        "frames_from": "report.json" if numbers is not None else "all",
+    }
     return seq, idx, record
 
 
@@ -182,8 +224,11 @@ def _frame_indices(report: Path, seq, numbers) -> list[int]:
     idx = [seq.index_of(n) for n in numbers]
     missing = [n for n, i in zip(numbers, idx) if i is None]
     if missing:
-        raise InputError(report, f"the map used frame(s) {missing[:5]} that the sequence "
-                         f"{seq.root} does not have: not the sequence it ran on")  # fmt: skip
+        raise InputError(
+            report,
+            f"the map used frame(s) {missing[:5]} that the sequence "
+            f"{seq.root} does not have: not the sequence it ran on",
+        )
     return idx
 
 
@@ -241,7 +286,6 @@ def _run_seeds(args: argparse.Namespace) -> int:
     """A ``--seeds`` map: each run scored as a map of its own, then the mean ± spread."""
     from copy import copy
 
-
     doc = read_json(args.map / "seeds.json", what="seeds.json")
     runs = doc.get("runs")
     if not (isinstance(runs, list) and runs and all(isinstance(r, str) for r in runs)):
@@ -261,12 +305,14 @@ def _run_seeds(args: argparse.Namespace) -> int:
 
 def _check_flags(args) -> None:
     """Numeric options out of range: InputError (exit 2) before anything is read."""
-    for flag, v, ok in (("--points", args.points, args.points >= 0),
-                        ("--scene-points", args.scene_points, args.scene_points >= 1),
-                        ("--stride", args.stride, args.stride >= 1),
-                        ("--heat-max", args.heat_max, args.heat_max > 0),
-                        ("--tau", args.tau, 0 <= args.tau < 10),
-                        ("--scene-tau", args.scene_tau, 0 <= args.scene_tau < 10)):  # fmt: skip
+    for flag, v, ok in (
+        ("--points", args.points, args.points >= 0),
+        ("--scene-points", args.scene_points, args.scene_points >= 1),
+        ("--stride", args.stride, args.stride >= 1),
+        ("--heat-max", args.heat_max, args.heat_max > 0),
+        ("--tau", args.tau, 0 <= args.tau < 10),
+        ("--scene-tau", args.scene_tau, 0 <= args.scene_tau < 10),
+    ):
         if not ok:
             raise InputError(None, f"{flag} out of range: {v}")
     k = args.intrinsics
@@ -283,8 +329,7 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
 
         if "scene" not in gts:
             gts["scene"] = {"scene": scene_mesh(args.scene)}
-        pcfg = EvalConfig(**{**cfg.__dict__, "n_points": args.scene_points,
-                             "tau": args.scene_tau})  # fmt: skip
+        pcfg = EvalConfig(**{**cfg.__dict__, "n_points": args.scene_points, "tau": args.scene_tau})
         p = {"scene": trimesh.util.concatenate(list(pred.values()))} if pred else {}
         res = evaluate_objects(p, gts["scene"], pcfg, frames)
         return {**res, "background": "background" in pred}
@@ -320,8 +365,13 @@ def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> Non
     if tiles:
         from PIL import Image
 
-        Image.fromarray(_sheet(tiles, f"{proto}: ground truth | reconstruction | accuracy | "
-                               f"completion (red >= {heat_max * 100:g} cm)")).save(out / "sheet.png")  # fmt: skip
+        Image.fromarray(
+            _sheet(
+                tiles,
+                f"{proto}: ground truth | reconstruction | accuracy | "
+                f"completion (red >= {heat_max * 100:g} cm)",
+            )
+        ).save(out / "sheet.png")
 
 
 def _name(k) -> str:
@@ -346,7 +396,6 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
     truth's bounding sphere filling the view. Returns (H, W, 3) uint8."""
     from PIL import Image, ImageDraw
 
-
     K = intrinsics_from_fov(size, size, 50.0)
     head, gap = 18, 2
     sheet = np.full((head + len(tiles) * (size + gap), 4 * (size + gap) + 60, 3), 30, np.uint8)
@@ -370,8 +419,6 @@ def _sheet(tiles, title: str, size: int = 160) -> np.ndarray:
     return np.asarray(im)
 
 
-
-
 def _rows(res: dict) -> list[tuple[str, list[str]]]:
     """(label, formatted metrics) per object, then the mean."""
     rows = list(res["objects"].items()) + ([("mean", res["mean"])] if res["mean"] else [])
@@ -383,9 +430,12 @@ def summary_markdown(doc: dict, protocols) -> str:
     out = [f"# {doc['map_path']} vs {doc['scene_path']}", ""]
     for proto in protocols:
         res = doc[proto]
-        out += [f"## {proto}: {res['n_objects']} objects, missing {res['missing'] or '-'}", "",
-                "| object | " + " | ".join(c for c, _ in METRIC_COLUMNS) + " |",
-                "|---" * (len(METRIC_COLUMNS) + 1) + "|"]  # fmt: skip
+        out += [
+            f"## {proto}: {res['n_objects']} objects, missing {res['missing'] or '-'}",
+            "",
+            "| object | " + " | ".join(c for c, _ in METRIC_COLUMNS) + " |",
+            "|---" * (len(METRIC_COLUMNS) + 1) + "|",
+        ]
         out += [f"| {k} | " + " | ".join(v) + " |" for k, v in _rows(res)] + [""]
     return "\n".join(out)
 

@@ -34,8 +34,9 @@ METRIC_COLUMNS = (
 
 def register(subparsers) -> None:
     """Add the ``compare`` subcommand."""
-    p = subparsers.add_parser("compare", help="put several evaluations side by side",
-                              description=__doc__.split("\n\n")[0])  # fmt: skip
+    p = subparsers.add_parser(
+        "compare", help="put several evaluations side by side", description=__doc__.split("\n\n")[0]
+    )
     p.add_argument("runs", type=Path, nargs="+", help="evaluate outputs or priorlib-map folders")
     p.add_argument("--protocol", nargs="+", default=None, help="only these protocols")
     p.add_argument("-o", "--out", type=Path, default=None, help="write the tables (Markdown)")
@@ -79,22 +80,30 @@ def _load_one(path: Path) -> tuple[str, dict]:
 def _check_doc(path: Path, doc: dict) -> None:
     """metrics.json as ``priorlib evaluate`` writes it, else InputError naming it."""
     if not isinstance(doc.get("scene_path"), str):
-        raise InputError(path, "metrics.json names no 'scene_path' (not written by this "
-                         "priorlib evaluate)")  # fmt: skip
+        raise InputError(
+            path, "metrics.json names no 'scene_path' (not written by this priorlib evaluate)"
+        )
     for proto, res in doc.items():
         if proto.endswith("_path"):
             continue
         if not (isinstance(res, dict) and "objects" in res):
-            raise InputError(path, f"protocol {proto!r} is malformed: not a result with "
-                             "'objects'")  # fmt: skip
+            raise InputError(path, f"protocol {proto!r} is malformed: not a result with 'objects'")
         objs, missing = res["objects"], res.get("missing", [])
-        ok = isinstance(objs, dict) and isinstance(missing, list) and all(
-            isinstance(m, dict) and all(isinstance(m.get(k), (int, float)) for _, k in METRIC_COLUMNS)
-            for m in objs.values()
-        )  # fmt: skip
+        ok = (
+            isinstance(objs, dict)
+            and isinstance(missing, list)
+            and all(
+                isinstance(m, dict)
+                and all(isinstance(m.get(k), (int, float)) for _, k in METRIC_COLUMNS)
+                for m in objs.values()
+            )
+        )
         if not ok:
-            raise InputError(path, f"protocol {proto!r} is malformed: 'objects' must map ids "
-                             "to their metrics, 'missing' be a list")  # fmt: skip
+            raise InputError(
+                path,
+                f"protocol {proto!r} is malformed: 'objects' must map ids "
+                "to their metrics, 'missing' be a list",
+            )
 
 
 def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
@@ -109,8 +118,11 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
     <metric>, <metric>_std}]}}`` (``n_objects`` / ``missing``: means over the documents).
     """
     docs = [d for _, ds in groups for d in ds]
-    shared = [p for p in docs[0] if not p.endswith("_path")
-              and all(isinstance(d.get(p), dict) for d in docs)]  # fmt: skip
+    shared = [
+        p
+        for p in docs[0]
+        if not p.endswith("_path") and all(isinstance(d.get(p), dict) for d in docs)
+    ]
     if protocols is not None:
         shared = [p for p in shared if p in protocols]
     out = {}
@@ -119,12 +131,19 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
         common = sorted(common, key=lambda k: (not k.lstrip("-").isdigit(), k.zfill(8)))
         rows = []
         for label, ds in groups:
-            row = {"run": label, "runs": len(ds),
-                   "n_objects": float(np.mean([len(d[proto]["objects"]) for d in ds])),
-                   "missing": float(np.mean([len(d[proto]["missing"]) for d in ds]))}  # fmt: skip
+            row = {
+                "run": label,
+                "runs": len(ds),
+                "n_objects": float(np.mean([len(d[proto]["objects"]) for d in ds])),
+                "missing": float(np.mean([len(d[proto]["missing"]) for d in ds])),
+            }
             for _, key in METRIC_COLUMNS:
-                per = [float(np.mean([d[proto]["objects"][k][key] for k in common]))
-                       if common else float("nan") for d in ds]  # fmt: skip
+                per = [
+                    float(np.mean([d[proto]["objects"][k][key] for k in common]))
+                    if common
+                    else float("nan")
+                    for d in ds
+                ]
                 row[key] = float(np.mean(per))
                 row[f"{key}_std"] = float(np.std(per, ddof=1)) if len(per) > 1 else 0.0
             rows.append(row)
@@ -147,12 +166,17 @@ def to_markdown(table: dict) -> str:
     """The :func:`compare` result as Markdown tables, one per protocol."""
     lines = []
     for proto, t in table.items():
-        lines += [f"## {proto}: means over {len(t['common'])} common objects", "",
-                  "| run | " + " | ".join(c for c, _ in METRIC_COLUMNS) + " | objects | missing |",
-                  "|---" * (len(METRIC_COLUMNS) + 3) + "|"]  # fmt: skip
+        lines += [
+            f"## {proto}: means over {len(t['common'])} common objects",
+            "",
+            "| run | " + " | ".join(c for c, _ in METRIC_COLUMNS) + " | objects | missing |",
+            "|---" * (len(METRIC_COLUMNS) + 3) + "|",
+        ]
         for r in t["rows"]:
-            lines.append(f"| {r['run']} | {' | '.join(_cells(r))} | {_count(r['n_objects'])} | "
-                         f"{_count(r['missing'])} |")  # fmt: skip
+            lines.append(
+                f"| {r['run']} | {' | '.join(_cells(r))} | {_count(r['n_objects'])} | "
+                f"{_count(r['missing'])} |"
+            )
         if any(r["runs"] > 1 for r in t["rows"]):
             lines += ["", "x N: mean ± sample standard deviation over N runs (seeds)."]
         lines.append("")
@@ -164,8 +188,9 @@ def run(args: argparse.Namespace) -> int:
     docs = [load_run(p) for p in args.runs]
     scenes = {str(Path(d["scene_path"]).resolve()) for _, ds in docs for d in ds}
     if len(scenes) > 1:
-        raise InputError(args.runs[0], f"the runs were scored against different scenes: "
-                         f"{sorted(scenes)}")  # fmt: skip
+        raise InputError(
+            args.runs[0], f"the runs were scored against different scenes: {sorted(scenes)}"
+        )
     table = compare(docs, args.protocol)
     if not table:
         raise InputError(args.runs[0], "the runs share no evaluated protocol")

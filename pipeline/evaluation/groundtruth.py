@@ -80,7 +80,6 @@ def scene_mesh(scene: Path):
     meshes, all of them (a ``background`` mesh included)."""
     import trimesh
 
-
     folder = _gt_folder(scene)
     if folder is not None:
         return trimesh.util.concatenate(list(load_meshes(folder).values()))
@@ -88,8 +87,7 @@ def scene_mesh(scene: Path):
     if files is not None:
         return _read_scannet_mesh(files[0])
     m = load_replica_mesh(scene)
-    return trimesh.Trimesh(m["vertices"], m["triangles"], vertex_colors=m["colors"],
-                           process=False)  # fmt: skip
+    return trimesh.Trimesh(m["vertices"], m["triangles"], vertex_colors=m["colors"], process=False)
 
 
 def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], dict[int, str]]:
@@ -107,7 +105,6 @@ def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], di
     if files is not None:
         return scannet_objects(*files)
 
-
     gt, left = {}, {}
     for obj, arrays in read_replica(scene, IngestConfig()):
         iid = int(obj.info.instance_id)
@@ -115,12 +112,14 @@ def ground_truth(scene: Path, clean: bool = True) -> tuple[dict[int, object], di
             left[iid] = obj.reason
             continue
         if not clean:
-            gt[iid] = trimesh.Trimesh(arrays["vertices"], arrays["faces"],
-                                      vertex_colors=arrays["colors"], process=False)  # fmt: skip
+            gt[iid] = trimesh.Trimesh(
+                arrays["vertices"], arrays["faces"], vertex_colors=arrays["colors"], process=False
+            )
             continue
         try:
-            gt[iid] = clean_arrays(arrays["vertices"], arrays["faces"], arrays["colors"],
-                                   CleanConfig())[0]  # fmt: skip
+            gt[iid] = clean_arrays(
+                arrays["vertices"], arrays["faces"], arrays["colors"], CleanConfig()
+            )[0]
         except Dropped as exc:
             left[iid] = f"cleaned away: {exc}"
     return gt, left
@@ -162,8 +161,9 @@ def scannet_objects(mesh_path: Path, segs_path: Path, agg_path: Path):
     mesh = _read_scannet_mesh(mesh_path)
     seg = np.asarray(_json(segs_path).get("segIndices", []), dtype=np.int64)
     if not shape_matches(seg.shape, (len(mesh.vertices),)):
-        raise InputError(segs_path, f"segIndices has {seg.size} entries for "
-                         f"{len(mesh.vertices)} vertices")  # fmt: skip
+        raise InputError(
+            segs_path, f"segIndices has {seg.size} entries for {len(mesh.vertices)} vertices"
+        )
     groups = _json(agg_path).get("segGroups")
     if not isinstance(groups, list):
         raise InputError(agg_path, "has no 'segGroups' list")

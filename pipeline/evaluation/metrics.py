@@ -100,8 +100,9 @@ def surface_metrics(pred, gt, thresholds: tuple[float, ...] = (0.01, 0.05)) -> d
 
     def dist(points: np.ndarray, mesh) -> np.ndarray:
         scene = o3d.t.geometry.RaycastingScene()
-        scene.add_triangles(np.asarray(mesh.vertices, np.float32),
-                            np.asarray(mesh.faces, np.uint32))  # fmt: skip
+        scene.add_triangles(
+            np.asarray(mesh.vertices, np.float32), np.asarray(mesh.faces, np.uint32)
+        )
         return scene.compute_distance(np.asarray(points, np.float32)).numpy().astype(np.float64)
 
     if len(gt.faces) == 0:
@@ -130,8 +131,13 @@ def oriented_box(mesh) -> tuple[np.ndarray, np.ndarray]:
     return np.linalg.inv(T_box_world), np.asarray(extents, np.float64)
 
 
-def clip_to_halfspace(vertices: np.ndarray, faces: np.ndarray, attrs: np.ndarray | None,
-                      origin: np.ndarray, normal: np.ndarray):  # fmt: skip
+def clip_to_halfspace(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    attrs: np.ndarray | None,
+    origin: np.ndarray,
+    normal: np.ndarray,
+):
     """Triangles (F, 3) of vertices (V, 3) cut to the half-space (x − origin) · normal ≥ 0.
 
     With d_i the signed distance of vertex i: a face with 3 vertices inside stays, with 0 goes;
@@ -182,8 +188,10 @@ def clip_to_halfspace(vertices: np.ndarray, faces: np.ndarray, attrs: np.ndarray
             if A is not None:
                 new_a += [abc, aca]
             e = np.arange(m)
-            out_f += [np.column_stack([a, b, base + e]),
-                      np.column_stack([a, base + e, base + m + e])]  # fmt: skip
+            out_f += [
+                np.column_stack([a, b, base + e]),
+                np.column_stack([a, base + e, base + m + e]),
+            ]
     Vn = np.concatenate(new_v)
     An = None if A is None else np.concatenate(new_a)
     return Vn, np.concatenate(out_f).astype(np.int64), An

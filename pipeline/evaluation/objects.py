@@ -90,14 +90,17 @@ def sample_depth(depth: np.ndarray, u: np.ndarray, v: np.ndarray) -> np.ndarray:
     a, b = u - x0, v - y0
     d00, d01, d10, d11 = depth[y0, x0], depth[y0, x1], depth[y1, x0], depth[y1, x1]
     bil = (1 - b) * ((1 - a) * d00 + a * d01) + b * ((1 - a) * d10 + a * d11)
-    near = depth[np.clip(np.rint(v).astype(np.int64), 0, H - 1),
-                 np.clip(np.rint(u).astype(np.int64), 0, W - 1)]  # fmt: skip
+    near = depth[
+        np.clip(np.rint(v).astype(np.int64), 0, H - 1),
+        np.clip(np.rint(u).astype(np.int64), 0, W - 1),
+    ]
     full = (d00 > 0) & (d01 > 0) & (d10 > 0) & (d11 > 0)
     return np.where(full, bil, near).astype(np.float64)
 
 
-def seen_in_frame(points: np.ndarray, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray,
-                  tau: float = 0.02) -> np.ndarray:  # fmt: skip
+def seen_in_frame(
+    points: np.ndarray, depth: np.ndarray, K: np.ndarray, T_world_cam: np.ndarray, tau: float = 0.02
+) -> np.ndarray:
     """Which world points (N, 3) one frame sees (module docstring's test). Returns (N,) bool."""
     depth = check_shape(np.asarray(depth), ("H", "W"), "depth")
     H, W = depth.shape
@@ -152,8 +155,9 @@ def _cull_all(meshes: dict, frames: Iterable, tau: float) -> dict:
     return out
 
 
-def evaluate_objects(pred: dict, gt: dict, cfg: EvalConfig | None = None,
-                     frames: Iterable | None = None) -> dict:  # fmt: skip
+def evaluate_objects(
+    pred: dict, gt: dict, cfg: EvalConfig | None = None, frames: Iterable | None = None
+) -> dict:
     """Score reconstructions ``{id: trimesh}`` against ground truth ``{id: trimesh}``.
 
     With ``frames`` (an iterable of (depth, K, T_world_cam)) both sides are culled to what
@@ -184,8 +188,7 @@ def evaluate_objects(pred: dict, gt: dict, cfg: EvalConfig | None = None,
             g_pts = sample_points(g, cfg.n_points, cfg.seed)
             p_pts = sample_points(p, cfg.n_points, cfg.seed + 1) if ok else np.zeros((0, 3))
             m = point_metrics(p_pts, g_pts, cfg.thresholds)
-        rows[k] = {**m,
-                   "gt_faces": int(len(g.faces)), "pred_faces": int(len(p.faces))}  # fmt: skip
+        rows[k] = {**m, "gt_faces": int(len(g.faces)), "pred_faces": int(len(p.faces))}
         meshes[k] = (p, g)
     mean = {}
     if rows:
@@ -193,8 +196,15 @@ def evaluate_objects(pred: dict, gt: dict, cfg: EvalConfig | None = None,
             if not name.endswith("_faces"):
                 mean[name] = float(np.mean([r[name] for r in rows.values()]))
     extra = sorted(k for k in pred if k not in gt)
-    return {"objects": rows, "mean": mean, "n_objects": len(rows), "missing": missing,
-            "unseen": unseen, "extra": extra, "meshes": meshes}  # fmt: skip
+    return {
+        "objects": rows,
+        "mean": mean,
+        "n_objects": len(rows),
+        "missing": missing,
+        "unseen": unseen,
+        "extra": extra,
+        "meshes": meshes,
+    }
 
 
 _RAMP = np.array([[0.230, 0.299, 0.754], [0.865, 0.865, 0.865], [0.706, 0.016, 0.150]])

@@ -23,8 +23,16 @@ _MODULES = {
 }
 
 
-def render_views(mesh, K, T_world_cam, width: int, height: int, cfg: RenderConfig, progress=None,
-                 uint8_color: bool = False):  # fmt: skip
+def render_views(
+    mesh,
+    K,
+    T_world_cam,
+    width: int,
+    height: int,
+    cfg: RenderConfig,
+    progress=None,
+    uint8_color: bool = False,
+):
     """Render ``mesh`` (a :class:`~pipeline.render.mesh.RenderMesh`) from the given cameras
     (K (N, 3, 3), T_world_cam (N, 4, 4)) with ``cfg.backend``. Returns a ViewSet, its colour
     float32 in [0, 1] or, with ``uint8_color``, uint8 (quantized view by view: what the render

@@ -242,8 +242,17 @@ class BlenderSession:
         path.unlink()
         return buf.reshape(h, w, -1)[::-1, :, :channels]  # Blender rows run bottom to top
 
-    def render_views(self, mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg,
-                     progress=None, uint8_color: bool = False):  # fmt: skip
+    def render_views(
+        self,
+        mesh: RenderMesh,
+        K,
+        T_world_cam,
+        width: int,
+        height: int,
+        cfg,
+        progress=None,
+        uint8_color: bool = False,
+    ):
         """Render every camera of one object; the object's data is freed afterwards."""
         K, T = check_cameras(K, T_world_cam)
         check_square_pixels(K, "blender")
@@ -335,8 +344,9 @@ class BlenderProcess:
         child.close()
         atexit.register(self.close)
 
-    def render_views(self, mesh, K, T_world_cam, width, height, cfg, progress=None,
-                     uint8_color: bool = False):  # fmt: skip
+    def render_views(
+        self, mesh, K, T_world_cam, width, height, cfg, progress=None, uint8_color: bool = False
+    ):
         self.conn.send((mesh, K, T_world_cam, width, height, cfg, None, uint8_color))
         while True:
             try:
@@ -378,8 +388,9 @@ def _serve(conn) -> None:
             continue
         try:
             *args, _, uint8_color = req
-            views = s.render_views(*args, progress=lambda: conn.send(("tick", None)),
-                                   uint8_color=uint8_color)  # fmt: skip
+            views = s.render_views(
+                *args, progress=lambda: conn.send(("tick", None)), uint8_color=uint8_color
+            )
             conn.send(("done", views))
         except Exception as exc:  # noqa: BLE001 - reported to the parent
             conn.send(("error", exc))
@@ -396,8 +407,16 @@ def child() -> BlenderProcess:
     return _CHILD
 
 
-def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None,
-                 uint8_color: bool = False):  # fmt: skip
+def render_views(
+    mesh: RenderMesh,
+    K,
+    T_world_cam,
+    width: int,
+    height: int,
+    cfg,
+    progress=None,
+    uint8_color: bool = False,
+):
     """Render every camera with Cycles: in this process's :func:`session`, or — when another
     Embree is loaded here (:func:`embree_clash`) — in this process's Blender :func:`child`."""
     s = child() if embree_clash() else session()

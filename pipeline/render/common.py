@@ -63,8 +63,9 @@ class ViewBuffer:
     reusable float scratch view (:meth:`target` / :meth:`commit`).
     """
 
-    def __init__(self, n: int, height: int, width: int, background=(0.0, 0.0, 0.0),
-                 uint8_color: bool = False):  # fmt: skip
+    def __init__(
+        self, n: int, height: int, width: int, background=(0.0, 0.0, 0.0), uint8_color: bool = False
+    ):
         self.background = np.asarray(background, np.float32)
         self.uint8 = bool(uint8_color)
         dtype = np.uint8 if self.uint8 else np.float32

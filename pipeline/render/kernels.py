@@ -45,9 +45,22 @@ def _back_faces(prim, rays, face_normals, back):  # pragma: no cover - compiled
 
 
 def _write_hits(
-    t, prim, uv, rays, face_colors, face_vnormals, forward, ambient, headlight,
-    rows, start, offsets, color, depth, mask,
-):  # pragma: no cover - compiled  # fmt: skip
+    t,
+    prim,
+    uv,
+    rays,
+    face_colors,
+    face_vnormals,
+    forward,
+    ambient,
+    headlight,
+    rows,
+    start,
+    offsets,
+    color,
+    depth,
+    mask,
+):  # pragma: no cover - compiled
     """Write mask, depth and colour of every hit of the row spans' rays into the view arrays.
 
     albedo = (1 − u − v)·c0 + u·c1 + v·c2; headlight: · (a + (1 − a)·max(0, −n·f)·[n·d < 0]).
@@ -97,9 +110,23 @@ def _write_hits(
 
 
 def _cover_front_boxes(
-    vertices, faces, normals, offset, scale, cam, R_cw, t_cw, fx, fy, cx, cy, width, height,
-    pad, out,
-):  # pragma: no cover - compiled  # fmt: skip
+    vertices,
+    faces,
+    normals,
+    offset,
+    scale,
+    cam,
+    R_cw,
+    t_cw,
+    fx,
+    fy,
+    cx,
+    cy,
+    width,
+    height,
+    pad,
+    out,
+):  # pragma: no cover - compiled
     """out[y, x] = True for every pixel centre (x, y) within ``pad`` px of the 2-D bounding box
     of the projection of a face seen from its front.
 

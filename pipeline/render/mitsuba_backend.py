@@ -137,8 +137,16 @@ def build_scene(mesh: RenderMesh, K: np.ndarray, width: int, height: int, cfg):
     return mi.load_dict(scene)
 
 
-def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None,
-                 uint8_color: bool = False):  # fmt: skip
+def render_views(
+    mesh: RenderMesh,
+    K,
+    T_world_cam,
+    width: int,
+    height: int,
+    cfg,
+    progress=None,
+    uint8_color: bool = False,
+):
     """Render every camera with Mitsuba 3. Returns a ViewSet (meta has timings, variant)."""
     K, T = check_cameras(K, T_world_cam)
     check_square_pixels(K, "mitsuba")

@@ -49,8 +49,13 @@ class RaycastRenderer:
         )
         self.fast = kernels.AVAILABLE  # numba loops; False = plain numpy (same results)
         caster = _CompiledBackFaces if self.fast else OneSidedCaster
-        self.caster = caster(local.vertices, local.faces, center=np.zeros(3),
-                             threads=cfg.threads, max_passes=cfg.max_passes)  # fmt: skip
+        self.caster = caster(
+            local.vertices,
+            local.faces,
+            center=np.zeros(3),
+            threads=cfg.threads,
+            max_passes=cfg.max_passes,
+        )
         self.face_normals = self.caster.face_normals  # (F, 3) float32
 
     @property
@@ -94,12 +99,23 @@ class RaycastRenderer:
             T_cw = invert_pose(T_local)
             cover = np.zeros((height, width), bool)
             if kernels.cover_front_boxes(
-                self.vertices, self.faces, self.face_normals_f64, self.face_offset,
-                self.face_scale, np.ascontiguousarray(T_local[:3, 3]),
-                np.ascontiguousarray(T_cw[:3, :3]), np.ascontiguousarray(T_cw[:3, 3]),
-                float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]),
-                width, height, 0.5, cover,
-            ):  # fmt: skip
+                self.vertices,
+                self.faces,
+                self.face_normals_f64,
+                self.face_offset,
+                self.face_scale,
+                np.ascontiguousarray(T_local[:3, 3]),
+                np.ascontiguousarray(T_cw[:3, :3]),
+                np.ascontiguousarray(T_cw[:3, 3]),
+                float(K[0, 0]),
+                float(K[1, 1]),
+                float(K[0, 2]),
+                float(K[1, 2]),
+                width,
+                height,
+                0.5,
+                cover,
+            ):
                 return Spans(*kernels.mask_runs(cover))
         return self.hull_footprint(K, T_local, width, height)
 
@@ -146,9 +162,21 @@ class RaycastRenderer:
         if self.fast:
             headlight = self.cfg.shading != "unlit"
             fwd = np.ascontiguousarray(T[:3, 2])
-            kernels.write_hits(t, prim, uv, rays, self.face_colors, self.face_vnormals, fwd,
-                               float(self.cfg.ambient), headlight, spans.rows, spans.start,
-                               spans.offsets, *out)  # fmt: skip
+            kernels.write_hits(
+                t,
+                prim,
+                uv,
+                rays,
+                self.face_colors,
+                self.face_vnormals,
+                fwd,
+                float(self.cfg.ambient),
+                headlight,
+                spans.rows,
+                spans.start,
+                spans.offsets,
+                *out,
+            )
             return
         color, depth, mask = out
         ys, xs = spans.pixels()
@@ -239,8 +267,16 @@ def _hull_points(vertices: np.ndarray) -> np.ndarray:
         return vertices
 
 
-def render_views(mesh: RenderMesh, K, T_world_cam, width: int, height: int, cfg, progress=None,
-                 uint8_color: bool = False):  # fmt: skip
+def render_views(
+    mesh: RenderMesh,
+    K,
+    T_world_cam,
+    width: int,
+    height: int,
+    cfg,
+    progress=None,
+    uint8_color: bool = False,
+):
     """Render every camera with :class:`RaycastRenderer`. Returns a ViewSet (meta has timings;
     colour as :func:`pipeline.render.render_views`)."""
     K, T = check_cameras(K, T_world_cam)

@@ -46,14 +46,26 @@ TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
 
 def register(subparsers) -> None:
     """Add the ``report`` subcommand."""
-    p = subparsers.add_parser("report", help="one self-contained HTML page of libraries, maps, "
-                              "evaluations", description=__doc__.split("\n\n")[0],
-                              formatter_class=argparse.ArgumentDefaultsHelpFormatter)  # fmt: skip
-    p.add_argument("paths", type=Path, nargs="+", metavar="PATH",
-                   help="library .h5, priorlib-map folder or priorlib evaluate folder")  # fmt: skip
+    p = subparsers.add_parser(
+        "report",
+        help="one self-contained HTML page of libraries, maps, evaluations",
+        description=__doc__.split("\n\n")[0],
+        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+    )
+    p.add_argument(
+        "paths",
+        type=Path,
+        nargs="+",
+        metavar="PATH",
+        help="library .h5, priorlib-map folder or priorlib evaluate folder",
+    )
     p.add_argument("-o", "--out", type=Path, required=True, help="the HTML file to write")
-    p.add_argument("--workdir", type=Path, default=None,
-                   help="a library's work directory (default: LIB.h5.work when it exists)")  # fmt: skip
+    p.add_argument(
+        "--workdir",
+        type=Path,
+        default=None,
+        help="a library's work directory (default: LIB.h5.work when it exists)",
+    )
     p.add_argument("--size", type=int, default=160, help="turntable image size in pixels")
     p.set_defaults(func=run)
 
@@ -71,8 +83,11 @@ def kind_of(path: Path) -> str:
         return "eval"
     if not path.exists():
         raise InputError(path, "no such file or folder")
-    raise InputError(path, "neither a library .h5, a priorlib-map folder (report.json) nor a "
-                     "priorlib evaluate folder (metrics.json)")  # fmt: skip
+    raise InputError(
+        path,
+        "neither a library .h5, a priorlib-map folder (report.json) nor a "
+        "priorlib evaluate folder (metrics.json)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,8 +101,9 @@ def run(args: argparse.Namespace) -> int:
     kinds = [(p, kind_of(p)) for p in args.paths]
     page = build_page(kinds, workdir=args.workdir, size=args.size)
     write_text(args.out, page)
-    print(f"{args.out}: {', '.join(f'{k} {p}' for p, k in kinds)} "
-          f"({len(page.encode()) / 1e6:.1f} MB)")  # fmt: skip
+    print(
+        f"{args.out}: {', '.join(f'{k} {p}' for p, k in kinds)} ({len(page.encode()) / 1e6:.1f} MB)"
+    )
     return 0
 
 
@@ -109,9 +125,12 @@ def build_page(kinds: list[tuple[Path, str]], workdir: Path | None = None, size:
         body.insert(0, compare_section(runs))
     names = [p.parent.name if p.name == "eval" else p.name for p, _ in kinds]
     title = "priorlib report: " + ", ".join(names)
-    template = Template(resources.files("pipeline.report").joinpath("templates/report.html").read_text())
-    return template.substitute(title=html.escape(title), body="\n".join(body),
-                               version=html.escape(_version()))  # fmt: skip
+    template = Template(
+        resources.files("pipeline.report").joinpath("templates/report.html").read_text()
+    )
+    return template.substitute(
+        title=html.escape(title), body="\n".join(body), version=html.escape(_version())
+    )
 
 
 def _version() -> str:
@@ -145,16 +164,23 @@ def library_section(path: Path, workdir: Path | None = None) -> str:
     has_work = WorkDir(work).is_built()
     with Library(path) as lib:
         a = lib.attrs
-        emb = (f"{_e(a.get('clip_model'))} ({_e(a.get('clip_pretrained'))}), dim "
-               f"{_e(a.get('embedding_dim'))}" if lib.has_embeddings
-               else f"none: {_e(a.get('no_embeddings_reason') or 'no reason recorded')}")  # fmt: skip
-        out = [f'<section class="library"><h2>Library {_e(path)}</h2>',
-               f"<p>{len(lib.ids)} objects, {path.stat().st_size / 1e6:.1f} MB, schema "
-               f"{_e(a.get('schema_version'))}, built by priorlib {_e(a.get('priorlib_version'))}."
-               f"</p><p>Embeddings: {emb}</p>"]  # fmt: skip
+        emb = (
+            f"{_e(a.get('clip_model'))} ({_e(a.get('clip_pretrained'))}), dim "
+            f"{_e(a.get('embedding_dim'))}"
+            if lib.has_embeddings
+            else f"none: {_e(a.get('no_embeddings_reason') or 'no reason recorded')}"
+        )
+        out = [
+            f'<section class="library"><h2>Library {_e(path)}</h2>',
+            f"<p>{len(lib.ids)} objects, {path.stat().st_size / 1e6:.1f} MB, schema "
+            f"{_e(a.get('schema_version'))}, built by priorlib {_e(a.get('priorlib_version'))}."
+            f"</p><p>Embeddings: {emb}</p>",
+        ]
         if not has_work:
-            out.append(f'<p class="note">No work directory at {_e(work)}: the contact sheets, '
-                       "fit loss curves and mesh metrics live there (pass --workdir).</p>")  # fmt: skip
+            out.append(
+                f'<p class="note">No work directory at {_e(work)}: the contact sheets, '
+                "fit loss curves and mesh metrics live there (pass --workdir).</p>"
+            )
         for oid in lib.ids:
             out.append(_object_card(lib, oid, work if has_work else None))
     if has_work:
@@ -166,12 +192,18 @@ def library_section(path: Path, workdir: Path | None = None) -> str:
 def _object_card(lib, oid: str, work: Path | None) -> str:
     r = lib.info(oid)
     size = " × ".join(f"{v:.2f}" for v in r.size)
-    rows = [["class", _e(r.class_name)], ["instance", _e(r.instance_id)],
-            ["size (m)", size], ["views", _e(r.n_views)],
-            ["model", f"{r.model_params / 1e3:.0f}k parameters, {r.model_bytes / 1024:.0f} KiB"],
-            ["source", f"{_e(r.source)} <small>sha256 {_e(r.source_mesh_sha256[:12])}</small>"]]  # fmt: skip
-    figs = [f"<figure>{img(png_data_uri(lib.thumbnail(oid)), f'{oid} thumbnail', 'thumb')}"
-            "<figcaption>thumbnail</figcaption></figure>"]  # fmt: skip
+    rows = [
+        ["class", _e(r.class_name)],
+        ["instance", _e(r.instance_id)],
+        ["size (m)", size],
+        ["views", _e(r.n_views)],
+        ["model", f"{r.model_params / 1e3:.0f}k parameters, {r.model_bytes / 1024:.0f} KiB"],
+        ["source", f"{_e(r.source)} <small>sha256 {_e(r.source_mesh_sha256[:12])}</small>"],
+    ]
+    figs = [
+        f"<figure>{img(png_data_uri(lib.thumbnail(oid)), f'{oid} thumbnail', 'thumb')}"
+        "<figcaption>thumbnail</figcaption></figure>"
+    ]
     if work is not None:
         wd = WorkDir(work)
         fit = _read_json(WorkDir(work).stage(oid, "fit") / "fit_report.json")
@@ -179,10 +211,15 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
             figs.append(_loss_plot(fit))
             h = fit.get("heldout") or {}
             if h:
-                rows.append(["held-out views", f"depth MAE {h['depth_mae_cm']:.2f} cm (median "
-                             f"{h['depth_median_cm']:.2f}), colour MAE {h['color_mae']:.3f}, "
-                             f"mask accuracy {100 * h['mask_acc']:.1f} % over views "
-                             f"{_e(h.get('views'))}"])  # fmt: skip
+                rows.append(
+                    [
+                        "held-out views",
+                        f"depth MAE {h['depth_mae_cm']:.2f} cm (median "
+                        f"{h['depth_median_cm']:.2f}), colour MAE {h['color_mae']:.3f}, "
+                        f"mask accuracy {100 * h['mask_acc']:.1f} % over views "
+                        f"{_e(h.get('views'))}",
+                    ]
+                )
         else:
             rows.append(["fit", "no fit_report.json"])
         rows.append(["mesh vs source", _mesh_vs_source(wd, oid)])
@@ -190,14 +227,17 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
         if embed is not None and not embed.get("embeddings"):
             why = embed.get("reason") or "no reason recorded"
             same = why == lib.attrs.get("no_embeddings_reason")
-            rows.append(["embeddings", "none (the library's reason above)" if same
-                         else "none: " + _e(why)])  # fmt: skip
+            rows.append(
+                ["embeddings", "none (the library's reason above)" if same else "none: " + _e(why)]
+            )
         elif embed is not None:
             rows.append(["embeddings", f"{_e(embed.get('clip_model'))}"])
         sheet = wd.stage(oid, "render") / "contact_sheet.png"
         if sheet.is_file():
-            figs.append(f"<figure>{img(file_data_uri(sheet), f'{oid} contact sheet', 'sheet')}"
-                        "<figcaption>render contact sheet</figcaption></figure>")  # fmt: skip
+            figs.append(
+                f"<figure>{img(file_data_uri(sheet), f'{oid} contact sheet', 'sheet')}"
+                "<figcaption>render contact sheet</figcaption></figure>"
+            )
     return (
         f'<div class="card" id="{_e(oid)}"><h3>{_e(oid)}</h3>'
         f'{_table(["", ""], rows, "kv")}<div class="figs">{"".join(figs)}</div></div>'
@@ -209,8 +249,11 @@ def _loss_plot(fit: dict) -> str:
     if not curve:
         return '<p class="note">no loss curve recorded</p>'
     steps = [c["step"] for c in curve]
-    series = {k: (steps, [c[k] for c in curve]) for k in ("total", "color", "depth", "mask")
-              if k in curve[0]}  # fmt: skip
+    series = {
+        k: (steps, [c[k] for c in curve])
+        for k in ("total", "color", "depth", "mask")
+        if k in curve[0]
+    }
     svg = line_plot(series, "step", "loss", log_y=True)
     return f"<figure>{svg}<figcaption>fit loss ({fit.get('steps')} steps)</figcaption></figure>"
 
@@ -219,31 +262,37 @@ def _mesh_vs_source(wd: WorkDir, oid: str, n_points: int = 5000) -> str:
     """The fit's preview mesh against the cleaned mesh, as one table cell."""
     import trimesh
 
-
     pred, src = wd.stage(oid, "fit") / "mesh.ply", wd.stage(oid, "clean") / "mesh.ply"
     if not src.is_file():
         return '<span class="bad">no cleaned source mesh in the work directory</span>'
     if not pred.is_file():
         done = read_done(wd.stage(oid, "fit")) or {}
         if done.get("summary", {}).get("preview_faces") == 0:  # the fit found no surface
-            return ('<span class="bad">the fit\'s preview mesh is empty: no surface at the '
-                    "preview grid</span>")  # fmt: skip
+            return (
+                '<span class="bad">the fit\'s preview mesh is empty: no surface at the '
+                "preview grid</span>"
+            )
         return "no preview mesh (fit.preview_mesh is off)"
     p = trimesh.load(pred, force="mesh", process=False)
     g = trimesh.load(src, force="mesh", process=False)
     if len(p.faces) == 0:
         return '<span class="bad">the preview mesh is empty</span>'
     m = mesh_metrics(p, g, n_points=n_points)
-    return (f"accuracy {m['accuracy_cm']:.2f} cm, completion {m['completion_cm']:.2f} cm, "
-            f"CR@1cm {m['cr_1cm']:.1f} % (preview mesh vs cleaned source, {n_points} points)")  # fmt: skip
+    return (
+        f"accuracy {m['accuracy_cm']:.2f} cm, completion {m['completion_cm']:.2f} cm, "
+        f"CR@1cm {m['cr_1cm']:.1f} % (preview mesh vs cleaned source, {n_points} points)"
+    )
 
 
 def _dropped(work: Path) -> str:
     doc = _read_json(WorkDir(work).clean_report)
     if doc is None:
         return '<p class="note">no clean report in the work directory</p>'
-    rows = [[_e(r["id"]), _e(r["class_name"]), _e(r["stage"]), _e(r["reason"])]
-            for r in doc["instances"] if r["kept"] is False]  # fmt: skip
+    rows = [
+        [_e(r["id"]), _e(r["class_name"]), _e(r["stage"]), _e(r["reason"])]
+        for r in doc["instances"]
+        if r["kept"] is False
+    ]
     if not rows:
         return "<h3>Dropped instances</h3><p>none</p>"
     return f"<h3>Dropped instances ({len(rows)} of {doc['n_instances']})</h3>" + _table(
@@ -260,11 +309,13 @@ def map_section(path: Path, size: int = 160) -> str:
     rep = _read_json(path / "report.json")
     meshes = load_reconstructions(path)
     t = rep.get("timing", {})
-    out = [f'<section class="map"><h2>Map {_e(path)}</h2>',
-           f"<p>method {_e(rep.get('method'))}, {_e(rep.get('frames_used'))} frames of "
-           f"{_e(rep.get('sequence'))}; mapping {t.get('map_seconds', float('nan')):.1f} s "
-           f"({t.get('seconds_per_frame', float('nan')):.3f} s per frame), meshing "
-           f"{t.get('mesh_seconds', float('nan')):.1f} s.</p>"]  # fmt: skip
+    out = [
+        f'<section class="map"><h2>Map {_e(path)}</h2>',
+        f"<p>method {_e(rep.get('method'))}, {_e(rep.get('frames_used'))} frames of "
+        f"{_e(rep.get('sequence'))}; mapping {t.get('map_seconds', float('nan')):.1f} s "
+        f"({t.get('seconds_per_frame', float('nan')):.3f} s per frame), meshing "
+        f"{t.get('mesh_seconds', float('nan')):.1f} s.</p>",
+    ]
     fs = t.get("frame_seconds") or []
     if fs:
         svg = line_plot({"s": (list(range(len(fs))), fs)}, "frame (of those used)", "seconds")
@@ -278,20 +329,49 @@ def map_section(path: Path, size: int = 160) -> str:
     for k, o in objs.items():
         tries = o.get("prior") or []
         acc = [p for p in tries if p.get("accepted")]
-        prior = (f"{len(tries)} tried, {len(acc)} accepted"
-                 + (f" ({_e(acc[0].get('match'))})" if acc else "")) if tries else "-"  # fmt: skip
+        prior = (
+            (
+                f"{len(tries)} tried, {len(acc)} accepted"
+                + (f" ({_e(acc[0].get('match'))})" if acc else "")
+            )
+            if tries
+            else "-"
+        )
         key = "background" if k == "background" else instance_number(k)
         mesh = meshes.get(key)
-        pic = (img(png_data_uri(turntable(mesh, size)), f"{k} turntable", "turn")
-               if mesh is not None and len(mesh.faces) else
-               f'<span class="bad">no mesh{": " + _e(o["mesh_error"]) if o.get("mesh_error") else ""}</span>')  # fmt: skip
-        rows.append([_e(k), str(len(o.get("frames", []))), str(len(o.get("keyframes", []))),
-                     _e(o.get("restarts", 0)), prior, _e(o.get("faces", "-")), pic])  # fmt: skip
+        pic = (
+            img(png_data_uri(turntable(mesh, size)), f"{k} turntable", "turn")
+            if mesh is not None and len(mesh.faces)
+            else f'<span class="bad">no mesh{": " + _e(o["mesh_error"]) if o.get("mesh_error") else ""}</span>'
+        )
+        rows.append(
+            [
+                _e(k),
+                str(len(o.get("frames", []))),
+                str(len(o.get("keyframes", []))),
+                _e(o.get("restarts", 0)),
+                prior,
+                _e(o.get("faces", "-")),
+                pic,
+            ]
+        )
     if not rows:
         out.append('<p class="bad">no object was mapped</p>')
     else:
-        out.append(_table(["object", "frames", "keyframes", "restarts", "priors", "faces",
-                           "mesh (turntable)"], rows))  # fmt: skip
+        out.append(
+            _table(
+                [
+                    "object",
+                    "frames",
+                    "keyframes",
+                    "restarts",
+                    "priors",
+                    "faces",
+                    "mesh (turntable)",
+                ],
+                rows,
+            )
+        )
     out.append("</section>")
     return "\n".join(out)
 
@@ -308,9 +388,14 @@ def turntable(mesh, size: int = 160, elevation: float = 30.0) -> np.ndarray:
     K = intrinsics_from_fov(size, size, 50.0)
     el = np.radians(elevation)
     dist = rad / np.sin(np.radians(25.0))
-    poses = np.stack([look_at(c + dist * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a),
-                                                   np.sin(el)]), c)
-                      for a in np.radians(TURNTABLE_AZIMUTHS)])  # fmt: skip
+    poses = np.stack(
+        [
+            look_at(
+                c + dist * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)]), c
+            )
+            for a in np.radians(TURNTABLE_AZIMUTHS)
+        ]
+    )
     views = render_mesh(v, f, col, K, poses)
     tiles = []
     for i in range(len(poses)):
@@ -349,31 +434,44 @@ def eval_section(path: Path) -> str:
     doc = _read_json(path / "metrics.json")
     _check_doc(path / "metrics.json", doc)
     protos = [k for k in doc if not k.endswith("_path")]
-    out = [f'<section class="eval"><h2>Evaluation {_e(path)}</h2>',
-           f"<p>{_e(doc['map_path'])} against {_e(doc['scene_path'])}: "
-           f"{', '.join(protos)}.</p>"]  # fmt: skip
+    out = [
+        f'<section class="eval"><h2>Evaluation {_e(path)}</h2>',
+        f"<p>{_e(doc['map_path'])} against {_e(doc['scene_path'])}: {', '.join(protos)}.</p>",
+    ]
     for proto in protos:
         res = doc[proto]
-        rows = [[_e(k)] + [f"{m[key]:.2f}" for _, key in METRIC_COLUMNS]
-                for k, m in res["objects"].items()]  # fmt: skip
+        rows = [
+            [_e(k)] + [f"{m[key]:.2f}" for _, key in METRIC_COLUMNS]
+            for k, m in res["objects"].items()
+        ]
         if res.get("mean"):
-            rows.append(["<b>mean</b>"] + [f"<b>{res['mean'][key]:.2f}</b>"
-                                           for _, key in METRIC_COLUMNS])  # fmt: skip
+            rows.append(
+                ["<b>mean</b>"] + [f"<b>{res['mean'][key]:.2f}</b>" for _, key in METRIC_COLUMNS]
+            )
         out.append(f"<h3>{_e(proto)}: {len(res['objects'])} objects</h3>")
-        out.append(_table(["object"] + [c for c, _ in METRIC_COLUMNS], rows) if rows
-                   else '<p class="bad">no object scored</p>')  # fmt: skip
+        out.append(
+            _table(["object"] + [c for c, _ in METRIC_COLUMNS], rows)
+            if rows
+            else '<p class="bad">no object scored</p>'
+        )
         if res.get("missing"):
-            out.append(f'<p class="bad">not reconstructed: {_e(", ".join(map(str, res["missing"])))}'
-                       "</p>")  # fmt: skip
+            out.append(
+                f'<p class="bad">not reconstructed: {_e(", ".join(map(str, res["missing"])))}</p>'
+            )
         left = res.get("left_out") or {}
         if left:
-            out.append("<p>left out of the ground truth: " + "; ".join(
-                f"{_e(k)} ({_e(v)})" for k, v in left.items()) + "</p>")  # fmt: skip
+            out.append(
+                "<p>left out of the ground truth: "
+                + "; ".join(f"{_e(k)} ({_e(v)})" for k, v in left.items())
+                + "</p>"
+            )
     sheet = path / "sheet.png"
     if sheet.is_file():
-        out.append(f"<figure>{img(file_data_uri(sheet), 'heat-map sheet', 'wide')}<figcaption>"
-                   f"{_e(protos[0])}: ground truth | reconstruction | accuracy | completion "
-                   "heat maps (blue 0, red at the heat maximum)</figcaption></figure>")  # fmt: skip
+        out.append(
+            f"<figure>{img(file_data_uri(sheet), 'heat-map sheet', 'wide')}<figcaption>"
+            f"{_e(protos[0])}: ground truth | reconstruction | accuracy | completion "
+            "heat maps (blue 0, red at the heat maximum)</figcaption></figure>"
+        )
     out.append("</section>")
     return "\n".join(out)
 
@@ -387,15 +485,22 @@ def compare_section(runs: list[Path]) -> str:
     if not table:
         out.append('<p class="bad">the runs share no evaluated protocol</p>')
     for proto, t in table.items():
-        rows = [[_e(r["run"])] + [f"{r[k]:.2f}" for _, k in METRIC_COLUMNS]
-                + [str(r["n_objects"]), str(r["missing"])] for r in t["rows"]]  # fmt: skip
+        rows = [
+            [_e(r["run"])]
+            + [f"{r[k]:.2f}" for _, k in METRIC_COLUMNS]
+            + [str(r["n_objects"]), str(r["missing"])]
+            for r in t["rows"]
+        ]
         out.append(f"<h3>{_e(proto)}: means over {len(t['common'])} common objects</h3>")
-        out.append(_table(["run"] + [c for c, _ in METRIC_COLUMNS] + ["objects", "missing"],
-                          rows))  # fmt: skip
+        out.append(_table(["run"] + [c for c, _ in METRIC_COLUMNS] + ["objects", "missing"], rows))
         cm = [(c, k) for c, k in METRIC_COLUMNS if k.endswith("_cm")]
-        svg = bar_chart([c for c, _ in cm], {r["run"]: [r[k] for _, k in cm] for r in t["rows"]},
-                        "cm (lower is better)")  # fmt: skip
-        out.append(f"<figure>{svg}<figcaption>{_e(proto)}: accuracy and completion"
-                   "</figcaption></figure>")  # fmt: skip
+        svg = bar_chart(
+            [c for c, _ in cm],
+            {r["run"]: [r[k] for _, k in cm] for r in t["rows"]},
+            "cm (lower is better)",
+        )
+        out.append(
+            f"<figure>{svg}<figcaption>{_e(proto)}: accuracy and completion</figcaption></figure>"
+        )
     out.append("</section>")
     return "\n".join(out)

@@ -53,14 +53,23 @@ def _fmt(v: float) -> str:
     return f"{v:.3g}"
 
 
-def line_plot(series: dict[str, tuple[list, list]], xlabel: str, ylabel: str,
-              log_y: bool = False, width: int = 420, height: int = 220) -> str:  # fmt: skip
+def line_plot(
+    series: dict[str, tuple[list, list]],
+    xlabel: str,
+    ylabel: str,
+    log_y: bool = False,
+    width: int = 420,
+    height: int = 220,
+) -> str:
     """An SVG line plot of ``{name: (xs, ys)}``; non-finite (or, with ``log_y``, non-positive)
     points are left out. Returns the ``<svg>`` markup ('' when no point is left)."""
     clean = {}
     for name, (xs, ys) in series.items():
-        pts = [(float(x), float(y)) for x, y in zip(xs, ys)
-               if math.isfinite(x) and math.isfinite(y) and (y > 0 or not log_y)]  # fmt: skip
+        pts = [
+            (float(x), float(y))
+            for x, y in zip(xs, ys)
+            if math.isfinite(x) and math.isfinite(y) and (y > 0 or not log_y)
+        ]
         if pts:
             clean[name] = [(x, math.log10(y) if log_y else y) for x, y in pts]
     if not clean:
@@ -83,39 +92,54 @@ def line_plot(series: dict[str, tuple[list, list]], xlabel: str, ylabel: str,
     def py(y):
         return y0 + h - (y - ymin) / (ymax - ymin) * h
 
-    out = [f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{width}" '
-           f'height="{height}" viewBox="0 0 {width} {height}" role="img">',
-           f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="#fff" stroke="#999"/>']  # fmt: skip
+    out = [
+        f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{width}" '
+        f'height="{height}" viewBox="0 0 {width} {height}" role="img">',
+        f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="#fff" stroke="#999"/>',
+    ]
     for t in _ticks(xmin, xmax):
         out.append(f'<text x="{px(t):.1f}" y="{y0 + h + 14}" text-anchor="middle">{_fmt(t)}</text>')
     for t in _ticks(ymin, ymax, 4):
         label = _fmt(10**t) if log_y else _fmt(t)
-        out.append(f'<line x1="{x0}" x2="{x0 + w}" y1="{py(t):.1f}" y2="{py(t):.1f}" '
-                   f'stroke="#eee"/><text x="{x0 - 4}" y="{py(t) + 4:.1f}" '
-                   f'text-anchor="end">{label}</text>')  # fmt: skip
-    out.append(f'<text x="{x0 + w / 2}" y="{height - 4}" text-anchor="middle">'
-               f"{html.escape(xlabel)}</text>")  # fmt: skip
-    out.append(f'<text x="12" y="{y0 + h / 2}" text-anchor="middle" '
-               f'transform="rotate(-90 12 {y0 + h / 2})">{html.escape(ylabel)}'
-               f"{' (log)' if log_y else ''}</text>")  # fmt: skip
+        out.append(
+            f'<line x1="{x0}" x2="{x0 + w}" y1="{py(t):.1f}" y2="{py(t):.1f}" '
+            f'stroke="#eee"/><text x="{x0 - 4}" y="{py(t) + 4:.1f}" '
+            f'text-anchor="end">{label}</text>'
+        )
+    out.append(
+        f'<text x="{x0 + w / 2}" y="{height - 4}" text-anchor="middle">{html.escape(xlabel)}</text>'
+    )
+    out.append(
+        f'<text x="12" y="{y0 + h / 2}" text-anchor="middle" '
+        f'transform="rotate(-90 12 {y0 + h / 2})">{html.escape(ylabel)}'
+        f"{' (log)' if log_y else ''}</text>"
+    )
     for i, (name, pts) in enumerate(clean.items()):
         col = PALETTE[i % len(PALETTE)]
         d = " ".join(f"{px(x):.1f},{py(y):.1f}" for x, y in pts)
         out.append(f'<polyline fill="none" stroke="{col}" stroke-width="1.6" points="{d}"/>')
         if len(pts) == 1:
-            out.append(f'<circle cx="{px(pts[0][0]):.1f}" cy="{py(pts[0][1]):.1f}" r="3" '
-                       f'fill="{col}"/>')  # fmt: skip
+            out.append(
+                f'<circle cx="{px(pts[0][0]):.1f}" cy="{py(pts[0][1]):.1f}" r="3" fill="{col}"/>'
+            )
         if len(clean) > 1:
             ly = y0 + 12 + 13 * i
-            out.append(f'<line x1="{x0 + w - 90}" x2="{x0 + w - 76}" y1="{ly - 4}" '
-                       f'y2="{ly - 4}" stroke="{col}" stroke-width="2"/><text x="{x0 + w - 72}" '
-                       f'y="{ly}">{html.escape(name)}</text>')  # fmt: skip
+            out.append(
+                f'<line x1="{x0 + w - 90}" x2="{x0 + w - 76}" y1="{ly - 4}" '
+                f'y2="{ly - 4}" stroke="{col}" stroke-width="2"/><text x="{x0 + w - 72}" '
+                f'y="{ly}">{html.escape(name)}</text>'
+            )
     out.append("</svg>")
     return "".join(out)
 
 
-def bar_chart(groups: list[str], series: dict[str, list[float]], ylabel: str,
-              width: int = 460, height: int = 230) -> str:  # fmt: skip
+def bar_chart(
+    groups: list[str],
+    series: dict[str, list[float]],
+    ylabel: str,
+    width: int = 460,
+    height: int = 230,
+) -> str:
     """An SVG grouped bar chart: one group per entry of ``groups``, one bar per series (its
     values in group order; non-finite values draw no bar); a bar is ``v / (1.1 · max) · h``
     high. Returns the ``<svg>`` markup."""
@@ -125,31 +149,43 @@ def bar_chart(groups: list[str], series: dict[str, list[float]], ylabel: str,
     n_s = max(len(series), 1)
     gw = w / max(len(groups), 1)
     bw = gw * 0.8 / n_s
-    out = [f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{width}" '
-           f'height="{height}" viewBox="0 0 {width} {height}" role="img">',
-           f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="#fff" stroke="#999"/>']  # fmt: skip
+    out = [
+        f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{width}" '
+        f'height="{height}" viewBox="0 0 {width} {height}" role="img">',
+        f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="#fff" stroke="#999"/>',
+    ]
     for t in _ticks(0.0, ymax, 4):
         y = y0 + h - t / ymax * h
-        out.append(f'<line x1="{x0}" x2="{x0 + w}" y1="{y:.1f}" y2="{y:.1f}" stroke="#eee"/>'
-                   f'<text x="{x0 - 4}" y="{y + 4:.1f}" text-anchor="end">{_fmt(t)}</text>')  # fmt: skip
+        out.append(
+            f'<line x1="{x0}" x2="{x0 + w}" y1="{y:.1f}" y2="{y:.1f}" stroke="#eee"/>'
+            f'<text x="{x0 - 4}" y="{y + 4:.1f}" text-anchor="end">{_fmt(t)}</text>'
+        )
     for g, name in enumerate(groups):
-        out.append(f'<text x="{x0 + gw * (g + 0.5):.1f}" y="{y0 + h + 14}" '
-                   f'text-anchor="middle">{html.escape(name)}</text>')  # fmt: skip
+        out.append(
+            f'<text x="{x0 + gw * (g + 0.5):.1f}" y="{y0 + h + 14}" '
+            f'text-anchor="middle">{html.escape(name)}</text>'
+        )
         for s, (_, vs) in enumerate(series.items()):
             v = vs[g]
             if not math.isfinite(v):
                 continue
             bh = v / ymax * h
             x = x0 + gw * g + gw * 0.1 + s * bw
-            out.append(f'<rect x="{x:.1f}" y="{y0 + h - bh:.1f}" width="{bw:.1f}" '
-                       f'height="{bh:.1f}" fill="{PALETTE[s % len(PALETTE)]}">'
-                       f"<title>{_fmt(v)}</title></rect>")  # fmt: skip
+            out.append(
+                f'<rect x="{x:.1f}" y="{y0 + h - bh:.1f}" width="{bw:.1f}" '
+                f'height="{bh:.1f}" fill="{PALETTE[s % len(PALETTE)]}">'
+                f"<title>{_fmt(v)}</title></rect>"
+            )
     for s, name in enumerate(series):
         lx = x0 + (s % 2) * (w / 2)
         ly = y0 + h + 32 + 13 * (s // 2)
-        out.append(f'<rect x="{lx}" y="{ly - 9}" width="10" height="10" '
-                   f'fill="{PALETTE[s % len(PALETTE)]}"/><text x="{lx + 14}" y="{ly}">'
-                   f"{html.escape(name)}</text>")  # fmt: skip
-    out.append(f'<text x="12" y="{y0 + h / 2}" text-anchor="middle" '
-               f'transform="rotate(-90 12 {y0 + h / 2})">{html.escape(ylabel)}</text></svg>')  # fmt: skip
+        out.append(
+            f'<rect x="{lx}" y="{ly - 9}" width="10" height="10" '
+            f'fill="{PALETTE[s % len(PALETTE)]}"/><text x="{lx + 14}" y="{ly}">'
+            f"{html.escape(name)}</text>"
+        )
+    out.append(
+        f'<text x="12" y="{y0 + h / 2}" text-anchor="middle" '
+        f'transform="rotate(-90 12 {y0 + h / 2})">{html.escape(ylabel)}</text></svg>'
+    )
     return "".join(out)

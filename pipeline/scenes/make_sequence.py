@@ -55,11 +55,15 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
     if not -90.0 < spec.elevation < 90.0:  # also refuses NaN
         raise InputError(None, f"elevation must be in (-90, 90) degrees, got {spec.elevation}")
     if not (np.isfinite(spec.azimuth_start) and 0 < spec.azimuth_span <= 360):
-        raise InputError(None, f"need a finite azimuth start and a span in (0, 360] degrees, got "
-                         f"{spec.azimuth_start}, {spec.azimuth_span}")  # fmt: skip
+        raise InputError(
+            None,
+            f"need a finite azimuth start and a span in (0, 360] degrees, got "
+            f"{spec.azimuth_start}, {spec.azimuth_span}",
+        )
     if spec.frames < 1 or not 8 <= spec.width <= 8192:
-        raise InputError(None, f"need frames >= 1 and width in 8..8192, got {spec.frames}, "
-                         f"{spec.width}")  # fmt: skip
+        raise InputError(
+            None, f"need frames >= 1 and width in 8..8192, got {spec.frames}, {spec.width}"
+        )
     m = load_replica_mesh(Path(src))
     V, C, tris, oid = m["vertices"], m["colors"], m["triangles"], m["object_id"]
     labels = _labels(m["info"], oid)
@@ -97,11 +101,19 @@ def make_sequence(src: str | Path, out: str | Path, spec: SequenceSpec | None = 
         seen.update(np.unique(inst[hit & obj[np.where(hit, prim, 0)]]).tolist())
         frames.append(Frame(color.reshape(H, W, 3), depth.reshape(H, W), inst.reshape(H, W), K, T))
         classes.append(cls.reshape(H, W))
-    table = [c for c in m["info"].get("classes") or [] if isinstance(c, dict)
-             and "id" in c and "name" in c]  # fmt: skip
+    table = [
+        c
+        for c in m["info"].get("classes") or []
+        if isinstance(c, dict) and "id" in c and "name" in c
+    ]
     write_vmap_replica(out, frames, classes, class_table=table or None)
-    return {"frames": spec.frames, "width": W, "height": H, "K": K.tolist(),
-            "objects_seen": sorted(int(x) for x in seen)}  # fmt: skip
+    return {
+        "frames": spec.frames,
+        "width": W,
+        "height": H,
+        "K": K.tolist(),
+        "objects_seen": sorted(int(x) for x in seen),
+    }
 
 
 def _labels(info: dict, tri_oid: np.ndarray) -> np.ndarray:

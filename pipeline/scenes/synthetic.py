@@ -31,9 +31,19 @@ from pipeline.sources.plyio import write_replica_ply
 
 # Replica-like class table (ids of floor/wall/ceiling are in vMAP's background list)
 CLASSES = {
-    40: "floor", 93: "wall", 31: "ceiling", 20: "chair", 80: "table", 91: "vase",
-    7: "bin", 64: "pillow", 47: "lamp", 77: "tag", 3: "book", 11: "box",
-}  # fmt: skip
+    40: "floor",
+    93: "wall",
+    31: "ceiling",
+    20: "chair",
+    80: "table",
+    91: "vase",
+    7: "bin",
+    64: "pillow",
+    47: "lamp",
+    77: "tag",
+    3: "book",
+    11: "box",
+}
 
 
 @dataclass
@@ -157,14 +167,24 @@ def write_scene(out: str | Path, spec: SceneSpec | None = None) -> dict:
     """
     spec = spec or SceneSpec()
     if spec.n_objects < 0 or spec.resolution < 2 or spec.seed < 0:
-        raise InputError(None, f"need objects >= 0, resolution >= 2, seed >= 0, got "
-                         f"{spec.n_objects}, {spec.resolution}, {spec.seed}")  # fmt: skip
+        raise InputError(
+            None,
+            f"need objects >= 0, resolution >= 2, seed >= 0, got "
+            f"{spec.n_objects}, {spec.resolution}, {spec.seed}",
+        )
     rng = np.random.default_rng(spec.seed)
     out = Path(out)
     verts, cols, quads, oids = [], [], [], []
     info_objects, id_to_label = [], {}
-    truth = {"objects": {}, "background": [], "tiny": [], "flat": [], "no_class": [],
-             "outlier_faces": {}, "path": str(out)}  # fmt: skip
+    truth = {
+        "objects": {},
+        "background": [],
+        "tiny": [],
+        "flat": [],
+        "no_class": [],
+        "outlier_faces": {},
+        "path": str(out),
+    }
     nxt = [1]
 
     def add(v, q, cls, kind="objects"):
@@ -202,13 +222,20 @@ def write_scene(out: str | Path, spec: SceneSpec | None = None) -> dict:
         _add_traps(spec, rng, add, truth, verts, quads, oids, cols)
     V = np.concatenate(verts)
     classes = [{"id": c, "name": n} for c, n in sorted(CLASSES.items())]
-    info = {"classes": classes, "objects": info_objects,
-            "id_to_label": [id_to_label.get(i, -1) for i in range(nxt[0])]}  # fmt: skip
+    info = {
+        "classes": classes,
+        "objects": info_objects,
+        "id_to_label": [id_to_label.get(i, -1) for i in range(nxt[0])],
+    }
     with atomic_dir(out, "habitat") as tmp:  # the whole scene or nothing
         write_replica_ply(
-            tmp / "habitat" / "mesh_semantic.ply", V, np.concatenate(cols),
-            np.concatenate(quads), np.concatenate(oids), id_dtype=spec.id_dtype,
-        )  # fmt: skip
+            tmp / "habitat" / "mesh_semantic.ply",
+            V,
+            np.concatenate(cols),
+            np.concatenate(quads),
+            np.concatenate(oids),
+            id_dtype=spec.id_dtype,
+        )
         write_text(tmp / "habitat" / "info_semantic.json", json.dumps(info, indent=1))
     return truth
 

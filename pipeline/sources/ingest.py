@@ -62,10 +62,6 @@ class IngestConfig:
     """How a recorded RGB-D sequence source is read (:mod:`pipeline.sources.sequence_source`)."""
 
 
-
-
-
-
 def _check_arrays(path: Path, v: np.ndarray, f: np.ndarray, what: str) -> None:
     if len(v) == 0 or len(f) == 0:
         raise InputError(path, f"{what} has no {'faces' if len(f) == 0 else 'vertices'}")
@@ -101,8 +97,11 @@ def _load_info(path: Path) -> dict:
             if not isinstance(o.get("class_name", ""), str):
                 raise TypeError("class_name is not a string")
         except (KeyError, TypeError, ValueError) as exc:
-            raise InputError(path, f"objects[{i}] is not {{'id': int, 'class_id': int, "
-                             f"'class_name': str}} ({type(exc).__name__}: {exc})") from exc  # fmt: skip
+            raise InputError(
+                path,
+                f"objects[{i}] is not {{'id': int, 'class_id': int, "
+                f"'class_name': str}} ({type(exc).__name__}: {exc})",
+            ) from exc
     labels = info.get("id_to_label", [])
     if not isinstance(labels, list) or not all(isinstance(v, int) for v in labels):
         raise InputError(path, "'id_to_label' is not a list of integers")
@@ -133,21 +132,29 @@ def load_replica_mesh(src: Path) -> dict:
     F = ply.face_array
     _check_arrays(ply_path, V, F, "scene mesh")
     raw_oid = ply.face_props["object_id"]
-    if raw_oid.dtype.kind == "f" and not (np.isfinite(raw_oid).all()
-                                          and (raw_oid == np.round(raw_oid)).all()):  # fmt: skip
+    if raw_oid.dtype.kind == "f" and not (
+        np.isfinite(raw_oid).all() and (raw_oid == np.round(raw_oid)).all()
+    ):
         raise InputError(ply_path, "face property 'object_id' holds non-integer values")
     oid = raw_oid.astype(np.int64)
     tris = split_quads(F) if F.shape[1] == 4 else F
     tri_oid = np.concatenate([oid, oid]) if F.shape[1] == 4 else oid
-    return {"vertices": V, "colors": C, "triangles": tris, "object_id": tri_oid, "info": info,
-            "path": ply_path}  # fmt: skip
+    return {
+        "vertices": V,
+        "colors": C,
+        "triangles": tris,
+        "object_id": tri_oid,
+        "info": info,
+        "path": ply_path,
+    }
 
 
 def read_replica(src: Path, cfg: IngestConfig):
     """Split a Replica scene. Yields (IngestedObject, arrays or None)."""
     m = load_replica_mesh(src)
-    V, C, tris, tri_oid, info, ply_path = (m[k] for k in ("vertices", "colors", "triangles",
-                                                          "object_id", "info", "path"))  # fmt: skip
+    V, C, tris, tri_oid, info, ply_path = (
+        m[k] for k in ("vertices", "colors", "triangles", "object_id", "info", "path")
+    )
     classes = {int(o["id"]): o for o in info["objects"]}
     id_to_label = info.get("id_to_label", [])
     bg_ids = set(cfg.background_class_ids)
@@ -159,8 +166,13 @@ def read_replica(src: Path, cfg: IngestConfig):
         obj = classes.get(iid)
         label = id_to_label[iid] if 0 <= iid < len(id_to_label) else (obj or {}).get("class_id", -1)
         name = (obj or {}).get("class_name", "unknown")
-        oinfo = ObjectInfo(id=f"obj_{iid:04d}", class_name=name, source=f"{ply_path}#{iid}",
-                           instance_id=iid, extra={"class_id": int(label if label is not None else -1)})  # fmt: skip
+        oinfo = ObjectInfo(
+            id=f"obj_{iid:04d}",
+            class_name=name,
+            source=f"{ply_path}#{iid}",
+            instance_id=iid,
+            extra={"class_id": int(label if label is not None else -1)},
+        )
         if obj is None or label is None or label < 0:
             yield IngestedObject(oinfo, False, "no class: instance has no class label"), None
             continue
@@ -212,8 +224,11 @@ def _vertex_colors(mesh, cfg: IngestConfig, path: Path | None = None) -> np.ndar
     except Exception as exc:  # a texture that cannot be sampled: fall back to grey, say so
         import warnings
 
-        warnings.warn(f"{path or 'mesh'}: its colours cannot be read ({type(exc).__name__}: "
-                      f"{exc}); using grey", stacklevel=2)  # fmt: skip
+        warnings.warn(
+            f"{path or 'mesh'}: its colours cannot be read ({type(exc).__name__}: "
+            f"{exc}); using grey",
+            stacklevel=2,
+        )
     return np.full((n, 3), round(cfg.default_gray * 255), np.uint8)
 
 
@@ -244,18 +259,30 @@ def folder_ids(src: Path, files: list[Path]) -> dict[Path, str]:
     for p in files:
         stem = p.stem
         if stem in (".", ".."):
-            raise InputError(p, f"its name gives the object id {stem!r}, which cannot name a "
-                             "folder: rename the file")  # fmt: skip
+            raise InputError(
+                p,
+                f"its name gives the object id {stem!r}, which cannot name a "
+                "folder: rename the file",
+            )
         if stem.startswith(TMP_PREFIX):
-            raise InputError(p, f"names starting with {TMP_PREFIX!r} are reserved for "
-                             "temporary files of the work directory: rename the file")  # fmt: skip
+            raise InputError(
+                p,
+                f"names starting with {TMP_PREFIX!r} are reserved for "
+                "temporary files of the work directory: rename the file",
+            )
         other = seen.get(stem.casefold())
         if other is not None:
             if other.stem == stem:
-                raise InputError(src, f"{other.name} and {p.name} give the same object id "
-                                 f"{stem!r}: rename one of them")  # fmt: skip
-            raise InputError(src, f"{other.name} and {p.name} give object ids that differ only "
-                             "in case: rename one of them")  # fmt: skip
+                raise InputError(
+                    src,
+                    f"{other.name} and {p.name} give the same object id "
+                    f"{stem!r}: rename one of them",
+                )
+            raise InputError(
+                src,
+                f"{other.name} and {p.name} give object ids that differ only "
+                "in case: rename one of them",
+            )
         seen[stem.casefold()] = p
         ids[p] = stem
     return ids
@@ -284,8 +311,11 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         raise InputError(src, "source does not exist")
     wd = WorkDir(workdir)
     manifest_path = wd.manifest
-    stamp = {"source": str(src), "files": _source_stamp(src, cfg) if src.is_dir() else {},
-             "config": config_hash(cfg)}  # fmt: skip
+    stamp = {
+        "source": str(src),
+        "files": _source_stamp(src, cfg) if src.is_dir() else {},
+        "config": config_hash(cfg),
+    }
     old = read_cached_json(manifest_path)  # a corrupt manifest: ingest again
     if old is not None:
         if old.get("stamp") == stamp and all(
@@ -293,30 +323,54 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
         ):
             return [_from_json(o) for o in old["objects"]]
     if not src.is_dir():
-        raise InputError(src, "source must be a Replica scene folder, a folder of meshes or a "
-                         "sequence folder")  # fmt: skip
+        raise InputError(
+            src, "source must be a Replica scene folder, a folder of meshes or a sequence folder"
+        )
 
     saved_map = is_map_output(src)
     sequence = not saved_map and is_sequence(src, cfg.sequence)
-    reader = (read_map if saved_map else read_sequence if sequence else
-              read_replica if is_replica(src) else read_folder)  # fmt: skip
+    reader = (
+        read_map
+        if saved_map
+        else read_sequence
+        if sequence
+        else read_replica
+        if is_replica(src)
+        else read_folder
+    )
     found = list(reader(src, cfg))
     if not any(o.keep for o, _ in found):
         raise InputError(src, "scene holds no objects (only background / class-less instances)")
     for obj, arrays in found:
         if arrays is None:
             continue
-        names = (("model",) if saved_map else SEQUENCE_ARRAYS if sequence else
-                 ("vertices", "faces", "colors"))  # fmt: skip
+        names = (
+            ("model",)
+            if saved_map
+            else SEQUENCE_ARRAYS
+            if sequence
+            else ("vertices", "faces", "colors")
+        )
         obj.digest = array_digest(*(arrays[k] for k in names))
         obj.path = str(wd.raw(obj.info.id))
         if not _same_digest(obj.path, obj.digest):
             with atomic_path(obj.path) as tmp:
                 (np.savez_compressed if sequence else np.savez)(tmp, digest=obj.digest, **arrays)
-    kind = ("map" if saved_map else "sequence" if sequence else
-            "replica" if reader is read_replica else "folder")  # fmt: skip
-    doc = {"stamp": stamp, "kind": kind, "config": to_dict(cfg),
-           "objects": [_to_json(o) for o, _ in found]}  # fmt: skip
+    kind = (
+        "map"
+        if saved_map
+        else "sequence"
+        if sequence
+        else "replica"
+        if reader is read_replica
+        else "folder"
+    )
+    doc = {
+        "stamp": stamp,
+        "kind": kind,
+        "config": to_dict(cfg),
+        "objects": [_to_json(o) for o, _ in found],
+    }
     write_text(manifest_path, json.dumps(doc, indent=1))
     return [o for o, _ in found]
 
@@ -348,8 +402,13 @@ def _to_json(o: IngestedObject) -> dict:
 
 
 def _from_json(d: dict) -> IngestedObject:
-    info = ObjectInfo(id=d["id"], class_name=d["class_name"], source=d["source"],
-                      instance_id=d.get("instance_id"), extra=d.get("extra", {}))  # fmt: skip
+    info = ObjectInfo(
+        id=d["id"],
+        class_name=d["class_name"],
+        source=d["source"],
+        instance_id=d.get("instance_id"),
+        extra=d.get("extra", {}),
+    )
     return IngestedObject(info, d["keep"], d["reason"], d["digest"], d["path"])
 
 

@@ -34,20 +34,27 @@ def read_map(src: Path, cfg):
 
     dirs = sorted(p for p in (Path(src) / "models").iterdir() if p.is_dir())
     if not dirs:
-        raise InputError(Path(src) / "models", "holds no saved models (priorlib-map "
-                         "--save-models writes models/obj_<id>/model.safetensors)")  # fmt: skip
+        raise InputError(
+            Path(src) / "models",
+            "holds no saved models (priorlib-map "
+            "--save-models writes models/obj_<id>/model.safetensors)",
+        )
     for d in dirs:
         path = d / "model.safetensors"
         _, meta = load_state(path)
         views = meta.get("views") or {}
         if not {"K", "T_world_cam", "hw"} <= set(views) or "T_world_model" not in meta:
-            raise InputError(path, "saved model has no keyframe poses (views K, T_world_cam, "
-                             "hw) or no T_world_model: not written by priorlib-map --save-models")  # fmt: skip
+            raise InputError(
+                path,
+                "saved model has no keyframe poses (views K, T_world_cam, "
+                "hw) or no T_world_model: not written by priorlib-map --save-models",
+            )
         inst = meta.get("instance_id")
-        info = ObjectInfo(id=d.name, class_name="unknown", source=str(path),
-                          instance_id=None if inst is None else int(inst), extra={"kind": "map"})  # fmt: skip
+        info = ObjectInfo(
+            id=d.name,
+            class_name="unknown",
+            source=str(path),
+            instance_id=None if inst is None else int(inst),
+            extra={"kind": "map"},
+        )
         yield IngestedObject(info, True), {"model": np.frombuffer(path.read_bytes(), np.uint8)}
-
-
-
-

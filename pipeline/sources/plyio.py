@@ -18,11 +18,23 @@ from online.errors import InputError
 from online.shapes import check_shape
 
 _TYPES = {
-    "char": "i1", "int8": "i1", "uchar": "u1", "uint8": "u1",
-    "short": "i2", "int16": "i2", "ushort": "u2", "uint16": "u2",
-    "int": "i4", "int32": "i4", "uint": "u4", "uint32": "u4",
-    "float": "f4", "float32": "f4", "double": "f8", "float64": "f8",
-}  # fmt: skip
+    "char": "i1",
+    "int8": "i1",
+    "uchar": "u1",
+    "uint8": "u1",
+    "short": "i2",
+    "int16": "i2",
+    "ushort": "u2",
+    "uint16": "u2",
+    "int": "i4",
+    "int32": "i4",
+    "uint": "u4",
+    "uint32": "u4",
+    "float": "f4",
+    "float32": "f4",
+    "double": "f8",
+    "float64": "f8",
+}
 
 
 @dataclass
@@ -108,8 +120,11 @@ def _read_binary_element(path, raw, offset, el, endian):
         dt = np.dtype([(p[1], endian + p[2]) for p in props])
         need = dt.itemsize * n
         if len(raw) - offset < need:
-            raise InputError(path, f"file ends early: element '{el['name']}' needs {need} bytes, "
-                             f"{len(raw) - offset} left (truncated?)")  # fmt: skip
+            raise InputError(
+                path,
+                f"file ends early: element '{el['name']}' needs {need} bytes, "
+                f"{len(raw) - offset} left (truncated?)",
+            )
         arr = np.frombuffer(raw, dtype=dt, count=n, offset=offset)
         return ([], None, {k: arr[k].copy() for k in dt.names}), offset + need
     # fixed-size lists (all quads, or all triangles): read the first count and try a structured dtype

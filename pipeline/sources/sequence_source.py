@@ -67,24 +67,32 @@ class SequenceIngestConfig:
 
     def __post_init__(self) -> None:
         if self.layout not in ("auto", "replica", "scannet"):
-            raise ValueError(f"sequence.layout must be auto, replica or scannet, got "
-                             f"{self.layout!r}")  # fmt: skip
+            raise ValueError(
+                f"sequence.layout must be auto, replica or scannet, got {self.layout!r}"
+            )
         if self.intrinsics is not None:
             k = [float(v) for v in self.intrinsics]
             if len(k) != 4 or not np.isfinite(k).all() or k[0] <= 0 or k[1] <= 0:
-                raise ValueError(f"sequence.intrinsics must be fx fy cx cy (finite, fx, fy > 0), "
-                                 f"got {self.intrinsics}")  # fmt: skip
+                raise ValueError(
+                    f"sequence.intrinsics must be fx fy cx cy (finite, fx, fy > 0), "
+                    f"got {self.intrinsics}"
+                )
         if self.erode < 0 or self.min_pixels < 1:
-            raise ValueError(f"sequence.erode must be >= 0 and min_pixels >= 1, got "
-                             f"{self.erode}, {self.min_pixels}")  # fmt: skip
+            raise ValueError(
+                f"sequence.erode must be >= 0 and min_pixels >= 1, got "
+                f"{self.erode}, {self.min_pixels}"
+            )
 
 
 def is_sequence(src: Path, cfg: SequenceIngestConfig) -> bool:
     """A sequence folder: ``traj_w_c.txt`` (vMAP Replica) or ``intrinsic/intrinsic_depth.txt``
     (ScanNet), or any folder when ``layout`` names one."""
     src = Path(src)
-    return (cfg.layout != "auto" or (src / "traj_w_c.txt").is_file()
-            or (src / "intrinsic" / "intrinsic_depth.txt").is_file())  # fmt: skip
+    return (
+        cfg.layout != "auto"
+        or (src / "traj_w_c.txt").is_file()
+        or (src / "intrinsic" / "intrinsic_depth.txt").is_file()
+    )
 
 
 def open_sequence(src: Path, cfg: SequenceIngestConfig):
@@ -105,8 +113,11 @@ def open_sequence(src: Path, cfg: SequenceIngestConfig):
 
 def source_stamp(src: Path) -> dict:
     """Size and mtime of every file under the sequence folder (the ingest cache's stamp)."""
-    return {str(p): [p.stat().st_size, p.stat().st_mtime_ns]
-            for p in sorted(Path(src).rglob("*")) if p.is_file()}  # fmt: skip
+    return {
+        str(p): [p.stat().st_size, p.stat().st_mtime_ns]
+        for p in sorted(Path(src).rglob("*"))
+        if p.is_file()
+    }
 
 
 def split_frame(frame, ignore_ids, min_pixels: int) -> Iterator[tuple[int, dict]]:
@@ -127,8 +138,10 @@ def split_frame(frame, ignore_ids, min_pixels: int) -> Iterator[tuple[int, dict]
         mc = m[y0 : y1 + 1, x0 : x1 + 1]
         color = to_uint8(frame.color[y0 : y1 + 1, x0 : x1 + 1]) * mc[..., None]
         d = np.where(mc, depth[y0 : y1 + 1, x0 : x1 + 1], 0.0).astype(np.float32)
-        yield int(iid), {"rect": (x0, y0, x1, y1), "color": color, "depth": d, "mask": mc,
-                         "n_pixels": n}  # fmt: skip
+        yield (
+            int(iid),
+            {"rect": (x0, y0, x1, y1), "color": color, "depth": d, "mask": mc, "n_pixels": n},
+        )
 
 
 def read_sequence(src: Path, cfg):
@@ -146,13 +159,17 @@ def read_sequence(src: Path, cfg):
         if hw is None:
             hw = f.depth.shape
         elif not shape_matches(f.depth.shape, hw):
-            raise InputError(src, f"frame {i} is {f.depth.shape[::-1]} pixels, frame 0 "
-                             f"{hw[::-1]}: all frames must have one size")  # fmt: skip
+            raise InputError(
+                src,
+                f"frame {i} is {f.depth.shape[::-1]} pixels, frame 0 "
+                f"{hw[::-1]}: all frames must have one size",
+            )
         if sc.erode:
             f.depth = erode_object_depth(f.depth, f.instances, sc.erode, ignore)
         for iid, c in split_frame(f, ignore, sc.min_pixels):
-            o = per.setdefault(iid, {k: [] for k in ("frames", "K", "T", "rect", "n", "color",
-                                                     "depth", "mask")})  # fmt: skip
+            o = per.setdefault(
+                iid, {k: [] for k in ("frames", "K", "T", "rect", "n", "color", "depth", "mask")}
+            )
             o["frames"].append(getattr(seq, "ids", range(len(seq)))[i])
             o["K"].append(f.K)
             o["T"].append(f.T_world_cam)
@@ -162,8 +179,11 @@ def read_sequence(src: Path, cfg):
             o["depth"].append(c["depth"].reshape(-1))
             o["mask"].append(c["mask"].reshape(-1))
     if not per:
-        raise InputError(src, f"no instance (ids other than {list(ignore)}) has >= "
-                         f"{sc.min_pixels} pixels with depth in any of its {len(seq)} frames")  # fmt: skip
+        raise InputError(
+            src,
+            f"no instance (ids other than {list(ignore)}) has >= "
+            f"{sc.min_pixels} pixels with depth in any of its {len(seq)} frames",
+        )
     for iid in sorted(per):
         o = per[iid]
         sizes = np.array([len(m) for m in o["mask"]], np.int64)
@@ -179,14 +199,28 @@ def read_sequence(src: Path, cfg):
             "mask": np.concatenate(o["mask"]).astype(bool),
             "hw": np.asarray(hw, np.int64),
         }
-        info = ObjectInfo(id=f"obj_{iid:04d}", class_name="unknown", source=f"{src}#{iid}",
-                          instance_id=iid, extra={"kind": "sequence",
-                                                  "frames": int(len(arrays["frames"]))})  # fmt: skip
+        info = ObjectInfo(
+            id=f"obj_{iid:04d}",
+            class_name="unknown",
+            source=f"{src}#{iid}",
+            instance_id=iid,
+            extra={"kind": "sequence", "frames": int(len(arrays["frames"]))},
+        )
         yield IngestedObject(info, True), arrays
 
 
-SEQUENCE_ARRAYS = ("frames", "K", "T_world_cam", "rects", "n_pixels", "offsets", "color",
-                   "depth", "mask", "hw")  # fmt: skip
+SEQUENCE_ARRAYS = (
+    "frames",
+    "K",
+    "T_world_cam",
+    "rects",
+    "n_pixels",
+    "offsets",
+    "color",
+    "depth",
+    "mask",
+    "hw",
+)
 """Names of the arrays of a sequence object's raw record, in digest order."""
 
 
@@ -196,15 +230,21 @@ def load_track(path: str | Path) -> dict:
         with np.load(path) as z:
             return {k: z[k] for k in SEQUENCE_ARRAYS}
     except (OSError, KeyError, ValueError) as exc:
-        raise InputError(path, f"not an ingested sequence object ({exc}); run the build "
-                         "again") from exc  # fmt: skip
+        raise InputError(
+            path, f"not an ingested sequence object ({exc}); run the build again"
+        ) from exc
 
 
-def frame_crop(track: dict, j: int) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray,
-                                             np.ndarray]:  # fmt: skip
+def frame_crop(
+    track: dict, j: int
+) -> tuple[tuple[int, int, int, int], np.ndarray, np.ndarray, np.ndarray]:
     """Frame j of a track: (rect, colour (h, w, 3) uint8, depth (h, w), mask (h, w))."""
     x0, y0, x1, y1 = (int(v) for v in track["rects"][j])
     h, w = y1 - y0 + 1, x1 - x0 + 1
     a, b = int(track["offsets"][j]), int(track["offsets"][j + 1])
-    return ((x0, y0, x1, y1), track["color"][a:b].reshape(h, w, 3),
-            track["depth"][a:b].reshape(h, w), track["mask"][a:b].reshape(h, w))  # fmt: skip
+    return (
+        (x0, y0, x1, y1),
+        track["color"][a:b].reshape(h, w, 3),
+        track["depth"][a:b].reshape(h, w),
+        track["mask"][a:b].reshape(h, w),
+    )

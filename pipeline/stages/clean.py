@@ -184,9 +184,15 @@ class CleanStage(Stage):
         T = recentre(mesh)
         write_clean_mesh(ctx.out_dir / "mesh.ply", mesh)
         lo, hi = mesh.bounds
-        meta = {"id": ctx.obj.id, "class_name": ctx.obj.class_name, "box_min": lo.tolist(),
-                "box_max": hi.tolist(), "n_vertices": len(mesh.vertices),
-                "n_faces": len(mesh.faces), **rep}  # fmt: skip
+        meta = {
+            "id": ctx.obj.id,
+            "class_name": ctx.obj.class_name,
+            "box_min": lo.tolist(),
+            "box_max": hi.tolist(),
+            "n_vertices": len(mesh.vertices),
+            "n_faces": len(mesh.faces),
+            **rep,
+        }
         if T is not None:
             meta["T_world_canonical"] = T.tolist()
         write_text(ctx.out_dir / "meta.json", json.dumps(meta, indent=1))

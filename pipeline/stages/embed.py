@@ -164,7 +164,6 @@ def embed_views_file(views_path: Path, model, cfg: EmbedConfig) -> tuple[np.ndar
     """Embed every view of a views file → ``(embeddings (V, D) float32, valid (V,) bool)``."""
     import h5py
 
-
     try:
         with h5py.File(views_path, "r") as f:
             n = int(f["color"].shape[0])
@@ -173,8 +172,13 @@ def embed_views_file(views_path: Path, model, cfg: EmbedConfig) -> tuple[np.ndar
     emb = np.zeros((n, model.dim), np.float32)
     valid = np.zeros(n, bool)
     step = max(1, cfg.batch_size)
-    for i in progress(range(0, n, step), desc=f"embed {views_path.parent.parent.name}",
-                      unit="batch", leave=False, disable=None):  # fmt: skip
+    for i in progress(
+        range(0, n, step),
+        desc=f"embed {views_path.parent.parent.name}",
+        unit="batch",
+        leave=False,
+        disable=None,
+    ):
         idx = np.arange(i, min(i + step, n))
         v = read_views(views_path, idx)
         x, ok = prepare_batch(v.color, v.mask, cfg.crop, model.preprocess)

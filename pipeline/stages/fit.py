@@ -43,8 +43,9 @@ class FitStageConfig(FitConfig):
     def __post_init__(self) -> None:
         super().__post_init__()
         if self.batch < 0 or self.preview_grid < 2:
-            raise ValueError(f"batch must be >= 0 and preview_grid >= 2, got {self.batch}, "
-                             f"{self.preview_grid}")  # fmt: skip
+            raise ValueError(
+                f"batch must be >= 0 and preview_grid >= 2, got {self.batch}, {self.preview_grid}"
+            )
 
 
 class FitStage(Stage):
@@ -81,8 +82,13 @@ class FitStage(Stage):
 
     @classmethod
     def cli_overrides(cls, args) -> dict:
-        keys = {"steps": "steps", "rays": "rays", "backend": "fit_backend", "device": "device",
-                "batch": "fit_batch"}  # fmt: skip
+        keys = {
+            "steps": "steps",
+            "rays": "rays",
+            "backend": "fit_backend",
+            "device": "device",
+            "batch": "fit_batch",
+        }
         return {k: getattr(args, a, None) for k, a in keys.items()}
 
     @staticmethod

@@ -56,9 +56,11 @@ class FramesConfig:
 
     def __post_init__(self) -> None:
         if self.max_views < 1 or self.min_pixels < 1 or not 0 <= self.compression <= 9:
-            raise ValueError(f"frames: max_views >= 1, min_pixels >= 1, compression in 0..9 "
-                             f"needed, got {self.max_views}, {self.min_pixels}, "
-                             f"{self.compression}")  # fmt: skip
+            raise ValueError(
+                f"frames: max_views >= 1, min_pixels >= 1, compression in 0..9 "
+                f"needed, got {self.max_views}, {self.min_pixels}, "
+                f"{self.compression}"
+            )
         if not np.isfinite(self.crop_margin):
             raise ValueError(f"frames.crop_margin must be finite, got {self.crop_margin}")
 
@@ -101,8 +103,13 @@ def track_views(track: dict, picks: np.ndarray, margin: float):
         (x0, y0, x1, y1), c, d, m = frame_crop(track, int(j))
         ys, xs = slice(y0 - Y0, y1 - Y0 + 1), slice(x0 - X0, x1 - X0 + 1)
         color[i, ys, xs], depth[i, ys, xs], mask[i, ys, xs] = c, d, m
-    return ViewSet(color=color, depth=depth, mask=mask, K=K,
-                   T_world_cam=track["T_world_cam"][picks].astype(np.float64))  # fmt: skip
+    return ViewSet(
+        color=color,
+        depth=depth,
+        mask=mask,
+        K=K,
+        T_world_cam=track["T_world_cam"][picks].astype(np.float64),
+    )
 
 
 class FramesStage(Stage):
@@ -122,12 +129,19 @@ class FramesStage(Stage):
         picks = select_frames(track["n_pixels"], cfg.max_views, cfg.min_pixels)
         if len(picks) == 0:
             best = int(track["n_pixels"].max()) if len(track["n_pixels"]) else 0
-            raise Dropped(f"no frame with >= {cfg.min_pixels} object pixels with depth "
-                          f"(best: {best})", {"frames_in_track": int(len(track["frames"]))})  # fmt: skip
+            raise Dropped(
+                f"no frame with >= {cfg.min_pixels} object pixels with depth (best: {best})",
+                {"frames_in_track": int(len(track["frames"]))},
+            )
         views = track_views(track, picks, cfg.crop_margin)
-        pts = np.concatenate([
-            backproject_depth(np.where(views.mask[i], views.depth[i], 0.0), views.K[i],
-                              views.T_world_cam[i]) for i in range(views.n_views)])  # fmt: skip
+        pts = np.concatenate(
+            [
+                backproject_depth(
+                    np.where(views.mask[i], views.depth[i], 0.0), views.K[i], views.T_world_cam[i]
+                )
+                for i in range(views.n_views)
+            ]
+        )
         write_views(ctx.out_dir / self.main_output, views, compression=cfg.compression)
         write_contact_sheet(ctx.out_dir / "contact_sheet.png", views, tile=cfg.sheet_tile)
         with np.load(raw) as z:
@@ -146,8 +160,13 @@ class FramesStage(Stage):
                 "frames": used,
                 "frames_in_track": int(len(track["frames"])),
                 "frame": "the sequence's world frame",
-            },  # fmt: skip
+            },
         }
         write_text(ctx.out_dir / "meta.json", json.dumps(meta, indent=1))
-        return {"views": int(views.n_views), "frames_in_track": int(len(track["frames"])),
-                "size": list(views.hw), "first_frame": used[0], "last_frame": used[-1]}  # fmt: skip
+        return {
+            "views": int(views.n_views),
+            "frames_in_track": int(len(track["frames"])),
+            "size": list(views.hw),
+            "first_frame": used[0],
+            "last_frame": used[-1],
+        }

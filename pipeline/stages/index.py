@@ -125,7 +125,6 @@ class IndexStage(GlobalStage):
     ) -> dict:
         import h5py
 
-
         out_path = Path(out_path)
         entries = sorted(entries, key=lambda e: e.obj.id)
         embs = [read_embed_output(e.dirs["embed"]) for e in entries]
@@ -158,32 +157,47 @@ class IndexStage(GlobalStage):
 def _check_embeddings(entries, embs) -> dict:
     """Embedding settings common to all objects (mixed models/dims/crops are refused)."""
     have = [e is not None for e, _ in embs]
-    info = {"has": False, "clip_model": "", "clip_pretrained": "", "dim": 0,
-            "preprocess": None, "crop": None, "reason": ""}  # fmt: skip
+    info = {
+        "has": False,
+        "clip_model": "",
+        "clip_pretrained": "",
+        "dim": 0,
+        "preprocess": None,
+        "crop": None,
+        "reason": "",
+    }
     if entries and all(have):
         metas = [m for _, m in embs]
         keys = ("clip_model", "clip_pretrained", "dim", "preprocess", "crop")
         for k in keys:
             vals = {_json(m[k]) for m in metas}
             if len(vals) > 1:
-                raise InputError(entries[0].dirs["embed"].parent.parent,
-                                 f"objects were embedded with different {k}: {sorted(vals)}; "
-                                 "rerun the embed stage")  # fmt: skip
+                raise InputError(
+                    entries[0].dirs["embed"].parent.parent,
+                    f"objects were embedded with different {k}: {sorted(vals)}; "
+                    "rerun the embed stage",
+                )
         digests = {m.get("weights_sha256", "") for m in metas}
         if len(digests) > 1:
-            raise InputError(entries[0].dirs["embed"].parent.parent,
-                             "objects were embedded with different CLIP checkpoints "
-                             f"(sha256 {sorted(d[:12] for d in digests)}): rerun the embed stage")  # fmt: skip
+            raise InputError(
+                entries[0].dirs["embed"].parent.parent,
+                "objects were embedded with different CLIP checkpoints "
+                f"(sha256 {sorted(d[:12] for d in digests)}): rerun the embed stage",
+            )
         m0 = metas[0]
         info.update(has=True, **{k: m0[k] for k in keys})
-        info["weights"] = {"origin": m0.get("weights_origin", ""),
-                           "sha256": m0.get("weights_sha256", "")}  # fmt: skip
+        info["weights"] = {
+            "origin": m0.get("weights_origin", ""),
+            "sha256": m0.get("weights_sha256", ""),
+        }
         return info
     if any(have):
         missing = [e.obj.id for e, h in zip(entries, have) if not h]
-        raise InputError(entries[0].dirs["embed"].parent.parent,
-                         f"some objects have embeddings and some not ({missing[:5]}): "
-                         "rerun the embed stage with the same weights for all")  # fmt: skip
+        raise InputError(
+            entries[0].dirs["embed"].parent.parent,
+            f"some objects have embeddings and some not ({missing[:5]}): "
+            "rerun the embed stage with the same weights for all",
+        )
     reasons = {m.get("reason", "") for _, m in embs}
     info["reason"] = "; ".join(sorted(r for r in reasons if r)) or (
         "no objects" if not entries else ""
@@ -236,11 +250,16 @@ def provenance(e: IndexEntry, clean_meta: dict) -> dict:
         return dict(clean_meta["provenance"])
     src = str(e.obj.source)
     path = src.rsplit("#", 1)[0] if e.obj.instance_id is not None else src
-    return {"source": "mesh", "path": path,
-            "digest": str(e.records["clean"].get("inputs", {}).get("ingest", "")),
-            "instance_id": e.obj.instance_id, "frames": [],
-            "frame": "the source's world frame" if e.obj.instance_id is not None
-            else "the mesh file's coordinates"}  # fmt: skip
+    return {
+        "source": "mesh",
+        "path": path,
+        "digest": str(e.records["clean"].get("inputs", {}).get("ingest", "")),
+        "instance_id": e.obj.instance_id,
+        "frames": [],
+        "frame": "the source's world frame"
+        if e.obj.instance_id is not None
+        else "the mesh file's coordinates",
+    }
 
 
 def _write_index(f, entries, embs, info: dict, kw: dict) -> int:

@@ -102,8 +102,9 @@ class _progress:
 
     def __enter__(self):
 
-        self.bar = progress(total=self.total, desc=self.desc, unit="view", leave=False,
-                            disable=None)  # fmt: skip
+        self.bar = progress(
+            total=self.total, desc=self.desc, unit="view", leave=False, disable=None
+        )
         return lambda: self.bar.update(1)
 
     def __exit__(self, *exc):

@@ -27,8 +27,9 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         if self.size < 0 or self.max_views < 1:
-            raise ValueError(f"synth: size >= 0 and max_views >= 1 needed, got {self.size}, "
-                             f"{self.max_views}")  # fmt: skip
+            raise ValueError(
+                f"synth: size >= 0 and max_views >= 1 needed, got {self.size}, {self.max_views}"
+            )
 
 
 class SynthStage(Stage):
@@ -55,20 +56,34 @@ class SynthStage(Stage):
         n = len(K)
         pick = np.unique(np.round(np.linspace(0, n - 1, min(n, cfg.max_views))).astype(int))
         T_world_model = np.asarray(meta["T_world_model"], np.float64)
-        views = synthesize_keyframes(model, K[pick], T[pick], tuple(v["hw"]), T_world_model,
-                                     size=cfg.size or None)  # fmt: skip
+        views = synthesize_keyframes(
+            model, K[pick], T[pick], tuple(v["hw"]), T_world_model, size=cfg.size or None
+        )
         if not views.mask.any():
             from pipeline.engine.stage import Dropped
 
             raise Dropped("the saved model renders empty at its keyframe poses")
         write_views(ctx.out_dir / "views.h5", views)
-        frames = [int(f) for f in np.asarray(meta.get("keyframes", []))[pick]] if len(
-            meta.get("keyframes", [])) == n else [int(f) for f in meta.get("keyframes", [])]  # fmt: skip
-        prov = {"source": "sequence", "route": "map", "path": meta.get("sequence", ""),
-                "map": str(Path(ctx.obj.source).parents[2]), "digest": digest,
-                "instance_id": ctx.obj.instance_id, "frames": frames,
-                "frame": "the sequence's world frame"}  # fmt: skip
-        doc = {"T_world_canonical": T_world_model.tolist(), "provenance": prov,
-               "box_min": meta["box_min"], "box_max": meta["box_max"]}  # fmt: skip
+        frames = (
+            [int(f) for f in np.asarray(meta.get("keyframes", []))[pick]]
+            if len(meta.get("keyframes", [])) == n
+            else [int(f) for f in meta.get("keyframes", [])]
+        )
+        prov = {
+            "source": "sequence",
+            "route": "map",
+            "path": meta.get("sequence", ""),
+            "map": str(Path(ctx.obj.source).parents[2]),
+            "digest": digest,
+            "instance_id": ctx.obj.instance_id,
+            "frames": frames,
+            "frame": "the sequence's world frame",
+        }
+        doc = {
+            "T_world_canonical": T_world_model.tolist(),
+            "provenance": prov,
+            "box_min": meta["box_min"],
+            "box_max": meta["box_max"],
+        }
         write_text(ctx.out_dir / "meta.json", json.dumps(doc, indent=1))
         return {"views": int(views.n_views), "keyframes": n}

@@ -40,8 +40,13 @@ else:
 
 
 def _killed(*args):
-    p = subprocess.run([sys.executable, "-c", _KILLER, *map(str, args)], cwd=ROOT,
-                       capture_output=True, text=True, timeout=300)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-c", _KILLER, *map(str, args)],
+        cwd=ROOT,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
     assert p.returncode == -signal.SIGKILL, p.stderr
 
 
@@ -83,8 +88,9 @@ def test_leftovers_of_a_live_process_are_left_alone(tmp_path):
     out = tmp_path / "map"
     live = tmp_path / f".tmp-map.{os.getppid()}.0123abcd"  # the pytest runner's parent: alive
     live.mkdir()
-    dead_pid = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                              capture_output=True, text=True).stdout.strip()  # fmt: skip
+    dead_pid = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
     dead = tmp_path / f".tmp-map.{dead_pid}.89abcdef"
     dead.mkdir()
     other = tmp_path / f".tmp-mapping.{dead_pid}.89abcdef"  # another output's: not ours to sweep

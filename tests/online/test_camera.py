@@ -41,8 +41,9 @@ def test_conventions_by_hand():
 def test_box_image_rect_by_hand():
     """A 0.2 m cube centred 2 m ahead: its near face spans ±0.1 / 1.9 · 100 = ±5.26 px about the
     centre; with pad 1: x 49.5 − 5.26 → floor − 1 = 43, 49.5 + 5.26 → ceil + 1 = 56."""
-    rect = box_image_rect(np.array([-0.1, -0.1, 1.9]), np.array([0.1, 0.1, 2.1]), K, np.eye(4),
-                          100, 80)  # fmt: skip
+    rect = box_image_rect(
+        np.array([-0.1, -0.1, 1.9]), np.array([0.1, 0.1, 2.1]), K, np.eye(4), 100, 80
+    )
     assert rect == (43, 33, 56, 46)
     behind = box_image_rect(np.array([-1, -1, -1.0]), np.array([1, 1, 1.0]), K, np.eye(4), 100, 80)
     assert behind == (0, 0, 99, 79)  # a corner behind the camera: the whole image
@@ -51,8 +52,14 @@ def test_box_image_rect_by_hand():
 @pytest.mark.parametrize(
     "call, message",
     [
-        (lambda: project(np.zeros((4, 3)), K[None], np.eye(4)), r"K must be \(3, 3\), got \(1, 3, 3\)"),
-        (lambda: project(np.zeros((4, 3)), K, np.eye(4)[None]), r"T_world_cam must be \(4, 4\), got \(1, 4, 4\)"),
+        (
+            lambda: project(np.zeros((4, 3)), K[None], np.eye(4)),
+            r"K must be \(3, 3\), got \(1, 3, 3\)",
+        ),
+        (
+            lambda: project(np.zeros((4, 3)), K, np.eye(4)[None]),
+            r"T_world_cam must be \(4, 4\), got \(1, 4, 4\)",
+        ),
         (lambda: project(np.zeros((4, 2)), K, np.eye(4)), r"points must be \(N, 3\), got \(4, 2\)"),
         (lambda: backproject_depth(np.ones((8, 8)), K, np.eye(4)[None]), r"got \(1, 4, 4\)"),
         (

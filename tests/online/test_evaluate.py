@@ -33,11 +33,15 @@ def square(center, size=0.1, n=1):
 def test_sample_depth_bilinear_and_nearest():
     d = np.array([[1.0, 2.0, 0.0], [3.0, 4.0, 5.0]])
     # inside the full cell: (1−b)((1−a)·1 + a·2) + b((1−a)·3 + a·4)
-    assert_close(sample_depth(d, np.array([0.5, 0.25, 0.0]), np.array([0.5, 0.0, 1.0])),
-                 np.array([2.5, 1.25, 3.0]))  # fmt: skip
+    assert_close(
+        sample_depth(d, np.array([0.5, 0.25, 0.0]), np.array([0.5, 0.0, 1.0])),
+        np.array([2.5, 1.25, 3.0]),
+    )
     # a cell with a hole (d[0, 2] = 0): nearest pixel instead; nearest hole → 0
-    assert_close(sample_depth(d, np.array([1.4, 1.6, 1.6]), np.array([0.6, 0.6, 0.4])),
-                 np.array([4.0, 5.0, 0.0]))  # fmt: skip
+    assert_close(
+        sample_depth(d, np.array([1.4, 1.6, 1.6]), np.array([0.6, 0.6, 0.4])),
+        np.array([4.0, 5.0, 0.0]),
+    )
     with pytest.raises(ValueError, match=r"\(3,\)"):
         sample_depth(np.zeros(3), np.zeros(1), np.zeros(1))
 
@@ -45,16 +49,24 @@ def test_sample_depth_bilinear_and_nearest():
 def test_seen_in_frame_depth_test():
     depth = np.full((100, 100), 2.0)
     depth[:, 90:] = 0.0  # no depth on the right edge
-    pts = np.array([
-        [0.0, 0.0, 2.01],   # 1 cm behind the measured surface: within τ = 2 cm
-        [0.0, 0.0, 2.05],   # 5 cm behind: occluded
-        [0.0, 0.0, 1.0],    # in front of the surface
-        [0.0, 0.0, -1.0],   # behind the camera
-        [2.0, 0.0, 2.0],    # u = 100·1 + 49.5 = 149.5: outside the image
-        [0.9, 0.0, 2.0],    # u = 94.5: inside, but no depth there
-    ])  # fmt: skip
+    pts = np.array(
+        [
+            [0.0, 0.0, 2.01],  # 1 cm behind the measured surface: within τ = 2 cm
+            [0.0, 0.0, 2.05],  # 5 cm behind: occluded
+            [0.0, 0.0, 1.0],  # in front of the surface
+            [0.0, 0.0, -1.0],  # behind the camera
+            [2.0, 0.0, 2.0],  # u = 100·1 + 49.5 = 149.5: outside the image
+            [0.9, 0.0, 2.0],  # u = 94.5: inside, but no depth there
+        ]
+    )
     assert seen_in_frame(pts, depth, K, EYE, tau=0.02).tolist() == [
-        True, False, True, False, False, False]  # fmt: skip
+        True,
+        False,
+        True,
+        False,
+        False,
+        False,
+    ]
     assert seen_in_frame(pts[1:2], depth, K, EYE, tau=0.06).tolist() == [True]
 
 

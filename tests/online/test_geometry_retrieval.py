@@ -34,8 +34,9 @@ def test_descriptor_and_score_by_hand():
     col[: len(grid), 0] = 1.0
     col[len(grid) :, 2] = 1.0
     cfg = GeometryConfig(max_points=10**6)
-    d = describe(pts @ Rotation.from_euler("zyx", [30, 20, 10], degrees=True).as_matrix().T + 5,
-                 col, cfg)  # fmt: skip
+    d = describe(
+        pts @ Rotation.from_euler("zyx", [30, 20, 10], degrees=True).as_matrix().T + 5, col, cfg
+    )
     np.testing.assert_allclose(d.extents, [0.384, 0.2, 0.1], atol=1e-6)
     assert d.hist.shape == (64,) and sorted(d.hist[d.hist > 0]) == [0.5, 0.5]
     assert d.hist[3 * 16] == 0.5 and d.hist[3] == 0.5  # (r, g, b) bins (3, 0, 0) and (0, 0, 3)
@@ -79,12 +80,22 @@ def library(scene, tmp_path_factory):
         c, s = np.cos(0.7 + k), np.sin(0.7 + k)
         R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
         lib_v = (m.vertices - m.bounds.mean(0)) @ R  # R^T (v - centre)
-        views.append(raycast_views(lib_v, m.faces, n_views=40, size=96, seed=k,
-                                   colors=pattern_colors(m.vertices)))  # fmt: skip
-        objs.append((ObjectInfo(id=LIB_IDS[k], class_name=name, source=name),
-                     trimesh.Trimesh(lib_v, m.faces, process=False)))  # fmt: skip
-    fits = fit_objects(views, fit_cfg=FitConfig(steps=300, rays=2048, holdout_views=0,
-                                                backend="cpu"), progress=False)  # fmt: skip
+        views.append(
+            raycast_views(
+                lib_v, m.faces, n_views=40, size=96, seed=k, colors=pattern_colors(m.vertices)
+            )
+        )
+        objs.append(
+            (
+                ObjectInfo(id=LIB_IDS[k], class_name=name, source=name),
+                trimesh.Trimesh(lib_v, m.faces, process=False),
+            )
+        )
+    fits = fit_objects(
+        views,
+        fit_cfg=FitConfig(steps=300, rays=2048, holdout_views=0, backend="cpu"),
+        progress=False,
+    )
     entries = []
     for (obj, mesh), vs, fit in zip(objs, views, fits):
         base = root / obj.id
@@ -94,8 +105,9 @@ def library(scene, tmp_path_factory):
         (base / "fit").mkdir()
         save_model(base / "fit" / "model.safetensors", fit.model, {"views": fit.store_meta()})
         (base / "embed").mkdir()
-        cfg = EmbedConfig(clip_model="ViT-B-32", download=False, optional=True,
-                          cache_dir=str(root / "no_weights"))  # fmt: skip
+        cfg = EmbedConfig(
+            clip_model="ViT-B-32", download=False, optional=True, cache_dir=str(root / "no_weights")
+        )
         EmbedStage().run(StageContext(obj, base / "embed", {"render": base / "render"}, cfg, root))
         dirs = {s: base / s for s in ("clean", "render", "fit", "embed")}
         entries.append(IndexEntry(obj, dirs, {s: stage_record(p) for s, p in dirs.items()}))
@@ -133,8 +145,15 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
                     == any(t["accepted"] for t in tries)
                 )
                 for t in tries:
-                    assert set(t) == {"candidate", "rank", "shortlist_score", "fitness",
-                                      "mask_ratio", "accepted", "seconds"}  # fmt: skip
+                    assert set(t) == {
+                        "candidate",
+                        "rank",
+                        "shortlist_score",
+                        "fitness",
+                        "mask_ratio",
+                        "accepted",
+                        "seconds",
+                    }
                     assert 0 < t["seconds"] < 600 and 0 <= t["shortlist_score"] <= 1
         without = GeometrySearch(L, ids=["obj_0001"])
         for f in frames[:3]:
@@ -174,9 +193,24 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
     _, frames = scene
     write_vmap_replica(tmp_path / "seq", frames[:3])
     K = frames[0].K
-    argv = [str(tmp_path / "seq"), "-o", "OUT", "--library", str(library), "--rays", "256",
-            "--keyframe-every", "1", "--steps-per-frame", "1", "--quiet", "--prior-tries", "2",
-            "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    argv = [
+        str(tmp_path / "seq"),
+        "-o",
+        "OUT",
+        "--library",
+        str(library),
+        "--rays",
+        "256",
+        "--keyframe-every",
+        "1",
+        "--steps-per-frame",
+        "1",
+        "--quiet",
+        "--prior-tries",
+        "2",
+        "--intrinsics",
+        *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2])),
+    ]
     from online.ids import object_name
 
     docs = []

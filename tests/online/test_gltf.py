@@ -39,8 +39,9 @@ def test_glb_is_y_up_and_reads_back_in_the_scene_frame(tmp_path):
     np.testing.assert_allclose(pos, [[1, 0, 0], [0, 2, 0], [0, 0, -3]], atol=1e-6)
     back = load_mesh(tmp_path / "m.glb")
     np.testing.assert_allclose(back.vertices, v, atol=1e-6)
-    np.testing.assert_array_equal(back.visual.vertex_colors[:, :3], [[255, 0, 0], [0, 255, 0],
-                                                                     [0, 0, 255]])  # fmt: skip
+    np.testing.assert_array_equal(
+        back.visual.vertex_colors[:, :3], [[255, 0, 0], [0, 255, 0], [0, 0, 255]]
+    )
     ply = load_mesh(tmp_path / "m.ply")  # PLY stays in the scene frame
     np.testing.assert_allclose(ply.vertices, v, atol=1e-6)
     np.testing.assert_allclose(mesh.vertices, v)  # the caller's mesh is not rotated in place

@@ -26,8 +26,9 @@ def test_every_command_accepts_both_forms():
     from pipeline.cli import build_parser
 
     cli = build_parser()
-    args = cli.parse_args(["fit", "work", "--object", "4", "--object", "obj_0005", "--object",
-                           "bunny"])  # fmt: skip
+    args = cli.parse_args(
+        ["fit", "work", "--object", "4", "--object", "obj_0005", "--object", "bunny"]
+    )
     assert args.objects == ["obj_0004", "obj_0005", "bunny"]
     assert cli.parse_args(["mesh", "lib.h5", "7", "-o", "m.glb"]).object_id == "obj_0007"
     args = cli.parse_args(["evaluate", "map", "--scene", "s", "--only", "3", "obj_0004"])

@@ -23,8 +23,13 @@ print(json.dumps({"imported": mods, "heavy": [h for h in %r if h in sys.modules]
 
 
 def test_import_online_loads_no_heavy_package():
-    p = subprocess.run([sys.executable, "-c", CODE % (HEAVY,)], capture_output=True, text=True,
-                       cwd=ROOT, timeout=120)  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-c", CODE % (HEAVY,)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=120,
+    )
     assert p.returncode == 0, p.stderr
     doc = json.loads(p.stdout.strip().splitlines()[-1])
     for m in ("online.library", "online.retrieval", "online.encoder", "online.crop"):
@@ -34,9 +39,12 @@ def test_import_online_loads_no_heavy_package():
 
 
 def test_library_and_retrieval_need_no_torch():
-    code = ("import sys, online.library, online.retrieval, online.encoder, online.crop; "
-            "print('torch' in sys.modules)")  # fmt: skip
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                       timeout=60)  # fmt: skip
+    code = (
+        "import sys, online.library, online.retrieval, online.encoder, online.crop; "
+        "print('torch' in sys.modules)"
+    )
+    p = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=60
+    )
     assert p.returncode == 0, p.stderr
     assert p.stdout.strip() == "False"

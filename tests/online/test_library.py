@@ -171,9 +171,13 @@ def test_hostile_model_config_is_refused_before_allocating(lib, tmp_path):
     import time
 
     path, _ = lib
-    cases = {"levels": {"n_levels": 100000}, "hidden": {"hidden": 10**7},
-             "scale": {"per_level_scale": 1e30}, "nan": {"box_margin": float("nan")},
-             "shape": {"n_levels": 8}}  # fmt: skip
+    cases = {
+        "levels": {"n_levels": 100000},
+        "hidden": {"hidden": 10**7},
+        "scale": {"per_level_scale": 1e30},
+        "nan": {"box_margin": float("nan")},
+        "shape": {"n_levels": 8},
+    }
     for name, change in cases.items():
         bad = tmp_path / f"{name}.h5"
         shutil.copy(path, bad)
@@ -233,10 +237,20 @@ def test_read_only_and_many_readers(lib, tmp_path, encoder):
     sha, mtime = _sha(path), path.stat().st_mtime_ns
     try:
         readers = [Library(path) for _ in range(4)]  # at once, in one process
-        code = ("import sys; from online.library import Library; L = Library(sys.argv[1]); "
-                "print(len(L), L.embeddings.shape[1]); L.load_model(L.ids[0])")  # fmt: skip
-        procs = [subprocess.Popen([sys.executable, "-c", code, str(path)], cwd=ROOT, text=True,
-                                  stdout=subprocess.PIPE, stderr=subprocess.PIPE) for _ in range(2)]  # fmt: skip
+        code = (
+            "import sys; from online.library import Library; L = Library(sys.argv[1]); "
+            "print(len(L), L.embeddings.shape[1]); L.load_model(L.ids[0])"
+        )
+        procs = [
+            subprocess.Popen(
+                [sys.executable, "-c", code, str(path)],
+                cwd=ROOT,
+                text=True,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+            )
+            for _ in range(2)
+        ]
         for L in readers:
             L.load_model(L.ids[1])
             Retriever(L, encoder).match_embedding(L.embeddings[0, 0].astype(np.float32))

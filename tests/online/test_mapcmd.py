@@ -44,8 +44,9 @@ def test_a_config_out_of_range_names_the_file(tmp_path, capsys):
     from online.sequences import write_vmap_replica
 
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
-    write_vmap_replica(seq, [Frame(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
-                              K, np.eye(4))])  # fmt: skip
+    write_vmap_replica(
+        seq, [Frame(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int), K, np.eye(4))]
+    )
     assert main([str(seq), "-o", str(tmp_path / "o"), "--config", str(bad), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "cfg.yaml: bad mapper settings: keyframe_every" in err
@@ -98,7 +99,12 @@ def test_background_kind_flag_and_the_paper_profiles():
         b = c.background_mlp
         assert (b.hidden, b.n_unidir_funcs, b.geometry_funcs, b.scale) == (128, 5, 3, scale)
         assert (b.lr, b.weight_decay, b.iters_per_frame, b.rays, b.window) == (
-            1e-3, 0.013, 20, 1200, 10)  # fmt: skip
+            1e-3,
+            0.013,
+            20,
+            1200,
+            10,
+        )
         assert (b.n_bins_cam2surface, b.n_bins, b.surface_eps, b.other_eps) == (5, 9, 0.1, 0.05)
         assert b == VmapBackgroundConfig(scale=scale)  # the defaults are vMAP's Replica values
         assert c.background_keyframe_every == 50 and c.max_keyframes == 20
@@ -113,11 +119,25 @@ def test_background_kind_is_for_the_neural_method(tmp_path, capsys):
 
     K = np.array([[50.0, 0, 15.5], [0, 50.0, 11.5], [0, 0, 1]])
     seq = tmp_path / "seq"
-    write_vmap_replica(seq, [Frame(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int),
-                              K, np.eye(4))])  # fmt: skip
+    write_vmap_replica(
+        seq, [Frame(np.zeros((24, 32, 3)), np.ones((24, 32)), np.ones((24, 32), int), K, np.eye(4))]
+    )
     out = tmp_path / "o"
-    assert main([str(seq), "-o", str(out), "--method", "tsdf", "--background-kind", "vmap_mlp",
-                 "--quiet"]) == 2  # fmt: skip
+    assert (
+        main(
+            [
+                str(seq),
+                "-o",
+                str(out),
+                "--method",
+                "tsdf",
+                "--background-kind",
+                "vmap_mlp",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "--background-kind is for --method neural, not tsdf" in capsys.readouterr().err
     assert not out.exists()
     bad = tmp_path / "cfg.yaml"

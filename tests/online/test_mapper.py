@@ -100,7 +100,9 @@ def test_observation_rules_and_bad_input(scene):
     assert rep["observed"] == [1] and rep["loss"] == {}
     few = np.where((inst == 1) & (np.cumsum(inst == 1).reshape(inst.shape) < 50), 1, 0)
     assert (
-        ObjectMapper(MapperConfig(steps_per_frame=0)).add_frame(Frame(color, depth, few, K, T))["observed"]
+        ObjectMapper(MapperConfig(steps_per_frame=0)).add_frame(Frame(color, depth, few, K, T))[
+            "observed"
+        ]
         == []
     )
     with pytest.raises(ValueError, match=r"instances must be \(120, 160\), got \(119, 160\)"):
@@ -146,8 +148,9 @@ def bunny_prior(scene):
     T[:3, :3] = [[0.0, -1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0]]
     T[:3, 3] = bunny.bounds.mean(0)
     lib_v = (bunny.vertices - T[:3, 3]) @ T[:3, :3]  # R^T (v - t)
-    views = raycast_views(lib_v, bunny.faces, n_views=40, size=96,
-                          colors=pattern_colors(bunny.vertices))  # fmt: skip
+    views = raycast_views(
+        lib_v, bunny.faces, n_views=40, size=96, colors=pattern_colors(bunny.vertices)
+    )
     fit = FitConfig(steps=300, rays=2048, holdout_views=0, backend="cpu")
     return fit_object(views, fit_cfg=fit, progress=False), T
 
@@ -166,8 +169,9 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
     prior, T = bunny_prior
     out = {}
     for name in ("scratch", "prior"):
-        cfg = MapperConfig(keyframe_every=6, fit=FitConfig(rays=2048, holdout_views=0,
-                                                           backend="cpu"))  # fmt: skip
+        cfg = MapperConfig(
+            keyframe_every=6, fit=FitConfig(rays=2048, holdout_views=0, backend="cpu")
+        )
         mapper = ObjectMapper(cfg)
         if name == "prior":
             mapper.add_prior(1, prior.model, prior.K, prior.T_world_cam, prior.hw, T)
@@ -222,9 +226,20 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     write_vmap_replica(tmp_path / "seq", frames)
     out = tmp_path / "out"
     K = frames[0].K
-    argv = [str(tmp_path / "seq"), "-o", str(out), "--rays", "2048", "--keyframe-every", "6",
-            "--voxel", "0.004", "--quiet", "--intrinsics",
-            *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    argv = [
+        str(tmp_path / "seq"),
+        "-o",
+        str(out),
+        "--rays",
+        "2048",
+        "--keyframe-every",
+        "6",
+        "--voxel",
+        "0.004",
+        "--quiet",
+        "--intrinsics",
+        *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2])),
+    ]
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
     assert sorted(doc["objects"]) == ["obj_0001", "obj_0002"] and doc["frames_used"] == len(frames)
@@ -247,8 +262,22 @@ def test_map_command_writes_meshes_and_a_report(scene, tmp_path):
     assert "keyframe_every: 6" in (out / "config.yaml").read_text()
     # the saved config reruns the map: same settings, the same meshes (seeded)
     again = tmp_path / "again"
-    assert main([argv[0], "-o", str(again), "--config", str(out / "config.yaml"), "--voxel",
-                 "0.004", "--quiet", *argv[-5:]]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                argv[0],
+                "-o",
+                str(again),
+                "--config",
+                str(out / "config.yaml"),
+                "--voxel",
+                "0.004",
+                "--quiet",
+                *argv[-5:],
+            ]
+        )
+        == 0
+    )
     assert (again / "config.yaml").read_text() == (out / "config.yaml").read_text()
     for iid in (1, 2):
         a, b = (
@@ -353,8 +382,10 @@ def test_a_keyframe_keeps_its_whole_mask_and_the_newest_is_always_drawn(scene):
     other = object()
     got = pools(track, other, 3)
     assert got[:2] == [other, kf[-1][1]] and len(got) == 3
-    assert pools(track, None, 2)[0] is kf[-1][1] and len(pools(SimpleNamespace(
-        keyframes=[], rng=track.rng), other, 6)) == 1  # fmt: skip
+    assert (
+        pools(track, None, 2)[0] is kf[-1][1]
+        and len(pools(SimpleNamespace(keyframes=[], rng=track.rng), other, 6)) == 1
+    )
 
 
 def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
@@ -367,24 +398,32 @@ def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
 
     meshes = _meshes()
     z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh([[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
-                            [[0, 1, 2], [0, 2, 3]], process=False)  # fmt: skip
+    floor = trimesh.Trimesh(
+        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
+        [[0, 1, 2], [0, 2, 3]],
+        process=False,
+    )
     cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
-    frames = [replace(f, instances=np.where(f.instances == 3, 0, f.instances))
-              for f in _sequence([*meshes, floor], 10, cols=cols)]  # fmt: skip
+    frames = [
+        replace(f, instances=np.where(f.instances == 3, 0, f.instances))
+        for f in _sequence([*meshes, floor], 10, cols=cols)
+    ]
     fit = FitConfig(rays=1024, holdout_views=0, backend="cpu")
     box = ((-0.7, -0.7, z0 - 0.05), (0.7, 0.7, 0.3))
     runs, reps = {}, {}
     for bg in (False, True):
-        cfg = MapperConfig(keyframe_every=4, steps_per_frame=15, fit=fit, background=bg,
-                           background_box=box)  # fmt: skip
+        cfg = MapperConfig(
+            keyframe_every=4, steps_per_frame=15, fit=fit, background=bg, background_box=box
+        )
         runs[bg] = ObjectMapper(cfg)
         reps[bg] = [runs[bg].add_frame(f) for f in frames]
     mapper = runs[True]
     assert BACKGROUND not in runs[False].tracks and sorted(mapper.tracks) == [BACKGROUND, 1, 2]
     assert [r["frame"] for r in reps[True] if BACKGROUND in r["keyframes"]] == [0]
-    assert BACKGROUND in reps[True][-1]["loss"] and reps[True][-1]["loss"][BACKGROUND] < reps[
-        True][0]["loss"][BACKGROUND]  # fmt: skip
+    assert (
+        BACKGROUND in reps[True][-1]["loss"]
+        and reps[True][-1]["loss"][BACKGROUND] < reps[True][0]["loss"][BACKGROUND]
+    )
     for iid in (1, 2):
         a, b = runs[False].tracks[iid].model, mapper.tracks[iid].model
         for (name, p), q in zip(a.named_parameters(), b.parameters()):
@@ -411,19 +450,30 @@ def test_vmaps_background_model_maps_the_floor_and_leaves_the_objects_unchanged(
 
     meshes = _meshes()
     z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh([[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
-                            [[0, 1, 2], [0, 2, 3]], process=False)  # fmt: skip
+    floor = trimesh.Trimesh(
+        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
+        [[0, 1, 2], [0, 2, 3]],
+        process=False,
+    )
     cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
-    frames = [replace(f, instances=np.where(f.instances == 3, 0, f.instances))
-              for f in _sequence([*meshes, floor], 10, cols=cols)]  # fmt: skip
+    frames = [
+        replace(f, instances=np.where(f.instances == 3, 0, f.instances))
+        for f in _sequence([*meshes, floor], 10, cols=cols)
+    ]
     fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
     box = ((-0.7, -0.7, z0 - 0.05), (0.7, 0.7, 0.3))
     mlp = VmapBackgroundConfig(hidden=32, rays=240, iters_per_frame=20)
     runs, reps = {}, {}
     for bg in (False, True):
-        cfg = MapperConfig(keyframe_every=4, steps_per_frame=1, fit=fit, background=bg,
-                           background_box=box, background_kind="vmap_mlp",
-                           background_mlp=mlp)  # fmt: skip
+        cfg = MapperConfig(
+            keyframe_every=4,
+            steps_per_frame=1,
+            fit=fit,
+            background=bg,
+            background_box=box,
+            background_kind="vmap_mlp",
+            background_mlp=mlp,
+        )
         runs[bg] = ObjectMapper(cfg)
         reps[bg] = [runs[bg].add_frame(f) for f in frames]
     mapper = runs[True]
@@ -469,8 +519,9 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     color, depth, inst, K, T = f0.color, f0.depth, f0.instances, f0.K, f0.T_world_cam
     part = _left_third(inst)
     fit = FitConfig(rays=2048, holdout_views=0, backend="cpu")
-    mapper = ObjectMapper(MapperConfig(steps_per_frame=16, box_growth=1.0, fit=fit,
-                                       ignore_ids=(0, 2)))  # fmt: skip
+    mapper = ObjectMapper(
+        MapperConfig(steps_per_frame=16, box_growth=1.0, fit=fit, ignore_ids=(0, 2))
+    )
     for _ in range(8):
         mapper.add_frame(Frame(color, depth, part, K, T))
     before = mapper.mesh(1, voxel=0.004)
@@ -503,8 +554,9 @@ def test_async_prior_search_starts_priors_between_frames(scene, bunny_prior):
         return (prior.model, prior.K, prior.T_world_cam, prior.hw), T
 
     _, frames = scene
-    mapper = ObjectMapper(MapperConfig(steps_per_frame=1, fit=FitConfig(rays=256, backend="cpu"),
-                                       ignore_ids=(0, 2)))  # fmt: skip
+    mapper = ObjectMapper(
+        MapperConfig(steps_per_frame=1, fit=FitConfig(rays=256, backend="cpu"), ignore_ids=(0, 2))
+    )
     ps = PriorSearch(search, tries=3, asynchronous=True)
     log = []
     for i, f in enumerate(frames[:3]):
@@ -526,8 +578,9 @@ def test_async_prior_search_starts_priors_between_frames(scene, bunny_prior):
 def _hide(frame, iid: int):
     """The frame with object ``iid`` out of view: its pixels nothing (id 0, no depth)."""
     gone = frame.instances == iid
-    return replace(frame, depth=np.where(gone, 0.0, frame.depth),
-                   instances=np.where(gone, 0, frame.instances))  # fmt: skip
+    return replace(
+        frame, depth=np.where(gone, 0.0, frame.depth), instances=np.where(gone, 0, frame.instances)
+    )
 
 
 def test_pause_plateau_on_worked_histories():
@@ -571,8 +624,9 @@ def test_pause_budget_counts_steps_on_the_keyframe_set():
     [(12, 15, 0.0, 8), (9, 15, 0.0, 7), (1000, 3, 1.0, 8)],
     ids=["budget-12", "budget-9", "plateau"],
 )
-def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeypatch, budget,
-                                                                  window, tol, first):  # fmt: skip
+def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(
+    scene, monkeypatch, budget, window, tol, first
+):
     """Object 2 leaves view for frames 6–13 (3 steps per frame, keyframes every 4th frame:
     its last one at frame 4). Budget B: n = 3 (frame 4) + 3 (frame 5) + 3 (frame 6) = 9
     after frame 6, 12 after frame 7, so with B = 12 it is paused in frames 8–13, with B = 9
@@ -586,12 +640,20 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
     _, frames = scene
     seq = [f if not 6 <= i < 14 else _hide(f, 2) for i, f in enumerate(frames[:16])]
     fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
-    cfg = MapperConfig(keyframe_every=4, fit=fit, batch=2, pause=True, pause_steps=budget,
-                       pause_window=window, pause_tol=tol)  # fmt: skip
+    cfg = MapperConfig(
+        keyframe_every=4,
+        fit=fit,
+        batch=2,
+        pause=True,
+        pause_steps=budget,
+        pause_window=window,
+        pause_tol=tol,
+    )
     stacked: list[int] = []
     real_stack = ObjectModel.stack
-    monkeypatch.setattr(ObjectModel, "stack",
-                        staticmethod(lambda ms: stacked.append(len(ms)) or real_stack(ms)))  # fmt: skip
+    monkeypatch.setattr(
+        ObjectModel, "stack", staticmethod(lambda ms: stacked.append(len(ms)) or real_stack(ms))
+    )
     mapper = ObjectMapper(cfg)
     reps, params = [], {}
     for i, f in enumerate(seq):
@@ -605,8 +667,11 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(scene, monkeyp
     t1, t2 = mapper.tracks[1], mapper.tracks[2]
     n_paused = 14 - first
     assert (t1.steps, t1.frames_paused) == (16 * 3, 0)
-    assert (t2.steps, t2.frames_paused, t2.opt.step) == ((16 - n_paused) * 3, n_paused,
-                                                         (16 - n_paused) * 3)  # fmt: skip
+    assert (t2.steps, t2.frames_paused, t2.opt.step) == (
+        (16 - n_paused) * 3,
+        n_paused,
+        (16 - n_paused) * 3,
+    )
     for k in params[first - 1]:  # paused: bit for bit the model of the frame before
         for i in range(first, 14):
             torch.testing.assert_close(params[i][k], params[first - 1][k], rtol=0, atol=0)

@@ -55,8 +55,12 @@ def test_keyframes_counted_per_frame_or_per_object(count, expect):
 def test_background_keyframes_count_its_own_observations():
     """The background (every 3rd, per object) first seen in frame 2 (frames 0–1 show no
     background: the object fills the image) keyframes frames 2, 5, 8."""
-    m = _mapper(keyframe_count="object", background=True, background_keyframe_every=3,
-                background_box=((-5.0, -5.0, 0.0), (5.0, 5.0, 5.0)))  # fmt: skip
+    m = _mapper(
+        keyframe_count="object",
+        background=True,
+        background_keyframe_every=3,
+        background_box=((-5.0, -5.0, 0.0), (5.0, 5.0, 5.0)),
+    )
     for f in range(10):
         c, d, inst, K_, T = _frame(f)
         if f < 2:
@@ -122,8 +126,22 @@ def test_the_background_box_never_reads_a_later_frame(tmp_path, monkeypatch):
 
     monkeypatch.setattr(mapcmd, "_open_sequence", lambda args: Recording(args.sequence))
     out = tmp_path / "map"
-    args = ["--background", "--rays", "64", "--steps-per-frame", "1", "--quiet", "--device",
-            "cpu", "--voxel", "0.05", "--background-voxel", "0.25", "--config", _small(tmp_path)]  # fmt: skip
+    args = [
+        "--background",
+        "--rays",
+        "64",
+        "--steps-per-frame",
+        "1",
+        "--quiet",
+        "--device",
+        "cpu",
+        "--voxel",
+        "0.05",
+        "--background-voxel",
+        "0.25",
+        "--config",
+        _small(tmp_path),
+    ]
     assert_map_ran(mapcmd.main([str(seq), "-o", str(out), "--frames", "3", *args]), out)
     assert reads == [("frame", i) for i in range(3)]
     import json
@@ -143,9 +161,32 @@ def test_a_given_background_box_is_used_as_is(tmp_path):
     seq = tmp_path / "seq"
     write_vmap_replica(seq, [_frame(f) for f in range(2)])
     out = tmp_path / "map"
-    rc = main([str(seq), "-o", str(out), "--background", "--rays", "64", "--steps-per-frame",
-               "0", "--quiet", "--config", _small(tmp_path), "--voxel", "0.05", "--background-voxel", "0.25",
-               "--background-box", "-3", "-3", "0", "3", "3", "4"])  # fmt: skip
+    rc = main(
+        [
+            str(seq),
+            "-o",
+            str(out),
+            "--background",
+            "--rays",
+            "64",
+            "--steps-per-frame",
+            "0",
+            "--quiet",
+            "--config",
+            _small(tmp_path),
+            "--voxel",
+            "0.05",
+            "--background-voxel",
+            "0.25",
+            "--background-box",
+            "-3",
+            "-3",
+            "0",
+            "3",
+            "3",
+            "4",
+        ]
+    )
     assert_map_ran(rc, out)
     import json
 

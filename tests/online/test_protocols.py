@@ -181,7 +181,11 @@ def test_the_paper_map_profile_holds_the_papers_values():
 
     c = load_config(Path(__file__).parents[2] / "workflows" / "paper-map.yaml")
     assert (c.keyframe_every, c.max_keyframes, c.steps_per_frame, c.keyframes_per_step) == (
-        25, 20, 3, 6)  # fmt: skip
+        25,
+        20,
+        3,
+        6,
+    )
     assert (c.min_pixels, c.background_keyframe_every, c.model.box_margin) == (100, 50, 0.1)
     assert c.fill_cavities is False  # no mesh post-processing
     f = c.fit

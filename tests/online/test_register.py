@@ -63,8 +63,9 @@ def test_reprojection_ratio_checks_points_before_counting():
     from online.register import reprojection_ratio
 
     with pytest.raises(ValueError, match=r"points_world must be \(N, 3\), got \(0, 2\)"):
-        reprojection_ratio(np.zeros((0, 2)), np.ones((4, 4)), np.ones((4, 4), bool), np.eye(3),
-                           np.eye(4))  # fmt: skip
+        reprojection_ratio(
+            np.zeros((0, 2)), np.ones((4, 4)), np.ones((4, 4), bool), np.eye(3), np.eye(4)
+        )
 
 
 def test_reprojection_ratio_pixel_tolerance_by_hand():
@@ -79,8 +80,9 @@ def test_reprojection_ratio_pixel_tolerance_by_hand():
     mask = np.zeros((5, 5), bool)
     depth[2, 2], depth[2, 0] = 1.0, 2.0  # [v, u]
     mask[2, 2] = mask[2, 0] = True
-    pts = np.array([[0, 0, 1], [1, 0, 1], [2, 0, 1], [1, 1, 0.9], [0.4, 0, 1], [-6, 0, 2],
-                    [0, 0, -1.0]])  # fmt: skip
+    pts = np.array(
+        [[0, 0, 1], [1, 0, 1], [2, 0, 1], [1, 1, 0.9], [0.4, 0, 1], [-6, 0, 2], [0, 0, -1.0]]
+    )
     assert reprojection_ratio(pts, depth, mask, K, np.eye(4), pixels=0) == pytest.approx(2 / 7)
     assert reprojection_ratio(pts, depth, mask, K, np.eye(4), pixels=1) == pytest.approx(4 / 7)
     assert reprojection_ratio(pts, depth, mask, K, np.eye(4)) == pytest.approx(4 / 7)  # default

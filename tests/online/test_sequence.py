@@ -63,11 +63,15 @@ def test_bad_sequences_name_the_file(tmp_path):
         seq[1]
     traj = tmp_path / "seq" / "traj_w_c.txt"
     good = traj.read_text()
-    for text, msg in (("1 2 3\n", "each line must hold 16 numbers .* got 3 × 1 lines"),
-                      ("", "holds no poses"),
-                      (good.splitlines()[0] + "\n" + " ".join(["nan"] * 16) + "\n",
-                       "pose 1 holds a non-finite number"),
-                      (good.splitlines()[0] + "\n", "1 poses for 2 frames in depth/")):  # fmt: skip
+    for text, msg in (
+        ("1 2 3\n", "each line must hold 16 numbers .* got 3 × 1 lines"),
+        ("", "holds no poses"),
+        (
+            good.splitlines()[0] + "\n" + " ".join(["nan"] * 16) + "\n",
+            "pose 1 holds a non-finite number",
+        ),
+        (good.splitlines()[0] + "\n", "1 poses for 2 frames in depth/"),
+    ):
         traj.write_text(text)
         with pytest.raises(InputError, match=msg):
             VmapReplicaSequence(tmp_path / "seq")
@@ -92,8 +96,14 @@ def test_filter_object_depth_worked_examples():
     depth = np.r_[d1, d2, np.full(20, 9.0)].astype(np.float32).reshape(11, 20)
     inst = np.r_[np.ones(100), np.full(100, 2), np.zeros(20)].reshape(11, 20)
     out = filter_object_depth(depth, inst)
-    want = np.r_[np.full(95, 1.0), np.zeros(5), np.full(48, 1.0), np.full(49, 2.0), np.zeros(3),
-                 np.full(20, 9.0)].reshape(11, 20)  # fmt: skip
+    want = np.r_[
+        np.full(95, 1.0),
+        np.zeros(5),
+        np.full(48, 1.0),
+        np.full(49, 2.0),
+        np.zeros(3),
+        np.full(20, 9.0),
+    ].reshape(11, 20)
     np.testing.assert_array_equal(out, want)  # id 0 (no object) untouched
     with pytest.raises(ValueError, match=r"instances must be \(11, 20\), got \(10, 20\)"):
         filter_object_depth(depth, inst[:-1])
@@ -214,7 +224,9 @@ def test_writer_refuses_frames_of_other_shapes(tmp_path):
     with pytest.raises(ValueError, match=r"frame 0: .* got .*\(3, 4\)"):
         write_vmap_replica(tmp_path / "seq", [bad_pose])
     grey = replace(f, color=np.asarray(f.color)[..., 0])
-    with pytest.raises(ValueError, match=r"frame 0: color must be \(\d+, \d+, 3\), got \(\d+, \d+\)$"):
+    with pytest.raises(
+        ValueError, match=r"frame 0: color must be \(\d+, \d+, 3\), got \(\d+, \d+\)$"
+    ):
         write_vmap_replica(tmp_path / "seq", [grey])
     assert not (tmp_path / "seq").exists()
     write_vmap_replica(tmp_path / "seq", [f])
@@ -251,8 +263,12 @@ def test_images_must_fit_the_camera(tmp_path):
     with pytest.raises(InputError, match=r"principal point at \(599.5, 339.5\), outside them"):
         seq.camera()
     seq = VmapReplicaSequence(tmp_path / "seq", K=K_SMALL)
-    assert seq.camera() == {"K": K_SMALL.tolist(), "width": 16, "height": 12,
-                            "source": "--intrinsics"}  # fmt: skip
+    assert seq.camera() == {
+        "K": K_SMALL.tolist(),
+        "width": 16,
+        "height": 12,
+        "source": "--intrinsics",
+    }
     assert seq.numbers() == [0, 1, 2] and seq.index_of(2) == 2 and seq.index_of(3) is None
     _scannet(tmp_path / "scan", n=3)
     scan = ScanNetSequence(tmp_path / "scan", edge=0)
@@ -274,8 +290,12 @@ def _png_header(path, width: int, height: int) -> None:
         )
 
     ihdr = struct.pack(">IIBBBBB", width, height, 16, 0, 0, 0, 0)
-    path.write_bytes(b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(b""))
-                     + chunk(b"IEND", b""))  # fmt: skip
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n"
+        + chunk(b"IHDR", ihdr)
+        + chunk(b"IDAT", zlib.compress(b""))
+        + chunk(b"IEND", b"")
+    )
 
 
 def test_decompression_bomb_frames_are_refused_in_one_line(tmp_path, capsys):
@@ -332,8 +352,11 @@ def test_background_classes_by_name_where_names_exist(tmp_path):
     inst[:, :4], inst[:, 4:] = 1, 2  # instance 1: the teddy, 2: the wall
     cls = np.where(inst == 1, 93, 7)
     frame = Frame(np.zeros((H, W, 3)), np.ones((H, W)), inst, K_SMALL, np.eye(4))
-    table = [{"id": 93, "name": "teddy bear"}, {"id": 7, "name": "Wall"},
-             {"id": 40, "name": "floor"}]  # fmt: skip
+    table = [
+        {"id": 93, "name": "teddy bear"},
+        {"id": 7, "name": "Wall"},
+        {"id": 40, "name": "floor"},
+    ]
     write_vmap_replica(tmp_path / "named", [frame], [cls], class_table=table)
     assert background_classes_by_name(tmp_path / "named" / "info_semantic.json") == (7, 40)
     f = VmapReplicaSequence(tmp_path / "named")[0]
@@ -393,8 +416,9 @@ def test_scannet_labels_edge_crop_and_depth_cap_as_vmap(tmp_path):
     np.testing.assert_array_equal(f.depth, want_d)
     d, K, _ = seq.depth_frame(0)
     np.testing.assert_array_equal(d, f.depth)
-    raw = ScanNetSequence(tmp_path / "scan", filter_depth=False, edge=0, max_depth=8.0,
-                          background_labels=())[0]  # fmt: skip
+    raw = ScanNetSequence(
+        tmp_path / "scan", filter_depth=False, edge=0, max_depth=8.0, background_labels=()
+    )[0]
     assert raw.depth.shape == (30, 40) and np.array_equal(raw.instances, inst)
     assert raw.depth.max() == pytest.approx(7.0)
     with pytest.raises(InputError, match=r"too small for the 20-pixel edge crop"):

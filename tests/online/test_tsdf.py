@@ -148,8 +148,17 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
     K = frames[0].K
     intr = ["--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]
     out = tmp_path / "out"
-    argv = [str(tmp_path / "seq"), "-o", str(out), "--method", "tsdf", "--voxel", "0.004",
-            "--quiet", *intr]  # fmt: skip
+    argv = [
+        str(tmp_path / "seq"),
+        "-o",
+        str(out),
+        "--method",
+        "tsdf",
+        "--voxel",
+        "0.004",
+        "--quiet",
+        *intr,
+    ]
     assert main(argv) == 0
     doc = json.loads((out / "report.json").read_text())
     assert doc["method"] == "tsdf" and sorted(doc["objects"]) == ["obj_0001", "obj_0002"]
@@ -165,8 +174,24 @@ def test_map_command_with_method_tsdf(scene, tmp_path):
         assert q["accuracy_cm"] <= 0.35 and q["cr_5cm"] >= 99.0, q
     # the saved config reruns it
     again = tmp_path / "again"
-    assert main([argv[0], "-o", str(again), "--method", "tsdf", "--config",
-                 str(out / "config.yaml"), "--voxel", "0.004", "--quiet", *intr]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                argv[0],
+                "-o",
+                str(again),
+                "--method",
+                "tsdf",
+                "--config",
+                str(out / "config.yaml"),
+                "--voxel",
+                "0.004",
+                "--quiet",
+                *intr,
+            ]
+        )
+        == 0
+    )
     assert (again / "config.yaml").read_text() == (out / "config.yaml").read_text()
     # --erode drops depth at mask borders: smaller surfaces, still on the object
     eroded = tmp_path / "eroded"

@@ -47,9 +47,13 @@ def test_chunks_are_what_hdf5s_own_filters_store(tmp_path):
     ref = tmp_path / "ref.h5"
     with h5py.File(ref, "w") as f:
         f.create_dataset(
-            "depth", data=v.depth, chunks=(1, 6, 9), compression="gzip", compression_opts=4,
+            "depth",
+            data=v.depth,
+            chunks=(1, 6, 9),
+            compression="gzip",
+            compression_opts=4,
             shuffle=True,
-        )  # fmt: skip
+        )
     with h5py.File(ours, "r") as a, h5py.File(ref, "r") as b:
         d = a["depth"]
         assert d.compression == "gzip" and d.shuffle and d.chunks == (1, 6, 9)
@@ -90,5 +94,10 @@ def test_uint8_colour_views_read_write_and_pool_alike(tmp_path):
     for name in ("obj_view", "obj_pix", "obj_color", "obj_depth", "free_pix"):
         assert np.array_equal(getattr(a, name), getattr(b, name)), name
     with pytest.raises(ValueError, match="int32"):
-        ViewSet(np.zeros((1, 2, 2, 3), np.int32), np.zeros((1, 2, 2), np.float32),
-                np.zeros((1, 2, 2), bool), np.eye(3)[None], np.eye(4)[None])  # fmt: skip
+        ViewSet(
+            np.zeros((1, 2, 2, 3), np.int32),
+            np.zeros((1, 2, 2), np.float32),
+            np.zeros((1, 2, 2), bool),
+            np.eye(3)[None],
+            np.eye(4)[None],
+        )

@@ -33,9 +33,12 @@ def _events(work):
 def source(tmp_path):
     src = tmp_path / "meshes"
     src.mkdir()
-    shapes = [trimesh.creation.icosphere(2, radius=0.1), trimesh.creation.box((0.2, 0.1, 0.15)),
-              trimesh.creation.cylinder(0.08, 0.2, sections=24),
-              trimesh.creation.capsule(0.12, 0.06)]  # fmt: skip
+    shapes = [
+        trimesh.creation.icosphere(2, radius=0.1),
+        trimesh.creation.box((0.2, 0.1, 0.15)),
+        trimesh.creation.cylinder(0.08, 0.2, sections=24),
+        trimesh.creation.capsule(0.12, 0.06),
+    ]
     for i, m in enumerate(shapes):
         if i == 1:
             m = m.subdivide().subdivide()
@@ -64,15 +67,17 @@ def test_batched_build_equals_one_by_one_and_shares_its_cache(source, tmp_path, 
     from online.model.store import load_model
 
     lib_b, work_b = tmp_path / "b.h5", tmp_path / "b.h5.work"
-    cli("build", source, "-o", lib_b, "--workflow", _wf(tmp_path, 3), "--quiet", check=True,
-        env=ENV)  # fmt: skip
+    cli(
+        "build", source, "-o", lib_b, "--workflow", _wf(tmp_path, 3), "--quiet", check=True, env=ENV
+    )
     fits = [e for e in _events(work_b) if e["stage"] == "fit"]
     assert sorted(e["object"] for e in fits) == [f"thing{i}" for i in range(4)]
     assert all(e["action"] == "ran" for e in fits)
     assert sorted(e["message"] for e in fits).count("batched with 2 other object(s)") == 3
     lib_1, work_1 = tmp_path / "one.h5", tmp_path / "one.h5.work"
-    cli("build", source, "-o", lib_1, "--workflow", _wf(tmp_path, 1), "--quiet", check=True,
-        env=ENV)  # fmt: skip
+    cli(
+        "build", source, "-o", lib_1, "--workflow", _wf(tmp_path, 1), "--quiet", check=True, env=ENV
+    )
     for i in range(4):
         mb, _ = load_model(work_b / "objects" / f"thing{i}" / "fit" / "model.safetensors")
         m1, _ = load_model(work_1 / "objects" / f"thing{i}" / "fit" / "model.safetensors")
@@ -81,8 +86,9 @@ def test_batched_build_equals_one_by_one_and_shares_its_cache(source, tmp_path, 
     doc = json.loads(cli("status", work_b, "--json").stdout)
     assert all(st["state"] == "done" for o in doc["objects"] for st in o["stages"].values())
     # the batch size is not in the key: one by one on the batched work dir redoes nothing
-    cli("build", source, "-o", lib_b, "--workflow", _wf(tmp_path, 1), "--quiet", check=True,
-        env=ENV)  # fmt: skip
+    cli(
+        "build", source, "-o", lib_b, "--workflow", _wf(tmp_path, 1), "--quiet", check=True, env=ENV
+    )
     assert [e for e in _events(work_b) if e["action"] == "ran"] == []
 
 
@@ -97,8 +103,7 @@ def test_a_bad_object_in_a_batch_fails_alone(source, tmp_path, cli):
     cli("render", work, "--workflow", wf, "--quiet", check=True, env=ENV)
     bad = work / "objects" / "thing2" / "render" / "views.h5"
     bad.write_bytes(b"not hdf5 at all")
-    res = cli("build", source, "-o", lib, "--workflow", wf, "--quiet", "--workdir", work,
-              env=ENV)  # fmt: skip
+    res = cli("build", source, "-o", lib, "--workflow", wf, "--quiet", "--workdir", work, env=ENV)
     assert res.returncode == 2, res.stderr
     assert "thing2" in res.stderr and "views.h5" in res.stderr
     ev = {(e["object"], e["stage"]): e for e in _events(work)}
@@ -118,8 +123,21 @@ def test_batched_fit_on_a_dask_cluster(source, tmp_path, cli):
     three phases (chains up to render, batched fit, embed) share one cluster: every event ran
     in one of its 2 worker processes."""
     lib, work = tmp_path / "d.h5", tmp_path / "d.h5.work"
-    cli("build", source, "-o", lib, "--workflow", _wf(tmp_path, 2), "--quiet", "--executor",
-        "dask", "--workers", "2", check=True, env=ENV)  # fmt: skip
+    cli(
+        "build",
+        source,
+        "-o",
+        lib,
+        "--workflow",
+        _wf(tmp_path, 2),
+        "--quiet",
+        "--executor",
+        "dask",
+        "--workers",
+        "2",
+        check=True,
+        env=ENV,
+    )
     fits = [e for e in _events(work) if e["stage"] == "fit"]
     assert len(fits) == 4 and all(e["action"] == "ran" for e in fits)
     assert all(e["message"] == "batched with 1 other object(s)" for e in fits)

@@ -35,8 +35,13 @@ def _ran(work):
 def source(tmp_path):
     src = tmp_path / "meshes"
     src.mkdir()
-    for i, m in enumerate([trimesh.creation.icosphere(2, radius=0.1), trimesh.creation.box((0.2, 0.1, 0.15)).subdivide().subdivide(),
-                           trimesh.creation.cylinder(0.08, 0.2, sections=24)]):  # fmt: skip
+    for i, m in enumerate(
+        [
+            trimesh.creation.icosphere(2, radius=0.1),
+            trimesh.creation.box((0.2, 0.1, 0.15)).subdivide().subdivide(),
+            trimesh.creation.cylinder(0.08, 0.2, sections=24),
+        ]
+    ):
         m.visual.vertex_colors = np.tile(
             [50 + 60 * i, 120, 200 - 50 * i, 255], (len(m.vertices), 1)
         )
@@ -69,8 +74,11 @@ def test_rebuild_redoes_only_what_changed(source, tmp_path, cli):
         [(f"thing{i}", s) for i in range(3) for s in stages[1:]] + [("*", "index")]
     )
     wf2 = tmp_path / "tiny2.yaml"  # settings that change no output (progress, threads) redo nothing
-    wf2.write_text(FAST.replace("preview_mesh: false", "preview_mesh: false, progress: true")
-                   .replace("resolution: 48}", "resolution: 48, threads: 1}"))  # fmt: skip
+    wf2.write_text(
+        FAST.replace("preview_mesh: false", "preview_mesh: false, progress: true").replace(
+            "resolution: 48}", "resolution: 48, threads: 1}"
+        )
+    )
     cli("build", src, "-o", lib, "--workflow", wf2, "--quiet", "--views", "5", check=True, env=ENV)
     assert _ran(work) == []
     doc = json.loads(cli("status", work, "--json").stdout)
@@ -82,9 +90,27 @@ def test_kill_9_during_full_build_resumes(source, tmp_path, cli):
     src, wf = source
     wf.write_text(FAST.replace("steps: 12", "steps: 150"))
     lib, work = tmp_path / "lib.h5", tmp_path / "lib.h5.work"
-    p = subprocess.Popen([sys.executable, "-m", "pipeline", "build", str(src), "-o", str(lib), "--workflow",
-                          str(wf), "--quiet", "--workers", "1"], cwd=ROOT, env={**os.environ, **ENV},
-                         start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)  # fmt: skip
+    p = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "pipeline",
+            "build",
+            str(src),
+            "-o",
+            str(lib),
+            "--workflow",
+            str(wf),
+            "--quiet",
+            "--workers",
+            "1",
+        ],
+        cwd=ROOT,
+        env={**os.environ, **ENV},
+        start_new_session=True,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
     t0 = time.time()
     while not list(work.glob("objects/*/fit/done.json")) and time.time() - t0 < 300:
         time.sleep(0.05)

@@ -32,8 +32,11 @@ def _write_with_plyfile(path, parts):
     face = np.empty(len(Q), [("vertex_indices", "i4", (4,)), ("object_id", "i4")])
     face["vertex_indices"], face["object_id"] = Q, np.concatenate(oids)
     path.parent.mkdir(parents=True)
-    PlyData([PlyElement.describe(vert, "vertex"), PlyElement.describe(face, "face")], text=False,
-            byte_order="<").write(str(path))  # fmt: skip
+    PlyData(
+        [PlyElement.describe(vert, "vertex"), PlyElement.describe(face, "face")],
+        text=False,
+        byte_order="<",
+    ).write(str(path))
 
 
 @pytest.fixture
@@ -60,18 +63,28 @@ def foreign_scene(tmp_path):
     ga, gb = np.meshgrid(np.linspace(0, 0.06, 9), np.linspace(0, 0.04, 9), indexing="ij")
     tag = quad_grid(np.stack([ga, gb, np.full_like(ga, 0.3)], -1))
     bin_ = make_bin(10, 0.3)
-    parts = [(1, *floor), (2, vase[0] + [-1, 0, 0], vase[1]), (3, box_v, box_q), (4, *tiny),
-             (5, tag[0] + [0, 1, 0], tag[1]), (6, bin_[0] + [0, -1, 0], bin_[1])]  # fmt: skip
+    parts = [
+        (1, *floor),
+        (2, vase[0] + [-1, 0, 0], vase[1]),
+        (3, box_v, box_q),
+        (4, *tiny),
+        (5, tag[0] + [0, 1, 0], tag[1]),
+        (6, bin_[0] + [0, -1, 0], bin_[1]),
+    ]
     scene = tmp_path / "foreign"
     _write_with_plyfile(scene / "habitat" / "mesh_semantic.ply", parts)
-    info = {"classes": [{"id": 40, "name": "floor"}, {"id": 91, "name": "vase"}],
-            "objects": [{"id": 1, "class_id": 40, "class_name": "floor"},
-                        {"id": 2, "class_id": 91, "class_name": "vase"},
-                        {"id": 3, "class_id": 11, "class_name": "box"},
-                        {"id": 4, "class_id": 3, "class_name": "book"},
-                        {"id": 5, "class_id": 77, "class_name": "tag"},
-                        {"id": 6, "class_id": 7, "class_name": "bin"}],
-            "id_to_label": [-1, 40, 91, 11, 3, 77, 7]}  # fmt: skip
+    info = {
+        "classes": [{"id": 40, "name": "floor"}, {"id": 91, "name": "vase"}],
+        "objects": [
+            {"id": 1, "class_id": 40, "class_name": "floor"},
+            {"id": 2, "class_id": 91, "class_name": "vase"},
+            {"id": 3, "class_id": 11, "class_name": "box"},
+            {"id": 4, "class_id": 3, "class_name": "book"},
+            {"id": 5, "class_id": 77, "class_name": "tag"},
+            {"id": 6, "class_id": 7, "class_name": "bin"},
+        ],
+        "id_to_label": [-1, 40, 91, 11, 3, 77, 7],
+    }
     (scene / "habitat" / "info_semantic.json").write_text(json.dumps(info))
     return scene
 
@@ -141,9 +154,11 @@ def _sphere_folder(root, name, centre, radius):
     root.mkdir(parents=True, exist_ok=True)
     path = root / f"{name}.ply"  # a double-precision PLY, as geo-referenced exports are
     n, f = len(v), m.faces
-    head = (f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty double x\nproperty double y\n"
-            f"property double z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
-            "end_header\n")  # fmt: skip
+    head = (
+        f"ply\nformat ascii 1.0\nelement vertex {n}\nproperty double x\nproperty double y\n"
+        f"property double z\nelement face {len(f)}\nproperty list uchar int vertex_indices\n"
+        "end_header\n"
+    )
     body = "\n".join(" ".join(repr(float(x)) for x in row) for row in v)
     faces = "\n".join("3 " + " ".join(map(str, row)) for row in f)
     path.write_text(head + body + "\n" + faces + "\n")

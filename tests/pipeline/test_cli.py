@@ -66,9 +66,11 @@ def _bad(kind, scene):
     if kind == "no_object_id":
         d = read_ply(ply)
         v = np.stack([d.vertex[k] for k in "xyz"], 1).astype("<f4")
-        hdr = (f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\nproperty float x\n"
-               f"property float y\nproperty float z\nelement face {len(d.face_array)}\n"
-               "property list uchar int vertex_indices\nend_header\n")  # fmt: skip
+        hdr = (
+            f"ply\nformat binary_little_endian 1.0\nelement vertex {len(v)}\nproperty float x\n"
+            f"property float y\nproperty float z\nelement face {len(d.face_array)}\n"
+            "property list uchar int vertex_indices\nend_header\n"
+        )
         f = np.empty(len(d.face_array), [("n", "u1"), ("i", "<i4", (4,))])
         f["n"], f["i"] = 4, d.face_array
         ply.write_bytes(hdr.encode() + v.tobytes() + f.tobytes())
@@ -128,9 +130,11 @@ def test_option_values_and_foreign_folders_exit_2(replica_scene, tmp_path, cli):
     r = cli("clean", src, "-o", mine)
     assert r.returncode == 2 and "not a priorlib work directory" in r.stderr
     assert sorted(p.name for p in mine.iterdir()) == ["keep.txt"]
-    for opts, msg in ((["--views", "0"], "views must be >= 1"),
-                      (["--fit-batch", "-1"], "batch must be >= 0"),
-                      (["--device", "cudax"], "device must be auto, cpu, cuda")):  # fmt: skip
+    for opts, msg in (
+        (["--views", "0"], "views must be >= 1"),
+        (["--fit-batch", "-1"], "batch must be >= 0"),
+        (["--device", "cudax"], "device must be auto, cpu, cuda"),
+    ):
         r = cli("build", src, "-o", tmp_path / "lib.h5", *opts)
         assert r.returncode == 2 and msg in r.stderr, r.stderr
         assert not (tmp_path / "lib.h5.work").exists()

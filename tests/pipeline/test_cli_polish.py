@@ -30,8 +30,12 @@ def test_version_on_both_commands():
 
     r = run_cli("--version")
     assert r.returncode == 0 and r.stdout.strip() == f"priorlib {version()}"
-    m = subprocess.run([sys.executable, "-m", "online.mapcmd", "--version"], capture_output=True,
-                       text=True, cwd=ROOT)  # fmt: skip
+    m = subprocess.run(
+        [sys.executable, "-m", "online.mapcmd", "--version"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
     assert m.returncode == 0 and m.stdout.strip() == f"priorlib-map {version()}"
 
 
@@ -58,8 +62,9 @@ def test_every_option_with_a_default_shows_it():
 def test_priorlib_map_is_priorlib_map():
     r = run_cli("map", "--help")
     assert r.returncode == 0 and r.stdout.startswith("usage: priorlib map ")
-    m = subprocess.run([sys.executable, "-m", "online.mapcmd", "--help"], capture_output=True,
-                       text=True, cwd=ROOT)  # fmt: skip
+    m = subprocess.run(
+        [sys.executable, "-m", "online.mapcmd", "--help"], capture_output=True, text=True, cwd=ROOT
+    )
     # the same options, word for word, after the program name
     assert r.stdout.replace("priorlib map", "priorlib-map").split() == m.stdout.split()
     r = run_cli("map", "/nonexistent-seq", "-o", "/tmp/never-written-map")

@@ -9,10 +9,15 @@ def _run(root, name, objects, missing=(), method=None, scene="scene", proto="see
     """A priorlib-map-like folder with eval/metrics.json (and report.json when ``method``)."""
     d = root / name
     (d / "eval").mkdir(parents=True)
-    objs = {k: {"accuracy_cm": a, "completion_cm": c, "cr_1cm": r1, "cr_5cm": r5}
-            for k, (a, c, r1, r5) in objects.items()}  # fmt: skip
-    doc = {"map_path": str(d), "scene_path": str(root / scene),
-           proto: {"objects": objs, "missing": list(missing), "n_objects": len(objs)}}  # fmt: skip
+    objs = {
+        k: {"accuracy_cm": a, "completion_cm": c, "cr_1cm": r1, "cr_5cm": r5}
+        for k, (a, c, r1, r5) in objects.items()
+    }
+    doc = {
+        "map_path": str(d),
+        "scene_path": str(root / scene),
+        proto: {"objects": objs, "missing": list(missing), "n_objects": len(objs)},
+    }
     (d / "eval" / "metrics.json").write_text(json.dumps(doc))
     if method:
         (d / "report.json").write_text(json.dumps({"method": method}))
@@ -23,8 +28,9 @@ def test_means_over_common_objects(tmp_path, cli):
     """By hand: run a has objects 3, 4 (acc 1, 3); run b only 3 (acc 2) and misses 4. Over
     the common object {3}: a 1.00, b 2.00 — not a's mean over both (2.00), which would make
     the runs look equal."""
-    a = _run(tmp_path, "a", {"3": (1.0, 2.0, 90.0, 100.0), "4": (3.0, 4.0, 50.0, 80.0)},
-             method="neural")  # fmt: skip
+    a = _run(
+        tmp_path, "a", {"3": (1.0, 2.0, 90.0, 100.0), "4": (3.0, 4.0, 50.0, 80.0)}, method="neural"
+    )
     b = _run(tmp_path, "b", {"3": (2.0, 1.0, 80.0, 99.0)}, missing=["4"], method="tsdf")
     out = tmp_path / "cmp.md"
     res = cli("compare", a, b / "eval", "-o", out, check=True)
@@ -53,10 +59,13 @@ def test_malformed_metrics_name_their_file(tmp_path, cli):
     for name, text, msg in (
         ("list", "[1, 2]", "holds a list, not a dict"),
         ("noscene", json.dumps({"seen": {"objects": {}, "missing": []}}), "names no 'scene_path'"),
-        ("objs", json.dumps({"scene_path": "s", "seen": {"objects": [1], "missing": []}}),
-         "protocol 'seen' is malformed"),
+        (
+            "objs",
+            json.dumps({"scene_path": "s", "seen": {"objects": [1], "missing": []}}),
+            "protocol 'seen' is malformed",
+        ),
         ("num", json.dumps({"scene_path": "s", "whole": 5}), "protocol 'whole' is malformed"),
-    ):  # fmt: skip
+    ):
         d = tmp_path / name
         d.mkdir()
         (d / "metrics.json").write_text(text)

@@ -18,8 +18,9 @@ from tests.conftest import ROOT
 @contextlib.contextmanager
 def _tmpfs(path, options: str):
     path.mkdir(parents=True, exist_ok=True)
-    r = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)],
-                       capture_output=True, text=True)  # fmt: skip
+    r = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(path)], capture_output=True, text=True
+    )
     if r.returncode != 0:
         pytest.skip(f"cannot mount a tmpfs here: {r.stderr.strip()}")
     try:
@@ -80,11 +81,24 @@ def test_map_refuses_read_only_or_full_output(disks, tmp_path):
     K = np.array([[10.0, 0, 7.5], [0, 10.0, 5.5], [0, 0, 1]])
     frames = [Frame(np.zeros((12, 16, 3)), np.ones((12, 16)), np.ones((12, 16), int), K, np.eye(4))]
     write_vmap_replica(tmp_path / "seq", frames)
-    for out, words in ((ro / "map", ("cannot be written", "Read-only")),
-                       (full / "map", ("no room:",))):  # fmt: skip
-        res = subprocess.run([sys.executable, "-m", "online.mapcmd", str(tmp_path / "seq"),
-                              "-o", str(out), "--quiet"], capture_output=True, text=True,
-                             cwd=ROOT)  # fmt: skip
+    for out, words in (
+        (ro / "map", ("cannot be written", "Read-only")),
+        (full / "map", ("no room:",)),
+    ):
+        res = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "online.mapcmd",
+                str(tmp_path / "seq"),
+                "-o",
+                str(out),
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            cwd=ROOT,
+        )
         assert res.returncode == 2
         _one_line(res, f"{out}: ", *words)
 

@@ -37,8 +37,13 @@ def views_dir(tmp_path_factory):
 
 
 def _run(views_dir, tmp_path, cfg):
-    ctx = StageContext(obj=ObjectInfo("obj_0001", "cow"), out_dir=tmp_path, inputs={"render": views_dir},
-                       config=cfg, workdir=tmp_path)  # fmt: skip
+    ctx = StageContext(
+        obj=ObjectInfo("obj_0001", "cow"),
+        out_dir=tmp_path,
+        inputs={"render": views_dir},
+        config=cfg,
+        workdir=tmp_path,
+    )
     return EmbedStage().run(ctx)
 
 
@@ -87,8 +92,9 @@ def test_no_weights_fails_with_how_to(views_dir, tmp_path):
 
 
 def test_optional_writes_no_embeddings_marker(views_dir, tmp_path):
-    cfg = EmbedConfig(clip_model="ViT-B-32", download=False, optional=True,
-                      cache_dir=str(tmp_path / "cache"))  # fmt: skip
+    cfg = EmbedConfig(
+        clip_model="ViT-B-32", download=False, optional=True, cache_dir=str(tmp_path / "cache")
+    )
     summary = _run(views_dir[0], tmp_path, cfg)
     assert summary["embeddings"] is False and "optional" in summary["reason"]
     emb, meta = read_embed_output(tmp_path)
@@ -107,8 +113,13 @@ def test_bad_weights_path_and_model_name(views_dir, tmp_path):
 def test_random_test_model_refused_outside_tests():
     env = {k: v for k, v in os.environ.items() if k != "PRIORLIB_ALLOW_TEST_MODEL"}
     code = "from pipeline.stages.clip_model import build_test_model as b; b()"
-    p = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env,
-                       cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))))  # fmt: skip
+    p = subprocess.run(
+        [sys.executable, "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=os.path.dirname(os.path.dirname(os.path.dirname(__file__))),
+    )
     assert p.returncode != 0
     assert "random weights and is for tests only" in p.stderr
 
@@ -119,8 +130,11 @@ def test_cli_flags():
     p = argparse.ArgumentParser()
     EmbedStage.add_cli_args(p)
     a = p.parse_args(["--clip-model", "ViT-B-32", "--clip-weights", "/w.bin"])
-    assert EmbedStage.cli_overrides(a) == {"clip_model": "ViT-B-32", "clip_pretrained": "",
-                                           "clip_weights": "/w.bin"}  # fmt: skip
+    assert EmbedStage.cli_overrides(a) == {
+        "clip_model": "ViT-B-32",
+        "clip_pretrained": "",
+        "clip_weights": "/w.bin",
+    }
     a = p.parse_args([])
     assert EmbedStage.cli_overrides(a) == {
         "clip_model": None,

@@ -44,16 +44,34 @@ def test_ground_truth_scores_zero_and_traps_are_left_out(replica_scene, tmp_path
             assert abs(m["cr_1cm"] - cr1) < 5.0 and m["cr_5cm"] == 100.0, (k, m, cr1)
     whole = doc["whole"]
     # one frame of the circle (--stride 6) sees one side of each object: the rest is culled
-    cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "--stride", "6", "-o",
-        tmp_path / "one", "--quiet", check=True)  # fmt: skip
+    cli(
+        "evaluate",
+        mapdir,
+        "--scene",
+        src,
+        "--protocol",
+        "seen",
+        "--stride",
+        "6",
+        "-o",
+        tmp_path / "one",
+        "--quiet",
+        check=True,
+    )
     one = json.loads((tmp_path / "one" / "metrics.json").read_text())["seen"]
-    faces = {p: sum(m["gt_faces"] for m in r["objects"].values()) for p, r in
-             (("whole", whole), ("seen", doc["seen"]), ("one", one))}  # fmt: skip
+    faces = {
+        p: sum(m["gt_faces"] for m in r["objects"].values())
+        for p, r in (("whole", whole), ("seen", doc["seen"]), ("one", one))
+    }
     assert faces["one"] < 0.8 * faces["seen"] <= 0.8 * faces["whole"], faces
     assert one["mean"]["accuracy_cm"] < 1.3 * doc["seen"]["mean"]["accuracy_cm"]
     left = whole["left_out"]
-    for kind, word in (("tiny", "tiny"), ("flat", "flat"), ("background", "background"),
-                       ("no_class", "no class")):  # fmt: skip
+    for kind, word in (
+        ("tiny", "tiny"),
+        ("flat", "flat"),
+        ("background", "background"),
+        ("no_class", "no class"),
+    ):
         for iid in truth[kind]:
             assert word in left[f"obj_{iid:04d}"], (kind, left)
     k = next(iter(gt))
@@ -96,13 +114,35 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     assert {f"obj_{i:04d}" for i in set(truth["tiny"]) | set(truth["flat"])} <= set(vm["missing"])
     # ground truth given as a folder of meshes (other datasets): here the cleaned objects
     # themselves, so the scores equal those against the Replica scene, object for object
-    cli("evaluate", shifted, "--scene", exact, "--protocol", "whole", "-o", tmp_path / "byfolder",
-        "--quiet", check=True)  # fmt: skip
+    cli(
+        "evaluate",
+        shifted,
+        "--scene",
+        exact,
+        "--protocol",
+        "whole",
+        "-o",
+        tmp_path / "byfolder",
+        "--quiet",
+        check=True,
+    )
     byf = json.loads((tmp_path / "byfolder" / "metrics.json").read_text())["whole"]
     assert byf["objects"] == doc_whole["objects"] and byf["left_out"] == {}
     some = sorted(truth["objects"])[:2]
-    cli("evaluate", shifted, "--scene", exact, "--protocol", "whole", "--only", *some, "-o",
-        tmp_path / "some", "--quiet", check=True)  # fmt: skip
+    cli(
+        "evaluate",
+        shifted,
+        "--scene",
+        exact,
+        "--protocol",
+        "whole",
+        "--only",
+        *some,
+        "-o",
+        tmp_path / "some",
+        "--quiet",
+        check=True,
+    )
     sub = json.loads((tmp_path / "some" / "metrics.json").read_text())["whole"]
     names = [f"obj_{k:04d}" for k in some]  # --only took the instance numbers
     assert sub["objects"] == {n: doc_whole["objects"][n] for n in names}
@@ -114,8 +154,24 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
 
     seq, mapdir = tmp_path / "seq", tmp_path / "map"
     cli("make-sequence", src, "-o", seq, "--frames", "12", "--width", "320", check=True)
-    assert main([str(seq), "-o", str(mapdir), "--rays", "2048", "--keyframe-every", "3",
-                 "--steps-per-frame", "4", "--background", "--quiet"]) == 0  # fmt: skip
+    assert (
+        main(
+            [
+                str(seq),
+                "-o",
+                str(mapdir),
+                "--rays",
+                "2048",
+                "--keyframe-every",
+                "3",
+                "--steps-per-frame",
+                "4",
+                "--background",
+                "--quiet",
+            ]
+        )
+        == 0
+    )
     assert (mapdir / "meshes" / "background.ply").is_file()
     cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "scene", "--quiet", check=True)
     doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
@@ -127,8 +183,18 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
     # scene level: the floor and wall are most of the scene; without the background mesh its
     # completion collapses
     (mapdir / "meshes" / "background.ply").unlink()
-    cli("evaluate", mapdir, "--scene", src, "--protocol", "scene", "-o", tmp_path / "nobg",
-        "--quiet", check=True)  # fmt: skip
+    cli(
+        "evaluate",
+        mapdir,
+        "--scene",
+        src,
+        "--protocol",
+        "scene",
+        "-o",
+        tmp_path / "nobg",
+        "--quiet",
+        check=True,
+    )
     nobg = json.loads((tmp_path / "nobg" / "metrics.json").read_text())["scene"]
     assert doc["scene"]["background"] and not nobg["background"]
     with_bg, without = doc["scene"]["mean"], nobg["mean"]
@@ -170,15 +236,26 @@ def _scannet_scan(scene, out):
         cols.append(m["colors"][used])
         faces.append(inv.reshape(-1, 3) + n)
         seg.append(10 * k + np.arange(len(used)) % 2)
-        groups.append({"id": int(iid) - 1, "objectId": int(iid) - 1, "segments": [10 * k, 10 * k + 1],
-                       "label": names.get(int(iid), "unknown")})  # fmt: skip
+        groups.append(
+            {
+                "id": int(iid) - 1,
+                "objectId": int(iid) - 1,
+                "segments": [10 * k, 10 * k + 1],
+                "label": names.get(int(iid), "unknown"),
+            }
+        )
         n += len(used)
     out.mkdir(parents=True)
-    mesh = trimesh.Trimesh(np.concatenate(verts), np.concatenate(faces),
-                           vertex_colors=np.concatenate(cols), process=False)  # fmt: skip
+    mesh = trimesh.Trimesh(
+        np.concatenate(verts),
+        np.concatenate(faces),
+        vertex_colors=np.concatenate(cols),
+        process=False,
+    )
     mesh.export(out / "scene0000_00_vh_clean_2.ply")
     (out / "scene0000_00_vh_clean_2.0.010000.segs.json").write_text(
-        json.dumps({"segIndices": np.concatenate(seg).tolist()}))  # fmt: skip
+        json.dumps({"segIndices": np.concatenate(seg).tolist()})
+    )
     (out / "scene0000_00.aggregation.json").write_text(json.dumps({"segGroups": groups}))
 
 
@@ -191,8 +268,7 @@ def test_scannet_scan_ground_truth(replica_scene, tmp_path, cli):
     scan, mapdir = tmp_path / "scan", tmp_path / "map"
     _scannet_scan(src, scan)
     gt = _gt_as_map(src, mapdir)
-    cli("evaluate", mapdir, "--scene", scan, "--protocol", "whole", "scene", "--quiet",
-        check=True)  # fmt: skip
+    cli("evaluate", mapdir, "--scene", scan, "--protocol", "whole", "scene", "--quiet", check=True)
     doc = json.loads((mapdir / "eval" / "metrics.json").read_text())
     res = doc["whole"]
     assert set(res["objects"]) == {f"obj_{k:04d}" for k in gt}
@@ -218,8 +294,9 @@ def test_seen_protocol_uses_the_camera_and_frames_the_map_used(replica_scene, tm
     camera, or with images of another size than the map's, it refuses (exit 2)."""
     src, truth = replica_scene
     seq, mapdir = tmp_path / "seq", tmp_path / "map"
-    info = json.loads(cli("make-sequence", src, "-o", seq, "--frames", "6", "--width", "160",
-                          check=True).stdout)  # fmt: skip
+    info = json.loads(
+        cli("make-sequence", src, "-o", seq, "--frames", "6", "--width", "160", check=True).stdout
+    )
     (seq / "camera.json").unlink()
     gt = _gt_as_map(src, mapdir)
     camera = {"K": info["K"], "width": info["width"], "height": info["height"]}
@@ -248,8 +325,23 @@ def test_seen_protocol_uses_the_camera_and_frames_the_map_used(replica_scene, tm
     assert res.returncode == 2 and "depth_0.png: images are 160×91" in res.stderr, res.stderr
     assert "--intrinsics" in res.stderr and len(res.stderr.strip().splitlines()) == 1
     K = np.asarray(info["K"])
-    res = cli("evaluate", mapdir, "--scene", src, "--protocol", "seen", "-o", tmp_path / "e3",
-              "--quiet", "--intrinsics", K[0, 0], K[1, 1], K[0, 2], K[1, 2], check=True)  # fmt: skip
+    res = cli(
+        "evaluate",
+        mapdir,
+        "--scene",
+        src,
+        "--protocol",
+        "seen",
+        "-o",
+        tmp_path / "e3",
+        "--quiet",
+        "--intrinsics",
+        K[0, 0],
+        K[1, 1],
+        K[0, 2],
+        K[1, 2],
+        check=True,
+    )
     e3 = json.loads((tmp_path / "e3" / "metrics.json").read_text())
     assert e3["seen"]["n_objects"] == len(gt)
     assert e3["seen"]["objects"] == doc["seen"]["objects"]

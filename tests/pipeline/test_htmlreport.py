@@ -17,8 +17,11 @@ from pipeline.report.plots import bar_chart, line_plot
 from tests.browsercheck import check_page, chromium
 from tests.conftest import ROOT, run_cli
 
-SHOTS = Path(os.environ.get("PRIORLIB_REPORT_SHOTS", "")) if os.environ.get(
-    "PRIORLIB_REPORT_SHOTS") else None  # fmt: skip
+SHOTS = (
+    Path(os.environ.get("PRIORLIB_REPORT_SHOTS", ""))
+    if os.environ.get("PRIORLIB_REPORT_SHOTS")
+    else None
+)
 """Where to keep the screenshots (the docs' are made with this set); else the test's tmp."""
 
 
@@ -53,8 +56,13 @@ def test_bad_inputs_exit_2_naming_the_path(tmp_path):
 
 
 def _map(*args) -> None:
-    proc = subprocess.run([sys.executable, "-m", "online.mapcmd", *map(str, args), "--quiet"],
-                          capture_output=True, text=True, cwd=ROOT, timeout=900)  # fmt: skip
+    proc = subprocess.run(
+        [sys.executable, "-m", "online.mapcmd", *map(str, args), "--quiet"],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=900,
+    )
     assert proc.returncode == 0, proc.stderr
 
 
@@ -68,28 +76,57 @@ def runs(tmp_path_factory):
     scene = root / "scene"
     write_scene(scene, SceneSpec(n_objects=2, resolution=8, seed=3))
     wf = root / "wf.yaml"
-    wf.write_text(yaml.safe_dump({"render": {"views": 6, "resolution": 64},
-                                  "fit": {"steps": 30, "rays": 512},
-                                  "embed": {"clip_model": "test-tiny"},
-                                  "execution": {"workers": 1}}))  # fmt: skip
+    wf.write_text(
+        yaml.safe_dump(
+            {
+                "render": {"views": 6, "resolution": 64},
+                "fit": {"steps": 30, "rays": 512},
+                "embed": {"clip_model": "test-tiny"},
+                "execution": {"workers": 1},
+            }
+        )
+    )
     lib = root / "lib.h5"
     test_model = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}  # the random-weight test encoder
-    run_cli("build", scene, "-o", lib, "--workflow", wf, "--quiet", check=True, timeout=1800,
-            env=test_model)  # fmt: skip
+    run_cli(
+        "build",
+        scene,
+        "-o",
+        lib,
+        "--workflow",
+        wf,
+        "--quiet",
+        check=True,
+        timeout=1800,
+        env=test_model,
+    )
     seq = root / "seq"
     run_cli("make-sequence", scene, "-o", seq, "--frames", 6, "--width", 160, check=True)
     _map(seq, "-o", root / "fine", "--method", "tsdf", "--voxel", 0.01)
     _map(seq, "-o", root / "coarse", "--method", "tsdf", "--voxel", 0.02)
     for m in ("fine", "coarse"):
-        run_cli("evaluate", root / m, "--scene", scene, "--protocol", "whole", "seen",
-                "--points", 2000, "--quiet", check=True)  # fmt: skip
+        run_cli(
+            "evaluate",
+            root / m,
+            "--scene",
+            scene,
+            "--protocol",
+            "whole",
+            "seen",
+            "--points",
+            2000,
+            "--quiet",
+            check=True,
+        )
     return root, lib
 
 
 def _open(page: Path, shot_name: str, tmp_path: Path) -> dict:
     if chromium() is None:
-        pytest.skip("chromium is not installed (scripts/system_deps.sh installs the Debian "
-                    "package); the page cannot be opened in a browser")  # fmt: skip
+        pytest.skip(
+            "chromium is not installed (scripts/system_deps.sh installs the Debian "
+            "package); the page cannot be opened in a browser"
+        )
     shot = (SHOTS or tmp_path) / shot_name
     doc = check_page(page, shot, height=1600)
     assert doc["errors"] == [] and doc["console"] == [], (doc["errors"], doc["console"])
@@ -125,15 +162,17 @@ def test_library_report_in_a_browser(runs, tmp_path):
             assert f'alt="{oid} {what}"' in text
     assert text.count("fit loss") == len(ids) and text.count("mesh vs source") == len(ids)
     for oid in ids:  # what the fit stage recorded is on the page
-        fit = json.loads((root / "lib.h5.work" / "objects" / oid / "fit" / "fit_report.json")
-                         .read_text())  # fmt: skip
+        fit = json.loads(
+            (root / "lib.h5.work" / "objects" / oid / "fit" / "fit_report.json").read_text()
+        )
         if fit.get("heldout"):
             assert f"depth MAE {fit['heldout']['depth_mae_cm']:.2f} cm" in text, oid
     rows = re.findall(r"<td>mesh vs source</td><td>([^<]*(?:<span[^>]*>[^<]*</span>)?)", text)
     assert len(rows) == len(ids), rows
     for oid, r in zip(ids, rows):  # metrics, or the fit's empty surface said as such
-        done = json.loads((root / "lib.h5.work" / "objects" / oid / "fit" / "done.json")
-                          .read_text())  # fmt: skip
+        done = json.loads(
+            (root / "lib.h5.work" / "objects" / oid / "fit" / "done.json").read_text()
+        )
         empty = done["summary"]["preview_faces"] == 0
         assert ("is empty" in r) if empty else ("CR@1cm" in r), (oid, r)
     assert "Dropped instances" in text and "tiny:" in text  # the scene's traps, with reasons

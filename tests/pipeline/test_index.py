@@ -75,21 +75,26 @@ def test_golden_schema(built):
     from online.model.store import load_state
 
     tensors, _ = load_state(entries[0].dirs["fit"] / "model.safetensors")
-    golden = {"objects": ("group", None, None), "index": ("group", None, None),
-              "index/embeddings": ("dataset", "<f2", (3, 6, 32)),
-              "index/valid": ("dataset", "|b1", (3, 6)),
-              "index/object_ids": ("dataset", "str", (3,))}  # fmt: skip
+    golden = {
+        "objects": ("group", None, None),
+        "index": ("group", None, None),
+        "index/embeddings": ("dataset", "<f2", (3, 6, 32)),
+        "index/valid": ("dataset", "|b1", (3, 6)),
+        "index/object_ids": ("dataset", "str", (3,)),
+    }
     for i in ids:
-        golden.update({
-            f"objects/{i}": ("group", None, None),
-            f"objects/{i}/box": ("dataset", "<f8", (2, 3)),
-            f"objects/{i}/T_world_canonical": ("dataset", "<f8", (4, 4)),
-            f"objects/{i}/views": ("group", None, None),
-            f"objects/{i}/views/K": ("dataset", "<f8", (6, 3, 3)),
-            f"objects/{i}/views/T_world_cam": ("dataset", "<f8", (6, 4, 4)),
-            f"objects/{i}/thumbnail": ("dataset", "|u1", (128, 128, 3)),
-            f"objects/{i}/model": ("group", None, None),
-        })  # fmt: skip
+        golden.update(
+            {
+                f"objects/{i}": ("group", None, None),
+                f"objects/{i}/box": ("dataset", "<f8", (2, 3)),
+                f"objects/{i}/T_world_canonical": ("dataset", "<f8", (4, 4)),
+                f"objects/{i}/views": ("group", None, None),
+                f"objects/{i}/views/K": ("dataset", "<f8", (6, 3, 3)),
+                f"objects/{i}/views/T_world_cam": ("dataset", "<f8", (6, 4, 4)),
+                f"objects/{i}/thumbnail": ("dataset", "|u1", (128, 128, 3)),
+                f"objects/{i}/model": ("group", None, None),
+            }
+        )
         for name, t in tensors.items():
             parts = name.split("/")
             for j in range(1, len(parts)):
@@ -266,8 +271,10 @@ def test_new_view_retrieval_with_real_weights(tmp_path):
     """A view never rendered for the library must rank the right object first (real CLIP only)."""
     real = _real_weights()
     if real is None:
-        pytest.skip("no real OpenCLIP weights here: set PRIORLIB_CLIP_WEIGHTS=/path/to/"
-                    "open_clip_model.safetensors (and PRIORLIB_CLIP_MODEL) or fill open_clip's cache")  # fmt: skip
+        pytest.skip(
+            "no real OpenCLIP weights here: set PRIORLIB_CLIP_WEIGHTS=/path/to/"
+            "open_clip_model.safetensors (and PRIORLIB_CLIP_MODEL) or fill open_clip's cache"
+        )
     from online.retrieval import Retriever
     from pipeline.stages.clip_model import load_clip
     from pipeline.stages.embed import EmbedConfig
@@ -371,8 +378,12 @@ def _fast_workflow(path):
 
     fit_fields = {f.name for f in dataclasses.fields(registry.stage("fit").config_cls)}
     fit = {k: v for k, v in {"steps": 5, "rays": 256}.items() if k in fit_fields}
-    wf = {"render": {"views": 6, "resolution": 96}, "fit": fit, "embed": {"clip_model": "test-tiny"},
-          "execution": {"workers": 2}}  # fmt: skip
+    wf = {
+        "render": {"views": 6, "resolution": 96},
+        "fit": fit,
+        "embed": {"clip_model": "test-tiny"},
+        "execution": {"workers": 2},
+    }
     path.write_text(yaml.safe_dump(wf))
     return path
 
@@ -496,14 +507,29 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     assert args.func(args) == 0
     e = entries[1]
     v = read_views(e.dirs["render"] / "views.h5")
-    frames = [Frame(v.color[i], v.depth[i], v.mask[i].astype(np.int64) * 5, v.K[i], v.T_world_cam[i])
-              for i in range(2)]  # fmt: skip
+    frames = [
+        Frame(v.color[i], v.depth[i], v.mask[i].astype(np.int64) * 5, v.K[i], v.T_world_cam[i])
+        for i in range(2)
+    ]
     write_vmap_replica(tmp_path / "seq", frames)
     K = v.K[0]
     out = tmp_path / "out"
-    argv = [str(tmp_path / "seq"), "-o", str(out), "--library", str(lib), "--encoder", str(onnx),
-            "--rays", "256", "--keyframe-every", "1", "--quiet", "--intrinsics",
-            *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    argv = [
+        str(tmp_path / "seq"),
+        "-o",
+        str(out),
+        "--library",
+        str(lib),
+        "--encoder",
+        str(onnx),
+        "--rays",
+        "256",
+        "--keyframe-every",
+        "1",
+        "--quiet",
+        "--intrinsics",
+        *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2])),
+    ]
     assert_map_ran(main(argv), out)
     tries = json.loads((out / "report.json").read_text())["objects"]["obj_0005"]["prior"]
     assert len(tries) == 2 and all(t["match"] == e.obj.id for t in tries), tries
@@ -514,7 +540,8 @@ def test_map_command_retrieves_priors_from_a_library(built, tmp_path, capsys):
     assert_map_ran(main([argv[0], "-o", str(out2), *argv[3:], "--async-priors"]), out2)
     tries2 = json.loads((out2 / "report.json").read_text())["objects"]["obj_0005"]["prior"]
     assert [{k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries2] == [
-        {k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries]  # fmt: skip
+        {k: t[k] for k in ("frame", "match", "score", "accepted")} for t in tries
+    ]
     assert all(t["applied_frame"] > t["frame"] for t in tries2), tries2
     assert main([argv[0], "-o", str(tmp_path / "o3"), "--async-priors", "--quiet"]) == 2
     # clip retrieval without its encoder
@@ -544,13 +571,28 @@ def test_map_command_with_oracle_priors(built, tmp_path):
     write_vmap_replica(tmp_path / "seq", frames)
     K = v.K[0]
     out = tmp_path / "out"
-    argv = [str(tmp_path / "seq"), "-o", str(out), "--library", str(lib), "--oracle-priors",
-            "--steps-per-frame", "0", "--keyframe-every", "1", "--voxel", "0.01", "--quiet",
-            "--intrinsics", *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))]  # fmt: skip
+    argv = [
+        str(tmp_path / "seq"),
+        "-o",
+        str(out),
+        "--library",
+        str(lib),
+        "--oracle-priors",
+        "--steps-per-frame",
+        "0",
+        "--keyframe-every",
+        "1",
+        "--voxel",
+        "0.01",
+        "--quiet",
+        "--intrinsics",
+        *map(str, (K[0, 0], K[1, 1], K[0, 2], K[1, 2])),
+    ]
     assert_map_ran(main(argv), out)
     doc = json.loads((out / "report.json").read_text())["objects"]
-    assert doc[f"obj_{iid:04d}"]["prior"] == [{"frame": 0, "match": e.obj.id, "oracle": True,
-                                       "accepted": True}]  # fmt: skip
+    assert doc[f"obj_{iid:04d}"]["prior"] == [
+        {"frame": 0, "match": e.obj.id, "oracle": True, "accepted": True}
+    ]
     assert doc["obj_0077"]["prior"][0]["match"] is None
     assert not doc["obj_0077"]["prior"][0]["accepted"]
     mapper = ObjectMapper(MapperConfig(steps_per_frame=0))
@@ -595,16 +637,18 @@ def test_export_clip_needs_the_local_checkpoint_a_library_was_embedded_with(buil
     ):
         args.func(args)
     assert time.perf_counter() - t0 < 5.0  # no download tried
-    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(out),
-                         "--clip-weights", str(other)])  # fmt: skip
+    args = p.parse_args(
+        ["export-clip", "--library", str(lib), "-o", str(out), "--clip-weights", str(other)]
+    )
     with pytest.raises(
         InputError,
         match=rf"other.safetensors: checkpoint sha256 .* differs from the one the library was embedded with \({digest[:16]}…\)",
     ):
         args.func(args)
     assert not out.exists()
-    args = p.parse_args(["export-clip", "--library", str(lib), "-o", str(out),
-                         "--clip-weights", str(ckpt)])  # fmt: skip
+    args = p.parse_args(
+        ["export-clip", "--library", str(lib), "-o", str(out), "--clip-weights", str(ckpt)]
+    )
     assert args.func(args) == 0 and out.is_file()
     # the build record names the checkpoint by digest, never by path
     meta = {"workflow": {"embed": {"clip_weights": "/home/me/secret/clip.bin"}}, "source": "s"}

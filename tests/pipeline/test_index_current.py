@@ -42,8 +42,12 @@ def built(tmp_path_factory):
     root = tmp_path_factory.mktemp("idx")
     src = root / "meshes"
     src.mkdir()
-    for i, m in enumerate([trimesh.creation.icosphere(2, radius=0.1),
-                           trimesh.creation.box((0.2, 0.1, 0.15)).subdivide().subdivide()]):  # fmt: skip
+    for i, m in enumerate(
+        [
+            trimesh.creation.icosphere(2, radius=0.1),
+            trimesh.creation.box((0.2, 0.1, 0.15)).subdivide().subdivide(),
+        ]
+    ):
         m.visual.vertex_colors = np.tile(
             [50 + 60 * i, 120, 200 - 50 * i, 255], (len(m.vertices), 1)
         )

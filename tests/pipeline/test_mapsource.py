@@ -32,8 +32,21 @@ def mapped(tmp_path_factory):
     make_sequence(root / "scene", root / "seq", SequenceSpec(frames=4, width=200))
     (root / "wf.yaml").write_text(WORKFLOW)
     out = root / "map"
-    rc = map_main([str(root / "seq"), "-o", str(out), "--save-models", "--rays", "256",
-                   "--keyframe-every", "2", "--quiet", "--voxel", "0.02"])  # fmt: skip
+    rc = map_main(
+        [
+            str(root / "seq"),
+            "-o",
+            str(out),
+            "--save-models",
+            "--rays",
+            "256",
+            "--keyframe-every",
+            "2",
+            "--quiet",
+            "--voxel",
+            "0.02",
+        ]
+    )
     assert_map_ran(rc, out)
     return root, out
 
@@ -82,8 +95,23 @@ def test_build_from_map_output_does_not_refit(mapped, tmp_path):
     from online.mapcmd import main as map_main
 
     o2 = tmp_path / "map2"
-    rc = map_main([str(root / "seq"), "-o", str(o2), "--library", str(lib), "--oracle-priors",
-                   "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"])  # fmt: skip
+    rc = map_main(
+        [
+            str(root / "seq"),
+            "-o",
+            str(o2),
+            "--library",
+            str(lib),
+            "--oracle-priors",
+            "--steps-per-frame",
+            "0",
+            "--frames",
+            "1",
+            "--quiet",
+            "--voxel",
+            "0.02",
+        ]
+    )
     assert_map_ran(rc, o2)
     tries = json.loads((o2 / "report.json").read_text())["objects"]["obj_0003"]["prior"]
     assert tries[0]["match"] == "obj_0003" and tries[0]["accepted"]
@@ -105,6 +133,18 @@ def test_bad_map_outputs(mapped, tmp_path, capsys):
     shutil.rmtree(bad / "models" / "obj_0003")
     assert main(["build", str(bad), "-o", str(lib), "--quiet"]) == 2
     assert "holds no saved models" in capsys.readouterr().err
-    assert map_main([str(root / "seq"), "-o", str(tmp_path / "t"), "--method", "tsdf",
-                     "--save-models", "--quiet"]) == 2  # fmt: skip
+    assert (
+        map_main(
+            [
+                str(root / "seq"),
+                "-o",
+                str(tmp_path / "t"),
+                "--method",
+                "tsdf",
+                "--save-models",
+                "--quiet",
+            ]
+        )
+        == 2
+    )
     assert "--save-models" in capsys.readouterr().err

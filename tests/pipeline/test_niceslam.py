@@ -48,8 +48,11 @@ def test_niceslam_folders_are_never_read_as_vmaps(tmp_path, capsys):
 
     raw = np.full((4, 5), 13107, np.uint16)
     _write_niceslam(tmp_path / "ns", [np.zeros((4, 5, 3), np.uint8)], [raw], [np.eye(4)])
-    with pytest.raises(InputError, match="has no instance masks: convert it with 'priorlib "
-                       "import-niceslam ROOT --instances-from SCENE"):  # fmt: skip
+    with pytest.raises(
+        InputError,
+        match="has no instance masks: convert it with 'priorlib "
+        "import-niceslam ROOT --instances-from SCENE",
+    ):
         VmapReplicaSequence(tmp_path / "ns")
     with pytest.raises(InputError, match="has no instance masks"):
         NiceSlamReplica(tmp_path / "ns")[0]
@@ -75,8 +78,20 @@ def test_import_renders_the_masks_of_make_sequence(replica_scene, tmp_path, cli)
     _write_niceslam(tmp_path / "ns", cols, raws, ref.poses)
     fx, fy, cx, cy = ref.K[0, 0], ref.K[1, 1], ref.K[0, 2], ref.K[1, 2]
     out = tmp_path / "seq"
-    res = cli("import-niceslam", tmp_path / "ns", "--instances-from", src, "-o", out,
-              "--intrinsics", fx, fy, cx, cy, check=True)  # fmt: skip
+    res = cli(
+        "import-niceslam",
+        tmp_path / "ns",
+        "--instances-from",
+        src,
+        "-o",
+        out,
+        "--intrinsics",
+        fx,
+        fy,
+        cx,
+        cy,
+        check=True,
+    )
     summary = json.loads(res.stdout)
     assert summary["frames"] == 3 and summary["depth_agreeing"] > 0.99
     seq = VmapReplicaSequence(out)
@@ -96,8 +111,19 @@ def test_import_renders_the_masks_of_make_sequence(replica_scene, tmp_path, cli)
     moved = np.array(ref.poses)
     moved[:, :3, 3] += 0.3
     np.savetxt(tmp_path / "ns" / "traj.txt", moved.reshape(3, 16))
-    res = cli("import-niceslam", tmp_path / "ns", "--instances-from", src, "-o",
-              tmp_path / "bad", "--intrinsics", fx, fy, cx, cy)  # fmt: skip
+    res = cli(
+        "import-niceslam",
+        tmp_path / "ns",
+        "--instances-from",
+        src,
+        "-o",
+        tmp_path / "bad",
+        "--intrinsics",
+        fx,
+        fy,
+        cx,
+        cy,
+    )
     assert res.returncode == 2 and "depth000000.png: only" in res.stderr
     assert "is this the scene of these frames?" in res.stderr
     assert not (tmp_path / "bad").exists()

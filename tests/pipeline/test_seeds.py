@@ -14,10 +14,15 @@ from tests.maphelpers import assert_map_ran
 
 def _metrics(d, objects, scene="scene", proto="scene"):
     (d / "eval").mkdir(parents=True)
-    objs = {k: dict(zip(("accuracy_cm", "completion_cm", "cr_1cm", "cr_5cm"), v))
-            for k, v in objects.items()}  # fmt: skip
-    doc = {"map_path": str(d), "scene_path": scene,
-           proto: {"objects": objs, "missing": [], "n_objects": len(objs)}}  # fmt: skip
+    objs = {
+        k: dict(zip(("accuracy_cm", "completion_cm", "cr_1cm", "cr_5cm"), v))
+        for k, v in objects.items()
+    }
+    doc = {
+        "map_path": str(d),
+        "scene_path": scene,
+        proto: {"objects": objs, "missing": [], "n_objects": len(objs)},
+    }
     (d / "eval" / "metrics.json").write_text(json.dumps(doc))
 
 
@@ -28,8 +33,9 @@ def test_compare_gives_mean_and_sample_spread_by_hand(tmp_path, cli):
     group = tmp_path / "neural3"
     for k, acc in enumerate((1.0, 2.0, 3.0)):
         _metrics(group / f"seed_{k}", {"scene": (acc, 2.0, 50.0, 90.0)})
-    (group / "seeds.json").write_text(json.dumps({"seeds": [0, 1, 2],
-                                                  "runs": ["seed_0", "seed_1", "seed_2"]}))  # fmt: skip
+    (group / "seeds.json").write_text(
+        json.dumps({"seeds": [0, 1, 2], "runs": ["seed_0", "seed_1", "seed_2"]})
+    )
     _metrics(tmp_path / "tsdf", {"scene": (0.5, 3.0, 70.0, 95.0)})
     out = tmp_path / "cmp.md"
     res = cli("compare", group, tmp_path / "tsdf", "-o", out, check=True)
@@ -109,8 +115,25 @@ def test_seeds_map_evaluate_compare(replica_scene, tmp_path, cli):
     assert "over N runs" in md
     # the neural mapper: one run per seed, the seed in each report and config
     neural = tmp_path / "neural"
-    rc = main([str(seq), "-o", str(neural), "--seeds", "2", "--frames", "2", "--rays", "256",
-               "--steps-per-frame", "1", "--keep-cavities", "--voxel", "0.02", "--quiet"])  # fmt: skip
+    rc = main(
+        [
+            str(seq),
+            "-o",
+            str(neural),
+            "--seeds",
+            "2",
+            "--frames",
+            "2",
+            "--rays",
+            "256",
+            "--steps-per-frame",
+            "1",
+            "--keep-cavities",
+            "--voxel",
+            "0.02",
+            "--quiet",
+        ]
+    )
     assert_map_ran(rc, neural)
     assert json.loads((neural / "seeds.json").read_text())["seeds"] == [0, 1]
     for k in (0, 1):
@@ -126,5 +149,18 @@ def subprocess_map(seq, out):
     import subprocess
     import sys
 
-    return subprocess.run([sys.executable, "-m", "online.mapcmd", str(seq), "-o", str(out),
-                           "--method", "tsdf", "--quiet"], capture_output=True, text=True)  # fmt: skip
+    return subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "online.mapcmd",
+            str(seq),
+            "-o",
+            str(out),
+            "--method",
+            "tsdf",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+    )

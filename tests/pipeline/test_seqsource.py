@@ -57,8 +57,9 @@ def seq_root(tmp_path_factory):
 def _build(root, seq, lib, *extra):
     from pipeline.cli import main
 
-    return main(["build", str(seq), "-o", str(lib), "--workflow", str(root / "wf.yaml"),
-                 "--quiet", *extra])  # fmt: skip
+    return main(
+        ["build", str(seq), "-o", str(lib), "--workflow", str(root / "wf.yaml"), "--quiet", *extra]
+    )
 
 
 def _last_run(lib):
@@ -141,8 +142,9 @@ def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
         assert o["source"] == p["source"] == "sequence"
         assert p["path"] == str(seq.resolve()) and p["digest"] == digests[o["id"]]
         assert p["instance_id"] == o["instance_id"] == int(o["id"][4:])
-        frames = json.loads((tmp_path / "lib.h5.work" / "objects" / o["id"] / "frames" /
-                             "meta.json").read_text())["provenance"]["frames"]  # fmt: skip
+        frames = json.loads(
+            (tmp_path / "lib.h5.work" / "objects" / o["id"] / "frames" / "meta.json").read_text()
+        )["provenance"]["frames"]
         assert p["frames"] == frames and len(frames) == o["views"] <= 4
     from online.library import Library
 
@@ -154,8 +156,23 @@ def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
     from online.mapcmd import main as map_main
 
     out = tmp_path / "map"
-    rc = map_main([str(seq), "-o", str(out), "--library", str(lib), "--oracle-priors",
-                   "--steps-per-frame", "0", "--frames", "1", "--quiet", "--voxel", "0.02"])  # fmt: skip
+    rc = map_main(
+        [
+            str(seq),
+            "-o",
+            str(out),
+            "--library",
+            str(lib),
+            "--oracle-priors",
+            "--steps-per-frame",
+            "0",
+            "--frames",
+            "1",
+            "--quiet",
+            "--voxel",
+            "0.02",
+        ]
+    )
     assert_map_ran(rc, out)
     rep = json.loads((out / "report.json").read_text())["objects"]
     assert (
@@ -201,8 +218,12 @@ def test_mixed_library_mesh_and_sequence(seq_root, tmp_path, capsys):
     assert inspect_main(type("A", (), {"library": mixed, "json": True})()) == 0
     printed = json.loads(capsys.readouterr().out)
     assert {o["id"]: o["provenance"]["source"] for o in printed["objects"]} == kinds
-    assert main(["merge", str(tmp_path / "s.h5"), str(tmp_path / "s.h5"), "-o",
-                 str(tmp_path / "x.h5")]) == 2  # fmt: skip
+    assert (
+        main(
+            ["merge", str(tmp_path / "s.h5"), str(tmp_path / "s.h5"), "-o", str(tmp_path / "x.h5")]
+        )
+        == 2
+    )
     assert "also in" in capsys.readouterr().err and not (tmp_path / "x.h5").exists()
 
 
@@ -213,8 +234,9 @@ def _bad(seq_root, tmp_path, edit):
     return seq
 
 
-@pytest.mark.parametrize("case", ["missing_depth", "bad_traj", "odd_size", "no_objects",
-                                  "few_poses"])  # fmt: skip
+@pytest.mark.parametrize(
+    "case", ["missing_depth", "bad_traj", "odd_size", "no_objects", "few_poses"]
+)
 def test_bad_sequences_exit_2_naming_the_file(seq_root, tmp_path, capsys, case):
     def edit(seq):
         if case == "missing_depth":
@@ -237,7 +259,12 @@ def test_bad_sequences_exit_2_naming_the_file(seq_root, tmp_path, capsys, case):
     assert _build(seq_root, seq, lib) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1, err
-    named = {"missing_depth": "depth_3.png", "bad_traj": "traj_w_c.txt", "odd_size": "rgb_1.png",
-             "no_objects": str(seq), "few_poses": "traj_w_c.txt"}[case]  # fmt: skip
+    named = {
+        "missing_depth": "depth_3.png",
+        "bad_traj": "traj_w_c.txt",
+        "odd_size": "rgb_1.png",
+        "no_objects": str(seq),
+        "few_poses": "traj_w_c.txt",
+    }[case]
     assert named in err[0], err
     assert not lib.exists() and not (tmp_path / "lib.h5.work").exists()

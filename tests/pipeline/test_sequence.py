@@ -27,8 +27,9 @@ def test_sequence_of_a_scene(replica_scene, tmp_path, cli):
         seen |= ids
         for iid in ids & set(truth["objects"]):
             pts = backproject_depth(np.where(f.instances == iid, f.depth, 0.0), f.K, f.T_world_cam)
-            mesh = trimesh.Trimesh(m["vertices"], m["triangles"][m["object_id"] == iid],
-                                   process=False)  # fmt: skip
+            mesh = trimesh.Trimesh(
+                m["vertices"], m["triangles"][m["object_id"] == iid], process=False
+            )
             _, dist, _ = trimesh.proximity.closest_point(mesh, pts[:: max(1, len(pts) // 200)])
             assert np.median(dist) < 1e-3 and np.quantile(dist, 0.9) < 3e-3, iid  # mm depth
     assert set(truth["objects"]) <= seen

@@ -10,8 +10,7 @@ from pipeline.engine.workflow import load_workflow, workflow_from_dict
 ROOT = Path(__file__).resolve().parents[2]
 
 
-BUILD_WORKFLOWS = sorted(p for p in (ROOT / "workflows").glob("*.yaml")
-                         if "-map" not in p.stem)  # fmt: skip
+BUILD_WORKFLOWS = sorted(p for p in (ROOT / "workflows").glob("*.yaml") if "-map" not in p.stem)
 """Build workflows; ``*-map*.yaml`` are priorlib-map configs (tests/online/test_protocols.py)."""
 
 

@@ -64,10 +64,29 @@ def _tagged(tag: str) -> dict[int, str]:
 
 def _start_build(scene, wf, lib, tag):
     env = {**os.environ, "PYTHONUNBUFFERED": "1", "PRIORLIB_TEST_TAG": tag}
-    cmd = [sys.executable, "-m", "pipeline", "build", str(scene), "-o", str(lib),
-           "--workflow", str(wf), "--workers", "2", "--quiet"]  # fmt: skip
-    return subprocess.Popen(cmd, cwd=ROOT, env=env, start_new_session=True,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)  # fmt: skip
+    cmd = [
+        sys.executable,
+        "-m",
+        "pipeline",
+        "build",
+        str(scene),
+        "-o",
+        str(lib),
+        "--workflow",
+        str(wf),
+        "--workers",
+        "2",
+        "--quiet",
+    ]
+    return subprocess.Popen(
+        cmd,
+        cwd=ROOT,
+        env=env,
+        start_new_session=True,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
 
 
 def _wait_for_stage_in_flight(workdir: Path, p, stages=("render", "fit")) -> dict[int, str]:
@@ -140,8 +159,9 @@ def test_kill_9_of_the_driver_alone_takes_its_workers_and_the_rerun_resumes(tmp_
     finally:
         _kill_session(p)
     assert not lib.exists()
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
-                          capture_output=True, text=True).stdout.strip()  # fmt: skip
+    dead = subprocess.run(
+        [sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True
+    ).stdout.strip()
     leftover = tmp_path / f".tmp-lib.h5.{dead}.0123abcd.h5"  # a killed index's temp file
     leftover.write_bytes(b"partial")
     r = run_cli("build", scene, "-o", lib, "--workflow", wf, "--workers", "2", "--quiet")

@@ -35,8 +35,13 @@ def _alive(pid: int) -> bool:
 
 
 def test_a_worker_dies_within_seconds_of_its_parent():
-    parent = subprocess.Popen([sys.executable, "-c", _PARENT, _CHILD], cwd=ROOT,
-                              stdout=subprocess.PIPE, text=True, start_new_session=True)  # fmt: skip
+    parent = subprocess.Popen(
+        [sys.executable, "-c", _PARENT, _CHILD],
+        cwd=ROOT,
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
     try:
         child = int(parent.stdout.readline())
         assert parent.stdout.readline().strip() == "armed"  # the child's line

@@ -54,9 +54,11 @@ def test_the_encoding_is_sines_of_the_projections_at_powers_of_two():
     np.testing.assert_allclose(bands[:, ix], [1, 0, 0, 0, 0, 0], atol=1e-5)
     jx = int(np.flatnonzero(np.isclose(np.abs(D @ [PHI / 2, 0.5, 1 / (2 * PHI)]), 1.0))[0])
     sign = np.sign(D[jx, 0])
-    np.testing.assert_allclose(bands[:, jx] * sign,
-                               [0.955338, 0.564635, -0.932032, -0.67549, 0.996171, 0.174182],
-                               atol=2e-5)  # fmt: skip
+    np.testing.assert_allclose(
+        bands[:, jx] * sign,
+        [0.955338, 0.564635, -0.932032, -0.67549, 0.996171, 0.174182],
+        atol=2e-5,
+    )
     on_yz = np.flatnonzero(np.abs(D[:, 0]) < 1e-12)  # (0, ±1, φ), (0, 1, 0), (0, 0, 1) axes
     np.testing.assert_allclose(bands[:, on_yz], 0.0, atol=1e-7)
     # the trunk sees bands 2^0 … 2^3: 3 + 4 · 21 = 87 values, the colour head the other 42
@@ -67,8 +69,10 @@ def test_the_parameter_count_is_the_hand_count_of_vmaps_widths():
     """h = 128 (vMAP's background): 87·128+128 = 11,264; 128·128+128 = 16,512 (twice);
     215·128+128 = 27,648; 129; 170·128+128 = 21,888; 387; directions 63 → 94,403.
     h = 32 (vMAP's objects): 2,816 + 1,056·2 + 3,840 + 33 + 2,400 + 99 + 63 = 11,363."""
-    for h, hand in ((128, 11264 + 2 * 16512 + 27648 + 129 + 21888 + 387 + 63),
-                    (32, 2816 + 2 * 1056 + 3840 + 33 + 2400 + 99 + 63)):  # fmt: skip
+    for h, hand in (
+        (128, 11264 + 2 * 16512 + 27648 + 129 + 21888 + 387 + 63),
+        (32, 2816 + 2 * 1056 + 3840 + 33 + 2400 + 99 + 63),
+    ):
         cfg = VmapBackgroundConfig(hidden=h)
         m = BackgroundMLP(cfg, np.zeros(3), np.ones(3))
         assert sum(p.numel() for p in m.parameters()) == hand == count_parameters(cfg)
@@ -120,12 +124,26 @@ def test_the_loss_on_hand_worked_rays():
     occ = torch.tensor([[0.5, 0.5], [0.2, 0.0]])
     rgb = torch.tensor([[1.0, 0.0, 0.0]]).expand(2, 2, 3)
     z = torch.tensor([[0.5, 1.0], [1.5, 2.0]])
-    loss = vmap_loss(occ, rgb, z, torch.tensor([1.0, 2.0]), torch.tensor([[1.0, 0, 0], [0, 1, 0]]),
-                     torch.tensor([True, False]), VmapBackgroundConfig())  # fmt: skip
+    loss = vmap_loss(
+        occ,
+        rgb,
+        z,
+        torch.tensor([1.0, 2.0]),
+        torch.tensor([[1.0, 0, 0], [0, 1, 0]]),
+        torch.tensor([True, False]),
+        VmapBackgroundConfig(),
+    )
     assert float(loss) == pytest.approx(0.5 / 0.2501 + 1.25 + 2.25, rel=1e-6)
     # no background ray: depth and colour terms are 0, the opacity one remains
-    only_b = vmap_loss(occ[1:], rgb[1:], z[1:], torch.tensor([2.0]), torch.zeros(1, 3),
-                       torch.tensor([False]), VmapBackgroundConfig())  # fmt: skip
+    only_b = vmap_loss(
+        occ[1:],
+        rgb[1:],
+        z[1:],
+        torch.tensor([2.0]),
+        torch.zeros(1, 3),
+        torch.tensor([False]),
+        VmapBackgroundConfig(),
+    )
     assert float(only_b) == pytest.approx(10 * 0.2, rel=1e-6)
 
 
@@ -169,8 +187,16 @@ def test_a_short_fit_learns_the_room_and_leaves_the_cube_empty():
     from online.model.extract import extract_mesh
 
     room, frames = _room(8)
-    views = [ViewSet(color=to_uint8(c)[None], depth=d[None], mask=(i == 0)[None], K=K[None],
-                     T_world_cam=T[None]) for c, d, i, K, T in frames]  # fmt: skip
+    views = [
+        ViewSet(
+            color=to_uint8(c)[None],
+            depth=d[None],
+            mask=(i == 0)[None],
+            K=K[None],
+            T_world_cam=T[None],
+        )
+        for c, d, i, K, T in frames
+    ]
     cfg = VmapBackgroundConfig(hidden=32, rays=240, iters_per_frame=10)
     m = BackgroundMLP(cfg, (-1.5, -1.5, 0.0), (1.5, 1.5, 2.5), seed=0)
     gen = torch.Generator().manual_seed(0)
@@ -181,8 +207,9 @@ def test_a_short_fit_learns_the_room_and_leaves_the_cube_empty():
     v = mesh.vertices[:: max(1, len(mesh.vertices) // 2000)]
     dist = trimesh.proximity.closest_point(room, v)[1]
     assert np.median(dist) < 0.03, np.percentile(dist, [25, 50, 75])
-    face = np.array([[0.75, y, z] for y in np.linspace(-0.2, 0.2, 5)
-                     for z in np.linspace(0.1, 0.45, 5)])  # fmt: skip
+    face = np.array(
+        [[0.75, y, z] for y in np.linspace(-0.2, 0.2, 5) for z in np.linspace(0.1, 0.45, 5)]
+    )
     with torch.no_grad():
         occ = m.occupancy(torch.tensor(face, dtype=torch.float32)[None])[0].numpy()
     assert occ.max() < 0.5, occ

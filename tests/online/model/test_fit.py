@@ -39,8 +39,13 @@ def test_split_views_holds_out_evenly():
 def test_batched_fit_equals_one_by_one(bunny_views):
     """K = 2 stacked objects follow the same trajectories as two separate fits."""
     vs = bunny_views
-    other = type(vs)(vs.color[::-1].copy(), vs.depth[::-1].copy(), vs.mask[::-1].copy(),
-                     vs.K[::-1].copy(), vs.T_world_cam[::-1].copy())  # fmt: skip
+    other = type(vs)(
+        vs.color[::-1].copy(),
+        vs.depth[::-1].copy(),
+        vs.mask[::-1].copy(),
+        vs.K[::-1].copy(),
+        vs.T_world_cam[::-1].copy(),
+    )
     cfg = FitConfig(steps=15, rays=512, holdout_views=0, backend="cpu")
     both = fit_objects([vs, other], ModelConfig(), cfg, progress=False)
     alone = [fit_object(v, ModelConfig(), cfg, progress=False) for v in (vs, other)]
@@ -56,8 +61,9 @@ def test_batched_fit_equals_one_by_one(bunny_views):
             np.testing.assert_allclose(sb[k], sa[k], rtol=1e-3, atol=2e-5, err_msg=k)
         assert b.report["batch_k"] == 2 and a.report["batch_k"] == 1
     # different data → different models (the test can fail)
-    assert not np.allclose(both[0].model.object_state(0)["shape_grid"],
-                           both[1].model.object_state(0)["shape_grid"])  # fmt: skip
+    assert not np.allclose(
+        both[0].model.object_state(0)["shape_grid"], both[1].model.object_state(0)["shape_grid"]
+    )
 
 
 def test_seeded_fits_repeat_exactly(bunny_views):
@@ -85,15 +91,24 @@ def test_torch_reference_and_fast_path_fit_alike(bunny_views):
 
 def test_fit_rejects_views_without_object(bunny_views):
     vs = bunny_views
-    empty = type(vs)(vs.color[:3], np.zeros_like(vs.depth[:3]), np.zeros_like(vs.mask[:3]),
-                     vs.K[:3], vs.T_world_cam[:3])  # fmt: skip
+    empty = type(vs)(
+        vs.color[:3],
+        np.zeros_like(vs.depth[:3]),
+        np.zeros_like(vs.mask[:3]),
+        vs.K[:3],
+        vs.T_world_cam[:3],
+    )
     with pytest.raises(ValueError, match="no object pixel"):
         fit_object(empty, fit_cfg=FitConfig(steps=1, rays=16), progress=False)
 
 
 def test_fit_from_initial_model_keeps_its_box(bunny_fit, bunny_views):
     init = bunny_fit.model
-    res = fit_objects([bunny_views], fit_cfg=FitConfig(steps=3, rays=256, backend="cpu"),
-                      init=init, progress=False)[0]  # fmt: skip
+    res = fit_objects(
+        [bunny_views],
+        fit_cfg=FitConfig(steps=3, rays=256, backend="cpu"),
+        init=init,
+        progress=False,
+    )[0]
     np.testing.assert_allclose(res.model.box_min, init.box_min, rtol=1e-6)
     assert torch.is_tensor(res.model.shape_grid)

@@ -32,8 +32,9 @@ def _view() -> ViewSet:
     depth[:, 0] = 2.5
     depth[0, 1], depth[0, 2], depth[0, 3], depth[1, 1], depth[1, 2] = 1.0, 1.96, 2.5, 4.0, 0.0
     K = np.array([[2.0, 0, 1.5], [0, 2.0, 1.5], [0, 0, 1]])
-    return ViewSet(np.zeros((1, 4, 4, 3), np.uint8), depth[None], mask[None], K[None],
-                   np.eye(4)[None])  # fmt: skip
+    return ViewSet(
+        np.zeros((1, 4, 4, 3), np.uint8), depth[None], mask[None], K[None], np.eye(4)[None]
+    )
 
 
 def test_free_segment_by_hand():
@@ -64,8 +65,13 @@ def test_free_ray_samples_end_at_the_occluder(rule):
     pool = RayPool(_view(), LO, HI, free_margin=0.05 if rule == "to_depth" else None)
     rng = np.random.default_rng(0)
     batch = pool.draw_free(rng, 600)
-    t = free_t([batch], torch.tensor(LO[None]), torch.tensor(HI[None]), cfg,
-               [torch.Generator().manual_seed(0)])[0].double()  # fmt: skip
+    t = free_t(
+        [batch],
+        torch.tensor(LO[None]),
+        torch.tensor(HI[None]),
+        cfg,
+        [torch.Generator().manual_seed(0)],
+    )[0].double()
     assert t.shape == (600, 24)
     u = (batch.dirs[:, 0] * 2 + 1.5).round().long()
     v = (batch.dirs[:, 1] * 2 + 1.5).round().long()

@@ -39,9 +39,13 @@ def _agreement(syn, vertices, faces, colors):
         gt = render_mesh(vertices, faces, colors, syn.K[i], syn.T_world_cam[i][None])
         a, b = syn.mask[i], gt.mask[0]
         both = a & b
-        out.append(((a & b).sum() / (a | b).sum(),
-                    np.median(np.abs(syn.depth[i][both] - gt.depth[0][both])),
-                    np.abs(syn.color[i][both] - gt.color[0][both]).mean()))  # fmt: skip
+        out.append(
+            (
+                (a & b).sum() / (a | b).sum(),
+                np.median(np.abs(syn.depth[i][both] - gt.depth[0][both])),
+                np.abs(syn.color[i][both] - gt.color[0][both]).mean(),
+            )
+        )
     return np.array(out)
 
 
@@ -57,8 +61,9 @@ def test_synthesized_keyframes_show_the_moved_object(bunny_fit, bunny):
     idx = [0, 7, 15, 22]
     fit = bunny_fit
     syn = synthesize_keyframes(fit.model, fit.K[idx], fit.T_world_cam[idx], fit.hw, T, size=64)
-    ref = synthesize_keyframes(fit.model, fit.K[idx], fit.T_world_cam[idx], fit.hw, np.eye(4),
-                               size=64)  # fmt: skip
+    ref = synthesize_keyframes(
+        fit.model, fit.K[idx], fit.T_world_cam[idx], fit.hw, np.eye(4), size=64
+    )
     assert syn.hw == (64, 64) and syn.meta["synthetic"]
     np.testing.assert_allclose(syn.T_world_cam, T @ fit.T_world_cam[idx])
     assert np.array_equal(syn.mask, ref.mask) and np.array_equal(syn.depth, ref.depth)

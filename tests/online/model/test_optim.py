@@ -62,8 +62,9 @@ def test_objects_joining_later_step_as_if_alone():
         ga, gb = _model(1), _model(2)
         _grads(ga, 4 + s, 1)
         _grads(gb, s, 2)
-        for (_, p), (_, pa), (_, pb) in zip(stack.named_parameters(), ga.named_parameters(),
-                                            gb.named_parameters()):  # fmt: skip
+        for (_, p), (_, pa), (_, pb) in zip(
+            stack.named_parameters(), ga.named_parameters(), gb.named_parameters()
+        ):
             p.grad = torch.cat([pa.grad, pb.grad])
         opt.step()
         _grads(refA, 4 + s, 1)

@@ -81,8 +81,11 @@ def test_ray_box_np_matches_the_torch_slab_test():
     d[:100, 0] = 0.0  # axis-parallel rays
     lo, hi = np.array([-0.5, -0.3, -0.2]), np.array([0.4, 0.6, 0.3])
     t0, t1, hit = ray_box_np(o, d, lo, hi)
-    r0, r1, rh = ray_box(*(torch.from_numpy(a)[None] for a in (o, d)),
-                         torch.from_numpy(lo)[None], torch.from_numpy(hi)[None])  # fmt: skip
+    r0, r1, rh = ray_box(
+        *(torch.from_numpy(a)[None] for a in (o, d)),
+        torch.from_numpy(lo)[None],
+        torch.from_numpy(hi)[None],
+    )
     assert np.array_equal(hit, rh[0].numpy()) and 500 < hit.sum() < 4500
     np.testing.assert_allclose(t0[hit], r0[0].numpy()[hit], rtol=1e-12)
     np.testing.assert_allclose(t1[hit], r1[0].numpy()[hit], rtol=1e-12)

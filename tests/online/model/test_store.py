@@ -53,14 +53,16 @@ def test_bad_files_raise_input_error(tmp_path, bunny_fit):
     with pytest.raises(ValueError, match="missing"):
         model_from_state(tensors, meta)
     meta["model_config"]["n_levels"] = 8
-    save_file({"shape_grid": np.zeros(3, np.float32)}, str(other),
-              metadata={"priorlib": json.dumps(meta)})  # fmt: skip
+    save_file(
+        {"shape_grid": np.zeros(3, np.float32)}, str(other), metadata={"priorlib": json.dumps(meta)}
+    )
     with pytest.raises(InputError, match="does not match"):
         load_model(other)
     # a hostile config (15 GB of grid for 100000 levels): refused before any tensor is made
     meta["model_config"]["n_levels"] = 100000
-    save_file({"shape_grid": np.zeros(3, np.float32)}, str(other),
-              metadata={"priorlib": json.dumps(meta)})  # fmt: skip
+    save_file(
+        {"shape_grid": np.zeros(3, np.float32)}, str(other), metadata={"priorlib": json.dumps(meta)}
+    )
     with pytest.raises(InputError, match=r"other.safetensors: .*levels 100000 \(1\.\.64\)"):
         load_state(other)
     with pytest.raises(ValueError, match=r"levels 100000"):

@@ -18,9 +18,14 @@ def _bigger(model, factor=1.5):
 def _surface(views):
     from online.camera import backproject_depth
 
-    return np.concatenate([backproject_depth(np.where(views.mask[i], views.depth[i], 0.0),
-                                             views.K[i], views.T_world_cam[i])
-                           for i in range(0, views.n_views, 4)])  # fmt: skip
+    return np.concatenate(
+        [
+            backproject_depth(
+                np.where(views.mask[i], views.depth[i], 0.0), views.K[i], views.T_world_cam[i]
+            )
+            for i in range(0, views.n_views, 4)
+        ]
+    )
 
 
 def test_transferred_bunny_keeps_its_surface(bunny_fit, bunny_views, bunny):

@@ -44,8 +44,9 @@ def _in_fresh_interpreter(code: str) -> str:
 
     from tests.conftest import ROOT
 
-    r = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT,
-                       timeout=600)  # fmt: skip
+    r = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=ROOT, timeout=600
+    )
     assert r.returncode == 0, r.stderr[-3000:]
     return r.stdout.strip().splitlines()[-1]
 
@@ -53,9 +54,11 @@ def _in_fresh_interpreter(code: str) -> str:
 def test_memory_flat_over_many_objects():
     import json
 
-    out = json.loads(_in_fresh_interpreter(
-        "from tests.pipeline.render.test_blender_memory import _measure; _measure()"
-    ))  # fmt: skip
+    out = json.loads(
+        _in_fresh_interpreter(
+            "from tests.pipeline.render.test_blender_memory import _measure; _measure()"
+        )
+    )
     rss, counts = out["rss"], out["counts"]
     assert all(c == counts[0] for c in counts), counts  # nothing accumulates in bpy.data
     assert counts[0]["meshes"] == 0 and counts[0]["materials"] == 0

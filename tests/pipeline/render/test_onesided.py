@@ -18,8 +18,14 @@ RADIUS = 0.5
 @pytest.fixture(scope="module")
 def bowl_views(bowl):
     K, T = bowl_cameras(N)
-    return K, T, {b: render_views(bowl, K, T, N, N, small_cfg(backend=b))
-                  for b in ("raycast", "mitsuba", "blender")}  # fmt: skip
+    return (
+        K,
+        T,
+        {
+            b: render_views(bowl, K, T, N, N, small_cfg(backend=b))
+            for b in ("raycast", "mitsuba", "blender")
+        },
+    )
 
 
 @pytest.mark.parametrize("backend", ["raycast", "mitsuba", "blender"])

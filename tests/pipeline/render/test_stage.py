@@ -153,8 +153,10 @@ def test_cli_flags():
     args = p.parse_args(["--backend", "blender", "--views", "7", "--resolution", "256"])
     assert RenderStage.cli_overrides(args) == {"backend": "blender", "views": 7, "resolution": 256}
     assert RenderStage.cli_overrides(p.parse_args([])) == {
-        "backend": None, "views": None, "resolution": None
-    }  # fmt: skip
+        "backend": None,
+        "views": None,
+        "resolution": None,
+    }
     with pytest.raises(SystemExit):
         p.parse_args(["--backend", "povray"])
 
