@@ -68,7 +68,8 @@ def check_encoding(device: str) -> dict:
     import torch
 
     from online.model.config import ModelConfig
-    from online.model.hashgrid import GridLayout, encode, init_params
+    from online.model.field import encode
+    from online.model.hashgrid import GridLayout, init_params
 
     lay = GridLayout.from_config(ModelConfig())
     g = torch.Generator().manual_seed(0)

@@ -247,7 +247,7 @@ def _score(out: dict, mapper, meshes, render, poses) -> None:
     out["objects_mapped"] = len(pred)
     for name, frames in (("whole", None), ("seen", "frames")):
         if frames:  # the frames again (depth, K, T), rendered rather than kept in memory
-            frames = ((render(T)[1], render.K, T) for T in poses)
+            frames = ((render(T).depth, render.K, T) for T in poses)
         ev = evaluate_objects(pred, gt, frames=frames)
         out[name] = {
             "mean": ev["mean"],

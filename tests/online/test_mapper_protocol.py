@@ -5,6 +5,8 @@ says which frame it is."""
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 
@@ -62,10 +64,10 @@ def test_background_keyframes_count_its_own_observations():
         background_box=((-5.0, -5.0, 0.0), (5.0, 5.0, 5.0)),
     )
     for f in range(10):
-        c, d, inst, K_, T = _frame(f)
-        if f < 2:
-            inst = np.ones_like(inst)
-        m.add_frame(Frame(c, np.where(inst > 0, 1.0, d).astype(np.float32), inst, K_, T))
+        fr = _frame(f)
+        inst = np.ones_like(fr.instances) if f < 2 else fr.instances
+        depth = np.where(inst > 0, 1.0, fr.depth).astype(np.float32)
+        m.add_frame(replace(fr, depth=depth, instances=inst))
     assert _kept(m, BACKGROUND) == [2, 5, 8]
 
 
@@ -124,7 +126,7 @@ def test_the_background_box_never_reads_a_later_frame(tmp_path, monkeypatch):
             reads.append(("depth", i))
             return super().depth_frame(i)
 
-    monkeypatch.setattr(mapcmd, "_open_sequence", lambda args: Recording(args.sequence))
+    monkeypatch.setattr(mapcmd, "open_sequence", lambda args: Recording(args.sequence))
     out = tmp_path / "map"
     args = [
         "--background",
