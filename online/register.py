@@ -52,12 +52,14 @@ class RegistrationConfig:
     rarely coincide, so its own fitness understates a perfect alignment)."""
     seed: int = 0
     """Open3D random seed (RANSAC is random)."""
-    restarts: int = 3
+    restarts: int = 1
     """Registrations per candidate at most (:func:`check_prior`), seeds ``seed``, ``seed + 1``,
-    …: the first that passes both tests is kept, else the one of best fitness. Measured on 12
-    frames of the test scene's bunny (``tests/online/test_mapper.py``) with its right prior:
-    one run accepted 5, three runs 8 (no wrong prior accepted in its tests). The paper
-    describes one run."""
+    …: the first that passes both tests is kept, else the one of best fitness. 1: the paper's
+    one run. Measured: on 12 frames of the test scene's bunny (``tests/online/test_mapper.py``)
+    with its right prior one run accepted 5, three runs 7; but with three runs geometry
+    retrieval on the seed-3 scene accepted a wrong prior for one object and a prior for one
+    object left out of the library (``benchmarks/retrieval_geometry.py``), so more runs are
+    more chances for a wrong pose to pass as well."""
     refine_voxel: float = 0.0
     """0: off. Else, after ICP at ``voxel``, point-to-plane ICP again on clouds down-sampled at
     this finer voxel r (matching at 1.5 r, then 0.4 r) for a finer final pose; the fitness is
