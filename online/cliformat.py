@@ -54,3 +54,17 @@ def version() -> str:
         return _v("priorlib")
     except Exception:
         return "0+unknown"
+
+
+def add_intrinsics(
+    p, help: str = "camera intrinsics (default: Replica's 600 600 599.5 339.5)"
+) -> None:
+    """``--intrinsics FX FY CX CY`` (pixels), the same flag on every command that reads frames."""
+    p.add_argument(
+        "--intrinsics",
+        type=float,
+        nargs=4,
+        default=None,
+        metavar=("FX", "FY", "CX", "CY"),
+        help=help,
+    )

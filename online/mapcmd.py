@@ -57,7 +57,7 @@ from pathlib import Path
 import numpy as np
 
 from online.atomic import atomic_dir, check_out_dir
-from online.cliformat import finish_parser, version
+from online.cliformat import add_intrinsics, finish_parser, version
 from online.errors import InputError
 from online.ids import instance_arg, object_name
 from online.mapreport import run_record, write_output
@@ -99,14 +99,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "object-level TSDF fusion (Open3D) at --voxel; tsdf-scene: one TSDF volume "
         "for the whole scene (Table 3's TSDF row, 1 cm)",
     )
-    p.add_argument(
-        "--intrinsics",
-        type=float,
-        nargs=4,
-        default=None,
-        metavar=("FX", "FY", "CX", "CY"),
-        help="camera intrinsics (default: Replica's 600 600 599.5 339.5)",
-    )
+    add_intrinsics(p, "camera intrinsics (default: Replica's 600 600 599.5 339.5)")
     p.add_argument(
         "--config",
         type=Path,

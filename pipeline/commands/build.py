@@ -12,6 +12,7 @@ import json
 import sys
 from pathlib import Path
 
+from online.cliformat import add_intrinsics
 from online.configs import replace
 from online.errors import InputError
 from online.ids import canonical_id
@@ -40,13 +41,8 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
             help="sequence layout (auto: a sequence when traj_w_c.txt or "
             "intrinsic/intrinsic_depth.txt exists)",
         )
-        g.add_argument(
-            "--intrinsics",
-            type=float,
-            nargs=4,
-            default=None,
-            metavar=("FX", "FY", "CX", "CY"),
-            help="camera intrinsics (default: camera.json, else Replica's 600 600 599.5 339.5)",
+        add_intrinsics(
+            g, "camera intrinsics (default: camera.json, else Replica's 600 600 599.5 339.5)"
         )
         g.add_argument(
             "--erode",

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from online.camera import camera_rays
+from online.cliformat import add_intrinsics
 from online.errors import InputError
 from online.raycast import OneSidedCaster
 from online.sequences import Frame, write_vmap_replica
@@ -138,14 +139,7 @@ def register(subparsers) -> None:
     )
     p.add_argument("-o", "--out", type=Path, required=True, help="output sequence folder")
     p.add_argument("--frames", type=int, default=0, help="the first N frames (0 = all)")
-    p.add_argument(
-        "--intrinsics",
-        type=float,
-        nargs=4,
-        default=None,
-        metavar=("FX", "FY", "CX", "CY"),
-        help="camera (default: Replica's)",
-    )
+    add_intrinsics(p, "camera (default: Replica's)")
     p.add_argument(
         "--tolerance",
         type=float,

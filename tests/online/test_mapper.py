@@ -62,6 +62,26 @@ def _left_third(inst: np.ndarray) -> np.ndarray:
     return part
 
 
+def _floor_scene():
+    """The two objects standing on a floor quad (instance 3, made background id 0): meshes,
+    floor, the floor's height and 10 frames."""
+    import trimesh
+
+    meshes = _meshes()
+    z0 = min(float(m.bounds[0, 2]) for m in meshes)
+    floor = trimesh.Trimesh(
+        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
+        [[0, 1, 2], [0, 2, 3]],
+        process=False,
+    )
+    cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
+    frames = [
+        replace(f, instances=np.where(f.instances == 3, 0, f.instances))
+        for f in _sequence([*meshes, floor], 10, cols=cols)
+    ]
+    return meshes, floor, z0, frames
+
+
 @pytest.fixture(scope="module")
 def scene():
     meshes = _meshes()
@@ -392,22 +412,10 @@ def test_background_is_mapped_apart_and_leaves_the_objects_unchanged():
     """A floor under the two objects, instance 0: with ``background=True`` it is mapped by a
     track of its own (another architecture, keyframes every 50 frames, a stack of its own), so
     the objects' models end exactly where they end without it; its mesh lies on the floor."""
-    import trimesh
 
     from online.mapper import BACKGROUND
 
-    meshes = _meshes()
-    z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh(
-        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
-        [[0, 1, 2], [0, 2, 3]],
-        process=False,
-    )
-    cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
-    frames = [
-        replace(f, instances=np.where(f.instances == 3, 0, f.instances))
-        for f in _sequence([*meshes, floor], 10, cols=cols)
-    ]
+    meshes, floor, z0, frames = _floor_scene()
     fit = FitConfig(rays=1024, holdout_views=0, backend="cpu")
     box = ((-0.7, -0.7, z0 - 0.05), (0.7, 0.7, 0.3))
     runs, reps = {}, {}
@@ -443,23 +451,11 @@ def test_vmaps_background_model_maps_the_floor_and_leaves_the_objects_unchanged(
     iterations each frame (its steps: 10 frames × 20), keyframed on frame 0 only (every 50);
     the objects' models end exactly as without a background; its loss falls and its mesh,
     over the given box, lies on the floor."""
-    import trimesh
 
     from online.mapper import BACKGROUND
     from online.model.background_mlp import BackgroundMLP, VmapBackgroundConfig
 
-    meshes = _meshes()
-    z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh(
-        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
-        [[0, 1, 2], [0, 2, 3]],
-        process=False,
-    )
-    cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
-    frames = [
-        replace(f, instances=np.where(f.instances == 3, 0, f.instances))
-        for f in _sequence([*meshes, floor], 10, cols=cols)
-    ]
+    meshes, floor, z0, frames = _floor_scene()
     fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
     box = ((-0.7, -0.7, z0 - 0.05), (0.7, 0.7, 0.3))
     mlp = VmapBackgroundConfig(hidden=32, rays=240, iters_per_frame=20)
