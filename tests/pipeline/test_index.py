@@ -353,21 +353,6 @@ def test_export_clip_command_from_a_library(built, tmp_path, capsys):
         args.func(args)
 
 
-def _wired() -> str | None:
-    """Why the end-to-end build cannot run yet (None: it can)."""
-    from pipeline.engine import registry
-
-    need = {"render", "fit", "embed"} - set(registry.PER_OBJECT_STAGES)
-    if need or "index" not in registry.GLOBAL_STAGES:
-        return (
-            f"stages not registered yet: {sorted(need | ({'index'} - set(registry.GLOBAL_STAGES)))}"
-        )
-    cmds = " ".join(registry.COMMANDS)
-    if "inspectcmd" not in cmds or "export_clip" not in cmds:
-        return "inspect / export-clip commands not registered yet"
-    return None
-
-
 def _fast_workflow(path):
     """A workflow small enough for a test: few tiny views, a few fitting steps, the test encoder."""
     import dataclasses
@@ -392,9 +377,6 @@ def _fast_workflow(path):
 def test_build_produces_a_library_and_rebuilds_incrementally(tmp_path, replica_scene, cli):
     """priorlib build → library; inspect lists exactly the cleaned objects; an object's own render
     retrieves it with score ≈ 1; adding one mesh refits and re-embeds only that one."""
-    why = _wired()
-    if why:
-        pytest.skip(why)
     from online.encoder import OnnxImageEncoder
     from online.retrieval import Retriever
     from online.views import read_views
