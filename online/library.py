@@ -60,7 +60,6 @@ ROOT_ATTRS = (
     "build_config",
     "no_embeddings_reason",
 )
-
 """Attributes every library has at its root."""
 
 OPTIONAL_ROOT_ATTRS = ("clip_weights",)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
-from online.library import Library
+from online.library import ROOT_ATTRS, Library
 
 
 def describe(path: str | Path) -> dict:
@@ -30,18 +30,7 @@ def describe(path: str | Path) -> dict:
                     "provenance": r.provenance,
                 }
             )
-    keys = (
-        "schema",
-        "schema_version",
-        "priorlib_version",
-        "n_objects",
-        "has_embeddings",
-        "clip_model",
-        "clip_pretrained",
-        "embedding_dim",
-        "n_views",
-        "no_embeddings_reason",
-    )
+    keys = [k for k in ROOT_ATTRS if k not in ("preprocess", "crop", "build_config")]  # JSON blobs
     doc = {"path": str(path), "bytes": Path(path).stat().st_size}
     doc.update({k: a.get(k) for k in keys})
     doc["objects"] = objects
