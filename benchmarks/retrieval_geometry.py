@@ -3,7 +3,8 @@ missing priors, and the time of each registration try.
 
 For each scene: its library (``priorlib build SCENE --workflow workflows/demo.yaml``, no
 embeddings) and a sequence (``priorlib make-sequence --frames 24 --width 480``, as ``make
-demo``), both built once into ``--work`` and reused. Every object of the sequence is tried on
+demo``; ``--width`` other than 480: ``sequence<W>``), both built once into ``--work`` and
+reused. Every object of the sequence is tried on
 its keyframes as ``priorlib-map --keyframe-every 4 --prior-tries 3`` tries it (its first
 observed frame and every 4th frame, until a try is accepted; an object is observed with
 ≥ ``MapperConfig.min_pixels`` pixels with depth), with :class:`online.geometry_retrieval.
@@ -42,17 +43,17 @@ def _priorlib(*args) -> None:
     subprocess.run([sys.executable, "-m", "pipeline", *map(str, args)], check=True, cwd=ROOT)
 
 
-def prepare(name: str, work: Path, seed: int, objects: int) -> tuple[Path, Path, Path]:
+def prepare(name: str, work: Path, seed: int, objects: int, width: int) -> tuple[Path, Path, Path]:
     """(scene, library, sequence) of scene ``name`` (demo: assets/demo_scene; else make-scene)."""
     d = work / name
     scene = ROOT / "assets" / "demo_scene" if name == "demo" else d / "scene"
     if name != "demo" and not scene.exists():
         _priorlib("make-scene", scene, "--objects", objects, "--seed", seed)
-    lib, seq = d / "library.h5", d / "sequence"
+    lib, seq = d / "library.h5", d / f"sequence{'' if width == 480 else width}"
     if not lib.exists():
         _priorlib("build", scene, "-o", lib, "--workflow", ROOT / "workflows" / "demo.yaml")
     if not seq.exists():
-        _priorlib("make-sequence", scene, "-o", seq, "--frames", 24, "--width", 480)
+        _priorlib("make-sequence", scene, "-o", seq, "--frames", 24, "--width", width)
     return scene, lib, seq
 
 
@@ -162,6 +163,7 @@ def main(argv=None) -> int:
     p.add_argument("--work", type=Path, default=ROOT / "out" / "retrieval_geometry")
     p.add_argument("--keyframe-every", type=int, default=4)
     p.add_argument("--tries", type=int, default=3)
+    p.add_argument("--width", type=int, default=480, help="sequence width (make demo: 480)")
     p.add_argument("--threads", type=int, default=2)
     p.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "retrieval_geometry.json"
@@ -169,13 +171,14 @@ def main(argv=None) -> int:
     a = p.parse_args(argv)
     import torch
 
+    from online.geometry_retrieval import GeometryConfig
     from online.register import RegistrationConfig
 
     torch.set_num_threads(a.threads)
     rows = []
     for name in a.scenes:
         seed = 0 if name == "demo" else int(name.removeprefix("seed"))
-        _, lib, seq = prepare(name, a.work, seed, a.objects)
+        _, lib, seq = prepare(name, a.work, seed, a.objects, a.width)
         rows.append(bench_scene(name, lib, seq, a.keyframe_every, a.tries))
     head = (
         f"{'scene':8} {'lib':>4} {'seen':>5} {'in lib':>6} {'right':>6} {'wrong':>6} "
@@ -202,7 +205,8 @@ def main(argv=None) -> int:
             "candidates": 3,
             "workflow": "workflows/demo.yaml",
             "mask_pixels": RegistrationConfig().mask_pixels,
-            "sequence": "make-sequence --frames 24 --width 480",
+            "sequence": f"make-sequence --frames 24 --width {a.width}",
+            "min_score": GeometryConfig().min_score,
         },
         "results": rows,
     }

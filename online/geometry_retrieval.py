@@ -3,11 +3,13 @@
 For an observed object (its masked pixels with depth in one frame) every library object is
 scored from what the library already holds — its fitted model, rendered at ``views`` of the
 poses it was fitted on (64 px, as :func:`online.register.check_prior` does) into points P_o
-(library frame) with colours — and the ``candidates`` best are registered and tested
-(:func:`online.register.check_prior`: FPFH + RANSAC + ICP, fitness ≥ 0.8, ≥ 90 % of the prior's
-points inside the mask, looked up with one pixel of tolerance:
-:attr:`online.register.RegistrationConfig.mask_pixels`). Of the candidates that pass, the one with the highest fitness is the
-prior; none passing means no prior.
+(library frame) with colours. The shortlist plays the part of the paper's CLIP retrieval,
+filter included: objects scoring below ``min_score`` are not candidates (the paper drops CLIP
+matches under a cosine of 0.7); of the others the ``candidates`` best are registered and tested
+in score order (:func:`online.register.check_prior`: FPFH + RANSAC + ICP, fitness ≥ 0.8, ≥ 90 %
+of the prior's points inside the mask, looked up with one pixel of tolerance:
+:attr:`online.register.RegistrationConfig.mask_pixels`), and the first that passes both tests
+is the prior (the best-scored, as CLIP's best match is); none passing means no prior.
 
 Shortlist score of library object o for observation q, both described by the same two
 rotation-invariant statistics of their points X (N, 3) and colours C (N, 3) in [0, 1]:
@@ -22,8 +24,11 @@ rotation-invariant statistics of their points X (N, 3) and colours C (N, 3) in [
 
 Only the two largest extents enter ``size``: one view sees an object's silhouette whole but
 only part of its depth. σ = ``size_sigma`` (0.3: a 30 % size difference costs a factor 0.6).
-The score never sees instance ids, poses or class names; it only orders the candidates — what
-is accepted is decided by registration alone.
+The score never sees instance ids, poses or class names. It orders the candidates and, with
+``min_score``, rules out those that do not look like the observation (a box of another colour
+and nearly the same size passes the geometric tests: measured in
+``benchmarks/retrieval_geometry.py``); what is accepted among the rest is decided by
+registration alone.
 """
 
 from __future__ import annotations
@@ -46,6 +51,11 @@ class GeometryConfig:
 
     candidates: int = 3
     """Best-scored library objects registered per try (all of them when the library is smaller)."""
+    min_score: float = 0.2
+    """Shortlist score below which a library object is not registered (the part of the paper's
+    CLIP filter, cosine ≥ 0.7). Measured on the demo and seed-3 scenes
+    (``benchmarks/retrieval_geometry.py``): an object's own entry scores 0.56–0.98, every
+    other ≤ 0.021. 0: every shortlisted object is registered."""
     bins: int = 4
     """Colour histogram bins per RGB channel (bins³ joint bins)."""
     size_sigma: float = 0.3
@@ -68,6 +78,8 @@ class GeometryConfig:
             raise ValueError(f"need candidates, bins, views >= 1 and render_size >= 8: {self}")
         if not self.size_sigma > 0 or self.max_points < 10:
             raise ValueError(f"need size_sigma > 0 and max_points >= 10: {self}")
+        if not 0 <= self.min_score <= 1:
+            raise ValueError(f"need 0 <= min_score <= 1: {self}")
 
 
 @dataclass
@@ -179,10 +191,11 @@ class GeometrySearch:
 
     def __call__(self, iid: int, frame, entry: dict):
         """One try for object ``iid`` in ``frame`` (a :class:`~online.sequences.Frame`):
-        register the shortlist's best ``candidates``; fills ``entry`` (match, score, accepted,
-        fitness, mask_ratio, ``candidates``: one record per registration) and returns
-        ``((model, K, T_lib_cam, hw), T_scene_lib)`` of the accepted candidate with the best
-        fitness, or None."""
+        register the shortlist's best ``candidates`` scoring ≥ ``min_score``, in score order,
+        until one passes; fills ``entry`` (match, score, accepted, fitness, mask_ratio,
+        ``candidates``: one record per registration, ``below_min_score``: the shortlisted
+        objects left out by the filter) and returns ``((model, K, T_lib_cam, hw), T_scene_lib)``
+        of the accepted candidate, or None."""
 
         color, depth, inst, Kc, Tc = (
             frame.color,
@@ -201,8 +214,16 @@ class GeometrySearch:
             if coarse > reg.voxel:
                 reg.voxel, reg.refine_voxel = coarse, reg.voxel
         entry["voxel"] = round(reg.voxel, 4)
+        short = ranked[: self.cfg.candidates]
+        entry["below_min_score"] = [
+            {"candidate": oid, "shortlist_score": round(score, 4)}
+            for oid, score in short
+            if score < self.cfg.min_score
+        ]
         tries, best = [], None
-        for rank, (oid, score) in enumerate(ranked[: self.cfg.candidates]):
+        for rank, (oid, score) in enumerate(short):
+            if score < self.cfg.min_score:
+                break  # ranked: the rest score lower still
             t1 = time.perf_counter()
             prior = library_prior(self.library, oid)
             res = check_prior(
@@ -219,8 +240,9 @@ class GeometrySearch:
                     "seconds": round(time.perf_counter() - t1, 4),
                 }
             )
-            if res["accepted"] and (best is None or res["fitness"] > best[2]["fitness"]):
+            if res["accepted"]:
                 best = (oid, prior, res, score)
+                break
         entry["candidates"] = tries
         if best is None:
             if ranked:

@@ -32,8 +32,8 @@ Boxes: the paper updates boxes with a 10 % margin and interpolates its models in
 (not detailed). Here a box is fixed while an object's observed points stay inside it; when more
 than ``regrow_fraction`` of an observation's points fall outside, the track gets a box around
 all its keyframes and the observation (grown by ``box_growth``), and a new model there that
-first learns the old one's occupancy and colour (``transfer_steps`` of
-:func:`online.model.transfer.transfer_model`; 0: from scratch); ``report["restarts"]`` counts
+first learns the old one's occupancy and colour (min(``transfer_steps``, steps the old model
+took) of :func:`online.model.transfer.transfer_model`; 0: from scratch); ``report["restarts"]`` counts
 these box updates.
 
 Background (``background=True``): the pixels of ``ignore_ids`` with depth feed one more track,
@@ -110,6 +110,8 @@ class Track:
     """Optimisation steps taken (all, box restarts and priors included)."""
     frames_paused: int = 0
     """Frames in which it had keyframes but was paused (not stepped)."""
+    transfer_steps: int = 0
+    """Distillation steps spent carrying its model into grown boxes (``MapperConfig.transfer_steps``)."""
     pausing: PauseState = field(default_factory=PauseState)
     """Its pause criterion's state (:mod:`online.pausing`)."""
 
@@ -307,7 +309,8 @@ class ObjectMapper:
             ]
             allpts = np.concatenate([pts, *kf])
             old, t.model = t.model, self._new_model(allpts, iid)
-            if self.cfg.transfer_steps > 0:
+            n_transfer = min(self.cfg.transfer_steps, t.steps)
+            if n_transfer > 0:
                 from online.model.transfer import transfer_model
 
                 fc = self.cfg.fit
@@ -315,13 +318,14 @@ class ObjectMapper:
                     old,
                     t.model,
                     allpts[:: max(1, len(allpts) // 50000)],
-                    self.cfg.transfer_steps,
+                    n_transfer,
                     sigma=fc.sigma,
                     lr_grid=fc.lr_grid,
                     lr_mlp=fc.lr_mlp,
                     weight_decay=fc.weight_decay,
                     seed=self.cfg.seed,
                 )
+                t.transfer_steps += n_transfer
             t.opt = ObjectOptState()
             lo, hi = t.model.box_min, t.model.box_max
             t.keyframes = [(v, self._pool(v, lo, hi)) for v, _ in t.keyframes]

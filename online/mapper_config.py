@@ -43,7 +43,9 @@ class MapperConfig:
     """Give a track a larger box when more than this fraction of points is outside."""
     transfer_steps: int = 100
     """Steps distilling the old model into the new box's (:mod:`online.model.transfer`) when a
-    box grows; 0 restarts from scratch."""
+    box grows, at most as many as the old model has taken (a model k steps old holds what k
+    steps put in: a box outgrown in its first frames costs a few steps, not this many);
+    0 restarts from scratch."""
     ignore_ids: tuple[int, ...] = (0,)
     """Instance ids that are not objects (no label, background)."""
     background: bool = False

@@ -167,6 +167,7 @@ def map_frames(args, seq, idx, mapper, ignore) -> tuple[dict[int, dict], list[fl
         t = getattr(mapper, "tracks", {}).get(iid)
         if t is not None:
             o["steps"], o["frames_paused"] = t.steps, t.frames_paused
+            o["transfer_steps"] = t.transfer_steps
     return log, frame_s
 
 

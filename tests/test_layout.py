@@ -4,7 +4,8 @@
 - one ray caster: only ``online/raycast/onesided.py`` casts rays (Open3D ``cast_rays``; distance
   queries are not casts), in the package, the benchmarks and the tests;
 - no work-directory path spelled outside ``pipeline/engine/workdir.py``;
-- ``BACKGROUND`` defined once.
+- ``BACKGROUND`` defined once;
+- every name a module lists in ``__all__`` is defined or imported at its top level.
 """
 
 from __future__ import annotations
@@ -138,3 +139,35 @@ def test_background_is_defined_once():
         if re.search(r"^BACKGROUND\s*=", text, re.M)
     ]
     assert defs == ["online/ids.py"], defs
+
+
+def _top_level_names(tree: ast.Module) -> set[str]:
+    names = set()
+    for node in tree.body:
+        if isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.ClassDef)):
+            names.add(node.name)
+        elif isinstance(node, (ast.Import, ast.ImportFrom)):
+            names.update((a.asname or a.name).split(".")[0] for a in node.names)
+        elif isinstance(node, (ast.Assign, ast.AnnAssign)):
+            targets = node.targets if isinstance(node, ast.Assign) else [node.target]
+            for t in targets:
+                names.update(n.id for n in ast.walk(t) if isinstance(n, ast.Name))
+    return names
+
+
+def _exported(tree: ast.Module) -> list[str]:
+    for node in tree.body:
+        if isinstance(node, ast.Assign) and any(
+            isinstance(t, ast.Name) and t.id == "__all__" for t in node.targets
+        ):
+            return [e.value for e in node.value.elts if isinstance(e, ast.Constant)]
+    return []
+
+
+def test_every_exported_name_exists():
+    missing = []
+    for name, path in _modules().items():
+        tree = ast.parse(path.read_text())
+        have = _top_level_names(tree)
+        missing += [f"{name}.{n}" for n in _exported(tree) if n not in have]
+    assert not missing, f"listed in __all__ but not defined or imported: {missing}"

@@ -11,6 +11,7 @@ a compiled back-face test and a footprint that skips empty pixels; its views are
 
 from online.raycast.analytic import ellipsoid_frame, ellipsoid_views, ray_ellipsoid
 from online.raycast.meshes import (
+    SceneRenderer,
     pattern_colors,
     raycast_views,
     render_mesh,

@@ -90,17 +90,38 @@ def _revolve(profile_r: np.ndarray, profile_z: np.ndarray, n: int) -> np.ndarray
     return np.stack([x, y, z], -1)
 
 
-def make_vase(res: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """An open-topped, open-bottomed vase-like surface of revolution (height ``h``)."""
+WALL = 0.01
+"""Wall thickness (metres) of the open-topped shapes (vase, bin)."""
+
+
+def _walled(r: np.ndarray, z: np.ndarray, res: int, wall: float):
+    """Revolved profile (r, z) going up, made a wall of thickness ``wall``: the outer surface
+    up, the rim inward across the top, the inner surface (radius r − wall) back down. Normals
+    point out of the wall's material everywhere (into the hollow on the inner surface), so a
+    one-sided renderer sees the inside of the object through its open top, as a camera does."""
+    pr = np.concatenate([r, (r - wall)[::-1]])
+    pz = np.concatenate([z, z[::-1]])
+    return quad_grid(_revolve(pr, pz, 2 * res), wrap_u=True)
+
+
+def make_vase(res: int, h: float, wall: float = WALL) -> tuple[np.ndarray, np.ndarray]:
+    """An open-topped, open-bottomed vase-like surface of revolution (height ``h``) with a
+    wall of thickness ``wall`` (0: one surface, seen from outside only)."""
     s = np.linspace(0, 1, res + 1)
     r = h * (0.22 + 0.12 * np.sin(np.pi * s * 1.5))
+    if wall > 0:
+        return _walled(r, h * s, res, wall)
     return quad_grid(_revolve(r, h * s, 2 * res), wrap_u=True)
 
 
-def make_bin(res: int, h: float) -> tuple[np.ndarray, np.ndarray]:
-    """A cylinder without bottom (open where it stands)."""
+def make_bin(res: int, h: float, wall: float = WALL) -> tuple[np.ndarray, np.ndarray]:
+    """A cylinder without bottom (open where it stands and at the top) with a wall of
+    thickness ``wall`` (0: one surface, seen from outside only)."""
     s = np.linspace(0, 1, res + 1)
-    return quad_grid(_revolve(np.full_like(s, 0.3 * h), h * s, 2 * res), wrap_u=True)
+    r = np.full_like(s, 0.3 * h)
+    if wall > 0:
+        return _walled(r, h * s, res, wall)
+    return quad_grid(_revolve(r, h * s, 2 * res), wrap_u=True)
 
 
 def make_dome(res: int, h: float) -> tuple[np.ndarray, np.ndarray]:

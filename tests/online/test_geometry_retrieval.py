@@ -121,8 +121,9 @@ OWN = {1: "obj_0000", 2: "obj_0001"}
 
 @pytest.mark.slow
 def test_no_wrong_prior_and_none_without_the_object(scene, library):
-    """Bunny and cow, each try registering both library objects (the library holds two):
-    every registration is recorded (candidate, rank, score, fitness, mask ratio, accepted,
+    """Bunny and cow, the score filter off (``min_score`` = 0) so that the registration tests
+    alone decide: candidates are registered in score order until one passes, every
+    registration is recorded (candidate, rank, score, fitness, mask ratio, accepted,
     seconds); no wrong object is ever accepted; with the bunny left out of the library no
     candidate passes for the bunny."""
     from online.library import Library
@@ -130,15 +131,18 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
     _, frames = scene
     with Library(library) as L:
         assert not L.has_embeddings
-        gs = GeometrySearch(L)
+        gs = GeometrySearch(L, GeometryConfig(min_score=0.0))
         for iid, right in OWN.items():
             for f in frames[:2]:
                 entry = {}
                 found = gs(iid, f, entry)
                 tries = entry["candidates"]
-                assert [t["rank"] for t in tries] == [0, 1], tries
-                assert {t["candidate"] for t in tries} == set(LIB_IDS), tries
+                ranks = [t["rank"] for t in tries]
+                assert ranks in ([0], [0, 1]), tries
+                assert len(ranks) == 2 or tries[0]["accepted"], tries  # stops at a pass only
+                assert {t["candidate"] for t in tries} <= set(LIB_IDS), tries
                 assert [t["candidate"] for t in tries if t["accepted"]] in ([], [right]), tries
+                assert not any(t["accepted"] for t in tries[:-1]), tries
                 assert (
                     (found is not None)
                     == entry.get("accepted", False)
@@ -155,7 +159,7 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
                         "seconds",
                     }
                     assert 0 < t["seconds"] < 600 and 0 <= t["shortlist_score"] <= 1
-        without = GeometrySearch(L, ids=["obj_0001"])
+        without = GeometrySearch(L, GeometryConfig(min_score=0.0), ids=["obj_0001"])
         for f in frames[:3]:
             entry = {}
             assert without(1, f, entry) is None, entry
@@ -179,13 +183,21 @@ def test_the_right_object_is_accepted(scene, library):
             assert gs(iid, frames[0], entry) is not None and entry["match"] == right, entry
             own = next(t for t in entry["candidates"] if t["candidate"] == right)
             assert own["accepted"] and own["fitness"] >= 0.8 and own["mask_ratio"] >= 0.9, entry
+            assert entry["candidates"][-1] is own  # the first to pass ends the try
+            scores = [t["shortlist_score"] for t in entry["candidates"]]
+            scores += [t["shortlist_score"] for t in entry["below_min_score"]]
+            assert scores == sorted(scores, reverse=True), entry
+        strict = GeometrySearch(L, GeometryConfig(min_score=1.0))  # nothing scores 1
+        entry = {}
+        assert strict(1, frames[0], entry) is None
+        assert entry["candidates"] == [] and len(entry["below_min_score"]) == 2, entry
 
 
 @pytest.mark.slow
 def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_path):
     """priorlib-map --library (no encoder, so auto = geometry), inline and with
-    --async-priors: report.json's priors lists every registration of the keyframes tried (both
-    library objects each time), their mean seconds, and accepted priors only of the right
+    --async-priors: report.json's priors lists every registration of the keyframes tried (at
+    most both library objects each time), their mean seconds, and accepted priors only of the right
     objects; --retrieval clip without --encoder, or geometry with one, exits 2."""
     from online.mapcmd import main
     from online.sequences import write_vmap_replica
@@ -226,7 +238,7 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
         for iid in ("obj_0001", "obj_0002"):
             tries = p["tries"][iid]
             n += len(tries)
-            assert len(tries) in (2, 4) and {t["frame"] for t in tries} <= {0, 1}, tries
+            assert 1 <= len(tries) <= 4 and {t["frame"] for t in tries} <= {0, 1}, tries
             assert all(t["candidate"] in LIB_IDS for t in tries)
             assert (iid in p["accepted"]) == any(t["accepted"] for t in tries)
             assert all("candidates" not in e for e in doc["objects"][iid]["prior"])

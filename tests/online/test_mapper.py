@@ -366,6 +366,7 @@ def test_box_restarts_when_the_object_outgrows_it(scene):
     small = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
     rep = mapper.add_frame(Frame(color, depth, inst, K, T))
     assert rep["restarts"] == [1] and mapper.tracks[1].restarts == 1
+    assert mapper.tracks[1].transfer_steps == 0  # a model without steps has nothing to carry
     big = mapper.tracks[1].model.box_max - mapper.tracks[1].model.box_min
     assert (big >= small - 1e-9).all() and big.prod() > 1.5 * small.prod()
     assert mapper.add_frame(Frame(color, depth, inst, K, T))["restarts"] == []  # now it fits
@@ -527,6 +528,7 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     mapper.cfg = replace(mapper.cfg, steps_per_frame=0)  # look right after the update
     for m in (mapper, scratch):
         assert m.add_frame(Frame(color, depth, inst, K, T))["restarts"] == [1]
+    assert mapper.tracks[1].transfer_steps == 100  # min(transfer_steps, its 128 steps)
     q = mesh_metrics(mapper.mesh(1, voxel=0.004), before, n_points=5000)
     assert q["accuracy_cm"] < 0.4 and q["completion_cm"] < 0.4, q
     assert len(scratch.mesh(1, voxel=0.004).faces) == 0
