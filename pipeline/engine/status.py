@@ -15,26 +15,28 @@ from pipeline.sources.ingest import read_manifest
 
 
 def write_clean_report(workdir: Path, objects, print_table: bool = True) -> dict:
-    """``WORKDIR/reports/clean_report.json``: every instance, kept or dropped, and why."""
+    """``WORKDIR/reports/clean_report.json``: every instance, kept or dropped, and why — by
+    ingest, or by the first stage of its source's chain (``clean`` for meshes, ``frames`` for a
+    sequence, ``synth`` for a map's models: :func:`pipeline.engine.registry.chain_of`)."""
     rows = []
     for o in objects:
         row = {"id": o.info.id, "class_name": o.info.class_name, "instance_id": o.info.instance_id}
+        first = registry.chain_of(o.info)[0]
         if not o.keep:
             row.update(kept=False, reason=o.reason, stage="ingest")
         else:
-            rec = read_done(WorkDir(workdir).stage(o.info.id, "clean"))
+            rec = read_done(WorkDir(workdir).stage(o.info.id, first))
             if rec is None:
-                row.update(kept=None, reason="not cleaned yet", stage="clean")
+                row.update(kept=None, reason=f"{first} not run yet", stage=first)
             else:
-                s = rec.get("summary", {})
-                row.update(
-                    kept=rec["status"] == "ok",
-                    reason=rec.get("reason", ""),
-                    stage="clean",
-                    n_vertices=s.get("n_vertices"),
-                    outlier_faces_removed=s.get("outlier_faces_removed", 0),
-                    bad_faces_removed=s.get("bad_faces_removed", 0),
-                )
+                row.update(kept=rec["status"] == "ok", reason=rec.get("reason", ""), stage=first)
+                if first == "clean":
+                    s = rec.get("summary", {})
+                    row.update(
+                        n_vertices=s.get("n_vertices"),
+                        outlier_faces_removed=s.get("outlier_faces_removed", 0),
+                        bad_faces_removed=s.get("bad_faces_removed", 0),
+                    )
         rows.append(row)
     doc = {
         "workdir": str(workdir),
@@ -52,15 +54,15 @@ def _print_clean(doc: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    t = Table(title=f"clean report: {doc['n_kept']} of {doc['n_instances']} instances kept")
-    for c in ("id", "class", "kept", "reason / removed"):
+    t = Table(title=f"instances: {doc['n_kept']} of {doc['n_instances']} kept")
+    for c in ("id", "class", "kept", "by", "reason / removed"):
         t.add_column(c)
     for r in doc["instances"]:
         note = r["reason"]
-        if r["kept"]:
+        if r["kept"] and r["stage"] == "clean":
             note = f"{r.get('outlier_faces_removed', 0)} outlier + {r.get('bad_faces_removed', 0)} bad faces removed"
         kept = {True: "[green]kept", False: "[red]dropped", None: "[yellow]?"}[r["kept"]]
-        t.add_row(r["id"], r["class_name"], kept, note)
+        t.add_row(r["id"], r["class_name"], kept, r["stage"], note)
     Console(stderr=True).print(t)
 
 

@@ -7,7 +7,7 @@ import pytest
 import trimesh
 
 from pipeline.engine.stage import Dropped
-from pipeline.scenes.synthetic import make_bin, make_box, make_vase, quad_grid
+from pipeline.scenes.synthetic import WALL, make_bin, make_box, make_vase, quad_grid
 from pipeline.stages.clean import CleanConfig, clean_arrays, orient_one_side
 
 
@@ -103,7 +103,7 @@ def test_clean_foreign_scene_keeps_exactly_real_objects(foreign_scene, tmp_path,
     box = trimesh.load(wd / "objects" / "obj_0003" / "clean" / "mesh.ply", process=False)
     assert box.vertices[:, 2].max() < 0.35
     assert rows["obj_0003"]["outlier_faces_removed"] == 8  # 4 stray quads = 8 triangles
-    assert "clean report" in r.stderr  # the printed table
+    assert "instances: 3 of 6 kept" in r.stderr  # the printed table
 
 
 def test_clean_mesh_has_outward_normals_and_colours(replica_scene, tmp_path, cli):
@@ -114,7 +114,13 @@ def test_clean_mesh_has_outward_normals_and_colours(replica_scene, tmp_path, cli
     m = trimesh.load(wd / "objects" / f"obj_{vase_id:04d}" / "clean" / "mesh.ply", process=False)
     axis = m.vertices[:, :2] - m.vertices[:, :2].mean(0)
     radial = np.einsum("ij,ij->i", axis, m.vertex_normals[:, :2])
-    assert (radial > 0).mean() > 0.95  # outward, as in the source
+    # its wall (WALL thick): the outer surface's normals point out, the inner's into the
+    # hollow — out of the wall's material on both, as in the source
+    r, z = np.linalg.norm(axis, axis=1), np.round(m.vertices[:, 2], 4)
+    r_max = {h: r[z == h].max() for h in np.unique(z)}
+    outer = r > np.array([r_max[h] for h in z]) - WALL / 2
+    side = np.abs(m.vertex_normals[:, 2]) < 0.9  # not the rim
+    assert (radial[outer & side] > 0).mean() > 0.95 and (radial[~outer & side] < 0).mean() > 0.95
     assert m.visual.vertex_colors[:, :3].std() > 1  # colours kept
 
 

@@ -268,3 +268,32 @@ def test_bad_sequences_exit_2_naming_the_file(seq_root, tmp_path, capsys, case):
     }[case]
     assert named in err[0], err
     assert not lib.exists() and not (tmp_path / "lib.h5.work").exists()
+
+
+def test_the_instance_report_names_the_frames_stage(seq_root, tmp_path, capsys):
+    """A sequence's instances are kept or dropped by the frames stage (no clean stage runs):
+    the instance report says so, with the frames stage's reason for an object it drops."""
+    lib = tmp_path / "lib.h5"
+    assert _build(seq_root, seq_root / "seq", lib) == 0
+    rep = json.loads((tmp_path / "lib.h5.work" / "reports" / "clean_report.json").read_text())
+    rows = {r["id"]: r for r in rep["instances"]}
+    assert {k: (r["kept"], r["stage"]) for k, r in rows.items()} == {
+        "obj_0003": (True, "frames"),
+        "obj_0004": (True, "frames"),
+    }
+    # a frames minimum above every object's pixels drops both, saying why; no library
+    wf = tmp_path / "wf.yaml"
+    wf.write_text(
+        WORKFLOW.replace("frames: {max_views: 4, min_pixels: 10}", "frames: {min_pixels: 100000}")
+    )
+    lib2 = tmp_path / "lib2.h5"
+    from pipeline.cli import main
+
+    argv = ["build", str(seq_root / "seq"), "-o", str(lib2), "--workflow", str(wf), "--quiet"]
+    capsys.readouterr()
+    assert main(argv) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no object kept, no library written" in err[0], err
+    for oid in ("obj_0003", "obj_0004"):
+        assert f"{oid} by frames: no frame with >= 100000 object pixels with depth" in err[0]
+    assert not lib2.exists() and not (tmp_path / "lib2.h5.work").exists()
