@@ -58,8 +58,9 @@ class RegistrationConfig:
     one run. Measured: on 12 frames of the test scene's bunny (``tests/online/test_mapper.py``)
     with its right prior one run accepted 5, three runs 7; but with three runs geometry
     retrieval on the seed-3 scene accepted a wrong prior for one object and a prior for one
-    object left out of the library (``benchmarks/retrieval_geometry.py``), so more runs are
-    more chances for a wrong pose to pass as well."""
+    object left out of the library (``benchmarks/retrieval_geometry.py``, before the scenes'
+    bin had a wall and the shortlist a score filter), so more runs are more chances for a
+    wrong pose to pass as well."""
     refine_voxel: float = 0.0
     """0: off. Else, after ICP at ``voxel``, point-to-plane ICP again on clouds down-sampled at
     this finer voxel r (matching at 1.5 r, then 0.4 r) for a finer final pose; the fitness is
