@@ -124,7 +124,8 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         action=argparse.BooleanOptionalAction,
         default=None,
         help="pause objects out of view once they have had MapperConfig.pause_steps "
-        "steps on their keyframes, until seen again (default: off, MapperConfig.pause)",
+        "steps on their keyframes, until seen again (default: on, MapperConfig.pause; "
+        "--no-pause steps every object every frame, as the paper)",
     )
     g = p.add_mutually_exclusive_group()
     g.add_argument(

@@ -112,6 +112,20 @@ class Track:
     """Frames in which it had keyframes but was paused (not stepped)."""
     transfer_steps: int = 0
     """Distillation steps spent carrying its model into grown boxes (``MapperConfig.transfer_steps``)."""
+    solo: StackedAdamW | None = None
+    """While it is stepped alone (a batch of one: the CPU's), the optimiser bound to ``model``
+    itself, kept from frame to frame, so its step neither stacks nor splits (copies of every
+    parameter and moment, twice a frame); None otherwise. ``opt`` is stale while it is set:
+    read :meth:`optimiser_state`."""
+
+    def optimiser_state(self) -> ObjectOptState:
+        """Its AdamW state (step count and moments), wherever it is kept."""
+        return self.solo.states()[0] if self.solo is not None else self.opt
+
+    def reset_optimiser(self) -> None:
+        """A fresh AdamW state (a new model: box update, prior)."""
+        self.opt, self.solo = ObjectOptState(), None
+
     pausing: PauseState = field(default_factory=PauseState)
     """Its pause criterion's state (:mod:`online.pausing`)."""
 
@@ -326,7 +340,7 @@ class ObjectMapper:
                     seed=self.cfg.seed,
                 )
                 t.transfer_steps += n_transfer
-            t.opt = ObjectOptState()
+            t.reset_optimiser()
             lo, hi = t.model.box_min, t.model.box_max
             t.keyframes = [(v, self._pool(v, lo, hi)) for v, _ in t.keyframes]
             t.restarts += 1
@@ -383,7 +397,8 @@ class ObjectMapper:
         lo, hi = prior.box_min, prior.box_max
         t = self.tracks.get(iid) or self._start(iid, prior)
         move = np.linalg.inv(T) @ np.linalg.inv(t.T_model_world)  # old model frame → the prior's
-        t.model, t.opt, t.T_model_world = prior, ObjectOptState(), np.linalg.inv(T)
+        t.model, t.T_model_world = prior, np.linalg.inv(T)
+        t.reset_optimiser()
         t.pausing.new_keyframes()
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
         t.keyframes = [(v, self._pool(v, lo, hi)) for v in views]
@@ -448,8 +463,18 @@ class ObjectMapper:
         if not tracks or self.cfg.steps_per_frame == 0:
             return {}
         fc = self.cfg.fit
-        model = ObjectModel.stack([t.model for t in tracks])
-        opt = StackedAdamW(model, [t.opt for t in tracks], fc.lr_grid, fc.lr_mlp, fc.weight_decay)
+        solo = len(tracks) == 1 and tracks[0].model.K == 1
+        if solo:  # its own model, its optimiser kept on the track: nothing to stack or split
+            t = tracks[0]
+            if t.solo is None or t.solo.model is not t.model:
+                t.solo = StackedAdamW(t.model, [t.opt], fc.lr_grid, fc.lr_mlp, fc.weight_decay)
+            model, opt = t.model, t.solo
+        else:
+            states = [t.optimiser_state() for t in tracks]
+            for t in tracks:
+                t.solo = None
+            model = ObjectModel.stack([t.model for t in tracks])
+            opt = StackedAdamW(model, states, fc.lr_grid, fc.lr_mlp, fc.weight_decay)
         n_prior = sum(1 for t in tracks if t.synthetic)
         chunks = [c for c in (slice(0, n_prior), slice(n_prior, len(tracks))) if c.stop > c.start]
         plans = [self._plan(tracks[c], current) for c in chunks]
@@ -464,8 +489,9 @@ class ObjectMapper:
                 logs.append(lg["total"].detach())
             opt.step()
             per_step.append(torch.cat(logs))
-        for t, single, state in zip(tracks, model.split(), opt.states()):
-            t.model, t.opt = single, state
+        if not solo:
+            for t, single, state in zip(tracks, model.split(), opt.states()):
+                t.model, t.opt = single, state
         hist = torch.stack(per_step).cpu().numpy()  # (steps, objects)
         for k, t in enumerate(tracks):
             t.steps += len(hist)

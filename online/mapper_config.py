@@ -73,10 +73,12 @@ class MapperConfig:
     background_mlp: VmapBackgroundConfig = field(default_factory=VmapBackgroundConfig)
     """vMAP's background model and fit (``background_kind="vmap_mlp"``; vMAP's Replica values,
     ScanNet: ``scale`` 10)."""
-    pause: bool = False
+    pause: bool = True
     """Pause objects not observed in the current frame once they have had ``pause_steps``
     steps on their current keyframe set (:mod:`online.pausing`); they resume when observed
-    again. Off until ``benchmarks/mapper_scale.py`` shows at scale that it costs no accuracy."""
+    again. On: at B = 300 ``benchmarks/mapper_scale.py`` measured the whole objects' accuracy
+    and completion within 0.05 cm of a run without pausing, on a 600- and a 2000-frame walk
+    past 44 objects. The paper steps every object every frame (its profiles set it off)."""
     pause_steps: int = 300
     """B of the pause criterion: an unobserved object pauses once n ≥ B, n = steps taken
     since its keyframe set last changed (a keyframe, a box restart, a prior; steps in view

@@ -23,6 +23,7 @@ background_mlp:             # vMAP's background parameters (its config_*_vMAP.js
   surface_eps: 0.1
   other_eps: 0.05           # object pixels: empty up to depth + 5 cm
 steps_per_frame: 3
+pause: false                # every object stepped every frame, as the paper (pausing is its future work)
 keyframes_per_step: 6
 min_pixels: 100
 fill_cavities: false        # "disable any mesh post-processing"

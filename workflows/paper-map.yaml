@@ -25,6 +25,7 @@ background_mlp:             # vMAP's background parameters (its config_*_vMAP.js
   surface_eps: 0.1
   other_eps: 0.05           # object pixels: empty up to depth + 5 cm
 steps_per_frame: 3          # 3 optimisation steps per frame
+pause: false                # every object stepped every frame, as the paper (pausing is its future work)
 keyframes_per_step: 6       # 9600 rays among 6 keyframes per step
 min_pixels: 100             # frames whose mask has >= 100 pixels
 fill_cavities: false        # "disable any mesh post-processing" (priorlib's default fills cavities)

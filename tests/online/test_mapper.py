@@ -150,7 +150,9 @@ def test_an_object_maps_the_same_alone_or_beside_another(scene):
         a = both.tracks[1].model.state_dict()
         for k in a:
             torch.testing.assert_close(a[k], b[k], rtol=1e-4, atol=1e-6, msg=k)
-        assert both.tracks[1].opt.step == alone.tracks[1].opt.step == 24
+        steps = [m.tracks[1].optimiser_state().step for m in (both, alone)]
+        assert steps == [24, 24]
+    assert auto.tracks[1].solo is not None and stacked.tracks[1].solo is None
     with pytest.raises(ValueError, match="batch"):
         ObjectMapper(MapperConfig(batch=-1))
 
@@ -198,7 +200,7 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
         for f in frames:
             mapper.add_frame(f)
         out[name] = mesh_metrics(mapper.mesh(1, voxel=0.004), meshes[0], n_points=5000)
-        assert mapper.tracks[1].opt.step == 3 * len(frames)  # fitted every frame, not frozen
+        assert mapper.tracks[1].optimiser_state().step == 3 * len(frames)  # fitted, not frozen
     s, p = out["scratch"], out["prior"]  # measured: comp 0.57 vs 0.22 cm, CR@1cm 85 vs 100 %
     assert p["accuracy_cm"] <= 0.4 and p["completion_cm"] <= 0.4 and p["cr_1cm"] >= 97.0, out
     assert p["completion_cm"] < 0.6 * s["completion_cm"] and p["cr_1cm"] >= s["cr_1cm"] + 8, out
@@ -658,14 +660,15 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(
         stacked.clear()
         reps.append(mapper.add_frame(f))
         params[i] = {k: v.clone() for k, v in mapper.tracks[2].model.state_dict().items()}
-        assert stacked == ([1] if first <= i < 14 else [2]), (i, stacked)
+        # object 2 paused: object 1 is stepped alone, as its own model (nothing stacked)
+        assert stacked == ([] if first <= i < 14 else [2]), (i, stacked)
     assert [r["frame"] for r in reps if 2 in r["paused"]] == list(range(first, 14))
     assert all(r["stepped"] == [1, 2] for i, r in enumerate(reps) if not first <= i < 14)
     assert all(r["stepped"] == [1] and 2 not in r["loss"] for r in reps[first:14])
     t1, t2 = mapper.tracks[1], mapper.tracks[2]
     n_paused = 14 - first
     assert (t1.steps, t1.frames_paused) == (16 * 3, 0)
-    assert (t2.steps, t2.frames_paused, t2.opt.step) == (
+    assert (t2.steps, t2.frames_paused, t2.optimiser_state().step) == (
         (16 - n_paused) * 3,
         n_paused,
         (16 - n_paused) * 3,
