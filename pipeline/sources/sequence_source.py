@@ -145,7 +145,9 @@ def split_frame(frame, ignore_ids, min_pixels: int) -> Iterator[tuple[int, dict]
 
 
 def read_sequence(src: Path, cfg):
-    """Split a sequence per instance (module docstring). Yields (IngestedObject, arrays).
+    """Split a sequence per instance (module docstring). Yields (IngestedObject, arrays);
+    an instance seen with depth but never with ``min_pixels`` pixels comes as dropped
+    (arrays None), its best frame in the reason.
 
     ``cfg``: the :class:`pipeline.sources.ingest.IngestConfig` (its ``sequence`` section is used)."""
 
@@ -153,6 +155,7 @@ def read_sequence(src: Path, cfg):
     seq = open_sequence(src, sc)
     ignore = tuple(sorted({0, *sc.ignore_ids}))
     per: dict[int, dict[str, list]] = {}
+    best: dict[int, tuple[int, int]] = {}  # instance → (most pixels with depth, its frame)
     hw = None
     for i in range(len(seq)):
         f = seq[i]
@@ -166,6 +169,11 @@ def read_sequence(src: Path, cfg):
             )
         if sc.erode:
             f.depth = erode_object_depth(f.depth, f.instances, sc.erode, ignore)
+        ids, counts = np.unique(f.instances[f.depth > 0], return_counts=True)
+        frame_id = getattr(seq, "ids", range(len(seq)))[i]
+        for iid, n in zip(ids.tolist(), counts.tolist()):
+            if iid not in ignore and n > best.get(iid, (0, 0))[0]:
+                best[iid] = (n, frame_id)
         for iid, c in split_frame(f, ignore, sc.min_pixels):
             o = per.setdefault(
                 iid, {k: [] for k in ("frames", "K", "T", "rect", "n", "color", "depth", "mask")}
@@ -207,6 +215,20 @@ def read_sequence(src: Path, cfg):
             extra={"kind": "sequence", "frames": int(len(arrays["frames"]))},
         )
         yield IngestedObject(info, True), arrays
+    for iid in sorted(set(best) - set(per)):
+        n, frame_id = best[iid]
+        info = ObjectInfo(
+            id=f"obj_{iid:04d}",
+            class_name="unknown",
+            source=f"{src}#{iid}",
+            instance_id=iid,
+            extra={"kind": "sequence", "frames": 0},
+        )
+        reason = (
+            f"too small: never {sc.min_pixels} pixels with depth "
+            f"(at most {n}, frame {frame_id}; ingest.sequence.min_pixels)"
+        )
+        yield IngestedObject(info, False, reason), None
 
 
 SEQUENCE_ARRAYS = (

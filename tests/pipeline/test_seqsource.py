@@ -102,6 +102,25 @@ def test_ingest_splits_the_sequence_per_instance(seq_root, tmp_path):
     assert manifest["kind"] == "sequence"
 
 
+def test_an_instance_never_big_enough_is_dropped_with_its_best_frame(seq_root, tmp_path):
+    """Object 4 has at most n pixels with depth in any frame: with a minimum above n it is
+    listed as dropped by ingest, its best count and frame in the reason, not left out."""
+    from online.sequences import VmapReplicaSequence
+    from pipeline.sources.ingest import IngestConfig, ingest
+    from pipeline.sources.sequence_source import SequenceIngestConfig
+
+    seq = VmapReplicaSequence(seq_root / "seq")
+    counts = [int(((seq[i].instances == 4) & (seq[i].depth > 0)).sum()) for i in range(len(seq))]
+    n, at = max(counts), int(np.argmax(counts))
+    cfg = IngestConfig(sequence=SequenceIngestConfig(min_pixels=n + 1))
+    objs = {o.info.id: o for o in ingest(seq_root / "seq", tmp_path / "work", cfg)}
+    assert objs["obj_0003"].keep and not objs["obj_0004"].keep
+    assert objs["obj_0004"].reason == (
+        f"too small: never {n + 1} pixels with depth (at most {n}, frame {at}; "
+        "ingest.sequence.min_pixels)"
+    )
+
+
 def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
     """A sequence builds a library; editing one object's pixels in one frame refits only that
     object; inspect --json shows the provenance; --oracle-priors finds the object by id."""
