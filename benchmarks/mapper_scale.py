@@ -15,7 +15,8 @@ first fifth twice (they leave view, pause and are seen again).
 Runs, each in its own process one after the other (its peak RSS its own): the mapper with
 pausing (``MapperConfig.pause``; one run per step budget B of ``--pause-steps``, named
 ``pause-B``: an object out of view pauses once it has had B steps on its current keyframe
-set, :mod:`online.pausing`), without (``no-pause``), and object-level TSDF fusion (5 mm,
+set, :mod:`online.pausing`; ``B/S``, named ``pause-B-S``: and S steps in all), without
+(``no-pause``), and object-level TSDF fusion (5 mm,
 :mod:`online.tsdf`). The mapper runs at ``--rays`` (256) rays per object and step and
 ``--steps`` (2) steps per frame, a keyframe every ``--keyframe-every`` (10) frames: small
 settings so that all three runs fit well under an hour on 2 shared CPU cores (the paper's
@@ -184,7 +185,7 @@ def run(spec: dict) -> dict:
 
         fit = FitConfig(rays=spec["rays"], holdout_views=0, device=spec["device"])
         pause = spec["method"].startswith("pause")
-        extra = {"pause_steps": spec["pause_steps"]} if "pause_steps" in spec else {}
+        extra = {k: spec[k] for k in ("pause_steps", "pause_min_steps") if k in spec}
         mapper = ObjectMapper(
             MapperConfig(
                 steps_per_frame=spec["steps"],
@@ -405,7 +406,9 @@ def main() -> None:
     ap.add_argument(
         "--pause-steps",
         default="300",
-        help="step budgets B of the pausing runs, comma-separated (MapperConfig.pause_steps)",
+        help="step budgets B of the pausing runs, comma-separated (MapperConfig.pause_steps); "
+        "B/S also sets the minimum S of steps in all (MapperConfig.pause_min_steps), a run "
+        "named pause-B-S",
     )
     ap.add_argument("--device", default="cpu", help="torch device of the mapper")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
@@ -441,8 +444,26 @@ def main() -> None:
         if m != "pause":
             todo.append({**spec, "method": m})
             continue
-        for b in (int(x) for x in args.pause_steps.split(",")):
-            todo.append({**spec, "method": f"pause-{b}", "pause_steps": b})
+        for entry in args.pause_steps.split(","):
+            b, _, m = entry.partition("/")
+            if m:  # B/S: budget B and minimum S
+                todo.append(
+                    {
+                        **spec,
+                        "method": f"pause-{int(b)}-{int(m)}",
+                        "pause_steps": int(b),
+                        "pause_min_steps": int(m),
+                    }
+                )
+            else:
+                todo.append(
+                    {
+                        **spec,
+                        "method": f"pause-{int(b)}",
+                        "pause_steps": int(b),
+                        "pause_min_steps": 0,
+                    }
+                )
     part = lambda s: args.out.with_name(f"{args.out.stem}.{s['method']}.json")  # noqa: E731
     fresh = []
     for s in todo:

@@ -22,7 +22,8 @@ K, ``T_world_cam`` — and:
    Sampling, losses and learning rates are the library fit's (:mod:`online.model.fitting`).
 4. **pausing** (``pause``; the paper's future work: "optimization can be paused after
    converging on the currently stored keyframes"): an object not observed in a frame that
-   has taken ``pause_steps`` (B) steps on its current keyframe set is not stepped — no ray
+   has taken ``pause_steps`` (B) steps on its current keyframe set (and ``pause_min_steps``
+   in all) is not stepped — no ray
    pools, no stacking, no optimiser state touched — until it is observed again
    (:mod:`online.pausing`: with n the steps since its keyframe set last changed,
    pause ⇔ n ≥ B, or optionally a loss plateau). ``Track.steps`` / ``Track.frames_paused``
@@ -146,10 +147,10 @@ class ObjectMapper:
                 f"keyframe_every, max_keyframes, keyframes_per_step must be >= 1, got "
                 f"{c.keyframe_every}, {c.max_keyframes}, {c.keyframes_per_step}"
             )
-        if c.pause_window < 1 or not c.pause_tol >= 0 or c.pause_steps < 0:
+        if c.pause_window < 1 or not c.pause_tol >= 0 or min(c.pause_steps, c.pause_min_steps) < 0:
             raise ValueError(
-                f"pause_window must be >= 1, pause_tol >= 0 and pause_steps >= 0, "
-                f"got {c.pause_window}, {c.pause_tol}, {c.pause_steps}"
+                f"pause_window must be >= 1, pause_tol >= 0, pause_steps and pause_min_steps "
+                f">= 0, got {c.pause_window}, {c.pause_tol}, {c.pause_steps}, {c.pause_min_steps}"
             )
         if (
             min(c.steps_per_frame, c.transfer_steps, c.batch) < 0
@@ -454,7 +455,9 @@ class ObjectMapper:
             losses.update(self._optimise_stack(bg, current) if bg else {})
         for t in live:
             if c.pause and t.id not in current:
-                t.pausing.paused = t.pausing.due(c.pause_steps, c.pause_window, c.pause_tol)
+                t.pausing.paused = t.pausing.due(
+                    c.pause_steps, c.pause_window, c.pause_tol, c.pause_min_steps
+                )
         return losses
 
     def _optimise_stack(self, tracks: list[Track], current: dict[int, RayPool]):

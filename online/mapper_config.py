@@ -83,6 +83,9 @@ class MapperConfig:
     """B of the pause criterion: an unobserved object pauses once n ≥ B, n = steps taken
     since its keyframe set last changed (a keyframe, a box restart, a prior; steps in view
     count). 0: it pauses the first frame it is not observed."""
+    pause_min_steps: int = 0
+    """S of the pause criterion: an unobserved object pauses only once it has taken at least
+    S steps in all (one glimpsed briefly keeps going until it has)."""
     pause_window: int = 15
     """N of the optional plateau test: mean loss L₁ of the last N unobserved steps against
     the mean L₀ of the N before."""

@@ -10,15 +10,19 @@ Criterion, checked at the end of every frame in which the object was not observe
 
     n  = steps taken on the current keyframe set: set to 0 when the object gets a keyframe,
          a new box (restart) or a prior; + 1 per step, observed or not;
+    s  = steps taken in all (never reset);
     u  = the losses of its steps since it was last observed; L₁ the mean of the last N of
          them, L₀ the mean of the N before (N = ``pause_window``);
 
-    pause  ⇔  n ≥ B                                      (the step budget, ``pause_steps``)
+    pause  ⇔  n ≥ B ∧ s ≥ S                 (the step budget ``pause_steps``, the minimum
+                                               training ``pause_min_steps``)
            ∨  tol > 0 ∧ |u| ≥ 2 N ∧ L₀ − L₁ < tol · L₀    (loss plateau, ``pause_tol``).
 
 The budget gives every object the same training on its final keyframe set, whatever the
 noise of its losses: the object that leaves view right after a new keyframe is stepped B
 times on it, the one whose last keyframe is older has had part of B while still in view.
+The minimum keeps an object that leaves view soon after it was first seen — few steps in
+all — going until it has had S: one seen for long pauses after B, one glimpsed after S.
 The plateau test pauses sooner where the loss has stopped falling; measured at 256 rays per
 step (``benchmarks/mapper_scale.py``) the loss of an object still falls for hundreds of
 steps after it leaves view while its noise is of the size of the threshold, so the test
@@ -50,6 +54,8 @@ class PauseState:
 
     steps_on_keyframes: int = 0
     """n: steps taken since its keyframe set last changed (keyframe, box restart, prior)."""
+    steps_total: int = 0
+    """s: steps taken in all."""
     unseen_losses: list[float] = field(default_factory=list)
     """u: losses of the steps since it was last observed (the last 2 N kept)."""
     paused: bool = False
@@ -66,12 +72,13 @@ class PauseState:
     def record(self, losses: list[float], observed: bool, window: int) -> None:
         """The losses of the steps it took this frame."""
         self.steps_on_keyframes += len(losses)
+        self.steps_total += len(losses)
         if not observed:
             self.unseen_losses.extend(float(x) for x in losses)
             del self.unseen_losses[: -2 * window]
 
-    def due(self, budget: int, window: int, tol: float) -> bool:
-        """n ≥ B, or (tol > 0) the plateau test over u (module docstring)."""
-        if self.steps_on_keyframes >= budget:
+    def due(self, budget: int, window: int, tol: float, min_steps: int = 0) -> bool:
+        """n ≥ B and s ≥ S, or (tol > 0) the plateau test over u (module docstring)."""
+        if self.steps_on_keyframes >= budget and self.steps_total >= min_steps:
             return True
         return tol > 0 and plateau(self.unseen_losses, window, tol)

@@ -597,9 +597,9 @@ def test_pause_plateau_on_worked_histories():
 
 
 def test_pause_budget_counts_steps_on_the_keyframe_set():
-    """n counts every step (observed or not) since the keyframe set last changed; due once
-    n ≥ B; a keyframe (or restart, prior) sets n to 0 and resumes; the plateau only with
-    tol > 0."""
+    """n counts every step (observed or not) since the keyframe set last changed, s every
+    step; due once n ≥ B and s ≥ S; a keyframe (or restart, prior) sets n to 0 and resumes;
+    the plateau only with tol > 0."""
     from online.pausing import PauseState
 
     p = PauseState()
@@ -611,26 +611,31 @@ def test_pause_budget_counts_steps_on_the_keyframe_set():
     assert p.due(100, 3, 0.02) and not p.due(100, 3, 0.0)  # plateau: only with tol > 0
     p.record([5.0, 4.0, 3.0, 2.0], observed=False, window=3)  # only the last 2 N kept
     assert p.unseen_losses == [1.0, 1.0, 5.0, 4.0, 3.0, 2.0] and p.steps_on_keyframes == 13
+    # the minimum training S: 13 steps in all so far
+    assert p.due(6, 3, 0.0, min_steps=13) and not p.due(6, 3, 0.0, min_steps=14)
     p.paused = True
     p.observed()  # seen again: resumes, fresh history, n kept (same keyframes)
     assert (p.paused, p.unseen_losses, p.steps_on_keyframes) == (False, [], 13)
     p.paused = True
     p.new_keyframes()
     assert (p.paused, p.unseen_losses, p.steps_on_keyframes) == (False, [], 0)
+    p.record([1.0] * 2, observed=False, window=3)  # n = 2, s = 15: s is never reset
+    assert p.steps_total == 15 and p.due(2, 3, 0.0, 15) and not p.due(3, 3, 0.0, 15)
 
 
 @pytest.mark.parametrize(
-    "budget, window, tol, first",
-    [(12, 15, 0.0, 8), (9, 15, 0.0, 7), (1000, 3, 1.0, 8)],
-    ids=["budget-12", "budget-9", "plateau"],
+    "budget, window, tol, min_steps, first",
+    [(12, 15, 0.0, 0, 8), (9, 15, 0.0, 0, 7), (9, 15, 0.0, 27, 9), (1000, 3, 1.0, 0, 8)],
+    ids=["budget-12", "budget-9", "budget-9-min-27", "plateau"],
 )
 def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(
-    scene, monkeypatch, budget, window, tol, first
+    scene, monkeypatch, budget, window, tol, min_steps, first
 ):
     """Object 2 leaves view for frames 6–13 (3 steps per frame, keyframes every 4th frame:
     its last one at frame 4). Budget B: n = 3 (frame 4) + 3 (frame 5) + 3 (frame 6) = 9
     after frame 6, 12 after frame 7, so with B = 12 it is paused in frames 8–13, with B = 9
-    in 7–13. Plateau instead (B out of reach, N = 3, a tolerance every history meets:
+    in 7–13; with B = 9 and the minimum S = 27 (s = 7 frames · 3 = 21 after frame 6, 27 after
+    frame 8) in 9–13. Plateau instead (B out of reach, N = 3, a tolerance every history meets:
     pause_tol = 1, L₀ − L₁ < L₀ for positive losses): due after 2 N = 6 unobserved steps,
     after frame 7. Paused: out of the stacked step, its model and optimiser untouched; it is
     stepped again from frame 14, when seen. Object 1, always in view, is never paused.
@@ -646,6 +651,7 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(
         batch=2,
         pause=True,
         pause_steps=budget,
+        pause_min_steps=min_steps,
         pause_window=window,
         pause_tol=tol,
     )
