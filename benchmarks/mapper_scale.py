@@ -284,8 +284,8 @@ def _collect(spec: dict, proc, load: float, part: Path) -> dict:
 
 def summarise(p: dict, n: dict) -> dict:
     """Speed-up of a pausing run ``p`` and its quality against the run without pausing ``n``
-    (the issue's test: total time ≥ 4×; whole-object accuracy and completion within 5 % or
-    0.05 cm)."""
+    (the target: total time ≥ 4×, whole-object accuracy and completion within 5 % or
+    0.05 cm: ``meets_target``)."""
     s = {
         "speedup_total": n["map_s"] / p["map_s"],
         "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
@@ -309,7 +309,7 @@ def summarise(p: dict, n: dict) -> dict:
         f = np.asarray(p["frame_cpu_s"])
         s["corr_cpu_time_in_view"] = float(np.corrcoef(f, p["in_view"])[0, 1])
         s["corr_cpu_time_stepped"] = float(np.corrcoef(f, p["stepped"])[0, 1])
-    s["meets_issue_13"] = bool(ok)
+    s["meets_target"] = bool(ok)
     return s
 
 
@@ -354,6 +354,9 @@ def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
         ((230, 140, 0), "orange"),
         ((150, 0, 150), "purple"),
         ((120, 70, 20), "brown"),
+        ((0, 170, 190), "cyan"),
+        ((230, 60, 160), "pink"),
+        ((110, 110, 110), "grey"),
     ]
     pauses = [k for k in runs if k.startswith("pause")]
     colours = {
@@ -531,8 +534,8 @@ def print_table(doc: dict) -> None:
             f"seconds), {s['speedup_median_frame']:.2f}× median frame; objects stepped per "
             f"frame {s['mean_stepped']:.1f} vs {s['mean_stepped_no_pause']:.1f} (in view "
             f"{s['mean_in_view']:.1f}); whole acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f}"
-            f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; meets issue "
-            f"13: {s['meets_issue_13']}"
+            f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; ≥ 4× within "
+            f"0.05 cm / 5 %: {s['meets_target']}"
         )
 
 

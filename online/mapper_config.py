@@ -75,17 +75,21 @@ class MapperConfig:
     ScanNet: ``scale`` 10)."""
     pause: bool = True
     """Pause objects not observed in the current frame once they have had ``pause_steps``
-    steps on their current keyframe set (:mod:`online.pausing`); they resume when observed
-    again. On: at B = 300 ``benchmarks/mapper_scale.py`` measured the whole objects' accuracy
-    and completion within 0.05 cm of a run without pausing, on a 600- and a 2000-frame walk
-    past 44 objects. The paper steps every object every frame (its profiles set it off)."""
-    pause_steps: int = 300
-    """B of the pause criterion: an unobserved object pauses once n ≥ B, n = steps taken
-    since its keyframe set last changed (a keyframe, a box restart, a prior; steps in view
-    count). 0: it pauses the first frame it is not observed."""
-    pause_min_steps: int = 0
+    steps on their current keyframe set and ``pause_min_steps`` in all
+    (:mod:`online.pausing`); they resume when observed again. On: at B = 100, S = 400
+    ``benchmarks/mapper_scale.py`` measured the whole objects' accuracy and completion within
+    0.05 cm of a run without pausing on a 600- and a 2000-frame walk past 44 objects, at
+    1.7× and 3.6× fewer CPU seconds. The paper steps every object every frame (its profiles
+    set it off)."""
+    pause_steps: int = 100
+    """B of the pause criterion: an unobserved object pauses once n ≥ B (and s ≥ S), n = steps
+    taken since its keyframe set last changed (a keyframe, a box restart, a prior; steps in
+    view count). 0: as soon as it is not observed (once s ≥ S)."""
+    pause_min_steps: int = 400
     """S of the pause criterion: an unobserved object pauses only once it has taken at least
-    S steps in all (one glimpsed briefly keeps going until it has)."""
+    S steps in all — one that leaves view soon after it was first seen keeps going until it
+    has (measured in an earlier run: B = 100 alone cost 0.10 / 0.16 cm on the 600-frame walk, whose objects
+    leave view after ~100 steps; with S = 400, 0.05 / 0.04 cm). 0: the budget alone."""
     pause_window: int = 15
     """N of the optional plateau test: mean loss L₁ of the last N unobserved steps against
     the mean L₀ of the N before."""
