@@ -105,7 +105,7 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     result.failed = [e for e in result.events if e["action"] == "failed"]
 
     report = write_clean_report(workdir, objects, print_table=progress)
-    if glob and not result.failed and not only and report["n_kept"] == 0 and "index" in glob:
+    if "index" in glob and not result.failed and not only and report["n_kept"] == 0:
         why = [f"{r['id']} by {r['stage']}: {r['reason']}" for r in report["instances"]]
         more = f" (+{len(why) - 3} more)" if len(why) > 3 else ""
         raise InputError(src, f"no object kept, no library written: {'; '.join(why[:3])}{more}")

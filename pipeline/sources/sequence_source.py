@@ -178,7 +178,7 @@ def read_sequence(src: Path, cfg):
             o = per.setdefault(
                 iid, {k: [] for k in ("frames", "K", "T", "rect", "n", "color", "depth", "mask")}
             )
-            o["frames"].append(getattr(seq, "ids", range(len(seq)))[i])
+            o["frames"].append(frame_id)
             o["K"].append(f.K)
             o["T"].append(f.T_world_cam)
             o["rect"].append(c["rect"])
@@ -207,28 +207,25 @@ def read_sequence(src: Path, cfg):
             "mask": np.concatenate(o["mask"]).astype(bool),
             "hw": np.asarray(hw, np.int64),
         }
-        info = ObjectInfo(
-            id=f"obj_{iid:04d}",
-            class_name="unknown",
-            source=f"{src}#{iid}",
-            instance_id=iid,
-            extra={"kind": "sequence", "frames": int(len(arrays["frames"]))},
-        )
-        yield IngestedObject(info, True), arrays
+        yield IngestedObject(_info(src, iid, len(arrays["frames"])), True), arrays
     for iid in sorted(set(best) - set(per)):
         n, frame_id = best[iid]
-        info = ObjectInfo(
-            id=f"obj_{iid:04d}",
-            class_name="unknown",
-            source=f"{src}#{iid}",
-            instance_id=iid,
-            extra={"kind": "sequence", "frames": 0},
-        )
         reason = (
             f"too small: never {sc.min_pixels} pixels with depth "
             f"(at most {n}, frame {frame_id}; ingest.sequence.min_pixels)"
         )
-        yield IngestedObject(info, False, reason), None
+        yield IngestedObject(_info(src, iid, 0), False, reason), None
+
+
+def _info(src: Path, iid: int, n_frames: int) -> ObjectInfo:
+    """The library object of instance ``iid`` of sequence ``src``."""
+    return ObjectInfo(
+        id=f"obj_{iid:04d}",
+        class_name="unknown",
+        source=f"{src}#{iid}",
+        instance_id=iid,
+        extra={"kind": "sequence", "frames": int(n_frames)},
+    )
 
 
 SEQUENCE_ARRAYS = (
