@@ -31,7 +31,7 @@ objects stepped and in view per frame, and the scene's mean accuracy / completio
 
 ``--reuse`` takes a run from its part file (``mapper_scale.<run>.json``) only when every
 setting of the run (objects, frames, width, rays, steps, keyframe interval, shapes, device,
-threads, seed, budget) is the one asked for, and says which it reused.
+threads, seeds, budget) is the one asked for, and says which it reused.
 
 Prints a table, writes ``benchmarks/results/mapper_scale.json`` and a plot of per-frame time
 against frame index (``mapper_scale.png``).
@@ -192,12 +192,13 @@ def run(spec: dict) -> dict:
                 fit=fit,
                 keyframe_every=spec["keyframe_every"],
                 pause=pause,
+                seed=spec.get("mapper_seed", 0),
                 **extra,
             )
         )
     if cuda:
         torch.cuda.reset_peak_memory_stats()
-    frame_s, cpu_s, stepped, in_view = [], [], [], []
+    frame_s, cpu_s, stepped, in_view, last_loss = [], [], [], [], {}
     for T in poses:
         f = render(T)
         t0, c0 = time.perf_counter(), time.process_time()
@@ -208,6 +209,7 @@ def run(spec: dict) -> dict:
         cpu_s.append(time.process_time() - c0)
         in_view.append(len(rep["observed"]))
         stepped.append(len(rep.get("stepped", rep["observed"])))
+        last_loss.update({str(k): float(v) for k, v in rep.get("loss", {}).items()})
     out = {
         **spec,
         "map_s": float(np.sum(frame_s)),
@@ -228,6 +230,7 @@ def run(spec: dict) -> dict:
         ts = mapper.tracks
         out["object_steps"] = {str(k): t.steps for k, t in sorted(ts.items())}
         out["frames_paused"] = {str(k): t.frames_paused for k, t in sorted(ts.items())}
+        out["last_loss"] = dict(sorted(last_loss.items(), key=lambda kv: int(kv[0])))
     try:
         _score(out, mapper, meshes, render, poses)
     except Exception as exc:  # keep the timings of a long run; say what failed
@@ -321,8 +324,9 @@ def reusable(spec: dict, stored: dict) -> list[str]:
     for k, v in spec.items():
         if k == "steps" and isinstance(stored.get(k), dict) and "object_steps" not in stored:
             continue
-        if stored.get(k) != v:
-            bad.append(f"{k}: {stored.get(k)!r} != {v!r}")
+        had = stored.get(k, 0 if k == "mapper_seed" else None)  # older parts: mapper seed 0
+        if had != v:
+            bad.append(f"{k}: {had!r} != {v!r}")
     return bad
 
 
@@ -392,6 +396,58 @@ def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
     img.save(path)
 
 
+def plot_tradeoff(summary: dict, path: Path) -> None:
+    """Each pausing run's speed-up (CPU seconds) against its whole-object accuracy and
+    completion Δ from the run without pausing, the target's corner (≥ 4×, ≤ 0.05 cm) shaded
+    (PIL)."""
+    from PIL import Image, ImageDraw
+
+    pts = [
+        (
+            k,
+            s["speedup_total_cpu"],
+            s.get("whole_accuracy_cm_delta"),
+            s.get("whole_completion_cm_delta"),
+        )
+        for k, s in summary.items()
+    ]
+    pts = [p for p in pts if p[2] is not None and p[3] is not None]
+    if not pts:
+        return
+    Wp, Hp, L, R, T, B = 800, 520, 70, 30, 40, 50
+    img = Image.new("RGB", (Wp, Hp), "white")
+    d = ImageDraw.Draw(img)
+    x1 = max(5.0, max(p[1] for p in pts) * 1.1)
+    y1 = max(0.1, max(max(p[2], p[3]) for p in pts) * 1.15)
+    y0 = min(0.0, min(min(p[2], p[3]) for p in pts))
+
+    def xy(x, y):
+        return L + (Wp - L - R) * x / x1, T + (Hp - T - B) * (1 - (y - y0) / (y1 - y0))
+
+    d.rectangle([xy(4, 0.05), xy(x1, y0)], fill=(220, 245, 220))
+    for k in range(int(x1) + 1):
+        x = xy(k, y0)[0]
+        d.line([(x, T), (x, Hp - B)], fill=(225, 225, 225))
+        d.text((x - 8, Hp - B + 6), f"{k}x", fill="black")  # PIL's default font: ASCII
+    for k in range(int(np.ceil(y1 / 0.025)) + 1):
+        y = xy(0, k * 0.025)[1]
+        d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
+        d.text((5, y - 6), f"{k * 0.025:.3f}", fill="black")
+    for name, x, da, dc in pts:
+        for v, c in ((da, (200, 30, 30)), (dc, (30, 60, 200))):
+            px, py = xy(x, v)
+            d.ellipse([px - 4, py - 4, px + 4, py + 4], fill=c)
+        px, py = xy(x, max(da, dc))
+        d.text((px + 6, py - 14), name, fill="black")
+    d.text(
+        (L, 10),
+        "pausing: speed-up in CPU s (x) vs whole accuracy (red) / completion (blue) change in cm "
+        "(y) from the run without; target (>= 4x, <= 0.05 cm) shaded",
+        fill="black",
+    )
+    img.save(path)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--objects", type=int, default=44, help="objects on the ring (>= 40)")
@@ -415,7 +471,14 @@ def main() -> None:
     )
     ap.add_argument("--device", default="cpu", help="torch device of the mapper")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=int, default=0, help="the scene's placements and sizes")
+    ap.add_argument(
+        "--mapper-seed",
+        type=int,
+        default=0,
+        help="the mapper's seed (MapperConfig.seed: its models' initialisation and ray "
+        "draws) on the same scene: runs that differ only in it show the run-to-run spread",
+    )
     ap.add_argument(
         "--parallel",
         action="store_true",
@@ -504,7 +567,10 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
     plot(runs, args.out.with_suffix(".png"))
-    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+    tradeoff = args.out.with_name(f"{args.out.stem}_tradeoff.png")
+    if doc.get("summary"):
+        plot_tradeoff(doc["summary"], tradeoff)
+    print(f"wrote {args.out}, {args.out.with_suffix('.png')} and {tradeoff}")
 
 
 def print_table(doc: dict) -> None:

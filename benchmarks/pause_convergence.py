@@ -1,0 +1,229 @@
+"""How many steps an object needs: one object of the scale benchmark's room, trained past its
+time in view, its whole-object quality and keyframe loss every ``--every`` steps.
+
+What pausing trades (``benchmarks/mapper_scale.py``, :mod:`online.pausing`): a paused object
+keeps the model it had; the run without pausing goes on stepping it on its keyframes for the
+rest of the walk. This measures what those steps are worth, one object at a time:
+
+* the scale benchmark's scene and walk (``mapper_scale.scene`` / ``trajectory``, 2000 frames);
+  the mapper sees only object ``--ids`` (every other id is in ``ignore_ids``), with the scale
+  benchmark's settings (``--rays`` rays × 2 steps a frame, a keyframe every 10 frames);
+* frames from its first observation to its last (its steps "in view"), then a frame without
+  it, again and again: each such frame steps it on its stored keyframes only, as a run without
+  pausing does once it has left view, up to ``--total`` steps;
+* every ``--every`` steps: its mesh (5 mm) against its own mesh, **whole** protocol
+  (accuracy / completion, :func:`pipeline.evaluation.objects.evaluate_objects`), and its loss
+  on its keyframes at fixed rays (2048 drawn with a fixed seed from all of them, forward
+  only): the same rays each time, so its fall is the model's and not the draw's.
+
+Prints a table per object, writes ``benchmarks/results/pause_convergence.json`` and a plot of
+whole accuracy against steps (``pause_convergence.png``).
+
+    python benchmarks/pause_convergence.py [--ids 3,14,23,28,31,37,40] [--rays 256,1024]
+        [--total 2000] [--every 100]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+N_PROBE = 2048
+"""Rays of the fixed keyframe-loss probe."""
+
+
+def keyframe_loss(track, fit, n: int = N_PROBE, seed: int = 7) -> float:
+    """The object's loss (eqs. 4–6) on ``n`` rays of all its keyframes, drawn with ``seed``
+    (the same rays every call while the keyframes are the same), no gradient."""
+    import torch
+
+    from online import mapper_rays as rays
+    from online.model.fitting import step_loss
+
+    pools = [p for _, p in track.keyframes]
+    n_free = round(n * (1 - fit.masked_fraction))
+    obj, free = rays.draw(pools, np.random.default_rng(seed), n - n_free, n_free, "cpu")
+    with torch.no_grad():
+        _, logs = step_loss(track.model, [(obj, free)], [torch.Generator().manual_seed(seed)], fit)
+    return float(logs["total"][0])
+
+
+def run(oid: int, n_rays: int, total: int, every: int, objects: int = 44) -> dict:
+    """One object at ``n_rays`` rays a step (module docstring). Returns its rows."""
+    import torch
+
+    from benchmarks import mapper_scale as ms
+    from online.mapper import MapperConfig, ObjectMapper
+    from online.model.config import FitConfig
+    from pipeline.evaluation.objects import evaluate_objects
+
+    torch.set_num_threads(1)
+    meshes, ells = ms.scene(objects, "meshes", 0)
+    render = ms.Renderer(meshes, ells, 192)
+    poses = ms.trajectory(2000)
+    fit = FitConfig(rays=n_rays, holdout_views=0)
+    others = tuple(i for i in range(objects + 1) if i != oid)
+    mapper = ObjectMapper(
+        MapperConfig(steps_per_frame=2, fit=fit, keyframe_every=10, pause=False, ignore_ids=others)
+    )
+    seen, absent = [], []
+    for i, T in enumerate(poses):  # which frames observe it (as the mapper counts)
+        f = render(T)
+        px = int(((f.instances == oid) & (f.depth > 0)).sum())
+        (seen if px >= mapper.cfg.min_pixels else absent if px == 0 else []).append(i)
+    if not seen or not absent:
+        raise SystemExit(
+            f"object {oid}: never in view with {mapper.cfg.min_pixels} pixels, or never out"
+        )
+    empty = next((i for i in absent if i > seen[-1]), absent[0])  # a frame without it
+    blank = render(poses[empty])
+    rows, nxt, t0 = [], every, time.process_time()
+
+    def record(phase: str) -> None:
+        t = mapper.tracks[oid]
+        ev = evaluate_objects({oid: mapper.mesh(oid, voxel=0.005)}, {oid: meshes[oid - 1]})
+        o = ev["objects"].get(oid, {})
+        rows.append(
+            {
+                "steps": t.steps,
+                "phase": phase,
+                "keyframes": len(t.keyframes),
+                "keyframe_loss": keyframe_loss(t, fit),
+                "accuracy_cm": o.get("accuracy_cm"),
+                "completion_cm": o.get("completion_cm"),
+            }
+        )
+
+    for i in range(seen[0], seen[-1] + 1):
+        mapper.add_frame(render(poses[i]))
+        if oid in mapper.tracks and mapper.tracks[oid].steps >= nxt:
+            record("in view")
+            nxt += every
+    in_view = mapper.tracks[oid].steps
+    while mapper.tracks[oid].steps < total:
+        mapper.add_frame(blank)
+        if mapper.tracks[oid].steps >= nxt:
+            record("keyframes")
+            nxt += every
+    return {
+        "id": oid,
+        "rays": n_rays,
+        "shape": ms.SHAPES[(oid - 1) % len(ms.SHAPES)],
+        "frames_in_view": len(seen),
+        "steps_in_view": in_view,
+        "cpu_s": time.process_time() - t0,
+        "rows": rows,
+    }
+
+
+def plot(results: list[dict], path: Path) -> None:
+    """Whole accuracy (cm) against steps, one line per (object, rays); a dot where it left
+    view (PIL)."""
+    from PIL import Image, ImageDraw
+
+    Wp, Hp, L, R, T, B = 1000, 560, 60, 20, 40, 40
+    img = Image.new("RGB", (Wp, Hp), "white")
+    d = ImageDraw.Draw(img)
+    xs = [r["steps"] for res in results for r in res["rows"]]
+    ys = [r["accuracy_cm"] for res in results for r in res["rows"] if r["accuracy_cm"] is not None]
+    if not xs or not ys:
+        return
+    x1, y1 = max(xs), max(ys) * 1.05
+
+    def xy(x, y):
+        return L + (Wp - L - R) * x / x1, T + (Hp - T - B) * (1 - y / y1)
+
+    for k in range(0, int(y1 * 2) + 1):
+        y = xy(0, k / 2)[1]
+        d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
+        d.text((5, y - 6), f"{k / 2:g} cm", fill="black")
+    palette = [
+        (200, 30, 30),
+        (30, 60, 200),
+        (40, 150, 40),
+        (230, 140, 0),
+        (150, 0, 150),
+        (0, 170, 190),
+        (120, 70, 20),
+        (230, 60, 160),
+    ]
+    ids = sorted({res["id"] for res in results})
+    legend = []
+    for res in results:
+        c = palette[ids.index(res["id"]) % len(palette)]
+        pts = [
+            xy(r["steps"], r["accuracy_cm"]) for r in res["rows"] if r["accuracy_cm"] is not None
+        ]
+        if len(pts) > 1:
+            if res["rays"] == min(x["rays"] for x in results):
+                d.line(pts, fill=c, width=2)
+            else:  # dotted: more rays
+                for a, b in zip(pts[::2], pts[1::2]):
+                    d.line([a, b], fill=c, width=2)
+        view = [r for r in res["rows"] if r["phase"] == "in view"]
+        if view and view[-1]["accuracy_cm"] is not None:
+            x, y = xy(view[-1]["steps"], view[-1]["accuracy_cm"])
+            d.ellipse([x - 4, y - 4, x + 4, y + 4], outline=c, width=2)
+        legend.append(f"{res['id']} {res['shape']}")
+    d.text(
+        (L, 8),
+        "whole accuracy (cm) vs steps; dot: leaves view; solid: "
+        f"{min(r['rays'] for r in results)} rays, dashed: more; ids: "
+        + ", ".join(dict.fromkeys(legend)),
+        fill="black",
+    )
+    d.text((L, Hp - 20), f"steps 0 .. {x1}", fill="black")
+    img.save(path)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--ids", default="3,14,23,28,31,37,40", help="object ids (1..44)")
+    ap.add_argument("--rays", default="256,1024", help="rays per step, comma-separated")
+    ap.add_argument("--total", type=int, default=2000, help="steps in all per object")
+    ap.add_argument("--every", type=int, default=100, help="steps between measurements")
+    ap.add_argument(
+        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "pause_convergence.json"
+    )
+    args = ap.parse_args()
+    results = []
+    for n in (int(x) for x in args.rays.split(",")):
+        for oid in (int(x) for x in args.ids.split(",")):
+            res = run(oid, n, args.total, args.every)
+            results.append(res)
+            print(
+                f"\nobject {oid} ({res['shape']}), {n} rays: {res['frames_in_view']} frames "
+                f"in view, {res['steps_in_view']} steps; {res['cpu_s']:.0f} CPU s"
+            )
+            print(f"{'steps':>6} {'phase':<10}{'kf loss':>9}{'acc cm':>8}{'comp cm':>8}")
+            for r in res["rows"]:
+                print(
+                    f"{r['steps']:>6} {r['phase']:<10}{r['keyframe_loss']:>9.4f}"
+                    f"{r['accuracy_cm'] or float('nan'):>8.3f}"
+                    f"{r['completion_cm'] or float('nan'):>8.3f}",
+                    flush=True,
+                )
+    doc = {
+        "machine": {"platform": platform.platform(), "cpus": os.cpu_count()},
+        "args": {k: str(v) for k, v in vars(args).items()},
+        "results": results,
+        "time": time.strftime("%Y-%m-%d %H:%M:%S"),
+    }
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(doc, indent=1))
+    plot(results, args.out.with_suffix(".png"))
+    print(f"wrote {args.out} and {args.out.with_suffix('.png')}")
+
+
+if __name__ == "__main__":
+    main()
