@@ -51,7 +51,7 @@ def test_reuse_needs_every_setting_and_reads_old_parts_as_mapper_seed_0():
 def test_tradeoff_plot_shades_the_target(tmp_path):
     from PIL import Image
 
-    from benchmarks.mapper_scale import plot_tradeoff
+    from benchmarks.mapper_scale_plots import plot_tradeoff
 
     summary = {
         "pause-a": {
