@@ -14,13 +14,15 @@ rest of the walk. This measures what those steps are worth, one object at a time
 * every ``--every`` steps: its mesh (5 mm) against its own mesh, **whole** protocol
   (accuracy / completion, :func:`pipeline.evaluation.objects.evaluate_objects`), and its loss
   on its keyframes at fixed rays (2048 drawn with a fixed seed from all of them, forward
-  only): the same rays each time, so its fall is the model's and not the draw's.
+  only): the same rays each time, so its fall is the model's and not the draw's;
+* ``--rays-out``: fewer (or more) rays per step once it has left view — are cheaper steps
+  worth as much per CPU second? (CPU seconds of ``add_frame`` in view and after, recorded.)
 
 Prints a table per object, writes ``benchmarks/results/pause_convergence.json`` and a plot of
 whole accuracy against steps (``pause_convergence.png``).
 
     python benchmarks/pause_convergence.py [--ids 3,14,23,28,31,37,40] [--rays 256,1024]
-        [--total 2000] [--every 100]
+        [--rays-out 0,64] [--total 2000] [--every 100] [--out PATH]
 """
 
 from __future__ import annotations
@@ -58,8 +60,11 @@ def keyframe_loss(track, fit, n: int = N_PROBE, seed: int = 7) -> float:
     return float(logs["total"][0])
 
 
-def run(oid: int, n_rays: int, total: int, every: int, objects: int = 44) -> dict:
-    """One object at ``n_rays`` rays a step (module docstring). Returns its rows."""
+def run(
+    oid: int, n_rays: int, total: int, every: int, objects: int = 44, rays_out: int | None = None
+) -> dict:
+    """One object at ``n_rays`` rays a step (``rays_out`` once it has left view, if given;
+    module docstring). Returns its rows."""
     import torch
 
     from benchmarks import mapper_scale as ms
@@ -104,24 +109,35 @@ def run(oid: int, n_rays: int, total: int, every: int, objects: int = 44) -> dic
             }
         )
 
+    cpu = {"in view": 0.0, "keyframes": 0.0}  # CPU seconds of add_frame alone
+
+    def step(frame, phase: str) -> None:
+        c0 = time.process_time()
+        mapper.add_frame(frame)
+        cpu[phase] += time.process_time() - c0
+
     for i in range(seen[0], seen[-1] + 1):
-        mapper.add_frame(render(poses[i]))
+        step(render(poses[i]), "in view")
         if oid in mapper.tracks and mapper.tracks[oid].steps >= nxt:
             record("in view")
             nxt += every
     in_view = mapper.tracks[oid].steps
+    if rays_out:
+        mapper.cfg.fit = FitConfig(rays=rays_out, holdout_views=0)
     while mapper.tracks[oid].steps < total:
-        mapper.add_frame(blank)
+        step(blank, "keyframes")
         if mapper.tracks[oid].steps >= nxt:
             record("keyframes")
             nxt += every
     return {
         "id": oid,
         "rays": n_rays,
+        "rays_out": rays_out or n_rays,
         "shape": ms.SHAPES[(oid - 1) % len(ms.SHAPES)],
         "frames_in_view": len(seen),
         "steps_in_view": in_view,
         "cpu_s": time.process_time() - t0,
+        "map_cpu_s": cpu,
         "rows": rows,
     }
 
@@ -158,6 +174,9 @@ def plot(results: list[dict], path: Path) -> None:
         (230, 60, 160),
     ]
     ids = sorted({res["id"] for res in results})
+    setting = lambda r: (r["rays"], r.get("rays_out", r["rays"]))  # noqa: E731
+    settings = list(dict.fromkeys(setting(r) for r in results))
+    name = lambda k: f"{k[0]} rays" + (f", {k[1]} out of view" if k[1] != k[0] else "")  # noqa: E731
     legend = []
     for res in results:
         c = palette[ids.index(res["id"]) % len(palette)]
@@ -165,9 +184,9 @@ def plot(results: list[dict], path: Path) -> None:
             xy(r["steps"], r["accuracy_cm"]) for r in res["rows"] if r["accuracy_cm"] is not None
         ]
         if len(pts) > 1:
-            if res["rays"] == min(x["rays"] for x in results):
+            if setting(res) == settings[0]:
                 d.line(pts, fill=c, width=2)
-            else:  # dotted: more rays
+            else:  # dashed: the other settings
                 for a, b in zip(pts[::2], pts[1::2]):
                     d.line([a, b], fill=c, width=2)
         view = [r for r in res["rows"] if r["phase"] == "in view"]
@@ -177,8 +196,9 @@ def plot(results: list[dict], path: Path) -> None:
         legend.append(f"{res['id']} {res['shape']}")
     d.text(
         (L, 8),
-        "whole accuracy (cm) vs steps; dot: leaves view; solid: "
-        f"{min(r['rays'] for r in results)} rays, dashed: more; ids: "
+        f"whole accuracy (cm) vs steps; dot: leaves view; solid: {name(settings[0])}, dashed: "
+        + "; ".join(name(k) for k in settings[1:])
+        + "; ids: "
         + ", ".join(dict.fromkeys(legend)),
         fill="black",
     )
@@ -190,6 +210,12 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--ids", default="3,14,23,28,31,37,40", help="object ids (1..44)")
     ap.add_argument("--rays", default="256,1024", help="rays per step, comma-separated")
+    ap.add_argument(
+        "--rays-out",
+        default="0",
+        help="rays per step once the object has left view, comma-separated (0: as in view); "
+        "every --rays value runs with each",
+    )
     ap.add_argument("--total", type=int, default=2000, help="steps in all per object")
     ap.add_argument("--every", type=int, default=100, help="steps between measurements")
     ap.add_argument(
@@ -197,13 +223,15 @@ def main() -> None:
     )
     args = ap.parse_args()
     results = []
-    for n in (int(x) for x in args.rays.split(",")):
+    runs = [(n, o) for n in args.rays.split(",") for o in args.rays_out.split(",")]
+    for n, out in ((int(a), int(b)) for a, b in runs):
         for oid in (int(x) for x in args.ids.split(",")):
-            res = run(oid, n, args.total, args.every)
+            res = run(oid, n, args.total, args.every, rays_out=out or None)
             results.append(res)
             print(
                 f"\nobject {oid} ({res['shape']}), {n} rays: {res['frames_in_view']} frames "
-                f"in view, {res['steps_in_view']} steps; {res['cpu_s']:.0f} CPU s"
+                f"in view, {res['steps_in_view']} steps; then {res['rays_out']} rays; mapping "
+                f"{res['map_cpu_s']['in view']:.0f} + {res['map_cpu_s']['keyframes']:.0f} CPU s"
             )
             print(f"{'steps':>6} {'phase':<10}{'kf loss':>9}{'acc cm':>8}{'comp cm':>8}")
             for r in res["rows"]:
