@@ -35,7 +35,7 @@ threads, seeds, budget) is the one asked for, and says which it reused.
 
 Prints a table, writes ``benchmarks/results/mapper_scale.json``, a plot of per-frame time
 against frame index (``mapper_scale.png``) and one of each pausing run's speed-up against its
-whole-object accuracy / completion change (``mapper_scale_tradeoff.png``, the target's corner
+whole-object accuracy / completion change (``mapper_scale_tradeoff.png``, the corner ≥ 4×, ≤ 0.05 cm
 shaded; :mod:`benchmarks.mapper_scale_plots`). ``--mapper-seed`` runs the same scene and walk
 with other model initialisations and ray draws: the spread of the figures from run to run.
 """
@@ -373,7 +373,11 @@ def main() -> None:
         "seconds, recorded beside wall time)",
     )
     ap.add_argument(
-        "--out", type=Path, default=ROOT / "benchmarks" / "results" / "mapper_scale.json"
+        "--out",
+        type=Path,
+        default=None,
+        help="result JSON (default benchmarks/results/mapper_scale.json, "
+        "mapper_scale_seed<N>.json for --mapper-seed N > 0); part files beside it",
     )
     ap.add_argument(
         "--reuse",
@@ -386,6 +390,9 @@ def main() -> None:
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
+    if args.out is None:  # another seed never overwrites seed 0's results and parts
+        stem = "mapper_scale" + (f"_seed{args.mapper_seed}" if args.mapper_seed else "")
+        args.out = ROOT / "benchmarks" / "results" / f"{stem}.json"
     spec = {
         k: v
         for k, v in vars(args).items()
@@ -454,10 +461,11 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(json.dumps(doc, indent=1))
     plot(runs, args.out.with_suffix(".png"))
+    wrote = [args.out, args.out.with_suffix(".png")]
     tradeoff = args.out.with_name(f"{args.out.stem}_tradeoff.png")
-    if doc.get("summary"):
-        plot_tradeoff(doc["summary"], tradeoff)
-    print(f"wrote {args.out}, {args.out.with_suffix('.png')} and {tradeoff}")
+    if doc.get("summary") and plot_tradeoff(doc["summary"], tradeoff):
+        wrote.append(tradeoff)
+    print("wrote " + ", ".join(str(w) for w in wrote))
 
 
 def print_table(doc: dict) -> None:

@@ -74,10 +74,12 @@ def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
     img.save(path)
 
 
-def plot_tradeoff(summary: dict, path: Path) -> None:
+def plot_tradeoff(summary: dict, path: Path) -> bool:
     """Each pausing run's speed-up (CPU seconds) against its whole-object accuracy and
-    completion Δ from the run without pausing, the target's corner (≥ 4×, ≤ 0.05 cm) shaded
-    (PIL)."""
+    completion Δ from the run without pausing, the corner ≥ 4×, ≤ 0.05 cm shaded (PIL).
+    The verdict (``summarise``'s ``meets_target``) also asks for 4× in wall time and allows
+    5 % of the run without pausing where that is more than 0.05 cm (above 1 cm): a point in
+    the corner can still be not met. Returns whether anything was scored (and drawn)."""
     from PIL import Image, ImageDraw
 
     pts = [
@@ -91,7 +93,7 @@ def plot_tradeoff(summary: dict, path: Path) -> None:
     ]
     pts = [p for p in pts if p[2] is not None and p[3] is not None]
     if not pts:
-        return
+        return False
     Wp, Hp, L, R, T, B = 800, 520, 70, 30, 40, 50
     img = Image.new("RGB", (Wp, Hp), "white")
     d = ImageDraw.Draw(img)
@@ -120,7 +122,8 @@ def plot_tradeoff(summary: dict, path: Path) -> None:
     d.text(
         (L, 10),
         "pausing: speed-up in CPU s (x) vs whole accuracy (red) / completion (blue) change in cm "
-        "(y) from the run without; target (>= 4x, <= 0.05 cm) shaded",
+        "(y) from the run without; >= 4x, <= 0.05 cm shaded",
         fill="black",
     )
     img.save(path)
+    return True

@@ -8,8 +8,9 @@ rest of the walk. This measures what those steps are worth, one object at a time
 * the scale benchmark's scene and walk (``mapper_scale.scene`` / ``trajectory``, 2000 frames);
   the mapper sees only object ``--ids`` (every other id is in ``ignore_ids``), with the scale
   benchmark's settings (``--rays`` rays × 2 steps a frame, a keyframe every 10 frames);
-* frames from its first observation to its last (its steps "in view"), then a frame without
-  it, again and again: each such frame steps it on its stored keyframes only, as a run without
+* the frames of its first visit (from its first observation to its last before ``GAP`` frames
+  without one: objects of the walk's first fifth are seen again at its end) — its steps "in
+  view" — then a frame without it, again and again: each such frame steps it on its stored keyframes only, as a run without
   pausing does once it has left view, up to ``--total`` steps;
 * every ``--every`` steps: its mesh (5 mm) against its own mesh, **whole** protocol
   (accuracy / completion, :func:`pipeline.evaluation.objects.evaluate_objects`), and its loss
@@ -42,6 +43,9 @@ sys.path.insert(0, str(ROOT))
 
 N_PROBE = 2048
 """Rays of the fixed keyframe-loss probe."""
+GAP = 100
+"""Frames without an observation that end a visit (the walk's yaw swing has a 100-frame
+period: within a visit an object is out of view for at most ~80 frames)."""
 
 
 def keyframe_loss(track, fit, n: int = N_PROBE, seed: int = 7) -> float:
@@ -64,7 +68,9 @@ def run(
     oid: int, n_rays: int, total: int, every: int, objects: int = 44, rays_out: int | None = None
 ) -> dict:
     """One object at ``n_rays`` rays a step (``rays_out`` once it has left view, if given;
-    module docstring). Returns its rows."""
+    module docstring). Returns its id, shape, settings, frames and steps of its first visit,
+    CPU seconds (``map_cpu_s``: of ``add_frame`` in view and after; ``cpu_s``: all of it,
+    rendering and scoring too) and its rows (one per ``every`` steps)."""
     import torch
 
     from benchmarks import mapper_scale as ms
@@ -90,6 +96,8 @@ def run(
         raise SystemExit(
             f"object {oid}: never in view with {mapper.cfg.min_pixels} pixels, or never out"
         )
+    ends = [a for a, b in zip(seen, seen[1:]) if b - a > GAP]
+    seen = [i for i in seen if i <= (ends[0] if ends else seen[-1])]  # its first visit
     empty = next((i for i in absent if i > seen[-1]), absent[0])  # a frame without it
     blank = render(poses[empty])
     rows, nxt, t0 = [], every, time.process_time()
@@ -164,14 +172,14 @@ def plot(results: list[dict], path: Path) -> None:
         d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
         d.text((5, y - 6), f"{k / 2:g} cm", fill="black")
     palette = [
-        (200, 30, 30),
-        (30, 60, 200),
-        (40, 150, 40),
-        (230, 140, 0),
-        (150, 0, 150),
-        (0, 170, 190),
-        (120, 70, 20),
-        (230, 60, 160),
+        ((200, 30, 30), "red"),
+        ((30, 60, 200), "blue"),
+        ((40, 150, 40), "green"),
+        ((230, 140, 0), "orange"),
+        ((150, 0, 150), "purple"),
+        ((0, 170, 190), "cyan"),
+        ((120, 70, 20), "brown"),
+        ((230, 60, 160), "pink"),
     ]
     ids = sorted({res["id"] for res in results})
     setting = lambda r: (r["rays"], r.get("rays_out", r["rays"]))  # noqa: E731
@@ -179,7 +187,7 @@ def plot(results: list[dict], path: Path) -> None:
     name = lambda k: f"{k[0]} rays" + (f", {k[1]} out of view" if k[1] != k[0] else "")  # noqa: E731
     legend = []
     for res in results:
-        c = palette[ids.index(res["id"]) % len(palette)]
+        c, cname = palette[ids.index(res["id"]) % len(palette)]
         pts = [
             xy(r["steps"], r["accuracy_cm"]) for r in res["rows"] if r["accuracy_cm"] is not None
         ]
@@ -193,15 +201,14 @@ def plot(results: list[dict], path: Path) -> None:
         if view and view[-1]["accuracy_cm"] is not None:
             x, y = xy(view[-1]["steps"], view[-1]["accuracy_cm"])
             d.ellipse([x - 4, y - 4, x + 4, y + 4], outline=c, width=2)
-        legend.append(f"{res['id']} {res['shape']}")
+        legend.append(f"{res['id']} {res['shape']} ({cname})")
     d.text(
         (L, 8),
         f"whole accuracy (cm) vs steps; dot: leaves view; solid: {name(settings[0])}, dashed: "
-        + "; ".join(name(k) for k in settings[1:])
-        + "; ids: "
-        + ", ".join(dict.fromkeys(legend)),
+        + "; ".join(name(k) for k in settings[1:]),
         fill="black",
     )
+    d.text((L, 22), "ids: " + ", ".join(dict.fromkeys(legend)), fill="black")
     d.text((L, Hp - 20), f"steps 0 .. {x1}", fill="black")
     img.save(path)
 

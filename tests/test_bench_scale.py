@@ -66,7 +66,7 @@ def test_tradeoff_plot_shades_the_target(tmp_path):
         },
     }
     out = tmp_path / "t.png"
-    plot_tradeoff(summary, out)
+    assert plot_tradeoff(summary, out)
     img = np.asarray(Image.open(out).convert("RGB"))
     # x = 4.75×, y = 0.0 + a little: inside the shaded corner (x1 = 5, y0 = 0, y1 = 0.1)
     W, H, L, R, T, B = 800, 520, 70, 30, 40, 50
@@ -75,7 +75,7 @@ def test_tradeoff_plot_shades_the_target(tmp_path):
     assert tuple(img[py, px]) == (220, 245, 220)
     px = int(L + (W - L - R) * 2.0 / 5.0)  # 2×: outside it
     assert tuple(img[py, px]) != (220, 245, 220)
-    plot_tradeoff({"pause-c": {"speedup_total_cpu": 2.0}}, tmp_path / "none.png")
+    assert not plot_tradeoff({"pause-c": {"speedup_total_cpu": 2.0}}, tmp_path / "none.png")
     assert not (tmp_path / "none.png").exists()  # nothing scored: no plot
 
 
@@ -87,7 +87,8 @@ def test_the_mapper_seed_reaches_the_mapper():
     spec.update(shapes="ellipsoids", device="cpu", threads=1, seed=0, method="no-pause")
     a, b, c = (run({**spec, "mapper_seed": s}) for s in (0, 0, 1))
     assert a["object_steps"] == b["object_steps"] == c["object_steps"] != {}
-    assert a["last_loss"] == b["last_loss"] and a["last_loss"].keys() == c["last_loss"].keys()
+    assert a["last_loss"] and a["last_loss"] == b["last_loss"]
+    assert a["last_loss"].keys() == c["last_loss"].keys()
     assert all(c["last_loss"][k] != v for k, v in a["last_loss"].items())
 
 
