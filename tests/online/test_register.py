@@ -104,3 +104,25 @@ def test_sparse_source_coarse_features_then_fine_refinement(bunny):
     R_err = res.T_target_source[:3, :3] @ T[:3, :3].T
     angle = np.degrees(np.arccos(np.clip((np.trace(R_err) - 1) / 2, -1, 1)))
     assert angle < 3.0 and np.linalg.norm(res.T_target_source[:3, 3] - T[:3, 3]) < 0.01, angle
+
+
+def test_seeded_registration_repeats_exactly(sample_meshes):
+    """A small noisy partial view (the hard case: with Open3D's RANSAC on 2 threads, seeded
+    repeats gave 2 different results here in 2 of 3 runs of 8): 16 repeats give one, and
+    Open3D's thread setting is what it was before."""
+    import open3d as o3d
+
+    m = trimesh.load(sample_meshes / "bunny.obj", force="mesh")
+    m.apply_scale(0.15 / m.extents.max())
+    lib = trimesh.sample.sample_surface(m, 4000, seed=1)[0]
+    R = _rot([0, 0, 1], np.degrees(0.7))[:3, :3]
+    obs = trimesh.sample.sample_surface(m, 3000, seed=2)[0] @ R.T + [0.05, -0.02, 0.01]
+    obs = obs[obs[:, 0] > np.quantile(obs[:, 0], 0.8)]
+    obs = obs + np.random.default_rng(3).normal(0, 0.003, obs.shape)
+    before = o3d.utility.get_max_threads()
+    out = {
+        (r.fitness, r.T_target_source.round(6).tobytes())
+        for r in (register(obs, lib, RegistrationConfig(), seed=0) for _ in range(16))
+    }
+    assert len(out) == 1
+    assert o3d.utility.get_max_threads() == before
