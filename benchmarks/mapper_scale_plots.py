@@ -7,6 +7,19 @@ from pathlib import Path
 
 import numpy as np
 
+PALETTE = [
+    ((200, 30, 30), "red"),
+    ((30, 60, 200), "blue"),
+    ((40, 150, 40), "green"),
+    ((230, 140, 0), "orange"),
+    ((150, 0, 150), "purple"),
+    ((120, 70, 20), "brown"),
+    ((0, 170, 190), "cyan"),
+    ((230, 60, 160), "pink"),
+    ((110, 110, 110), "grey"),
+]
+"""Line colours of the benchmark plots, with the names their legends use."""
+
 
 def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
     """Per-frame seconds (``key``: CPU seconds, the measure that a shared machine's load
@@ -31,15 +44,7 @@ def plot(runs: dict, path: Path, key: str = "frame_cpu_s") -> None:
         y = xy(0, 10.0**e)[1]
         d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
         d.text((5, y - 6), f"{10.0**e:g} s", fill="black")
-    shades = [
-        ((200, 30, 30), "red"),
-        ((230, 140, 0), "orange"),
-        ((150, 0, 150), "purple"),
-        ((120, 70, 20), "brown"),
-        ((0, 170, 190), "cyan"),
-        ((230, 60, 160), "pink"),
-        ((110, 110, 110), "grey"),
-    ]
+    shades = [c for c in PALETTE if c[1] not in ("blue", "green")]  # those two: no-pause, tsdf
     pauses = [k for k in runs if k.startswith("pause")]
     colours = {
         "no-pause": ((30, 60, 200), "blue"),

@@ -171,16 +171,8 @@ def plot(results: list[dict], path: Path) -> None:
         y = xy(0, k / 2)[1]
         d.line([(L, y), (Wp - R, y)], fill=(225, 225, 225))
         d.text((5, y - 6), f"{k / 2:g} cm", fill="black")
-    palette = [
-        ((200, 30, 30), "red"),
-        ((30, 60, 200), "blue"),
-        ((40, 150, 40), "green"),
-        ((230, 140, 0), "orange"),
-        ((150, 0, 150), "purple"),
-        ((0, 170, 190), "cyan"),
-        ((120, 70, 20), "brown"),
-        ((230, 60, 160), "pink"),
-    ]
+    from benchmarks.mapper_scale_plots import PALETTE as palette
+
     ids = sorted({res["id"] for res in results})
     setting = lambda r: (r["rays"], r.get("rays_out", r["rays"]))  # noqa: E731
     settings = list(dict.fromkeys(setting(r) for r in results))
