@@ -18,12 +18,13 @@ rest of the walk. This measures what those steps are worth, one object at a time
   only): the same rays each time, so its fall is the model's and not the draw's;
 * ``--rays-out``: fewer (or more) rays per step once it has left view — are cheaper steps
   worth as much per CPU second? (CPU seconds of ``add_frame`` in view and after, recorded.)
+* ``--lr-scale``: both learning rates scaled — do fewer steps reach the same shape?
 
 Prints a table per object, writes ``benchmarks/results/pause_convergence.json`` and a plot of
 whole accuracy against steps (``pause_convergence.png``).
 
     python benchmarks/pause_convergence.py [--ids 3,14,23,28,31,37,40] [--rays 256,1024]
-        [--rays-out 0,64] [--total 2000] [--every 100] [--out PATH]
+        [--rays-out 0,64] [--lr-scale 1] [--total 2000] [--every 100] [--out PATH]
 """
 
 from __future__ import annotations
@@ -65,7 +66,13 @@ def keyframe_loss(track, fit, n: int = N_PROBE, seed: int = 7) -> float:
 
 
 def run(
-    oid: int, n_rays: int, total: int, every: int, objects: int = 44, rays_out: int | None = None
+    oid: int,
+    n_rays: int,
+    total: int,
+    every: int,
+    objects: int = 44,
+    rays_out: int | None = None,
+    lr_scale: float = 1.0,
 ) -> dict:
     """One object at ``n_rays`` rays a step (``rays_out`` once it has left view, if given;
     module docstring). Returns its id, shape, settings, frames and steps of its first visit,
@@ -82,7 +89,9 @@ def run(
     meshes, ells = ms.scene(objects, "meshes", 0)
     render = ms.Renderer(meshes, ells, 192)
     poses = ms.trajectory(2000)
-    fit = FitConfig(rays=n_rays, holdout_views=0)
+    base = FitConfig()
+    lrs = dict(lr_grid=lr_scale * base.lr_grid, lr_mlp=lr_scale * base.lr_mlp)
+    fit = FitConfig(rays=n_rays, holdout_views=0, **lrs)
     others = tuple(i for i in range(objects + 1) if i != oid)
     mapper = ObjectMapper(
         MapperConfig(steps_per_frame=2, fit=fit, keyframe_every=10, pause=False, ignore_ids=others)
@@ -131,7 +140,7 @@ def run(
             nxt += every
     in_view = mapper.tracks[oid].steps
     if rays_out:
-        mapper.cfg.fit = FitConfig(rays=rays_out, holdout_views=0)
+        mapper.cfg.fit = FitConfig(rays=rays_out, holdout_views=0, **lrs)
     while mapper.tracks[oid].steps < total:
         step(blank, "keyframes")
         if mapper.tracks[oid].steps >= nxt:
@@ -141,6 +150,7 @@ def run(
         "id": oid,
         "rays": n_rays,
         "rays_out": rays_out or n_rays,
+        "lr_scale": lr_scale,
         "shape": ms.SHAPES[(oid - 1) % len(ms.SHAPES)],
         "frames_in_view": len(seen),
         "steps_in_view": in_view,
@@ -215,6 +225,12 @@ def main() -> None:
         help="rays per step once the object has left view, comma-separated (0: as in view); "
         "every --rays value runs with each",
     )
+    ap.add_argument(
+        "--lr-scale",
+        type=float,
+        default=1.0,
+        help="both learning rates times this (1: the paper's 5e-3 grids, 3.5e-4 MLPs)",
+    )
     ap.add_argument("--total", type=int, default=2000, help="steps in all per object")
     ap.add_argument("--every", type=int, default=100, help="steps between measurements")
     ap.add_argument(
@@ -225,7 +241,7 @@ def main() -> None:
     runs = [(n, o) for n in args.rays.split(",") for o in args.rays_out.split(",")]
     for n, out in ((int(a), int(b)) for a, b in runs):
         for oid in (int(x) for x in args.ids.split(",")):
-            res = run(oid, n, args.total, args.every, rays_out=out or None)
+            res = run(oid, n, args.total, args.every, rays_out=out or None, lr_scale=args.lr_scale)
             results.append(res)
             print(
                 f"\nobject {oid} ({res['shape']}), {n} rays: {res['frames_in_view']} frames "
