@@ -184,9 +184,13 @@ def plot(results: list[dict], path: Path) -> None:
     from benchmarks.mapper_scale_plots import PALETTE as palette
 
     ids = sorted({res["id"] for res in results})
-    setting = lambda r: (r["rays"], r.get("rays_out", r["rays"]))  # noqa: E731
+    setting = lambda r: (r["rays"], r.get("rays_out", r["rays"]), r.get("lr_scale", 1.0))  # noqa: E731
     settings = list(dict.fromkeys(setting(r) for r in results))
-    name = lambda k: f"{k[0]} rays" + (f", {k[1]} out of view" if k[1] != k[0] else "")  # noqa: E731
+
+    def name(k) -> str:
+        out = f"{k[0]} rays" + (f", {k[1]} out of view" if k[1] != k[0] else "")
+        return out + (f", learning rates x{k[2]:g}" if k[2] != 1 else "")
+
     legend = []
     for res in results:
         c, cname = palette[ids.index(res["id"]) % len(palette)]
@@ -206,8 +210,8 @@ def plot(results: list[dict], path: Path) -> None:
         legend.append(f"{res['id']} {res['shape']} ({cname})")
     d.text(
         (L, 8),
-        f"whole accuracy (cm) vs steps; dot: leaves view; solid: {name(settings[0])}, dashed: "
-        + "; ".join(name(k) for k in settings[1:]),
+        f"whole accuracy (cm) vs steps; dot: leaves view; solid: {name(settings[0])}"
+        + (", dashed: " + "; ".join(name(k) for k in settings[1:]) if settings[1:] else ""),
         fill="black",
     )
     d.text((L, 22), "ids: " + ", ".join(dict.fromkeys(legend)), fill="black")
