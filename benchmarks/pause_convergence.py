@@ -65,6 +65,20 @@ def keyframe_loss(track, fit, n: int = N_PROBE, seed: int = 7) -> float:
     return float(logs["total"][0])
 
 
+def pixel_counts(objects: int = 44, frames: int = 2000) -> np.ndarray:
+    """Pixels with depth of every instance id (0 = nothing, k + 1 = object k) in every frame of
+    the scale benchmark's walk: (frames, objects + 1) int. Rendered once for all runs."""
+    from benchmarks import mapper_scale as ms
+
+    meshes, ells = ms.scene(objects, "meshes", 0)
+    render = ms.Renderer(meshes, ells, 192)
+    out = np.zeros((frames, objects + 1), np.int64)
+    for i, T in enumerate(ms.trajectory(frames)):
+        f = render(T)
+        out[i] = np.bincount(f.instances[f.depth > 0].ravel(), minlength=objects + 1)
+    return out
+
+
 def run(
     oid: int,
     n_rays: int,
@@ -73,11 +87,13 @@ def run(
     objects: int = 44,
     rays_out: int | None = None,
     lr_scale: float = 1.0,
+    counts: np.ndarray | None = None,
 ) -> dict:
     """One object at ``n_rays`` rays a step (``rays_out`` once it has left view, if given;
     module docstring). Returns its id, shape, settings, frames and steps of its first visit,
     CPU seconds (``map_cpu_s``: of ``add_frame`` in view and after; ``cpu_s``: all of it,
-    rendering and scoring too) and its rows (one per ``every`` steps)."""
+    rendering and scoring too) and its rows (one per ``every`` steps). ``counts``: the walk's
+    :func:`pixel_counts` (rendered here when not given)."""
     import torch
 
     from benchmarks import mapper_scale as ms
@@ -96,11 +112,9 @@ def run(
     mapper = ObjectMapper(
         MapperConfig(steps_per_frame=2, fit=fit, keyframe_every=10, pause=False, ignore_ids=others)
     )
-    seen, absent = [], []
-    for i, T in enumerate(poses):  # which frames observe it (as the mapper counts)
-        f = render(T)
-        px = int(((f.instances == oid) & (f.depth > 0)).sum())
-        (seen if px >= mapper.cfg.min_pixels else absent if px == 0 else []).append(i)
+    px = (pixel_counts(objects, len(poses)) if counts is None else counts)[:, oid]
+    seen = np.flatnonzero(px >= mapper.cfg.min_pixels).tolist()  # observed, as the mapper counts
+    absent = np.flatnonzero(px == 0).tolist()
     if not seen or not absent:
         raise SystemExit(
             f"object {oid}: never in view with {mapper.cfg.min_pixels} pixels, or never out"
@@ -241,11 +255,19 @@ def main() -> None:
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "pause_convergence.json"
     )
     args = ap.parse_args()
-    results = []
+    results, counts = [], pixel_counts()
     runs = [(n, o) for n in args.rays.split(",") for o in args.rays_out.split(",")]
     for n, out in ((int(a), int(b)) for a, b in runs):
         for oid in (int(x) for x in args.ids.split(",")):
-            res = run(oid, n, args.total, args.every, rays_out=out or None, lr_scale=args.lr_scale)
+            res = run(
+                oid,
+                n,
+                args.total,
+                args.every,
+                rays_out=out or None,
+                lr_scale=args.lr_scale,
+                counts=counts,
+            )
             results.append(res)
             print(
                 f"\nobject {oid} ({res['shape']}), {n} rays: {res['frames_in_view']} frames "
