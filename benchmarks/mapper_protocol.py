@@ -6,7 +6,8 @@ profile, ``workflows/paper-map.yaml``).
 The scene of ``tests/online/test_mapper.py`` with a harder occlusion: pymeshlab's bunny and cow
 0.18 m apart (0.24 in the test), a camera circling them at 30° elevation (so each hides part of the other in some
 frames), 160×120, keyframes every 6 frames, 3 steps × 2048 rays per frame; accuracy /
-completion (cm) and CR@1cm of each object's mesh (4 mm voxels, 5000 points) against its mesh.
+completion (cm) and CR@1cm of each object's mesh (4 mm voxels, 5000 points) against its mesh;
+the paper's constant learning rates (``lr_decay`` off), as its profile.
 
     python benchmarks/mapper_protocol.py [--frames 36] [--seeds 0,1] [--variants 0,1,2,3]
 
@@ -41,13 +42,21 @@ def run(frames, variant: dict, seed: int, max_keyframes: int) -> dict:
 
     from online.mapper import MapperConfig, ObjectMapper
     from online.model.config import FitConfig
+    from online.model.optim import LrDecay
     from pipeline.evaluation.metrics import mesh_metrics
 
     torch.manual_seed(seed)
     fit_kw = {k: v for k, v in variant.items() if k == "free_space"}
     map_kw = {k: v for k, v in variant.items() if k != "free_space"}
     fit = FitConfig(rays=2048, holdout_views=0, backend="cpu", **fit_kw)
-    cfg = MapperConfig(keyframe_every=6, max_keyframes=max_keyframes, fit=fit, seed=seed, **map_kw)
+    cfg = MapperConfig(
+        keyframe_every=6,
+        max_keyframes=max_keyframes,
+        fit=fit,
+        seed=seed,
+        lr_decay=LrDecay(),  # the rules compared at the paper's constant learning rates
+        **map_kw,
+    )
     mapper = ObjectMapper(cfg)
     t0 = time.perf_counter()
     for f in frames[1]:

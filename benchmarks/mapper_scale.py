@@ -27,13 +27,13 @@ objects stepped and in view per frame, and the scene's mean accuracy / completio
 **whole** protocol and the **seen** one (culled to what the frames saw, τ = 2 cm).
 
     python benchmarks/mapper_scale.py [--objects 44] [--frames 600] [--width 192] [--rays 256]
-        [--pause-steps 0,100,300] [--mapper-seed 0] [--parallel] [--reuse]
+        [--pause-steps 0,100,300] [--lr-decay a,b,T,H] [--mapper-seed 0] [--parallel] [--reuse]
 
 ``--reuse`` takes a run from its part file (``mapper_scale.<run>.json``) only when every
 setting of the run (objects, frames, width, rays, steps, keyframe interval, shapes, device,
-threads, seeds, budget) is the one asked for, and says which it reused.
+threads, seeds, learning-rate decay, budget) is the one asked for, and says which it reused.
 
-Prints a table, writes ``benchmarks/results/mapper_scale.json``, a plot of per-frame time
+Prints a table, writes ``benchmarks/results/mapper_scale_decay.json`` (``--out``), a plot of per-frame time
 against frame index (``mapper_scale.png``) and one of each pausing run's speed-up against its
 whole-object accuracy / completion change (``mapper_scale_tradeoff.png``, the corner ≥ 4×, ≤ 0.05 cm
 shaded; :mod:`benchmarks.mapper_scale_plots`). ``--mapper-seed`` runs the same scene and walk
@@ -57,7 +57,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.mapper_scale_plots import plot, plot_tradeoff  # noqa: E402
+from benchmarks.mapper_scale_plots import plot, plot_tradeoff, print_table, summarise  # noqa: E402
 
 SHAPES = [
     "bunny.obj",
@@ -190,7 +190,11 @@ def run(spec: dict) -> dict:
 
         fit = FitConfig(rays=spec["rays"], holdout_views=0, device=spec["device"])
         pause = spec["method"].startswith("pause")
+        from online.model.optim import LrDecay
+
         extra = {k: spec[k] for k in ("pause_steps", "pause_min_steps") if k in spec}
+        a, b, n, h = spec.get("lr_decay", (1.0, 1.0, 0, 0))
+        extra["lr_decay"] = LrDecay(float(a), float(b), int(n), int(h))
         mapper = ObjectMapper(
             MapperConfig(
                 steps_per_frame=spec["steps"],
@@ -267,11 +271,20 @@ def _score(out: dict, mapper, meshes, render, poses) -> None:
         }
 
 
+THREAD_VARS = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""Thread pools held to ``--threads`` in a run's process besides torch's: an idle OpenMP or
+BLAS worker spins for a while after its parallel region (Open3D's ray casting of the frame,
+numpy), and where a core is free those CPU seconds count in the next ``add_frame``'s."""
+
+
 def _spawn(spec: dict):
-    """Start one run in a fresh process; returns (Popen, load average at its start)."""
+    """Start one run in a fresh process (its thread pools held to ``spec["threads"]``);
+    returns (Popen, load average at its start)."""
     cmd = [sys.executable, __file__, "--one", json.dumps(spec)]
+    env = {**os.environ, **{v: str(spec["threads"]) for v in THREAD_VARS}}
     load = os.getloadavg()[0]
-    return subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True), load
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+    return proc, load
 
 
 def _collect(spec: dict, proc, load: float, part: Path) -> dict:
@@ -290,35 +303,8 @@ def _collect(spec: dict, proc, load: float, part: Path) -> dict:
     return out
 
 
-def summarise(p: dict, n: dict) -> dict:
-    """Speed-up of a pausing run ``p`` and its quality against the run without pausing ``n``
-    (the target: total time ≥ 4×, whole-object accuracy and completion within 5 % or
-    0.05 cm: ``meets_target``)."""
-    s = {
-        "speedup_total": n["map_s"] / p["map_s"],
-        "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
-        "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
-        "mean_stepped": float(np.mean(p["stepped"])),
-        "mean_stepped_no_pause": float(np.mean(n["stepped"])),
-        "mean_in_view": float(np.mean(p["in_view"])),
-    }
-    ok = min(s["speedup_total"], s["speedup_total_cpu"]) >= 4
-    pm, nm = (r.get("whole", {}).get("mean", {}) for r in (p, n))
-    for m in ("accuracy_cm", "completion_cm"):
-        if m not in pm or m not in nm:  # nothing scored (no mesh, or a scoring error)
-            s[f"whole_{m}_within"], ok = None, False
-            continue
-        a, b = pm[m], nm[m]
-        s[f"whole_{m}_delta"] = a - b
-        within = a - b <= max(0.05 * b, 0.05)
-        s[f"whole_{m}_within"] = bool(within)
-        ok &= within
-    if len(p["frame_s"]) > 2:  # per-frame time against objects in view / stepped
-        f = np.asarray(p["frame_cpu_s"])
-        s["corr_cpu_time_in_view"] = float(np.corrcoef(f, p["in_view"])[0, 1])
-        s["corr_cpu_time_stepped"] = float(np.corrcoef(f, p["stepped"])[0, 1])
-    s["meets_target"] = bool(ok)
-    return s
+OLDER = {"mapper_seed": 0, "lr_decay": [1.0, 1.0, 0, 0]}
+"""Settings that part files written before they existed ran with."""
 
 
 def reusable(spec: dict, stored: dict) -> list[str]:
@@ -329,7 +315,7 @@ def reusable(spec: dict, stored: dict) -> list[str]:
     for k, v in spec.items():
         if k == "steps" and isinstance(stored.get(k), dict) and "object_steps" not in stored:
             continue
-        had = stored.get(k, 0 if k == "mapper_seed" else None)  # older parts: mapper seed 0
+        had = stored.get(k, OLDER.get(k))
         if had != v:
             bad.append(f"{k}: {had!r} != {v!r}")
     return bad
@@ -356,6 +342,12 @@ def main() -> None:
         "B/S also sets the minimum S of steps in all (MapperConfig.pause_min_steps), a run "
         "named pause-B-S",
     )
+    ap.add_argument(
+        "--lr-decay",
+        default=None,
+        help="a,b,T,H: the objects' learning rates times a up to an object's step H, "
+        "log-linear to b at step H + T (MapperConfig.lr_decay; default: the mapper's)",
+    )
     ap.add_argument("--device", default="cpu", help="torch device of the mapper")
     ap.add_argument("--threads", type=int, default=2, help="torch CPU threads")
     ap.add_argument("--seed", type=int, default=0, help="the scene's placements and sizes")
@@ -376,8 +368,9 @@ def main() -> None:
         "--out",
         type=Path,
         default=None,
-        help="result JSON (default benchmarks/results/mapper_scale.json, "
-        "mapper_scale_seed<N>.json for --mapper-seed N > 0); part files beside it",
+        help="result JSON (default benchmarks/results/mapper_scale[_decay][_seed<N>].json: "
+        "_decay with the mapper's default --lr-decay, none with constant rates, _lr<a-b-T-H> "
+        "with others; _seed<N> for --mapper-seed N > 0); part files beside it",
     )
     ap.add_argument(
         "--reuse",
@@ -387,11 +380,27 @@ def main() -> None:
     )
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
+    if args.lr_decay is None:
+        from online.mapper_config import MapperConfig
+
+        d = MapperConfig().lr_decay
+        args.lr_decay = [d.start, d.end, d.steps, d.hold]
+    else:
+        args.lr_decay = [float(x) for x in args.lr_decay.split(",")]
+        if len(args.lr_decay) != 4:
+            ap.error(f"--lr-decay: four numbers a,b,T,H, got {args.lr_decay}")
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
-    if args.out is None:  # another seed never overwrites seed 0's results and parts
-        stem = "mapper_scale" + (f"_seed{args.mapper_seed}" if args.mapper_seed else "")
+    if args.out is None:  # another seed or learning-rate decay never overwrites another's
+        from online.mapper_config import MapperConfig
+        from online.model.optim import LrDecay
+
+        d = LrDecay(*args.lr_decay[:2], *map(int, args.lr_decay[2:]))
+        lr = "" if d.constant else "_decay"
+        if not d.constant and d != MapperConfig().lr_decay:
+            lr = "_lr" + "-".join(f"{x:g}" for x in args.lr_decay)
+        stem = "mapper_scale" + lr + (f"_seed{args.mapper_seed}" if args.mapper_seed else "")
         args.out = ROOT / "benchmarks" / "results" / f"{stem}.json"
     spec = {
         k: v
@@ -401,8 +410,9 @@ def main() -> None:
     args.out.parent.mkdir(parents=True, exist_ok=True)
     runs, todo = {}, []
     for m in args.methods.split(","):
-        if m != "pause":
-            todo.append({**spec, "method": m})
+        if m != "pause":  # no-pause, or tsdf (no learning rate)
+            drop = ("lr_decay",) if m == "tsdf" else ()
+            todo.append({**{k: v for k, v in spec.items() if k not in drop}, "method": m})
             continue
         for entry in args.pause_steps.split(","):
             b, _, m = entry.partition("/")
@@ -466,38 +476,6 @@ def main() -> None:
     if doc.get("summary") and plot_tradeoff(doc["summary"], tradeoff):
         wrote.append(tradeoff)
     print("wrote " + ", ".join(str(w) for w in wrote))
-
-
-def print_table(doc: dict) -> None:
-    runs = doc["runs"]
-    r0 = next(iter(runs.values()))
-    print(
-        f"\nmapper at scale: {r0['objects']} objects, {r0['frames']} frames of "
-        f"{r0['width']}×{r0['width'] * 3 // 4}, {r0['rays']} rays × {r0['steps']} steps, "
-        f"{r0['device']}"
-    )
-    print(
-        f"{'run':<10}{'CPU s':>8}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
-        f"{'whole acc':>10}{'comp':>7}{'CR@1':>7}{'seen acc':>9}{'comp':>7}{'CR@1':>7}"
-    )
-    for k, r in runs.items():
-        w, s = (r.get(k, {}).get("mean", {}) for k in ("whole", "seen"))
-        print(
-            f"{k:<10}{r['map_cpu_s']:>8.1f}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
-            f"{r['peak_rss_mb']:>9.0f}{np.mean(r['stepped']):>9.1f}"
-            f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
-            f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
-            f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}"
-        )
-    for k, s in doc.get("summary", {}).items():
-        print(
-            f"{k}: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
-            f"seconds), {s['speedup_median_frame']:.2f}× median frame; objects stepped per "
-            f"frame {s['mean_stepped']:.1f} vs {s['mean_stepped_no_pause']:.1f} (in view "
-            f"{s['mean_in_view']:.1f}); whole acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f}"
-            f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; ≥ 4× within "
-            f"0.05 cm / 5 %: {s['meets_target']}"
-        )
 
 
 if __name__ == "__main__":

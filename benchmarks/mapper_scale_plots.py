@@ -1,5 +1,6 @@
-"""Plots of ``benchmarks/mapper_scale.py``: per-frame time against frame index, and each
-pausing run's speed-up against its quality change (PIL; no plotting package needed)."""
+"""The report of ``benchmarks/mapper_scale.py``: each pausing run against the run without
+(:func:`summarise`, the target), the printed table, per-frame time against frame index and
+each pausing run's speed-up against its quality change (PIL; no plotting package needed)."""
 
 from __future__ import annotations
 
@@ -132,3 +133,67 @@ def plot_tradeoff(summary: dict, path: Path) -> bool:
     )
     img.save(path)
     return True
+
+
+def print_table(doc: dict) -> None:
+    """The runs of a result document ``doc`` side by side, then each pausing run's summary."""
+    runs = doc["runs"]
+    r0 = next(iter(runs.values()))
+    print(
+        f"\nmapper at scale: {r0['objects']} objects, {r0['frames']} frames of "
+        f"{r0['width']}×{r0['width'] * 3 // 4}, {r0['rays']} rays × {r0['steps']} steps, "
+        f"{r0['device']}"
+    )
+    print(
+        f"{'run':<10}{'CPU s':>8}{'total s':>9}{'median s':>10}{'p95 s':>8}{'peak MB':>9}{'stepped':>9}"
+        f"{'whole acc':>10}{'comp':>7}{'CR@1':>7}{'seen acc':>9}{'comp':>7}{'CR@1':>7}"
+    )
+    for k, r in runs.items():
+        w, s = (r.get(k, {}).get("mean", {}) for k in ("whole", "seen"))
+        print(
+            f"{k:<10}{r['map_cpu_s']:>8.1f}{r['map_s']:>9.1f}{r['frame_median_s']:>10.3f}{r['frame_p95_s']:>8.3f}"
+            f"{r['peak_rss_mb']:>9.0f}{np.mean(r['stepped']):>9.1f}"
+            f"{w.get('accuracy_cm', np.nan):>10.3f}{w.get('completion_cm', np.nan):>7.3f}"
+            f"{w.get('cr_1cm', np.nan):>7.1f}{s.get('accuracy_cm', np.nan):>9.3f}"
+            f"{s.get('completion_cm', np.nan):>7.3f}{s.get('cr_1cm', np.nan):>7.1f}"
+        )
+    for k, s in doc.get("summary", {}).items():
+        print(
+            f"{k}: {s['speedup_total']:.2f}× total ({s['speedup_total_cpu']:.2f}× in CPU "
+            f"seconds), {s['speedup_median_frame']:.2f}× median frame; objects stepped per "
+            f"frame {s['mean_stepped']:.1f} vs {s['mean_stepped_no_pause']:.1f} (in view "
+            f"{s['mean_in_view']:.1f}); whole acc Δ {s.get('whole_accuracy_cm_delta', np.nan):+.3f}"
+            f" cm, comp Δ {s.get('whole_completion_cm_delta', np.nan):+.3f} cm; ≥ 4× within "
+            f"0.05 cm / 5 %: {s['meets_target']}"
+        )
+
+
+def summarise(p: dict, n: dict) -> dict:
+    """Speed-up of a pausing run ``p`` and its quality against the run without pausing ``n``
+    (the target: total time ≥ 4×, whole-object accuracy and completion within 5 % or
+    0.05 cm: ``meets_target``)."""
+    s = {
+        "speedup_total": n["map_s"] / p["map_s"],
+        "speedup_total_cpu": n["map_cpu_s"] / p["map_cpu_s"],
+        "speedup_median_frame": n["frame_median_s"] / p["frame_median_s"],
+        "mean_stepped": float(np.mean(p["stepped"])),
+        "mean_stepped_no_pause": float(np.mean(n["stepped"])),
+        "mean_in_view": float(np.mean(p["in_view"])),
+    }
+    ok = min(s["speedup_total"], s["speedup_total_cpu"]) >= 4
+    pm, nm = (r.get("whole", {}).get("mean", {}) for r in (p, n))
+    for m in ("accuracy_cm", "completion_cm"):
+        if m not in pm or m not in nm:  # nothing scored (no mesh, or a scoring error)
+            s[f"whole_{m}_within"], ok = None, False
+            continue
+        a, b = pm[m], nm[m]
+        s[f"whole_{m}_delta"] = a - b
+        within = a - b <= max(0.05 * b, 0.05)
+        s[f"whole_{m}_within"] = bool(within)
+        ok &= within
+    if len(p["frame_s"]) > 2:  # per-frame time against objects in view / stepped
+        f = np.asarray(p["frame_cpu_s"])
+        s["corr_cpu_time_in_view"] = float(np.corrcoef(f, p["in_view"])[0, 1])
+        s["corr_cpu_time_stepped"] = float(np.corrcoef(f, p["stepped"])[0, 1])
+    s["meets_target"] = bool(ok)
+    return s

@@ -19,12 +19,15 @@ rest of the walk. This measures what those steps are worth, one object at a time
 * ``--rays-out``: fewer (or more) rays per step once it has left view — are cheaper steps
   worth as much per CPU second? (CPU seconds of ``add_frame`` in view and after, recorded.)
 * ``--lr-scale``: both learning rates scaled — do fewer steps reach the same shape?
+* ``--lr-decay a,b,T[,H]``: the mapper's ``lr_decay`` (:class:`online.model.optim.LrDecay`:
+  the learning rates times a up to step H, log-linear to b at step H + T) — high early, low
+  late?
 
 Prints a table per object, writes ``benchmarks/results/pause_convergence.json`` and a plot of
 whole accuracy against steps (``pause_convergence.png``).
 
     python benchmarks/pause_convergence.py [--ids 3,14,23,28,31,37,40] [--rays 256,1024]
-        [--rays-out 0,64] [--lr-scale 1] [--total 2000] [--every 100] [--out PATH]
+        [--rays-out 0,64] [--lr-scale 1] [--lr-decay 1,1,0,0] [--total 2000] [--every 100] [--out PATH]
 """
 
 from __future__ import annotations
@@ -88,17 +91,20 @@ def run(
     rays_out: int | None = None,
     lr_scale: float = 1.0,
     counts: np.ndarray | None = None,
+    lr_decay: tuple[float, ...] = (1.0, 1.0, 0, 0),
 ) -> dict:
     """One object at ``n_rays`` rays a step (``rays_out`` once it has left view, if given;
     module docstring). Returns its id, shape, settings, frames and steps of its first visit,
     CPU seconds (``map_cpu_s``: of ``add_frame`` in view and after; ``cpu_s``: all of it,
     rendering and scoring too) and its rows (one per ``every`` steps). ``counts``: the walk's
-    :func:`pixel_counts` (rendered here when not given)."""
+    :func:`pixel_counts` (rendered here when not given); ``lr_decay``: (a, b, T, H) of
+    :class:`online.model.optim.LrDecay`."""
     import torch
 
     from benchmarks import mapper_scale as ms
     from online.mapper import MapperConfig, ObjectMapper
     from online.model.config import FitConfig
+    from online.model.optim import LrDecay
     from pipeline.evaluation.objects import evaluate_objects
 
     torch.set_num_threads(1)
@@ -110,7 +116,14 @@ def run(
     fit = FitConfig(rays=n_rays, holdout_views=0, **lrs)
     others = tuple(i for i in range(objects + 1) if i != oid)
     mapper = ObjectMapper(
-        MapperConfig(steps_per_frame=2, fit=fit, keyframe_every=10, pause=False, ignore_ids=others)
+        MapperConfig(
+            steps_per_frame=2,
+            fit=fit,
+            keyframe_every=10,
+            pause=False,
+            ignore_ids=others,
+            lr_decay=LrDecay(*map(float, lr_decay[:2]), *map(int, lr_decay[2:])),
+        )
     )
     px = (pixel_counts(objects, len(poses)) if counts is None else counts)[:, oid]
     seen = np.flatnonzero(px >= mapper.cfg.min_pixels).tolist()  # observed, as the mapper counts
@@ -165,6 +178,7 @@ def run(
         "rays": n_rays,
         "rays_out": rays_out or n_rays,
         "lr_scale": lr_scale,
+        "lr_decay": list(lr_decay),
         "shape": ms.SHAPES[(oid - 1) % len(ms.SHAPES)],
         "frames_in_view": len(seen),
         "steps_in_view": in_view,
@@ -198,12 +212,20 @@ def plot(results: list[dict], path: Path) -> None:
     from benchmarks.mapper_scale_plots import PALETTE as palette
 
     ids = sorted({res["id"] for res in results})
-    setting = lambda r: (r["rays"], r.get("rays_out", r["rays"]), r.get("lr_scale", 1.0))  # noqa: E731
+    setting = lambda r: (  # noqa: E731
+        r["rays"],
+        r.get("rays_out", r["rays"]),
+        r.get("lr_scale", 1.0),
+        tuple(r.get("lr_decay", (1, 1, 0, 0))),
+    )
     settings = list(dict.fromkeys(setting(r) for r in results))
 
     def name(k) -> str:
         out = f"{k[0]} rays" + (f", {k[1]} out of view" if k[1] != k[0] else "")
-        return out + (f", learning rates x{k[2]:g}" if k[2] != 1 else "")
+        out += f", learning rates x{k[2]:g}" if k[2] != 1 else ""
+        a, b, n, h = (*k[3], 0)[:4]
+        lr = f", lr x{a:g} to step {h:g}, -> x{b:g} at {h + n:g}"
+        return out + (lr if (a, b) != (1, 1) else "")
 
     legend = []
     for res in results:
@@ -214,9 +236,13 @@ def plot(results: list[dict], path: Path) -> None:
         if len(pts) > 1:
             if setting(res) == settings[0]:
                 d.line(pts, fill=c, width=2)
-            else:  # dashed: the other settings
-                for a, b in zip(pts[::2], pts[1::2]):
-                    d.line([a, b], fill=c, width=2)
+            else:  # dashed (8 px on, 6 off): the other settings
+                for (xa, ya), (xb, yb) in zip(pts, pts[1:]):
+                    n = max(1, int(np.hypot(xb - xa, yb - ya) // 14))
+                    for k in range(n):
+                        t0, t1 = k / n, min(1.0, (k + 8 / 14) / n)
+                        a = (xa + (xb - xa) * t0, ya + (yb - ya) * t0)
+                        d.line([a, (xa + (xb - xa) * t1, ya + (yb - ya) * t1)], fill=c, width=2)
         view = [r for r in res["rows"] if r["phase"] == "in view"]
         if view and view[-1]["accuracy_cm"] is not None:
             x, y = xy(view[-1]["steps"], view[-1]["accuracy_cm"])
@@ -249,12 +275,21 @@ def main() -> None:
         default=1.0,
         help="both learning rates times this (1: the paper's 5e-3 grids, 3.5e-4 MLPs)",
     )
+    ap.add_argument(
+        "--lr-decay",
+        default="1,1,0,0",
+        help="a,b,T,H: learning rates times a up to an object's step H, log-linear to b at "
+        "step H + T (MapperConfig.lr_decay; 1,1,0,0: constant; H may be left out)",
+    )
     ap.add_argument("--total", type=int, default=2000, help="steps in all per object")
     ap.add_argument("--every", type=int, default=100, help="steps between measurements")
     ap.add_argument(
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "pause_convergence.json"
     )
     args = ap.parse_args()
+    decay = tuple(float(x) for x in args.lr_decay.split(","))
+    if len(decay) not in (3, 4):
+        ap.error(f"--lr-decay: numbers a,b,T[,H], got {args.lr_decay!r}")
     results, counts = [], pixel_counts()
     runs = [(n, o) for n in args.rays.split(",") for o in args.rays_out.split(",")]
     for n, out in ((int(a), int(b)) for a, b in runs):
@@ -267,6 +302,7 @@ def main() -> None:
                 rays_out=out or None,
                 lr_scale=args.lr_scale,
                 counts=counts,
+                lr_decay=decay,
             )
             results.append(res)
             print(

@@ -7,7 +7,8 @@ objects from one side ("fronts"), B from the other ("backs"). Then:
 1. ``priorlib build SCENE``: a library from the scene's meshes;
 2. ``priorlib build SEQ_A``: a library from A's recorded frames (the sequence source);
 3. ``priorlib-map SEQ_B`` from scratch, with ``--oracle-priors`` from library 2 and from
-   library 1 (same instance ids, both in the scene's world frame);
+   library 1 (same instance ids, both in the scene's world frame), at the paper's constant
+   learning rates (``--config`` with ``lr_decay`` off: ``MAP_CONFIG``);
 4. ``priorlib evaluate --protocol whole seen`` each, ``priorlib compare`` them.
 
 Small frames and few steps so that it runs in minutes on 2 CPU cores; the paper's order to
@@ -41,6 +42,8 @@ embed: {clip_model: ViT-B-32, download: false, optional: true}
 fit: {steps: 300, rays: 2048, preview_mesh: false}
 frames: {max_views: 24}
 """
+MAP_CONFIG = "lr_decay: {start: 1.0, end: 1.0, steps: 0, hold: 0}\n"
+"""Mapper settings of the three maps: the paper's constant learning rates (as its Table 2)."""
 
 
 def write_mesh_scene(out: Path, names=MESHES, size: float = 0.35, spacing: float = 0.5) -> dict:
@@ -162,6 +165,7 @@ def _experiment(args, w: Path, runs: dict, map_main, cli) -> tuple[dict, dict]:
     shutil.rmtree(w, ignore_errors=True)
     w.mkdir(parents=True)
     (w / "workflow.yaml").write_text(WORKFLOW)
+    (w / "map.yaml").write_text(MAP_CONFIG)
     t = {}
     objects = write_mesh_scene(w / "scene")
     seq = ["--frames", str(args.frames), "--width", str(args.width), "--elevation", "25"]
@@ -199,6 +203,8 @@ def _experiment(args, w: Path, runs: dict, map_main, cli) -> tuple[dict, dict]:
         "4",
         "--voxel",
         "0.005",
+        "--config",
+        str(w / "map.yaml"),
         "--quiet",
     ]
     for name, extra in runs.items():
@@ -229,6 +235,7 @@ def _write_result(args, w: Path, runs: dict, t: dict, objects: dict) -> None:
             "width": args.width,
             "rays": args.rays,
             "workflow": WORKFLOW.strip(),
+            "map_config": MAP_CONFIG.strip(),
             "objects": objects,
             "arc_a_deg": [200, 340],
             "arc_b_deg": [20, 160],

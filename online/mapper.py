@@ -19,7 +19,9 @@ K, ``T_world_cam`` — and:
    forward / backward, :class:`StackedAdamW` with per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
    its current observation, its newest keyframe (vMAP's two newest) and random older keyframes
    (``keyframes_per_step``, 6 views in all).
-   Sampling, losses and learning rates are the library fit's (:mod:`online.model.fitting`).
+   Sampling, losses and learning rates are the library fit's (:mod:`online.model.fitting`),
+   the rates of an object from scratch times ``lr_decay``'s f(s) of its own step count s
+   (:class:`~online.model.optim.LrDecay`: high while it is young, lower once it has settled).
 4. **pausing** (``pause``; the paper's future work: "optimization can be paused after
    converging on the currently stored keyframes"): an object not observed in a frame that
    has taken ``pause_steps`` (B) steps on its current keyframe set (and ``pause_min_steps``
@@ -75,7 +77,7 @@ from online.mapper_config import MapperConfig
 from online.model.background_mlp import BackgroundMLP
 from online.model.field import ObjectModel, box_from_points
 from online.model.keyframes import check_rigid, synthesize_keyframes
-from online.model.optim import ObjectOptState, StackedAdamW
+from online.model.optim import LrDecay, ObjectOptState, StackedAdamW
 from online.model.sampling import RayPool
 from online.pausing import PauseState
 from online.register import check_prior
@@ -466,18 +468,36 @@ class ObjectMapper:
         if not tracks or self.cfg.steps_per_frame == 0:
             return {}
         fc = self.cfg.fit
+        decay = LrDecay() if tracks[0].id == BACKGROUND else self.cfg.lr_decay  # objects only
+        decayed = [not t.synthetic for t in tracks]  # a prior is past training from scratch
         solo = len(tracks) == 1 and tracks[0].model.K == 1
         if solo:  # its own model, its optimiser kept on the track: nothing to stack or split
             t = tracks[0]
             if t.solo is None or t.solo.model is not t.model:
-                t.solo = StackedAdamW(t.model, [t.opt], fc.lr_grid, fc.lr_mlp, fc.weight_decay)
+                t.solo = StackedAdamW(
+                    t.model,
+                    [t.opt],
+                    fc.lr_grid,
+                    fc.lr_mlp,
+                    fc.weight_decay,
+                    decay=decay,
+                    decayed=decayed,
+                )
             model, opt = t.model, t.solo
         else:
             states = [t.optimiser_state() for t in tracks]
             for t in tracks:
                 t.solo = None
             model = ObjectModel.stack([t.model for t in tracks])
-            opt = StackedAdamW(model, states, fc.lr_grid, fc.lr_mlp, fc.weight_decay)
+            opt = StackedAdamW(
+                model,
+                states,
+                fc.lr_grid,
+                fc.lr_mlp,
+                fc.weight_decay,
+                decay=decay,
+                decayed=decayed,
+            )
         n_prior = sum(1 for t in tracks if t.synthetic)
         chunks = [c for c in (slice(0, n_prior), slice(n_prior, len(tracks))) if c.stop > c.start]
         plans = [self._plan(tracks[c], current) for c in chunks]

@@ -8,6 +8,7 @@ from typing import Literal
 
 from online.model.background_mlp import VmapBackgroundConfig
 from online.model.config import FitConfig, ModelConfig
+from online.model.optim import LrDecay
 
 
 @dataclass
@@ -76,26 +77,37 @@ class MapperConfig:
     pause: bool = True
     """Pause objects not observed in the current frame once they have had ``pause_steps``
     steps on their current keyframe set and ``pause_min_steps`` in all
-    (:mod:`online.pausing`); they resume when observed again. On: at B = 100, S = 400
-    ``benchmarks/mapper_scale.py`` measured the whole objects' accuracy and completion within
-    0.05 cm of a run without pausing on a 600- and a 2000-frame walk past 44 objects, at
-    1.7× and 3.6× fewer CPU seconds. The paper steps every object every frame (its profiles
-    set it off)."""
-    pause_steps: int = 100
+    (:mod:`online.pausing`); they resume when observed again. On: at B = 0, S = 400 with the
+    default ``lr_decay``, ``benchmarks/mapper_scale.py`` measured the whole objects' accuracy
+    and completion within 0.05 cm of a run without pausing on a 2000-frame walk past 44
+    objects at 4.4× and 4.2× fewer CPU seconds (two mapper seeds; docs/mapper.md). The paper
+    steps every object every frame (its profiles set it off)."""
+    pause_steps: int = 0
     """B of the pause criterion: an unobserved object pauses once n ≥ B (and s ≥ S), n = steps
     taken since its keyframe set last changed (a keyframe, a box restart, a prior; steps in
-    view count). 0: as soon as it is not observed (once s ≥ S)."""
+    view count). 0 (default): as soon as it is not observed, once s ≥ S — with ``lr_decay``
+    an object has settled by then (B = 50 / 100 measured: no better, 3.9× / 3.5×)."""
     pause_min_steps: int = 400
     """S of the pause criterion: an unobserved object pauses only once it has taken at least
     S steps in all — one that leaves view soon after it was first seen keeps going until it
-    has (measured in an earlier run: B = 100 alone cost 0.10 / 0.16 cm on the 600-frame walk, whose objects
-    leave view after ~100 steps; with S = 400, 0.05 / 0.04 cm). 0: the budget alone."""
+    has (measured at constant learning rates: B = 100 alone cost 0.10 / 0.16 cm on the
+    600-frame walk, whose objects leave view after ~100 steps; with S = 400, 0.05 / 0.04 cm).
+    0: the budget alone."""
     pause_window: int = 15
     """N of the optional plateau test: mean loss L₁ of the last N unobserved steps against
     the mean L₀ of the N before."""
     pause_tol: float = 0.0
     """Also pause when L₀ − L₁ < ``pause_tol`` · L₀ (after at least 2 N unobserved steps);
     0 (default): the budget alone (the loss is too noisy at few rays, :mod:`online.pausing`)."""
+    lr_decay: LrDecay = field(default_factory=lambda: LrDecay(3.0, 0.5, 800, 400))
+    """The objects' learning rates (``fit.lr_grid``, ``fit.lr_mlp``) times f(s) of each
+    object's own optimiser step s (:class:`online.model.optim.LrDecay`: ``start`` up to step
+    ``hold``, then log-linear to ``end`` at step ``hold + steps``; s restarts with a new box).
+    Not the background's, nor that of an object started from a prior (already trained: the
+    paper's constant rates). Default: 3× up to step 400, 0.5× from step 1200 — an object
+    settles in fewer steps and then stops drifting, so pausing it loses less
+    (``benchmarks/pause_convergence.py``, ``benchmarks/mapper_scale.py``; docs/mapper.md). The
+    paper's rates are constant (its profiles: start 1, end 1)."""
     seed: int = 0
     """Seed of the models' initialisation and of the ray sampling."""
     fill_cavities: bool = True

@@ -46,6 +46,11 @@ def test_reuse_needs_every_setting_and_reads_old_parts_as_mapper_seed_0():
     assert reusable(spec, old) == []
     assert reusable({**spec, "mapper_seed": 1}, old) == ["mapper_seed: 0 != 1"]
     assert reusable({**spec, "frames": 2000}, old) == ["frames: 600 != 2000"]
+    # parts from before lr_decay ran at the constant rates: reused for those, not for a decay
+    assert reusable({**spec, "lr_decay": [1.0, 1.0, 0, 0]}, old) == []
+    assert reusable({**spec, "lr_decay": [3.0, 0.5, 800, 400]}, old) == [
+        "lr_decay: [1.0, 1.0, 0, 0] != [3.0, 0.5, 800, 400]"
+    ]
 
 
 def test_tradeoff_plot_shades_the_target(tmp_path):

@@ -26,6 +26,11 @@ background_mlp:             # vMAP's background parameters (its config_*_vMAP.js
   other_eps: 0.05           # object pixels: empty up to depth + 5 cm
 steps_per_frame: 3          # 3 optimisation steps per frame
 pause: false                # every object stepped every frame, as the paper (pausing is its future work)
+lr_decay:                   # the paper's constant learning rates (default: 3x up to step 400, 0.5x from 1200)
+  start: 1.0
+  end: 1.0
+  steps: 0
+  hold: 0
 keyframes_per_step: 6       # 9600 rays among 6 keyframes per step
 min_pixels: 100             # frames whose mask has >= 100 pixels
 fill_cavities: false        # "disable any mesh post-processing" (priorlib's default fills cavities)

@@ -10,6 +10,11 @@ every object as its own AdamW would. For a parameter row p of object k with grad
     m ← β₁ m + (1 − β₁) g,   v ← β₂ v + (1 − β₂) g²,   s_k ← s_k + 1
     p ← p − η / (1 − β₁^{s_k}) · m / (√v / √(1 − β₂^{s_k}) + ε)
 
+with, optionally, a learning rate that decays with the object's own step count
+(:class:`LrDecay`; the log-linear decay of nerfstudio's ``ExponentialDecayScheduler`` after a
+hold instead of its warm-up): η = η₀ · f(s_k), f(s) = a^{1 − t} · b^{t},
+t = clip((s − H) / T, 0, 1), taken at the step being made (s_k after the + 1).
+
 :class:`ObjectOptState` is one object's moments and step; :class:`StackedAdamW` steps a stacked
 :class:`~online.model.field.ObjectModel` built from such states and splits them back.
 """
@@ -21,10 +26,46 @@ from dataclasses import dataclass, field
 import numpy as np
 import torch
 
-__all__ = ["ObjectOptState", "StackedAdamW"]
+__all__ = ["LrDecay", "ObjectOptState", "StackedAdamW"]
 
 GRIDS = ("shape_grid", "app_grid")
 """Parameters at the grid learning rate; every other parameter is an MLP's."""
+
+
+@dataclass(frozen=True)
+class LrDecay:
+    """f(s) = a^{1 − t} · b^{t}, t = clip((s − H) / T, 0, 1): the learning rate's factor at an
+    object's step s — ``start`` (a) up to step ``hold`` (H), then log-linear to ``end`` (b) over
+    ``steps`` (T) steps, then ``end``. ``steps`` = 0: a up to H, b after. The default is the
+    constant learning rate.
+
+    Hand-worked: a = 2, b = 0.5, H = 100, T = 1000: f(0) = f(100) = 2,
+    f(600) = 2^{0.5} · 0.5^{0.5} = 1, f(350) = 2^{0.75} · 0.5^{0.25} = 2^{0.5} ≈ 1.414,
+    f(s ≥ 1100) = 0.5."""
+
+    start: float = 1.0
+    """a: the factor at step 0."""
+    end: float = 1.0
+    """b: the factor from step T on."""
+    steps: int = 0
+    """T: steps from a to b."""
+    hold: int = 0
+    """H: steps at a before the decay starts."""
+
+    def __post_init__(self):
+        if self.start <= 0 or self.end <= 0 or self.steps < 0 or self.hold < 0:
+            raise ValueError(f"LrDecay needs start, end > 0 and steps, hold ≥ 0: got {self}")
+
+    @property
+    def constant(self) -> bool:
+        return self.end == 1.0 and (self.start == 1.0 or (self.steps == 0 and self.hold == 0))
+
+    def factor(self, steps: torch.Tensor) -> torch.Tensor:
+        """f at each object's step count (any shape, float)."""
+        if self.steps == 0:
+            return torch.where(steps <= self.hold, self.start, self.end).to(steps.dtype)
+        t = ((steps - self.hold) / self.steps).clamp(0.0, 1.0)
+        return self.start ** (1.0 - t) * self.end**t
 
 
 @dataclass
@@ -43,6 +84,10 @@ class StackedAdamW:
         states: one :class:`ObjectOptState` per object (empty ones for new objects).
         lr_grid, lr_mlp, weight_decay, betas, eps: as ``torch.optim.AdamW`` (paper: 5e-3,
             3.5e-4, 0.1).
+        decay: the learning rates' factor by each object's step count (:class:`LrDecay`;
+            default: constant, torch's AdamW).
+        decayed: per object, whether ``decay`` applies to it (the others keep factor 1);
+            None: to all.
     """
 
     def __init__(
@@ -54,14 +99,24 @@ class StackedAdamW:
         weight_decay: float,
         betas=(0.9, 0.999),
         eps: float = 1e-8,
+        decay: LrDecay = LrDecay(),
+        decayed: list[bool] | None = None,
     ):
         if len(states) != model.K:
             raise ValueError(f"need one state per object: K = {model.K}, got {len(states)}")
         self.model, self.wd, self.betas, self.eps = model, weight_decay, betas, eps
+        self.decay = decay
+        if decayed is not None and len(decayed) != model.K:
+            raise ValueError(f"need one decayed flag per object: K = {model.K}, got {decayed}")
         self.params = [(n, p) for n, p in model.named_parameters() if p.requires_grad]
         self.lr = {n: (lr_grid if n in GRIDS else lr_mlp) for n, _ in self.params}
         dev = next(model.parameters()).device
         self.steps = torch.tensor([s.step for s in states], dtype=torch.float64, device=dev)
+        self.decayed = (
+            None
+            if decay.constant or decayed is None or all(decayed)
+            else torch.tensor(decayed, dtype=torch.bool, device=dev)
+        )
         self.m, self.v = {}, {}
         for n, p in self.params:
             rows_m, rows_v = [], []
@@ -83,12 +138,22 @@ class StackedAdamW:
         self.steps += 1
         bc1 = 1.0 - b1**self.steps  # (K,) float64
         bc2_sqrt = torch.sqrt(1.0 - b2**self.steps)
+        f = None if self.decay.constant else self.decay.factor(self.steps)  # (K,) float64
+        if f is not None and self.decayed is not None:
+            f = torch.where(self.decayed, f, torch.ones_like(f))
+        if f is not None and f.numel() == 1 and f.device.type == "cpu":
+            f = float(f)  # one object on the CPU (its solo step): a number, as the constant rate
         for n, p in self.params:
             if p.grad is None:
                 continue
             g, m, v, lr = p.grad, self.m[n], self.v[n], self.lr[n]
             shape = (-1,) + (1,) * (p.dim() - 1)
-            p.mul_(1.0 - lr * self.wd)
+            if isinstance(f, torch.Tensor):
+                lr = lr * f  # (K,)
+                p.mul_((1.0 - lr * self.wd).to(p.dtype).view(shape))
+            else:
+                lr = lr if f is None else lr * f
+                p.mul_(1.0 - lr * self.wd)
             m.lerp_(g, 1.0 - b1)
             v.mul_(b2).addcmul_(g, g, value=1.0 - b2)
             step_size = (lr / bc1).to(p.dtype).view(shape)

@@ -35,9 +35,17 @@ def test_bad_flags_exit_2_before_reading_anything(tmp_path, capsys, flags, messa
     assert not out.exists()
 
 
-def test_a_config_out_of_range_names_the_file(tmp_path, capsys):
+@pytest.mark.parametrize(
+    "text, message",
+    [
+        ("keyframe_every: -3\n", "keyframe_every"),
+        ("lr_decay: {start: 0.0}\n", "LrDecay needs start, end > 0"),
+        ("lr_decay: {begin: 2.0}\n", "lr_decay.begin"),
+    ],
+)
+def test_a_config_out_of_range_names_the_file(tmp_path, capsys, text, message):
     bad = tmp_path / "cfg.yaml"
-    bad.write_text("keyframe_every: -3\n")
+    bad.write_text(text)
     seq = tmp_path / "seq"
     import numpy as np
 
@@ -49,7 +57,7 @@ def test_a_config_out_of_range_names_the_file(tmp_path, capsys):
     )
     assert main([str(seq), "-o", str(tmp_path / "o"), "--config", str(bad), "--quiet"]) == 2
     err = capsys.readouterr().err
-    assert "cfg.yaml: bad mapper settings: keyframe_every" in err
+    assert "cfg.yaml: " in err and message in err, err  # exit 2, the file named
 
 
 def test_never_replaces_a_folder_that_is_not_a_map(tmp_path, capsys):

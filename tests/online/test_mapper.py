@@ -182,7 +182,10 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
     """Half a circle of frames sees one side of the bunny. Mapped from scratch, the back stays
     is missing; started from its registered library prior (ground-truth pose, as the paper's
     tables; the prior lives rotated in its own frame) with synthesized keyframes in every step,
-    the mapped bunny is complete and accurate in the scene frame."""
+    the mapped bunny is complete and accurate in the scene frame. At the paper's constant
+    learning rates, as its comparison (the default ``lr_decay`` lets the scratch model guess
+    more of the back: comp 0.34 cm, CR@1cm 96 % measured, accuracy 0.55 cm)."""
+    from online.model.optim import LrDecay
     from pipeline.evaluation.metrics import mesh_metrics
 
     torch.set_num_threads(2)
@@ -192,7 +195,9 @@ def test_a_prior_completes_the_unseen_side(scene, bunny_prior):
     out = {}
     for name in ("scratch", "prior"):
         cfg = MapperConfig(
-            keyframe_every=6, fit=FitConfig(rays=2048, holdout_views=0, backend="cpu")
+            keyframe_every=6,
+            fit=FitConfig(rays=2048, holdout_views=0, backend="cpu"),
+            lr_decay=LrDecay(),
         )
         mapper = ObjectMapper(cfg)
         if name == "prior":
@@ -506,10 +511,14 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     box grows. With
     the transfer (default) the new model starts where the old one was — right after the update
     its surface lies on the old one (measured: 0.12 / 0.13 cm); from scratch
-    (``transfer_steps=0``) there is no surface at all."""
+    (``transfer_steps=0``) there is no surface at all. At the paper's constant rates: with the
+    default ``lr_decay`` the old model (128 steps at 3×) guesses more surface on the sides no
+    frame saw, which 100 distillation steps do not carry over as closely (measured: accuracy
+    1.65 cm, completion 0.18 cm)."""
     import copy
     from dataclasses import replace
 
+    from online.model.optim import LrDecay
     from pipeline.evaluation.metrics import mesh_metrics
 
     torch.set_num_threads(2)
@@ -519,7 +528,9 @@ def test_a_grown_box_keeps_what_the_model_learned(scene):
     part = _left_third(inst)
     fit = FitConfig(rays=2048, holdout_views=0, backend="cpu")
     mapper = ObjectMapper(
-        MapperConfig(steps_per_frame=16, box_growth=1.0, fit=fit, ignore_ids=(0, 2))
+        MapperConfig(
+            steps_per_frame=16, box_growth=1.0, fit=fit, ignore_ids=(0, 2), lr_decay=LrDecay()
+        )
     )
     for _ in range(8):
         mapper.add_frame(Frame(color, depth, part, K, T))
@@ -690,3 +701,32 @@ def test_an_object_out_of_view_pauses_and_resumes_when_seen_again(
         ObjectMapper(MapperConfig(pause_window=0))
     with pytest.raises(ValueError, match="pause_steps"):
         ObjectMapper(MapperConfig(pause_steps=-1))
+
+
+def test_lr_decay_scales_objects_from_scratch_not_those_from_a_prior(scene, bunny_prior):
+    """``lr_decay`` (here f = 3 at every step) maps object 2, from scratch, as the learning
+    rates × 3 do, and leaves object 1, started from a prior, as the constant rates map it."""
+    from online.model.optim import LrDecay
+
+    _, frames = scene
+    prior, T = bunny_prior
+    fit = FitConfig(rays=256, holdout_views=0, backend="cpu")
+    fit3 = replace(fit, lr_grid=3 * fit.lr_grid, lr_mlp=3 * fit.lr_mlp)
+    kw = dict(keyframe_every=4)
+    runs = {}
+    for name, cfg in (
+        ("decay", MapperConfig(**kw, fit=fit, lr_decay=LrDecay(3.0, 3.0))),
+        ("x3", MapperConfig(**kw, fit=fit3, lr_decay=LrDecay())),
+        ("paper", MapperConfig(**kw, fit=fit, lr_decay=LrDecay())),
+    ):
+        m = ObjectMapper(cfg)
+        m.add_prior(1, prior.model, prior.K, prior.T_world_cam, prior.hw, T)
+        for f in frames[:4]:
+            m.add_frame(f)
+        runs[name] = {k: m.tracks[k].model.state_dict() for k in (1, 2)}
+
+    def same(a, b):
+        return all(torch.allclose(a[k], b[k], rtol=1e-4, atol=1e-6) for k in a)
+
+    assert same(runs["decay"][2], runs["x3"][2]) and not same(runs["decay"][2], runs["paper"][2])
+    assert same(runs["decay"][1], runs["paper"][1]) and not same(runs["decay"][1], runs["x3"][1])

@@ -188,6 +188,7 @@ def test_the_paper_map_profile_holds_the_papers_values():
     )
     assert (c.min_pixels, c.background_keyframe_every, c.model.box_margin) == (100, 50, 0.1)
     assert c.fill_cavities is False  # no mesh post-processing
+    assert c.pause is False and c.lr_decay.constant  # every object every frame, constant rates
     f = c.fit
     assert (f.rays, f.n_surface, f.n_near) == (9600, 13, 1)
     assert 3 * f.sigma == pytest.approx(0.05)

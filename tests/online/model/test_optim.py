@@ -3,11 +3,12 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from online.model.config import ModelConfig
 from online.model.field import ObjectModel
-from online.model.optim import ObjectOptState, StackedAdamW
+from online.model.optim import LrDecay, ObjectOptState, StackedAdamW
 
 LR = dict(lr_grid=5e-3, lr_mlp=3.5e-4, weight_decay=0.1)
 
@@ -76,3 +77,55 @@ def test_objects_joining_later_step_as_if_alone():
         for (n, p), (_, q) in zip(ref.named_parameters(), out.named_parameters()):
             torch.testing.assert_close(q, p, rtol=1e-6, atol=1e-7, msg=n)
     assert [s.step for s in opt.states()] == [7, 3]
+
+
+def test_lr_decay_hand_worked():
+    """a = 2, b = 0.5, H = 100, T = 1000: f = 2 up to 100, 2^{0.75} 0.5^{0.25} = √2 at 350,
+    2^{0.5} 0.5^{0.5} = 1 at 600, 0.5 from 1100 on; T = 0: a up to H, b after."""
+    s = torch.tensor([0.0, 100, 350, 600, 1100, 5000], dtype=torch.float64)
+    f = LrDecay(2.0, 0.5, 1000, 100).factor(s)
+    torch.testing.assert_close(f, torch.tensor([2, 2, 2**0.5, 1, 0.5, 0.5], dtype=torch.float64))
+    step = LrDecay(3.0, 0.5, 0, 10).factor(torch.tensor([10.0, 11.0], dtype=torch.float64))
+    assert step.tolist() == [3.0, 0.5]
+    assert LrDecay().constant and LrDecay(2.0, 1.0, 0, 0).constant
+    assert not LrDecay(2.0, 1.0, 0, 5).constant and not LrDecay(1.0, 0.5, 10).constant
+    for bad in ((0.0, 1.0, 1), (1.0, -1.0, 1), (1.0, 1.0, -1), (1.0, 1.0, 1, -2)):
+        with pytest.raises(ValueError, match="LrDecay"):
+            LrDecay(*bad)
+
+
+def test_decay_matches_torch_adamw_with_its_rate_set_per_step():
+    """Two stacked objects, A 3 steps older than B, decay (3, 0.5, T = 4, H = 2): each ends as
+    torch's AdamW whose learning rates are set to η₀ f(s) before its step s (1-based, its own
+    count); a third object with ``decayed`` False ends as the constant-rate AdamW."""
+    decay = LrDecay(3.0, 0.5, 4, 2)
+    A, B, C = _model(1), _model(2), _model(3)
+    refs = [_model(1), _model(2), _model(3)]
+    opts = [torch.optim.AdamW(r.param_groups(**LR)) for r in refs]
+    base = [[g["lr"] for g in o.param_groups] for o in opts]
+    solo = StackedAdamW(A, [ObjectOptState()], **LR, decay=decay)
+    for s in range(3):
+        _grads(A, s, 1)
+        solo.step()
+    stack = ObjectModel.stack([A, B, C])
+    states = solo.states() + [ObjectOptState(), ObjectOptState()]
+    opt = StackedAdamW(stack, states, **LR, decay=decay, decayed=[True, True, False])
+    for s in range(7):
+        gs = [_model(k) for k in (1, 2, 3)]
+        _grads(gs[0], 3 + s, 1)
+        _grads(gs[1], s, 2)
+        _grads(gs[2], s, 3)
+        for p, *q in zip(stack.parameters(), *(g.parameters() for g in gs)):
+            p.grad = torch.cat([x.grad for x in q])
+        opt.step()
+    for k, (ref, o, lr0) in enumerate(zip(refs, opts, base)):
+        n = 10 if k == 0 else 7
+        for s in range(n):
+            f = 1.0 if k == 2 else float(decay.factor(torch.tensor(s + 1.0)))
+            for g, lr in zip(o.param_groups, lr0):
+                g["lr"] = lr * f
+            _grads(ref, s, k + 1)
+            o.step()
+    for ref, out in zip(refs, stack.split()):
+        for (n, p), (_, q) in zip(ref.named_parameters(), out.named_parameters()):
+            torch.testing.assert_close(q, p, rtol=1e-6, atol=1e-7, msg=n)
