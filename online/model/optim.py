@@ -46,7 +46,7 @@ class LrDecay:
     start: float = 1.0
     """a: the factor at step 0."""
     end: float = 1.0
-    """b: the factor from step T on."""
+    """b: the factor from step H + T on."""
     steps: int = 0
     """T: steps from a to b."""
     hold: int = 0
@@ -58,6 +58,7 @@ class LrDecay:
 
     @property
     def constant(self) -> bool:
+        """f = 1 at every step (torch's AdamW)."""
         return self.end == 1.0 and (self.start == 1.0 or (self.steps == 0 and self.hold == 0))
 
     def factor(self, steps: torch.Tensor) -> torch.Tensor:
