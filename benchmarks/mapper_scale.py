@@ -193,8 +193,9 @@ def run(spec: dict) -> dict:
         from online.model.optim import LrDecay
 
         extra = {k: spec[k] for k in ("pause_steps", "pause_min_steps") if k in spec}
-        a, b, n, h = spec.get("lr_decay", (1.0, 1.0, 0, 0))
-        extra["lr_decay"] = LrDecay(float(a), float(b), int(n), int(h))
+        if "lr_decay" in spec:  # else the mapper's default (benchmarks/gpu_check.py)
+            a, b, n, h = spec["lr_decay"]
+            extra["lr_decay"] = LrDecay(float(a), float(b), int(n), int(h))
         mapper = ObjectMapper(
             MapperConfig(
                 steps_per_frame=spec["steps"],
