@@ -194,8 +194,7 @@ def run(spec: dict) -> dict:
 
         extra = {k: spec[k] for k in ("pause_steps", "pause_min_steps") if k in spec}
         if "lr_decay" in spec:  # else the mapper's default (benchmarks/gpu_check.py)
-            a, b, n, h = spec["lr_decay"]
-            extra["lr_decay"] = LrDecay(float(a), float(b), int(n), int(h))
+            extra["lr_decay"] = LrDecay.of(spec["lr_decay"])
         mapper = ObjectMapper(
             MapperConfig(
                 steps_per_frame=spec["steps"],
@@ -381,25 +380,22 @@ def main() -> None:
     )
     ap.add_argument("--one", default=None, help=argparse.SUPPRESS)
     args = ap.parse_args()
-    if args.lr_decay is None:
-        from online.mapper_config import MapperConfig
+    from dataclasses import astuple
 
-        d = MapperConfig().lr_decay
-        args.lr_decay = [d.start, d.end, d.steps, d.hold]
-    else:
-        args.lr_decay = [float(x) for x in args.lr_decay.split(",")]
-        if len(args.lr_decay) != 4:
-            ap.error(f"--lr-decay: four numbers a,b,T,H, got {args.lr_decay}")
+    from online.mapper_config import MapperConfig
+    from online.model.optim import LrDecay
+
+    try:
+        decay = LrDecay.of(args.lr_decay.split(",")) if args.lr_decay else MapperConfig().lr_decay
+    except ValueError as exc:
+        ap.error(f"--lr-decay {args.lr_decay}: {exc}")
+    args.lr_decay = list(astuple(decay))
     if args.one:
         print(json.dumps(run(json.loads(args.one))))
         return
     if args.out is None:  # another seed or learning-rate decay never overwrites another's
-        from online.mapper_config import MapperConfig
-        from online.model.optim import LrDecay
-
-        d = LrDecay(*args.lr_decay[:2], *map(int, args.lr_decay[2:]))
-        lr = "" if d.constant else "_decay"
-        if not d.constant and d != MapperConfig().lr_decay:
+        lr = "" if decay.constant else "_decay"
+        if not decay.constant and decay != MapperConfig().lr_decay:
             lr = "_lr" + "-".join(f"{x:g}" for x in args.lr_decay)
         stem = "mapper_scale" + lr + (f"_seed{args.mapper_seed}" if args.mapper_seed else "")
         args.out = ROOT / "benchmarks" / "results" / f"{stem}.json"

@@ -122,7 +122,7 @@ def run(
             keyframe_every=10,
             pause=False,
             ignore_ids=others,
-            lr_decay=LrDecay(*map(float, lr_decay[:2]), *map(int, lr_decay[2:])),
+            lr_decay=LrDecay.of(lr_decay),
         )
     )
     px = (pixel_counts(objects, len(poses)) if counts is None else counts)[:, oid]
@@ -287,9 +287,13 @@ def main() -> None:
         "--out", type=Path, default=ROOT / "benchmarks" / "results" / "pause_convergence.json"
     )
     args = ap.parse_args()
+    from online.model.optim import LrDecay
+
     decay = tuple(float(x) for x in args.lr_decay.split(","))
-    if len(decay) not in (3, 4):
-        ap.error(f"--lr-decay: numbers a,b,T[,H], got {args.lr_decay!r}")
+    try:
+        LrDecay.of(decay)
+    except ValueError as exc:
+        ap.error(f"--lr-decay {args.lr_decay}: {exc}")
     results, counts = [], pixel_counts()
     runs = [(n, o) for n in args.rays.split(",") for o in args.rays_out.split(",")]
     for n, out in ((int(a), int(b)) for a, b in runs):

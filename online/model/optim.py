@@ -52,6 +52,14 @@ class LrDecay:
     hold: int = 0
     """H: steps at a before the decay starts."""
 
+    @classmethod
+    def of(cls, values) -> LrDecay:
+        """From (a, b, T) or (a, b, T, H) as written on a command line or in a JSON record."""
+        v = list(values)
+        if len(v) not in (3, 4):
+            raise ValueError(f"LrDecay needs a, b, T[, H]: got {v}")
+        return cls(float(v[0]), float(v[1]), *(int(x) for x in v[2:]))
+
     def __post_init__(self):
         if self.start <= 0 or self.end <= 0 or self.steps < 0 or self.hold < 0:
             raise ValueError(f"LrDecay needs start, end > 0 and steps, hold ≥ 0: got {self}")

@@ -129,3 +129,10 @@ def test_decay_matches_torch_adamw_with_its_rate_set_per_step():
     for ref, out in zip(refs, stack.split()):
         for (n, p), (_, q) in zip(ref.named_parameters(), out.named_parameters()):
             torch.testing.assert_close(q, p, rtol=1e-6, atol=1e-7, msg=n)
+
+
+def test_lr_decay_of_a_command_line_or_json_record():
+    assert LrDecay.of(["3", "0.5", "800", "400"]) == LrDecay(3.0, 0.5, 800, 400)
+    assert LrDecay.of([2.0, 1.0, 10.0]) == LrDecay(2.0, 1.0, 10, 0)
+    with pytest.raises(ValueError, match="a, b, T"):
+        LrDecay.of([1.0, 1.0])
