@@ -230,8 +230,10 @@ def check_prior(
 
     reg = reg or RegistrationConfig()
     depth, inst, Kc, Tc = frame.depth, frame.instances, frame.K, frame.T_world_cam
-    mask = (np.asarray(inst) == iid) & (np.asarray(depth) > 0)
-    obs = backproject_depth(np.where(mask, depth, 0.0), Kc, Tc)
+    # The reprojection test looks points up in the whole mask: a mask pixel without depth is
+    # unknown and passes (reprojection_ratio); only pixels with depth are registered.
+    mask = np.asarray(inst) == iid
+    obs = backproject_depth(np.where(mask & (np.asarray(depth) > 0), depth, 0.0), Kc, Tc)
     if points is None:
         n = len(prior.K)
         pick = np.linspace(0, n - 1, min(n_views, n)).round().astype(int)

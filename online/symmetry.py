@@ -155,8 +155,8 @@ def disambiguate(
     reg = reg or RegistrationConfig()
     cfg = cfg or SymmetryConfig()
     depth = np.asarray(frame.depth)
-    mask = (np.asarray(frame.instances) == iid) & (depth > 0)
-    obs = backproject_depth(np.where(mask, depth, 0.0), frame.K, frame.T_world_cam)
+    mask = np.asarray(frame.instances) == iid  # holes stay in: unknown (reprojection_ratio)
+    obs = backproject_depth(np.where(mask & (depth > 0), depth, 0.0), frame.K, frame.T_world_cam)
     pts = np.asarray(points, np.float64)
     alts = []
     for k, S in enumerate(near_symmetries(pts, cfg.tol)):

@@ -187,6 +187,10 @@ class MapperConfig:
     """Fill enclosed empty space of an object's occupancy before marching cubes
     (:mod:`online.model.extract`; the background never). The paper disables all mesh
     post-processing (its profile ``workflows/paper-map.yaml`` sets false)."""
+    close_at_box: bool = True
+    """Pad the marching-cubes grid with one empty layer, so a surface the object's box cuts
+    is capped at the box (:mod:`online.model.extract`). False leaves it open, as marching
+    cubes gives it — the paper's "no mesh post-processing" (``workflows/paper-map.yaml``)."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """The object model (the library's)."""
     fit: FitConfig = field(default_factory=lambda: FitConfig(holdout_views=0))

@@ -404,6 +404,7 @@ class ObjectMapper:
         grid: int | None = None,
         max_side: int | None = None,
         fill_cavities: bool = True,
+        close_at_box: bool = True,
     ):
         """The object's surface, coloured, world frame: marching cubes of its model at
         ``voxel`` metres over its model's box (at most ``max_side`` points per axis), or on
@@ -424,6 +425,7 @@ class ObjectMapper:
             max_side=max_side,
             box=box,
             fill_cavities=fill_cavities and t.kind.fill_cavities,
+            close_at_box=close_at_box,
         )
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 

@@ -190,6 +190,7 @@ class Objects(TrackKind):
             "grid": mc.grid,
             "max_side": mc.max_side,
             "fill_cavities": self.cfg.fill_cavities,
+            "close_at_box": self.cfg.close_at_box,
         }
 
     def own_box(self, track):

@@ -175,6 +175,12 @@ class FitConfig:
     """Weight of the depth loss (eq. 5; vMAP's default)."""
     w_mask: float = 10.0
     """Weight of the mask loss (eq. 6; vMAP's default)."""
+    loss_mean: Literal["rays", "masked"] = "rays"
+    """What the colour and depth losses (eqs. 4, 5) are averaged over: ``rays``, all of an
+    object's rays of the step (mask-0 ones add 0); ``masked``, its mask-1 rays only, as vMAP
+    (``reduce_batch_loss`` with its masks), whose weights 5 / 1 / 10 these are. The paper does
+    not say; with 75 % masked rays ``rays`` is ``masked`` at 0.75× the colour and depth
+    weights. The mask loss (eq. 6) is averaged over all rays either way."""
     var_eps: float = 1e-4
     """Added to sqrt(V̂) in eq. 5 (the variance itself is detached, as in vMAP)."""
     holdout_views: int = 2
@@ -224,6 +230,8 @@ class FitConfig:
                 raise ValueError(
                     f"{name} must be in {'(' if open_lo else '['}{lo:g}, {hi:g}], got {v!r}"
                 )
+        if self.loss_mean not in ("rays", "masked"):
+            raise ValueError(f"loss_mean must be rays or masked, got {self.loss_mean!r}")
         if self.threads < 0 or self.log_every < 1 or self.holdout_views < 0:
             raise ValueError(
                 f"need threads >= 0, log_every >= 1 and holdout_views >= 0, got "

@@ -2,7 +2,8 @@
 
 The box [b_min, b_max] (the model's, or a given ``box``) is sampled on a regular grid —
 ``voxel`` metres apart (5 mm default) or ``grid`` points per axis (64³, RO-MAP's protocol) —
-padded with one layer of empty cells so surfaces touching the box still close. Per axis d,
+padded with one layer of empty cells so surfaces touching the box still close (``close_at_box``;
+without it a surface the box cuts stays open there, as marching cubes leaves it). Per axis d,
 
     voxel mode:  n_d = min(max(ceil((hi_d − lo_d) / voxel) + 1, 2), max_side),
                  spacing_d = voxel, or (hi_d − lo_d) / (n_d − 1) where the cap applies;
@@ -111,13 +112,15 @@ def extract_mesh(
     fill_cavities: bool = True,
     max_side: int | None = None,
     box=None,
+    close_at_box: bool = True,
 ):
     """Marching-cubes mesh of a single-object model, in world coordinates.
 
     Args: voxel (metres) or grid (points per axis; overrides voxel when given); level: the
     occupancy iso-value; color: colour vertices with the appearance head; fill_cavities: see
     the module docstring; max_side: at most this many points per axis in voxel mode; box:
-    (lo, hi) to mesh instead of the model's box.
+    (lo, hi) to mesh instead of the model's box; close_at_box: pad the grid with one empty
+    layer so a surface the box cuts is capped there (False: left open, no post-processing).
     Returns: ``trimesh.Trimesh`` (vertex colours uint8 RGBA when ``color``); empty when the
     occupancy never crosses ``level``.
     """
@@ -127,7 +130,8 @@ def extract_mesh(
     if grid is not None:
         voxel = None
     occ, origin, spacing = occupancy_grid(model, voxel=voxel, grid=grid, max_side=max_side, box=box)
-    vol = np.pad(occ, 1, constant_values=0.0)
+    pad = 1 if close_at_box else 0
+    vol = np.pad(occ, pad, constant_values=0.0)
     if fill_cavities:
         from scipy.ndimage import binary_fill_holes
 
@@ -137,7 +141,7 @@ def extract_mesh(
     if not (vol.max() > level > vol.min()):
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), process=False)
     verts, faces, _, _ = marching_cubes(vol, level=level, spacing=tuple(spacing))
-    verts = verts - spacing + origin  # undo the padding
+    verts = verts - pad * spacing + origin  # undo the padding
     # skimage winds faces clockwise seen along its (descent) normals: flip to counter-clockwise.
     faces = faces[:, ::-1].copy()
     mesh = trimesh.Trimesh(verts, faces, process=False)

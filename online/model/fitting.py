@@ -180,9 +180,11 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
     om = occ[:, : Rm * Sm].reshape(K, Rm, Sm)
     cm = col[:, : Rm * Sm].reshape(K, Rm, Sm, 3)
     parts = [losses(om, tm, cm, *targets, cfg.var_eps)]
+    masks = [targets[2]]
     if has_synth:
         a, b = Rm * Sm, n_col
         tgt = (_stack(synth, "color"), _stack(synth, "depth"), _stack(synth, "mask"))
+        masks.append(tgt[2])
         parts.append(
             losses(
                 occ[:, a:b].reshape(K, Rs, Ss),
@@ -197,7 +199,10 @@ def step_loss(model, draws, gens, cfg: FitConfig, objs: slice = slice(None)):
         z3 = occ.new_zeros((K, Ru, 3))
         om = occ[:, n_col:].reshape(K, Ru, Su)
         parts.append(losses(om, tf, None, z3, zeros, zeros, cfg.var_eps))
-    return total_loss(parts, cfg.w_color, cfg.w_depth, cfg.w_mask)
+    masked = None
+    if cfg.loss_mean == "masked":  # vMAP's reduction: colour and depth over mask-1 rays
+        masked = sum((m > 0.5).sum(-1) for m in masks)  # (K,)
+    return total_loss(parts, cfg.w_color, cfg.w_depth, cfg.w_mask, masked)
 
 
 def free_t(

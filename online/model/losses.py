@@ -6,7 +6,9 @@
 
 and the step loss ``w_col · mean(L_col) + w_depth · mean(L_depth) + w_mask · mean(L_mask)``
 over the rays of each object, summed over the K objects of a batch (so each object's gradient is
-exactly what it would be alone).
+exactly what it would be alone). The means are over all of the object's rays, or — for L_col
+and L_depth, with ``masked`` counts — over its mask-1 rays only, as vMAP's
+``reduce_batch_loss`` (``FitConfig.loss_mean``).
 """
 
 from __future__ import annotations
@@ -48,16 +50,23 @@ def total_loss(
     w_color: float = 5.0,
     w_depth: float = 1.0,
     w_mask: float = 10.0,
+    masked: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
     """Weighted step loss over groups of rays (e.g. object rays and mask-0 rays).
 
-    Args: parts: per-ray loss dicts of :func:`ray_losses`, each (K, R_g).
-    Returns: scalar loss (sum over objects of each object's mean over all its rays), and the
-    per-object means (K,) of each term (detached).
+    Args: parts: per-ray loss dicts of :func:`ray_losses`, each (K, R_g); masked: (K,) the
+    number of mask-1 rays of each object, to average colour and depth over those only (None:
+    over all rays).
+    Returns: scalar loss (sum over objects of each object's means), and the per-object means
+    (K,) of each term (detached).
     """
     terms = {}
     for name in ("color", "depth", "mask"):
-        terms[name] = torch.cat([p[name] for p in parts], dim=-1).mean(-1)  # (K,)
+        cat = torch.cat([p[name] for p in parts], dim=-1)  # (K, R)
+        if masked is not None and name != "mask":
+            terms[name] = cat.sum(-1) / masked.to(cat.dtype).clamp_min(1.0)
+        else:
+            terms[name] = cat.mean(-1)  # (K,)
     per_obj = w_color * terms["color"] + w_depth * terms["depth"] + w_mask * terms["mask"]
     logs = {k: v.detach() for k, v in terms.items()}
     logs["total"] = per_obj.detach()

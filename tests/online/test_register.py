@@ -126,3 +126,37 @@ def test_seeded_registration_repeats_exactly(sample_meshes):
     }
     assert len(out) == 1
     assert o3d.utility.get_max_threads() == before
+
+
+def test_depth_holes_under_the_prior_are_unknown_not_failures(bunny):
+    """The bunny seen from one camera, its own surface points as the prior at the true pose:
+    a 24 × 24 px hole in the depth inside its mask (a ScanNet-style dropout) leaves the
+    reprojection ratio where it was — a point landing on a pixel without depth is not
+    contradicted by it (the paper: "have a depth larger than the depth measurement"; there is
+    none). Before, the mask lost its depth-less pixels and every point on the hole failed."""
+    from online.raycast import pattern_colors, render_mesh
+    from online.register import check_prior
+    from online.sequences import Frame
+
+    W = H = 128
+    K = intrinsics_from_fov(W, H, 60)
+    Twc = look_at([0.0, -0.8, 0.3], bunny.bounds.mean(0))
+    views = render_mesh(bunny.vertices, bunny.faces, pattern_colors(bunny.vertices), K, Twc[None])
+    depth, mask = views.depth[0].astype(np.float32), views.mask[0]
+    inst = np.where(mask, 7, 0)
+    # the prior's points: the visible surface, back-projected from the same view (true pose)
+    from online.camera import backproject_depth
+
+    pts = backproject_depth(depth, K, Twc)
+    holed = depth.copy()
+    vs, us = np.nonzero(mask)
+    v0, u0 = int(np.median(vs)), int(np.median(us))
+    holed[v0 - 12 : v0 + 12, u0 - 12 : u0 + 12] = 0.0
+    on_hole = ((holed == 0) & mask).sum()
+    assert on_hole > 0.1 * mask.sum()  # a real hole: over 10 % of the object's pixels
+    reg = RegistrationConfig(voxel=0.01)
+    full = check_prior(7, None, Frame(views.color[0], depth, inst, K, Twc), reg, points=pts)
+    hole = check_prior(7, None, Frame(views.color[0], holed, inst, K, Twc), reg, points=pts)
+    assert full["mask_ratio"] >= 0.9 and full["accepted"]
+    assert hole["mask_ratio"] >= 0.9 and hole["accepted"], hole
+    assert abs(hole["mask_ratio"] - full["mask_ratio"]) < 0.03

@@ -45,6 +45,10 @@ def test_losses_eq4_to_eq6():
     expect = 5 * 0.375 + 1 * (0.5 / 0.5001) / 2 + 10 * 0.325
     assert total.item() == pytest.approx(expect, rel=1e-5)
     assert logs["total"].shape == (1,)
+    # vMAP's reduction (FitConfig.loss_mean = "masked"): colour and depth over the one mask-1
+    # ray, the mask loss still over both: 5 · 0.75 + 1 · 0.5 / 0.5001 + 10 · 0.325
+    total, _ = total_loss([{k: v[None] for k, v in L.items()}], 5.0, 1.0, 10.0, torch.tensor([1]))
+    assert total.item() == pytest.approx(5 * 0.75 + 0.5 / 0.5001 + 10 * 0.325, rel=1e-5)
 
 
 def test_depth_loss_does_not_backprop_through_variance():
