@@ -195,6 +195,20 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="drop object depths within PX pixels of another id (the paper's mask "
         "erosion for real sequences; 0 = off)",
     )
+    p.add_argument(
+        "--associate",
+        action="store_true",
+        help="the masks are a segmenter's, numbered anew in each frame: give each object one "
+        "id over the run (voxel overlap, Hungarian; tracks seen in < 3 frames dropped; "
+        "docs/mapper.md)",
+    )
+    p.add_argument(
+        "--segment",
+        choices=["geometric"],
+        default=None,
+        help="no masks: objects are what stands apart from the large planes in each frame's "
+        "depth (implies --associate; docs/mapper.md)",
+    )
     p.add_argument("--frames", type=int, default=0, help="use the first N frames (0 = all)")
     p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
     p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
@@ -377,9 +391,29 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.quiet,
             command or ["priorlib-map"],
             recording=recording,
+            associate=_associate(args, mapper),
+            segment=_segment(args),
         )
     except ValueError as exc:
         raise InputError(None, str(exc)) from exc
+
+
+def _segment(args: argparse.Namespace):
+    """``--segment``'s settings, None without it."""
+    if args.segment is None:
+        return None
+    from online.mapping.segment import SegmentConfig
+
+    return SegmentConfig()
+
+
+def _associate(args: argparse.Namespace, mapper):
+    """``--associate``'s settings (the mapper's ignored ids pass through), None without it."""
+    if not (args.associate or args.segment):
+        return None
+    from online.mapping.associate import AssociateConfig
+
+    return AssociateConfig(ignore_ids=tuple(getattr(mapper, "ignore_ids", ())))
 
 
 def method_config(args: argparse.Namespace):

@@ -318,6 +318,13 @@ class RunConfig:
     recording: RecordingOptions = field(default_factory=RecordingOptions)
     """How a recording is read (``--masks``, ``--max-dt``, ``--depth-scale``, the topics) and
     ``--poses`` (a trajectory replacing the sequence's own poses)."""
+    associate: object = None
+    """An :class:`online.mapping.associate.AssociateConfig`: the masks are a segmenter's,
+    numbered anew per frame, and get persistent ids before mapping (``--associate``); None:
+    the masks' ids are the objects' over the whole run."""
+    segment: object = None
+    """An :class:`online.mapping.segment.SegmentConfig`: the frames' masks are made from depth
+    (``--segment geometric``; needs ``associate``), None: the sequence's masks."""
 
     def __post_init__(self) -> None:
         from dataclasses import replace
@@ -326,6 +333,8 @@ class RunConfig:
 
         _at_least("--", erode=(self.erode, 0), stride=(self.stride, 1), frames=(self.frames, 0))
         _at_least("--", seeds=(self.seeds, 1))
+        if self.segment is not None and self.associate is None:
+            raise ValueError("--segment makes per-frame masks: it needs --associate")
         if self.save_models and self.method != "neural":
             raise ValueError("--save-models saves the neural object models (--method neural)")
         if self.mesh.voxel is None and self.mesh.grid is None:

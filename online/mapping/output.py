@@ -37,6 +37,8 @@ def run_record(cfg) -> dict:
         "grid": cfg.mesh.grid,
         "background_voxel": cfg.mesh.background_voxel,
         "format": cfg.mesh.format,
+        "associate": cfg.associate is not None,
+        "segment": None if cfg.segment is None else "geometric",
     }
 
 

@@ -244,9 +244,21 @@ def map_frames(cfg: RunConfig, seq, idx, mapper) -> tuple[dict[int, dict], list[
     frame_s: list[float] = []
     ignore = cfg.mapper.ignore_ids
     frames = idx if cfg.quiet else progress(idx, desc="mapping", unit="frame")
+    assoc = None
+    if cfg.associate is not None:
+        from online.mapping.associate import Associator
+
+        assoc = Associator(cfg.associate)
+    segment = None
+    if cfg.segment is not None:
+        from online.mapping.segment import GeometricSegmenter
+
+        segment = GeometricSegmenter(cfg.segment)
     for i in frames:
         n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
-        frame = eroded(seq[i], cfg.erode, ignore)
+        frame = seq[i] if segment is None else segment(seq[i])
+        frame = frame if assoc is None else assoc(frame)
+        frame = eroded(frame, cfg.erode, ignore)
         if priors is not None:
             priors.collect(mapper, n)
         t0 = time.perf_counter()
@@ -264,7 +276,23 @@ def map_frames(cfg: RunConfig, seq, idx, mapper) -> tuple[dict[int, dict], list[
         priors.close(mapper, n + 1)
     for iid, o in log.items():  # what each track cost (the TSDF has no steps)
         o.update(mapper.costs(iid))
+    if assoc is not None:  # spurious and folded tracks leave the map, said in the summary
+        for iid in assoc.dropped():
+            log.pop(iid, None)
+        log_association(assoc)
     return log, frame_s, getattr(priors, "kind", None)
+
+
+def log_association(assoc) -> None:
+    """One line per track that ``--associate`` left out of the map, and the counts."""
+    s = assoc.summary()
+    for t, why in s["dropped"].items():
+        print(f"priorlib-map: note: track {object_name(int(t))} left out: {why}", file=sys.stderr)
+    print(
+        f"priorlib-map: --associate: {s['masks']} masks in {s['frames']} frames "
+        f"({s['masks_too_small']} too small) -> {s['tracks']} tracks, {len(s['kept'])} kept",
+        file=sys.stderr,
+    )
 
 
 def prior_search(cfg: RunConfig):

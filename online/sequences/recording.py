@@ -272,8 +272,8 @@ class MaskDir:
 
 
 NO_MASKS = (
-    "no --masks: the frames have no instance ids, so no object is mapped (--method tsdf-scene "
-    "still fuses the scene; docs/recordings.md)"
+    "no --masks: the frames have no instance ids, so no object is mapped (--segment geometric "
+    "finds objects in the depth; --method tsdf-scene fuses the scene; docs/recordings.md)"
 )
 
 

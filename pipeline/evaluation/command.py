@@ -93,6 +93,14 @@ def register(subparsers) -> None:
         help="score only these instance ids (e.g. RO-MAP's object subsets)",
     )
     p.add_argument(
+        "--match",
+        choices=["auto", "id", "geometry"],
+        default="auto",
+        help="how map objects meet ground-truth objects: by instance id, or one to one by "
+        "their boxes' overlap (maps of a segmenter's masks); auto: geometry when the map "
+        "was made with --associate or --segment (default: %(default)s)",
+    )
+    p.add_argument(
         "--points",
         type=int,
         default=10000,
@@ -249,7 +257,7 @@ def run(args: argparse.Namespace) -> int:
     gts: dict = {}
     for proto in protocols:
         frames = _frames(seq, idx, args.quiet) if proto.endswith("seen") else None
-        res = _score(proto, pred, args, cfg, gts, frames)
+        res = _score(proto, pred, args, cfg, gts, frames, _by_geometry(args, report))
         meshes = res.pop("meshes")
         res["objects"] = {_name(k): v for k, v in res["objects"].items()}
         for key in ("missing", "unseen", "extra"):  # one id form: obj_0004 (online.ids)
@@ -310,7 +318,15 @@ def _check_flags(args) -> None:
         raise InputError(None, f"--intrinsics: finite, FX and FY > 0, got {k}")
 
 
-def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
+def _by_geometry(args, report: dict) -> bool:
+    """Whether objects are matched by geometry (``--match``; auto: the map's ids are tracks)."""
+    if args.match != "auto":
+        return args.match == "geometry"
+    run = report.get("run", {}) if isinstance(report, dict) else {}
+    return bool(run.get("associate"))
+
+
+def _score(proto: str, pred: dict, args, cfg, gts: dict, frames, geometry=False) -> dict:
     """One protocol's :func:`pipeline.evaluation.objects.evaluate_objects` result (ground truths cached
     in ``gts``), with what the ground truth left out and why."""
 
@@ -333,10 +349,26 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     if not clean:
         pcfg.n_points = VMAP_POINTS
     objs = {k: v for k, v in pred.items() if isinstance(k, int)}
+    matched = None
+    if geometry:  # map ids are tracks: each takes the ground-truth id its box overlaps most
+        from pipeline.evaluation.objects import match_by_geometry
+
+        pairs = match_by_geometry(objs, gt)
+        matched = {_name(k): _name(g) for k, g in sorted(pairs.items())}
+        spare = [k for k in objs if k not in pairs]  # unmatched: extra, under ids past gt's
+        top = max([*gt, *objs, 0]) + 1
+        objs = {
+            **{pairs[k]: objs[k] for k in pairs},
+            **{top + i: objs[k] for i, k in enumerate(sorted(spare))},
+        }
     if args.only is not None:
         objs = {k: v for k, v in objs.items() if k in set(args.only)}
     res = evaluate_objects(objs, gt, pcfg, frames)
-    return {**res, "left_out": {_name(k): v for k, v in sorted(left.items())}}
+    out = {**res, "left_out": {_name(k): v for k, v in sorted(left.items())}}
+    if matched is not None:
+        out["matched"] = matched
+        out["extra"] = sorted(spare)  # by the map's own names
+    return out
 
 
 def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> None:

@@ -23,7 +23,8 @@ D bilinearly interpolated between the four pixel centres around (u, v) when all 
 depth, else the nearest pixel's depth (0 = no depth: not seen). Vertices seen in at least one
 frame are kept; a face goes only when all three of its vertices are unseen.
 
-Objects are matched by instance id. A ground-truth object with no reconstruction is listed as
+Objects are matched by instance id, or (``--match geometry``, for maps whose ids are tracks of
+a segmenter's masks: ``priorlib-map --associate``) by :func:`match_by_geometry`. A ground-truth object with no reconstruction is listed as
 ``missing`` (not in the means); under **seen**, one that no frame saw is ``unseen``.
 """
 
@@ -205,6 +206,31 @@ def evaluate_objects(
         "extra": extra,
         "meshes": meshes,
     }
+
+
+def match_by_geometry(pred: dict, gt: dict, min_iou: float = 0.1) -> dict:
+    """Map ids → ground-truth ids, one to one: the Hungarian assignment on the overlap (IoU)
+    of the meshes' axis-aligned boxes, pairs under ``min_iou`` left unmatched. A map object
+    whose box overlaps no ground-truth object's is not in the result (it stays ``extra``)."""
+    from scipy.optimize import linear_sum_assignment
+
+    p_ids, g_ids = sorted(pred), sorted(gt)
+    if not p_ids or not g_ids:
+        return {}
+
+    def box(m):
+        v = np.asarray(m.vertices, np.float64)
+        return (v.min(0), v.max(0)) if len(v) else (np.zeros(3), np.zeros(3))
+
+    pb, gb = [box(pred[k]) for k in p_ids], [box(gt[k]) for k in g_ids]
+    iou = np.zeros((len(p_ids), len(g_ids)))
+    for a, (p0, p1) in enumerate(pb):
+        for b, (g0, g1) in enumerate(gb):
+            inter = np.prod(np.clip(np.minimum(p1, g1) - np.maximum(p0, g0), 0, None))
+            union = np.prod(p1 - p0) + np.prod(g1 - g0) - inter
+            iou[a, b] = inter / union if union > 0 else 0.0
+    rows, cols = linear_sum_assignment(-iou)
+    return {p_ids[a]: g_ids[b] for a, b in zip(rows, cols) if iou[a, b] >= min_iou}
 
 
 _RAMP = np.array([[0.230, 0.299, 0.754], [0.865, 0.865, 0.865], [0.706, 0.016, 0.150]])

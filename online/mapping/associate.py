@@ -1,0 +1,218 @@
+"""Persistent object ids from a segmenter's per-frame masks (``priorlib-map --associate``).
+
+A segmenter (Mask R-CNN, SAM, Detic ...) numbers its masks anew in every frame, misses some,
+adds spurious blobs and gets the borders a pixel wrong. The mapper needs one id per object over
+the whole run, as a ground-truth instance image gives it. :class:`Associator` turns the first
+into the second, online, frame by frame, before the mapper sees the frame:
+
+1. each mask's pixels with depth become world points (the frame's pose), then cells of a
+   ``voxel`` grid;
+2. every mask is scored against every track: the share of the mask's cells the track has seen
+   (a partial view of an object scores high, a neighbour scores low);
+3. masks and tracks are matched one to one (Hungarian, ``scipy.optimize.linear_sum_assignment``)
+   where the share is at least ``min_score``; a mask left over joins the track holding at
+   least ``inside`` of its cells (a second piece of one object), else starts a new track;
+4. a track takes the cells of its masks; two tracks whose smaller cell set lies ``merge`` or
+   more inside the other are one object (the younger is folded into the older, its later masks
+   get the older id);
+5. at the end a track seen in fewer than ``min_frames`` frames (a spurious blob) and a folded
+   track are dropped from the map (:meth:`Associator.dropped`, with the reason).
+
+Before all this, masks are fitted to the depth edges within ``refine`` pixels
+(:func:`online.mapping.segment.refine_masks`). Masks with fewer than ``min_pixels`` pixels with depth are left unlabelled (id 0). The frame's
+own id 0 is "no object"; ``ignore_ids`` pass through unchanged (e.g. a segmenter's "stuff").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from online.camera import backproject_depth
+from online.sequences.frame import Frame
+
+
+@dataclass
+class AssociateConfig:
+    """How per-frame masks become tracks (module docstring)."""
+
+    voxel: float = 0.02
+    """Edge of the cells (metres) that a track's seen surface is kept in."""
+    min_score: float = 0.3
+    """A mask is a track's when at least this share of its cells is in the track (0..1)."""
+    min_frames: int = 3
+    """A track seen in fewer frames is dropped at the end (spurious blobs)."""
+    min_pixels: int = 100
+    """Masks with fewer pixels with depth are left out (id 0)."""
+    inside: float = 0.7
+    """A mask left over by the one-to-one match joins the track holding this share of its
+    cells (a segmenter's second piece of the same object) instead of starting a track."""
+    merge: float = 0.5
+    """Two tracks are one object when the smaller's cells lie this much inside the other."""
+    max_points: int = 20000
+    """Pixels of a mask back-projected at most (evenly subsampled; cost bound)."""
+    refine: int = 2
+    """Masks are fitted to depth edges first, within this many pixels
+    (:func:`online.mapping.segment.refine_masks`; 0: the masks as given)."""
+    jump: float = 0.06
+    """A depth step of more than this × depth is an edge (for ``refine``)."""
+    ignore_ids: tuple = ()
+    """Ids of the masks that pass through unchanged (not objects)."""
+
+    def __post_init__(self) -> None:
+        if not self.voxel > 0:
+            raise ValueError(f"associate.voxel must be > 0, got {self.voxel}")
+        for name in ("min_score", "merge", "inside"):
+            v = getattr(self, name)
+            if not 0.0 < v <= 1.0:
+                raise ValueError(f"associate.{name} must be in (0, 1], got {v}")
+        for name in ("min_frames", "min_pixels", "max_points"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"associate.{name} must be >= 1, got {getattr(self, name)}")
+        self.ignore_ids = tuple(int(i) for i in self.ignore_ids if int(i) != 0)  # 0: none
+
+
+@dataclass
+class _Track:
+    cells: np.ndarray  # (M,) int64, sorted unique cell keys
+    frames: list = field(default_factory=list)
+    into: int | None = None  # the track it was folded into
+
+
+def cell_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Sorted unique int64 keys of the ``voxel`` cells holding ``points`` (N, 3) metres
+    (21 bits per axis: ±10 km at 1 cm)."""
+    ijk = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64) + (1 << 20)
+    ijk = np.clip(ijk, 0, (1 << 21) - 1)
+    return np.unique((ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2])
+
+
+class Associator:
+    """Relabels frames' masks with persistent track ids (module docstring); call it on each
+    frame in order."""
+
+    def __init__(self, cfg: AssociateConfig | None = None) -> None:
+        self.cfg = cfg or AssociateConfig()
+        self.tracks: dict[int, _Track] = {}
+        self._next = 1
+        self.n_frames = 0
+        self.n_masks = 0
+        self.small = 0
+
+    def _alias(self, tid: int) -> int:
+        while self.tracks[tid].into is not None:
+            tid = self.tracks[tid].into
+        return tid
+
+    def _mask_cells(self, frame: Frame, m: np.ndarray) -> np.ndarray | None:
+        depth = np.where(m, frame.depth, 0.0).astype(np.float32)
+        n = int((depth > 0).sum())
+        if n < self.cfg.min_pixels:
+            return None
+        pts = backproject_depth(depth, frame.K, frame.T_world_cam)
+        if len(pts) > self.cfg.max_points:
+            pts = pts[:: int(np.ceil(len(pts) / self.cfg.max_points))]
+        return cell_keys(pts, self.cfg.voxel)
+
+    def __call__(self, frame: Frame) -> Frame:
+        """The frame with its masks' ids replaced by track ids (0 for masks left out)."""
+        from scipy.optimize import linear_sum_assignment
+
+        inst = np.asarray(frame.instances)
+        if self.cfg.refine > 0:
+            from online.mapping.segment import refine_masks
+
+            keep = np.isin(inst, self.cfg.ignore_ids)
+            inst = np.where(
+                keep,
+                inst,
+                refine_masks(np.where(keep, 0, inst), frame.depth, self.cfg.refine, self.cfg.jump),
+            )
+        out = np.zeros(inst.shape, np.int64)
+        ids = [int(i) for i in np.unique(inst) if i != 0]
+        masks, cells = [], []
+        for i in ids:
+            m = inst == i
+            if i in self.cfg.ignore_ids:
+                out[m] = i
+                continue
+            self.n_masks += 1
+            c = self._mask_cells(frame, m)
+            if c is None:
+                self.small += 1
+                continue
+            masks.append(m)
+            cells.append(c)
+        live = [t for t, tr in self.tracks.items() if tr.into is None]
+        score = np.zeros((len(cells), len(live)))
+        for a, c in enumerate(cells):
+            for b, t in enumerate(live):
+                score[a, b] = np.isin(c, self.tracks[t].cells, assume_unique=True).mean()
+        owner = [None] * len(cells)
+        if score.size:
+            rows, cols = linear_sum_assignment(-score)
+            for a, b in zip(rows, cols):
+                if score[a, b] >= self.cfg.min_score:
+                    owner[a] = live[b]
+        for a in range(len(cells)):  # a second piece of a track's object (over-segmented)
+            if owner[a] is None and score.shape[1] and score[a].max() >= self.cfg.inside:
+                owner[a] = live[int(score[a].argmax())]
+        for a, (m, c) in enumerate(zip(masks, cells)):
+            t = owner[a]
+            if t is None:
+                t = self._next
+                self._next += 1
+                self.tracks[t] = _Track(cells=c)
+            else:
+                tr = self.tracks[t]
+                tr.cells = np.union1d(tr.cells, c)
+            self.tracks[t].frames.append(self.n_frames)
+            out[m] = t
+        for t in {o for o in owner if o is not None}:
+            self._fold(t)
+        self.n_frames += 1
+        return replace(frame, instances=out)
+
+    def _fold(self, t: int) -> None:
+        """Fold track ``t`` and any live track that is mostly the same surface into the older."""
+        tr = self.tracks[t]
+        for o, other in list(self.tracks.items()):
+            if o == t or other.into is not None or tr.into is not None:
+                continue
+            small, big = (tr, other) if len(tr.cells) <= len(other.cells) else (other, tr)
+            share = np.isin(small.cells, big.cells, assume_unique=True).mean()
+            if share >= self.cfg.merge:
+                keep, gone = (o, t) if o < t else (t, o)
+                k, g = self.tracks[keep], self.tracks[gone]
+                k.cells = np.union1d(k.cells, g.cells)
+                k.frames = sorted(set(k.frames) | set(g.frames))
+                g.into = keep
+                tr = self.tracks[keep] if keep == t else tr
+                if gone == t:
+                    return
+
+    def dropped(self) -> dict[int, str]:
+        """Track id → why its object leaves the map (folded into another, or too few frames)."""
+        out = {}
+        for t, tr in self.tracks.items():
+            if tr.into is not None:
+                out[t] = f"the same surface as {self._alias(t)} (folded)"
+            elif len(set(tr.frames)) < self.cfg.min_frames:
+                n = len(set(tr.frames))
+                out[t] = (
+                    f"seen in {n} frame{'s' * (n != 1)} < associate.min_frames {self.cfg.min_frames}"
+                )
+        return out
+
+    def summary(self) -> dict:
+        """Counts for report.json: frames, masks, masks too small, tracks kept and dropped."""
+        drop = self.dropped()
+        return {
+            "frames": self.n_frames,
+            "masks": self.n_masks,
+            "masks_too_small": self.small,
+            "tracks": len(self.tracks),
+            "kept": sorted(t for t in self.tracks if t not in drop),
+            "dropped": {str(t): why for t, why in sorted(drop.items())},
+        }
