@@ -58,6 +58,7 @@ from online.ids import instance_arg
 from online.mapping.config import (
     MeshConfig,
     PriorsConfig,
+    RerunConfig,
     RunConfig,
     apply_overrides,
     nest_legacy,
@@ -296,6 +297,29 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="also write each object's model, box, frame and keyframe poses into "
         "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)",
     )
+    v = p.add_argument_group("a rerun recording of the run (the rerun extra; docs/mapper.md)")
+    v.add_argument(
+        "--rerun",
+        type=Path,
+        default=None,
+        metavar="OUT.rrd",
+        help="log the run to a rerun file: per frame colour, depth, masks, camera, boxes, "
+        "prior tries, background points; meshes as they form and at the end "
+        "(open it: rerun OUT.rrd)",
+    )
+    v.add_argument(
+        "--rerun-spawn",
+        action="store_true",
+        help="also stream the run to a rerun viewer started for it (needs a display)",
+    )
+    v.add_argument(
+        "--rerun-mesh-every",
+        type=int,
+        default=10,
+        metavar="N",
+        help="log every object's mesh every N frames at twice --voxel (0: only the final "
+        "meshes; default 10)",
+    )
     p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -339,6 +363,7 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.async_priors,
             args.oracle_priors,
         )
+        rerun = RerunConfig(args.rerun, args.rerun_spawn, args.rerun_mesh_every)
     except InputError:
         raise
     except ValueError as exc:
@@ -377,6 +402,7 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.quiet,
             command or ["priorlib-map"],
             recording=recording,
+            rerun=rerun,
         )
     except ValueError as exc:
         raise InputError(None, str(exc)) from exc

@@ -31,6 +31,7 @@ __all__ = [
     "MeshConfig",
     "PauseConfig",
     "PriorsConfig",
+    "RerunConfig",
     "RunConfig",
 ]
 
@@ -270,6 +271,31 @@ class PriorsConfig:
 
 
 @dataclass
+class RerunConfig:
+    """A rerun recording of the run (``--rerun``, ``--rerun-spawn``; :mod:`online.mapping.runlog`):
+    per frame the images, masks, camera, boxes, prior tries and background points, and meshes."""
+
+    path: Path | None = None
+    """The ``.rrd`` file to write (None: none). Inside the output folder it is written with the
+    output, atomically; elsewhere it replaces the file at the end of the run."""
+    spawn: bool = False
+    """Also stream to a rerun viewer started for it (needs a display)."""
+    mesh_every: int = 10
+    """Log every object's mesh every this many frames, at twice the run's voxel (0: only the
+    final meshes, which are always logged)."""
+
+    def __post_init__(self) -> None:
+        _at_least("--rerun-", **{"mesh-every": (self.mesh_every, 0)})
+        if self.path is not None and Path(self.path).suffix != ".rrd":
+            raise ValueError(f"--rerun: {self.path}: the recording's name must end in .rrd")
+
+    @property
+    def enabled(self) -> bool:
+        """Whether anything is recorded."""
+        return self.path is not None or self.spawn
+
+
+@dataclass
 class RunConfig:
     """One ``priorlib-map`` run, built once by :mod:`online.mapping.cli` (or by code): what is
     read, how it is mapped, meshed and written. :func:`online.mapping.run.map_run` takes it."""
@@ -314,6 +340,8 @@ class RunConfig:
     recording: RecordingOptions = field(default_factory=RecordingOptions)
     """How a recording is read (``--masks``, ``--max-dt``, ``--depth-scale``, the topics) and
     ``--poses`` (a trajectory replacing the sequence's own poses)."""
+    rerun: RerunConfig = field(default_factory=RerunConfig)
+    """A rerun recording of the run (off by default)."""
 
     def __post_init__(self) -> None:
         from dataclasses import replace

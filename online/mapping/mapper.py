@@ -456,6 +456,13 @@ class ObjectMapper:
             "transfer_steps": t.transfer_steps,
         }
 
+    def box(self, iid: int):
+        """Track ``iid``'s model box now: (min xyz, max xyz) in the model's frame and
+        ``T_world_box`` (4, 4), the model's frame in the world."""
+        t = self.tracks[iid]
+        lo, hi = (np.asarray(b, np.float64) for b in (t.model.box_min, t.model.box_max))
+        return lo, hi, np.linalg.inv(t.T_model_world)
+
     def background_box(self):
         """The background model's final (min xyz, max xyz) box (given, or grown online), or
         None without a background track."""

@@ -15,6 +15,7 @@ from online.configs import dump_yaml
 from online.gltf import export_mesh
 from online.ids import BACKGROUND, object_name
 from online.library import priorlib_version
+from online.mapping.runlog import RunObserver
 from online.mapping.tsdf import SCENE
 
 
@@ -51,14 +52,17 @@ def write_output(
     prior_kind: str | None = None,
     cam=None,
     trajectory=None,
+    observer=None,
 ) -> None:
     """meshes/, report.json, config.yaml (and models/ with ``save_models``: ``cam`` = (image
     hw, K)) of run ``cfg`` (a :class:`~online.mapping.config.RunConfig`) into ``cfg.out``,
     atomically; ``frame_s``: the seconds of each frame's ``add_frame`` (frame reading, erosion
     and prior tries left out); ``trajectory`` (stamps, poses): the poses the run used, written
-    to ``trajectory.txt`` in TUM's format."""
+    to ``trajectory.txt`` in TUM's format. ``observer`` (:mod:`online.mapping.runlog`) is told
+    each mesh and, last, that the output is complete."""
     from online.sequences.recording import write_tum_trajectory
 
+    observer = observer or RunObserver()
     t0 = time.perf_counter()
     with atomic_dir(cfg.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
@@ -71,6 +75,7 @@ def write_output(
                 o["no_surface"] = f"its mesh cannot be extracted: {exc}"
                 continue
             o["faces"] = int(len(mesh.faces))
+            observer.on_mesh(iid, mesh)
             if len(mesh.faces):
                 export_mesh(mesh, tmp / "meshes" / f"{name}.{cfg.mesh.format}")  # GLB: Y-up
             else:
@@ -117,6 +122,7 @@ def write_output(
             from online.mapping.save import save_models
 
             save_models(tmp, mapper, log, cam[0], cam[1], str(cfg.sequence.resolve()), BACKGROUND)
+        observer.on_end(tmp)
 
 
 def prior_report(kind: str, log: dict) -> dict:

@@ -14,6 +14,7 @@ import json
 import sys
 import time
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import Protocol, runtime_checkable
 
 from online.atomic import atomic_dir, check_out_dir
@@ -22,6 +23,7 @@ from online.errors import InputError
 from online.ids import BACKGROUND, object_name
 from online.mapping.config import MapperConfig, RunConfig
 from online.mapping.output import write_output
+from online.mapping.runlog import RunObserver, open_observer
 from online.mapping.tsdf import SCENE, TSDFConfig
 from online.outcheck import check_writable
 from online.progress import progress
@@ -53,6 +55,10 @@ class Mapper(Protocol):
 
     def background_box(self):
         """The background's final box, or None."""
+
+    def box(self, iid: int):
+        """Track ``iid``'s box now: (min xyz, max xyz) in its frame and that frame's pose in the
+        world (4, 4); what a run's rerun recording draws."""
 
     def takes_priors(self, iid: int) -> bool:
         """Whether priors are tried for track ``iid``."""
@@ -125,7 +131,7 @@ def _run_seeds(cfg: RunConfig) -> int:
             mapper = replace(cfg.mapper, seed=s) if cfg.method == "neural" else cfg.mapper
             sub = replace(
                 cfg, out=tmp / f"seed_{k}", mapper=mapper, seeds=1, seed=s,
-                shown=cfg.out / f"seed_{k}",
+                shown=cfg.out / f"seed_{k}", rerun=_seed_rerun(cfg, tmp, k),
             )  # fmt: skip
             print(f"priorlib-map: run {k + 1}/{len(seeds)}, seed {s}", file=sys.stderr)
             rc = max(rc, _run_one(sub))  # 1 when a run had no surface: said by that run
@@ -143,6 +149,19 @@ def _run_seeds(cfg: RunConfig) -> int:
         )
     print(f"{cfg.out}: {len(seeds)} runs (seeds {seeds})")
     return rc
+
+
+def _seed_rerun(cfg: RunConfig, tmp, k: int):
+    """Seed ``k``'s recording: ``OUT/x.rrd`` → ``OUT/seed_<k>/x.rrd`` (``tmp``: the folder
+    being written for OUT), any other ``x.rrd`` → ``x.seed_<k>.rrd``."""
+    rc, path = cfg.rerun, cfg.rerun.path
+    if path is None:
+        return rc
+    path = Path(path)
+    out = Path(cfg.out).resolve()
+    if path.resolve().is_relative_to(out):
+        return replace(rc, path=tmp / f"seed_{k}" / path.resolve().relative_to(out))
+    return replace(rc, path=path.with_name(f"{path.stem}.seed_{k}.rrd"))
 
 
 def _run_one(cfg: RunConfig) -> int:
@@ -165,8 +184,17 @@ def _run_one(cfg: RunConfig) -> int:
         if isinstance(exc, InputError):
             raise
         raise InputError(cfg.config_path, f"bad mapper settings: {exc}") from exc
+    observer = open_observer(cfg)  # --rerun: the package and the path checked now
+    try:
+        observer.on_start(camera, len(idx))
+        return _map_and_write(cfg, seq, idx, mapper, camera, observer)
+    finally:
+        observer.close()
+
+
+def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
     t0 = time.perf_counter()
-    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper)
+    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, observer)
     t_map = time.perf_counter() - t0
     run_info = {
         "camera": camera,
@@ -178,7 +206,9 @@ def _run_one(cfg: RunConfig) -> int:
     if cfg.save_models and idx:
         d0, K0, _ = seq.depth_frame(idx[0])
         cam = (d0.shape, K0)
-    write_output(cfg, mapper, log, len(idx), t_map, frame_s, run_info, prior_kind, cam, trajectory)
+    write_output(
+        cfg, mapper, log, len(idx), t_map, frame_s, run_info, prior_kind, cam, trajectory, observer
+    )
     return _summary(cfg, mapper, log, len(idx))
 
 
@@ -233,10 +263,15 @@ def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
     return 0 if n_surf else 1
 
 
-def map_frames(cfg: RunConfig, seq, idx, mapper) -> tuple[dict[int, dict], list[float], str]:
-    """Feed the frames (eroded with ``erode``) to the mapper, trying priors on keyframes.
+def map_frames(
+    cfg: RunConfig, seq, idx, mapper, observer: RunObserver | None = None
+) -> tuple[dict[int, dict], list[float], str]:
+    """Feed the frames (eroded with ``erode``) to the mapper, trying priors on keyframes, and
+    tell ``observer`` (:mod:`online.mapping.runlog`) each frame and each finished try.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
     paused; each frame's ``add_frame`` seconds; the prior search's kind or None)."""
+    observer = observer or RunObserver()
+    told: dict[int, int] = {}  # per track the prior tries told to the observer
 
     priors = prior_search(cfg) if cfg.priors.library else None
     log: dict[int, dict] = {}
@@ -260,11 +295,28 @@ def map_frames(cfg: RunConfig, seq, idx, mapper) -> tuple[dict[int, dict], list[
                 if priors is not None and mapper.takes_priors(iid):
                     priors.attempt(mapper, iid, frame, o["prior"], n)
             o["restarts"] += iid in rep["restarts"]
+        observer.on_frame(n, frame, rep, mapper, frame_s[-1])
+        _tell_tries(observer, priors, log, told, n, mapper)
     if priors is not None:
         priors.close(mapper, n + 1)
+        _tell_tries(observer, priors, log, told, n, mapper)
     for iid, o in log.items():  # what each track cost (the TSDF has no steps)
         o.update(mapper.costs(iid))
     return log, frame_s, getattr(priors, "kind", None)
+
+
+def _tell_tries(observer, priors, log: dict, told: dict, n: int, mapper) -> None:
+    """Tell the observer the prior tries finished since the last call (an asynchronous one
+    once it was applied: ``applied_frame``), at frame ``n``."""
+    if priors is None:
+        return
+    pending = getattr(priors, "pool", None) is not None
+    for iid, o in log.items():
+        for e in o["prior"][told.get(iid, 0) :]:
+            if pending and "applied_frame" not in e:
+                break
+            observer.on_prior_try(n, iid, e, mapper)
+            told[iid] = told.get(iid, 0) + 1
 
 
 def prior_search(cfg: RunConfig):

@@ -87,6 +87,8 @@ class ObjectTSDF:
             raise ValueError(f"trunc_voxels must be > 0, got {self.cfg.trunc_voxels}")
         self.volumes: dict[int, object] = {}
         self.frames: dict[int, int] = {}
+        self.bounds: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+        """Per volume the (min, max) world corners of every point fused into it."""
 
     def _volume(self, iid: int):
         vol = self.volumes.get(iid)
@@ -151,6 +153,10 @@ class ObjectTSDF:
         Kt, E = o3c.Tensor(Kc), o3c.Tensor(np.ascontiguousarray(T_cam_world))
         vol, zmax, mult = self._volume(iid), self.cfg.max_depth, float(self.cfg.trunc_voxels)
         pts = backproject_depth(d, Kc, T_world_cam).astype(np.float32)
+        lo, hi = pts.min(0).astype(np.float64), pts.max(0).astype(np.float64)
+        if iid in self.bounds:
+            lo, hi = np.minimum(lo, self.bounds[iid][0]), np.maximum(hi, self.bounds[iid][1])
+        self.bounds[iid] = (lo, hi)
         blocks = vol.compute_unique_block_coordinates(
             o3d.t.geometry.PointCloud(o3c.Tensor(pts)), mult
         )
@@ -212,6 +218,11 @@ class ObjectTSDF:
     def background_box(self):
         """None: a TSDF has no box."""
         return None
+
+    def box(self, iid: int):
+        """The world box of the points fused into volume ``iid`` so far (identity pose)."""
+        lo, hi = self.bounds[iid]
+        return lo.copy(), hi.copy(), np.eye(4)
 
     def takes_priors(self, iid: int) -> bool:
         """No: priors are for the neural mapper."""

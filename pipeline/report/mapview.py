@@ -19,6 +19,7 @@ from pipeline.report.cells import e as _e
 from pipeline.report.cells import num
 from pipeline.report.cells import table as _table
 from pipeline.report.plots import img, line_plot, png_data_uri
+from pipeline.report.rerunlink import rerun_links
 
 TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
 """Degrees around the scene's up axis (+z) of the turntable cameras; −90° looks from −y."""
@@ -36,6 +37,7 @@ def map_section(path: Path, size: int = 160) -> str:
         f"{_e(rep.get('sequence'))}; mapping {num(t.get('map_seconds', float('nan')), '.1f')} s "
         f"({num(t.get('seconds_per_frame', float('nan')), '.3f')} s per frame), meshing "
         f"{num(t.get('mesh_seconds', float('nan')), '.1f')} s.</p>",
+        rerun_links(path),
     ]
     fs = t.get("frame_seconds") or []
     if fs:
