@@ -13,6 +13,12 @@ from tests.maphelpers import assert_map_ran
 
 pytest.importorskip("open3d")
 pytest.importorskip("h5py")
+try:
+    import rerun  # noqa: F401 - the rerun extra: the oracle run is recorded too
+
+    has_rerun = True
+except ImportError:
+    has_rerun = False
 
 WORKFLOW = """
 name: maptest
@@ -110,11 +116,32 @@ def test_build_from_map_output_does_not_refit(mapped, tmp_path):
             "--quiet",
             "--voxel",
             "0.02",
+            *(["--rerun", str(o2 / "run.rrd")] if has_rerun else []),
         ]
     )
     assert_map_ran(rc, o2)
     tries = json.loads((o2 / "report.json").read_text())["objects"]["obj_0003"]["prior"]
     assert tries[0]["match"] == "obj_0003" and tries[0]["accepted"]
+    if has_rerun:  # the try in the recording: a green box labelled with it, a log line
+        _prior_try_recorded(o2 / "run.rrd", tries[0])
+
+
+def _prior_try_recorded(rrd, entry: dict) -> None:
+    from tests.online.mapping.test_rerunlog import column, read_rrd
+
+    rec = read_rrd(rrd)
+    boxes = rec["/world/priors/obj_0003"]
+    ((frame, label),) = column(boxes, "Boxes3D:labels")
+    assert frame == entry["frame"] == 0 and label.startswith("obj_0003: obj_0003"), label
+    assert "accepted" in label and column(boxes, "Boxes3D:colors")[0][1] == 0x28C83CFF  # green
+    ((_, line),) = column(rec["/priors/log"], "TextLog:text")
+    assert line.startswith("frame 0: obj_0003: ") and "accepted" in line, line
+    assert len(column(rec["/world/priors/tries"], "Points3D:positions")) == 1
+    labels = {
+        c["class_id"]: c["class_description"]["info"]["label"]
+        for c in column(rec["/world"], "AnnotationContext:context")[-1][1]
+    }
+    assert labels[3].startswith("obj_0003 ← obj_0003 ("), labels  # the library object, its class
 
 
 def test_bad_map_outputs(mapped, tmp_path, capsys):
