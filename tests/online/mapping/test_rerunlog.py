@@ -198,3 +198,34 @@ def test_bad_recording_flags_are_one_line_and_exit_2(scene, tmp_path, capsys, mo
     assert p.returncode == 2 and len(err) == 1, (p.returncode, p.stderr)
     assert "pip install 'priorlib[rerun]'" in err[0] and "--rerun" in err[0], err
     assert not (tmp_path / "out").exists() and not (tmp_path / "r.rrd").exists()
+
+
+def test_the_background_points_lie_on_the_floor(tmp_path):
+    """``--background``: the floor's pixels (id 0 with depth) are logged as world points each
+    frame, every one at the floor's height, in the frame's colours; the background mesh at
+    the end."""
+    from online.sequences import write_vmap_replica
+    from online.views import to_uint8
+    from tests.online.mapping.scenes import _floor_scene
+
+    _, _, z0, frames = _floor_scene()
+    write_vmap_replica(tmp_path / "seq", frames)
+    out = tmp_path / "out"
+    rrd = out / "run.rrd"
+    flags = ("--background", "--rerun", rrd, "--rerun-mesh-every", 0)
+    assert _map(tmp_path / "seq", out, *flags) == 0
+    rec = read_rrd(rrd)
+    pts = column(rec["/world/background/points"], "Points3D:positions", True)
+    cols = column(rec["/world/background/points"], "Points3D:colors", True)
+    assert [k for k, _ in pts] == list(range(len(frames)))
+    for _, p in pts:
+        assert len(p) > 50
+        np.testing.assert_allclose(np.asarray(p)[:, 2], z0, atol=2e-3)
+    f = frames[0]  # every 4th pixel of every 4th row that is background with depth
+    keep = (f.instances[::4, ::4] == 0) & (f.depth[::4, ::4] > 0)
+    rgb = to_uint8(f.color)[::4, ::4][keep].astype(np.uint32)
+    packed = (rgb[:, 0] << 24) | (rgb[:, 1] << 16) | (rgb[:, 2] << 8) | 0xFF  # rerun's RGBA
+    np.testing.assert_array_equal(cols[0][1], packed)
+    assert [
+        k for k, _ in column(rec["/world/meshes/background"], "Mesh3D:vertex_positions", True)
+    ] == [9]
