@@ -9,6 +9,7 @@ import os
 import subprocess
 import sys
 from collections import defaultdict
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -18,6 +19,8 @@ from tests.maphelpers import map_argv
 from tests.online.mapping.scenes import H, W, _meshes, _sequence
 
 rr = pytest.importorskip("rerun", reason="the rerun extra: pip install 'priorlib[rerun]'")
+DEMO = Path(os.environ.get("PRIORLIB_DEMO_OUT", "demo_out"))
+"""``make demo``'s output (its first map is recorded: ``--rerun demo_out/map/run.rrd``)."""
 
 
 @pytest.fixture(scope="module")
@@ -229,3 +232,44 @@ def test_the_background_points_lie_on_the_floor(tmp_path):
     assert [
         k for k, _ in column(rec["/world/meshes/background"], "Mesh3D:vertex_positions", True)
     ] == [9]
+
+
+@pytest.mark.skipif(
+    not (DEMO / "map" / "run.rrd").is_file(), reason="no demo_out/map/run.rrd: run make demo"
+)
+def test_the_demos_recording():
+    """``make demo``'s recording: every frame's colour, depth, masks and camera; the masks
+    hold every mapped object, the annotation context names it; the final meshes have the
+    vertex counts of the files in ``meshes/``."""
+    import json
+
+    from online.gltf import load_mesh
+
+    rep = json.loads((DEMO / "map" / "report.json").read_text())
+    rec = read_rrd(DEMO / "map" / "run.rrd")
+    n = list(range(rep["frames_used"]))
+    img = "/world/camera/image"
+    for entity, comp in (
+        (f"{img}/color", "EncodedImage:blob"),
+        (f"{img}/depth", "DepthImage:buffer"),
+        (f"{img}/masks", "SegmentationImage:buffer"),
+        ("/world/camera", "Pinhole:image_from_camera"),
+        ("/world/camera", "Transform3D:translation"),
+    ):
+        assert [k for k, _ in column(rec[entity], comp)] == n, entity
+    ids = set()
+    for (_, m), (_, f) in zip(
+        column(rec[f"{img}/masks"], "SegmentationImage:buffer", True),
+        column(rec[f"{img}/masks"], "SegmentationImage:format"),
+    ):
+        ids |= set(np.unique(np.asarray(m[0], np.uint8).view(np.uint16)).tolist())
+        assert len(m[0]) == 2 * f["width"] * f["height"]
+    ctx = column(rec["/world"], "AnnotationContext:context")[-1][1]
+    labels = {c["class_id"]: c["class_description"]["info"]["label"] for c in ctx}
+    for name in rep["objects"]:
+        iid = int(name.split("_")[1])
+        assert iid in ids and labels[iid].startswith(name), (name, labels)
+    for path in sorted((DEMO / "map" / "meshes").iterdir()):
+        logged = column(rec[f"/world/meshes/{path.stem}"], "Mesh3D:vertex_positions", True)
+        assert logged[-1][0] == n[-1], path.name
+        assert len(logged[-1][1]) == len(load_mesh(path).vertices), path.name
