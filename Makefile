@@ -20,7 +20,7 @@ SHELL := /bin/bash
 # pip's "Location ... is ignored" warnings about this machine's local indexes are noise
 QUIET_PIP := 2>&1 | { grep -v "is ignored: it is neither a file nor a directory" || true; }
 
-.PHONY: setup demo test test-fast lint format bench clean-demo
+.PHONY: setup test-deps demo test test-fast lint format bench clean-demo
 
 $(STAMP): pyproject.toml Makefile scripts/system_deps.sh
 	@echo "setup: Debian packages (scripts/system_deps.sh), then $(VENV) with $(TORCH) and priorlib[all,dev]"
@@ -31,6 +31,10 @@ $(STAMP): pyproject.toml Makefile scripts/system_deps.sh
 	touch $(STAMP)
 
 setup: $(STAMP)
+
+# what only the tests need (chromium, for the report pages): not part of setup
+test-deps:
+	bash scripts/system_deps.sh --test
 
 demo: setup
 	$(BIN)/priorlib build assets/demo_scene -o demo_out/library.h5 --workflow workflows/demo.yaml
@@ -60,10 +64,10 @@ demo: setup
 	$(BIN)/priorlib report demo_out/library.h5 demo_out/map demo_out/map_priors demo_out/map_geometry \
 		demo_out/map_video demo_out/map_tsdf -o demo_out/report.html
 
-test: setup
+test: setup test-deps
 	$(BIN)/python -m pytest -q --timeout 1800
 
-test-fast: setup
+test-fast: setup test-deps
 	$(BIN)/python -m pytest -q -m "not slow"
 
 lint: setup

@@ -8,8 +8,9 @@ from __future__ import annotations
 
 import sys
 
-BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} {unit} [{elapsed}<{remaining}, {rate_fmt}]"
-"""Every bar's layout (``remaining`` is tqdm's estimate of the time left)."""
+BAR_FORMAT = "{desc}: {percentage:3.0f}%|{bar}| {n_fmt}/{total_fmt} {unit} [{elapsed}<{remaining}, {rate_fmt}{postfix}]"
+"""Every bar's layout (``remaining`` is tqdm's estimate of the time left; ``postfix``, set by
+``bar.set_postfix_str``, e.g. how many objects were dropped)."""
 
 
 def progress(

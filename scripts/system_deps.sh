@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
 # Debian packages priorlib needs at run time, each with why; prints them, installs only what is
-# missing (needs root, or sudo, when something is).
+# missing (needs root, or sudo, when something is). `--test`: the packages only the tests need
+# (`make test` runs it; priorlib itself never needs them).
 set -euo pipefail
-deps=(
+run_deps=(
   "libusb-1.0-0|open3d 0.20 links it"
   "libllvm19|Mitsuba's llvm_ad_rgb variant (the LLVM 15 of Debian 12 aborts)"
   "libgomp1|loaded by bpy / open3d / pymeshlab"
@@ -12,10 +13,17 @@ deps=(
   "libxi6|loaded by bpy / open3d / pymeshlab"
   "libxkbcommon0|loaded by bpy / open3d / pymeshlab"
   "libsm6|loaded by bpy / open3d / pymeshlab"
-  "chromium|headless browser the tests open 'priorlib report' pages in (not needed to run priorlib)"
 )
+test_deps=(
+  "chromium|headless browser the tests open 'priorlib report' pages in"
+)
+case "${1:-}" in
+  "") deps=("${run_deps[@]}"); what="Debian packages priorlib uses:" ;;
+  --test) deps=("${test_deps[@]}"); what="Debian packages the tests use (not priorlib):" ;;
+  *) echo "usage: $0 [--test]" >&2; exit 2 ;;
+esac
 missing=()
-echo "Debian packages priorlib uses:"
+echo "$what"
 for d in "${deps[@]}"; do
   p=${d%%|*}
   why=${d#*|}

@@ -97,7 +97,7 @@ def check_page(
     [...], "console": [chromium's error lines]}``; saves a PNG to ``screenshot``."""
     exe = chromium()
     if exe is None:
-        raise RuntimeError("chromium is not installed (scripts/system_deps.sh installs it)")
+        raise RuntimeError("chromium is not installed (scripts/system_deps.sh --test installs it)")
     text = page.read_text()
     text = text.replace("<head>", "<head>" + HEAD_SCRIPT, 1).replace(
         "</body>", BODY_SCRIPT + "</body>", 1

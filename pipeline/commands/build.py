@@ -182,23 +182,20 @@ def cmd_build(args) -> int:
     )
     code = _finish(result)
     if code == 0 and result.library:
-        _say_skipped_embeddings(Path(workdir))
+        _say_skipped_embeddings(Path(workdir), result.library)
         if not args.quiet:
             print(f"library: {result.library}", file=sys.stderr)
     return code
 
 
-def _say_skipped_embeddings(workdir: Path) -> None:
+def _say_skipped_embeddings(workdir: Path, library) -> None:
     """One warning line when the library was built without embeddings, with the reason."""
+
+    from pipeline.stages.embed import warn_no_embeddings
 
     summary = (read_done(WorkDir(workdir).global_stage("index")) or {}).get("summary") or {}
     if summary.get("embeddings") is False and summary.get("objects"):
-        why = summary.get("no_embeddings_reason") or "no CLIP weights"
-        print(
-            f"priorlib: warning: embed skipped (no weights), the library has no embeddings "
-            f"(retrieval refused): {why}",
-            file=sys.stderr,
-        )
+        warn_no_embeddings(library, summary.get("no_embeddings_reason"))
 
 
 def cmd_status(args) -> int:

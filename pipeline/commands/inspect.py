@@ -44,7 +44,7 @@ def print_table(doc: dict) -> None:
     emb = (
         f"{doc['clip_model']} ({doc['clip_pretrained']}), dim {doc['embedding_dim']}"
         if doc["has_embeddings"]
-        else "none (--json says why)"
+        else "none"
     )
     title = (
         f"{doc['path']}: {doc['n_objects']} objects, {doc['bytes'] / 1e6:.1f} MB, "
@@ -71,6 +71,10 @@ def print_table(doc: dict) -> None:
     console = Console()
     console.print(title, highlight=False, soft_wrap=True)
     console.print(t)
+    if not doc["has_embeddings"]:
+        from pipeline.stages.embed import warn_no_embeddings
+
+        warn_no_embeddings(doc["path"], doc.get("no_embeddings_reason"))
 
 
 def register(subparsers) -> None:

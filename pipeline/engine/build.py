@@ -99,7 +99,8 @@ def _run_locked(src, workdir, wf, upto, only, library, progress) -> BuildResult:
     ex = wf.execution
     tasks = tasks_for(workdir, objects, per, wf, only, ex.threads_per_worker)
     result = BuildResult()
-    for events in _progress(_run_phases(tasks, per, wf), len(tasks), progress, per):
+    ran = [s for s in per if any(s in t.stages for t in tasks)]  # this source's stages
+    for events in _progress(_run_phases(tasks, per, wf), len(tasks), progress, ran):
         result.events.extend(events)
     result.failed = [e for e in result.events if e["action"] == "failed"]
 
@@ -174,7 +175,11 @@ def _progress(it, total: int, show: bool, stages: list[str]):
         yield from it
         return
 
+    ends = {"done": 0, "dropped": 0, "blocked": 0, "failed": 0}  # how each object ended
     with progress(total=total, desc=" → ".join(stages), unit="object") as bar:
         for events in it:
+            acts = {e["action"] for e in events}
+            ends[next((a for a in ("failed", "dropped", "blocked") if a in acts), "done")] += 1
+            bar.set_postfix_str(", ".join(f"{n} {k}" for k, n in ends.items() if n), refresh=False)
             bar.update(1)
             yield events

@@ -117,9 +117,10 @@ def _skipped(rec: dict, d: Path) -> str:
     if rec.get("status") != "ok" or summary.get("embeddings", True) is not False:
         return ""
 
+    from pipeline.stages.embed import short_reason
+
     meta = read_cached_json(d / "embed.json") or {}
-    why = meta.get("reason") or summary.get("reason") or "no CLIP weights"
-    return f"no weights: {why}"
+    return short_reason(meta.get("reason") or summary.get("reason"))
 
 
 def _why_stale(rec: dict, stage, cfg, inputs) -> str:
@@ -148,9 +149,14 @@ def status(workdir: Path) -> dict:
 
 
 def print_status(doc: dict) -> None:
-    """``priorlib status`` as a table."""
+    """``priorlib status`` as a table, one line per object when piped (a terminal wraps it to
+    its width); a library built without CLIP weights is said once, below it."""
+    import sys
+
     from rich.console import Console
     from rich.table import Table
+
+    from pipeline.stages.embed import warn_no_embeddings
 
     used = {n for r in doc["objects"] for n in r["stages"]}  # a source kind's stages only
     names = [n for n in registry.PER_OBJECT_STAGES if n in used] or list(
@@ -167,6 +173,7 @@ def print_status(doc: dict) -> None:
         "blocked": "dim",
         "skipped": "yellow",
     }
+    skipped = ""
     for r in doc["objects"]:
         cells = []
         notes = [r["reason"]] if r["reason"] else []
@@ -177,7 +184,11 @@ def print_status(doc: dict) -> None:
                 continue
             label = "skipped (no weights)" if st["state"] == "skipped" else st["state"]
             cells.append(f"[{colors[st['state']]}]{label}")
-            if st.get("why"):
+            if st["state"] == "skipped":
+                skipped = skipped or st.get("why") or "no CLIP weights"
+            elif st.get("why"):
                 notes.append(f"{n}: {st['why']}")
         t.add_row(r["id"], r["class_name"], *cells, "; ".join(notes))
-    Console().print(t)
+    Console(width=None if sys.stdout.isatty() else 100_000).print(t)
+    if skipped:
+        warn_no_embeddings(doc["workdir"], skipped)

@@ -39,6 +39,7 @@ from pipeline.report.cells import num
 from pipeline.report.cells import table as _table
 from pipeline.report.mapview import map_section
 from pipeline.report.plots import bar_chart, file_data_uri, img, line_plot, png_data_uri
+from pipeline.stages.embed import NO_EMBEDDINGS_FIX, short_reason
 
 
 def register(subparsers) -> None:
@@ -161,7 +162,8 @@ def library_section(path: Path, workdir: Path | None = None) -> str:
             f"{_e(a.get('clip_model'))} ({_e(a.get('clip_pretrained'))}), dim "
             f"{_e(a.get('embedding_dim'))}"
             if lib.has_embeddings
-            else f"none: {_e(a.get('no_embeddings_reason') or 'no reason recorded')}"
+            else f"none ({_e(short_reason(a.get('no_embeddings_reason')))}): "
+            f"{_e(NO_EMBEDDINGS_FIX)}"
         )
         out = [
             f'<section class="library"><h2>Library {_e(path)}</h2>',
@@ -226,7 +228,12 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
             why = embed.get("reason") or "no reason recorded"
             same = why == lib.attrs.get("no_embeddings_reason")
             rows.append(
-                ["embeddings", "none (the library's reason above)" if same else "none: " + _e(why)]
+                [
+                    "embeddings",
+                    "none (the library's reason above)"
+                    if same
+                    else "none: " + _e(short_reason(why)),
+                ]
             )
         elif embed is not None:
             rows.append(["embeddings", f"{_e(embed.get('clip_model'))}"])

@@ -47,7 +47,12 @@ DEFAULT_TAGS = {
 
 
 class NoWeightsError(InputError):
-    """No weights for the requested OpenCLIP model could be found or downloaded."""
+    """No weights for the requested OpenCLIP model could be found or downloaded; ``short``:
+    which weights are missing, in a few words (what an optional embed stage records)."""
+
+    def __init__(self, path, problem: str, short: str = ""):
+        super().__init__(path, problem)
+        self.short = short or problem
 
 
 def test_model_allowed() -> bool:
@@ -175,6 +180,11 @@ def default_pretrained(name: str, required: bool = True) -> str:
     return tags[0]
 
 
+def _missing(name: str, tag: str) -> str:
+    """The short "no weights" reason an optional embed stage records."""
+    return f"no weights for OpenCLIP {name}/{tag}"
+
+
 def _how_to(name: str, tag: str, cfg: dict | None) -> str:
     where = ""
     if cfg and cfg.get("hf_hub"):
@@ -183,7 +193,7 @@ def _how_to(name: str, tag: str, cfg: dict | None) -> str:
         where = f" ({cfg['url']})"
     smaller = SMALL_MODEL if name != SMALL_MODEL else ""  # never the model already in use
     return (
-        f"no weights for OpenCLIP {name}/{tag}: pass a local checkpoint with --clip-weights PATH "
+        f"{_missing(name, tag)}: pass a local checkpoint with --clip-weights PATH "
         f"(open_clip_model.safetensors{where}), or fill open_clip's cache on a connected machine "
         f"(python -c \"import open_clip; open_clip.create_model('{name}', pretrained='{tag}')\")"
         + (f", or pick a smaller model with --clip-model {smaller}" if smaller else "")
@@ -274,14 +284,16 @@ def _load_open_clip(name, pretrained, weights, download, cache_dir, device) -> C
         source = f"cache:{path}"
         if path is None:
             if not download or os.environ.get("HF_HUB_OFFLINE") == "1" or cfg is None:
-                raise NoWeightsError(None, _how_to(name, tag, cfg))
+                raise NoWeightsError(None, _how_to(name, tag, cfg), _missing(name, tag))
             path, source = tag, "download"
     try:
         model = open_clip.create_model(name, pretrained=path, cache_dir=cache_dir, device=device)
     except Exception as exc:
         if source == "download":
             raise NoWeightsError(
-                None, f"{_how_to(name, tag, cfg)} (download failed: {exc})"
+                None,
+                f"{_how_to(name, tag, cfg)} (download failed: {exc})",
+                f"{_missing(name, tag)} (download failed)",
             ) from exc
         raise InputError(path, f"cannot load as {name} weights: {exc}") from exc
     pre_cfg = dict(getattr(model.visual, "preprocess_cfg", None) or {})

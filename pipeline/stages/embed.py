@@ -16,6 +16,7 @@ Outputs in ``objects/<id>/embed/``:
 from __future__ import annotations
 
 import json
+import sys
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -33,6 +34,34 @@ from pipeline.stages.clip_model import NoWeightsError, load_clip
 
 EMBED_META = "embed.json"
 """Name of the stage's metadata file (always written)."""
+
+NO_EMBEDDINGS_FIX = (
+    "CLIP retrieval unavailable, geometry retrieval works (priorlib-map --retrieval geometry); "
+    "for CLIP retrieval rebuild with --clip-weights PATH (an OpenCLIP checkpoint file, "
+    "open_clip_model.safetensors)"
+)
+"""What a library without embeddings can and cannot do, and the fix."""
+
+_warned: list[str] = []
+
+
+def short_reason(reason: str | None) -> str:
+    """A recorded no-embeddings reason in a few words (libraries built before the reason was
+    short recorded the whole how-to: its first clause is kept)."""
+    return (reason or "").split(": pass a local checkpoint", 1)[0].strip() or "no CLIP weights"
+
+
+def no_embeddings_line(where, reason: str | None) -> str:
+    """One line: ``where`` has no CLIP embeddings (why), what still works, the fix."""
+    return f"{where}: no CLIP embeddings ({short_reason(reason)}): {NO_EMBEDDINGS_FIX}"
+
+
+def warn_no_embeddings(where, reason: str | None, prog: str = "priorlib") -> None:
+    """:func:`no_embeddings_line` as a warning on stderr, once per process."""
+    if _warned:
+        return
+    _warned.append(str(where))
+    print(f"{prog}: warning: {no_embeddings_line(where, reason)}", file=sys.stderr)
 
 
 @dataclass
@@ -137,7 +166,7 @@ class EmbedStage(Stage):
         except NoWeightsError as exc:
             if not cfg.optional:
                 raise
-            meta = {"embeddings": False, "clip_model": cfg.clip_model, "reason": exc.problem}
+            meta = {"embeddings": False, "clip_model": cfg.clip_model, "reason": exc.short}
             write_text(ctx.out_dir / EMBED_META, json.dumps(meta, indent=1))
             return {"embeddings": False, "reason": "no CLIP weights (embedding optional)"}
         emb, valid = embed_views_file(views_path, model, cfg)

@@ -124,7 +124,7 @@ def runs(tmp_path_factory):
 def _open(page: Path, shot_name: str, tmp_path: Path) -> dict:
     if chromium() is None:
         pytest.skip(
-            "chromium is not installed (scripts/system_deps.sh installs the Debian "
+            "chromium is not installed (scripts/system_deps.sh --test installs the Debian "
             "package); the page cannot be opened in a browser"
         )
     shot = (SHOTS or tmp_path) / shot_name
