@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import backproject_depth, project
+from online.o3dlog import logged
 from online.sequences.frame import Frame
 from online.shapes import check_shape
 
@@ -96,6 +97,7 @@ def _cloud(points: np.ndarray, voxel: float):
     return pc, fpfh
 
 
+@logged
 def register(
     source: np.ndarray,
     target: np.ndarray,

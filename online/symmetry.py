@@ -36,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from online.camera import backproject_depth, project
+from online.o3dlog import logged
 
 __all__ = [
     "SymmetryConfig",
@@ -136,6 +137,7 @@ def _refine(obs: np.ndarray, pts: np.ndarray, T: np.ndarray, reg) -> tuple[np.nd
     return np.linalg.inv(M), float(ev.fitness)
 
 
+@logged
 def disambiguate(
     iid: int,
     frame,

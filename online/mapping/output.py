@@ -16,6 +16,7 @@ from online.gltf import export_mesh
 from online.ids import BACKGROUND, object_name
 from online.library import priorlib_version
 from online.mapping.tsdf import SCENE
+from online.progress import progress
 
 
 def run_record(cfg) -> dict:
@@ -62,7 +63,8 @@ def write_output(
     t0 = time.perf_counter()
     with atomic_dir(cfg.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
-        for iid, o in sorted(log.items()):
+        items = sorted(log.items())
+        for iid, o in items if cfg.quiet else progress(items, desc="meshes", unit="object"):
             name = {BACKGROUND: "background", SCENE: "scene"}.get(iid) or object_name(iid)
             try:
                 mesh = mapper.run_mesh(iid, cfg.mesh)

@@ -16,6 +16,8 @@ import time
 from dataclasses import dataclass, replace
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from online.atomic import atomic_dir, check_out_dir
 from online.configs import from_dict
 from online.errors import InputError
@@ -166,12 +168,14 @@ def _run_one(cfg: RunConfig) -> int:
             raise
         raise InputError(cfg.config_path, f"bad mapper settings: {exc}") from exc
     t0 = time.perf_counter()
-    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper)
+    seen: dict[int, int] = {}
+    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, seen)
     t_map = time.perf_counter() - t0
     run_info = {
         "camera": camera,
         "frame_numbers": [seq.number(i) for i in idx],
         "poses": {**seq.pose_source, "layout": seq_layout(cfg, seq), "file": "trajectory.txt"},
+        "not_mapped": not_mapped(cfg, mapper, log, seen),
     }
     trajectory = ([seq.stamp(i) for i in idx], [seq.poses[i] for i in idx])
     cam = None
@@ -179,7 +183,7 @@ def _run_one(cfg: RunConfig) -> int:
         d0, K0, _ = seq.depth_frame(idx[0])
         cam = (d0.shape, K0)
     write_output(cfg, mapper, log, len(idx), t_map, frame_s, run_info, prior_kind, cam, trajectory)
-    return _summary(cfg, mapper, log, len(idx))
+    return _summary(cfg, mapper, log, len(idx), run_info["not_mapped"])
 
 
 def seq_layout(cfg: RunConfig, seq) -> str:
@@ -191,8 +195,39 @@ def seq_layout(cfg: RunConfig, seq) -> str:
     return detect_layout(cfg.sequence) or "replica"
 
 
-def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
-    """The run's last lines (objects, surfaces, what is missing) and its exit code."""
+def not_mapped(cfg: RunConfig, mapper, log: dict, seen: dict[int, int]) -> dict[str, str]:
+    """Every instance id seen in the frames (but 0) that has no track, and why (report.json's
+    ``not_mapped``; ``seen``: the most pixels with depth each id had in one frame)."""
+    if cfg.method == "tsdf-scene":
+        return {}
+    ignored, need = set(cfg.mapper.ignore_ids), cfg.mapper.min_pixels
+    out = {}
+    for iid, n in sorted(seen.items()):
+        if iid == 0 or iid in log:
+            continue
+        if iid in ignored:
+            why = "ignored (--ignore)" + (", mapped as background" if mapper.maps_background else "")
+        else:
+            why = f"at most {n} pixels with depth in a frame, under min_pixels {need}"
+        out[object_name(iid)] = why
+    return out
+
+
+def count_seen(frame, seen: dict[int, int], max_depth: float | None = None) -> None:
+    """Raise ``seen[id]`` to the pixels with depth (> 0, ≤ ``max_depth``) id has in ``frame``."""
+    d = np.asarray(frame.depth).ravel()
+    valid = np.isfinite(d) & (d > 0)
+    if max_depth:
+        valid &= d <= max_depth
+    ids, inv = np.unique(np.asarray(frame.instances).ravel(), return_inverse=True)
+    counts = np.bincount(inv.ravel()[valid], minlength=len(ids))
+    for i, c in zip(ids.tolist(), counts.tolist()):
+        seen[int(i)] = max(seen.get(int(i), 0), int(c))
+
+
+def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int, dropped=None) -> int:
+    """The run's last lines (objects, surfaces, the instances not mapped and why, what is
+    missing) and its exit code."""
     n_obj = len([k for k in log if k not in (BACKGROUND, SCENE)])
     empty = {k: o["no_surface"] for k, o in sorted(log.items()) if "no_surface" in o}
     extra = " and the background" if BACKGROUND in log else ""
@@ -224,6 +259,10 @@ def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
         )
     n_surf = n_obj - len([k for k in empty if k != BACKGROUND])
     print(f"{shown}: {n_obj} objects{extra} from {n_frames} frames, {n_surf} with a surface")
+    if dropped:
+        print(f"{len(dropped)} instances seen but not mapped:")
+        for name, why in dropped.items():
+            print(f"  {name}: {why}")
     if n_obj and not n_surf:
         print(
             f"priorlib-map: error: none of the {n_obj} objects has a surface (see "
@@ -233,10 +272,13 @@ def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
     return 0 if n_surf else 1
 
 
-def map_frames(cfg: RunConfig, seq, idx, mapper) -> tuple[dict[int, dict], list[float], str]:
+def map_frames(
+    cfg: RunConfig, seq, idx, mapper, seen: dict[int, int] | None = None
+) -> tuple[dict[int, dict], list[float], str]:
     """Feed the frames (eroded with ``erode``) to the mapper, trying priors on keyframes.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
-    paused; each frame's ``add_frame`` seconds; the prior search's kind or None)."""
+    paused; each frame's ``add_frame`` seconds; the prior search's kind or None); ``seen``, if
+    given, gets every instance id's most pixels with depth in a frame (:func:`count_seen`)."""
 
     priors = prior_search(cfg) if cfg.priors.library else None
     log: dict[int, dict] = {}
@@ -247,6 +289,8 @@ def map_frames(cfg: RunConfig, seq, idx, mapper) -> tuple[dict[int, dict], list[
     for i in frames:
         n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
         frame = eroded(seq[i], cfg.erode, ignore)
+        if seen is not None:
+            count_seen(frame, seen, getattr(cfg.mapper, "max_depth", None))
         if priors is not None:
             priors.collect(mapper, n)
         t0 = time.perf_counter()

@@ -68,12 +68,14 @@ def occupancy_grid(
     chunk: int = 262144,
     max_side: int | None = None,
     box=None,
+    step=None,
 ):
     """Occupancy of a single-object model on a regular grid over its box (or ``box`` =
     (lo (3,), hi (3,)) in the model's frame).
 
     Exactly one of ``voxel`` (metres) or ``grid`` (points per axis) must be given;
     ``max_side`` caps the points per axis in voxel mode (:func:`grid_layout`).
+    ``step(done, total)``, if given, is called after each slab of x values.
     Returns: occ (nx, ny, nz) float32, origin (3,) world of index (0, 0, 0), spacing (3,).
     """
     if box is None:
@@ -98,6 +100,8 @@ def occupancy_grid(
         )
         o = model.occupancy(torch.as_tensor(pts, device=dev)[None])[0]
         occ[a * len(yz) : a * len(yz) + len(pts)] = o.float().cpu().numpy()
+        if step is not None:
+            step(a // per + 1, -(-int(n[0]) // per))
     return occ.reshape(n), lo.copy(), spacing
 
 
@@ -111,22 +115,56 @@ def extract_mesh(
     fill_cavities: bool = True,
     max_side: int | None = None,
     box=None,
+    desc: str | None = None,
 ):
     """Marching-cubes mesh of a single-object model, in world coordinates.
 
     Args: voxel (metres) or grid (points per axis; overrides voxel when given); level: the
     occupancy iso-value; color: colour vertices with the appearance head; fill_cavities: see
     the module docstring; max_side: at most this many points per axis in voxel mode; box:
-    (lo, hi) to mesh instead of the model's box.
+    (lo, hi) to mesh instead of the model's box; desc: show a progress bar with this label
+    (the occupancy grid's x slabs, then marching cubes and colours).
     Returns: ``trimesh.Trimesh`` (vertex colours uint8 RGBA when ``color``); empty when the
     occupancy never crosses ``level``.
     """
+    if grid is not None:
+        voxel = None
+    with _Steps(desc) as bar:
+        occ, origin, spacing = occupancy_grid(
+            model, voxel=voxel, grid=grid, max_side=max_side, box=box, step=bar.step
+        )
+        return _surface(model, occ, origin, spacing, level, color, fill_cavities, bar)
+
+
+class _Steps:
+    """extract_mesh's optional bar: the occupancy slabs, then 2 steps (marching cubes,
+    colours); nothing shown without ``desc``."""
+
+    def __init__(self, desc: str | None):
+        self.desc, self.bar = desc, None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+
+    def step(self, done: int, total: int | None = None) -> None:
+        if self.desc is None:
+            return
+        if self.bar is None:
+            from online.progress import progress
+
+            self.bar = progress(total=total + 2, desc=self.desc, unit="step")
+        self.bar.update(1)
+
+
+def _surface(model, occ, origin, spacing, level, color, fill_cavities, bar: _Steps):
+    """Marching cubes on the occupancy grid (padded, cavities filled), vertex colours."""
     import trimesh
     from skimage.measure import marching_cubes
 
-    if grid is not None:
-        voxel = None
-    occ, origin, spacing = occupancy_grid(model, voxel=voxel, grid=grid, max_side=max_side, box=box)
     vol = np.pad(occ, 1, constant_values=0.0)
     if fill_cavities:
         from scipy.ndimage import binary_fill_holes
@@ -137,6 +175,7 @@ def extract_mesh(
     if not (vol.max() > level > vol.min()):
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), process=False)
     verts, faces, _, _ = marching_cubes(vol, level=level, spacing=tuple(spacing))
+    bar.step(0)
     verts = verts - spacing + origin  # undo the padding
     # skimage winds faces clockwise seen along its (descent) normals: flip to counter-clockwise.
     faces = faces[:, ::-1].copy()
@@ -148,4 +187,5 @@ def extract_mesh(
             cols.append(model.color(p[None])[0].float().cpu().numpy())
         rgb = np.clip(np.round(np.concatenate(cols) * 255), 0, 255).astype(np.uint8)
         mesh.visual.vertex_colors = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+    bar.step(0)
     return mesh

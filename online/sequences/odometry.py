@@ -23,6 +23,7 @@ from __future__ import annotations
 import numpy as np
 
 from online.errors import InputError
+from online.o3dlog import logged
 
 __all__ = ["OdometryConfig", "ate", "odometry_poses", "with_odometry"]
 
@@ -60,6 +61,7 @@ def _levels(o3d, pc, cfg: OdometryConfig):
     return out
 
 
+@logged
 def odometry_poses(frames, K: np.ndarray, cfg: OdometryConfig | None = None, where=None):
     """(N, 4, 4) camera-to-world poses of ``frames`` (an iterable of (colour (H, W, 3) in
     [0, 1], depth (H, W) in metres)), the first camera the world (module docstring)."""

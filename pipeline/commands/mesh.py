@@ -132,6 +132,7 @@ def run(args: argparse.Namespace) -> int:
         grid=args.grid,
         color=not args.no_color,
         fill_cavities=not args.keep_cavities,
+        desc=f"mesh {args.object_id}",
     )
     if len(mesh.faces) == 0:
         raise InputError(args.source, f"object {args.object_id!r}: the model's surface is empty")

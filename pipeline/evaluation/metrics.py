@@ -19,6 +19,7 @@ from __future__ import annotations
 import numpy as np
 
 from online.shapes import check_shape
+from online.o3dlog import logged
 
 __all__ = [
     "sample_points",
@@ -90,6 +91,7 @@ def crop_to_box(mesh, box_min: np.ndarray, box_max: np.ndarray, enlarge: float =
     return out
 
 
+@logged
 def surface_metrics(pred, gt, thresholds: tuple[float, ...] = (0.01, 0.05)) -> dict[str, float]:
     """The metrics of :func:`point_metrics` on the full meshes instead of samples: accuracy
     over every vertex of ``pred`` (its exact distance to ``gt``'s triangles), completion and
