@@ -206,7 +206,9 @@ def not_mapped(cfg: RunConfig, mapper, log: dict, seen: dict[int, int]) -> dict[
         if iid == 0 or iid in log:
             continue
         if iid in ignored:
-            why = "ignored (--ignore)" + (", mapped as background" if mapper.maps_background else "")
+            why = "ignored (--ignore)" + (
+                ", mapped as background" if mapper.maps_background else ""
+            )
         else:
             why = f"at most {n} pixels with depth in a frame, under min_pixels {need}"
         out[object_name(iid)] = why

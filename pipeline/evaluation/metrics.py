@@ -18,8 +18,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from online.shapes import check_shape
 from online.o3dlog import logged
+from online.shapes import check_shape
 
 __all__ = [
     "sample_points",

@@ -36,9 +36,8 @@ EMBED_META = "embed.json"
 """Name of the stage's metadata file (always written)."""
 
 NO_EMBEDDINGS_FIX = (
-    "CLIP retrieval unavailable, geometry retrieval works (priorlib-map --retrieval geometry); "
-    "for CLIP retrieval rebuild with --clip-weights PATH (an OpenCLIP checkpoint file, "
-    "open_clip_model.safetensors)"
+    "geometry retrieval still works (priorlib-map --retrieval geometry); CLIP retrieval needs "
+    "a rebuild with --clip-weights PATH (an OpenCLIP .safetensors checkpoint)"
 )
 """What a library without embeddings can and cannot do, and the fix."""
 
