@@ -1,11 +1,11 @@
 """Open3D's own messages go to Python's log, not stdout.
 
-Open3D's C++ logger prints ``[Open3D WARNING] ...`` lines, with terminal colour codes, straight
-to file descriptor 1, where they mix into a command's results. :func:`open3d_to_log` (a context
-manager, or the decorator :func:`logged`) sends file descriptor 1 to a temporary file while
-Open3D runs; afterwards each ``[Open3D LEVEL]`` line, colour codes removed, is logged on the
-``open3d`` logger at that level (Python's default handler prints warnings and errors on stderr,
-plainly), and any other output written meanwhile goes on to stdout unchanged.
+Open3D's logger prints ``[Open3D WARNING] ...`` lines, with terminal colour codes, through
+Python's ``sys.stdout`` (its Python module sets a print function on the C++ logger), where they
+mix into a command's results. While :func:`open3d_to_log` (a context manager, or the decorator
+:func:`logged`) is active, ``sys.stdout`` is a filter: each ``[Open3D LEVEL]`` line, colour
+codes removed, is logged on the ``open3d`` logger at that level (Python's default handler
+prints warnings and errors on stderr, plainly); anything else goes on to stdout unchanged.
 """
 
 from __future__ import annotations
@@ -13,10 +13,8 @@ from __future__ import annotations
 import contextlib
 import functools
 import logging
-import os
 import re
 import sys
-import tempfile
 import threading
 
 LOG = logging.getLogger("open3d")
@@ -26,7 +24,7 @@ _ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 _TAG = re.compile(r"^\[Open3D (DEBUG|INFO|WARNING|ERROR)\]\s*(.*)$")
 _LEVELS = {"DEBUG": logging.DEBUG, "INFO": logging.INFO, "WARNING": logging.WARNING}
 _lock = threading.Lock()
-_state = {"depth": 0, "saved": None, "file": None}
+_state = {"depth": 0, "filter": None}
 
 
 def forward(text: str, out=None) -> None:
@@ -34,28 +32,49 @@ def forward(text: str, out=None) -> None:
     (default: the current ``sys.stdout``)."""
     rest = []
     for raw in text.splitlines(keepends=True):
-        line = _ANSI.sub("", raw).rstrip("\r\n")
-        m = _TAG.match(line.strip())
+        line = _ANSI.sub("", raw).strip()
+        m = _TAG.match(line)
         if m:
             LOG.log(_LEVELS.get(m.group(1), logging.ERROR), "%s", m.group(2))
-        elif line.strip():
+        else:
             rest.append(raw)
     if rest:
         out = out or sys.stdout
         out.write("".join(rest))
-        out.flush()
+
+
+class _Filter:
+    """``sys.stdout`` while Open3D runs: Open3D's lines to the log, the rest to ``out``."""
+
+    def __init__(self, out):
+        self.out, self._part = out, ""
+
+    def write(self, s: str) -> int:
+        text = self._part + s
+        cut = text.rfind("\n") + 1
+        self._part = text[cut:]
+        if cut:
+            forward(text[:cut], self.out)
+        return len(s)
+
+    def flush(self) -> None:
+        if self._part:
+            part, self._part = self._part, ""
+            forward(part, self.out)
+        self.out.flush()
+
+    def __getattr__(self, name):  # isatty, fileno, encoding ... of the real stdout
+        return getattr(self.out, name)
 
 
 @contextlib.contextmanager
 def open3d_to_log():
-    """Capture file descriptor 1 for the block (nested and threaded uses share one capture,
-    forwarded when the outermost ends): see the module docstring."""
+    """Filter ``sys.stdout`` for the block (nested and threaded uses share one filter, removed
+    when the outermost ends): see the module docstring."""
     with _lock:
         if _state["depth"] == 0:
-            sys.stdout.flush()
-            tmp = tempfile.TemporaryFile(mode="w+b")
-            _state["saved"], _state["file"] = os.dup(1), tmp
-            os.dup2(tmp.fileno(), 1)
+            _state["filter"] = _Filter(sys.stdout)
+            sys.stdout = _state["filter"]
         _state["depth"] += 1
     try:
         yield
@@ -63,14 +82,10 @@ def open3d_to_log():
         with _lock:
             _state["depth"] -= 1
             if _state["depth"] == 0:
-                saved, tmp = _state["saved"], _state["file"]
-                os.dup2(saved, 1)
-                os.close(saved)
-                tmp.seek(0)
-                text = tmp.read().decode("utf-8", "replace")
-                tmp.close()
-                _state["saved"] = _state["file"] = None
-                forward(text)
+                filt, _state["filter"] = _state["filter"], None
+                filt.flush()
+                if sys.stdout is filt:  # unless someone replaced it meanwhile
+                    sys.stdout = filt.out
 
 
 def logged(fn):

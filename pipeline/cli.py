@@ -14,6 +14,7 @@ import sys
 
 from online.cliformat import finish_parser, version
 from online.errors import BusyError, InputError, MissingExtraError
+from online.o3dlog import open3d_to_log
 from pipeline.engine import registry
 
 
@@ -44,7 +45,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        with open3d_to_log():  # Open3D's warnings to the log, not into stdout's results
+            return int(args.func(args) or 0)
     except InputError as exc:
         print(f"priorlib: error: {exc}", file=sys.stderr)
         return 2

@@ -65,6 +65,7 @@ from online.mapping.config import (
     set_dotted,
 )
 from online.mapping.run import METHODS, map_run
+from online.o3dlog import open3d_to_log
 from online.sequences import LAYOUTS, RecordingOptions
 
 ALIASES = {
@@ -306,7 +307,8 @@ def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
     args = build_parser(prog).parse_args(argv)
     command = [prog, *(sys.argv[1:] if argv is None else argv)]
     try:
-        return map_run(run_config(args, command))
+        with open3d_to_log():  # Open3D's warnings to the log, not into stdout's results
+            return map_run(run_config(args, command))
     except (InputError, MissingExtraError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2
