@@ -104,7 +104,7 @@ def _mesh_cli(argv):
     return args.func(args)
 
 
-def test_mesh_command_from_work_directory(views_h5, tmp_path):
+def test_mesh_command_from_work_directory(views_h5, tmp_path, capsys):
     import trimesh
 
     _, out = _run(views_h5, tmp_path, preview_mesh=False)
@@ -112,7 +112,12 @@ def test_mesh_command_from_work_directory(views_h5, tmp_path):
     (work / "objects" / "obj_0001").mkdir(parents=True)
     out.rename(work / "objects" / "obj_0001" / "fit")
     ply, glb = tmp_path / "m.ply", tmp_path / "m.glb"
+    capsys.readouterr()
     assert _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(ply), "--grid", "48"]) == 0
+    bar = capsys.readouterr().err.replace("\r", "\n").splitlines()
+    # progress: the occupancy in 1 chunk (48² points an x value, 113 x values a chunk),
+    # marching cubes, colours
+    assert any(ln.startswith("mesh obj_0001: 100%") and "3/3 step" in ln for ln in bar), bar
     assert _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(glb), "--voxel", "0.01"]) == 0
     a = trimesh.load(ply, process=False)
     assert len(a.faces) > 100 and a.visual.vertex_colors.shape[0] == len(a.vertices)

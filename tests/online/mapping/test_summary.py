@@ -48,12 +48,18 @@ def test_summary_lists_the_instances_not_mapped(tmp_path, capsys):
 
 
 def test_a_run_that_maps_everything_says_nothing_more(tmp_path, capsys):
+    """... and without --quiet, the mesh extraction after mapping has its own bar."""
     from online.mapping.cli import main
     from online.sequences import write_vmap_replica
 
     frames = _sequence(_meshes(), 2)
     write_vmap_replica(tmp_path / "seq", frames)
     out = tmp_path / "out"
-    assert main(map_argv(tmp_path / "seq", out, "--method", "tsdf", K=frames[0].K)) == 0
-    assert "not mapped" not in capsys.readouterr().out
+    argv = map_argv(tmp_path / "seq", out, "--method", "tsdf", K=frames[0].K)
+    argv.remove("--quiet")
+    assert main(argv) == 0
+    res = capsys.readouterr()
+    assert "not mapped" not in res.out
+    bars = res.err.replace("\r", "\n").splitlines()
+    assert any(ln.startswith("meshes: 100%") and "2/2 object" in ln for ln in bars), res.err
     assert json.loads((out / "report.json").read_text())["not_mapped"] == {}
