@@ -104,8 +104,11 @@ def run_object_chain(task: ObjectTask) -> list[dict]:
 def run_task(task) -> list[dict]:
     """Worker entry point of every executor: ``task.run()`` (an :class:`ObjectTask` or a
     :class:`pipeline.engine.batched.BatchTask`), each event stamped with the ``host:pid`` that
-    ran it."""
-    events = task.run()
+    ran it (Open3D's warnings go to the log, not the build's stdout)."""
+    from online.o3dlog import open3d_to_log
+
+    with open3d_to_log():
+        events = task.run()
     where = f"{socket.gethostname()}:{os.getpid()}"
     return [{**e, "worker": where} for e in events]
 
