@@ -41,7 +41,9 @@ suggestion; :class:`online.mapping.priors.PriorSearch`). With ``--library`` and 
 retrieval and registration are ground truth, as in the paper's tables: an object starts from
 the library object built from its own instance.
 Objects whose mesh comes out empty (too few optimisation steps, a mesh that cannot be
-extracted) are named on stderr and listed in ``report.json``'s ``no_surface`` with the reason.
+extracted) are named on stderr and listed in ``report.json``'s ``no_surface`` with the reason;
+instances seen but never mapped (under ``min_pixels``, ignored) are listed after the summary
+line and in ``report.json``'s ``not_mapped``, each with why.
 Exit codes: 0 ok, 1 no object has a surface (or none was observed; the output is still written
 and says why), 2 bad input (the message names the file and the problem).
 """
