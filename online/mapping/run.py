@@ -221,8 +221,13 @@ def count_seen(frame, seen: dict[int, int], max_depth: float | None = None) -> N
     valid = np.isfinite(d) & (d > 0)
     if max_depth:
         valid &= d <= max_depth
-    ids, inv = np.unique(np.asarray(frame.instances).ravel(), return_inverse=True)
-    counts = np.bincount(inv.ravel()[valid], minlength=len(ids))
+    inst = np.asarray(frame.instances).ravel()
+    if inst.dtype.kind in "iu" and inst.size and 0 <= inst.min() and inst.max() < 1 << 16:
+        ids = np.flatnonzero(np.bincount(inst))  # small ids (all but odd recordings): fast
+        counts = np.bincount(inst[valid], minlength=int(ids[-1]) + 1)[ids]
+    else:
+        ids, inv = np.unique(inst, return_inverse=True)
+        counts = np.bincount(inv.ravel()[valid], minlength=len(ids))
     for i, c in zip(ids.tolist(), counts.tolist()):
         seen[int(i)] = max(seen.get(int(i), 0), int(c))
 
