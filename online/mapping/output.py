@@ -64,7 +64,8 @@ def write_output(
     with atomic_dir(cfg.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
         items = sorted(log.items())
-        for iid, o in items if cfg.quiet else progress(items, desc="meshes", unit="object"):
+        bar = not cfg.quiet and items
+        for iid, o in progress(items, desc="meshes", unit="object") if bar else items:
             name = {BACKGROUND: "background", SCENE: "scene"}.get(iid) or object_name(iid)
             try:
                 mesh = mapper.run_mesh(iid, cfg.mesh)
