@@ -41,7 +41,9 @@ suggestion; :class:`online.mapping.priors.PriorSearch`). With ``--library`` and 
 retrieval and registration are ground truth, as in the paper's tables: an object starts from
 the library object built from its own instance.
 Objects whose mesh comes out empty (too few optimisation steps, a mesh that cannot be
-extracted) are named on stderr and listed in ``report.json``'s ``no_surface`` with the reason.
+extracted) are named on stderr and listed in ``report.json``'s ``no_surface`` with the reason;
+instances seen but never mapped (under ``min_pixels``, ignored) are listed after the summary
+line and in ``report.json``'s ``not_mapped``, each with why.
 Exit codes: 0 ok, 1 no object has a surface (or none was observed; the output is still written
 and says why), 2 bad input (the message names the file and the problem).
 """
@@ -66,6 +68,7 @@ from online.mapping.config import (
     set_dotted,
 )
 from online.mapping.run import METHODS, map_run
+from online.o3dlog import open3d_to_log
 from online.sequences import LAYOUTS, RecordingOptions
 
 ALIASES = {
@@ -344,7 +347,8 @@ def main(argv: list[str] | None = None, prog: str = "priorlib-map") -> int:
     args = build_parser(prog).parse_args(argv)
     command = [prog, *(sys.argv[1:] if argv is None else argv)]
     try:
-        return map_run(run_config(args, command))
+        with open3d_to_log():  # Open3D's warnings to the log, not into stdout's results
+            return map_run(run_config(args, command))
     except (InputError, MissingExtraError) as exc:
         print(f"{prog}: {exc}", file=sys.stderr)
         return 2

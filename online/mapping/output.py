@@ -17,6 +17,7 @@ from online.ids import BACKGROUND, object_name
 from online.library import priorlib_version
 from online.mapping.runlog import RunObserver
 from online.mapping.tsdf import SCENE
+from online.progress import progress
 
 
 def run_record(cfg) -> dict:
@@ -68,7 +69,9 @@ def write_output(
     t0 = time.perf_counter()
     with atomic_dir(cfg.out, "report.json") as tmp:
         (tmp / "meshes").mkdir()
-        for iid, o in sorted(log.items()):
+        items = sorted(log.items())
+        bar = not cfg.quiet and items
+        for iid, o in progress(items, desc="meshes", unit="object") if bar else items:
             name = {BACKGROUND: "background", SCENE: "scene"}.get(iid) or object_name(iid)
             try:
                 mesh = mapper.run_mesh(iid, cfg.mesh)

@@ -17,6 +17,8 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
+import numpy as np
+
 from online.atomic import atomic_dir, check_out_dir
 from online.configs import from_dict
 from online.errors import InputError
@@ -194,12 +196,15 @@ def _run_one(cfg: RunConfig) -> int:
 
 def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
     t0 = time.perf_counter()
-    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, observer)
+    seen: dict[int, int] = {}
+    left_out: dict[int, str] = {}
+    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, observer, seen, left_out)
     t_map = time.perf_counter() - t0
     run_info = {
         "camera": camera,
         "frame_numbers": [seq.number(i) for i in idx],
         "poses": {**seq.pose_source, "layout": seq_layout(cfg, seq), "file": "trajectory.txt"},
+        "not_mapped": not_mapped(cfg, mapper, log, seen, left_out),
     }
     trajectory = ([seq.stamp(i) for i in idx], [seq.poses[i] for i in idx])
     cam = None
@@ -209,7 +214,7 @@ def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
     write_output(
         cfg, mapper, log, len(idx), t_map, frame_s, run_info, prior_kind, cam, trajectory, observer
     )
-    return _summary(cfg, mapper, log, len(idx))
+    return _summary(cfg, mapper, log, len(idx), run_info["not_mapped"])
 
 
 def seq_layout(cfg: RunConfig, seq) -> str:
@@ -221,8 +226,52 @@ def seq_layout(cfg: RunConfig, seq) -> str:
     return detect_layout(cfg.sequence) or "replica"
 
 
-def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
-    """The run's last lines (objects, surfaces, what is missing) and its exit code."""
+def not_mapped(
+    cfg: RunConfig, mapper, log: dict, seen: dict[int, int], left_out: dict | None = None
+) -> dict[str, str]:
+    """Every instance id seen in the frames (but 0) that has no track, and why (report.json's
+    ``not_mapped``; ``seen``: the most pixels with depth each id had in one frame;
+    ``left_out``: the tracks ``--associate`` left out, and why)."""
+    left_out = left_out or {}
+    if cfg.method == "tsdf-scene":
+        return {}
+    ignored, need = set(cfg.mapper.ignore_ids), cfg.mapper.min_pixels
+    out = {}
+    for iid, n in sorted(seen.items()):
+        if iid == 0 or iid in log:
+            continue
+        if iid in left_out:
+            why = f"--associate: {left_out[iid]}"
+        elif iid in ignored:
+            why = "ignored (--ignore)" + (
+                ", mapped as background" if mapper.maps_background else ""
+            )
+        else:
+            why = f"at most {n} pixels with depth in a frame, under min_pixels {need}"
+        out[object_name(iid)] = why
+    return out
+
+
+def count_seen(frame, seen: dict[int, int], max_depth: float | None = None) -> None:
+    """Raise ``seen[id]`` to the pixels with depth (> 0, ≤ ``max_depth``) id has in ``frame``."""
+    d = np.asarray(frame.depth).ravel()
+    valid = np.isfinite(d) & (d > 0)
+    if max_depth:
+        valid &= d <= max_depth
+    inst = np.asarray(frame.instances).ravel()
+    if inst.dtype.kind in "iu" and inst.size and 0 <= inst.min() and inst.max() < 1 << 16:
+        ids = np.flatnonzero(np.bincount(inst))  # small ids (all but odd recordings): fast
+        counts = np.bincount(inst[valid], minlength=int(ids[-1]) + 1)[ids]
+    else:
+        ids, inv = np.unique(inst, return_inverse=True)
+        counts = np.bincount(inv.ravel()[valid], minlength=len(ids))
+    for i, c in zip(ids.tolist(), counts.tolist()):
+        seen[int(i)] = max(seen.get(int(i), 0), int(c))
+
+
+def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int, dropped=None) -> int:
+    """The run's last lines (objects, surfaces, the instances not mapped and why, what is
+    missing) and its exit code."""
     n_obj = len([k for k in log if k not in (BACKGROUND, SCENE)])
     empty = {k: o["no_surface"] for k, o in sorted(log.items()) if "no_surface" in o}
     extra = " and the background" if BACKGROUND in log else ""
@@ -254,6 +303,10 @@ def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
         )
     n_surf = n_obj - len([k for k in empty if k != BACKGROUND])
     print(f"{shown}: {n_obj} objects{extra} from {n_frames} frames, {n_surf} with a surface")
+    if dropped:
+        print(f"{len(dropped)} instances seen but not mapped:")
+        for name, why in dropped.items():
+            print(f"  {name}: {why}")
     if n_obj and not n_surf:
         print(
             f"priorlib-map: error: none of the {n_obj} objects has a surface (see "
@@ -264,12 +317,20 @@ def _summary(cfg: RunConfig, mapper, log: dict, n_frames: int) -> int:
 
 
 def map_frames(
-    cfg: RunConfig, seq, idx, mapper, observer: RunObserver | None = None
+    cfg: RunConfig,
+    seq,
+    idx,
+    mapper,
+    observer: RunObserver | None = None,
+    seen: dict[int, int] | None = None,
+    left_out: dict[int, str] | None = None,
 ) -> tuple[dict[int, dict], list[float], str]:
     """Feed the frames (eroded with ``erode``) to the mapper, trying priors on keyframes, and
     tell ``observer`` (:mod:`online.mapping.runlog`) each frame and each finished try.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
-    paused; each frame's ``add_frame`` seconds; the prior search's kind or None)."""
+    paused; each frame's ``add_frame`` seconds; the prior search's kind or None); ``seen``, if
+    given, gets every instance id's most pixels with depth in a frame (:func:`count_seen`);
+    ``left_out``, if given, the tracks ``--associate`` left out of the map and why."""
     observer = observer or RunObserver()
     told: dict[int, int] = {}  # per track the prior tries told to the observer
 
@@ -294,6 +355,8 @@ def map_frames(
         frame = seq[i] if segment is None else segment(seq[i])
         frame = frame if assoc is None else assoc(frame)
         frame = eroded(frame, cfg.erode, ignore)
+        if seen is not None:
+            count_seen(frame, seen, getattr(cfg.mapper, "max_depth", None))
         if priors is not None:
             priors.collect(mapper, n)
         t0 = time.perf_counter()
@@ -315,8 +378,10 @@ def map_frames(
     for iid, o in log.items():  # what each track cost (the TSDF has no steps)
         o.update(mapper.costs(iid))
     if assoc is not None:  # spurious and folded tracks leave the map, said in the summary
-        for iid in assoc.dropped():
+        for iid, why in assoc.dropped().items():
             log.pop(iid, None)
+            if left_out is not None:
+                left_out[iid] = why
         log_association(assoc)
     return log, frame_s, getattr(priors, "kind", None)
 

@@ -2,8 +2,7 @@
 
 The box [b_min, b_max] (the model's, or a given ``box``) is sampled on a regular grid —
 ``voxel`` metres apart (5 mm default) or ``grid`` points per axis (64³, RO-MAP's protocol) —
-padded with one layer of empty cells so surfaces touching the box still close (``close_at_box``;
-without it a surface the box cuts stays open there, as marching cubes leaves it). Per axis d,
+padded with one layer of empty cells so surfaces touching the box still close. Per axis d,
 
     voxel mode:  n_d = min(max(ceil((hi_d − lo_d) / voxel) + 1, 2), max_side),
                  spacing_d = voxel, or (hi_d − lo_d) / (n_d − 1) where the cap applies;
@@ -69,12 +68,14 @@ def occupancy_grid(
     chunk: int = 262144,
     max_side: int | None = None,
     box=None,
+    step=None,
 ):
     """Occupancy of a single-object model on a regular grid over its box (or ``box`` =
     (lo (3,), hi (3,)) in the model's frame).
 
     Exactly one of ``voxel`` (metres) or ``grid`` (points per axis) must be given;
     ``max_side`` caps the points per axis in voxel mode (:func:`grid_layout`).
+    ``step(done, total)``, if given, is called after each slab of x values.
     Returns: occ (nx, ny, nz) float32, origin (3,) world of index (0, 0, 0), spacing (3,).
     """
     if box is None:
@@ -99,6 +100,8 @@ def occupancy_grid(
         )
         o = model.occupancy(torch.as_tensor(pts, device=dev)[None])[0]
         occ[a * len(yz) : a * len(yz) + len(pts)] = o.float().cpu().numpy()
+        if step is not None:
+            step(a // per + 1, -(-int(n[0]) // per))
     return occ.reshape(n), lo.copy(), spacing
 
 
@@ -113,6 +116,7 @@ def extract_mesh(
     max_side: int | None = None,
     box=None,
     close_at_box: bool = True,
+    desc: str | None = None,
 ):
     """Marching-cubes mesh of a single-object model, in world coordinates.
 
@@ -120,17 +124,52 @@ def extract_mesh(
     occupancy iso-value; color: colour vertices with the appearance head; fill_cavities: see
     the module docstring; max_side: at most this many points per axis in voxel mode; box:
     (lo, hi) to mesh instead of the model's box; close_at_box: pad the grid with one empty
-    layer so a surface the box cuts is capped there (False: left open, no post-processing).
+    layer so a surface the box cuts is capped there (False: left open, no post-processing);
+    desc: show a progress bar with this label
+    (the occupancy grid's x slabs, then marching cubes and colours).
     Returns: ``trimesh.Trimesh`` (vertex colours uint8 RGBA when ``color``); empty when the
     occupancy never crosses ``level``.
     """
+    if grid is not None:
+        voxel = None
+    with _Steps(desc) as bar:
+        occ, origin, spacing = occupancy_grid(
+            model, voxel=voxel, grid=grid, max_side=max_side, box=box, step=bar.step
+        )
+        pad = 1 if close_at_box else 0
+        return _surface(model, occ, origin, spacing, level, color, fill_cavities, bar, pad)
+
+
+class _Steps:
+    """extract_mesh's optional bar: the occupancy slabs, then 2 steps (marching cubes,
+    colours); nothing shown without ``desc``."""
+
+    def __init__(self, desc: str | None):
+        self.desc, self.bar = desc, None
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        if self.bar is not None:
+            self.bar.close()
+
+    def step(self, done: int, total: int | None = None) -> None:
+        if self.desc is None:
+            return
+        if self.bar is None:
+            from online.progress import progress
+
+            self.bar = progress(total=total + 2, desc=self.desc, unit="step")
+        self.bar.update(1)
+
+
+def _surface(model, occ, origin, spacing, level, color, fill_cavities, bar: _Steps, pad: int = 1):
+    """Marching cubes on the occupancy grid (padded with ``pad`` empty layers, cavities
+    filled), vertex colours."""
     import trimesh
     from skimage.measure import marching_cubes
 
-    if grid is not None:
-        voxel = None
-    occ, origin, spacing = occupancy_grid(model, voxel=voxel, grid=grid, max_side=max_side, box=box)
-    pad = 1 if close_at_box else 0
     vol = np.pad(occ, pad, constant_values=0.0)
     if fill_cavities:
         from scipy.ndimage import binary_fill_holes
@@ -141,6 +180,7 @@ def extract_mesh(
     if not (vol.max() > level > vol.min()):
         return trimesh.Trimesh(np.zeros((0, 3)), np.zeros((0, 3), np.int64), process=False)
     verts, faces, _, _ = marching_cubes(vol, level=level, spacing=tuple(spacing))
+    bar.step(0)
     verts = verts - pad * spacing + origin  # undo the padding
     # skimage winds faces clockwise seen along its (descent) normals: flip to counter-clockwise.
     faces = faces[:, ::-1].copy()
@@ -152,4 +192,5 @@ def extract_mesh(
             cols.append(model.color(p[None])[0].float().cpu().numpy())
         rgb = np.clip(np.round(np.concatenate(cols) * 255), 0, 255).astype(np.uint8)
         mesh.visual.vertex_colors = np.column_stack([rgb, np.full(len(rgb), 255, np.uint8)])
+    bar.step(0)
     return mesh
