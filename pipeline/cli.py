@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from online.cliformat import finish_parser, version
+from online.cliformat import finish_parser, plain, version
 from online.errors import BusyError, InputError, MissingExtraError
 from pipeline.engine import registry
 
@@ -20,7 +20,7 @@ from pipeline.engine import registry
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="priorlib",
-        description=__doc__.split("\n\n")[0],
+        description=plain(__doc__.split("\n\n")[0]),
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")

@@ -52,7 +52,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from online.cliformat import add_intrinsics, finish_parser, intrinsics_arg, version
+from online.cliformat import (
+    add_device,
+    add_fit_backend,
+    add_intrinsics,
+    add_max_frames,
+    add_out,
+    finish_parser,
+    intrinsics_arg,
+    plain,
+    version,
+)
 from online.errors import InputError, MissingExtraError
 from online.ids import instance_arg
 from online.mapping.config import (
@@ -70,6 +80,7 @@ from online.sequences import LAYOUTS, RecordingOptions
 ALIASES = {
     "rays": ("fit.rays", None),
     "device": ("fit.device", None),
+    "fit_backend": ("fit.backend", None),
     "keyframe_every": ("keyframes.every", None),
     "steps_per_frame": ("steps_per_frame", None),
     "pause": ("pause.enabled", None),
@@ -85,10 +96,11 @@ flag's; None: not given). Every other setting: ``--set KEY=VALUE``."""
 
 def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
     """The parser of ``priorlib-map`` (also ``priorlib map``: ``prog``)."""
-    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog=prog, description=plain(__doc__.split("\n\n")[0]))
     p.add_argument(
         "sequence",
         type=Path,
+        metavar="SEQUENCE",
         help="sequence folder (vMAP Replica layout, a ScanNet export, a TUM RGB-D folder) or "
         "a ROS bag (.bag, .mcap, a ROS 2 bag folder): docs/recordings.md",
     )
@@ -161,7 +173,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         metavar="ID",
         help="instance ids that are not objects, 4 or obj_0004 (default: 0)",
     )
-    p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    add_out(p, "the output folder to write (meshes/, report.json, config.yaml)")
     p.add_argument(
         "--method",
         choices=["neural", "tsdf", "tsdf-scene"],
@@ -175,6 +187,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "--config",
         type=Path,
         default=None,
+        metavar="YAML",
         help="mapper settings (YAML, e.g. a run's config.yaml or workflows/paper-map.yaml); "
         "flags and --set override it",
     )
@@ -195,11 +208,29 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="drop object depths within PX pixels of another id (the paper's mask "
         "erosion for real sequences; 0 = off)",
     )
-    p.add_argument("--frames", type=int, default=0, help="use the first N frames (0 = all)")
-    p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
-    p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
-    p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
-    p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
+    add_max_frames(p)
+    p.add_argument("--stride", type=int, default=1, metavar="K", help="use every k-th frame")
+    p.add_argument(
+        "--rays",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rays per object and step (default: the config's, 9600)",
+    )
+    p.add_argument(
+        "--keyframe-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="keyframe interval in frames (default: the config's, 25)",
+    )
+    p.add_argument(
+        "--steps-per-frame",
+        type=int,
+        default=None,
+        metavar="N",
+        help="optimisation steps per frame (default: the config's, 3)",
+    )
     p.add_argument(
         "--pause",
         action=argparse.BooleanOptionalAction,
@@ -213,12 +244,14 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "--voxel",
         type=float,
         default=None,
-        help="mesh voxel size in metres (0.005; tsdf-scene: 0.01)",
+        metavar="M",
+        help="mesh voxel size in metres (default: 0.005; tsdf-scene: 0.01)",
     )
     g.add_argument(
         "--grid",
         type=int,
         default=None,
+        metavar="N",
         help="mesh grid points per axis over the object's box + 10 %% (RO-MAP: 64)",
     )
     p.add_argument(
@@ -264,10 +297,20 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "parameters: the paper's, set by workflows/paper-map*.yaml)",
     )
     p.add_argument(
-        "--background-voxel", type=float, default=0.02, help="background mesh voxel size in metres"
+        "--background-voxel",
+        type=float,
+        default=0.02,
+        metavar="M",
+        help="background mesh voxel size in metres",
     )
-    p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
-    p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
+    p.add_argument("--library", type=Path, default=None, metavar="LIB", help="prior library (.h5)")
+    p.add_argument(
+        "--encoder",
+        type=Path,
+        default=None,
+        metavar="ONNX",
+        help="CLIP image encoder (.onnx, priorlib export-clip)",
+    )
     p.add_argument(
         "--retrieval",
         choices=["auto", "clip", "geometry"],
@@ -276,7 +319,9 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "embeddings), geometry (box extents and colours, no weights needed), auto "
         "(default: clip when both are there, else geometry)",
     )
-    p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
+    p.add_argument(
+        "--prior-tries", type=int, default=3, metavar="N", help="keyframes tried per object"
+    )
     p.add_argument(
         "--async-priors",
         action="store_true",
@@ -296,7 +341,8 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="also write each object's model, box, frame and keyframe poses into "
         "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)",
     )
-    p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
+    add_device(p)
+    add_fit_backend(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     return finish_parser(p, version())
@@ -367,7 +413,7 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.config,
             args.layout,
             K,
-            args.frames,
+            args.max_frames,
             args.stride,
             args.erode,
             mesh,

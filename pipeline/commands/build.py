@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 from online.atomic import check_name_length
-from online.cliformat import add_intrinsics
+from online.cliformat import add_intrinsics, add_objects, add_out
 from online.configs import replace
 from online.errors import InputError
 from online.ids import canonical_id
@@ -33,6 +33,7 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
         p.add_argument(
             "src",
             type=Path,
+            metavar="SRC",
             help="Replica scene folder, folder of mesh files, or a "
             "recorded sequence folder (vMAP Replica layout or ScanNet export)",
         )
@@ -68,17 +69,27 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
         default=None,
         help="workflow YAML, or a shipped one by name: demo, paper, slurm",
     )
+    add_objects(p, canonical_id, "only these objects")
     p.add_argument(
-        "--object",
-        action="append",
-        dest="objects",
-        metavar="ID",
-        type=canonical_id,
-        help="only this object: obj_0004 or its instance number 4 (repeatable)",
+        "--executor",
+        choices=["local", "dask"],
+        default=None,
+        help="where the per-object work runs: local processes or a dask cluster "
+        "(default: the workflow's, else local)",
     )
-    p.add_argument("--executor", choices=["local", "dask"], default=None)
-    p.add_argument("--scheduler", default=None, help="dask scheduler address (tcp://host:8786)")
-    p.add_argument("--workers", type=int, default=None, help="worker processes (0 = one per core)")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="dask scheduler address (tcp://host:8786)",
+    )
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=None,
+        metavar="N",
+        help="worker processes (0 = one per core; default: the workflow's)",
+    )
     p.add_argument("--quiet", action="store_true", help="no progress bars or tables")
 
 
@@ -205,7 +216,7 @@ def cmd_status(args) -> int:
 
     check_name_length(args.workdir)
     if not WorkDir(args.workdir).is_built():
-        raise InputError(args.workdir, "not a priorlib work directory (no ingest/manifest.json)")
+        raise InputError(args.workdir, WorkDir(args.workdir).not_one())
     doc = status(Path(args.workdir))
     if args.json:
         print(json.dumps(doc, indent=1, default=str))
@@ -227,34 +238,33 @@ def register(sub) -> None:
     per = list(registry.PER_OBJECT_STAGES)
     p = sub.add_parser("clean", help="ingest a source and clean every object")
     _common(p, src=True)
-    p.add_argument("-o", "--out", dest="workdir", type=Path, required=True, help="work directory")
+    add_out(p, "the work directory to write", dest="workdir")
     _add_stage_args(p, ["clean"])
     p.set_defaults(func=cmd_stage, stage="clean")
     for name in per[1:] + list(registry.GLOBAL_STAGES):
         p = sub.add_parser(
             name, help=f"run the pipeline up to the {name} stage on a work directory"
         )
-        p.add_argument("workdir", type=Path)
+        p.add_argument("workdir", type=Path, metavar="WORKDIR", help="work directory")
         _common(p, src=False)
         if name in registry.GLOBAL_STAGES:
-            p.add_argument(
-                "-o", "--out", dest="library", type=Path, default=None, help="library file"
+            add_out(
+                p,
+                "the library file to write (default: WORKDIR/library.h5)",
+                dest="library",
+                required=False,
             )
             _add_force(p)
         _add_stage_args(p, [name])
         p.set_defaults(func=cmd_stage, stage=name)
     p = sub.add_parser("build", help="run every stage and write the library")
     _common(p, src=True)
-    p.add_argument(
-        "-o", "--out", dest="library", type=Path, required=True, help="library file (.h5)"
-    )
-    p.add_argument(
-        "--workdir", type=Path, default=None, help="work directory (default: LIBRARY.work)"
-    )
+    add_out(p, "the library file to write (.h5)", dest="library")
+    p.add_argument("--workdir", type=Path, default=None, help="work directory (default: OUT.work)")
     _add_force(p)
     _add_stage_args(p, per + list(registry.GLOBAL_STAGES))
     p.set_defaults(func=cmd_build)
     p = sub.add_parser("status", help="which objects are at which stage, what is stale and why")
-    p.add_argument("workdir", type=Path)
+    p.add_argument("workdir", type=Path, metavar="WORKDIR", help="work directory (LIB.h5.work)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=cmd_status)

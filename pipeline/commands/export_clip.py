@@ -20,6 +20,7 @@ import warnings
 from pathlib import Path
 
 from online.atomic import make_parent
+from online.cliformat import add_out, old_spelling
 from online.encoder import META_PREFIX
 from online.errors import InputError, require
 from pipeline.stages.clip_model import DEFAULT_MODEL, load_clip
@@ -160,17 +161,21 @@ def register(subparsers) -> None:
         help="export the CLIP image encoder to ONNX for the online query",
         description="Export an OpenCLIP image tower to ONNX (run online with onnxruntime).",
     )
-    p.add_argument("-o", "--output", required=True, help="output .onnx file")
-    p.add_argument("--library", help="export the model a library was built with")
-    p.add_argument("--clip-model", help="OpenCLIP model name (default ViT-bigG-14)")
-    p.add_argument("--clip-pretrained", help="pretrained tag (default: the model's)")
-    p.add_argument("--clip-weights", help="local OpenCLIP checkpoint file")
-    p.add_argument("--batch", type=int, default=None, help="fixed batch size (default: dynamic)")
+    old_spelling(p, add_out(p, "the .onnx file to write", type=str), "--output")
+    p.add_argument(
+        "--library", metavar="LIB", help="export the model a library was built with (.h5)"
+    )
+    p.add_argument("--clip-model", metavar="NAME", help="OpenCLIP model (default: ViT-bigG-14)")
+    p.add_argument("--clip-pretrained", metavar="TAG", help="pretrained tag (default: the model's)")
+    p.add_argument("--clip-weights", metavar="PATH", help="local OpenCLIP checkpoint file")
+    p.add_argument(
+        "--batch", type=int, default=None, metavar="N", help="fixed batch size (default: dynamic)"
+    )
     p.add_argument(
         "--external-data",
         choices=("auto", "always", "never"),
         default="auto",
-        help="weights in OUTPUT.data beside the .onnx (auto: when they are large)",
+        help="weights in OUT.data beside the .onnx (auto: when they are large)",
     )
     p.add_argument("--no-download", action="store_true", help="never download weights")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
@@ -196,11 +201,11 @@ def main(args) -> int:
     model = load_clip(name or DEFAULT_MODEL, tag, args.clip_weights, download=download)
     if want.get("sha256") and model.weights_sha256 and model.weights_sha256 != want["sha256"]:
         raise InputError(args.clip_weights or args.library, _differs(model.weights_sha256, want))
-    summary = export_onnx(model, args.output, args.batch, args.external_data)
+    summary = export_onnx(model, args.out, args.batch, args.external_data)
     if args.json:
         print(json.dumps(summary, indent=1))
     else:
-        ext = f" + {Path(args.output).name}.data" if summary["external_data"] else ""
+        ext = f" + {Path(args.out).name}.data" if summary["external_data"] else ""
         print(
             f"wrote {summary['output']}{ext} ({summary['bytes'] / 1e6:.1f} MB, "
             f"{summary['clip_model']}, dim {summary['dim']}, {summary['image_size']} px)"

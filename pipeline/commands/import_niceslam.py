@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 from online.camera import camera_rays
-from online.cliformat import add_intrinsics
+from online.cliformat import add_intrinsics, add_max_frames, add_out, plain
 from online.errors import InputError
 from online.raycast import OneSidedCaster
 from online.sequences import Frame, write_vmap_replica
@@ -125,10 +125,12 @@ def register(subparsers) -> None:
     """Add the ``import-niceslam`` subcommand."""
     p = subparsers.add_parser(
         "import-niceslam",
-        description=__doc__.split("\n\n")[0],
+        description=plain(__doc__.split("\n\n")[0]),
         help="NICE-SLAM's Replica frames + masks rendered from the scene -> vMAP's sequence layout",
     )
-    p.add_argument("src", type=Path, help="NICE-SLAM Replica folder (results/, traj.txt)")
+    p.add_argument(
+        "src", type=Path, metavar="SRC", help="NICE-SLAM Replica folder (results/, traj.txt)"
+    )
     p.add_argument(
         "--instances-from",
         dest="scene",
@@ -137,13 +139,14 @@ def register(subparsers) -> None:
         metavar="SCENE",
         help="the Replica scene of these frames (habitat/mesh_semantic.ply)",
     )
-    p.add_argument("-o", "--out", type=Path, required=True, help="output sequence folder")
-    p.add_argument("--frames", type=int, default=0, help="the first N frames (0 = all)")
+    add_out(p, "the sequence folder to write")
+    add_max_frames(p)
     add_intrinsics(p, "camera (default: Replica's)")
     p.add_argument(
         "--tolerance",
         type=float,
         default=0.05,
+        metavar="M",
         help="metres between measured and rendered depth for a pixel to agree",
     )
     p.set_defaults(func=_cmd)
@@ -156,6 +159,6 @@ def _cmd(args: argparse.Namespace) -> int:
         if not (fx > 0 and fy > 0):
             raise InputError(None, f"--intrinsics: FX and FY must be > 0, got {fx}, {fy}")
         K = np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
-    summary = import_niceslam(args.src, args.scene, args.out, args.frames, K, args.tolerance)
+    summary = import_niceslam(args.src, args.scene, args.out, args.max_frames, K, args.tolerance)
     print(json.dumps(summary))
     return 0

@@ -76,7 +76,7 @@ def print_table(doc: dict) -> None:
 def register(subparsers) -> None:
     """Add ``priorlib inspect``."""
     p = subparsers.add_parser("inspect", help="list the objects of a library file")
-    p.add_argument("library", type=Path, help="library file (.h5)")
+    p.add_argument("library", type=Path, metavar="LIB", help="library file (.h5)")
     p.add_argument("--json", action="store_true", help="print one JSON document")
     p.set_defaults(func=main)
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 from online.atomic import atomic_path
+from online.cliformat import add_out, plain
 from online.errors import InputError
 from online.library import Library
 from online.outfile import check_out_file
@@ -109,10 +110,10 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "merge",
         help="one library from several (e.g. meshes + a video)",
-        description=__doc__.split("\n\n")[0],
+        description=plain(__doc__.split("\n\n")[0]),
     )
-    p.add_argument("libraries", type=Path, nargs="+", help="library files (.h5)")
-    p.add_argument("-o", "--out", type=Path, required=True, help="the merged library (.h5)")
+    p.add_argument("libraries", type=Path, nargs="+", metavar="LIB", help="library files (.h5)")
+    add_out(p, "the merged library file to write (.h5)")
     p.add_argument(
         "--force",
         action="store_true",

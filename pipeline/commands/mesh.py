@@ -1,4 +1,4 @@
-"""``priorlib mesh SOURCE OBJECT_ID -o OUT.ply|.glb [--voxel 0.005 | --grid 64]``.
+"""``priorlib mesh SOURCE --object ID -o OUT.ply|.glb [--voxel 0.005 | --grid 64]``.
 
 Extracts a coloured mesh (marching cubes, :func:`online.model.extract.extract_mesh`) from an
 object model in the scene's world frame. SOURCE is a work directory (model at
@@ -15,6 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from online.atomic import atomic_path
+from online.cliformat import add_fit_backend, add_out, deprecated, old_spelling
 from online.errors import InputError
 from online.gltf import export_mesh
 from online.ids import canonical_id
@@ -28,27 +29,56 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "mesh",
         help="extract a mesh from a fitted object model",
-        description=__doc__.split("\n\n")[0],
+        description="Extract an object's coloured mesh (marching cubes) from its model in a "
+        "work directory or a library file, in the scene's world frame.",
     )
-    p.add_argument("source", type=Path, help="work directory (or library file)")
+    p.add_argument("source", type=Path, metavar="SOURCE", help="work directory or library file")
     p.add_argument(
-        "object_id", type=canonical_id, help="object id: obj_0042, or its instance number 42"
+        "object_pos", type=canonical_id, nargs="?", default=None, help=argparse.SUPPRESS
+    )  # the old spelling: mesh SOURCE OBJECT
+    p.add_argument(
+        "--object",
+        dest="object_id",
+        type=canonical_id,
+        default=None,
+        metavar="ID",
+        help="the object: obj_0042 or its instance number 42 (required)",
     )
-    p.add_argument("-o", "--output", type=Path, required=True, help="OUT.ply or OUT.glb")
+    out = add_out(p, "the mesh file to write: OUT.ply or OUT.glb")
+    old_spelling(p, out, "--output")
     p.add_argument(
         "--force",
         action="store_true",
         help="replace OUT even when it is not a mesh priorlib wrote (never an input)",
     )
     g = p.add_mutually_exclusive_group()
-    g.add_argument("--voxel", type=float, default=None, help="voxel size in metres (default 0.005)")
-    g.add_argument("--grid", type=int, default=None, help="grid points per axis (e.g. 64)")
+    g.add_argument(
+        "--voxel",
+        type=float,
+        default=None,
+        metavar="M",
+        help="voxel size in metres (default: 0.005)",
+    )
+    g.add_argument(
+        "--grid", type=int, default=None, metavar="N", help="grid points per axis (e.g. 64)"
+    )
     p.add_argument("--no-color", action="store_true", help="skip vertex colours")
     p.add_argument("--keep-cavities", action="store_true", help="do not fill inner cavities")
-    p.add_argument(
-        "--backend", default="auto", choices=["auto", "torch", "cpu", "cuda"], help="hash grid"
-    )
+    old_spelling(p, add_fit_backend(p, default="auto"), "--backend")
     p.set_defaults(func=run)
+
+
+def _object_arg(args: argparse.Namespace) -> str:
+    """The object of ``--object ID`` (or of the old ``mesh SOURCE ID``, with a deprecation
+    line); InputError when it is given twice or not at all."""
+    if args.object_pos is not None and args.object_id is not None:
+        raise InputError(None, "mesh: give the object once, as --object ID")
+    if args.object_pos is not None:
+        deprecated("priorlib mesh", "SOURCE OBJECT", "SOURCE --object OBJECT")
+        return args.object_pos
+    if args.object_id is None:
+        raise InputError(None, "mesh: name the object: --object ID (obj_0004 or 4)")
+    return args.object_id
 
 
 def load_source_model(source: Path, object_id: str, backend: str = "auto"):
@@ -112,7 +142,8 @@ def check_grid(source: Path, object_id: str, lo, hi, voxel, grid) -> None:
 def run(args: argparse.Namespace) -> int:
     from online.model.extract import extract_mesh
 
-    out: Path = args.output
+    args.object_id = _object_arg(args)
+    out: Path = args.out
     suffix = out.suffix.lower()
     if suffix not in (".ply", ".glb"):
         raise InputError(out, "output must end in .ply or .glb")
@@ -123,7 +154,7 @@ def run(args: argparse.Namespace) -> int:
     src = args.source
     inputs = [src, WorkDir(src).fitted_model(args.object_id) if src.is_dir() else None]
     out = check_out_file(out, "mesh", inputs=inputs, force=args.force)
-    model = load_source_model(args.source, args.object_id, args.backend)
+    model = load_source_model(args.source, args.object_id, args.fit_backend)
     voxel = args.voxel if args.voxel is not None else (None if args.grid else 0.005)
     check_grid(args.source, args.object_id, model.box_min, model.box_max, voxel, args.grid)
     mesh = extract_mesh(
@@ -137,5 +168,5 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.source, f"object {args.object_id!r}: the model's surface is empty")
     with atomic_path(out) as tmp:
         export_mesh(mesh, tmp, file_type=suffix[1:])  # GLB: Y-up (online.gltf)
-    print(f"{args.output}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
+    print(f"{args.out}: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces")
     return 0

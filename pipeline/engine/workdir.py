@@ -113,6 +113,16 @@ class WorkDir:
         """Whether an ingest ran here (``ingest/manifest.json``)."""
         return self.manifest.is_file()
 
+    def not_one(self) -> str:
+        """Why this is not a work directory, for an InputError: a library file names the work
+        directory beside it (``LIB.h5.work``), which the commands on a work directory want."""
+        beside = WorkDir.for_library(self.root)
+        if self.root.is_file() and beside.is_built():
+            return f"a library file, not its work directory: use {beside.root}"
+        if self.root.is_file():
+            return f"a file, not a work directory (a library's is LIB.h5.work: {beside.root})"
+        return "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
+
     def is_ours(self) -> bool:
         """Whether anything of a priorlib work directory is here (so writing is safe)."""
         return any(

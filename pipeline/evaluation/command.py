@@ -38,7 +38,14 @@ import numpy as np
 
 from online.atomic import atomic_dir, check_out_dir, read_json
 from online.camera import intrinsics_from_fov, look_at
-from online.cliformat import add_intrinsics, intrinsics_arg
+from online.cliformat import (
+    add_intrinsics,
+    add_objects,
+    add_out,
+    intrinsics_arg,
+    old_spelling,
+    plain,
+)
 from online.configs import dump_yaml
 from online.errors import InputError
 from online.ids import instance_arg, object_name
@@ -61,9 +68,11 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "evaluate",
         help="score mapped object meshes against a scene's ground truth",
-        description=__doc__.split("\n\n")[0],
+        description=plain(__doc__.split("\n\n")[0]),
     )
-    p.add_argument("map", type=Path, help="output folder of priorlib-map (with meshes/)")
+    p.add_argument(
+        "map", type=Path, metavar="MAP", help="output folder of priorlib-map (with meshes/)"
+    )
     p.add_argument(
         "--scene",
         type=Path,
@@ -76,7 +85,7 @@ def register(subparsers) -> None:
         default=None,
         help="sequence for the seen protocol (default: MAP/report.json's)",
     )
-    p.add_argument("-o", "--out", type=Path, default=None, help="output folder (MAP/eval)")
+    add_out(p, "the evaluation folder to write (default: MAP/eval)", required=False)
     p.add_argument(
         "--protocol",
         nargs="+",
@@ -84,32 +93,37 @@ def register(subparsers) -> None:
         default=None,
         help="protocols (default: whole, and seen when a sequence is known)",
     )
-    p.add_argument(
-        "--only",
-        type=instance_arg,
-        nargs="+",
-        default=None,
-        metavar="ID",
-        help="score only these instance ids (e.g. RO-MAP's object subsets)",
-    )
+    only = add_objects(p, instance_arg, "score only these objects (e.g. RO-MAP's subsets)")
+    old_spelling(p, only, "--only")
     p.add_argument(
         "--points",
         type=int,
         default=10000,
+        metavar="N",
         help="points sampled per mesh (0: the full meshes; vmap: always 10000)",
     )
-    p.add_argument("--tau", type=float, default=0.02, help="culling tolerance, metres")
-    p.add_argument("--scene-points", type=int, default=200000, help="points per scene mesh")
-    p.add_argument("--scene-tau", type=float, default=0.03, help="scene culling tolerance")
+    p.add_argument("--tau", type=float, default=0.02, metavar="M", help="culling tolerance, metres")
     p.add_argument(
-        "--stride", type=int, default=1, help="culling uses every k-th of the frames the map used"
+        "--scene-points", type=int, default=200000, metavar="N", help="points per scene mesh"
+    )
+    p.add_argument(
+        "--scene-tau", type=float, default=0.03, metavar="M", help="scene culling tolerance, metres"
+    )
+    p.add_argument(
+        "--stride",
+        type=int,
+        default=1,
+        metavar="K",
+        help="culling uses every k-th of the frames the map used",
     )
     add_intrinsics(
         p,
         "the sequence's camera (default: the one MAP/report.json records, "
         "else the sequence's camera.json, else Replica's 1200×680)",
     )
-    p.add_argument("--heat-max", type=float, default=0.02, help="red in the heat maps, metres")
+    p.add_argument(
+        "--heat-max", type=float, default=0.02, metavar="M", help="red in the heat maps, metres"
+    )
     p.add_argument("--quiet", action="store_true", help="no table")
     p.set_defaults(func=run)
 
@@ -327,14 +341,14 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames) -> dict:
     if clean not in gts:
         gts[clean] = ground_truth(args.scene, clean)
     gt, left = gts[clean]
-    if args.only is not None:
-        gt = {k: v for k, v in gt.items() if k in set(args.only)}
+    if args.objects is not None:
+        gt = {k: v for k, v in gt.items() if k in set(args.objects)}
     pcfg = EvalConfig(**{**cfg.__dict__, "crop": not clean})
     if not clean:
         pcfg.n_points = VMAP_POINTS
     objs = {k: v for k, v in pred.items() if isinstance(k, int)}
-    if args.only is not None:
-        objs = {k: v for k, v in objs.items() if k in set(args.only)}
+    if args.objects is not None:
+        objs = {k: v for k, v in objs.items() if k in set(args.objects)}
     res = evaluate_objects(objs, gt, pcfg, frames)
     return {**res, "left_out": {_name(k): v for k, v in sorted(left.items())}}
 

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from online.atomic import read_json, write_text
+from online.cliformat import add_out, plain
 from online.errors import InputError
 from online.outfile import MD_MARK, check_out_file
 from pipeline.evaluation.mapdoc import read_map_report
@@ -37,11 +38,17 @@ METRIC_COLUMNS = (
 def register(subparsers) -> None:
     """Add the ``compare`` subcommand."""
     p = subparsers.add_parser(
-        "compare", help="put several evaluations side by side", description=__doc__.split("\n\n")[0]
+        "compare",
+        help="put several evaluations side by side",
+        description=plain(__doc__.split("\n\n")[0]),
     )
-    p.add_argument("runs", type=Path, nargs="+", help="evaluate outputs or priorlib-map folders")
-    p.add_argument("--protocol", nargs="+", default=None, help="only these protocols")
-    p.add_argument("-o", "--out", type=Path, default=None, help="write the tables (Markdown)")
+    p.add_argument(
+        "runs", type=Path, nargs="+", metavar="RUN", help="evaluate outputs or priorlib-map folders"
+    )
+    p.add_argument(
+        "--protocol", nargs="+", default=None, metavar="NAME", help="only these protocols"
+    )
+    add_out(p, "the Markdown file to write the tables to (default: print only)", required=False)
     p.add_argument(
         "--force",
         action="store_true",

@@ -26,6 +26,7 @@ from pathlib import Path
 from string import Template
 
 from online.atomic import read_json, write_text
+from online.cliformat import add_out, plain
 from online.errors import InputError
 from online.library import Library, priorlib_version
 from online.outfile import check_out_file
@@ -46,8 +47,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "report",
         help="one self-contained HTML page of libraries, maps, evaluations",
-        description=__doc__.split("\n\n")[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
+        description=plain(__doc__.split("\n\n")[0]),
     )
     p.add_argument(
         "paths",
@@ -56,14 +56,16 @@ def register(subparsers) -> None:
         metavar="PATH",
         help="library .h5, priorlib-map folder or priorlib evaluate folder",
     )
-    p.add_argument("-o", "--out", type=Path, required=True, help="the HTML file to write")
+    add_out(p, "the HTML file to write")
     p.add_argument(
         "--workdir",
         type=Path,
         default=None,
         help="a library's work directory (default: LIB.h5.work when it exists)",
     )
-    p.add_argument("--size", type=int, default=160, help="turntable image size in pixels")
+    p.add_argument(
+        "--size", type=int, default=160, metavar="PX", help="turntable image size in pixels"
+    )
     p.add_argument(
         "--force",
         action="store_true",

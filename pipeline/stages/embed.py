@@ -103,7 +103,11 @@ class EmbedStage(Stage):
     @classmethod
     def add_cli_args(cls, parser) -> None:
         g = parser.add_argument_group("embed")
-        g.add_argument("--clip-model", metavar="NAME", help="OpenCLIP model (default ViT-bigG-14)")
+        g.add_argument(
+            "--clip-model",
+            metavar="NAME",
+            help="OpenCLIP model (default: the workflow's, else ViT-bigG-14)",
+        )
         g.add_argument(
             "--clip-pretrained", metavar="TAG", help="pretrained tag (default: the model's)"
         )

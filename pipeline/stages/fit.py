@@ -17,6 +17,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from online.atomic import write_text
+from online.cliformat import add_device, add_fit_backend
 from online.configs import check_bounds
 from online.errors import InputError
 from online.model.config import FitConfig, ModelConfig
@@ -75,22 +76,30 @@ class FitStage(Stage):
     @classmethod
     def add_cli_args(cls, parser) -> None:
         g = parser.add_argument_group("fit")
-        g.add_argument("--steps", type=int, default=None, help="optimisation steps (paper: 500)")
-        g.add_argument("--rays", type=int, default=None, help="rays per step (paper: 9600)")
         g.add_argument(
-            "--fit-backend",
-            dest="fit_backend",
-            choices=["auto", "torch", "cpu", "cuda"],
+            "--steps",
+            type=int,
             default=None,
-            help="hash-grid implementation (default auto)",
+            metavar="N",
+            help="optimisation steps (default: the workflow's; the paper's 500)",
         )
-        g.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
+        g.add_argument(
+            "--rays",
+            type=int,
+            default=None,
+            metavar="N",
+            help="rays per step (default: the workflow's; the paper's 9600)",
+        )
+        add_fit_backend(g, of="workflow")
+        add_device(g, of="workflow")
         g.add_argument(
             "--fit-batch",
             dest="fit_batch",
             type=int,
             default=None,
-            help="objects fitted together (0 = auto: 8 on a GPU, 1 on the CPU)",
+            metavar="N",
+            help="objects fitted together (0 = auto: 8 on a GPU, 1 on the CPU; default: the "
+            "workflow's)",
         )
 
     @classmethod

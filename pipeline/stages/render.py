@@ -6,6 +6,7 @@ import time
 
 import numpy as np
 
+from online.cliformat import old_spelling
 from online.progress import progress
 from online.views import write_views
 from pipeline.engine.stage import Stage, StageContext
@@ -27,30 +28,32 @@ class RenderStage(Stage):
 
     @classmethod
     def add_cli_args(cls, parser) -> None:
-        """``--backend``, ``--views``, ``--resolution`` (config defaults when not given)."""
+        """``--render-backend``, ``--views``, ``--resolution`` (config defaults when not given;
+        ``--backend``: the old spelling of ``--render-backend``)."""
         g = parser.add_argument_group("render")
-        g.add_argument(
-            "--backend",
+        a = g.add_argument(
+            "--render-backend",
             dest="render_backend",
             choices=BACKENDS,
             default=None,
             help="renderer (default: the workflow's, else raycast)",
         )
+        old_spelling(g, a, "--backend")
         g.add_argument(
             "--views",
             dest="render_views",
             type=int,
             default=None,
             metavar="N",
-            help="views per object (default 40)",
+            help="views per object (default: the workflow's, else 40)",
         )
         g.add_argument(
             "--resolution",
             dest="render_resolution",
             type=int,
             default=None,
-            metavar="R",
-            help="image width = height in pixels (default 1024)",
+            metavar="PX",
+            help="image width = height in pixels (default: the workflow's, else 1024)",
         )
 
     @classmethod

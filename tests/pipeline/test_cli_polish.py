@@ -75,10 +75,10 @@ def test_priorlib_map_is_priorlib_map():
 
 
 def test_make_scene_takes_o_and_the_old_positional_with_a_warning(tmp_path):
-    r = run_cli("make-scene", "-o", tmp_path / "a", "--objects", 2, "--resolution", 6)
+    r = run_cli("make-scene", "-o", tmp_path / "a", "--num-objects", 2, "--quads", 6)
     assert r.returncode == 0 and (tmp_path / "a" / "habitat" / "mesh_semantic.ply").is_file()
     assert "deprecated" not in r.stderr
-    r = run_cli("make-scene", tmp_path / "b", "--objects", 2, "--resolution", 6)
+    r = run_cli("make-scene", tmp_path / "b", "--num-objects", 2, "--quads", 6)
     assert r.returncode == 0 and (tmp_path / "b" / "habitat" / "mesh_semantic.ply").is_file()
     assert "deprecated, use make-scene -o OUT" in r.stderr
     r = run_cli("make-scene", tmp_path / "c", "-o", tmp_path / "d")
