@@ -43,7 +43,9 @@ def recorded_source(workdir: Path) -> Path:
     """The source a work directory was built from."""
     p = WorkDir(workdir).source
     if not p.is_file():
-        raise InputError(workdir, WorkDir(workdir).not_one())
+        raise InputError(
+            workdir, "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
+        )
 
     doc = read_json(p, what="the work directory's source record")
     if not isinstance(doc.get("source"), str):

@@ -35,7 +35,7 @@ if sys.argv[3] == "dir":
         (tmp / "report.json").write_text("new")
 else:
     from pipeline.cli import main
-    main(["make-scene", sys.argv[1], "--objects", "1", "--resolution", "4", "--seed", "7"])
+    main(["make-scene", "-o", sys.argv[1], "--num-objects", "1", "--quads", "4", "--seed", "7"])
 """
 
 
@@ -73,10 +73,10 @@ def test_kill_9_in_the_swap_leaves_a_whole_output(tmp_path, mode):
 
 def test_next_run_of_the_command_sweeps_what_a_killed_run_left(tmp_path, cli):
     scene = tmp_path / "scene"
-    assert cli("make-scene", scene, "--objects", "1", "--resolution", "4").returncode == 0
+    assert cli("make-scene", "-o", scene, "--num-objects", "1", "--quads", "4").returncode == 0
     _killed(scene, "fallback", "cmd")
     assert not scene.exists() and len(_tmp_beside(scene)) == 2  # new + old set aside
-    r = cli("make-scene", scene, "--objects", "1", "--resolution", "4")
+    r = cli("make-scene", "-o", scene, "--num-objects", "1", "--quads", "4")
     assert r.returncode == 0, r.stderr
     assert (scene / "habitat" / "mesh_semantic.ply").is_file()
     assert _tmp_beside(scene) == []
@@ -140,10 +140,10 @@ def test_symlink_loop_is_refused(tmp_path):
 
 def test_make_scene_into_a_symlink_keeps_the_link(tmp_path, cli):
     target = tmp_path / "scenes" / "v1"
-    assert cli("make-scene", target, "--objects", "1", "--resolution", "4").returncode == 0
+    assert cli("make-scene", "-o", target, "--num-objects", "1", "--quads", "4").returncode == 0
     link = tmp_path / "scene"
     link.symlink_to(target)
-    r = cli("make-scene", link, "--objects", "2", "--resolution", "4")
+    r = cli("make-scene", "-o", link, "--num-objects", "2", "--quads", "4")
     assert r.returncode == 0, r.stderr
     assert link.is_symlink()
     assert '"objects": {' in r.stdout

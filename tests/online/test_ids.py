@@ -30,7 +30,9 @@ def test_every_command_accepts_both_forms():
         ["fit", "work", "--object", "4", "--object", "obj_0005", "--object", "bunny"]
     )
     assert args.objects == ["obj_0004", "obj_0005", "bunny"]
-    assert cli.parse_args(["mesh", "lib.h5", "7", "-o", "m.glb"]).object_id == "obj_0007"
-    args = cli.parse_args(["evaluate", "map", "--scene", "s", "--only", "3", "obj_0004"])
-    assert args.only == [3, 4]  # the ground truth is keyed by instance number
+    assert (
+        cli.parse_args(["mesh", "lib.h5", "--object", "7", "-o", "m.glb"]).object_id == "obj_0007"
+    )
+    args = cli.parse_args(["evaluate", "map", "--scene", "s", "--object", "3", "obj_0004"])
+    assert args.objects == [3, 4]  # the ground truth is keyed by instance number
     assert map_parser().parse_args(["seq", "-o", "o", "--ignore", "obj_0009", "2"]).ignore == [9, 2]

@@ -71,7 +71,7 @@ def test_a_flipped_block_inside_a_grid_is_detected(lib, tmp_path, cli):
         with pytest.raises(InputError, match="obj_0000.*digest"):
             L.load_model("obj_0000")  # ... the model does not
         L.load_model("obj_0001")
-    res = cli("mesh", p, "obj_0000", "-o", tmp_path / "m.ply", "--grid", "16")
+    res = cli("mesh", p, "--object", "obj_0000", "-o", tmp_path / "m.ply", "--grid", "16")
     assert res.returncode == 2 and not (tmp_path / "m.ply").exists()
     _one_line(res, str(p), "obj_0000", "digest")
 
@@ -131,7 +131,7 @@ def test_mesh_refuses_a_grid_it_cannot_hold(tmp_path, cli):
     small.visual.vertex_colors = np.tile([200, 100, 50, 255], (len(small.vertices), 1))
     views = render(small, ring_poses((0.0, 0.0, 0.0), 0.6, 2), 16)
     write_fit(tmp_path / "work" / "objects" / "hall" / "fit", big, views)
-    res = cli("mesh", tmp_path / "work", "hall", "-o", tmp_path / "hall.ply")
+    res = cli("mesh", tmp_path / "work", "--object", "hall", "-o", tmp_path / "hall.ply")
     assert res.returncode == 2 and not (tmp_path / "hall.ply").exists()
     _one_line(res, "object 'hall'", "× ", "grid", "at most 512³")
 

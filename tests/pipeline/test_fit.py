@@ -112,8 +112,13 @@ def test_mesh_command_from_work_directory(views_h5, tmp_path):
     (work / "objects" / "obj_0001").mkdir(parents=True)
     out.rename(work / "objects" / "obj_0001" / "fit")
     ply, glb = tmp_path / "m.ply", tmp_path / "m.glb"
-    assert _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(ply), "--grid", "48"]) == 0
-    assert _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(glb), "--voxel", "0.01"]) == 0
+    assert (
+        _mesh_cli(["mesh", str(work), "--object", "obj_0001", "-o", str(ply), "--grid", "48"]) == 0
+    )
+    assert (
+        _mesh_cli(["mesh", str(work), "--object", "obj_0001", "-o", str(glb), "--voxel", "0.01"])
+        == 0
+    )
     a = trimesh.load(ply, process=False)
     assert len(a.faces) > 100 and a.visual.vertex_colors.shape[0] == len(a.vertices)
     b = trimesh.load(glb, force="mesh", process=False)  # as a glTF viewer sees it: Y-up
@@ -126,8 +131,21 @@ def test_mesh_command_from_work_directory(views_h5, tmp_path):
 
     np.testing.assert_allclose(load_mesh(glb).bounds, a.bounds, atol=0.02)  # back in the scene
     with pytest.raises(InputError, match="no fitted model"):
-        _mesh_cli(["mesh", str(work), "obj_9999", "-o", str(ply)])
+        _mesh_cli(["mesh", str(work), "--object", "obj_9999", "-o", str(ply)])
     with pytest.raises(InputError, match=r"\.ply or \.glb"):
-        _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(tmp_path / "m.obj")])
+        _mesh_cli(["mesh", str(work), "--object", "obj_0001", "-o", str(tmp_path / "m.obj")])
     with pytest.raises(SystemExit):
-        _mesh_cli(["mesh", str(work), "obj_0001", "-o", str(ply), "--grid", "8", "--voxel", "1"])
+        _mesh_cli(
+            [
+                "mesh",
+                str(work),
+                "--object",
+                "obj_0001",
+                "-o",
+                str(ply),
+                "--grid",
+                "8",
+                "--voxel",
+                "1",
+            ]
+        )

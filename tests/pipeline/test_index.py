@@ -379,11 +379,11 @@ def test_mesh_source_from_a_library_is_the_stage_model(built, tmp_path):
         torch.testing.assert_close(sa[k], sb[k], rtol=0, atol=0, msg=k)
     assert np.array_equal(got.box_min, ref.box_min) and np.array_equal(got.box_max, ref.box_max)
     p = _parser(meshcmd.register)
-    args = p.parse_args(["mesh", str(lib), e.obj.id, "-o", str(tmp_path / "m.ply")])
+    args = p.parse_args(["mesh", str(lib), "--object", e.obj.id, "-o", str(tmp_path / "m.ply")])
     with pytest.raises(InputError, match=f"{e.obj.id}.*surface is empty"):
         args.func(args)
     missing = entries[3].obj.id  # built but left out of the library
-    bad = p.parse_args(["mesh", str(lib), missing, "-o", str(tmp_path / "x.ply")])
+    bad = p.parse_args(["mesh", str(lib), "--object", missing, "-o", str(tmp_path / "x.ply")])
     with pytest.raises(InputError, match=f"{missing}.*not in the library"):
         bad.func(bad)
     assert list(tmp_path.iterdir()) == []

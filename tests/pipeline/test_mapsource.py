@@ -105,7 +105,7 @@ def test_build_from_map_output_does_not_refit(mapped, tmp_path):
             "--oracle-priors",
             "--steps-per-frame",
             "0",
-            "--frames",
+            "--max-frames",
             "1",
             "--quiet",
             "--voxel",

@@ -122,7 +122,7 @@ def test_seeds_map_evaluate_compare(replica_scene, tmp_path, cli):
             str(neural),
             "--seeds",
             "2",
-            "--frames",
+            "--max-frames",
             "2",
             "--rays",
             "256",

@@ -186,7 +186,7 @@ def test_build_content_key_provenance_and_oracle(seq_root, tmp_path):
             "--oracle-priors",
             "--steps-per-frame",
             "0",
-            "--frames",
+            "--max-frames",
             "1",
             "--quiet",
             "--voxel",

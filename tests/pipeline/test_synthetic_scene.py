@@ -14,7 +14,7 @@ from tests.conftest import ROOT
 
 
 def test_the_bundled_demo_scene_is_what_make_scene_writes(tmp_path):
-    """``priorlib make-scene -o assets/demo_scene --objects 4 --resolution 16 --seed 0``."""
+    """``priorlib make-scene -o assets/demo_scene --num-objects 4 --quads 16 --seed 0``."""
     write_scene(tmp_path / "demo", SceneSpec(n_objects=4, resolution=16, seed=0))
     for name in ("mesh_semantic.ply", "info_semantic.json"):
         made = (tmp_path / "demo" / "habitat" / name).read_bytes()

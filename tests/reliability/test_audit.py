@@ -146,7 +146,10 @@ def test_foreign_output_files_are_never_replaced(world, capsys):
         refused(capsys, world, ["index", world / "work", "-o", u / target], target)
         refused(capsys, world, ["merge", world / "lib.h5", "-o", u / target], target)
     line = refused(
-        capsys, world, ["mesh", world / "lib.h5", "0", "-o", world / "src" / "cow.ply"], "cow.ply"
+        capsys,
+        world,
+        ["mesh", world / "lib.h5", "--object", "0", "-o", world / "src" / "cow.ply"],
+        "cow.ply",
     )
     assert "not a mesh written by priorlib" in line
     refused(capsys, world, ["report", world / "lib.h5", "-o", u / "page.html"], "page.html")
@@ -165,19 +168,28 @@ def test_own_outputs_are_replaced_and_force_overrules_but_never_for_an_input(
 ):
     lib, own = world / "lib.h5", tmp_path / "cow.glb"
     for out in (own, tmp_path / "cow.ply"):
-        assert cli_main(["mesh", str(lib), "0", "-o", str(out), "--grid", "16"]) == 0
-        assert cli_main(["mesh", str(lib), "0", "-o", str(out), "--grid", "16"]) == 0  # its own
+        assert cli_main(["mesh", str(lib), "--object", "0", "-o", str(out), "--grid", "16"]) == 0
+        assert (
+            cli_main(["mesh", str(lib), "--object", "0", "-o", str(out), "--grid", "16"]) == 0
+        )  # its own
     user = tmp_path / "user.ply"
     trimesh.creation.box().export(user)
-    assert cli_main(["mesh", str(lib), "0", "-o", str(user), "--grid", "16", "--force"]) == 0
-    assert cli_main(["mesh", str(lib), "0", "-o", str(user), "--grid", "16"]) == 0  # now ours
+    assert (
+        cli_main(["mesh", str(lib), "--object", "0", "-o", str(user), "--grid", "16", "--force"])
+        == 0
+    )
+    assert (
+        cli_main(["mesh", str(lib), "--object", "0", "-o", str(user), "--grid", "16"]) == 0
+    )  # now ours
     page = tmp_path / "r.html"
     assert cli_main(["report", str(world / "map"), "-o", str(page)]) == 0
     assert cli_main(["report", str(world / "map"), "-o", str(page)]) == 0
     # the input itself, even with --force (a library named .glb / .html)
     odd = tmp_path / "lib.glb"
     odd.write_bytes(lib.read_bytes())
-    line = refused(capsys, tmp_path, ["mesh", odd, "0", "-o", odd, "--force"], "lib.glb")
+    line = refused(
+        capsys, tmp_path, ["mesh", odd, "--object", "0", "-o", odd, "--force"], "lib.glb"
+    )
     assert "is an input" in line
     odd = tmp_path / "lib.html"
     odd.write_bytes(lib.read_bytes())
@@ -196,7 +208,7 @@ def test_hostile_names(world, tmp_path, capsys):
     assert "at most 128" in line
     assert not (tmp_path / "lib.h5.work").exists()
     lib = world / "lib.h5"
-    refused(capsys, world, ["mesh", lib, "0", "-o", world / f"{LONG}.ply"], "too long")
+    refused(capsys, world, ["mesh", lib, "--object", "0", "-o", world / f"{LONG}.ply"], "too long")
     refused(capsys, world, ["report", lib, "-o", world / f"{LONG}.html"], "too long")
     refused(capsys, world, ["compare", world / "map", "-o", world / f"{LONG}.md"], "too long")
     refused(capsys, world, ["build", world / "src", "-o", world / f"{LONG}.h5"], "too long")
@@ -269,7 +281,7 @@ def test_over_large_sizes_exit_2_before_any_work(world, capsys):
     refused(
         capsys,
         world,
-        ["mesh", world / "lib.h5", "0", "-o", world / "m.ply", "--grid", "100000"],
+        ["mesh", world / "lib.h5", "--object", "0", "-o", world / "m.ply", "--grid", "100000"],
         "--grid",
     )
     refused(
@@ -318,7 +330,7 @@ def test_inputs_that_are_not_libraries(world, capsys):
     for target in ("mydata.h5", "notes.h5"):
         refused(capsys, world, ["inspect", u / target], target)
         refused(capsys, world, ["report", u / target, "-o", world / "r.html"], target)
-        refused(capsys, world, ["mesh", u / target, "0", "-o", world / "m.ply"], target)
+        refused(capsys, world, ["mesh", u / target, "--object", "0", "-o", world / "m.ply"], target)
     refused(capsys, world, ["status", u / "results"], "results")
 
 

@@ -133,7 +133,9 @@ def test_every_library_command_refuses_hostile_shapes(
     runs = {
         "inspect": lambda: cli("inspect", p, "--json"),
         "report": lambda: cli("report", p, "-o", tmp_path / "r.html"),
-        "mesh": lambda: cli("mesh", p, "obj_0000", "-o", tmp_path / "m.ply", "--grid", "8"),
+        "mesh": lambda: cli(
+            "mesh", p, "--object", "obj_0000", "-o", tmp_path / "m.ply", "--grid", "8"
+        ),
         "map": lambda: _map(sequence, "-o", tmp_path / "map", "--library", p, "--oracle-priors"),
     }
     for cmd, run in runs.items():

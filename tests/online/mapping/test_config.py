@@ -141,7 +141,7 @@ def test_set_reaches_the_tsdf_settings_and_flags_it_has_not_are_refused():
 
 def test_one_run_config_holds_the_whole_run():
     cfg = run_config(
-        _args("--frames", "5", "--stride", "2", "--grid", "64", "--seeds", "3", "--erode", "1"),
+        _args("--max-frames", "5", "--stride", "2", "--grid", "64", "--seeds", "3", "--erode", "1"),
         ["priorlib-map", "x"],
     )
     assert (cfg.frames, cfg.stride, cfg.seeds, cfg.erode) == (5, 2, 3, 1)

@@ -146,7 +146,7 @@ def test_the_background_box_never_reads_a_later_frame(tmp_path, monkeypatch):
         "--config",
         _small(tmp_path),
     ]
-    assert_map_ran(mapcmd.main([str(seq), "-o", str(out), "--frames", "3", *args]), out)
+    assert_map_ran(mapcmd.main([str(seq), "-o", str(out), "--max-frames", "3", *args]), out)
     assert reads == [("frame", i) for i in range(3)]
     import json
 

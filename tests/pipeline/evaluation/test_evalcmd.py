@@ -136,7 +136,7 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
         exact,
         "--protocol",
         "whole",
-        "--only",
+        "--object",
         *some,
         "-o",
         tmp_path / "some",
@@ -144,7 +144,7 @@ def test_a_shifted_reconstruction_and_real_mapper_output(replica_scene, tmp_path
         check=True,
     )
     sub = json.loads((tmp_path / "some" / "metrics.json").read_text())["whole"]
-    names = [f"obj_{k:04d}" for k in some]  # --only took the instance numbers
+    names = [f"obj_{k:04d}" for k in some]  # --object took the instance numbers
     assert sub["objects"] == {n: doc_whole["objects"][n] for n in names}
     assert sub["extra"] == [] and sub["n_objects"] == 2
     res = cli("evaluate", shifted, "--scene", tmp_path / "seq_none")

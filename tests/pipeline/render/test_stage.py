@@ -150,7 +150,7 @@ def test_missing_mesh_is_an_input_error(tmp_path):
 def test_cli_flags():
     p = argparse.ArgumentParser()
     RenderStage.add_cli_args(p)
-    args = p.parse_args(["--backend", "blender", "--views", "7", "--resolution", "256"])
+    args = p.parse_args(["--render-backend", "blender", "--views", "7", "--resolution", "256"])
     assert RenderStage.cli_overrides(args) == {"backend": "blender", "views": 7, "resolution": 256}
     assert RenderStage.cli_overrides(p.parse_args([])) == {
         "backend": None,
@@ -158,7 +158,7 @@ def test_cli_flags():
         "resolution": None,
     }
     with pytest.raises(SystemExit):
-        p.parse_args(["--backend", "povray"])
+        p.parse_args(["--render-backend", "povray"])
 
 
 def test_config_defaults_are_the_papers_and_keys_are_strict():
