@@ -54,7 +54,7 @@ def prepare(name: str, work: Path, seed: int, objects: int, width: int) -> tuple
     d = work / name
     scene = ROOT / "assets" / "demo_scene" if name == "demo" else d / "scene"
     if name != "demo" and not scene.exists():
-        _priorlib("make-scene", scene, "--objects", objects, "--seed", seed)
+        _priorlib("make-scene", "-o", scene, "--num-objects", objects, "--seed", seed)
     lib, seq = d / "library.h5", d / f"sequence{'' if width == 480 else width}"
     if not lib.exists():
         _priorlib("build", scene, "-o", lib, "--workflow", ROOT / "workflows" / "demo.yaml")

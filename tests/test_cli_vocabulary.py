@@ -232,3 +232,15 @@ def test_status_on_a_library_file_names_its_work_directory(tmp_path):
     r = run_cli("status", lib)
     assert r.returncode == 2
     assert f"{lib}.work" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+
+
+def test_priorlib_map_takes_the_fit_stage_s_spellings():
+    """--fit-backend and --device mean in priorlib-map what they mean in priorlib fit."""
+    from online.mapping.cli import build_parser as map_parser
+    from online.mapping.cli import run_config
+
+    args = ["seq", "-o", "o", "--fit-backend", "torch", "--device", "cpu", "--max-frames", "3"]
+    cfg = run_config(map_parser().parse_args(args))
+    assert (cfg.mapper.fit.backend, cfg.mapper.fit.device, cfg.frames) == ("torch", "cpu", 3)
+    with pytest.raises(ValueError, match="--fit-backend is for --method neural"):
+        run_config(map_parser().parse_args([*args[:3], "--method", "tsdf", "--fit-backend", "cpu"]))

@@ -29,7 +29,7 @@ def register(subparsers) -> None:
     p = subparsers.add_parser(
         "mesh",
         help="extract a mesh from a fitted object model",
-        description="Extract an object's coloured mesh (marching cubes) from its model in a "
+        description="Extract an object's coloured mesh (marching cubes) from its model in a\n"
         "work directory or a library file, in the scene's world frame.",
     )
     p.add_argument("source", type=Path, metavar="SOURCE", help="work directory or library file")
