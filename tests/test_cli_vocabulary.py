@@ -59,7 +59,7 @@ CONCEPTS = {
     "torch device": ({"device"}, ["--device"]),
 }
 INPUT_FLAGS = {"--workdir", "--library"}  # inputs named by a flag (not -o): their own spelling
-RETIRED = {"--backend", "--only", "--output", "--objects", "--resolution-grid"}
+RETIRED = {"--backend", "--only", "--output", "--objects"}
 """Spellings no visible option may have (old aliases stay, hidden)."""
 
 
@@ -232,6 +232,10 @@ def test_status_on_a_library_file_names_its_work_directory(tmp_path):
     r = run_cli("status", lib)
     assert r.returncode == 2
     assert f"{lib}.work" in r.stderr and len(r.stderr.strip().splitlines()) == 1, r.stderr
+    (tmp_path / "lib.h5.work" / "ingest").mkdir(parents=True)  # a work directory beside it
+    (tmp_path / "lib.h5.work" / "ingest" / "manifest.json").write_text("{}")
+    r = run_cli("status", lib)
+    assert r.returncode == 2 and f"use {lib}.work" in r.stderr, r.stderr
 
 
 def test_priorlib_map_takes_the_fit_stage_s_spellings():

@@ -120,7 +120,10 @@ class WorkDir:
         if self.root.is_file() and beside.is_built():
             return f"a library file, not its work directory: use {beside.root}"
         if self.root.is_file():
-            return f"a file, not a work directory (a library's is LIB.h5.work: {beside.root})"
+            return (
+                f"a file, not a work directory (a library's is LIB.h5.work beside it; "
+                f"{beside.root} is not one)"
+            )
         return "not a priorlib work directory (run 'priorlib clean SRC -o WORKDIR' first)"
 
     def is_ours(self) -> bool:
