@@ -248,3 +248,19 @@ def test_priorlib_map_takes_the_fit_stage_s_spellings():
     assert (cfg.mapper.fit.backend, cfg.mapper.fit.device, cfg.frames) == ("torch", "cpu", 3)
     with pytest.raises(ValueError, match="--fit-backend is for --method neural"):
         run_config(map_parser().parse_args([*args[:3], "--method", "tsdf", "--fit-backend", "cpu"]))
+
+
+def test_mesh_takes_the_old_positional_object_with_a_warning(tmp_path, capsys):
+    from pipeline.cli import main
+
+    out = str(tmp_path / "m.ply")
+    assert main(["mesh", str(tmp_path / "none.h5"), "4", "-o", out]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert (
+        err[0] == "priorlib mesh: warning: SOURCE OBJECT is deprecated, use SOURCE --object OBJECT"
+    )
+    assert len(err) == 2 and "none.h5" in err[1], err
+    assert main(["mesh", str(tmp_path / "none.h5"), "-o", out]) == 2
+    assert "--object ID" in capsys.readouterr().err
+    assert main(["mesh", str(tmp_path / "none.h5"), "4", "--object", "4", "-o", out]) == 2
+    assert "once" in capsys.readouterr().err and not (tmp_path / "m.ply").exists()
