@@ -54,7 +54,17 @@ import argparse
 import sys
 from pathlib import Path
 
-from online.cliformat import add_intrinsics, finish_parser, intrinsics_arg, version
+from online.cliformat import (
+    add_device,
+    add_fit_backend,
+    add_intrinsics,
+    add_max_frames,
+    add_out,
+    finish_parser,
+    intrinsics_arg,
+    plain,
+    version,
+)
 from online.errors import InputError, MissingExtraError
 from online.ids import instance_arg
 from online.mapping.config import (
@@ -74,6 +84,7 @@ from online.sequences import LAYOUTS, RecordingOptions
 ALIASES = {
     "rays": ("fit.rays", None),
     "device": ("fit.device", None),
+    "fit_backend": ("fit.backend", None),
     "keyframe_every": ("keyframes.every", None),
     "steps_per_frame": ("steps_per_frame", None),
     "pause": ("pause.enabled", None),
@@ -89,10 +100,11 @@ flag's; None: not given). Every other setting: ``--set KEY=VALUE``."""
 
 def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
     """The parser of ``priorlib-map`` (also ``priorlib map``: ``prog``)."""
-    p = argparse.ArgumentParser(prog=prog, description=__doc__.split("\n\n")[0])
+    p = argparse.ArgumentParser(prog=prog, description=plain(__doc__.split("\n\n")[0]))
     p.add_argument(
         "sequence",
         type=Path,
+        metavar="SEQUENCE",
         help="sequence folder (vMAP Replica layout, a ScanNet export, a TUM RGB-D folder) or "
         "a ROS bag (.bag, .mcap, a ROS 2 bag folder): docs/recordings.md",
     )
@@ -165,7 +177,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         metavar="ID",
         help="instance ids that are not objects, 4 or obj_0004 (default: 0)",
     )
-    p.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    add_out(p, "the output folder to write (meshes/, report.json, config.yaml)")
     p.add_argument(
         "--method",
         choices=["neural", "tsdf", "tsdf-scene"],
@@ -179,6 +191,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "--config",
         type=Path,
         default=None,
+        metavar="YAML",
         help="mapper settings (YAML, e.g. a run's config.yaml or workflows/paper-map.yaml); "
         "flags and --set override it",
     )
@@ -213,11 +226,29 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="no masks: objects are what stands apart from the large planes in each frame's "
         "depth (implies --associate; docs/mapper.md)",
     )
-    p.add_argument("--frames", type=int, default=0, help="use the first N frames (0 = all)")
-    p.add_argument("--stride", type=int, default=1, help="use every k-th frame")
-    p.add_argument("--rays", type=int, default=None, help="rays per object and step (9600)")
-    p.add_argument("--keyframe-every", type=int, default=None, help="keyframe interval (25)")
-    p.add_argument("--steps-per-frame", type=int, default=None, help="steps per frame (3)")
+    add_max_frames(p)
+    p.add_argument("--stride", type=int, default=1, metavar="K", help="use every k-th frame")
+    p.add_argument(
+        "--rays",
+        type=int,
+        default=None,
+        metavar="N",
+        help="rays per object and step (default: the config's, 9600)",
+    )
+    p.add_argument(
+        "--keyframe-every",
+        type=int,
+        default=None,
+        metavar="N",
+        help="keyframe interval in frames (default: the config's, 25)",
+    )
+    p.add_argument(
+        "--steps-per-frame",
+        type=int,
+        default=None,
+        metavar="N",
+        help="optimisation steps per frame (default: the config's, 3)",
+    )
     p.add_argument(
         "--pause",
         action=argparse.BooleanOptionalAction,
@@ -231,12 +262,14 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "--voxel",
         type=float,
         default=None,
-        help="mesh voxel size in metres (0.005; tsdf-scene: 0.01)",
+        metavar="M",
+        help="mesh voxel size in metres (default: 0.005; tsdf-scene: 0.01)",
     )
     g.add_argument(
         "--grid",
         type=int,
         default=None,
+        metavar="N",
         help="mesh grid points per axis over the object's box + 10 %% (RO-MAP: 64)",
     )
     p.add_argument(
@@ -282,10 +315,20 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "parameters: the paper's, set by workflows/paper-map*.yaml)",
     )
     p.add_argument(
-        "--background-voxel", type=float, default=0.02, help="background mesh voxel size in metres"
+        "--background-voxel",
+        type=float,
+        default=0.02,
+        metavar="M",
+        help="background mesh voxel size in metres",
     )
-    p.add_argument("--library", type=Path, default=None, help="prior library (.h5)")
-    p.add_argument("--encoder", type=Path, default=None, help="ONNX CLIP image encoder")
+    p.add_argument("--library", type=Path, default=None, metavar="LIB", help="prior library (.h5)")
+    p.add_argument(
+        "--encoder",
+        type=Path,
+        default=None,
+        metavar="ONNX",
+        help="CLIP image encoder (.onnx, priorlib export-clip)",
+    )
     p.add_argument(
         "--retrieval",
         choices=["auto", "clip", "geometry"],
@@ -294,7 +337,9 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "embeddings), geometry (box extents and colours, no weights needed), auto "
         "(default: clip when both are there, else geometry)",
     )
-    p.add_argument("--prior-tries", type=int, default=3, help="keyframes tried per object")
+    p.add_argument(
+        "--prior-tries", type=int, default=3, metavar="N", help="keyframes tried per object"
+    )
     p.add_argument(
         "--async-priors",
         action="store_true",
@@ -319,7 +364,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "--rerun",
         type=Path,
         default=None,
-        metavar="OUT.rrd",
+        metavar="FILE",
         help="log the run to a rerun file: per frame colour, depth, masks, camera, boxes, "
         "prior tries, background points; meshes as they form and at the end "
         "(open it: rerun OUT.rrd)",
@@ -337,7 +382,8 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="log every object's mesh every N frames at twice --voxel (0: only the final "
         "meshes; default 10)",
     )
-    p.add_argument("--device", default=None, help="torch device: auto, cpu, cuda")
+    add_device(p)
+    add_fit_backend(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
     return finish_parser(p, version())
@@ -410,7 +456,7 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.config,
             args.layout,
             K,
-            args.frames,
+            args.max_frames,
             args.stride,
             args.erode,
             mesh,
