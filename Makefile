@@ -38,12 +38,12 @@ test-deps:
 
 demo: setup
 	$(BIN)/priorlib build assets/demo_scene -o demo_out/library.h5 --workflow workflows/demo.yaml
-	$(BIN)/priorlib mesh demo_out/library.h5 obj_0004 -o demo_out/obj_0004.glb
+	$(BIN)/priorlib mesh demo_out/library.h5 --object obj_0004 -o demo_out/obj_0004.glb
 	$(BIN)/priorlib inspect demo_out/library.h5
 	$(BIN)/priorlib status demo_out/library.h5.work
 	$(BIN)/priorlib make-sequence assets/demo_scene -o demo_out/sequence --frames 24 --width 480
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map --rays 2048 --keyframe-every 4 --steps-per-frame 6 \
-		--background --format glb
+		--background --format glb --rerun demo_out/map/run.rrd
 	$(BIN)/priorlib evaluate demo_out/map --scene assets/demo_scene --protocol whole seen scene-seen
 	$(BIN)/priorlib-map demo_out/sequence -o demo_out/map_priors --rays 2048 --keyframe-every 4 \
 		--steps-per-frame 6 --library demo_out/library.h5 --oracle-priors --format glb
