@@ -22,12 +22,13 @@ QUIET_PIP := 2>&1 | { grep -v "is ignored: it is neither a file nor a directory"
 
 .PHONY: setup demo test test-fast lint format bench clean-demo
 
-$(STAMP): pyproject.toml Makefile scripts/system_deps.sh
-	@echo "setup: Debian packages (scripts/system_deps.sh), then $(VENV) with $(TORCH) and priorlib[all,dev]"
+$(STAMP): pyproject.toml Makefile scripts/system_deps.sh scripts/vendor_js.sh
+	@echo "setup: Debian packages (scripts/system_deps.sh), then $(VENV) with $(TORCH) and priorlib[all,dev], then the report's model-viewer (scripts/vendor_js.sh)"
 	bash scripts/system_deps.sh
 	test -x $(BIN)/python || $(PYTHON) -m venv $(VENV) || python3 -m venv $(VENV)
 	$(BIN)/python -m pip install -q $(TORCH) $(QUIET_PIP)
 	$(BIN)/python -m pip install -q -e '.[all,dev]' $(QUIET_PIP)
+	bash scripts/vendor_js.sh $(VENV)/share/priorlib/js
 	touch $(STAMP)
 
 setup: $(STAMP)

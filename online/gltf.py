@@ -26,14 +26,30 @@ GLTF_TO_SCENE = SCENE_TO_GLTF.T.copy()
 """(4, 4) inverse of :data:`SCENE_TO_GLTF` (a rotation: its transpose)."""
 
 
-def glb_bytes(mesh) -> bytes:
+MATTE = {"name": "matte", "pbrMetallicRoughness": {"metallicFactor": 0.0, "roughnessFactor": 0.8}}
+"""A non-metallic material: without one a glTF viewer uses the default material, which is
+fully metallic and shows vertex colours dark."""
+
+
+def glb_bytes(mesh, matte: bool = False) -> bytes:
     """A trimesh in the scene frame as GLB bytes, Y-up (vertices rotated by R), its
-    ``asset.generator`` priorlib's (:mod:`online.outfile`: the mark of priorlib's own files)."""
+    ``asset.generator`` priorlib's (:mod:`online.outfile`: the mark of priorlib's own files);
+    with ``matte``, primitives without a material get :data:`MATTE`."""
     from online.outfile import mark_glb_tree
+
+    def post(tree: dict) -> None:
+        mark_glb_tree(tree)
+        if matte:
+            prims = [p for m in tree.get("meshes", []) for p in m.get("primitives", [])]
+            if any("material" not in p for p in prims):
+                mats = tree.setdefault("materials", [])
+                mats.append(dict(MATTE))
+                for p in prims:
+                    p.setdefault("material", len(mats) - 1)
 
     m = mesh.copy()
     m.apply_transform(SCENE_TO_GLTF)
-    return m.export(file_type="glb", tree_postprocessor=mark_glb_tree)
+    return m.export(file_type="glb", tree_postprocessor=post)
 
 
 def export_mesh(mesh, path: str | Path, file_type: str | None = None) -> None:

@@ -13,13 +13,15 @@ deps=(
   "libxkbcommon0|loaded by bpy / open3d / pymeshlab"
   "libsm6|loaded by bpy / open3d / pymeshlab"
   "chromium|headless browser the tests open 'priorlib report' pages in (not needed to run priorlib)"
+  "npm|fetches @google/model-viewer once for the report's 3D views (scripts/vendor_js.sh)"
 )
 missing=()
 echo "Debian packages priorlib uses:"
 for d in "${deps[@]}"; do
   p=${d%%|*}
   why=${d#*|}
-  if dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+  if dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed" ||
+    { [ "$p" = npm ] && command -v npm >/dev/null; }; then  # npm: also NodeSource's nodejs
     state="installed"
   else
     state="missing"

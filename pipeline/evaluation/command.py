@@ -24,7 +24,8 @@ Writes, atomically, ``OUT/metrics.json`` (per protocol: each object's accuracy, 
 CR@1/5 cm and the means), ``OUT/summary.md`` (the same as Markdown tables), ``OUT/config.yaml``, ``OUT/heatmaps/obj_<id>_{accuracy,completion}.ply``
 (the reconstruction coloured by its distance to the ground truth, and the ground truth by its
 distance to the reconstruction: blue 0, grey ``--heat-max``/2, red ≥ ``--heat-max``) and
-``OUT/sheet.png`` (per object: ground truth | reconstruction | the two heat maps). Exit 2 on bad
+``OUT/sheet.png`` (per object: ground truth | reconstruction | the two heat maps; its heat
+scale in ``OUT/sheet.json``). Exit 2 on bad
 input, naming the file.
 """
 
@@ -362,6 +363,13 @@ def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> Non
                 f"completion (red >= {heat_max * 100:g} cm)",
             )
         ).save(out / "sheet.png")
+        sheet = {  # what the report's colour bar needs (pipeline.report.evalview)
+            "protocol": proto,
+            "heat_max_m": heat_max,
+            "columns": ["ground truth", "reconstruction", "accuracy", "completion"],
+            "objects": [_name(k) for k, _ in tiles],
+        }
+        (out / "sheet.json").write_text(json.dumps(sheet, indent=1))
 
 
 def _name(k) -> str:

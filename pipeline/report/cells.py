@@ -1,5 +1,6 @@
-"""Every value the report page shows from an input, escaped: the page runs no script, and a
-name in a metrics.json, a report.json or a library (``<script>…``) is text on it, not markup.
+"""Every value the report page shows from an input, escaped: the page runs no script but the
+vendored model-viewer, and a name in a metrics.json, a report.json or a library
+(``<script>…``) is text on it, not markup.
 
 :func:`e` escapes any value (``&``, ``<``, ``>``, ``"``, ``'``); :func:`num` formats a number
 and escapes anything else (a damaged work-directory record shows as its text, not a

@@ -8,24 +8,23 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-from online.camera import intrinsics_from_fov, look_at
+from online.atomic import read_json
 from online.ids import instance_number
-from online.raycast import render_mesh
-from pipeline.evaluation.groundtruth import load_reconstructions
+from online.library import Library
+from pipeline.evaluation.groundtruth import ground_truth, load_reconstructions
 from pipeline.evaluation.mapdoc import read_map_report
 from pipeline.report.cells import e as _e
 from pipeline.report.cells import num
 from pipeline.report.cells import table as _table
 from pipeline.report.plots import img, line_plot, png_data_uri
+from pipeline.report.priors import prior_mesh
+from pipeline.report.turntable import turntable
+from pipeline.report.viewer import viewer_row
 
-TURNTABLE_AZIMUTHS = (-90.0, 0.0, 90.0, 180.0)
-"""Degrees around the scene's up axis (+z) of the turntable cameras; −90° looks from −y."""
 
-
-def map_section(path: Path, size: int = 160) -> str:
-    """The section of a ``priorlib-map`` output."""
+def map_section(path: Path, size: int = 160, faces: int = 0) -> str:
+    """The section of a ``priorlib-map`` output; with ``faces`` > 0 a row of 3D views per
+    object (:func:`object_viewers`)."""
 
     rep = read_map_report(path / "report.json")
     meshes = load_reconstructions(path)
@@ -93,54 +92,59 @@ def map_section(path: Path, size: int = 160) -> str:
                 rows,
             )
         )
+    if faces > 0 and rows:
+        out.append(object_viewers(path, rep, objs, meshes, faces))
     out.append("</section>")
     return "\n".join(out)
 
 
-def turntable(mesh, size: int = 160, elevation: float = 30.0) -> np.ndarray:
-    """(size, 4·size, 3) uint8: the mesh from :data:`TURNTABLE_AZIMUTHS` around its box centre,
-    ``elevation`` degrees above the horizon, the bounding sphere filling the view; shaded by
-    ``0.35 + 0.65 |n · d|`` (n the face normal of the hit, d the ray direction)."""
-
-    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
-    col = _vertex_colors(mesh)
-    lo, hi = mesh.bounds
-    c, rad = (lo + hi) / 2, max(float(np.linalg.norm(hi - lo)) / 2, 1e-3)
-    K = intrinsics_from_fov(size, size, 50.0)
-    el = np.radians(elevation)
-    dist = rad / np.sin(np.radians(25.0))
-    poses = np.stack(
-        [
-            look_at(
-                c + dist * np.array([np.cos(el) * np.cos(a), np.cos(el) * np.sin(a), np.sin(el)]), c
-            )
-            for a in np.radians(TURNTABLE_AZIMUTHS)
-        ]
-    )
-    views = render_mesh(v, f, col, K, poses)
-    tiles = []
-    for i in range(len(poses)):
-        shade = _depth_shading(views.depth[i], K)
-        im = views.color_float(i) * shade[..., None]
-        tiles.append(np.where(views.mask[i][..., None], im, 0.93))
-    return np.clip(np.round(np.concatenate(tiles, 1) * 255), 0, 255).astype(np.uint8)
+_GT: dict = {}
 
 
-def _depth_shading(depth: np.ndarray, K: np.ndarray) -> np.ndarray:
-    """(H, W) ``0.35 + 0.65 |n · d|`` of the normals of the back-projected depth."""
-    H, W = depth.shape
-    u, v = np.meshgrid(np.arange(W), np.arange(H))
-    d = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(depth)], -1)
-    p = d * depth[..., None]
-    n = np.cross(np.gradient(p, axis=1), np.gradient(p, axis=0))
-    n /= np.linalg.norm(n, axis=-1, keepdims=True) + 1e-12
-    dn = d / np.linalg.norm(d, axis=-1, keepdims=True)
-    return 0.35 + 0.65 * np.abs((n * dn).sum(-1))
+def _ground_truth(path: Path) -> tuple[dict, str]:
+    """``({instance id: mesh}, "")`` of the scene ``path/eval/metrics.json`` was scored on
+    (:func:`pipeline.evaluation.groundtruth.ground_truth`, cleaned as the whole and seen
+    protocols score), or ``({}, why not)``."""
+    doc = path / "eval" / "metrics.json"
+    if not doc.is_file():
+        return {}, "no ground truth: not evaluated (priorlib evaluate writes eval/)"
+    scene = read_json(doc, what="metrics.json").get("scene_path")
+    if not scene or not Path(scene).exists():
+        return {}, f"no ground truth: the scene {_e(scene)} named in {_e(doc)} is not there"
+    key = str(Path(scene).resolve())
+    if key not in _GT:
+        _GT.clear()  # one scene's objects at a time
+        _GT[key] = ground_truth(Path(scene))[0]
+    return _GT[key], ""
 
 
-def _vertex_colors(mesh) -> np.ndarray:
-    vis = mesh.visual if mesh.visual.kind != "texture" else mesh.visual.to_color()
-    vc = getattr(vis, "vertex_colors", None)
-    if vc is None or len(vc) != len(mesh.vertices):
-        return np.full((len(mesh.vertices), 3), 0.7, np.float32)
-    return np.asarray(vc, np.float32)[:, :3] / 255.0
+def _prior(rep: dict, oid: str | None):
+    """The mesh of library object ``oid`` of the run's library (None when not there)."""
+    lib = (rep.get("run") or {}).get("library")
+    if not oid or not lib or not Path(lib).is_file():
+        return None
+    with Library(Path(lib)) as L:
+        return prior_mesh(L, oid) if oid in L else None
+
+
+def object_viewers(path: Path, rep: dict, objs: dict, meshes: dict, faces: int) -> str:
+    """Per object (the background left out) the accepted prior (when one was), the mapped mesh
+    and the ground truth (when the run was evaluated) in 3D, side by side."""
+    gt, why = _ground_truth(path)
+    out = ["<h3>Objects in 3D</h3>"]
+    if why:
+        out.append(f'<p class="note">{why}</p>')
+    for k, o in objs.items():
+        if k == "background":
+            continue
+        key = instance_number(k)
+        acc = [p for p in o.get("prior") or [] if p.get("accepted")]
+        items = []
+        if acc:
+            oid = acc[0].get("match")
+            items.append((f"prior {oid}", _prior(rep, oid)))
+        items.append(("map", meshes.get(key)))
+        if not why:
+            items.append(("ground truth", gt.get(key)))
+        out.append(f'<div class="card"><h4>{_e(k)}</h4>{viewer_row(items, faces)}</div>')
+    return "\n".join(out)

@@ -4,23 +4,31 @@ Each PATH is a library file (``LIB.h5``, with its build's work directory ``LIB.h
 is there), a ``priorlib-map`` output folder (with its ``eval/`` when scored) or a ``priorlib
 evaluate`` output folder. The page has one section per PATH and, for two or more scored runs,
 the ``priorlib compare`` table with a bar chart, first. Everything is inside the one HTML file: images
-are PNG data URIs, plots inline SVG, the style sheet inlined from the package's template; it
-loads nothing from the network and runs no script.
+are PNG data URIs, plots inline SVG, the style sheet inlined from the package's template, the
+3D views ``<model-viewer>`` elements with their GLB as a data URI and the model-viewer script
+inlined (:mod:`pipeline.report.viewer`); it loads nothing from the network and runs no other
+script.
 
-* library: per object its thumbnail, the render stage's contact sheet, the fit loss curve, the
-  held-out view error, the fit's preview mesh against the cleaned source mesh (accuracy,
-  completion, CR@1 cm; :func:`pipeline.evaluation.metrics.mesh_metrics`), its source and embeddings (or why
-  none); the instances that were dropped, with their reasons.
+* library: per object its thumbnail, the learned prior's mesh rendered beside the source mesh
+  (same cameras) and both in 3D (:mod:`pipeline.report.priors`), the render stage's contact
+  sheet with its columns labelled, the fit loss curve, the held-out view error, the fit's
+  preview mesh against the cleaned source mesh (accuracy, completion, CR@1 cm;
+  :func:`pipeline.evaluation.metrics.mesh_metrics`) beside a reference figure, its source and
+  embeddings (or why none); the instances that were dropped, with their reasons.
 * map: per object four turntable views of its mesh (the project's ray caster,
   :func:`online.raycast.render_mesh`), frames, keyframes, restarts, priors tried and
-  accepted, faces; the time per frame (a plot, from ``report.json``'s ``timing.frame_seconds``).
-* evaluation: every protocol's table, what the ground truth left out, and the heat-map sheet.
+  accepted, faces, and in 3D the accepted prior, the mapped mesh and the ground truth; the
+  time per frame (a plot, from ``report.json``'s ``timing.frame_seconds``).
+* evaluation: every protocol's table (better direction marked, ``make demo``'s figures
+  beside it: :mod:`pipeline.report.legends`), what the ground truth left out, and the heat-map
+  sheet with its colour bar.
 """
 
 from __future__ import annotations
 
 import argparse
 import html
+import sys
 from importlib import resources
 from pathlib import Path
 from string import Template
@@ -31,14 +39,24 @@ from online.library import Library, priorlib_version
 from online.outfile import check_out_file
 from pipeline.engine.dag import read_done
 from pipeline.engine.workdir import WorkDir
-from pipeline.evaluation.compare import METRIC_COLUMNS, _check_doc, compare, load_run
+from pipeline.evaluation.compare import (
+    METRIC_COLUMNS,
+    _cells,
+    _check_doc,
+    _count,
+    compare,
+    load_run,
+)
 from pipeline.evaluation.metrics import mesh_metrics
 from pipeline.report.cells import e as _e
 from pipeline.report.cells import isnum as _isnum
 from pipeline.report.cells import num
 from pipeline.report.cells import table as _table
+from pipeline.report.legends import FIT_REFERENCE, header, heat_bar, labelled_sheet, reference_rows
 from pipeline.report.mapview import map_section
 from pipeline.report.plots import bar_chart, file_data_uri, img, line_plot, png_data_uri
+from pipeline.report.priors import prior_figures
+from pipeline.report.viewer import DEFAULT_FACES, MAX_FACES, load_script, script_tag
 
 
 def register(subparsers) -> None:
@@ -64,6 +82,13 @@ def register(subparsers) -> None:
         help="a library's work directory (default: LIB.h5.work when it exists)",
     )
     p.add_argument("--size", type=int, default=160, help="turntable image size in pixels")
+    p.add_argument(
+        "--viewer-faces",
+        type=int,
+        default=DEFAULT_FACES,
+        metavar="N",
+        help=f"faces per mesh in the 3D views, at most {MAX_FACES} (0: no 3D views)",
+    )
     p.add_argument(
         "--force",
         action="store_true",
@@ -100,10 +125,12 @@ def run(args: argparse.Namespace) -> int:
         raise InputError(args.out, "is a folder: -o names the HTML file")
     if not 32 <= args.size <= 2048:
         raise InputError(None, f"--size must be in 32..2048, got {args.size}")
+    if not 0 <= args.viewer_faces <= MAX_FACES:
+        raise InputError(None, f"--viewer-faces must be in 0..{MAX_FACES}, got {args.viewer_faces}")
     # replace only a page priorlib wrote (online.outfile), never an input
     out = check_out_file(args.out, "report", inputs=[*args.paths, args.workdir], force=args.force)
     kinds = [(p, kind_of(p)) for p in args.paths]
-    page = build_page(kinds, workdir=args.workdir, size=args.size)
+    page = build_page(kinds, workdir=args.workdir, size=args.size, faces=args.viewer_faces)
     write_text(out, page)
     print(
         f"{args.out}: {', '.join(f'{k} {p}' for p, k in kinds)} ({len(page.encode()) / 1e6:.1f} MB)"
@@ -111,14 +138,25 @@ def run(args: argparse.Namespace) -> int:
     return 0
 
 
-def build_page(kinds: list[tuple[Path, str]], workdir: Path | None = None, size: int = 160) -> str:
-    """The whole HTML document of :func:`run`."""
+def build_page(
+    kinds: list[tuple[Path, str]],
+    workdir: Path | None = None,
+    size: int = 160,
+    faces: int = DEFAULT_FACES,
+) -> str:
+    """The whole HTML document of :func:`run`; ``faces``: per mesh in the 3D views (0: none).
+    Without the model-viewer script the page has no 3D views and says so (and stderr)."""
     body, runs = [], []
+    script, why = load_script() if faces > 0 else (None, "")
+    if faces > 0 and script is None:
+        print(f"priorlib report: {why}", file=sys.stderr)
+        body.append(f'<p class="note">{_e(why)}</p>')
+        faces = 0
     for path, kind in kinds:
         if kind == "library":
-            body.append(library_section(path, workdir))
+            body.append(library_section(path, workdir, size, faces))
         elif kind == "map":
-            body.append(map_section(path, size))
+            body.append(map_section(path, size, faces))
             if (path / "eval" / "metrics.json").is_file():
                 body.append(eval_section(path / "eval"))
                 runs.append(path)
@@ -127,6 +165,8 @@ def build_page(kinds: list[tuple[Path, str]], workdir: Path | None = None, size:
             runs.append(path)
     if len(runs) >= 2:  # the summary first, the runs' own sections below
         body.insert(0, compare_section(runs))
+    if script is not None and any("<model-viewer" in b for b in body):
+        body.insert(0, script_tag(script))
     names = [p.parent.name if p.name == "eval" else p.name for p, _ in kinds]
     title = "priorlib report: " + ", ".join(names)
     template = Template(
@@ -150,7 +190,9 @@ def _read_json(path: Path) -> dict | None:
 # --- library -----------------------------------------------------------------------------------
 
 
-def library_section(path: Path, workdir: Path | None = None) -> str:
+def library_section(
+    path: Path, workdir: Path | None = None, size: int = 160, faces: int = 0
+) -> str:
     """The section of a library file: a header, one card per object, the dropped instances."""
 
     work = workdir or WorkDir.for_library(path).root
@@ -175,21 +217,21 @@ def library_section(path: Path, workdir: Path | None = None) -> str:
                 "fit loss curves and mesh metrics live there (pass --workdir).</p>"
             )
         for oid in lib.ids:
-            out.append(_object_card(lib, oid, work if has_work else None))
+            out.append(_object_card(lib, oid, work if has_work else None, size, faces))
     if has_work:
         out.append(_dropped(work))
     out.append("</section>")
     return "\n".join(out)
 
 
-def _object_card(lib, oid: str, work: Path | None) -> str:
+def _object_card(lib, oid: str, work: Path | None, size: int = 160, faces: int = 0) -> str:
     r = lib.info(oid)
     size = " × ".join(num(v) for v in r.size)
     rows = [
         ["class", _e(r.class_name)],
         ["instance", _e(r.instance_id)],
         ["size (m)", size],
-        ["views", _e(r.n_views)],
+        ["views", str(int(r.n_views))],
         [
             "model",
             f"{num(r.model_params / 1e3, '.0f')}k parameters, "
@@ -201,6 +243,8 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
         f"<figure>{img(png_data_uri(lib.thumbnail(oid)), f'{oid} thumbnail', 'thumb')}"
         "<figcaption>thumbnail</figcaption></figure>"
     ]
+    prior_row, prior_summary = prior_figures(lib, oid, work, size, faces)
+    rows.append(["prior mesh", prior_summary])
     if work is not None:
         wd = WorkDir(work)
         fit = _read_json(WorkDir(work).stage(oid, "fit") / "fit_report.json")
@@ -232,13 +276,16 @@ def _object_card(lib, oid: str, work: Path | None) -> str:
             rows.append(["embeddings", f"{_e(embed.get('clip_model'))}"])
         sheet = wd.stage(oid, "render") / "contact_sheet.png"
         if sheet.is_file():
+            lab = labelled_sheet(sheet, int(r.n_views))
+            uri = file_data_uri(sheet) if lab is None else png_data_uri(lab)
+            what = "colour | depth | mask per view" + ("" if lab is None else ", labelled")
             figs.append(
-                f"<figure>{img(file_data_uri(sheet), f'{oid} contact sheet', 'sheet')}"
-                "<figcaption>render contact sheet</figcaption></figure>"
+                f"<figure>{img(uri, f'{oid} contact sheet', 'sheet')}"
+                f"<figcaption>render contact sheet ({what})</figcaption></figure>"
             )
     return (
         f'<div class="card" id="{_e(oid)}"><h3>{_e(oid)}</h3>'
-        f'{_table(["", ""], rows, "kv")}<div class="figs">{"".join(figs)}</div></div>'
+        f'{_table(["", ""], rows, "kv")}{prior_row}<div class="figs">{"".join(figs)}</div></div>'
     )
 
 
@@ -284,6 +331,7 @@ def _mesh_vs_source(wd: WorkDir, oid: str, n_points: int = 5000) -> str:
     return (
         f"accuracy {m['accuracy_cm']:.2f} cm, completion {m['completion_cm']:.2f} cm, "
         f"CR@1cm {m['cr_1cm']:.1f} % (preview mesh vs cleaned source, {n_points} points)"
+        f'<br><small class="ref">{_e(FIT_REFERENCE)}</small>'
     )
 
 
@@ -330,7 +378,9 @@ def eval_section(path: Path) -> str:
             )
         out.append(f"<h3>{_e(proto)}: {len(res['objects'])} objects</h3>")
         out.append(
-            _table(["object"] + [c for c, _ in METRIC_COLUMNS], rows)
+            _table(
+                ["object"] + header(METRIC_COLUMNS), rows + reference_rows(proto, METRIC_COLUMNS)
+            )
             if rows
             else '<p class="bad">no object scored</p>'
         )
@@ -345,12 +395,18 @@ def eval_section(path: Path) -> str:
                 + "; ".join(f"{_e(k)} ({_e(v)})" for k, v in left.items())
                 + "</p>"
             )
+    if any(reference_rows(p, METRIC_COLUMNS) for p in protos):
+        out.append(
+            '<p class="note">↓ lower is better, ↑ higher; the "make demo" rows are the means of '
+            "the demo's maps on this release (the README's figures): a reference, not a target "
+            "for other scenes.</p>"
+        )
     sheet = path / "sheet.png"
     if sheet.is_file():
         out.append(
             f"<figure>{img(file_data_uri(sheet), 'heat-map sheet', 'wide')}<figcaption>"
             f"{_e(protos[0])}: ground truth | reconstruction | accuracy | completion "
-            "heat maps (blue 0, red at the heat maximum)</figcaption></figure>"
+            f"heat maps</figcaption>{heat_bar(path)}</figure>"
         )
     out.append("</section>")
     return "\n".join(out)
@@ -365,14 +421,12 @@ def compare_section(runs: list[Path]) -> str:
     if not table:
         out.append('<p class="bad">the runs share no evaluated protocol</p>')
     for proto, t in table.items():
-        rows = [
-            [_e(r["run"])]
-            + [f"{r[k]:.2f}" for _, k in METRIC_COLUMNS]
-            + [str(r["n_objects"]), str(r["missing"])]
+        rows = [  # counts as integers (a mean over seeds with one decimal)
+            [_e(r["run"])] + _cells(r) + [_count(r["n_objects"]), _count(r["missing"])]
             for r in t["rows"]
         ]
         out.append(f"<h3>{_e(proto)}: means over {len(t['common'])} common objects</h3>")
-        out.append(_table(["run"] + [c for c, _ in METRIC_COLUMNS] + ["objects", "missing"], rows))
+        out.append(_table(["run"] + header(METRIC_COLUMNS) + ["objects", "missing"], rows))
         cm = [(c, k) for c, k in METRIC_COLUMNS if k.endswith("_cm")]
         svg = bar_chart(
             [c for c, _ in cm],

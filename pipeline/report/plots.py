@@ -11,6 +11,7 @@ import base64
 import html
 import io
 import math
+import zlib
 
 import numpy as np
 
@@ -188,4 +189,41 @@ def bar_chart(
         f'<text x="12" y="{y0 + h / 2}" text-anchor="middle" '
         f'transform="rotate(-90 12 {y0 + h / 2})">{html.escape(ylabel)}</text></svg>'
     )
+    return "".join(out)
+
+
+def color_bar(
+    stops: list[tuple[float, float, float]],
+    ticks: list[tuple[float, str]],
+    label: str,
+    width: int = 300,
+    height: int = 46,
+) -> str:
+    """An SVG horizontal colour bar: the (r, g, b) ``stops`` in [0, 1] spread evenly from left
+    to right (linear between them, as the heat maps interpolate), ``ticks`` (position in [0, 1],
+    text) under it, ``label`` above. Returns the ``<svg>`` markup."""
+    x0, w, y0, h = 10, width - 20, 16, 12
+    gid = f"cb{zlib.crc32(repr((label, stops)).encode()):08x}"  # same bar, same id
+    grad = "".join(
+        f'<stop offset="{i / max(len(stops) - 1, 1):.3f}" stop-color="rgb('
+        f'{round(r * 255)},{round(g * 255)},{round(b * 255)})"/>'
+        for i, (r, g, b) in enumerate(stops)
+    )
+    out = [
+        f'<svg class="plot colorbar" xmlns="http://www.w3.org/2000/svg" width="{width}" '
+        f'height="{height}" viewBox="0 0 {width} {height}" role="img">',
+        f'<defs><linearGradient id="{gid}">{grad}</linearGradient></defs>',
+    ]
+    out.append(f'<text x="{x0}" y="11">{html.escape(label)}</text>')
+    out.append(
+        f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="url(#{gid})" stroke="#999"/>'
+    )
+    for t, text in ticks:
+        x = x0 + t * w
+        anchor = "start" if t <= 0 else "end" if t >= 1 else "middle"
+        out.append(
+            f'<line x1="{x:.1f}" x2="{x:.1f}" y1="{y0 + h}" y2="{y0 + h + 4}" stroke="#333"/>'
+            f'<text x="{x:.1f}" y="{y0 + h + 15}" text-anchor="{anchor}">{html.escape(text)}</text>'
+        )
+    out.append("</svg>")
     return "".join(out)
