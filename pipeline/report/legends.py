@@ -32,7 +32,7 @@ DEMO_REFERENCE = {
 """``make demo``'s means per protocol and map (the README's benchmark table)."""
 
 FIT_REFERENCE = (
-    "reference: the README's fit benchmark, bunny, 500 paper-settings steps: accuracy 0.16 cm, "
+    "reference: the README's fit benchmark, bunny, 500 steps: accuracy 0.16 cm, "
     "completion 0.16 cm, CR@1cm 100 % (the demo workflow fits far fewer steps)"
 )
 """What a good fit's mesh-vs-source figures look like."""

@@ -226,11 +226,11 @@ def library_section(
 
 def _object_card(lib, oid: str, work: Path | None, size: int = 160, faces: int = 0) -> str:
     r = lib.info(oid)
-    size = " × ".join(num(v) for v in r.size)
+    dims = " × ".join(num(v) for v in r.size)
     rows = [
         ["class", _e(r.class_name)],
         ["instance", _e(r.instance_id)],
-        ["size (m)", size],
+        ["size (m)", dims],
         ["views", str(int(r.n_views))],
         [
             "model",

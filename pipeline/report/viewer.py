@@ -91,12 +91,25 @@ def _colors(mesh) -> np.ndarray:
     return np.asarray(vc, np.float32)[:, :3] / 255.0
 
 
+def _linear_colors(mesh):
+    """A copy of ``mesh`` with its vertex colours from sRGB to linear: glTF's ``COLOR_0`` is
+    linear, so sRGB values would show washed out."""
+    import trimesh
+
+    c = _colors(mesh).astype(np.float64)
+    lin = np.where(c <= 0.04045, c / 12.92, ((c + 0.055) / 1.055) ** 2.4)
+    out = trimesh.Trimesh(np.asarray(mesh.vertices), np.asarray(mesh.faces), process=False)
+    rgb = np.clip(np.round(lin * 255), 0, 255).astype(np.uint8)
+    out.visual.vertex_colors = np.concatenate([rgb, np.full((len(rgb), 1), 255, np.uint8)], 1)
+    return out
+
+
 def glb_data_uri(mesh, max_faces: int = DEFAULT_FACES) -> tuple[str, int, int]:
     """``(data URI, faces, bytes of the GLB)`` of ``mesh`` (scene frame, Z-up) decimated to
     ``max_faces``, Y-up as glTF wants, non-metallic (:func:`online.gltf.glb_bytes`)."""
     from online.gltf import glb_bytes
 
-    m = decimate(mesh, max_faces)
+    m = _linear_colors(decimate(mesh, max_faces))
     data = glb_bytes(m, matte=True)
     uri = "data:model/gltf-binary;base64," + base64.b64encode(data).decode("ascii")
     return uri, len(m.faces), len(data)
@@ -110,7 +123,7 @@ def viewer(mesh, label: str, max_faces: int = DEFAULT_FACES) -> str:
     return (
         f'<figure class="mv"><model-viewer src="{uri}" alt="{e(label)} 3D view" '
         'camera-controls camera-orbit="-30deg 65deg auto" interaction-prompt="none" '
-        f'shadow-intensity="0" exposure="1.1"></model-viewer><figcaption>{e(label)}: '
+        f'shadow-intensity="0" exposure="1.0"></model-viewer><figcaption>{e(label)}: '
         f"{faces:,}{of} faces, {size / 1024:.0f} KiB</figcaption></figure>"
     )
 
