@@ -146,5 +146,5 @@ def object_viewers(path: Path, rep: dict, objs: dict, meshes: dict, faces: int) 
         items.append(("map", meshes.get(key)))
         if not why:
             items.append(("ground truth", gt.get(key)))
-        out.append(f'<div class="card"><h4>{_e(k)}</h4>{viewer_row(items, faces)}</div>')
+        out.append(f'<div class="card"><h4>{_e(k)}</h4>{viewer_row(items, faces, k)}</div>')
     return "\n".join(out)

@@ -75,7 +75,8 @@ def prior_figures(lib, oid: str, work: Path | None, size: int, faces: int) -> tu
         )
     row = '<div class="figs">' + "".join(figs) + "</div>"
     if faces > 0:
-        row += viewer_row([("prior", prior)] + ([("source", src)] if len(rows) > 1 else []), faces)
+        items = [("prior", prior)] + ([("source", src)] if len(rows) > 1 else [])
+        row += viewer_row(items, faces, oid)
     summary = (
         f"{len(prior.vertices):,} vertices, {len(prior.faces):,} faces (marching cubes, "
         f"{PRIOR_VOXEL * 1000:g} mm, at most {PRIOR_SIDE} points per side)"

@@ -115,26 +115,30 @@ def glb_data_uri(mesh, max_faces: int = DEFAULT_FACES) -> tuple[str, int, int]:
     return uri, len(m.faces), len(data)
 
 
-def viewer(mesh, label: str, max_faces: int = DEFAULT_FACES) -> str:
+def viewer(mesh, label: str, max_faces: int = DEFAULT_FACES, name: str = "") -> str:
     """A ``<figure>`` with one ``<model-viewer>`` of ``mesh`` (drag to turn, scroll to zoom),
-    captioned with ``label``, its faces and its size on the page."""
+    captioned with ``label``, its faces and its size on the page; its ``alt`` is ``name label
+    3D view``."""
     uri, faces, size = glb_data_uri(mesh, max_faces)
     of = f" of {len(mesh.faces):,}" if faces < len(mesh.faces) else ""
+    alt = e(f"{name} {label}".strip())
     return (
-        f'<figure class="mv"><model-viewer src="{uri}" alt="{e(label)} 3D view" '
+        f'<figure class="mv"><model-viewer src="{uri}" alt="{alt} 3D view" '
         'camera-controls camera-orbit="-30deg 65deg auto" interaction-prompt="none" '
         f'shadow-intensity="0" exposure="1.0"></model-viewer><figcaption>{e(label)}: '
         f"{faces:,}{of} faces, {size / 1024:.0f} KiB</figcaption></figure>"
     )
 
 
-def viewer_row(items: list[tuple[str, object]], max_faces: int = DEFAULT_FACES) -> str:
-    """Viewers side by side, one per ``(label, mesh)``; a mesh that is None or empty is a
-    placeholder saying so."""
+def viewer_row(
+    items: list[tuple[str, object]], max_faces: int = DEFAULT_FACES, name: str = ""
+) -> str:
+    """Viewers side by side, one per ``(label, mesh)`` of object ``name``; a mesh that is None
+    or empty is a placeholder saying so."""
     figs = []
     for label, mesh in items:
         if mesh is None or len(mesh.faces) == 0:
             figs.append(f'<figure class="mv none"><p class="note">no {e(label)} mesh</p></figure>')
         else:
-            figs.append(viewer(mesh, label, max_faces))
+            figs.append(viewer(mesh, label, max_faces, name))
     return f'<div class="viewers">{"".join(figs)}</div>'
