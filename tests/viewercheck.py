@@ -131,6 +131,7 @@ class _Pipe:
 FLAGS = ["--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
 """WebGL on the CPU: headless Chromium without a GPU needs these for model-viewer to draw."""
 
+
 def check_viewers(
     page: Path,
     screenshot: Path | None = None,
@@ -149,15 +150,32 @@ def check_viewers(
         probe = Path(tmp) / "page.html"
         probe.write_text(text)
         env = {**os.environ, "HOME": tmp}  # a throw-away profile
-        flags = [*_flags(), *FLAGS, f"--user-data-dir={tmp}/profile", f"--window-size={width},{height}"]
+        flags = [
+            *_flags(),
+            *FLAGS,
+            f"--user-data-dir={tmp}/profile",
+            f"--window-size={width},{height}",
+        ]
         cdp = _Pipe(exe, flags, env, timeout)
         try:
             target = cdp.call("Target.createTarget", url=probe.as_uri())["targetId"]
             s = cdp.call("Target.attachToTarget", targetId=target, flatten=True)["sessionId"]
-            cdp.call("Emulation.setDeviceMetricsOverride", s, width=width, height=height,
-                     deviceScaleFactor=1, mobile=False)
-            res = cdp.call("Runtime.evaluate", s, expression=CHECK_JS, awaitPromise=True,
-                           returnByValue=True, timeout=int(timeout * 1000))
+            cdp.call(
+                "Emulation.setDeviceMetricsOverride",
+                s,
+                width=width,
+                height=height,
+                deviceScaleFactor=1,
+                mobile=False,
+            )
+            res = cdp.call(
+                "Runtime.evaluate",
+                s,
+                expression=CHECK_JS,
+                awaitPromise=True,
+                returnByValue=True,
+                timeout=int(timeout * 1000),
+            )
             if "exceptionDetails" in res:
                 raise RuntimeError(f"the check script failed: {res['exceptionDetails']}")
             doc = json.loads(res["result"]["value"])
@@ -182,8 +200,10 @@ def problems(doc: dict, min_drawn: float = 0.01) -> list[str]:
         out.append("no <model-viewer> on the page")
     for v in doc["viewers"]:
         if not (v["upgraded"] and v["loaded"] and v["drawn"] >= min_drawn):
-            out.append(f"{v['alt']}: upgraded {v['upgraded']}, loaded {v['loaded']}, "
-                       f"drawn {v['drawn']:.3f}")
+            out.append(
+                f"{v['alt']}: upgraded {v['upgraded']}, loaded {v['loaded']}, "
+                f"drawn {v['drawn']:.3f}"
+            )
     return out + doc["errors"] + doc["console"]
 
 

@@ -24,6 +24,9 @@ SHOTS = (
 )
 """Where to keep the screenshots (the docs' are made with this set); else the test's tmp."""
 
+STATIC = {"PRIORLIB_MODEL_VIEWER": "/nonexistent/model-viewer.min.js"}
+"""The pages here without 3D views (tests/pipeline/test_report3d.py checks those)."""
+
 
 def test_line_plot_maps_data_to_the_box_by_hand():
     # default 420 × 220: plot box x0 = 56, w = 350, y0 = 10, h = 172; y from 0 to 1
@@ -148,7 +151,7 @@ def _self_contained(text: str) -> None:
 def test_library_report_in_a_browser(runs, tmp_path):
     root, lib = runs
     out = tmp_path / "lib.html"
-    run_cli("report", lib, "-o", out, check=True)
+    run_cli("report", lib, "-o", out, check=True, env=STATIC)
     text = out.read_text()
     _self_contained(text)
     from online.library import Library
@@ -177,14 +180,17 @@ def test_library_report_in_a_browser(runs, tmp_path):
         assert ("is empty" in r) if empty else ("CR@1cm" in r), (oid, r)
     assert "Dropped instances" in text and "tiny:" in text  # the scene's traps, with reasons
     doc = _open(out, "report_library.png", tmp_path)
-    assert len(doc["images"]) == 2 * len(ids) and doc["svgs"] == len(ids)
+    # thumbnail and contact sheet each, and a prior's render (and its source's) where it has a
+    # surface
+    renders = re.findall(r'alt="[^"]* (?:prior|source) render"', text)
+    assert len(doc["images"]) == 2 * len(ids) + len(renders) and doc["svgs"] == len(ids)
 
 
 @pytest.mark.slow
 def test_map_and_compare_reports_in_a_browser(runs, tmp_path):
     root, _ = runs
     out = tmp_path / "map.html"
-    run_cli("report", root / "fine", "-o", out, check=True)
+    run_cli("report", root / "fine", "-o", out, check=True, env=STATIC)
     text = out.read_text()
     _self_contained(text)
     assert "Map " in text and "Evaluation " in text and "time per frame" in text
@@ -196,9 +202,10 @@ def test_map_and_compare_reports_in_a_browser(runs, tmp_path):
     assert any(i["alt"] == "heat-map sheet" for i in doc["images"])
 
     out = tmp_path / "compare.html"
-    run_cli("report", root / "fine" / "eval", root / "coarse", "-o", out, check=True)
+    run_cli("report", root / "fine" / "eval", root / "coarse", "-o", out, check=True, env=STATIC)
     text = out.read_text()
     _self_contained(text)
     assert "Comparison" in text and "fine (tsdf)" in text and "coarse (tsdf)" in text
     doc = _open(out, "report_compare.png", tmp_path)
-    assert doc["svgs"] == 1 + 2  # coarse's time per frame, a bar chart per shared protocol
+    # coarse's time per frame, a bar chart per shared protocol, each run's heat-map colour bar
+    assert text.count('class="plot colorbar"') == 2 and doc["svgs"] == 1 + 2 + 2

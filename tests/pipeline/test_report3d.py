@@ -23,7 +23,9 @@ from tests.browsercheck import chromium
 from tests.conftest import ROOT, run_cli
 from tests.viewercheck import check_viewers, problems
 
-SHOTS = Path(os.environ["PRIORLIB_REPORT_SHOTS"]) if os.environ.get("PRIORLIB_REPORT_SHOTS") else None
+SHOTS = (
+    Path(os.environ["PRIORLIB_REPORT_SHOTS"]) if os.environ.get("PRIORLIB_REPORT_SHOTS") else None
+)
 """Where to keep the screenshot (``docs/images`` for the docs'); else the test's tmp."""
 
 
@@ -103,19 +105,66 @@ def scored(tmp_path_factory):
     )
     lib = root / "lib.h5"
     env = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}
-    run_cli("build", root / "scene", "-o", lib, "--workflow", wf, "--quiet", check=True,
-            timeout=1800, env=env)
-    run_cli("make-sequence", root / "scene", "-o", root / "seq", "--frames", 6, "--width", 160,
-            check=True)
+    run_cli(
+        "build",
+        root / "scene",
+        "-o",
+        lib,
+        "--workflow",
+        wf,
+        "--quiet",
+        check=True,
+        timeout=1800,
+        env=env,
+    )
+    run_cli(
+        "make-sequence",
+        root / "scene",
+        "-o",
+        root / "seq",
+        "--frames",
+        6,
+        "--width",
+        160,
+        check=True,
+    )
     proc = subprocess.run(
-        [sys.executable, "-m", "online.mapping.cli", root / "seq", "-o", root / "map",
-         "--library", lib, "--oracle-priors", "--rays", "512", "--steps-per-frame", "2",
-         "--quiet"],
-        capture_output=True, text=True, cwd=ROOT, timeout=900, env={**os.environ, **env},
+        [
+            sys.executable,
+            "-m",
+            "online.mapping.cli",
+            root / "seq",
+            "-o",
+            root / "map",
+            "--library",
+            lib,
+            "--oracle-priors",
+            "--rays",
+            "512",
+            "--steps-per-frame",
+            "2",
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+        timeout=900,
+        env={**os.environ, **env},
     )
     assert proc.returncode == 0, proc.stderr
-    run_cli("evaluate", root / "map", "--scene", root / "scene", "--protocol", "whole", "seen",
-            "--points", 2000, "--quiet", check=True)
+    run_cli(
+        "evaluate",
+        root / "map",
+        "--scene",
+        root / "scene",
+        "--protocol",
+        "whole",
+        "seen",
+        "--points",
+        2000,
+        "--quiet",
+        check=True,
+    )
     return root, lib
 
 
