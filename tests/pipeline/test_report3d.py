@@ -187,7 +187,9 @@ def test_report_3d_views_draw_in_a_browser(scored, tmp_path):
     text = out.read_text()
     # self-contained: one script, the vendored one; every src a data URI
     assert text.count("<script") == 1 and 'id="model-viewer-js"' in text
-    assert all(s.startswith(("data:", "#")) for s in re.findall(r'(?:src|href)="([^"]*)"', text))
+    markup = re.sub(r"<script[^>]*>.*?</script>", "", text, flags=re.S)  # the page, not the JS
+    refs = re.findall(r'(?:src|href)="([^"]*)"', markup)
+    assert refs and all(s.startswith(("data:", "#")) for s in refs), refs
     from online.library import Library
 
     with Library(lib) as L:
