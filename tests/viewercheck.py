@@ -132,6 +132,30 @@ FLAGS = ["--enable-unsafe-swiftshader", "--use-angle=swiftshader"]
 """WebGL on the CPU: headless Chromium without a GPU needs these for model-viewer to draw."""
 
 
+def _evaluate(cdp: _Pipe, session: str, url: str, timeout: float) -> dict:
+    """:data:`CHECK_JS`'s result, evaluated once the page at ``url`` is the one loaded (the new
+    tab starts on about:blank; evaluating during the navigation loses the context)."""
+    for _ in range(200):
+        try:
+            href = cdp.call(
+                "Runtime.evaluate", session, expression="location.href", returnByValue=True
+            )
+            if href.get("result", {}).get("value") == url:
+                return cdp.call(
+                    "Runtime.evaluate",
+                    session,
+                    expression=CHECK_JS,
+                    awaitPromise=True,
+                    returnByValue=True,
+                    timeout=int(timeout * 1000),
+                )
+        except RuntimeError as exc:
+            if "context was destroyed" not in str(exc):
+                raise
+        time.sleep(0.25)
+    raise RuntimeError(f"chromium never showed {url}")
+
+
 def check_viewers(
     page: Path,
     screenshot: Path | None = None,
@@ -168,14 +192,7 @@ def check_viewers(
                 deviceScaleFactor=1,
                 mobile=False,
             )
-            res = cdp.call(
-                "Runtime.evaluate",
-                s,
-                expression=CHECK_JS,
-                awaitPromise=True,
-                returnByValue=True,
-                timeout=int(timeout * 1000),
-            )
+            res = _evaluate(cdp, s, probe.as_uri(), timeout)
             if "exceptionDetails" in res:
                 raise RuntimeError(f"the check script failed: {res['exceptionDetails']}")
             doc = json.loads(res["result"]["value"])
