@@ -363,7 +363,7 @@ def _write_heatmaps(out: Path, meshes: dict, heat_max: float, proto: str) -> Non
                 f"completion (red >= {heat_max * 100:g} cm)",
             )
         ).save(out / "sheet.png")
-        sheet = {  # what the report's colour bar needs (pipeline.report.evalview)
+        sheet = {  # what the report's colour bar needs (pipeline.report.legends.heat_bar)
             "protocol": proto,
             "heat_max_m": heat_max,
             "columns": ["ground truth", "reconstruction", "accuracy", "completion"],

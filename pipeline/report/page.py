@@ -87,7 +87,8 @@ def register(subparsers) -> None:
         type=int,
         default=DEFAULT_FACES,
         metavar="N",
-        help=f"faces per mesh in the 3D views, at most {MAX_FACES} (0: no 3D views)",
+        help=f"faces per mesh in the 3D views, at most {MAX_FACES}; 0: no 3D views "
+        f"(default: {DEFAULT_FACES})",
     )
     p.add_argument(
         "--force",

@@ -82,6 +82,8 @@ def test_ground_truth_scores_zero_and_traps_are_left_out(replica_scene, tmp_path
 
     sheet = Image.open(mapdir / "eval" / "sheet.png")
     assert sheet.size[1] > 160 * len(gt)
+    scale = json.loads((mapdir / "eval" / "sheet.json").read_text())  # the report's colour bar
+    assert scale["heat_max_m"] == 0.02 and len(scale["objects"]) == len(gt)
     md = (mapdir / "eval" / "summary.md").read_text()
     assert "## whole: 4 objects" in md and "## seen:" in md
     m = whole["mean"]
