@@ -46,11 +46,14 @@ def load_script() -> tuple[str | None, str]:
     """``(the script's text, "")`` or ``(None, why not)`` in one line."""
     path = script_path()
     if not path.is_file():
-        how = f"${ENV} names" if os.environ.get(ENV) else "looked for"
-        return None, (
-            f"no interactive 3D views: @google/model-viewer is not installed ({how} {path}; "
-            "`bash scripts/vendor_js.sh` installs it)"
-        )
+        if os.environ.get(ENV):
+            fix = f"${ENV} names {path}, which is not a file"
+        else:
+            fix = (
+                f"looked for {path}; `bash scripts/vendor_js.sh {path.parents[1]}` from the "
+                "repository installs it"
+            )
+        return None, f"no interactive 3D views: @google/model-viewer is not installed ({fix})"
     text = path.read_text(encoding="utf-8")
     if "</script" in text.lower():  # it could not be inlined safely
         return None, f"no interactive 3D views: {path} contains '</script' and cannot be inlined"

@@ -84,6 +84,19 @@ def test_glb_for_the_viewer_is_decimated_matte_and_linear():
     assert gltf["materials"][0]["pbrMetallicRoughness"]["metallicFactor"] == 0.0
 
 
+def test_without_the_script_the_reason_says_how_to_get_it(tmp_path, monkeypatch):
+    monkeypatch.delenv(viewer.ENV, raising=False)
+    monkeypatch.setattr(sys, "prefix", str(tmp_path))  # a venv without the vendored script
+    text, why = viewer.load_script()
+    js = tmp_path / "share" / "priorlib" / "js"
+    assert text is None and f"bash scripts/vendor_js.sh {js}" in why and "\n" not in why
+    (js / "model-viewer").mkdir(parents=True)
+    (js / "model-viewer" / "model-viewer.min.js").write_text("customElements.define('x', 1)")
+    assert viewer.load_script() == ("customElements.define('x', 1)", "")
+    (js / "model-viewer" / "model-viewer.min.js").write_text("a = '</script>'")
+    assert viewer.load_script()[0] is None  # cannot be inlined
+
+
 @pytest.fixture(scope="module")
 def scored(tmp_path_factory):
     """A real small library whose priors have a surface (200 fit steps), a sequence of its scene
@@ -222,7 +235,7 @@ def test_report_without_the_viewer_script_keeps_its_pictures(scored, tmp_path):
     env = {viewer.ENV: str(tmp_path / "missing" / "model-viewer.min.js")}
     r = run_cli("report", lib, root / "map", "-o", out, check=True, env=env)
     lines = [ln for ln in r.stderr.splitlines() if "3D" in ln]
-    assert len(lines) == 1 and "scripts/vendor_js.sh" in lines[0], r.stderr
+    assert len(lines) == 1 and "PRIORLIB_MODEL_VIEWER names" in lines[0], r.stderr
     text = out.read_text()
     assert "<script" not in text and "<model-viewer" not in text
     assert "no interactive 3D views" in text and "prior render" in text
