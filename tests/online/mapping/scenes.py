@@ -81,3 +81,77 @@ def _hide(frame, iid: int):
     return replace(
         frame, depth=np.where(gone, 0.0, frame.depth), instances=np.where(gone, 0, frame.instances)
     )
+
+
+def four_meshes():
+    """The bunny and the cow of :func:`_meshes`, a box and a cylinder, standing apart."""
+    import trimesh
+
+    bunny, cow = _meshes()
+    box = trimesh.creation.box((0.1, 0.07, 0.08))
+    box.apply_translation((0.0, 0.14, 0.0))
+    cyl = trimesh.creation.cylinder(radius=0.035, height=0.12, sections=32)
+    cyl.apply_translation((0.0, -0.15, 0.0))
+    return [bunny, cow, box, cyl]
+
+
+def segmenter(frames, seed: int, miss=0.1, blobs=0.05):
+    """The frames with the masks a per-frame segmenter would give: new random ids in every
+    frame, each mask missed with probability ``miss``, eroded or dilated by a pixel (even
+    odds), and a 7 px blob with an id of its own on a surface in a share ``blobs`` of frames.
+    Also, per frame, each given id → the true id (-1: a blob), to score an association."""
+    from dataclasses import replace
+
+    from scipy import ndimage
+
+    rng = np.random.default_rng(seed)
+    out, truth = [], []
+    for f in frames:
+        inst = np.zeros_like(f.instances)
+        fake = {}
+        for i in np.unique(f.instances):
+            if i == 0 or rng.random() < miss:
+                continue
+            m = f.instances == i
+            if rng.random() < 0.5:
+                m = ndimage.binary_erosion(m)
+            else:
+                m = ndimage.binary_dilation(m) & ((inst == 0) & ((f.instances == 0) | m))
+            new = int(rng.integers(1, 60000))
+            while new in fake:
+                new = int(rng.integers(1, 60000))
+            inst[m & (inst == 0)] = new
+            fake[new] = int(i)
+        if rng.random() < blobs:  # a blob on a surface: a disc of 7 px, a fresh id
+            ys, xs = np.nonzero(f.depth > 0)
+            k = rng.integers(len(ys))
+            yy, xx = np.mgrid[: inst.shape[0], : inst.shape[1]]
+            disc = (yy - ys[k]) ** 2 + (xx - xs[k]) ** 2 <= 49
+            new = 60001 + len(out)
+            inst[disc & (f.depth > 0)] = new
+            fake[new] = -1
+        out.append(replace(f, instances=inst))
+        truth.append(fake)
+    return out, truth
+
+
+def on_floor_scene(radius: float = 0.55, n: int = 40):
+    """:func:`four_meshes` above a floor quad (rendered as id 5, made 0), ``n`` frames on a
+    circle of ``radius``: (meshes, frames)."""
+    import trimesh
+
+    from online.raycast import pattern_colors
+
+    meshes = four_meshes()
+    z0 = min(float(m.bounds[0, 2]) for m in meshes)
+    floor = trimesh.Trimesh(
+        [[-0.8, -0.8, z0], [0.8, -0.8, z0], [0.8, 0.8, z0], [-0.8, 0.8, z0]],
+        [[0, 1, 2], [0, 2, 3]],
+        process=False,
+    )
+    cols = [pattern_colors(m.vertices) for m in [*meshes, floor]]
+    frames = [
+        replace(f, instances=np.where(f.instances == 5, 0, f.instances))
+        for f in _sequence([*meshes, floor], n, radius=radius, cols=cols)
+    ]
+    return meshes, frames

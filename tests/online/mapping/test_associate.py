@@ -12,62 +12,13 @@ import pytest
 
 from online.mapping.associate import AssociateConfig, Associator, cell_keys
 from online.mapping.tsdf import ObjectTSDF, TSDFConfig
-from tests.online.mapping.scenes import _meshes, _sequence
-
-
-def _four_meshes():
-    import trimesh
-
-    bunny, cow = _meshes()
-    box = trimesh.creation.box((0.1, 0.07, 0.08))
-    box.apply_translation((0.0, 0.14, 0.0))
-    cyl = trimesh.creation.cylinder(radius=0.035, height=0.12, sections=32)
-    cyl.apply_translation((0.0, -0.15, 0.0))
-    return [bunny, cow, box, cyl]
+from tests.online.mapping.scenes import _sequence, four_meshes, on_floor_scene, segmenter
 
 
 @pytest.fixture(scope="module")
 def four():
-    meshes = _four_meshes()
+    meshes = four_meshes()
     return meshes, _sequence(meshes, 40)
-
-
-def segmenter(frames, seed: int, miss=0.1, blobs=0.05):
-    """The frames with the masks a per-frame segmenter would give (module docstring); also
-    the (frame, fake id) → true id of each mask kept, to score the association."""
-    from dataclasses import replace
-
-    from scipy import ndimage
-
-    rng = np.random.default_rng(seed)
-    out, truth = [], []
-    for f in frames:
-        inst = np.zeros_like(f.instances)
-        fake = {}
-        for i in np.unique(f.instances):
-            if i == 0 or rng.random() < miss:
-                continue
-            m = f.instances == i
-            if rng.random() < 0.5:
-                m = ndimage.binary_erosion(m)
-            else:
-                m = ndimage.binary_dilation(m) & ((inst == 0) & ((f.instances == 0) | m))
-            new = int(rng.integers(1, 60000))
-            while new in fake:
-                new = int(rng.integers(1, 60000))
-            inst[m & (inst == 0)] = new
-            fake[new] = int(i)
-        if rng.random() < blobs:  # a blob on a surface: a disc of 7 px, a fresh id
-            ys, xs = np.nonzero(f.depth > 0)
-            k = rng.integers(len(ys))
-            yy, xx = np.mgrid[: inst.shape[0], : inst.shape[1]]
-            disc = (yy - ys[k]) ** 2 + (xx - xs[k]) ** 2 <= 49
-            new = 60001 + len(out)
-            inst[disc & (f.depth > 0)] = new
-            fake[new] = -1
-        out.append(replace(f, instances=inst))
-        truth.append(fake)
-    return out, truth
 
 
 def _fuse(frames):
@@ -186,32 +137,10 @@ def test_a_second_piece_joins_its_track_and_a_blob_seen_once_is_dropped(on_floor
         AssociateConfig(min_score=0.0)
 
 
-def _on_floor(radius: float = 0.55, n: int = 40):
-    from dataclasses import replace
-
-    import trimesh
-
-    from online.raycast import pattern_colors
-
-    meshes = _four_meshes()
-    z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh(
-        [[-0.8, -0.8, z0], [0.8, -0.8, z0], [0.8, 0.8, z0], [-0.8, 0.8, z0]],
-        [[0, 1, 2], [0, 2, 3]],
-        process=False,
-    )
-    cols = [pattern_colors(m.vertices) for m in [*meshes, floor]]
-    frames = [
-        replace(f, instances=np.where(f.instances == 5, 0, f.instances))
-        for f in _sequence([*meshes, floor], n, radius=radius, cols=cols)
-    ]
-    return meshes, frames
-
-
 @pytest.fixture(scope="module")
 def on_floor():
     """The four objects above a floor quad (rendered as id 5, made 0 in the ground truth)."""
-    return _on_floor()
+    return on_floor_scene()
 
 
 @pytest.mark.parametrize("radius", [0.55, 0.75])
@@ -224,7 +153,7 @@ def test_no_masks_geometric_segments_find_the_objects(radius):
 
     from online.mapping.segment import GeometricSegmenter
 
-    meshes, frames = _on_floor(radius, 30)
+    meshes, frames = on_floor_scene(radius, 30)
     seg = GeometricSegmenter()
     assoc = Associator()
     relabelled = [assoc(seg(replace(f, instances=np.zeros_like(f.instances)))) for f in frames]
