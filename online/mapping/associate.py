@@ -18,7 +18,8 @@ into the second, online, frame by frame, before the mapper sees the frame:
 5. at the end a track seen in fewer than ``min_frames`` frames (a spurious blob) and a folded
    track are dropped from the map (:meth:`Associator.dropped`, with the reason).
 
-Before all this, masks are fitted to the depth edges within ``refine`` pixels
+Before all this, the frame's large planes are taken off the masks (``planes``) and the masks
+are fitted to the depth edges within ``refine`` pixels
 (:func:`online.mapping.segment.refine_masks`). Masks with fewer than ``min_pixels`` pixels with depth are left unlabelled (id 0). The frame's
 own id 0 is "no object"; ``ignore_ids`` pass through unchanged (e.g. a segmenter's "stuff").
 """
@@ -57,6 +58,10 @@ class AssociateConfig:
     (:func:`online.mapping.segment.refine_masks`; 0: the masks as given)."""
     jump: float = 0.06
     """A depth step of more than this × depth is an edge (for ``refine``)."""
+    planes: bool = True
+    """Take the frame's large planes (floor, walls, table tops:
+    :func:`online.mapping.segment.plane_pixels`) off the masks first: a border a segmenter bled
+    onto the surface an object stands on has no depth edge to stop it (False: keep them)."""
     ignore_ids: tuple = ()
     """Ids of the masks that pass through unchanged (not objects)."""
 
@@ -120,15 +125,16 @@ class Associator:
         from scipy.optimize import linear_sum_assignment
 
         inst = np.asarray(frame.instances)
-        if self.cfg.refine > 0:
-            from online.mapping.segment import refine_masks
+        if self.cfg.refine > 0 or self.cfg.planes:
+            from online.mapping.segment import SegmentConfig, plane_pixels, refine_masks
 
             keep = np.isin(inst, self.cfg.ignore_ids)
-            inst = np.where(
-                keep,
-                inst,
-                refine_masks(np.where(keep, 0, inst), frame.depth, self.cfg.refine, self.cfg.jump),
-            )
+            blocked = None
+            if self.cfg.planes and (inst > 0).any():
+                blocked = plane_pixels(np.asarray(frame.depth), frame.K, SegmentConfig(), inst)
+            masks = np.where(keep, 0, inst)
+            masks = refine_masks(masks, frame.depth, self.cfg.refine, self.cfg.jump, blocked)
+            inst = np.where(keep, inst, masks)
         out = np.zeros(inst.shape, np.int64)
         ids = [int(i) for i in np.unique(inst) if i != 0]
         masks, cells = [], []

@@ -56,8 +56,13 @@ class SegmentConfig:
             raise ValueError("segment.max_planes must be >= 0 and segment.min_pixels >= 1")
 
 
-def plane_pixels(depth: np.ndarray, K: np.ndarray, cfg: SegmentConfig) -> np.ndarray:
-    """(H, W) bool: the pixels on the frame's large planes (step 1)."""
+def plane_pixels(
+    depth: np.ndarray, K: np.ndarray, cfg: SegmentConfig, masks: np.ndarray | None = None
+) -> np.ndarray:
+    """(H, W) bool: the pixels on the frame's large planes (step 1). With ``masks`` (H, W)
+    ids, a plane whose points lie mostly (> 50 %) in one mask is that object's face, not a
+    surface it stands on, and is not returned (it is still taken off before the next plane
+    is searched)."""
     import open3d as o3d
 
     o3d.utility.random.seed(cfg.seed)
@@ -74,7 +79,13 @@ def plane_pixels(depth: np.ndarray, K: np.ndarray, cfg: SegmentConfig) -> np.nda
         if len(inl) < cfg.plane_share * len(pts):
             break
         inl = np.asarray(inl)
-        on[left[inl]] = True
+        face = False
+        if masks is not None:
+            ids = masks[ys[left[inl]], xs[left[inl]]]
+            ids = ids[ids > 0]
+            face = len(ids) > 0 and np.bincount(ids).max() > 0.5 * len(inl)
+        if not face:
+            on[left[inl]] = True
         left = np.delete(left, inl)
     out = np.zeros(depth.shape, bool)
     out[ys[on], xs[on]] = True
@@ -125,17 +136,22 @@ class GeometricSegmenter:
         return replace(frame, instances=segment_depth(frame.depth, frame.K, self.cfg))
 
 
-def refine_masks(inst: np.ndarray, depth: np.ndarray, pixels: int = 2, jump: float = 0.06):
+def refine_masks(
+    inst: np.ndarray, depth: np.ndarray, pixels: int = 2, jump: float = 0.06, blocked=None
+):
     """A segmenter's masks fitted to depth edges (``--associate``'s ``refine``): a mask pixel
     whose depth jumps (more than ``jump`` × depth) from the mask's nearest interior pixel (its
     3×3 window all the mask's, with no depth edge) within ``pixels`` + 2 is taken off (a
     border bled onto what lies behind); a pixel with depth in no mask joins the nearest mask pixel within ``pixels`` at
     its depth (a border eroded). Pixels with no interior near keep their label (thin parts).
-    Returns the (H, W) int64 ids."""
+    ``blocked`` (H, W) bool: pixels taken off every mask and never grown onto (e.g. the
+    frame's large planes: :func:`plane_pixels`). Returns the (H, W) int64 ids."""
     from scipy import ndimage
 
     inst = np.asarray(inst, np.int64).copy()
     depth = np.asarray(depth, np.float64)
+    if blocked is not None:
+        inst[blocked] = 0
     if pixels <= 0 or not inst.any():
         return inst
     lo = ndimage.minimum_filter(inst, size=3, mode="nearest")
@@ -153,6 +169,8 @@ def refine_masks(inst: np.ndarray, depth: np.ndarray, pixels: int = 2, jump: flo
         bled &= inst == inst[iy, ix]
         inst[bled] = 0
     free = (inst == 0) & (depth > 0)
+    if blocked is not None:
+        free &= ~blocked
     if free.any() and inst.any():
         dist, (iy, ix) = ndimage.distance_transform_edt(inst == 0, return_indices=True)
         grow = free & (dist <= pixels) & (np.abs(depth - depth[iy, ix]) <= jump * depth)

@@ -51,7 +51,7 @@ def test_one_mask_seen_twice_is_one_track_and_a_neighbour_is_another(four):
     from dataclasses import replace
 
     f = frames[0]
-    a = Associator(AssociateConfig(refine=0))  # the masks as given
+    a = Associator(AssociateConfig(refine=0, planes=False))  # the masks as given
     r1 = a(replace(f, instances=np.where(f.instances > 0, f.instances + 100, 0)))
     swapped = f.instances.copy()
     swapped[f.instances == 1], swapped[f.instances == 2] = 2, 1
@@ -116,7 +116,7 @@ def test_a_second_piece_joins_its_track_and_a_blob_seen_once_is_dropped(on_floor
     from tests.online.mapping.scenes import _left_third
 
     _, frames = on_floor
-    a = Associator(AssociateConfig(min_frames=3, refine=0))  # the masks as given
+    a = Associator(AssociateConfig(min_frames=3, refine=0, planes=False))  # masks as given
     out = []
     for k, f in enumerate(frames[:6]):
         inst = f.instances.copy()
@@ -254,3 +254,26 @@ def test_refine_by_hand():
     given[11:19, 11:22] = 7  # eroded at the top, bottom and left, bled onto the wall right
     out = refine_masks(given, depth, pixels=2)
     np.testing.assert_array_equal(out == 7, box == 1)
+
+
+def test_a_border_bled_onto_the_floor_is_taken_off(on_floor):
+    """Masks dilated by 2 px onto the floor they stand on (no depth edge there): with
+    ``planes`` the floor is taken off first, so no floor pixel is in any mask; without, the
+    bled floor pixels stay."""
+    from dataclasses import replace
+
+    from scipy import ndimage
+
+    _, frames = on_floor
+    f = frames[3]
+    grown = ndimage.grey_dilation(f.instances, size=5)
+    bled = replace(f, instances=np.where(f.instances > 0, f.instances, grown))
+    floor = (f.instances == 0) & (f.depth > 0)
+    assert (floor & (bled.instances > 0)).sum() > 50
+    on = Associator(AssociateConfig(refine=0))(bled)
+    off = Associator(AssociateConfig(refine=0, planes=False))(bled)
+    assert (floor & (on.instances > 0)).sum() == 0
+    assert (floor & (off.instances > 0)).sum() > 50
+    for i in (1, 2, 3, 4):  # each object keeps (nearly) all its own pixels
+        m = f.instances == i
+        assert (on.instances[m] > 0).mean() > 0.9
