@@ -82,6 +82,7 @@ class AssociateConfig:
 class _Track:
     cells: np.ndarray  # (M,) int64, sorted unique cell keys
     frames: list = field(default_factory=list)
+    segments: list = field(default_factory=list)  # (frame, the segment's id in that frame)
     into: int | None = None  # the track it was folded into
 
 
@@ -137,7 +138,7 @@ class Associator:
             inst = np.where(keep, inst, masks)
         out = np.zeros(inst.shape, np.int64)
         ids = [int(i) for i in np.unique(inst) if i != 0]
-        masks, cells = [], []
+        masks, cells, seg_ids = [], [], []
         for i in ids:
             m = inst == i
             if i in self.cfg.ignore_ids:
@@ -150,6 +151,7 @@ class Associator:
                 continue
             masks.append(m)
             cells.append(c)
+            seg_ids.append(i)
         live = [t for t, tr in self.tracks.items() if tr.into is None]
         score = np.zeros((len(cells), len(live)))
         for a, c in enumerate(cells):
@@ -174,6 +176,7 @@ class Associator:
                 tr = self.tracks[t]
                 tr.cells = np.union1d(tr.cells, c)
             self.tracks[t].frames.append(self.n_frames)
+            self.tracks[t].segments.append((self.n_frames, seg_ids[a]))
             out[m] = t
         for t in {o for o in owner if o is not None}:
             self._fold(t)
@@ -211,9 +214,14 @@ class Associator:
                 )
         return out
 
-    def summary(self) -> dict:
-        """Counts for report.json: frames, masks, masks too small, tracks kept and dropped."""
+    def summary(self, frame_numbers=None) -> dict:
+        """report.json's ``association``: frames, masks, masks too small, tracks, kept and
+        dropped (why), folds, and per kept track the (frame, segment id) pairs it took
+        (``frame_numbers``: the frames' file numbers, default their order)."""
+        from online.ids import object_name
+
         drop = self.dropped()
+        num = (lambda k: k) if frame_numbers is None else (lambda k: int(frame_numbers[k]))
         return {
             "frames": self.n_frames,
             "masks": self.n_masks,
@@ -221,4 +229,10 @@ class Associator:
             "tracks": len(self.tracks),
             "kept": sorted(t for t in self.tracks if t not in drop),
             "dropped": {str(t): why for t, why in sorted(drop.items())},
+            "folded": {str(t): tr.into for t, tr in sorted(self.tracks.items()) if tr.into},
+            "segments": {
+                object_name(t): [[num(f), int(i)] for f, i in tr.segments]
+                for t, tr in sorted(self.tracks.items())
+                if t not in drop
+            },
         }

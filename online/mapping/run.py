@@ -197,15 +197,17 @@ def _run_one(cfg: RunConfig) -> int:
 def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
     t0 = time.perf_counter()
     seen: dict[int, int] = {}
-    left_out: dict[int, str] = {}
-    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, observer, seen, left_out)
+    association: dict = {}
+    log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, observer, seen, association)
     t_map = time.perf_counter() - t0
     run_info = {
         "camera": camera,
         "frame_numbers": [seq.number(i) for i in idx],
         "poses": {**seq.pose_source, "layout": seq_layout(cfg, seq), "file": "trajectory.txt"},
-        "not_mapped": not_mapped(cfg, mapper, log, seen, left_out),
+        "not_mapped": not_mapped(cfg, mapper, log, seen, association.get("dropped")),
     }
+    if association:
+        run_info["association"] = association
     trajectory = ([seq.stamp(i) for i in idx], [seq.poses[i] for i in idx])
     cam = None
     if cfg.save_models and idx:
@@ -231,7 +233,7 @@ def not_mapped(
 ) -> dict[str, str]:
     """Every instance id seen in the frames (but 0) that has no track, and why (report.json's
     ``not_mapped``; ``seen``: the most pixels with depth each id had in one frame;
-    ``left_out``: the tracks ``--associate`` left out, and why)."""
+    ``left_out``: track id (str) → why ``--associate`` left it out)."""
     left_out = left_out or {}
     if cfg.method == "tsdf-scene":
         return {}
@@ -240,8 +242,8 @@ def not_mapped(
     for iid, n in sorted(seen.items()):
         if iid == 0 or iid in log:
             continue
-        if iid in left_out:
-            why = f"--associate: {left_out[iid]}"
+        if str(iid) in left_out:
+            why = f"--associate: {left_out[str(iid)]}"
         elif iid in ignored:
             why = "ignored (--ignore)" + (
                 ", mapped as background" if mapper.maps_background else ""
@@ -323,14 +325,14 @@ def map_frames(
     mapper,
     observer: RunObserver | None = None,
     seen: dict[int, int] | None = None,
-    left_out: dict[int, str] | None = None,
+    association: dict | None = None,
 ) -> tuple[dict[int, dict], list[float], str]:
     """Feed the frames (eroded with ``erode``) to the mapper, trying priors on keyframes, and
     tell ``observer`` (:mod:`online.mapping.runlog`) each frame and each finished try.
     Returns (per track id its frames, keyframes, restarts, prior tries, steps and frames
     paused; each frame's ``add_frame`` seconds; the prior search's kind or None); ``seen``, if
     given, gets every instance id's most pixels with depth in a frame (:func:`count_seen`);
-    ``left_out``, if given, the tracks ``--associate`` left out of the map and why."""
+    ``association``, if given, gets ``--associate``'s record (:meth:`Associator.summary`)."""
     observer = observer or RunObserver()
     told: dict[int, int] = {}  # per track the prior tries told to the observer
 
@@ -378,11 +380,11 @@ def map_frames(
     for iid, o in log.items():  # what each track cost (the TSDF has no steps)
         o.update(mapper.costs(iid))
     if assoc is not None:  # spurious and folded tracks leave the map, said in the summary
-        for iid, why in assoc.dropped().items():
+        for iid in assoc.dropped():
             log.pop(iid, None)
-            if left_out is not None:
-                left_out[iid] = why
         log_association(assoc)
+        if association is not None:
+            association.update(assoc.summary(frame_numbers=[seq.number(i) for i in idx]))
     return log, frame_s, getattr(priors, "kind", None)
 
 

@@ -224,6 +224,12 @@ def test_priorlib_map_associate_and_evaluate_match_by_geometry(four, tmp_path, c
     assert "--associate:" in err and "-> " in err
     rep = json.loads((tmp_path / "m_seg" / "report.json").read_text())
     assert rep["run"]["associate"] is True and len(rep["objects"]) == 4
+    a = rep["association"]
+    assert a["frames"] == len(frames) and sorted(a["segments"]) == sorted(rep["objects"])
+    for name, pairs in a["segments"].items():  # each (frame, segment id) names a given mask
+        assert {f for f, _ in pairs} == set(rep["objects"][name]["frames"])
+        f, sid = pairs[0]
+        assert (noisy[f].instances == sid).sum() > 0
     docs = {}
     for name in ("m_gt", "m_seg"):
         rc = cli_main(["evaluate", str(tmp_path / name), "--scene", str(gt_dir), "--quiet",
