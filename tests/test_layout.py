@@ -207,10 +207,12 @@ def test_the_mapping_loop_does_not_dispatch_on_kinds():
 
 
 def test_no_namespace_below_the_mapping_cli():
+    """argparse stays in the command-line layer (``cli.py`` and its flag groups,
+    ``cliargs.py``): the rest of online/mapping takes configs."""
     users = sorted(
         str(p.relative_to(ROOT))
         for p in (ROOT / "online/mapping").rglob("*.py")
-        if p.name != "cli.py" and re.search(r"\bargparse\b|\bNamespace\b|\bargs\.", p.read_text())
+        if p.name not in ("cli.py", "cliargs.py") and re.search(r"\bargparse\b|\bNamespace\b|\bargs\.", p.read_text())
     )
     assert users == [], users
 

@@ -67,6 +67,13 @@ from online.cliformat import (
 )
 from online.errors import InputError, MissingExtraError
 from online.ids import instance_arg
+from online.mapping.cliargs import (
+    add_association_args,
+    add_recording_args,
+    add_rerun_args,
+    associate_config,
+    segment_config,
+)
 from online.mapping.config import (
     MeshConfig,
     PriorsConfig,
@@ -116,59 +123,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         "TUM when rgb.txt and depth.txt do, rosbag for a .bag / .mcap / metadata.yaml, "
         "NICE-SLAM's Replica when traj.txt and results/ do: refused, it has no instance masks)",
     )
-    r = p.add_argument_group("recordings (TUM folders, ROS bags; docs/recordings.md)")
-    r.add_argument(
-        "--masks",
-        type=Path,
-        default=None,
-        metavar="DIR",
-        help="instance masks: one PNG per colour frame named by its stem (TUM: the colour "
-        "file's; a bag: the frame number), 8/16-bit ids, 0 = none; DIR/classes.json "
-        "(id → class name) sends background classes to 0",
-    )
-    r.add_argument(
-        "--poses",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="a trajectory replacing the sequence's own poses (any layout): TUM format "
-        "(timestamp tx ty tz qx qy qz qw, interpolated at each frame's stamp; a layout "
-        "without stamps: the frame number) or vMAP's traj_w_c.txt (a 4x4 per frame)",
-    )
-    r.add_argument(
-        "--odometry",
-        action="store_true",
-        help="track the camera from the frames (Open3D; online/sequences/odometry.py) for a "
-        "recording without poses: the world is the first camera's frame",
-    )
-    r.add_argument(
-        "--max-dt",
-        type=float,
-        default=0.02,
-        metavar="S",
-        help="colour and depth stamps pair within S seconds (TUM's associate.py)",
-    )
-    r.add_argument(
-        "--depth-scale",
-        type=float,
-        default=None,
-        metavar="UNITS",
-        help="16-bit depth units per metre (default: TUM 5000, ROS 16UC1 1000)",
-    )
-    for what in ("rgb", "depth", "info", "pose"):
-        r.add_argument(
-            f"--{what}-topic",
-            default=None,
-            metavar="TOPIC",
-            help={
-                "rgb": "a bag's colour topic (default: /camera/color/image_raw or the only one)",
-                "depth": "a bag's depth topic, registered to colour (default: "
-                "/camera/aligned_depth_to_color/image_raw or the only registered one)",
-                "info": "a bag's CameraInfo topic (default: the colour topic's camera_info)",
-                "pose": "a bag's PoseStamped / Odometry topic of the colour optical frame "
-                "(default: the only one)",
-            }[what],
-        )
+    add_recording_args(p)
     p.add_argument(
         "--ignore",
         type=instance_arg,
@@ -212,20 +167,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="drop object depths within PX pixels of another id (the paper's mask "
         "erosion for real sequences; 0 = off)",
     )
-    p.add_argument(
-        "--associate",
-        action="store_true",
-        help="the masks are a segmenter's, numbered anew in each frame: give each object one "
-        "id over the run (voxel overlap, Hungarian; tracks seen in < 3 frames dropped; "
-        "docs/mapper.md)",
-    )
-    p.add_argument(
-        "--segment",
-        choices=["geometric"],
-        default=None,
-        help="no masks: objects are what stands apart from the large planes in each frame's "
-        "depth (implies --associate; docs/mapper.md)",
-    )
+    add_association_args(p)
     add_max_frames(p)
     p.add_argument("--stride", type=int, default=1, metavar="K", help="use every k-th frame")
     p.add_argument(
@@ -359,29 +301,7 @@ def build_parser(prog: str = "priorlib-map") -> argparse.ArgumentParser:
         help="also write each object's model, box, frame and keyframe poses into "
         "OUT/models/ (priorlib build OUT -o LIB.h5 makes library entries of them)",
     )
-    v = p.add_argument_group("a rerun recording of the run (the rerun extra; docs/mapper.md)")
-    v.add_argument(
-        "--rerun",
-        type=Path,
-        default=None,
-        metavar="FILE",
-        help="log the run to a rerun file: per frame colour, depth, masks, camera, boxes, "
-        "prior tries, background points; meshes as they form and at the end "
-        "(open it: rerun OUT.rrd)",
-    )
-    v.add_argument(
-        "--rerun-spawn",
-        action="store_true",
-        help="also stream the run to a rerun viewer started for it (needs a display)",
-    )
-    v.add_argument(
-        "--rerun-mesh-every",
-        type=int,
-        default=10,
-        metavar="N",
-        help="log every object's mesh every N frames at twice --voxel (0: only the final "
-        "meshes; default 10)",
-    )
+    add_rerun_args(p)
     add_device(p)
     add_fit_backend(p)
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -466,30 +386,12 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.quiet,
             command or ["priorlib-map"],
             recording=recording,
-            associate=_associate(args, mapper),
-            segment=_segment(args),
+            associate=associate_config(args, mapper),
+            segment=segment_config(args),
             rerun=rerun,
         )
     except ValueError as exc:
         raise InputError(None, str(exc)) from exc
-
-
-def _segment(args: argparse.Namespace):
-    """``--segment``'s settings, None without it."""
-    if args.segment is None:
-        return None
-    from online.mapping.segment import SegmentConfig
-
-    return SegmentConfig()
-
-
-def _associate(args: argparse.Namespace, mapper):
-    """``--associate``'s settings (the mapper's ignored ids pass through), None without it."""
-    if not (args.associate or args.segment):
-        return None
-    from online.mapping.associate import AssociateConfig
-
-    return AssociateConfig(ignore_ids=tuple(getattr(mapper, "ignore_ids", ())))
 
 
 def method_config(args: argparse.Namespace):

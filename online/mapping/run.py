@@ -25,7 +25,7 @@ from online.errors import InputError
 from online.ids import BACKGROUND, object_name
 from online.mapping.config import MapperConfig, RunConfig
 from online.mapping.output import write_output
-from online.mapping.runlog import RunObserver, open_observer
+from online.mapping.runlog import RunObserver
 from online.mapping.tsdf import SCENE, TSDFConfig
 from online.outcheck import check_writable
 from online.progress import progress
@@ -217,6 +217,18 @@ def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
         cfg, mapper, log, len(idx), t_map, frame_s, run_info, prior_kind, cam, trajectory, observer
     )
     return _summary(cfg, mapper, log, len(idx), run_info["not_mapped"])
+
+
+def open_observer(cfg) -> RunObserver:
+    """The observer run ``cfg`` asks for (``cfg.rerun``), the no-op one without a recording.
+    MissingExtraError when rerun is asked for but not installed; InputError for a recording
+    path that cannot be written; both before any frame is read."""
+    rc = cfg.rerun
+    if not rc.enabled:
+        return RunObserver()
+    from online.mapping.rerunlog import RerunLog
+
+    return RerunLog(cfg)
 
 
 def seq_layout(cfg: RunConfig, seq) -> str:

@@ -1,8 +1,9 @@
 """What a mapping run tells an observer while it runs: the loop of :mod:`online.mapping.run`
 calls one :class:`RunObserver` at each frame, prior try and final mesh, and at the end.
 
-:class:`RunObserver` does nothing (a run without a recording); :func:`open_observer` gives the
-one a :class:`~online.mapping.config.RunConfig` asks for: :class:`RerunLog
+:class:`RunObserver` does nothing (a run without a recording);
+:func:`online.mapping.run.open_observer` gives the one a
+:class:`~online.mapping.config.RunConfig` asks for: :class:`RerunLog
 <online.mapping.rerunlog.RerunLog>` with ``--rerun OUT.rrd`` / ``--rerun-spawn`` (the ``rerun``
 extra, imported only then: a missing package is :class:`~online.errors.MissingExtraError`
 before any frame is read).
@@ -12,7 +13,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-__all__ = ["RunObserver", "open_observer"]
+__all__ = ["RunObserver"]
 
 
 class RunObserver:
@@ -40,15 +41,3 @@ class RunObserver:
 
     def close(self) -> None:
         """Always called last, also after an error: release what is held."""
-
-
-def open_observer(cfg) -> RunObserver:
-    """The observer run ``cfg`` asks for (``cfg.rerun``), the no-op one without a recording.
-    MissingExtraError when rerun is asked for but not installed; InputError for a recording
-    path that cannot be written; both before any frame is read."""
-    rc = cfg.rerun
-    if not rc.enabled:
-        return RunObserver()
-    from online.mapping.rerunlog import RerunLog
-
-    return RerunLog(cfg)

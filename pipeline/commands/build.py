@@ -202,7 +202,7 @@ def cmd_build(args) -> int:
 def _say_skipped_embeddings(workdir: Path, library) -> None:
     """One warning line when the library was built without embeddings, with the reason."""
 
-    from pipeline.stages.embed import warn_no_embeddings
+    from pipeline.clipnotes import warn_no_embeddings
 
     summary = (read_done(WorkDir(workdir).global_stage("index")) or {}).get("summary") or {}
     if summary.get("embeddings") is False and summary.get("objects"):

@@ -72,7 +72,7 @@ def print_table(doc: dict) -> None:
     console.print(title, highlight=False, soft_wrap=True)
     console.print(t)
     if not doc["has_embeddings"]:
-        from pipeline.stages.embed import warn_no_embeddings
+        from pipeline.clipnotes import warn_no_embeddings
 
         warn_no_embeddings(doc["path"], doc.get("no_embeddings_reason"))
 

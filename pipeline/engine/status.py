@@ -117,7 +117,7 @@ def _skipped(rec: dict, d: Path) -> str:
     if rec.get("status") != "ok" or summary.get("embeddings", True) is not False:
         return ""
 
-    from pipeline.stages.embed import short_reason
+    from pipeline.clipnotes import short_reason
 
     meta = read_cached_json(d / "embed.json") or {}
     return short_reason(meta.get("reason") or summary.get("reason"))
@@ -156,7 +156,7 @@ def print_status(doc: dict) -> None:
     from rich.console import Console
     from rich.table import Table
 
-    from pipeline.stages.embed import warn_no_embeddings
+    from pipeline.clipnotes import warn_no_embeddings
 
     used = {n for r in doc["objects"] for n in r["stages"]}  # a source kind's stages only
     names = [n for n in registry.PER_OBJECT_STAGES if n in used] or list(

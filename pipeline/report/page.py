@@ -38,6 +38,7 @@ from online.cliformat import add_out, plain
 from online.errors import InputError
 from online.library import Library, priorlib_version
 from online.outfile import check_out_file
+from pipeline.clipnotes import NO_EMBEDDINGS_FIX, short_reason
 from pipeline.engine.dag import read_done
 from pipeline.engine.workdir import WorkDir
 from pipeline.evaluation.compare import (
@@ -58,7 +59,6 @@ from pipeline.report.mapview import map_section
 from pipeline.report.plots import bar_chart, file_data_uri, img, line_plot, png_data_uri
 from pipeline.report.priors import prior_figures
 from pipeline.report.viewer import DEFAULT_FACES, MAX_FACES, load_script, script_tag
-from pipeline.stages.embed import NO_EMBEDDINGS_FIX, short_reason
 
 
 def register(subparsers) -> None:

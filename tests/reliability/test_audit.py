@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import re
 import time
 from pathlib import Path
 
@@ -405,5 +406,9 @@ def test_injection_every_string_of_every_input_the_report_reads(world, tmp_path)
     argv = ["report", m, ev, lib, "--workdir", work, "-o", page]
     assert cli_main([str(a) for a in argv]) == 0
     text = page.read_text()
+    # the one script the page may hold: the vendored model-viewer, by its id, once
+    ours = re.findall(r'<script type="module" id="model-viewer-js">.*?</script>', text, re.S)
+    assert len(ours) <= 1
+    text = text.replace(ours[0], "") if ours else text
     assert "&lt;script&gt;" in text and "<script" not in text.lower()
     assert text.count("&lt;script&gt;alert(1)&lt;/script&gt;") > 20
