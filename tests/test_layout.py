@@ -212,7 +212,8 @@ def test_no_namespace_below_the_mapping_cli():
     users = sorted(
         str(p.relative_to(ROOT))
         for p in (ROOT / "online/mapping").rglob("*.py")
-        if p.name not in ("cli.py", "cliargs.py") and re.search(r"\bargparse\b|\bNamespace\b|\bargs\.", p.read_text())
+        if p.name not in ("cli.py", "cliargs.py")
+        and re.search(r"\bargparse\b|\bNamespace\b|\bargs\.", p.read_text())
     )
     assert users == [], users
 
