@@ -18,7 +18,8 @@ def add_recording_args(p: argparse.ArgumentParser) -> None:
         default=None,
         metavar="DIR",
         help="instance masks: one PNG per colour frame named by its stem (TUM: the colour "
-        "file's; a bag: the frame number), 8/16-bit ids, 0 = none; DIR/classes.json "
+        "file's; a bag: the frame number), 8/16-bit ids or RGB (R + 256 G + 65536 B), "
+        "0 = none; DIR/classes.json "
         "(id → class name) sends background classes to 0",
     )
     r.add_argument(

@@ -202,8 +202,22 @@ def write_tum_trajectory(path: Path, stamps, poses) -> None:
     Path(path).write_text("\n".join(lines) + "\n")
 
 
+def read_mask(path: Path) -> np.ndarray:
+    """(H, W) int64 instance ids of a mask PNG: 8- or 16-bit grey, or RGB with the id in its
+    three bytes, ``R + 256 G + 256² B`` (COCO panoptic's ``rgb2id``: ids past 16 bits)."""
+    try:
+        a = read_image(path, (np.uint8, np.uint16, np.int32), 2)
+    except InputError:
+        rgb = read_image(path, (np.uint8,), 3)  # the message of a 3-D image that is not RGB
+        if rgb.shape[2] != 3:
+            raise
+        a = rgb[..., 0].astype(np.int64) + 256 * rgb[..., 1] + 65536 * rgb[..., 2].astype(np.int64)
+    return np.asarray(a, np.int64)
+
+
 class MaskDir:
-    """A ``--masks`` folder: one PNG per colour frame (8- or 16-bit instance ids, 0 = none),
+    """A ``--masks`` folder: one PNG per colour frame (8- or 16-bit instance ids, or RGB ids
+    ``R + 256 G + 256² B`` as COCO panoptic writes them; 0 = none),
     named by the frame's stem (a TUM frame: its colour file's; a bag's frame: its number,
     zero-padded or not); optional ``classes.json`` (``{"id": "name"}`` or a list of ``{"id",
     "name"}``) whose background class names (:data:`VMAP_BACKGROUND_CLASS_NAMES`) become 0."""
@@ -249,7 +263,7 @@ class MaskDir:
         p = self.path(key)
         if p is None:
             return np.zeros(shape, np.int64)
-        inst = read_image(p, (np.uint8, np.uint16, np.int32), 2).astype(np.int64)
+        inst = read_mask(p)
         if inst.shape != tuple(shape):
             raise InputError(
                 p,

@@ -283,3 +283,41 @@ def test_a_border_bled_onto_the_floor_is_taken_off(on_floor):
     for i in (1, 2, 3, 4):  # each object keeps (nearly) all its own pixels
         m = f.instances == i
         assert (on.instances[m] > 0).mean() > 0.9
+
+
+def test_a_tum_recording_with_rgb_ids_past_16_bits_some_masks_missing(four, tmp_path, capsys):
+    """A TUM folder whose masks are a segmenter's with ids past 16 bits (70000 + a random id
+    per frame) in RGB PNGs as COCO panoptic writes them (R + 256 G + 256² B), three frames
+    without a mask: ``--associate`` maps the four objects,
+    the frames without a mask are counted on stderr and mapped without objects; a mask of
+    another size is exit 2 with one line naming it, nothing written."""
+    from PIL import Image
+
+    from online.mapping.cli import main as map_main
+    from tests.maphelpers import map_argv
+    from tests.online.sequences.writers import write_tum
+
+    meshes, frames = four
+    frames = frames[::2]
+    noisy, _ = segmenter(frames, 4)
+    root = write_tum(tmp_path / "rec", frames)
+    masks = sorted((root / "masks").glob("*.png"))
+    for p, f in zip(masks, noisy):
+        ids = np.where(f.instances > 0, f.instances + 70000, 0)
+        rgb = np.stack([ids % 256, ids // 256 % 256, ids // 65536], axis=-1).astype(np.uint8)
+        Image.fromarray(rgb).save(p)
+    assert (np.asarray(Image.open(masks[0]))[..., 2] > 0).any()  # past 16 bits
+    for p in masks[5:8]:
+        p.unlink()
+    K = frames[0].K
+    flags = ("--masks", root / "masks", "--associate", "--method", "tsdf", "--voxel", "0.005")
+    assert map_main(map_argv(root, tmp_path / "out", *flags, K=K)) == 0
+    err = capsys.readouterr().err
+    assert "3 " in err and "mask" in err, err
+    rep = __import__("json").loads((tmp_path / "out" / "report.json").read_text())
+    assert len(rep["objects"]) == 4
+    Image.fromarray(np.zeros((10, 10, 3), np.uint8)).save(masks[0])
+    assert map_main(map_argv(root, tmp_path / "bad", *flags, K=K)) == 2
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "note:" not in ln]
+    assert len(err) == 1 and masks[0].name in err[0] and "10×10" in err[0], err
+    assert not (tmp_path / "bad").exists()
