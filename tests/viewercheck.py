@@ -162,10 +162,12 @@ def check_viewers(
     width: int = 1280,
     height: int = 1600,
     timeout: float = 300,
+    at: int | None = None,
 ) -> dict:
     """``{"defined", "viewers": [{"alt", "upgraded", "loaded", "canvas", "drawn"}], "errors",
     "console"}`` (the module docstring's checks); saves a PNG of the page's top ``width`` ×
-    ``height`` to ``screenshot``, taken after the checks (the views have drawn)."""
+    ``height`` to ``screenshot``, taken after the checks (the views have drawn); with ``at``
+    the page scrolled so that its ``at``-th ``<model-viewer>``'s section is on top."""
     exe = chromium()
     if exe is None:
         raise RuntimeError("chromium is not installed (scripts/system_deps.sh installs it)")
@@ -197,6 +199,14 @@ def check_viewers(
                 raise RuntimeError(f"the check script failed: {res['exceptionDetails']}")
             doc = json.loads(res["result"]["value"])
             if screenshot is not None:
+                if at is not None:
+                    js = (
+                        f"(() => {{const v = document.querySelectorAll('model-viewer')[{int(at)}];"
+                        "(v.closest('section, .card, div') || v).scrollIntoView({block: 'start'});"
+                        "return true;})()"
+                    )
+                    cdp.call("Runtime.evaluate", s, expression=js)
+                    time.sleep(1.0)
                 png = cdp.call("Page.captureScreenshot", s, format="png")["data"]
                 screenshot.parent.mkdir(parents=True, exist_ok=True)
                 screenshot.write_bytes(base64.b64decode(png))
@@ -229,11 +239,14 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("page", type=Path, help="a priorlib report HTML file")
     ap.add_argument("--screenshot", type=Path, metavar="PNG", help="save the page's top here")
     ap.add_argument("--height", type=int, default=1600, help="screenshot height (default 1600)")
+    ap.add_argument(
+        "--at", type=int, default=None, metavar="N", help="screenshot from the N-th 3D view's part"
+    )
     a = ap.parse_args(argv)
     if not a.page.is_file():
         print(f"{a.page}: no such file", file=sys.stderr)
         return 2
-    doc = check_viewers(a.page, a.screenshot, height=a.height)
+    doc = check_viewers(a.page, a.screenshot, height=a.height, at=a.at)
     bad = problems(doc)
     print(f"{a.page}: {len(doc['viewers'])} 3D views, " + ("all drawn" if not bad else "problems:"))
     for line in bad:
