@@ -8,7 +8,9 @@ frame, 10 % of masks missed, a blob in 5 % of frames, every border eroded or dil
 pixel. Maps are object-level TSDF volumes (5 mm). Per run: tracks kept, objects found once,
 duplicates, spurious tracks, purity (the share of a track's pixels that are its object's),
 whole-object accuracy and completion (cm), completion's ratio to the ground-truth-mask map's, and the cost per
-frame (ms) of association and of segmentation against the objects in view.
+frame (ms) of association and of segmentation against the objects in view. Geometric masks
+are associated as ``priorlib-map --segment geometric`` does: without ``planes`` and ``refine``
+(they follow the depth already).
 
     python benchmarks/association.py [--scenes 0,1,2] [--seeds 0,1] [--frames 40]
 
@@ -132,7 +134,7 @@ def score(frames, relabelled, kept, meshes, gt_map, c_gt) -> dict:
 
 
 def run(scene_seed: int, seeds: list[int], n_frames: int, width: int) -> list[dict]:
-    from online.mapping.associate import Associator
+    from online.mapping.associate import AssociateConfig, Associator
     from online.mapping.segment import GeometricSegmenter
     from tests.online.mapping.scenes import segmenter
 
@@ -150,7 +152,7 @@ def run(scene_seed: int, seeds: list[int], n_frames: int, width: int) -> list[di
         rows.append({"scene": scene_seed, "masks": "segmenter", "seed": seed,
                      "objects_in_view": in_view, "associate_ms": round(ms, 2),
                      **score(frames, rel, kept, meshes, gt_map, c_gt)})  # fmt: skip
-    seg, assoc = GeometricSegmenter(), Associator()
+    seg, assoc = GeometricSegmenter(), Associator(AssociateConfig(planes=False, refine=0))
     t0 = time.perf_counter()
     segd = [seg(replace(f, instances=np.zeros_like(f.instances))) for f in frames]
     t1 = time.perf_counter()

@@ -122,9 +122,14 @@ def segment_config(args: argparse.Namespace):
 
 
 def associate_config(args: argparse.Namespace, mapper):
-    """``--associate``'s settings (the mapper's ignored ids pass through), None without it."""
+    """``--associate``'s settings (the mapper's ignored ids pass through), None without it.
+    Masks from ``--segment geometric`` already follow the depth edges and leave the planes
+    out: they are associated as they are (no ``planes``, no ``refine``)."""
     if not (args.associate or args.segment):
         return None
     from online.mapping.associate import AssociateConfig
 
-    return AssociateConfig(ignore_ids=tuple(getattr(mapper, "ignore_ids", ())))
+    ignore = tuple(getattr(mapper, "ignore_ids", ()))
+    if args.segment:
+        return AssociateConfig(ignore_ids=ignore, planes=False, refine=0)
+    return AssociateConfig(ignore_ids=ignore)

@@ -46,13 +46,16 @@ class SegmentConfig:
     within this many pixels when their depth is its to within ``jump``."""
     seed: int = 0
     """RANSAC's seed (Open3D's own random engine)."""
+    ransac_points: int = 8000
+    """RANSAC fits each plane on about this many of the frame's points (evenly taken); its
+    inliers are then all points within ``plane_dist``."""
 
     def __post_init__(self) -> None:
         if not self.plane_dist > 0 or not self.jump > 0:
             raise ValueError("segment.plane_dist and segment.jump must be > 0")
         if not 0 < self.plane_share <= 1:
             raise ValueError(f"segment.plane_share must be in (0, 1], got {self.plane_share}")
-        if self.max_planes < 0 or self.min_pixels < 1:
+        if self.max_planes < 0 or self.min_pixels < 1 or self.ransac_points < 3:
             raise ValueError("segment.max_planes must be >= 0 and segment.min_pixels >= 1")
 
 
@@ -74,11 +77,13 @@ def plane_pixels(
     for _ in range(cfg.max_planes):
         if len(left) < max(3, cfg.min_pixels):
             break
-        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[left]))
-        _, inl = pcd.segment_plane(cfg.plane_dist, 3, 200)
+        sub = left[:: max(1, len(left) // cfg.ransac_points)]  # RANSAC on a sample
+        pcd = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts[sub]))
+        plane, _ = pcd.segment_plane(cfg.plane_dist, 3, 200)
+        a, b, c, d = plane  # unit normal (a, b, c): the inliers among all points left
+        inl = np.flatnonzero(np.abs(pts[left] @ np.array([a, b, c]) + d) < cfg.plane_dist)
         if len(inl) < cfg.plane_share * len(pts):
             break
-        inl = np.asarray(inl)
         face = False
         if masks is not None:
             ids = masks[ys[left[inl]], xs[left[inl]]]

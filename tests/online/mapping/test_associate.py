@@ -155,7 +155,7 @@ def test_no_masks_geometric_segments_find_the_objects(radius):
 
     meshes, frames = on_floor_scene(radius, 30)
     seg = GeometricSegmenter()
-    assoc = Associator()
+    assoc = Associator(AssociateConfig(planes=False, refine=0))  # as --segment geometric
     relabelled = [assoc(seg(replace(f, instances=np.zeros_like(f.instances)))) for f in frames]
     kept = [t for t in assoc.tracks if t not in assoc.dropped()]
     votes: dict[int, dict[int, int]] = {}
