@@ -143,16 +143,18 @@ def bar_chart(
 ) -> str:
     """An SVG grouped bar chart: one group per entry of ``groups``, one bar per series (its
     values in group order; non-finite values draw no bar); a bar is ``v / (1.1 · max) · h``
-    high. Returns the ``<svg>`` markup."""
+    high; the legend (two series a row) below it, the picture taller by 13 px a row past the
+    second. Returns the ``<svg>`` markup."""
     vals = [v for vs in series.values() for v in vs if math.isfinite(v)]
     ymax = 1.1 * max(vals + [0.0]) or 1.0  # 10 % headroom above the tallest bar
     x0, y0, w, h = 56, 10, width - 70, height - 62
     n_s = max(len(series), 1)
     gw = w / max(len(groups), 1)
     bw = gw * 0.8 / n_s
+    full = height + 13 * max(0, -(-len(series) // 2) - 2)  # room for every legend row
     out = [
         f'<svg class="plot" xmlns="http://www.w3.org/2000/svg" width="{width}" '
-        f'height="{height}" viewBox="0 0 {width} {height}" role="img">',
+        f'height="{full}" viewBox="0 0 {width} {full}" role="img">',
         f'<rect x="{x0}" y="{y0}" width="{w}" height="{h}" fill="#fff" stroke="#999"/>',
     ]
     for t in _ticks(0.0, ymax, 4):

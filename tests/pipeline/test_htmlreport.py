@@ -45,6 +45,16 @@ def test_bar_chart_heights_by_hand():
     assert bars == [("152.7", "2"), ("76.4", "1")]  # 2 / 2.2 · 168, 1 / 2.2 · 168
 
 
+def test_bar_chart_legend_fits_five_runs():
+    """Five series: legend rows at y = 10 + 168 + 32 + 13 k (k = 0, 1, 2), the last at 236, so
+    the picture is 230 + 13 = 243 high and every label lies inside it (the demo's five runs)."""
+    svg = bar_chart(["acc", "comp"], {f"run{i}": [1.0, 2.0] for i in range(5)}, "cm")
+    total = float(re.search(r'<svg[^>]*height="([\d.]+)"', svg).group(1))
+    assert total == 243
+    ys = [float(y) for y in re.findall(r'<text x="[\d.]+" y="([\d.]+)">run', svg)]
+    assert sorted(ys) == [210, 210, 223, 223, 236] and max(ys) + 4 <= total
+
+
 def test_bad_inputs_exit_2_naming_the_path(tmp_path):
     (tmp_path / "junk.h5").write_text("not hdf5")
     r = run_cli("report", tmp_path / "junk.h5", "-o", tmp_path / "r.html")
