@@ -76,15 +76,6 @@ def scene(seed: int, n_frames: int, width: int):
     ]
 
 
-def fuse(frames):
-    from online.mapping.tsdf import ObjectTSDF, TSDFConfig
-
-    tsdf = ObjectTSDF(TSDFConfig(voxel=0.005))
-    for f in frames:
-        tsdf.add_frame(f)
-    return tsdf
-
-
 def metrics(tsdf, iid: int, gt) -> dict:
     """Whole-object accuracy and completion (cm) of ``iid``'s mesh, full meshes."""
     from pipeline.evaluation.metrics import surface_metrics
@@ -94,19 +85,14 @@ def metrics(tsdf, iid: int, gt) -> dict:
 
 def score(frames, relabelled, kept, meshes, gt_map, c_gt) -> dict:
     """Tracks → objects by pixel majority; found / duplicates / spurious, purity, completion."""
-    votes: dict[int, dict[int, int]] = {}
-    for f, r in zip(frames, relabelled):
-        for t in kept:
-            ids, n = np.unique(f.instances[r.instances == t], return_counts=True)
-            for i, c in zip(ids, n):
-                votes.setdefault(t, {}).setdefault(int(i), 0)
-                votes[t][int(i)] += int(c)
+    from tests.online.mapping.scenes import fuse_tsdf, only_tracks, track_votes
+
+    votes = track_votes(frames, relabelled, kept)
     owner = {t: max(v, key=v.get) for t, v in votes.items()}
     purity = [max(v.values()) / sum(v.values()) for v in votes.values()]
     objs = range(1, len(meshes) + 1)
     per = {i: [t for t, o in owner.items() if o == i] for i in objs}
-    ours = fuse([replace(r, instances=np.where(np.isin(r.instances, kept), r.instances, 0))
-                 for r in relabelled])  # fmt: skip
+    ours = fuse_tsdf([only_tracks(r, kept) for r in relabelled])
     m = {i: min((metrics(ours, t, meshes[i - 1]) for t in ts), key=lambda d: d["completion_cm"])
          for i, ts in per.items() if ts}  # fmt: skip
     comp = {i: d["completion_cm"] for i, d in m.items()}
@@ -139,7 +125,9 @@ def run(scene_seed: int, seeds: list[int], n_frames: int, width: int) -> list[di
     from tests.online.mapping.scenes import segmenter
 
     meshes, frames = scene(scene_seed, n_frames, width)
-    gt_map = fuse(frames)
+    from tests.online.mapping.scenes import fuse_tsdf
+
+    gt_map = fuse_tsdf(frames)
     c_gt = {i: metrics(gt_map, i, meshes[i - 1]) for i in range(1, len(meshes) + 1)}
     in_view = float(np.mean([len(np.unique(f.instances[f.instances > 0])) for f in frames]))
     rows = []

@@ -11,11 +11,11 @@ import sys
 from pathlib import Path
 
 import pytest
-import yaml
 
 from pipeline.report.plots import bar_chart, line_plot
 from tests.browsercheck import check_page, chromium
 from tests.conftest import ROOT, run_cli
+from tests.pipeline.reporthelpers import scene_library_sequence
 
 SHOTS = (
     Path(os.environ.get("PRIORLIB_REPORT_SHOTS", ""))
@@ -83,38 +83,8 @@ def _map(*args) -> None:
 def runs(tmp_path_factory):
     """A real small library (built with a fast workflow) and two TSDF maps (two voxel sizes) of
     a sequence of the same scene, both scored."""
-    from pipeline.scenes.synthetic import SceneSpec, write_scene
-
     root = tmp_path_factory.mktemp("report")
-    scene = root / "scene"
-    write_scene(scene, SceneSpec(n_objects=2, resolution=8, seed=3))
-    wf = root / "wf.yaml"
-    wf.write_text(
-        yaml.safe_dump(
-            {
-                "render": {"views": 6, "resolution": 64},
-                "fit": {"steps": 30, "rays": 512},
-                "embed": {"clip_model": "test-tiny"},
-                "execution": {"workers": 1},
-            }
-        )
-    )
-    lib = root / "lib.h5"
-    test_model = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}  # the random-weight test encoder
-    run_cli(
-        "build",
-        scene,
-        "-o",
-        lib,
-        "--workflow",
-        wf,
-        "--quiet",
-        check=True,
-        timeout=1800,
-        env=test_model,
-    )
-    seq = root / "seq"
-    run_cli("make-sequence", scene, "-o", seq, "--frames", 6, "--width", 160, check=True)
+    scene, lib, seq = scene_library_sequence(root, steps=30)
     _map(seq, "-o", root / "fine", "--method", "tsdf", "--voxel", 0.01)
     _map(seq, "-o", root / "coarse", "--method", "tsdf", "--voxel", 0.02)
     for m in ("fine", "coarse"):

@@ -16,11 +16,11 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import yaml
 
 from pipeline.report import legends, viewer
 from tests.browsercheck import chromium
 from tests.conftest import ROOT, run_cli
+from tests.pipeline.reporthelpers import TEST_MODEL, scene_library_sequence
 from tests.viewercheck import check_viewers, problems
 
 SHOTS = (
@@ -101,46 +101,9 @@ def test_without_the_script_the_reason_says_how_to_get_it(tmp_path, monkeypatch)
 def scored(tmp_path_factory):
     """A real small library whose priors have a surface (200 fit steps), a sequence of its scene
     mapped with the library's priors (oracle), scored against the scene."""
-    from pipeline.scenes.synthetic import SceneSpec, write_scene
-
     root = tmp_path_factory.mktemp("report3d")
-    write_scene(root / "scene", SceneSpec(n_objects=2, resolution=8, seed=3))
-    wf = root / "wf.yaml"
-    wf.write_text(
-        yaml.safe_dump(
-            {
-                "render": {"views": 6, "resolution": 64},
-                "fit": {"steps": 200, "rays": 512},
-                "embed": {"clip_model": "test-tiny"},
-                "execution": {"workers": 1},
-            }
-        )
-    )
-    lib = root / "lib.h5"
-    env = {"PRIORLIB_ALLOW_TEST_MODEL": "1"}
-    run_cli(
-        "build",
-        root / "scene",
-        "-o",
-        lib,
-        "--workflow",
-        wf,
-        "--quiet",
-        check=True,
-        timeout=1800,
-        env=env,
-    )
-    run_cli(
-        "make-sequence",
-        root / "scene",
-        "-o",
-        root / "seq",
-        "--frames",
-        6,
-        "--width",
-        160,
-        check=True,
-    )
+    _, lib, _ = scene_library_sequence(root, steps=200)
+    env = TEST_MODEL
     proc = subprocess.run(
         [
             sys.executable,

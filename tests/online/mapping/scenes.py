@@ -155,3 +155,31 @@ def on_floor_scene(radius: float = 0.55, n: int = 40):
         for f in _sequence([*meshes, floor], n, radius=radius, cols=cols)
     ]
     return meshes, frames
+
+
+def fuse_tsdf(frames, voxel: float = 0.005):
+    """An object-level TSDF (:class:`online.mapping.tsdf.ObjectTSDF`) of ``frames``."""
+    from online.mapping.tsdf import ObjectTSDF, TSDFConfig
+
+    tsdf = ObjectTSDF(TSDFConfig(voxel=voxel))
+    for f in frames:
+        tsdf.add_frame(f)
+    return tsdf
+
+
+def only_tracks(frame, kept):
+    """The frame with every id but ``kept`` made 0 (what a map of the kept tracks sees)."""
+    return replace(frame, instances=np.where(np.isin(frame.instances, kept), frame.instances, 0))
+
+
+def track_votes(frames, relabelled, kept) -> dict[int, dict[int, int]]:
+    """Per kept track, the pixels it took of each true id (``frames``: the ground truth;
+    ``relabelled``: the same frames with track ids) — its owner is the majority."""
+    votes: dict[int, dict[int, int]] = {}
+    for f, r in zip(frames, relabelled):
+        for t in kept:
+            ids, n = np.unique(f.instances[r.instances == t], return_counts=True)
+            for i, c in zip(ids, n):
+                votes.setdefault(t, {}).setdefault(int(i), 0)
+                votes[t][int(i)] += int(c)
+    return votes

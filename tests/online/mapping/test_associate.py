@@ -11,21 +11,21 @@ import numpy as np
 import pytest
 
 from online.mapping.associate import AssociateConfig, Associator, cell_keys
-from online.mapping.tsdf import ObjectTSDF, TSDFConfig
-from tests.online.mapping.scenes import _sequence, four_meshes, on_floor_scene, segmenter
+from tests.online.mapping.scenes import (
+    _sequence,
+    four_meshes,
+    fuse_tsdf,
+    on_floor_scene,
+    only_tracks,
+    segmenter,
+    track_votes,
+)
 
 
 @pytest.fixture(scope="module")
 def four():
     meshes = four_meshes()
     return meshes, _sequence(meshes, 40)
-
-
-def _fuse(frames):
-    tsdf = ObjectTSDF(TSDFConfig(voxel=0.005))
-    for f in frames:
-        tsdf.add_frame(f)
-    return tsdf
 
 
 def _completion(mesh, gt) -> float:
@@ -75,35 +75,21 @@ def test_a_segmenters_masks_map_each_object_once(four, seed):
     drop = assoc.dropped()
     kept = [t for t in assoc.tracks if t not in drop]
     # which true object each kept track is: the majority of the true ids under its pixels
-    votes: dict[int, dict[int, int]] = {}
-    for f, r in zip(frames, relabelled):
-        for t in kept:
-            m = r.instances == t
-            if m.any():
-                ids, n = np.unique(f.instances[m], return_counts=True)
-                for i, c in zip(ids, n):
-                    votes.setdefault(t, {}).setdefault(int(i), 0)
-                    votes[t][int(i)] += int(c)
+    votes = track_votes(frames, relabelled, kept)
     owner = {t: max(v, key=v.get) for t, v in votes.items()}
-    gt_map = _fuse(frames)
+    gt_map = fuse_tsdf(frames)
     gt_objects = [i for i in (1, 2, 3, 4) if len(gt_map.mesh(i).faces)]
     assert len(gt_objects) == 4
     per_object = {i: [t for t, o in owner.items() if o == i] for i in gt_objects}
     assert all(len(ts) == 1 for ts in per_object.values()), (per_object, assoc.summary())
     spurious = [t for t, o in owner.items() if o not in gt_objects]
     assert len(spurious) <= 1, assoc.summary()
-    ours = _fuse([_keep(r, kept) for r in relabelled])
+    ours = fuse_tsdf([only_tracks(r, kept) for r in relabelled])
     for i in gt_objects:
         (t,) = per_object[i]
         c_gt = _completion(gt_map.mesh(i), meshes[i - 1])
         c_us = _completion(ours.mesh(t), meshes[i - 1])
         assert c_us <= max(1.1 * c_gt, c_gt + 0.05), (i, c_gt, c_us)
-
-
-def _keep(frame, kept):
-    from dataclasses import replace
-
-    return replace(frame, instances=np.where(np.isin(frame.instances, kept), frame.instances, 0))
 
 
 def test_a_second_piece_joins_its_track_and_a_blob_seen_once_is_dropped(on_floor):
@@ -158,21 +144,15 @@ def test_no_masks_geometric_segments_find_the_objects(radius):
     assoc = Associator(AssociateConfig(planes=False, refine=0))  # as --segment geometric
     relabelled = [assoc(seg(replace(f, instances=np.zeros_like(f.instances)))) for f in frames]
     kept = [t for t in assoc.tracks if t not in assoc.dropped()]
-    votes: dict[int, dict[int, int]] = {}
-    for f, r in zip(frames, relabelled):
-        for t in kept:
-            ids, n = np.unique(f.instances[r.instances == t], return_counts=True)
-            for i, c in zip(ids, n):
-                votes.setdefault(t, {}).setdefault(int(i), 0)
-                votes[t][int(i)] += int(c)
+    votes = track_votes(frames, relabelled, kept)
     owner = {t: max(v, key=v.get) for t, v in votes.items()}
     found = {i: [t for t, o in owner.items() if o == i] for i in (1, 2, 3, 4)}
     assert sum(len(ts) == 0 for ts in found.values()) <= 1, (found, assoc.summary())
     assert all(len(ts) <= 1 for ts in found.values()), (found, assoc.summary())
     spurious = [t for t, o in owner.items() if o not in (1, 2, 3, 4)]
     assert len(spurious) <= 2, (owner, assoc.summary())
-    gt_map = _fuse(frames)
-    ours = _fuse([_keep(r, kept) for r in relabelled])
+    gt_map = fuse_tsdf(frames)
+    ours = fuse_tsdf([only_tracks(r, kept) for r in relabelled])
     for i, ts in found.items():
         if ts:
             c_gt = _completion(gt_map.mesh(i), meshes[i - 1])
