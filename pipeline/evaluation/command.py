@@ -370,19 +370,15 @@ def _score(proto: str, pred: dict, args, cfg, gts: dict, frames, geometry=False)
 
         pairs = match_by_geometry(objs, gt)
         matched = {_name(k): _name(g) for k, g in sorted(pairs.items())}
-        spare = [k for k in objs if k not in pairs]  # unmatched: extra, under ids past gt's
-        top = max([*gt, *objs, 0]) + 1
-        objs = {
-            **{pairs[k]: objs[k] for k in pairs},
-            **{top + i: objs[k] for i, k in enumerate(sorted(spare))},
-        }
+        spare = sorted(k for k in objs if k not in pairs)  # extra, by the map's own names
+        objs = {pairs[k]: objs[k] for k in pairs}
     if args.objects is not None:
         objs = {k: v for k, v in objs.items() if k in set(args.objects)}
     res = evaluate_objects(objs, gt, pcfg, frames)
     out = {**res, "left_out": {_name(k): v for k, v in sorted(left.items())}}
     if matched is not None:
         out["matched"] = matched
-        out["extra"] = sorted(spare)  # by the map's own names
+        out["extra"] = spare
     return out
 
 

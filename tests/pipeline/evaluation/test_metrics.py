@@ -59,3 +59,20 @@ def test_point_sets_of_other_shapes_are_refused():
     assert point_metrics(np.zeros((0,)), np.zeros((5, 3)))["accuracy_cm"] == float("inf")
     with pytest.raises(ValueError, match=r"must be \(3,\), got \(2,\)"):
         crop_to_box(None, np.zeros(2), np.ones(2))
+
+
+def test_match_by_geometry_by_hand():
+    """Boxes: map 7 is ground truth 2's box moved 1 cm (IoU 0.9 / 1.1 ≈ 0.82), map 8 half
+    overlaps ground truth 1 (IoU 1/3), map 9 lies far from both: 7 → 2, 8 → 1, 9 unmatched;
+    one to one, so a second map object on ground truth 2 is left over too."""
+    import trimesh
+
+    from pipeline.evaluation.objects import match_by_geometry
+
+    def box(x):
+        return trimesh.creation.box((0.1, 0.1, 0.1)).apply_translation((x, 0, 0))
+
+    gt = {1: box(0.0), 2: box(1.0)}
+    pred = {7: box(1.01), 8: box(0.05), 9: box(5.0), 10: box(1.02)}
+    assert match_by_geometry(pred, gt) == {7: 2, 8: 1}
+    assert match_by_geometry({9: box(5.0)}, gt) == {}
