@@ -73,6 +73,12 @@ class GeometryConfig:
     points sparser than 1 cm, where the 1 cm recipe's normals and FPFH features see too few
     neighbours (0: always the 1 cm recipe)."""
 
+    pose_search: bool = True
+    """Place a candidate by :func:`online.posesearch.search_pose` over every view of the object
+    so far (hypotheses from RANSAC and the prior's quarter turns, scored by explained points and
+    free-space violations in each view, colour breaking ties, an ambiguous choice deferred to
+    the next keyframe) instead of the paper's one-view tests alone (False: those,
+    :func:`online.register.check_prior`)."""
     disambiguate: bool = False
     """Put an accepted pose against its near-symmetric alternatives and keep the one whose
     colours agree best with the observation (:func:`online.symmetry.disambiguate`, issue 25
@@ -149,6 +155,7 @@ class GeometrySearch:
         self._points: dict[str, np.ndarray] = {}
         self._colors: dict[str, np.ndarray] = {}
         self._desc: dict[str, ObjectDescriptor] = {}
+        self._views: dict[int, object] = {}  # per object id its views (posesearch.ObjectViews)
 
     def prior_points(self, oid: str) -> np.ndarray:
         """(M, 3) points of library object ``oid`` in its frame, rendered once and cached."""
@@ -227,6 +234,10 @@ class GeometrySearch:
             for oid, score in short
             if score < self.cfg.min_score
         ]
+        if self.cfg.pose_search:
+            from online.posesearch import ObjectViews
+
+            self._views.setdefault(iid, ObjectViews()).add(frame, iid)
         tries, best = [], None
         for rank, (oid, score) in enumerate(short):
             if score < self.cfg.min_score:
@@ -236,17 +247,36 @@ class GeometrySearch:
             res = check_prior(
                 iid, prior, frame, reg, n_views=self.cfg.views, points=self.prior_points(oid)
             )
-            tries.append(
-                {
-                    "candidate": oid,
-                    "rank": rank,
-                    "shortlist_score": round(score, 4),
-                    "fitness": round(res["fitness"], 4),
-                    "mask_ratio": round(res["mask_ratio"], 4),
-                    "accepted": res["accepted"],
-                    "seconds": round(time.perf_counter() - t1, 4),
+            rec = {
+                "candidate": oid,
+                "rank": rank,
+                "shortlist_score": round(score, 4),
+                "fitness": round(res["fitness"], 4),
+                "mask_ratio": round(res["mask_ratio"], 4),
+                "accepted": res["accepted"],
+            }
+            if self.cfg.pose_search:
+                from online.posesearch import search_pose
+
+                found = search_pose(
+                    self._points[oid],
+                    self._colors[oid],
+                    self._views[iid],
+                    reg.voxel,
+                    [res["T_scene_lib"]],
+                )
+                rec["one_view_accepted"] = rec["accepted"]
+                res["accepted"] = rec["accepted"] = found["accepted"]
+                res["T_scene_lib"] = found["T_scene_lib"]
+                rec["pose_search"] = {
+                    k: found.get(k)
+                    for k in ("explained", "violated", "ambiguous", "chosen_by_colour", "reason")
+                    if found.get(k) is not None
                 }
-            )
+                rec["pose_search"]["views"] = len(self._views[iid].views)
+                rec["pose_search"]["rivals"] = len(found.get("rivals", []))
+            rec["seconds"] = round(time.perf_counter() - t1, 4)
+            tries.append(rec)
             if res["accepted"]:
                 best = (oid, prior, res, score)
                 break

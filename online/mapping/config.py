@@ -162,6 +162,10 @@ class MapperConfig:
     """A new track's model box: the observed box (with margin) scaled by this about its centre."""
     regrow_fraction: float = 0.05
     """Give a track a larger box when more than this fraction of points is outside."""
+    prior_keeps_real: bool = True
+    """A prior's synthesized pixels whose rays would carve free space through a surface the
+    object's keyframes saw are left out (:func:`online.mapping.rays.keep_real_surfaces`); False:
+    every synthesized pixel, as the paper."""
     transfer_steps: int = 100
     """Steps distilling the old model into the new box's (:mod:`online.model.transfer`) when a
     box grows, at most as many as the old model has taken (a model k steps old holds what k

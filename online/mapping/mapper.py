@@ -259,6 +259,12 @@ class ObjectMapper:
         t.pausing.new_keyframes()
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
         t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v in views]
+        if self.cfg.prior_keeps_real and views:
+            seen = [
+                backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
+                for v in views
+            ]
+            t.carve_kept = rays.keep_real_surfaces(syn, np.concatenate(seen))
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
 
     def try_prior(
@@ -456,6 +462,7 @@ class ObjectMapper:
             "steps": t.steps,
             "frames_paused": t.frames_paused,
             "transfer_steps": t.transfer_steps,
+            **({"prior_pixels_kept_out": t.carve_kept} if t.synthetic else {}),
         }
 
     def box(self, iid: int):

@@ -87,3 +87,32 @@ def cat_batches(batches: list[RayBatch]) -> RayBatch:
             for f in ("origins", "dirs", "color", "depth", "mask")
         )
     )
+
+
+def keep_real_surfaces(syn: ViewSet, points: np.ndarray, tolerance: float = 0.03) -> int:
+    """Real observations outrank a prior's synthesized views (issue 25 §1): a synthesized
+    pixel whose ray would carve free space through a surface the camera saw — an observed
+    point (``points`` (N, 3), the same frame as ``syn``) projecting onto it more than
+    ``tolerance`` in front of its synthesized depth, or onto a pixel the prior leaves empty —
+    is set to unknown (mask 1, depth 0: neither an object ray nor a mask-0 ray), in place.
+    Returns how many pixels were set so."""
+    from online.camera import project
+
+    pts = np.asarray(points, np.float64)
+    n = 0
+    if not len(pts):
+        return 0
+    _, H, W = syn.depth.shape
+    for i in range(len(syn.K)):
+        uv, z = project(pts, syn.K[i], syn.T_world_cam[i])
+        u, v = np.round(uv[:, 0]).astype(np.int64), np.round(uv[:, 1]).astype(np.int64)
+        ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+        u, v, z = u[ok], v[ok], z[ok]
+        m, d = syn.mask[i], syn.depth[i]
+        hit = ~m[v, u] | ((d[v, u] > 0) & (z < d[v, u] - tolerance))
+        bad = np.zeros((H, W), bool)
+        bad[v[hit], u[hit]] = True
+        bad &= ~(m & (d == 0))  # already unknown
+        n += int(bad.sum())
+        m[bad], d[bad] = True, 0.0
+    return n

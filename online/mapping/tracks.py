@@ -73,6 +73,9 @@ class Track:
     """World → the model's frame: identity, or the inverse registration of a library prior."""
     synthetic: list[RayPool] = field(default_factory=list)
     """Ray pools of the views synthesized from the prior (its frame), empty without one."""
+    carve_kept: int = 0
+    """Synthesized pixels left out because the object's keyframes saw a surface their rays
+    would carve (``MapperConfig.prior_keeps_real``)."""
     seen_box: tuple[np.ndarray, np.ndarray] | None = None
     """(min xyz, max xyz) world bounds of every point it was observed with, for meshes on the
     object's own box (:meth:`TrackKind.own_box`)."""
