@@ -59,8 +59,10 @@ class PoseSearchConfig:
     tolerance: float = 0.03
     """Metres: a prior point this far in front of the measured depth (at every pixel within one
     of its own) is a violation."""
-    explained_min: float = 0.8
-    """Accept only when at least this share of the observed points is explained."""
+    explained_min: float = 0.9
+    """Accept only when at least this share of the observed points is explained. Measured: an
+    object's own prior explains 0.91-1.0 of the demo's objects (``make demo``), a wrong one
+    (the test scene's cow placed on the bunny) 0.80: the paper's 0.8 fitness would take it."""
     violated_max: float = 0.1
     """Accept only when at most this share of the prior's points in view violates free space."""
     margin: float = 0.05

@@ -149,7 +149,10 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
                     == any(t["accepted"] for t in tries)
                 )
                 for t in tries:
-                    assert set(t) == {
+                    ps = t.get("pose_search")  # the multi-view search (GeometryConfig.pose_search)
+                    assert ps is not None and {"explained", "violated", "views"} <= set(ps), t
+                    assert isinstance(t["one_view_accepted"], bool)
+                    assert set(t) - {"pose_search", "one_view_accepted"} == {
                         "candidate",
                         "rank",
                         "shortlist_score",
