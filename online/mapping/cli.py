@@ -364,6 +364,7 @@ def run_config(args: argparse.Namespace, command: list[str] | None = None) -> Ru
             args.pose_topic,
             args.poses,
             args.odometry,
+            args.world_frame,
         )
     except ValueError as exc:
         raise InputError(None, str(exc)) from exc

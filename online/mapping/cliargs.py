@@ -10,7 +10,8 @@ from pathlib import Path
 
 
 def add_recording_args(p: argparse.ArgumentParser) -> None:
-    """``--masks``, ``--poses``, ``--odometry``, ``--max-dt``, ``--depth-scale``, the topics."""
+    """``--masks``, ``--poses``, ``--odometry``, ``--max-dt``, ``--depth-scale``, the topics,
+    ``--world-frame``."""
     r = p.add_argument_group("recordings (TUM folders, ROS bags; docs/recordings.md)")
     r.add_argument(
         "--masks",
@@ -61,10 +62,17 @@ def add_recording_args(p: argparse.ArgumentParser) -> None:
                 "depth": "a bag's depth topic, registered to colour (default: "
                 "/camera/aligned_depth_to_color/image_raw or the only registered one)",
                 "info": "a bag's CameraInfo topic (default: the colour topic's camera_info)",
-                "pose": "a bag's PoseStamped / Odometry topic of the colour optical frame "
-                "(default: the only one)",
+                "pose": "a bag's PoseStamped / Odometry topic of the colour optical frame, "
+                "or /tf (default: the only one, else /tf + /tf_static)",
             }[what],
         )
+    r.add_argument(
+        "--world-frame",
+        default=None,
+        metavar="NAME",
+        help="a bag's poses from /tf: the tf frame they are in (default: the root of the "
+        "colour optical frame's tree, e.g. map or odom)",
+    )
 
 
 def add_association_args(p: argparse.ArgumentParser) -> None:

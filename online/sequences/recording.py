@@ -58,6 +58,8 @@ class RecordingOptions:
     """``--poses FILE``: a trajectory replacing the recording's own poses (any layout)."""
     odometry: bool = False
     """``--odometry``: poses tracked from the frames (:mod:`online.sequences.odometry`)."""
+    world_frame: str | None = None
+    """``--world-frame``: the tf frame a bag's ``/tf`` poses are in (None: the tree's root)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_dt, (int, float)) and self.max_dt > 0):

@@ -43,6 +43,7 @@ from online.sequences.recording import (
     check_increasing,
     interpolate_poses,
 )
+from online.sequences.rosbag_tf import TF, TfTree, tf_topics
 
 __all__ = ["RosbagSequence", "is_bag"]
 
@@ -69,7 +70,14 @@ class RosbagSequence(RecordingReader):
         reader = self._open()
         types = {t: info.msgtype for t, info in reader.topics.items()}
         self.topics = rm.choose_topics(types, opt, self.path)
+        self._all_types, self._world_frame = types, opt.world_frame
         self.types = {k: types[t] for k, t in self.topics.items() if t is not None}
+        if opt.world_frame is not None and opt.poses is None and self.types.get("pose") != TF:
+            raise InputError(
+                self.path,
+                f"--world-frame {opt.world_frame}: for poses from /tf, not "
+                f"{self.topics['pose'] or 'a bag without tf'} (--pose-topic /tf)",
+            )
         rgb_t, self._rgb = self._index("rgb")
         dep_t, self._dep = self._index("depth")
         pairs = associate(rgb_t / 1e9, dep_t / 1e9, opt.max_dt)
@@ -125,19 +133,25 @@ class RosbagSequence(RecordingReader):
     def _messages(self, key: str, start=None, stop=None):
         """(bag time, message) of a topic, deserialised; InputError naming the bag and topic
         when the bag is corrupt or cut short."""
+        for _, t, msg in self._messages_on([self.topics[key]], start, stop):
+            yield t, msg
+
+    def _messages_on(self, topics: list[str], start=None, stop=None):
+        """(topic, bag time, message) of ``topics``, in bag time order."""
         r = self._open()
-        topic = self.topics[key]
-        conns = [c for c in r.connections if c.topic == topic]
+        conns = [c for c in r.connections if c.topic in topics]
         it = r.messages(connections=conns, start=start, stop=stop)
+        topic = " and ".join(topics)
         while True:
             try:
                 conn, t, raw = next(it)
+                topic = conn.topic
                 msg = r.deserialize(raw, conn.msgtype)
             except StopIteration:
                 return
             except Exception as exc:  # a corrupt chunk, a record cut short
                 raise InputError(self.path, f"topic {topic}: unreadable ({_why(exc)})") from exc
-            yield t, msg
+            yield conn.topic, t, msg
 
     def _index(self, key: str) -> tuple[np.ndarray, list[tuple[int, int]]]:
         """(header stamps ns, [(bag time, rank among messages at that time)]) of a topic's
@@ -146,6 +160,8 @@ class RosbagSequence(RecordingReader):
         for t, msg in self._messages(key):
             if not stamps:
                 rm.check_encoding(self.types[key], msg, key == "depth", self.path, self.topics[key])
+                if key == "rgb":
+                    self.rgb_frame = str(msg.header.frame_id)
             rank = rank + 1 if t == last_t else 0
             last_t = t
             stamps.append(rm.stamp_ns(msg))
@@ -194,6 +210,8 @@ class RosbagSequence(RecordingReader):
                 "no pose topic (geometry_msgs/PoseStamped or nav_msgs/Odometry): give a "
                 "trajectory with --poses FILE (TUM format), or --pose-topic",
             )
+        if self.types.get("pose") == TF:
+            return self._tf_poses(stamps)
         ts, Ts = [], []
         for _, msg in self._messages("pose"):
             try:
@@ -214,6 +232,32 @@ class RosbagSequence(RecordingReader):
                 "span: left out"
             )
         self.pose_source = {"source": "recording", "path": str(self.path.resolve()), "topic": topic}
+        return keep, poses
+
+    def _tf_poses(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The colour optical frame's poses chained through the bag's tf topics."""
+        topics = tf_topics(self._all_types)
+        tree = TfTree(self.path)
+        for topic, _, msg in self._messages_on(topics):
+            tree.add(msg, topic)
+        keep, poses, chain = tree.poses(self.rgb_frame, stamps / 1e9, self._world_frame)
+        if not keep.any():
+            raise InputError(
+                self.path,
+                f"tf chain {' → '.join(chain)}: its dynamic links' time spans cover no colour "
+                "frame",
+            )
+        if not keep.all():
+            self.notes.append(
+                f"{int((~keep).sum())} of {len(keep)} frames lie outside the time span of the "
+                f"tf chain {' → '.join(chain)}: left out"
+            )
+        self.pose_source = {
+            "source": "recording",
+            "path": str(self.path.resolve()),
+            "topic": " + ".join(topics),
+            "tf_chain": chain,
+        }
         return keep, poses
 
     # -- frames -------------------------------------------------------------------------

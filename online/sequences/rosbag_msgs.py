@@ -9,11 +9,13 @@ import io
 import numpy as np
 
 from online.errors import InputError
+from online.sequences.rosbag_tf import TF
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
 INFO = "sensor_msgs/msg/CameraInfo"
 POSE_TYPES = ("geometry_msgs/msg/PoseStamped", "nav_msgs/msg/Odometry")
+"""Pose topics' types; without one, ``/tf`` + ``/tf_static`` (:mod:`online.sequences.rosbag_tf`)."""
 
 COLOR_TOPICS = (
     "/camera/color/image_raw",  # RealSense ROS wrapper
@@ -220,10 +222,11 @@ def choose_topics(types: dict[str, str], opt, where) -> dict[str, str | None]:
         if info is None:
             near = [t for t in infos if t.startswith(ns + "/")]
             info = near[0] if len(near) == 1 else None
-    pose = given("pose", opt.pose_topic, POSE_TYPES)
+    pose = given("pose", opt.pose_topic, (*POSE_TYPES, TF))
     if pose is None:
         poses = sorted(t for t, ty in types.items() if ty in POSE_TYPES)
         if len(poses) > 1:
             raise InputError(where, f"several pose topics {poses}: choose one with --pose-topic")
-        pose = poses[0] if poses else None
+        tfs = [t for t, ty in types.items() if ty == TF]
+        pose = poses[0] if poses else ("/tf" if "/tf" in tfs else min(tfs, default=None))
     return {"rgb": rgb, "depth": depth, "info": info, "pose": pose}

@@ -94,22 +94,38 @@ def write_bag(
     with_depth: bool = True,
     with_poses: bool = True,
     header_stamps=None,
+    tf=None,
+    frame_id: str = "camera_color_optical_frame",
 ) -> Path:
     """A bag of ``frames`` with the RealSense wrapper's topic names (``topics`` overrides):
     colour (``color_encoding``), registered depth (16UC1 mm or 32FC1 m), camera info, and
     PoseStamped poses at the colour stamps. ``kind``: ros1 (``path`` a .bag), sqlite3 or
     mcap (``path`` a ROS 2 bag folder). ``header_stamps``: the colour messages' header
-    stamps when they differ from their bag times (``stamps``)."""
+    stamps when they differ from their bag times (``stamps``). ``tf``: ``(t, parent, child,
+    T_parent_child)`` links as tf2_msgs/TFMessage, ``t`` None for ``/tf_static`` (one message
+    at the first colour stamp), else one ``/tf`` message stamped ``t``. ``frame_id``: the
+    images' header.frame_id."""
     from rosbags.typesys import Stores, get_typestore
 
     topics = {**RS, **(topics or {})}
     ros1 = kind == "ros1"
     ts = get_typestore(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
     T = ts.types
+    if ros1 and "tf2_msgs/msg/TFMessage" not in T:  # not in rosbags' noetic store
+        from rosbags.typesys import get_types_from_msg
+
+        ts.register(
+            get_types_from_msg(
+                "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+            )
+        )
+        T = ts.types
     Time = T["builtin_interfaces/msg/Time"]
     stamps = color_stamps(len(frames)) if stamps is None else np.asarray(stamps)
 
-    def header(t, frame_id="camera_color_optical_frame"):
+    image_frame = frame_id
+
+    def header(t, frame_id=image_frame):
         ns = int(round(t * 1e9))
         stamp = Time(sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
         H = T["std_msgs/msg/Header"]
@@ -159,6 +175,16 @@ def write_bag(
         )
         return T["geometry_msgs/msg/PoseStamped"](header=header(t, "world"), pose=P)
 
+    def transform(t, parent, child, M):
+        q = Rotation.from_matrix(M[:3, :3]).as_quat()
+        tr = T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=M[0, 3], y=M[1, 3], z=M[2, 3]),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+        return T["geometry_msgs/msg/TransformStamped"](
+            header=header(t, parent), child_frame_id=child, transform=tr
+        )
+
     ser = ts.serialize_ros1 if ros1 else ts.serialize_cdr
     if ros1:
         from rosbags.rosbag1 import Writer
@@ -207,6 +233,13 @@ def write_bag(
                     pose(t, np.asarray(f.T_world_cam)),
                 )
             )
+    TFM = "tf2_msgs/msg/TFMessage"
+    static = [transform(stamps[0], p, c, np.asarray(M)) for t, p, c, M in tf or () if t is None]
+    if static:
+        msgs.append((float(stamps[0]), "/tf_static", TFM, T[TFM](transforms=static)))
+    for t, p, c, M in tf or ():
+        if t is not None:
+            msgs.append((float(t), "/tf", TFM, T[TFM](transforms=[transform(t, p, c, M)])))
     with w:
         conns = {}
         for _, topic, ty, _ in msgs:
