@@ -12,12 +12,16 @@ colour camera (the same pixels: RealSense's ``aligned_depth_to_color``): a bag w
 topics are not is refused with the topics it has. K from the colour topic's ``CameraInfo``
 (its distortion is said, the images used as given) or ``--intrinsics``.
 
+RealSense Viewer's own recordings (librealsense's ``/device_0/sensor_*/Color_0/image/data``
+names, :mod:`online.sequences.realsense`) are found too; their depth, in the depth camera, is
+registered to colour with the recorded extrinsics, or refused without them.
+
 Colour and depth pair by ``header.stamp`` as TUM's ``associate.py`` (within ``max_dt``).
 Poses: ``geometry_msgs/PoseStamped`` or ``nav_msgs/Odometry`` on the pose topic, the pose of
-the colour camera's optical frame in the world (OpenCV axes: x right, y down, z forward; a
-pose of a robot's base or of ROS's x-forward camera_link must be converted first),
+the colour camera's optical frame in the world (OpenCV axes: x right, y down, z forward),
 interpolated at each colour stamp as TUM's ground truth; frames outside its span left out.
-``--poses FILE`` replaces them.
+Without a pose topic (or with ``--pose-topic /tf``), ``/tf`` + ``/tf_static`` chained to the
+colour images' frame (:mod:`online.sequences.rosbag_tf`). ``--poses FILE`` replaces them.
 
 Streaming: opening reads every colour and depth message once to index its bag time and
 header stamp (nothing kept but those); a frame is then read on demand by its bag time, so
@@ -32,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError, require
+from online.sequences import realsense as rs
 from online.sequences import rosbag_msgs as rm
 from online.sequences.base import check_intrinsics
 from online.sequences.frame import Frame
@@ -96,6 +101,7 @@ class RosbagSequence(RecordingReader):
         self._pairs = pairs
         stamps = np.array([rgb_t[i] for i, _ in pairs], np.int64)
         self._camera(K)
+        self._register = self._registration(types, opt)
         keep = np.ones(len(pairs), bool)
         if opt.poses is None:
             keep, poses = self._poses(stamps)
@@ -162,6 +168,7 @@ class RosbagSequence(RecordingReader):
                 rm.check_encoding(self.types[key], msg, key == "depth", self.path, self.topics[key])
                 if key == "rgb":
                     self.rgb_frame = str(msg.header.frame_id)
+                    self.rgb_size = (int(getattr(msg, "height", 0)), int(getattr(msg, "width", 0)))
             rank = rank + 1 if t == last_t else 0
             last_t = t
             stamps.append(rm.stamp_ns(msg))
@@ -201,6 +208,49 @@ class RosbagSequence(RecordingReader):
                 f"{topic} gives {model} distortion ({' '.join(f'{v:.4g}' for v in d)}): the "
                 "images are used as given, not undistorted"
             )
+
+    def _first(self, topic: str):
+        msg = next((m for _, _, m in self._messages_on([topic])), None)
+        if msg is None:
+            raise InputError(self.path, f"topic {topic}: no messages")
+        return msg
+
+    def _registration(self, types: dict, opt):
+        """(K_depth, T_color_depth, colour (H, W)) to register a RealSense Viewer recording's
+        depth to colour (:mod:`online.sequences.realsense`), None for depth already
+        registered; the depth units from its option topic unless ``--depth-scale``."""
+        depth, rgb = self.topics["depth"], self.topics["rgb"]
+        if not rs.viewer_streams([depth]):
+            return None
+        units = rs.units_topic(depth, types)
+        if opt.depth_scale is None and units is not None:
+            u = float(f"{float(self._first(units).data):.7g}")  # float32's 0.001 is 0.001
+            if not (np.isfinite(u) and u > 0):
+                raise InputError(self.path, f"topic {units}: depth units {u} are not > 0")
+            self.scale16 = 1.0 / u
+        need = [rs.info_topic(depth)]
+        tf_c, tf_d = rs.extrinsics_topics(rgb, types), rs.extrinsics_topics(depth, types)
+        groups = sorted({t.rsplit("/", 1)[1] for t in tf_c} & {t.rsplit("/", 1)[1] for t in tf_d})
+        if not groups or need[0] not in types or not rs.viewer_streams([rgb]):
+            raise InputError(
+                self.path,
+                f"depth {depth} is in the depth camera, not registered to colour {rgb}, and "
+                f"the bag lacks what registering needs ({rs.info_topic(depth)}, "
+                f"{rs.prefix(rgb)}/tf/N and {rs.prefix(depth)}/tf/N, found: "
+                f"{sorted(t for t in types if t.startswith('/device_'))}): record with "
+                "realsense2_camera, align_depth:=true",
+            )
+        try:
+            E_c = rs.transform_matrix(self._first(f"{rs.prefix(rgb)}/tf/{groups[0]}"))
+            E_d = rs.transform_matrix(self._first(f"{rs.prefix(depth)}/tf/{groups[0]}"))
+        except ValueError as exc:
+            raise InputError(self.path, f"{rs.prefix(rgb)}/tf/{groups[0]}: {exc}") from exc
+        Kd = rm.camera_K(self._first(need[0]))[0]
+        check_intrinsics(f"{self.path}: topic {need[0]}", Kd)
+        self.notes.append(
+            f"{depth} is in the depth camera: registered to {rgb} with the recorded extrinsics"
+        )
+        return Kd, E_c @ np.linalg.inv(E_d), self.rgb_size
 
     def _poses(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         topic = self.topics["pose"]
@@ -268,6 +318,9 @@ class RosbagSequence(RecordingReader):
             d = rm.decode_depth(self.types["depth"], msg, self.scale16)
         except (ValueError, OSError) as exc:
             raise InputError(self.path, f"topic {self.topics['depth']}: {_why(exc)}") from exc
+        if self._register is not None:
+            Kd, T, size = self._register
+            d = rs.register_depth(d, Kd, T, self.K, size)
         self._fit_camera(f"{self.path}: topic {self.topics['depth']}", d.shape)
         return d
 

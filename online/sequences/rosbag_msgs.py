@@ -9,6 +9,7 @@ import io
 import numpy as np
 
 from online.errors import InputError
+from online.sequences import realsense as rs
 from online.sequences.rosbag_tf import TF
 
 IMAGE = "sensor_msgs/msg/Image"
@@ -25,7 +26,8 @@ COLOR_TOPICS = (
     "/camera/rgb/image_color",  # openni_launch (TUM's bags)
     "/camera/rgb/image_raw",
 )
-"""Colour topics preferred, in order (``--rgb-topic`` chooses another)."""
+"""Colour topics preferred, in order (``--rgb-topic`` chooses another); then RealSense
+Viewer's ``/device_0/sensor_1/Color_0/image/data``."""
 
 DEPTH_TOPICS = (
     "/camera/aligned_depth_to_color/image_raw",  # RealSense, align_depth on
@@ -35,7 +37,9 @@ DEPTH_TOPICS = (
     "/camera/depth_registered/image",
     "/camera/depth/image",  # TUM's bags (registered by the OpenNI driver)
 )
-"""Depth topics registered to colour, preferred in order (``--depth-topic`` chooses another)."""
+"""Depth topics registered to colour, preferred in order (``--depth-topic`` chooses another);
+then RealSense Viewer's ``/device_0/sensor_0/Depth_0/image/data`` beside its colour (in the
+depth camera: registered to colour when read, :mod:`online.sequences.realsense`)."""
 
 REGISTERED = ("aligned", "registered", "depth_to_rgb", "depth_to_color")
 """Words in a depth topic's name that say it is registered to the colour camera."""
@@ -176,8 +180,9 @@ def choose_topics(types: dict[str, str], opt, where) -> dict[str, str | None]:
 
     found = f"image topics found: {images or 'none'}"
     rgb = given("rgb", opt.rgb_topic, (IMAGE, COMPRESSED))
+    viewer = rs.viewer_streams(images)  # RealSense Viewer's own recording
     if rgb is None:
-        rgb = next((t for t in COLOR_TOPICS if t in images), None)
+        rgb = next((t for t in COLOR_TOPICS if t in images), viewer.get("rgb"))
     if rgb is None:
         cands = [
             t
@@ -196,6 +201,8 @@ def choose_topics(types: dict[str, str], opt, where) -> dict[str, str | None]:
     depth = given("depth", opt.depth_topic, (IMAGE, COMPRESSED))
     if depth is None:
         depth = next((t for t in DEPTH_TOPICS if t in images), None)
+    if depth is None and rgb == viewer.get("rgb"):
+        depth = viewer.get("depth")  # in the depth camera: registered by the reader
     if depth is None:
         deps = [t for t in images if _is_depth_name(t)]
         reg = [t for t in deps if any(w in t.lower() for w in REGISTERED)]
@@ -218,7 +225,7 @@ def choose_topics(types: dict[str, str], opt, where) -> dict[str, str | None]:
     if info is None:
         ns = rgb.removesuffix("/compressed").rpartition("/")[0]
         infos = sorted(t for t, ty in types.items() if ty == INFO)
-        info = next((t for t in infos if t == f"{ns}/camera_info"), None)
+        info = next((t for t in infos if t in (f"{ns}/camera_info", rs.info_topic(rgb))), None)
         if info is None:
             near = [t for t in infos if t.startswith(ns + "/")]
             info = near[0] if len(near) == 1 else None

@@ -248,3 +248,128 @@ def write_bag(
         for t, topic, ty, m in sorted(msgs, key=lambda x: x[0]):
             w.write(conns[topic], int(round(t * 1e9)), ser(m, ty))
     return Path(path)
+
+
+VIEWER = {
+    "rgb": "/device_0/sensor_1/Color_0/image/data",
+    "depth": "/device_0/sensor_0/Depth_0/image/data",
+    "rgb_info": "/device_0/sensor_1/Color_0/info/camera_info",
+    "depth_info": "/device_0/sensor_0/Depth_0/info/camera_info",
+    "rgb_tf": "/device_0/sensor_1/Color_0/tf/0",
+    "depth_tf": "/device_0/sensor_0/Depth_0/tf/0",
+    "units": "/device_0/sensor_0/option/Depth Units/value",
+}
+"""The topics RealSense Viewer writes for a D400's colour and depth (librealsense's
+ros_file_format.h: /device_<d>/sensor_<s>/<Stream>_<i>/...)."""
+
+
+def write_viewer_bag(
+    path: Path,
+    colors,
+    depths,
+    K_color,
+    K_depth,
+    E_color=None,
+    E_depth=None,
+    depth_units: float = 0.001,
+    extrinsics: bool = True,
+    depth_offset: float = 0.004,
+) -> Path:
+    """A ROS 1 bag laid out as RealSense Viewer records one: ``colors`` (uint8 RGB) and
+    ``depths`` (metres, in the depth camera) with their stamps :func:`color_stamps` (depth
+    ``depth_offset`` later), bag times from 1 s (librealsense's are relative to the
+    recording's start), camera infos, the streams' extrinsics from the reference stream
+    (``E_*``: 4×4, ``p_stream = E p_ref``; identity when None) on ``<stream>/tf/0`` unless not
+    ``extrinsics``, and the depth sensor's ``Depth Units`` option (metres per unit)."""
+    from rosbags.rosbag1 import Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    ts = get_typestore(Stores.ROS1_NOETIC)
+    T = ts.types
+    stamps = color_stamps(len(colors))
+
+    def header(t):
+        ns = int(round(t * 1e9))
+        stamp = T["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
+        return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="")
+
+    def image(t, arr, enc):
+        arr = np.ascontiguousarray(arr)
+        data = arr.view(np.uint8).reshape(-1)
+        h, w = arr.shape[:2]
+        return T["sensor_msgs/msg/Image"](
+            header=header(t),
+            height=h,
+            width=w,
+            encoding=enc,
+            is_bigendian=0,
+            step=data.size // h,
+            data=data,
+        )
+
+    def info(K, h, w):
+        K = np.asarray(K, float)
+        roi = T["sensor_msgs/msg/RegionOfInterest"](
+            x_offset=0, y_offset=0, height=0, width=0, do_rectify=False
+        )
+        return T["sensor_msgs/msg/CameraInfo"](
+            header=header(0.0),
+            height=h,
+            width=w,
+            distortion_model="Brown Conrady",
+            D=np.zeros(5),
+            K=K.reshape(-1),
+            R=np.zeros(9),
+            P=np.zeros(12),
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+        )
+
+    def transform(E):
+        E = np.eye(4) if E is None else np.asarray(E, float)
+        q = Rotation.from_matrix(E[:3, :3]).as_quat()
+        return T["geometry_msgs/msg/Transform"](
+            translation=T["geometry_msgs/msg/Vector3"](x=E[0, 3], y=E[1, 3], z=E[2, 3]),
+            rotation=T["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
+
+    static_ns = 1
+    msgs = [
+        (static_ns, "/file_version", "std_msgs/msg/UInt32", T["std_msgs/msg/UInt32"](data=3)),
+        (
+            static_ns,
+            VIEWER["units"],
+            "std_msgs/msg/Float32",
+            T["std_msgs/msg/Float32"](data=depth_units),
+        ),
+    ]
+    h, w = colors[0].shape[:2]
+    hd, wd = depths[0].shape
+    msgs.append((static_ns, VIEWER["rgb_info"], "sensor_msgs/msg/CameraInfo", info(K_color, h, w)))
+    msgs.append(
+        (static_ns, VIEWER["depth_info"], "sensor_msgs/msg/CameraInfo", info(K_depth, hd, wd))
+    )
+    if extrinsics:
+        msgs.append(
+            (static_ns, VIEWER["rgb_tf"], "geometry_msgs/msg/Transform", transform(E_color))
+        )
+        msgs.append(
+            (static_ns, VIEWER["depth_tf"], "geometry_msgs/msg/Transform", transform(E_depth))
+        )
+    for i, (c, d) in enumerate(zip(colors, depths)):
+        t = float(stamps[i])
+        bag = int(round((t - T0 + 1.0) * 1e9))
+        msgs.append((bag, VIEWER["rgb"], "sensor_msgs/msg/Image", image(t, c, "rgb8")))
+        raw = np.round(np.asarray(d, np.float64) / depth_units).astype("<u2")
+        td = t + depth_offset
+        bag_d = bag + int(round(depth_offset * 1e9))
+        msgs.append((bag_d, VIEWER["depth"], "sensor_msgs/msg/Image", image(td, raw, "mono16")))
+    with Writer(Path(path)) as wr:
+        conns = {}
+        for _, topic, ty, _ in msgs:
+            if topic not in conns:
+                conns[topic] = wr.add_connection(topic, ty, typestore=ts)
+        for t, topic, ty, m in sorted(msgs, key=lambda x: x[0]):
+            wr.write(conns[topic], t, ts.serialize_ros1(m, ty))
+    return Path(path)
