@@ -17,6 +17,7 @@ from online.cliformat import add_intrinsics, add_objects, add_out
 from online.configs import replace
 from online.errors import InputError
 from online.ids import canonical_id
+from online.mapping.cliargs import add_recording_args
 from online.outcheck import check_writable
 from online.outfile import check_out_file
 from online.sequences import LAYOUTS
@@ -34,8 +35,8 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
             "src",
             type=Path,
             metavar="SRC",
-            help="Replica scene folder, folder of mesh files, or a "
-            "recorded sequence folder (vMAP Replica layout or ScanNet export)",
+            help="Replica scene folder, folder of mesh files, or a recorded sequence (vMAP "
+            "Replica layout, ScanNet export, TUM RGB-D folder, ROS bag: docs/recordings.md)",
         )
         g = p.add_argument_group("sequence source (as priorlib-map reads it)")
         g.add_argument(
@@ -63,6 +64,7 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
             metavar="ID",
             help="instance ids that are not objects (default: 0)",
         )
+        add_recording_args(p)
     p.add_argument(
         "--workflow",
         type=Path,
@@ -122,6 +124,7 @@ def _workflow(args, workdir: Path | None):
                 intrinsics=args.intrinsics,
                 ignore_ids=ign,
             )
+            seq = replace(seq, recording=_recording(args, seq.recording))
             wf.ingest = replace(wf.ingest, sequence=seq)
         for name, cfg in wf.stages.items():
             st = registry.stage(name)
@@ -132,6 +135,29 @@ def _workflow(args, workdir: Path | None):
             raise
         raise InputError(None, f"bad option value: {exc}") from exc
     return wf
+
+
+def _recording(args, rec):
+    """The workflow's recording options with the flags given over them (paths absolute: the
+    stages may run elsewhere)."""
+    from online.sequences.recording import RecordingOptions
+
+    def path(p):
+        return None if p is None else str(Path(p).resolve())
+
+    flags = {
+        "masks": path(args.masks),
+        "poses": path(args.poses),
+        "odometry": args.odometry or None,
+        "max_dt": None if args.max_dt == RecordingOptions.max_dt else args.max_dt,
+        "depth_scale": args.depth_scale,
+        "rgb_topic": args.rgb_topic,
+        "depth_topic": args.depth_topic,
+        "info_topic": args.info_topic,
+        "pose_topic": args.pose_topic,
+        "world_frame": args.world_frame,
+    }
+    return replace(rec, **flags)
 
 
 def _check_outputs(workdir: Path, library: Path | None, args=None, src=None) -> None:

@@ -300,8 +300,10 @@ def folder_ids(src: Path, files: list[Path]) -> dict[Path, str]:
 
 def _source_files(src: Path, cfg: IngestConfig | None = None) -> list[Path]:
     """The files whose content decides whether an ingest can be reused."""
-    if is_map_output(src) or (cfg is not None and is_sequence(src, cfg.sequence)):
+    if is_map_output(src):
         return source_files(src)
+    if cfg is not None and is_sequence(src, cfg.sequence):
+        return source_files(src, cfg.sequence.recording)
     files = [src / "habitat" / "mesh_semantic.ply", src / "habitat" / "info_semantic.json"]
     if not is_replica(src):
         files = sorted(p for p in src.iterdir() if p.is_file())
@@ -322,7 +324,8 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
     wd = WorkDir(workdir)
     manifest_path = wd.manifest
     old = read_cached_json(manifest_path)  # a corrupt manifest: ingest again
-    files = _source_files(src, cfg) if src.is_dir() else []
+    seq_file = src.is_file() and is_sequence(src, cfg.sequence)  # a .bag, a .mcap
+    files = _source_files(src, cfg) if src.is_dir() or seq_file else []
     stats = content_stamp(files, (old or {}).get("file_stats"))
     hashed = stats.pop("hashed")
     stamp = {"source": str(src), "files": contents(stats), "config": config_hash(cfg)}
@@ -333,9 +336,11 @@ def ingest(src: str | Path, workdir: str | Path, cfg: IngestConfig) -> list[Inge
             if hashed:  # touched, copied or just written: remember the stats now hashed
                 write_text(manifest_path, json.dumps({**old, "file_stats": stats}, indent=1))
             return [manifest_object(o) for o in old["objects"]]
-    if not src.is_dir():
+    if not (src.is_dir() or seq_file):
         raise InputError(
-            src, "source must be a Replica scene folder, a folder of meshes or a sequence folder"
+            src,
+            "source must be a Replica scene folder, a folder of meshes, a sequence folder or "
+            "a ROS bag",
         )
 
     saved_map = is_map_output(src)

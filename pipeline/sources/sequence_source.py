@@ -58,6 +58,7 @@ from online.configs import check_bounds
 from online.errors import InputError
 from online.sequences import LAYOUTS, detect_layout, erode_object_depth
 from online.sequences import open_sequence as _open_sequence
+from online.sequences.recording import RecordingOptions
 from online.shapes import shape_matches
 from online.views import to_uint8
 from pipeline.engine.stage import ObjectInfo
@@ -90,6 +91,9 @@ class SequenceIngestConfig:
     context: float = 0.5
     """Each crop covers the image of the object's box grown by this share of its half extent
     (+ 5 cm) on each side, every pixel with its depth (module docstring)."""
+    recording: RecordingOptions = field(default_factory=RecordingOptions)
+    """A TUM folder's or a bag's reading (``--masks``, ``--poses``, ``--odometry``, ``--max-dt``,
+    ``--depth-scale``, the topics, ``--world-frame``), as ``priorlib-map`` takes them."""
 
     def __post_init__(self) -> None:
         if self.layout not in ("auto", *LAYOUTS):
@@ -125,12 +129,21 @@ def is_sequence(src: Path, cfg: SequenceIngestConfig) -> bool:
 def open_sequence(src: Path, cfg: SequenceIngestConfig):
     """The reader of :mod:`online.sequences` for ``src``, opened as ``priorlib-map`` opens it."""
     K = None if cfg.intrinsics is None else K_from_intrinsics(*(float(v) for v in cfg.intrinsics))
-    return _open_sequence(src, cfg.layout, K=K, filter_depth=cfg.filter_depth)
+    return _open_sequence(
+        src, cfg.layout, K=K, filter_depth=cfg.filter_depth, options=cfg.recording, say=False
+    )
 
 
-def source_files(src: Path) -> list[Path]:
-    """Every file under the sequence folder (whose content the ingest cache is keyed on)."""
-    return [p for p in sorted(Path(src).rglob("*")) if p.is_file()]
+def source_files(src: Path, rec: RecordingOptions | None = None) -> list[Path]:
+    """Every file of the sequence (a folder's, or a bag file), its ``--masks`` folder's and its
+    ``--poses`` file (whose content the ingest cache is keyed on)."""
+    src = Path(src)
+    files = [src] if src.is_file() else [p for p in sorted(src.rglob("*")) if p.is_file()]
+    if rec is not None and rec.masks is not None and Path(rec.masks).is_dir():
+        files += [p for p in sorted(Path(rec.masks).rglob("*")) if p.is_file()]
+    if rec is not None and rec.poses is not None and Path(rec.poses).is_file():
+        files.append(Path(rec.poses))
+    return files
 
 
 CONTEXT_PAD = 0.05
