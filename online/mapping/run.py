@@ -204,6 +204,7 @@ def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
         "camera": camera,
         "frame_numbers": [seq.number(i) for i in idx],
         "poses": {**seq.pose_source, "layout": seq_layout(cfg, seq), "file": "trajectory.txt"},
+        "recording": cfg.recording.as_record(),
         "not_mapped": not_mapped(cfg, mapper, log, seen, association.get("dropped")),
     }
     if association:

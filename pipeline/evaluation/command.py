@@ -53,6 +53,7 @@ from online.ids import instance_arg, object_name
 from online.progress import progress
 from online.raycast import render_mesh
 from online.sequences import open_sequence
+from online.sequences.recording import reopen_as_mapped
 from pipeline.evaluation.compare import METRIC_COLUMNS, compare, load_run, print_table
 from pipeline.evaluation.groundtruth import ground_truth, load_reconstructions, scene_mesh
 from pipeline.evaluation.mapdoc import read_map_report
@@ -151,7 +152,7 @@ def _sequence_path(args, report: dict) -> Path | None:
     seq = report.get("sequence")
     if seq is not None and not isinstance(seq, str):
         raise InputError(args.map / "report.json", f"'sequence' must be a path, got {seq!r}")
-    if seq and Path(seq).is_dir():
+    if seq and Path(seq).exists():  # a folder, or a bag file
         return Path(seq)
     if seq:
         import warnings
@@ -204,7 +205,19 @@ def _open_sequence(args, path: Path, report: dict):
     elif cam is not None:
         K = cam["K"]
     source = "--intrinsics" if args.intrinsics is not None else "report.json"
-    seq = open_sequence(path, K=K, filter_depth=False, K_source=source)  # raw depth
+    again = _recording_run(args, report) if own else None
+    if again is not None:  # a TUM folder's or a bag's map: its run's options and poses
+        layout, record, traj = again
+        try:
+            seq = reopen_as_mapped(path, layout, K, record, traj, report["frame_numbers"])
+        except (TypeError, ValueError) as exc:
+            if isinstance(exc, InputError):
+                raise
+            raise InputError(args.map / "report.json", f"'recording': {exc}") from exc
+        if K is not None:
+            seq.K_source = source
+    else:
+        seq = open_sequence(path, K=K, filter_depth=False, K_source=source)  # raw depth
     used = seq.camera()  # InputError when the images do not fit the camera
     if cam is not None and (used["width"], used["height"]) != (cam["width"], cam["height"]):
         raise InputError(
@@ -226,6 +239,24 @@ def _open_sequence(args, path: Path, report: dict):
         "frames_from": "report.json" if numbers is not None else "all",
     }
     return seq, idx, record
+
+
+def _recording_run(args, report: dict):
+    """(layout, recording options, MAP/trajectory.txt) of a map of a recording layout (a TUM
+    folder, a bag: report.json's ``poses.layout`` and ``recording``), None for another map."""
+    from online.sequences import LAYOUTS
+
+    layout = (report.get("poses") or {}).get("layout")
+    record = report.get("recording")
+    traj = args.map / "trajectory.txt"
+    lay = LAYOUTS.get(layout) if isinstance(layout, str) else None
+    if lay is None or not lay.takes_options or not isinstance(record, dict):
+        return None
+    if not traj.is_file() or not isinstance(report.get("frame_numbers"), list):
+        raise InputError(
+            args.map, "a recording's map needs its trajectory.txt and frame_numbers to cull"
+        )
+    return layout, record, traj
 
 
 def _frame_indices(report: Path, seq, numbers) -> list[int]:
