@@ -48,7 +48,7 @@ from online.sequences.recording import (
     check_increasing,
     interpolate_poses,
 )
-from online.sequences.rosbag_tf import TF, TfTree, tf_topics
+from online.sequences.rosbag_tf import TF_TYPES, TfTree, tf_topics
 
 __all__ = ["RosbagSequence", "is_bag"]
 
@@ -77,7 +77,11 @@ class RosbagSequence(RecordingReader):
         self.topics = rm.choose_topics(types, opt, self.path)
         self._all_types, self._world_frame = types, opt.world_frame
         self.types = {k: types[t] for k, t in self.topics.items() if t is not None}
-        if opt.world_frame is not None and opt.poses is None and self.types.get("pose") != TF:
+        if (
+            opt.world_frame is not None
+            and opt.poses is None
+            and self.types.get("pose") not in TF_TYPES
+        ):
             raise InputError(
                 self.path,
                 f"--world-frame {opt.world_frame}: for poses from /tf, not "
@@ -260,7 +264,7 @@ class RosbagSequence(RecordingReader):
                 "no pose topic (geometry_msgs/PoseStamped or nav_msgs/Odometry): give a "
                 "trajectory with --poses FILE (TUM format), or --pose-topic",
             )
-        if self.types.get("pose") == TF:
+        if self.types.get("pose") in TF_TYPES:
             return self._tf_poses(stamps)
         ts, Ts = [], []
         for _, msg in self._messages("pose"):

@@ -10,7 +10,7 @@ import numpy as np
 
 from online.errors import InputError
 from online.sequences import realsense as rs
-from online.sequences.rosbag_tf import TF
+from online.sequences.rosbag_tf import TF_TYPES
 
 IMAGE = "sensor_msgs/msg/Image"
 COMPRESSED = "sensor_msgs/msg/CompressedImage"
@@ -229,11 +229,11 @@ def choose_topics(types: dict[str, str], opt, where) -> dict[str, str | None]:
         if info is None:
             near = [t for t in infos if t.startswith(ns + "/")]
             info = near[0] if len(near) == 1 else None
-    pose = given("pose", opt.pose_topic, (*POSE_TYPES, TF))
+    pose = given("pose", opt.pose_topic, (*POSE_TYPES, *TF_TYPES))
     if pose is None:
         poses = sorted(t for t, ty in types.items() if ty in POSE_TYPES)
         if len(poses) > 1:
             raise InputError(where, f"several pose topics {poses}: choose one with --pose-topic")
-        tfs = [t for t, ty in types.items() if ty == TF]
+        tfs = [t for t, ty in types.items() if ty in TF_TYPES]
         pose = poses[0] if poses else ("/tf" if "/tf" in tfs else min(tfs, default=None))
     return {"rgb": rgb, "depth": depth, "info": info, "pose": pose}

@@ -13,6 +13,9 @@ Frame names are compared without a leading ``/`` (ROS 1's tf prefix).
 
 from __future__ import annotations
 
+import math
+from array import array
+
 import numpy as np
 
 from online.errors import InputError
@@ -21,11 +24,13 @@ from online.sequences.recording import check_increasing, interpolate_poses
 __all__ = ["TF", "TfTree", "tf_topics"]
 
 TF = "tf2_msgs/msg/TFMessage"
+TF_TYPES = (TF, "tf/msg/tfMessage")
+"""tf2's message, and tf's of older ROS 1 bags (the same fields)."""
 
 
 def tf_topics(types: dict[str, str]) -> list[str]:
-    """The bag's topics of ``tf2_msgs/TFMessage``, sorted."""
-    return sorted(t for t, ty in types.items() if ty == TF)
+    """The bag's topics of tf messages, sorted."""
+    return sorted(t for t, ty in types.items() if ty in TF_TYPES)
 
 
 def is_static(topic: str) -> bool:
@@ -36,17 +41,30 @@ def _name(frame: str) -> str:
     return str(frame).strip().lstrip("/")
 
 
-def _matrix(tr) -> np.ndarray:
-    """(4, 4) of a ``geometry_msgs/Transform``; ValueError for a zero quaternion."""
+def _row(tr) -> tuple[float, ...]:
+    """(tx, ty, tz, qx, qy, qz, qw) of a ``geometry_msgs/Transform``; ValueError for a zero
+    or non-finite one."""
+    r = (
+        float(tr.translation.x),
+        float(tr.translation.y),
+        float(tr.translation.z),
+        float(tr.rotation.x),
+        float(tr.rotation.y),
+        float(tr.rotation.z),
+        float(tr.rotation.w),
+    )
+    if not all(math.isfinite(v) for v in r) or math.hypot(*r[3:]) < 1e-9:
+        raise ValueError("a zero or non-finite rotation")
+    return r
+
+
+def _matrices(rows: np.ndarray) -> np.ndarray:
+    """(N, 4, 4) of (N, 7) rows (:func:`_row`)."""
     from scipy.spatial.transform import Rotation
 
-    q = [tr.rotation.x, tr.rotation.y, tr.rotation.z, tr.rotation.w]
-    p = [tr.translation.x, tr.translation.y, tr.translation.z]
-    if not np.isfinite(q + p).all() or np.linalg.norm(q) < 1e-9:
-        raise ValueError("a zero or non-finite rotation")
-    T = np.eye(4)
-    T[:3, :3] = Rotation.from_quat(q).as_matrix()
-    T[:3, 3] = p
+    T = np.tile(np.eye(4), (len(rows), 1, 1))
+    T[:, :3, :3] = Rotation.from_quat(rows[:, 3:]).as_matrix()
+    T[:, :3, 3] = rows[:, :3]
     return T
 
 
@@ -57,12 +75,13 @@ class TfTree:
     def __init__(self, where):
         self.where = where
         self.parent: dict[str, str] = {}
-        self.static: dict[str, np.ndarray] = {}
-        self.dynamic: dict[str, tuple[list[float], list[np.ndarray]]] = {}
+        self.static: dict[str, tuple[float, ...]] = {}
+        self.dynamic: dict[str, array] = {}  # child → (t, tx .. qw) × samples, flat
         self.topic_of: dict[str, str] = {}
 
     def add(self, msg, topic: str) -> None:
-        """The transforms of one ``TFMessage`` on ``topic``."""
+        """The transforms of one ``TFMessage`` on ``topic`` (kept as 8 numbers each: a long
+        bag's /tf holds millions)."""
         static = is_static(topic)
         for tr in msg.transforms:
             parent, child = _name(tr.header.frame_id), _name(tr.child_frame_id)
@@ -74,21 +93,20 @@ class TfTree:
                     "(tf is a tree)",
                 )
             try:
-                T = _matrix(tr.transform)
+                row = _row(tr.transform)
             except ValueError as exc:
                 raise InputError(self.where, f"topic {topic}: {parent} → {child}: {exc}") from exc
             self.parent[child] = parent
             self.topic_of.setdefault(child, topic)
             if static:
-                self.static[child] = T  # the last one holds
+                self.static[child] = row  # the last one holds
             else:
                 s = tr.header.stamp
-                ts, Ts = self.dynamic.setdefault(child, ([], []))
                 t = (int(s.sec) * 1_000_000_000 + int(s.nanosec)) / 1e9
-                if ts and t == ts[-1]:  # the same transform sent twice
+                a = self.dynamic.setdefault(child, array("d"))
+                if len(a) and t == a[-8]:  # the same transform sent twice
                     continue
-                ts.append(t)
-                Ts.append(T)
+                a.extend((t, *row))
 
     def frames(self) -> list[str]:
         return sorted(set(self.parent) | set(self.parent.values()))
@@ -105,14 +123,15 @@ class TfTree:
     def _link(self, child: str, at: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(kept (N,), T_parent_child (N, 4, 4)) of one link at times ``at``."""
         if child in self.dynamic:
-            ts, Ts = self.dynamic[child]
+            rows = np.frombuffer(self.dynamic[child], np.float64).reshape(-1, 8)
             where = f"{self.where}: topic {self.topic_of[child]}: {self.parent[child]} → {child}"
-            check_increasing(np.array(ts), where, "header stamps")
-            keep, T = interpolate_poses(np.array(ts), np.array(Ts), at)
+            check_increasing(rows[:, 0], where, "header stamps")
+            keep, T = interpolate_poses(rows[:, 0], _matrices(rows[:, 1:]), at)
             out = np.tile(np.eye(4), (len(at), 1, 1))
             out[keep] = T
             return keep, out
-        return np.ones(len(at), bool), np.tile(self.static[child], (len(at), 1, 1))
+        T = _matrices(np.array([self.static[child]]))[0]
+        return np.ones(len(at), bool), np.tile(T, (len(at), 1, 1))
 
     def _from_root(self, chain: list[str], at: np.ndarray):
         """(kept, T_top_frame (N, 4, 4)) along ``chain`` (frame ... top, part of :meth:`up`)."""
