@@ -114,3 +114,31 @@ def open_sequence(
         for note in seq.notes:
             print(f"{path}: note: {note}", file=sys.stderr)
     return seq
+
+
+def reopen_as_mapped(path: Path, layout: str, K, record: dict, trajectory: Path, numbers):
+    """The recording ``path`` as a mapping run read it: its run's options (``record``, from
+    :meth:`~online.sequences.recording.RecordingOptions.as_record`; masks left out: depth is what is read again) and its
+    frames ``numbers`` at the poses of the run's ``trajectory`` (row k: frame ``numbers[k]``,
+    no interpolation, so stamps rounded in the file do not matter). InputError naming the
+    trajectory when its rows and the frames differ."""
+    from dataclasses import fields
+
+    from online.sequences.recording import (
+        RecordingOptions,
+        Reposed,
+        read_tum_trajectory,
+    )
+
+    keys = {f.name for f in fields(RecordingOptions)} - {"masks", "odometry", "poses"}
+    opt = RecordingOptions(**{k: v for k, v in record.items() if k in keys}, poses=Path(trajectory))
+    seq = LAYOUTS[layout].open(Path(path), K=K, filter_depth=False, options=opt)
+    _, T = read_tum_trajectory(trajectory)
+    keep = [seq.index_of(n) for n in numbers]
+    if len(T) != len(numbers) or None in keep:
+        raise InputError(
+            trajectory,
+            f"{len(T)} poses for the {len(numbers)} frames report.json lists, or frames "
+            f"{path} does not have: not the recording the map ran on",
+        )
+    return Reposed(seq, keep, T, {"source": "file", "path": str(Path(trajectory).resolve())})
