@@ -232,25 +232,26 @@ class RosbagSequence(RecordingReader):
             if not (np.isfinite(u) and u > 0):
                 raise InputError(self.path, f"topic {units}: depth units {u} are not > 0")
             self.scale16 = 1.0 / u
-        need = [rs.info_topic(depth)]
+        info_d = rs.info_topic(depth)
         tf_c, tf_d = rs.extrinsics_topics(rgb, types), rs.extrinsics_topics(depth, types)
         groups = sorted({t.rsplit("/", 1)[1] for t in tf_c} & {t.rsplit("/", 1)[1] for t in tf_d})
-        if not groups or need[0] not in types or not rs.viewer_streams([rgb]):
+        if not groups or info_d not in types or not rs.viewer_streams([rgb]):
+            heads = (rs.prefix(rgb) + "/", rs.prefix(depth) + "/")
+            have = sorted(t for t in types if t.startswith(heads) and "/image/" not in t)
             raise InputError(
                 self.path,
                 f"depth {depth} is in the depth camera, not registered to colour {rgb}, and "
-                f"the bag lacks what registering needs ({rs.info_topic(depth)}, "
-                f"{rs.prefix(rgb)}/tf/N and {rs.prefix(depth)}/tf/N, found: "
-                f"{sorted(t for t in types if t.startswith('/device_'))}): record with "
-                "realsense2_camera, align_depth:=true",
+                f"the bag lacks what registering needs ({info_d}, {rs.prefix(rgb)}/tf/N and "
+                f"{rs.prefix(depth)}/tf/N; the streams' other topics: {have or 'none'}): "
+                "record with realsense2_camera, align_depth:=true",
             )
         try:
             E_c = rs.transform_matrix(self._first(f"{rs.prefix(rgb)}/tf/{groups[0]}"))
             E_d = rs.transform_matrix(self._first(f"{rs.prefix(depth)}/tf/{groups[0]}"))
         except ValueError as exc:
             raise InputError(self.path, f"{rs.prefix(rgb)}/tf/{groups[0]}: {exc}") from exc
-        Kd = rm.camera_K(self._first(need[0]))[0]
-        check_intrinsics(f"{self.path}: topic {need[0]}", Kd)
+        Kd = rm.camera_K(self._first(info_d))[0]
+        check_intrinsics(f"{self.path}: topic {info_d}", Kd)
         self.notes.append(
             f"{depth} is in the depth camera: registered to {rgb} with the recorded extrinsics"
         )
