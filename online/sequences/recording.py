@@ -58,6 +58,8 @@ class RecordingOptions:
     """``--poses FILE``: a trajectory replacing the recording's own poses (any layout)."""
     odometry: bool = False
     """``--odometry``: poses tracked from the frames (:mod:`online.sequences.odometry`)."""
+    world_frame: str | None = None
+    """``--world-frame``: the tf frame a bag's ``/tf`` poses are in (None: the tree's root)."""
 
     def __post_init__(self) -> None:
         if not (isinstance(self.max_dt, (int, float)) and self.max_dt > 0):
@@ -66,6 +68,23 @@ class RecordingOptions:
             raise ValueError(f"--depth-scale must be > 0, got {self.depth_scale!r}")
         if self.odometry and self.poses is not None:
             raise ValueError("--odometry tracks the poses: no --poses with it")
+
+    def as_record(self) -> dict:
+        """The options as report.json keeps them (paths absolute, None where not given)."""
+        out = {}
+        for f in fields(self):
+            v = getattr(self, f.name)
+            out[f.name] = (
+                str(Path(v).resolve())
+                if isinstance(v, (str, Path))
+                and f.name
+                in (
+                    "masks",
+                    "poses",
+                )
+                else v
+            )
+        return out
 
     def recording_only(self) -> list[str]:
         """The flags given that only the recording layouts read."""

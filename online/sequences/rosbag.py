@@ -12,12 +12,16 @@ colour camera (the same pixels: RealSense's ``aligned_depth_to_color``): a bag w
 topics are not is refused with the topics it has. K from the colour topic's ``CameraInfo``
 (its distortion is said, the images used as given) or ``--intrinsics``.
 
+RealSense Viewer's own recordings (librealsense's ``/device_0/sensor_*/Color_0/image/data``
+names, :mod:`online.sequences.realsense`) are found too; their depth, in the depth camera, is
+registered to colour with the recorded extrinsics, or refused without them.
+
 Colour and depth pair by ``header.stamp`` as TUM's ``associate.py`` (within ``max_dt``).
 Poses: ``geometry_msgs/PoseStamped`` or ``nav_msgs/Odometry`` on the pose topic, the pose of
-the colour camera's optical frame in the world (OpenCV axes: x right, y down, z forward; a
-pose of a robot's base or of ROS's x-forward camera_link must be converted first),
+the colour camera's optical frame in the world (OpenCV axes: x right, y down, z forward),
 interpolated at each colour stamp as TUM's ground truth; frames outside its span left out.
-``--poses FILE`` replaces them.
+Without a pose topic (or with ``--pose-topic /tf``), ``/tf`` + ``/tf_static`` chained to the
+colour images' frame (:mod:`online.sequences.rosbag_tf`). ``--poses FILE`` replaces them.
 
 Streaming: opening reads every colour and depth message once to index its bag time and
 header stamp (nothing kept but those); a frame is then read on demand by its bag time, so
@@ -32,6 +36,7 @@ from pathlib import Path
 import numpy as np
 
 from online.errors import InputError, require
+from online.sequences import realsense as rs
 from online.sequences import rosbag_msgs as rm
 from online.sequences.base import check_intrinsics
 from online.sequences.frame import Frame
@@ -43,6 +48,7 @@ from online.sequences.recording import (
     check_increasing,
     interpolate_poses,
 )
+from online.sequences.rosbag_tf import TF_TYPES, TfTree, tf_topics
 
 __all__ = ["RosbagSequence", "is_bag"]
 
@@ -69,7 +75,18 @@ class RosbagSequence(RecordingReader):
         reader = self._open()
         types = {t: info.msgtype for t, info in reader.topics.items()}
         self.topics = rm.choose_topics(types, opt, self.path)
+        self._all_types, self._world_frame = types, opt.world_frame
         self.types = {k: types[t] for k, t in self.topics.items() if t is not None}
+        if (
+            opt.world_frame is not None
+            and opt.poses is None
+            and self.types.get("pose") not in TF_TYPES
+        ):
+            raise InputError(
+                self.path,
+                f"--world-frame {opt.world_frame}: for poses from /tf, not "
+                f"{self.topics['pose'] or 'a bag without tf'} (--pose-topic /tf)",
+            )
         rgb_t, self._rgb = self._index("rgb")
         dep_t, self._dep = self._index("depth")
         pairs = associate(rgb_t / 1e9, dep_t / 1e9, opt.max_dt)
@@ -88,6 +105,7 @@ class RosbagSequence(RecordingReader):
         self._pairs = pairs
         stamps = np.array([rgb_t[i] for i, _ in pairs], np.int64)
         self._camera(K)
+        self._register = self._registration(types, opt)
         keep = np.ones(len(pairs), bool)
         if opt.poses is None:
             keep, poses = self._poses(stamps)
@@ -125,19 +143,25 @@ class RosbagSequence(RecordingReader):
     def _messages(self, key: str, start=None, stop=None):
         """(bag time, message) of a topic, deserialised; InputError naming the bag and topic
         when the bag is corrupt or cut short."""
+        for _, t, msg in self._messages_on([self.topics[key]], start, stop):
+            yield t, msg
+
+    def _messages_on(self, topics: list[str], start=None, stop=None):
+        """(topic, bag time, message) of ``topics``, in bag time order."""
         r = self._open()
-        topic = self.topics[key]
-        conns = [c for c in r.connections if c.topic == topic]
+        conns = [c for c in r.connections if c.topic in topics]
         it = r.messages(connections=conns, start=start, stop=stop)
+        topic = " and ".join(topics)
         while True:
             try:
                 conn, t, raw = next(it)
+                topic = conn.topic
                 msg = r.deserialize(raw, conn.msgtype)
             except StopIteration:
                 return
             except Exception as exc:  # a corrupt chunk, a record cut short
                 raise InputError(self.path, f"topic {topic}: unreadable ({_why(exc)})") from exc
-            yield t, msg
+            yield conn.topic, t, msg
 
     def _index(self, key: str) -> tuple[np.ndarray, list[tuple[int, int]]]:
         """(header stamps ns, [(bag time, rank among messages at that time)]) of a topic's
@@ -146,6 +170,9 @@ class RosbagSequence(RecordingReader):
         for t, msg in self._messages(key):
             if not stamps:
                 rm.check_encoding(self.types[key], msg, key == "depth", self.path, self.topics[key])
+                if key == "rgb":
+                    self.rgb_frame = str(msg.header.frame_id)
+                    self.rgb_size = (int(getattr(msg, "height", 0)), int(getattr(msg, "width", 0)))
             rank = rank + 1 if t == last_t else 0
             last_t = t
             stamps.append(rm.stamp_ns(msg))
@@ -186,6 +213,50 @@ class RosbagSequence(RecordingReader):
                 "images are used as given, not undistorted"
             )
 
+    def _first(self, topic: str):
+        msg = next((m for _, _, m in self._messages_on([topic])), None)
+        if msg is None:
+            raise InputError(self.path, f"topic {topic}: no messages")
+        return msg
+
+    def _registration(self, types: dict, opt):
+        """(K_depth, T_color_depth, colour (H, W)) to register a RealSense Viewer recording's
+        depth to colour (:mod:`online.sequences.realsense`), None for depth already
+        registered; the depth units from its option topic unless ``--depth-scale``."""
+        depth, rgb = self.topics["depth"], self.topics["rgb"]
+        if not rs.viewer_streams([depth]):
+            return None
+        units = rs.units_topic(depth, types)
+        if opt.depth_scale is None and units is not None:
+            u = float(f"{float(self._first(units).data):.7g}")  # float32's 0.001 is 0.001
+            if not (np.isfinite(u) and u > 0):
+                raise InputError(self.path, f"topic {units}: depth units {u} are not > 0")
+            self.scale16 = 1.0 / u
+        info_d = rs.info_topic(depth)
+        tf_c, tf_d = rs.extrinsics_topics(rgb, types), rs.extrinsics_topics(depth, types)
+        groups = sorted({t.rsplit("/", 1)[1] for t in tf_c} & {t.rsplit("/", 1)[1] for t in tf_d})
+        if not groups or info_d not in types or not rs.viewer_streams([rgb]):
+            heads = (rs.prefix(rgb) + "/", rs.prefix(depth) + "/")
+            have = sorted(t for t in types if t.startswith(heads) and "/image/" not in t)
+            raise InputError(
+                self.path,
+                f"depth {depth} is in the depth camera, not registered to colour {rgb}, and "
+                f"the bag lacks what registering needs ({info_d}, {rs.prefix(rgb)}/tf/N and "
+                f"{rs.prefix(depth)}/tf/N; the streams' other topics: {have or 'none'}): "
+                "record with realsense2_camera, align_depth:=true",
+            )
+        try:
+            E_c = rs.transform_matrix(self._first(f"{rs.prefix(rgb)}/tf/{groups[0]}"))
+            E_d = rs.transform_matrix(self._first(f"{rs.prefix(depth)}/tf/{groups[0]}"))
+        except ValueError as exc:
+            raise InputError(self.path, f"{rs.prefix(rgb)}/tf/{groups[0]}: {exc}") from exc
+        Kd = rm.camera_K(self._first(info_d))[0]
+        check_intrinsics(f"{self.path}: topic {info_d}", Kd)
+        self.notes.append(
+            f"{depth} is in the depth camera: registered to {rgb} with the recorded extrinsics"
+        )
+        return Kd, E_c @ np.linalg.inv(E_d), self.rgb_size
+
     def _poses(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         topic = self.topics["pose"]
         if topic is None:
@@ -194,6 +265,8 @@ class RosbagSequence(RecordingReader):
                 "no pose topic (geometry_msgs/PoseStamped or nav_msgs/Odometry): give a "
                 "trajectory with --poses FILE (TUM format), or --pose-topic",
             )
+        if self.types.get("pose") in TF_TYPES:
+            return self._tf_poses(stamps)
         ts, Ts = [], []
         for _, msg in self._messages("pose"):
             try:
@@ -216,6 +289,32 @@ class RosbagSequence(RecordingReader):
         self.pose_source = {"source": "recording", "path": str(self.path.resolve()), "topic": topic}
         return keep, poses
 
+    def _tf_poses(self, stamps: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The colour optical frame's poses chained through the bag's tf topics."""
+        topics = tf_topics(self._all_types)
+        tree = TfTree(self.path)
+        for topic, _, msg in self._messages_on(topics):
+            tree.add(msg, topic)
+        keep, poses, chain = tree.poses(self.rgb_frame, stamps / 1e9, self._world_frame)
+        if not keep.any():
+            raise InputError(
+                self.path,
+                f"tf chain {' → '.join(chain)}: its dynamic links' time spans cover no colour "
+                "frame",
+            )
+        if not keep.all():
+            self.notes.append(
+                f"{int((~keep).sum())} of {len(keep)} frames lie outside the time span of the "
+                f"tf chain {' → '.join(chain)}: left out"
+            )
+        self.pose_source = {
+            "source": "recording",
+            "path": str(self.path.resolve()),
+            "topic": " + ".join(topics),
+            "tf_chain": chain,
+        }
+        return keep, poses
+
     # -- frames -------------------------------------------------------------------------
 
     def _depth(self, i: int) -> np.ndarray:
@@ -224,6 +323,9 @@ class RosbagSequence(RecordingReader):
             d = rm.decode_depth(self.types["depth"], msg, self.scale16)
         except (ValueError, OSError) as exc:
             raise InputError(self.path, f"topic {self.topics['depth']}: {_why(exc)}") from exc
+        if self._register is not None:
+            Kd, T, size = self._register
+            d = rs.register_depth(d, Kd, T, self.K, size)
         self._fit_camera(f"{self.path}: topic {self.topics['depth']}", d.shape)
         return d
 
