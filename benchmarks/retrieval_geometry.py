@@ -21,7 +21,11 @@ Pose error (issue 25 §1): for every accepted registration of an object's own en
 ``pose_error``: ``rotation_deg`` (angle of R_est · R_gtᵀ), ``translation_cm`` (how far the
 entry's box centre lands from where the ground truth puts it) and ``corner_max_cm`` (the same,
 worst of the box's 8 corners: what a slightly turned pose costs at the surface); per scene
-``pose_within`` counts those within 5° and 1 cm (the issue's bar).
+``pose_within`` counts those within 5° and 1 cm (the issue's bar). A bin turned about its axis
+is as right as unturned: ``rotation_sym_deg`` / ``translation_sym_cm`` are the error to the
+nearest of the ground truth's poses under the prior's own symmetries (:func:`self_symmetries`:
+rotations that put its surface within 5 mm of itself), ``pose_within_sym`` counts those within
+5° and 1 cm.
 
     python benchmarks/retrieval_geometry.py                     # demo scene + make-scene seed 3
     python benchmarks/retrieval_geometry.py --scenes demo --work /tmp/rg
@@ -117,6 +121,7 @@ def pose_error(
         "within_5deg_1cm": bool(rot <= 5.0 and trans <= 1.0),  # as reported (rounded)
     }
     if points is not None and len(points):
+        out.update(symmetric_error(T_est, T_gt, points))
         from scipy.spatial import cKDTree
 
         P = np.asarray(points, np.float64)
@@ -127,6 +132,58 @@ def pose_error(
         db, _ = cKDTree(a).query(b)
         out["surface_cm"] = round(float(50.0 * (da.mean() + db.mean())), 3)
     return out
+
+
+def self_symmetries(points: np.ndarray, tol: float = 0.005, step_deg: float = 5.0) -> list:
+    """Rotations S (4, 4) about the centre of the box of ``points`` (M, 3), the prior's surface
+    in its frame, that put that surface within ``tol`` metres of itself (point to plane,
+    :func:`online.posesearch.surface_distance`): the 24 quarter turns and flips of the box, and
+    turns of ``step_deg`` about each of its principal axes (a bin, a vase). The identity first."""
+    from scipy.spatial.transform import Rotation
+
+    from online.posesearch import prior_surface, surface_distance
+    from online.symmetry import cube_rotations
+
+    pts = np.asarray(points, np.float64)
+    surf = prior_surface(pts, 0.01)
+    lo, hi = pts.min(0), pts.max(0)
+    c = (lo + hi) / 2
+    x = pts - pts.mean(0)
+    _, axes = np.linalg.eigh(x.T @ x / len(x))
+    Rs = list(cube_rotations())
+    for k in range(3):
+        for a in np.arange(step_deg, 360.0, step_deg):
+            Rs.append(Rotation.from_rotvec(np.radians(a) * axes[:, k]).as_matrix())
+    out = []
+    for R in Rs:
+        S = np.eye(4)
+        S[:3, :3], S[:3, 3] = R, c - R @ c
+        dup = any(np.trace(R @ Q[:3, :3].T) > 1 + 2 * np.cos(np.radians(1.0)) for Q in out)
+        if not dup and surface_distance(surf, S, np.eye(4)) <= tol:
+            out.append(S)
+    return out
+
+
+def symmetric_error(T_est: np.ndarray, T_gt: np.ndarray, points: np.ndarray) -> dict:
+    """The pose error up to the prior's own symmetries (:func:`self_symmetries`): of the poses
+    T_gt · S, the one nearest T_est; its rotation (degrees) and the box centre's distance (cm),
+    and whether both are within 5° and 1 cm (issue 25's bar)."""
+    pts = np.asarray(points, np.float64)
+    c = (pts.min(0) + pts.max(0)) / 2
+    best = None
+    for S in self_symmetries(pts):
+        G = T_gt @ S
+        R = T_est[:3, :3] @ G[:3, :3].T
+        ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
+        d = float(np.linalg.norm((T_est[:3, :3] - G[:3, :3]) @ c + T_est[:3, 3] - G[:3, 3]))
+        if best is None or ang + 100 * d < best[0] + 100 * best[1]:
+            best = (ang, d)
+    ang, d = best
+    return {
+        "rotation_sym_deg": round(ang, 3),
+        "translation_sym_cm": round(100 * d, 3),
+        "within_sym_5deg_1cm": bool(ang <= 5.0 and 100 * d <= 1.0),
+    }
 
 
 def bench_scene(
@@ -203,6 +260,9 @@ def bench_scene(
             o["accepted"] is not None for o in objects.values() if o["own"] is None
         ),
         "pose_within": sum(o.get("pose_error", {}).get("within_5deg_1cm", False) for o in with_own),
+        "pose_within_sym": sum(
+            o.get("pose_error", {}).get("within_sym_5deg_1cm", False) for o in with_own
+        ),
         "pose_errors": {o["own"]: o["pose_error"] for o in with_own if "pose_error" in o},
         "tries": len(secs),
         "seconds_per_try_mean": float(np.mean(secs)) if secs else None,
@@ -255,7 +315,7 @@ def main(argv=None) -> int:
         print(
             f"{r['scene']:8} {r['library_objects']:>4} {r['objects_seen']:>5} "
             f"{r['objects_in_library']:>6} {r['right']:>6} {r['wrong']:>6} {r['none']:>5} "
-            f"{r['loo_accepted']:>7} {r['pose_within']:>7} {r['tries']:>6} "
+            f"{r['loo_accepted']:>7} {r['pose_within']:>4}/{r['pose_within_sym']:<2} {r['tries']:>6} "
             f"{r['seconds_per_try_mean']:>7.3f} {r['seconds_per_try_median']:>7.3f}"
         )
     print(
@@ -266,8 +326,10 @@ def main(argv=None) -> int:
         for oid, e in r["pose_errors"].items():
             print(
                 f"  {r['scene']:8} {oid}: {e['rotation_deg']:7.2f}° {e['translation_cm']:7.2f} cm "
-                f"{e['corner_max_cm']:7.2f} cm {e.get('surface_cm', float('nan')):6.2f} cm"
-                f"{'' if e['within_5deg_1cm'] else '  OFF'}"
+                f"{e['corner_max_cm']:7.2f} cm {e.get('surface_cm', float('nan')):6.2f} cm | "
+                f"up to symmetry {e.get('rotation_sym_deg', float('nan')):6.2f}° "
+                f"{e.get('translation_sym_cm', float('nan')):5.2f} cm"
+                f"{'' if e.get('within_sym_5deg_1cm') else '  OFF'}"
             )
     doc = {
         "machine": {

@@ -79,6 +79,12 @@ class GeometryConfig:
     free-space violations in each view, colour breaking ties, an ambiguous choice deferred to
     the next keyframe) instead of the paper's one-view tests alone (False: those,
     :func:`online.register.check_prior`)."""
+    drop_explained: float = 0.6
+    """An accepted prior is dropped when a later keyframe's view has less than this share of its
+    points explained by it (:meth:`GeometrySearch.contradicts`; acceptance needs 0.9)."""
+    drop_violated: float = 0.3
+    """… or more than this share of its points in view in front of the measured depth
+    (acceptance allows 0.1)."""
     disambiguate: bool = False
     """Put an accepted pose against its near-symmetric alternatives and keep the one whose
     colours agree best with the observation (:func:`online.symmetry.disambiguate`, issue 25
@@ -156,6 +162,7 @@ class GeometrySearch:
         self._colors: dict[str, np.ndarray] = {}
         self._desc: dict[str, ObjectDescriptor] = {}
         self._views: dict[int, object] = {}  # per object id its views (posesearch.ObjectViews)
+        self._placed: dict[int, tuple[str, np.ndarray]] = {}  # per object its prior and pose
 
     def prior_points(self, oid: str) -> np.ndarray:
         """(M, 3) points of library object ``oid`` in its frame, rendered once and cached."""
@@ -286,6 +293,7 @@ class GeometrySearch:
                 entry.update(match=ranked[0][0], score=round(ranked[0][1], 4))
             return None
         oid, prior, res, score = best
+        self._placed[iid] = (oid, res["T_scene_lib"])
         if self.cfg.disambiguate:
             from online.symmetry import disambiguate
 
@@ -310,3 +318,33 @@ class GeometrySearch:
             mask_ratio=res["mask_ratio"],
         )
         return prior, res["T_scene_lib"]
+
+    def contradicts(self, iid: int, frame) -> dict | None:
+        """Whether object ``iid``'s accepted prior, at its pose, disagrees with its view in
+        ``frame`` beyond what a right prior does (:func:`online.posesearch.pose_cost` of that
+        view alone: explained < ``drop_explained`` or violated > ``drop_violated``); the
+        cost then, else None (also when nothing was accepted, or pose search is off)."""
+        if not self.cfg.pose_search or iid not in self._placed:
+            return None
+        from online.posesearch import ObjectViews, PoseSearchConfig, pose_cost, prior_surface
+
+        oid, T = self._placed[iid]
+        views = self._views.setdefault(iid, ObjectViews())
+        views.add(frame, iid)
+        one = ObjectViews(views=views.views[-1:])
+        obs = one.points()
+        if len(obs) < 10:
+            return None
+        pc = PoseSearchConfig()
+        cost = pose_cost(
+            obs,
+            prior_surface(self._points[oid], pc.fine_voxel),
+            self._points[oid],
+            T,
+            one.views,
+            pc,
+        )
+        if cost["explained"] < self.cfg.drop_explained or cost["violated"] > self.cfg.drop_violated:
+            del self._placed[iid]
+            return {k: round(v, 4) for k, v in cost.items()}
+        return None

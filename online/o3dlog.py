@@ -23,6 +23,10 @@ LOG = logging.getLogger("open3d")
 _ANSI = re.compile(r"\x1b\[[0-9;]*[A-Za-z]")
 _TAG = re.compile(r"^\[Open3D (DEBUG|INFO|WARNING|ERROR)\]\s*(.*)$")
 _LEVELS = {"DEBUG": logging.DEBUG, "INFO": logging.INFO, "WARNING": logging.WARNING}
+_BENIGN = re.compile(r"Too few correspondences \(\d+\) after mutual filter, fall back")
+"""Warnings that say what Open3D did instead, not that anything went wrong (RANSAC on a small
+or far object's few features, as every registration try of the pose search runs it): logged
+at DEBUG."""
 _lock = threading.Lock()
 _state = {"depth": 0, "filter": None}
 
@@ -35,7 +39,10 @@ def forward(text: str, out=None) -> None:
         line = _ANSI.sub("", raw).strip()
         m = _TAG.match(line)
         if m:
-            LOG.log(_LEVELS.get(m.group(1), logging.ERROR), "%s", m.group(2))
+            level = _LEVELS.get(m.group(1), logging.ERROR)
+            if _BENIGN.match(m.group(2)):
+                level = logging.DEBUG
+            LOG.log(level, "%s", m.group(2))
         else:
             rest.append(raw)
     if rest:

@@ -70,3 +70,42 @@ def test_surface_error_sees_through_symmetries():
     flip = np.diag([-1.0, -1.0, 1.0, 1.0])  # 180° about z: the L goes to the other quadrant
     e = pose_error(flip, np.eye(4), np.array([[0.0, 0, 0], [1, 1, 0]]), L)
     assert e["surface_cm"] > 20.0
+
+
+def _box_surface(ext, step=0.01) -> np.ndarray:
+    """Points on the faces of the box [0, ext] (a grid of ``step``)."""
+    ext = np.asarray(ext, float)
+    out = []
+    for axis in range(3):
+        o = [i for i in range(3) if i != axis]
+        a, b = np.meshgrid(
+            np.arange(0, ext[o[0]] + 1e-9, step), np.arange(0, ext[o[1]] + 1e-9, step)
+        )
+        for side in (0.0, ext[axis]):
+            p = np.zeros((a.size, 3))
+            p[:, o[0]], p[:, o[1]], p[:, axis] = a.ravel(), b.ravel(), side
+            out.append(p)
+    return np.concatenate(out)
+
+
+def test_error_up_to_the_priors_symmetries():
+    """A 0.5 × 0.4 × 0.3 m box has four self-symmetries (the identity and 180° about each axis
+    through its centre): a pose turned 180° about z through the centre is right up to symmetry
+    (0°, 0 cm) though 180° off; one turned 90° is not a symmetry (the 0.5 and 0.4 sides swap)
+    and stays 90° off; a cylinder turned 37° about its axis is right up to symmetry."""
+    from benchmarks.retrieval_geometry import self_symmetries, symmetric_error
+
+    box = _box_surface([0.5, 0.4, 0.3])
+    assert len(self_symmetries(box)) == 4
+    c = np.eye(4)
+    c[:3, 3] = [0.25, 0.2, 0.15]
+    e = symmetric_error(c @ _rz(180) @ np.linalg.inv(c), np.eye(4), box)
+    assert e["rotation_sym_deg"] < 0.01 and e["translation_sym_cm"] < 0.01
+    assert e["within_sym_5deg_1cm"]
+    e = symmetric_error(c @ _rz(90) @ np.linalg.inv(c), np.eye(4), box)
+    assert abs(e["rotation_sym_deg"] - 90.0) < 0.01 and not e["within_sym_5deg_1cm"]
+    t = np.radians(np.arange(0, 360, 2.0))
+    zs = np.arange(0, 0.3, 0.01)
+    cyl = np.array([[0.2 * np.cos(a), 0.2 * np.sin(a), z] for a in t for z in zs])
+    e = symmetric_error(_rz(37), np.eye(4), cyl)
+    assert e["rotation_sym_deg"] <= 2.5 and e["within_sym_5deg_1cm"]  # 5° steps: 37 ≈ 35

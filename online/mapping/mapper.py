@@ -267,6 +267,24 @@ class ObjectMapper:
             t.carve_kept = rays.keep_real_surfaces(syn, np.concatenate(seen))
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
 
+    def drop_prior(self, iid: int) -> None:
+        """Map object ``iid`` from its real keyframes alone again (a prior that later views
+        contradict): a new model on the box of their points, in the world frame, the
+        synthesized views gone."""
+        t = self.tracks[iid]
+        back = np.linalg.inv(t.T_model_world)  # the prior's frame → the world
+        views = [replace(v, T_world_cam=back @ v.T_world_cam) for v, _ in t.keyframes]
+        pts = [
+            backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
+            for v in views
+        ]
+        t.model, t.T_model_world = t.kind.new_model(self, np.concatenate(pts), iid), np.eye(4)
+        lo, hi = t.model.box_min, t.model.box_max
+        t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v in views]
+        t.synthetic, t.carve_kept = [], 0
+        t.reset_optimiser()
+        t.pausing.new_keyframes()
+
     def try_prior(
         self, iid: int, prior: PriorCandidate, frame: Frame, reg=None, n_views: int = 8
     ) -> dict:

@@ -133,8 +133,9 @@ def write_output(
 def prior_report(kind: str, log: dict) -> dict:
     """report.json's ``priors``: the retrieval kind and every registration try per object
     (moved out of the objects' ``prior`` entries, with the frame of its keyframe), their count
-    and mean seconds, and the accepted library object per object."""
-    tries, accepted = {}, {}
+    and mean seconds, the accepted library object per object, and ``dropped``: per object the
+    priors that later views contradicted (frame, prior, the view's explained / violated)."""
+    tries, accepted, dropped = {}, {}, {}
     for iid, o in sorted(log.items()):
         if iid == BACKGROUND:
             continue
@@ -143,6 +144,11 @@ def prior_report(kind: str, log: dict) -> dict:
                 tries.setdefault(object_name(iid), []).append({"frame": e["frame"], **c})
             if e.get("accepted"):
                 accepted[object_name(iid)] = e.get("match")
+            if "dropped" in e:  # later views contradicted it: mapped from the real ones
+                name = object_name(iid)
+                dropped.setdefault(name, []).append(
+                    {"frame": e["frame"], "prior": accepted.pop(name, None), **e["dropped"]}
+                )
     secs = [c["seconds"] for t in tries.values() for c in t]
     return {
         "retrieval": kind,
@@ -150,6 +156,7 @@ def prior_report(kind: str, log: dict) -> dict:
         "n_tries": len(secs),
         "seconds_per_try": round(float(np.mean(secs)), 4) if secs else None,
         "accepted": accepted,
+        **({"dropped": dropped} if dropped else {}),
     }
 
 

@@ -68,7 +68,15 @@ class PriorSearch:
 
     def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
         """Try for object ``iid`` at this keyframe (appends its log entry to ``tries``)."""
-        if mapper.has_prior(iid) or len(tries) >= self.tries:
+        if mapper.has_prior(iid):
+            check = getattr(self.search, "contradicts", None)
+            why = None if check is None or iid in self._pending_ids() else check(iid, frame)
+            if why is not None:  # later views contradict it: map from the real ones
+                mapper.drop_prior(iid)
+                self._won.discard(iid)
+                tries.append({"frame": frame_index, "dropped": why, "accepted": False})
+            return
+        if len(tries) >= self.tries:
             return
         entry = {"frame": frame_index, "match": None, "accepted": False}
         tries.append(entry)
@@ -77,6 +85,9 @@ class PriorSearch:
             return
         frame = copy.deepcopy(frame)  # the worker's own copy
         self._pending.append((iid, entry, self.pool.submit(self._run, iid, frame, entry)))
+
+    def _pending_ids(self) -> set[int]:
+        return {iid for iid, _, _ in self._pending}
 
     def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
         """Start the priors accepted since the last call (all those in flight, with ``wait``);
@@ -170,6 +181,9 @@ class OraclePriors:
         tries.append(
             {"frame": frame_index, "match": oid, "oracle": True, "accepted": oid is not None}
         )
+
+    def _pending_ids(self) -> set[int]:
+        return {iid for iid, _, _ in self._pending}
 
     def collect(self, mapper, frame_index: int, wait: bool = False) -> None:
         """Nothing in flight: every attempt is applied at once."""

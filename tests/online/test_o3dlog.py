@@ -72,3 +72,15 @@ def test_registration_still_registers_under_the_capture():
     pts = rng.uniform(-0.1, 0.1, (2000, 3))
     res = register(pts, pts + [0.01, 0.0, 0.0])
     assert res.T_target_source.shape == (4, 4) and 0.0 <= res.fitness <= 1.0
+
+
+def test_benign_fallback_notes_are_debug(caplog):
+    """RANSAC's "too few correspondences after mutual filter, fall back" says what Open3D did
+    instead, not that anything failed: DEBUG, so a user's stderr stays quiet; others stay."""
+    with caplog.at_level(logging.DEBUG, logger="open3d"):
+        forward(
+            "[Open3D WARNING] Too few correspondences (6) after mutual filter, fall back to "
+            "original correspondences.\n[Open3D WARNING] Read PLY failed\n"
+        )
+    levels = {r.getMessage()[:9]: r.levelno for r in caplog.records if r.name == "open3d"}
+    assert levels == {"Too few c": logging.DEBUG, "Read PLY ": logging.WARNING}
