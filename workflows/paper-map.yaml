@@ -38,6 +38,7 @@ lr_decay:                   # the paper's constant learning rates (default: 3x u
   hold: 0
 min_pixels: 100             # frames whose mask has >= 100 pixels
 fill_cavities: false        # "disable any mesh post-processing" (priorlib's default fills cavities)
+prior_keeps_real: false     # every synthesized pixel, as the paper (default: none that carves a seen surface)
 close_at_box: false         # ... nor cap surfaces at the mesh box (default: one empty layer closes them)
 seed: 0                     # --seeds N maps with seeds 0 .. N-1 (the paper: 5 runs)
 model:
