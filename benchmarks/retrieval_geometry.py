@@ -82,8 +82,11 @@ def keyframe_tries(seq, every: int, min_pixels: int) -> dict[int, list[int]]:
 
 
 def run_object(search, seq, iid: int, frames: list[int], tries: int) -> dict:
-    """Tries on the first ``tries`` keyframes until one is accepted."""
-    log = []
+    """Tries on the first ``tries`` keyframes until one is accepted; then, as the mapper does,
+    each later keyframe follows the accepted prior (``GeometrySearch.follow``: dropped when
+    contradicted, else its pose refined on every view so far). ``T_scene_lib``: the pose at
+    acceptance, ``T_final``: after the last keyframe (None when dropped)."""
+    log, found = [], None
     for i in frames[:tries]:
         entry = {"frame": i}
         found = search(iid, seq[i], entry)
@@ -91,7 +94,17 @@ def run_object(search, seq, iid: int, frames: list[int], tries: int) -> dict:
         if found is not None:
             break
     acc = next((e["match"] for e in log if e.get("accepted")), None)
-    return {"accepted": acc, "tries": log, "T_scene_lib": None if found is None else found[1]}
+    out = {"accepted": acc, "tries": log, "T_scene_lib": None if found is None else found[1]}
+    if found is not None and hasattr(search, "follow"):
+        followed = []
+        for i in frames[len(log) :]:
+            f = search.follow(iid, seq[i])
+            if f is not None:
+                followed.append({"frame": i, **{a: b for a, b in f.items() if a != "move"}})
+        out["followed"] = followed
+        placed = getattr(search, "_placed", {}).get(iid)
+        out["T_final"] = None if placed is None else placed[1]
+    return out
 
 
 def pose_error(
@@ -134,7 +147,7 @@ def pose_error(
     return out
 
 
-def self_symmetries(points: np.ndarray, tol: float = 0.005, step_deg: float = 5.0) -> list:
+def self_symmetries(points: np.ndarray, tol: float = 0.005, step_deg: float = 2.0) -> list:
     """Rotations S (4, 4) about the centre of the box of ``points`` (M, 3), the prior's surface
     in its frame, that put that surface within ``tol`` metres of itself (point to plane,
     :func:`online.posesearch.surface_distance`): the 24 quarter turns and flips of the box, and
@@ -222,12 +235,17 @@ def bench_scene(
         ]
         res["own_rank"] = min(ranks) if ranks else None
         T = res.pop("T_scene_lib")
+        T_final = res.pop("T_final", None)
         if res["outcome"] == "right":
             info = lib.info(right)
             res["pose_error"] = pose_error(
                 T, info.T_world_canonical, info.box, full.prior_points(right)
             )
             res["T_scene_lib"] = np.asarray(T).round(6).tolist()
+            if T_final is not None:
+                res["pose_error_final"] = pose_error(
+                    T_final, info.T_world_canonical, info.box, full.prior_points(right)
+                )
         if right is not None:
             loo = GeometrySearch(lib, gcfg, ids=[o for o in lib.ids if o != right])
             loo._points, loo._desc = full._points, full._desc  # the same renders
@@ -264,6 +282,13 @@ def bench_scene(
             o.get("pose_error", {}).get("within_sym_5deg_1cm", False) for o in with_own
         ),
         "pose_errors": {o["own"]: o["pose_error"] for o in with_own if "pose_error" in o},
+        "pose_errors_final": {
+            o["own"]: o["pose_error_final"] for o in with_own if "pose_error_final" in o
+        },
+        "pose_within_sym_final": sum(
+            o.get("pose_error_final", {}).get("within_sym_5deg_1cm", False) for o in with_own
+        ),
+        "dropped": sum(any("drop" in f for f in o.get("followed", [])) for o in objects.values()),
         "tries": len(secs),
         "seconds_per_try_mean": float(np.mean(secs)) if secs else None,
         "seconds_per_try_median": float(np.median(secs)) if secs else None,
@@ -331,6 +356,12 @@ def main(argv=None) -> int:
                 f"{e.get('translation_sym_cm', float('nan')):5.2f} cm"
                 f"{'' if e.get('within_sym_5deg_1cm') else '  OFF'}"
             )
+            e = r["pose_errors_final"].get(oid)
+            if e is not None:
+                print(
+                    f"  {'':8} {'refined':8}: up to symmetry {e['rotation_sym_deg']:6.2f}° "
+                    f"{e['translation_sym_cm']:5.2f} cm{'' if e['within_sym_5deg_1cm'] else '  OFF'}"
+                )
     doc = {
         "machine": {
             **machine(),

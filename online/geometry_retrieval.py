@@ -81,7 +81,7 @@ class GeometryConfig:
     :func:`online.register.check_prior`)."""
     drop_explained: float = 0.6
     """An accepted prior is dropped when a later keyframe's view has less than this share of its
-    points explained by it (:meth:`GeometrySearch.contradicts`; acceptance needs 0.9)."""
+    points explained by it (:meth:`GeometrySearch.follow`; acceptance needs 0.9)."""
     drop_violated: float = 0.3
     """… or more than this share of its points in view in front of the measured depth
     (acceptance allows 0.1)."""
@@ -319,14 +319,23 @@ class GeometrySearch:
         )
         return prior, res["T_scene_lib"]
 
-    def contradicts(self, iid: int, frame) -> dict | None:
-        """Whether object ``iid``'s accepted prior, at its pose, disagrees with its view in
-        ``frame`` beyond what a right prior does (:func:`online.posesearch.pose_cost` of that
-        view alone: explained < ``drop_explained`` or violated > ``drop_violated``); the
-        cost then, else None (also when nothing was accepted, or pose search is off)."""
+    def follow(self, iid: int, frame) -> dict | None:
+        """A later keyframe of object ``iid`` with an accepted prior: is the prior, at its pose,
+        contradicted by the view in ``frame`` beyond what a right prior is
+        (:func:`online.posesearch.pose_cost` of that view alone: explained <
+        ``drop_explained`` or violated > ``drop_violated``)? Then ``{"drop": cost}``. Else its
+        pose refined by ICP on every view so far (``{"move": T_scene_lib, "moved_cm",
+        "turned_deg"}``) when that scores no worse over them and moves it less than 3 cm and
+        5°; None when neither (or nothing was accepted, or pose search is off)."""
         if not self.cfg.pose_search or iid not in self._placed:
             return None
-        from online.posesearch import ObjectViews, PoseSearchConfig, pose_cost, prior_surface
+        from online.posesearch import (
+            ObjectViews,
+            PoseSearchConfig,
+            pose_cost,
+            prior_surface,
+            refine_pose,
+        )
 
         oid, T = self._placed[iid]
         views = self._views.setdefault(iid, ObjectViews())
@@ -336,15 +345,13 @@ class GeometrySearch:
         if len(obs) < 10:
             return None
         pc = PoseSearchConfig()
-        cost = pose_cost(
-            obs,
-            prior_surface(self._points[oid], pc.fine_voxel),
-            self._points[oid],
-            T,
-            one.views,
-            pc,
-        )
+        surf = prior_surface(self._points[oid], pc.fine_voxel)
+        cost = pose_cost(obs, surf, self._points[oid], T, one.views, pc)
         if cost["explained"] < self.cfg.drop_explained or cost["violated"] > self.cfg.drop_violated:
             del self._placed[iid]
-            return {k: round(v, 4) for k, v in cost.items()}
-        return None
+            return {"drop": {k: round(v, 4) for k, v in cost.items()}}
+        moved = refine_pose(self._points[oid], views, T, pc, surf)
+        if moved is None:
+            return None
+        self._placed[iid] = (oid, moved["T_scene_lib"])
+        return {"move": moved["T_scene_lib"], **{k: moved[k] for k in ("moved_cm", "turned_deg")}}

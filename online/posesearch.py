@@ -8,8 +8,10 @@ the camera saw. Here every keyframe of the object so far (:class:`ObjectViews`) 
 
 1. **hypotheses**: the single-view RANSAC pose (as the paper) and RANSAC on the fused views,
    each with the 24 quarter-turn rotations of the prior's box about its centre (the flips and
-   the tips onto a side), and the principal axes of the fused observation matched to the
-   prior's (the 24 signed axis assignments), all refined by point-to-plane ICP of the fused
+   the tips onto a side), the principal axes of the fused observation matched to the prior's
+   (the 24 signed axis assignments) and the 60 rotations of the icosahedral group (evenly over
+   all rotations: RANSAC on a small object's few points may find nothing), these two with the
+   prior's centre on the observation's, all refined by point-to-plane ICP of the fused
    observation onto the prior (correspondences at 5, 1.5, 0.4 coarse voxels, then 1.5 and 0.4
    fine voxels).
 2. **score** (:func:`pose_cost`), over every view: *explained*, the share of observed points
@@ -41,6 +43,7 @@ __all__ = [
     "ObjectViews",
     "pose_cost",
     "prior_surface",
+    "refine_pose",
     "search_pose",
     "surface_distance",
 ]
@@ -197,9 +200,9 @@ def _icp(src, tgt, T_obs_to_lib: np.ndarray, dists) -> np.ndarray:
 
 
 def _beats(a: float, b: float, cfg: PoseSearchConfig) -> bool:
-    """Whether colour error a is lower than b by ``colour_margin`` of b and by 0.005 (colours
+    """Whether colour error a is lower than b by ``colour_margin`` of b and by 0.002 (colours
     in [0, 1]: two poses of an evenly coloured object differ by noise)."""
-    return bool(a < b * (1 - cfg.colour_margin) and a < b - 0.005)
+    return bool(a < b * (1 - cfg.colour_margin) and a < b - 0.002)
 
 
 def _same(A: np.ndarray, B: np.ndarray, centre: np.ndarray, cfg: PoseSearchConfig) -> bool:
@@ -277,7 +280,10 @@ def search_pose(
     starts = []
     for T in hyps:
         starts += [T @ S for S in near_symmetries(pts, tol=np.inf)]
-    for R in _pca_rotations(np.asarray(oc.points), np.asarray(pc.points)):
+    from scipy.spatial.transform import Rotation
+
+    spread = list(Rotation.create_group("I").as_matrix())  # 60 rotations evenly over SO(3)
+    for R in _pca_rotations(np.asarray(oc.points), np.asarray(pc.points)) + spread:
         T = np.eye(4)
         T[:3, :3], T[:3, 3] = R, c_obs - R @ c_lib
         starts.append(T)
@@ -359,3 +365,48 @@ def _colour(pts, cols, T, views) -> float | None:
             errs.append(e * n)
             ns.append(n)
     return float(sum(errs) / sum(ns)) if ns else None
+
+
+def refine_pose(
+    prior_pts: np.ndarray,
+    views: ObjectViews,
+    T: np.ndarray,
+    cfg: PoseSearchConfig | None = None,
+    surface=None,
+    max_move: float = 0.03,
+    max_turn: float = 5.0,
+) -> dict | None:
+    """Pose T (library → world) of an accepted prior refined by point-to-plane ICP of every
+    view's points onto it (correspondences at 1.5 and 0.4 ``fine_voxel``). Returns
+    T_scene_lib, moved_cm, turned_deg and the cost before and after (:func:`pose_cost` over the
+    views) when the refined pose costs no more and moves less than ``max_move`` metres (at
+    the prior's centre) and ``max_turn`` degrees; else None (a jump is not a refinement)."""
+    cfg = cfg or PoseSearchConfig()
+    obs = views.points()
+    pts = np.asarray(prior_pts, np.float64)
+    if len(obs) < 10 or len(pts) < 10:
+        return None
+    surface = surface or prior_surface(pts, cfg.fine_voxel)
+    v = cfg.fine_voxel
+    of, pf = _down(obs, v), _down(pts, v)
+    M = _icp(of, pf, np.linalg.inv(T), (1.5 * v, 0.4 * v))
+    if not np.isfinite(M).all():
+        return None
+    T2 = np.linalg.inv(M)
+    c = (pts.min(0) + pts.max(0)) / 2
+    moved = float(np.linalg.norm((T2[:3, :3] - T[:3, :3]) @ c + T2[:3, 3] - T[:3, 3]))
+    cos = (np.trace(T2[:3, :3] @ T[:3, :3].T) - 1.0) / 2.0
+    turned = float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    obs_f = np.asarray(of.points)
+    step = max(1, len(pts) // cfg.max_points)
+    before = pose_cost(obs_f, surface, pts[::step], T, views.views, cfg)["cost"]
+    after = pose_cost(obs_f, surface, pts[::step], T2, views.views, cfg)["cost"]
+    if after > before + 1e-3 or moved > max_move or turned > max_turn:
+        return None
+    return {
+        "T_scene_lib": T2,
+        "moved_cm": round(100 * moved, 3),
+        "turned_deg": round(turned, 3),
+        "cost_before": round(before, 4),
+        "cost_after": round(after, 4),
+    }

@@ -108,4 +108,4 @@ def test_error_up_to_the_priors_symmetries():
     zs = np.arange(0, 0.3, 0.01)
     cyl = np.array([[0.2 * np.cos(a), 0.2 * np.sin(a), z] for a in t for z in zs])
     e = symmetric_error(_rz(37), np.eye(4), cyl)
-    assert e["rotation_sym_deg"] <= 2.5 and e["within_sym_5deg_1cm"]  # 5° steps: 37 ≈ 35
+    assert e["rotation_sym_deg"] <= 1.0 and e["within_sym_5deg_1cm"]  # 2° steps: 37 ≈ 36, 38

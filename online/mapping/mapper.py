@@ -12,24 +12,18 @@ K, ``T_world_cam`` — and:
    ``keyframes.every``-th frame (25) are kept — frames of the stream, or with
    ``keyframes.count: object`` the object's own observations as vMAP counts — at most
    ``keyframes.max`` (20) per object, the oldest but the first dropped (``keyframes.prune``:
-   vMAP's random one but the two newest). A view is stored cropped to the image of the model's box and
-   the instance mask (its K shifted), with its :class:`~online.model.sampling.RayPool`;
+   vMAP's random one but the two newest), cropped to the image of the model's box and the
+   instance mask (K shifted), with its :class:`~online.model.sampling.RayPool`;
 3. **fitting**: ``steps_per_frame`` (3) steps for all tracked objects at once — their models
    stacked (:meth:`ObjectModel.stack`) ``batch`` at a time (all on a GPU, one on the CPU), one
-   forward / backward, :class:`StackedAdamW` with per-object step counts, split again — each object drawing ``fit.rays`` rays (9600) from
-   its current observation, its newest keyframe (vMAP's two newest) and random older keyframes
-   (``keyframes.per_step``, 6 views in all).
-   Sampling, losses and learning rates are the library fit's (:mod:`online.model.fitting`),
-   the rates of an object from scratch times ``lr_decay``'s f(s) of its own step count s
-   (:class:`~online.model.optim.LrDecay`: high while it is young, lower once it has settled).
-4. **pausing** (``pause.enabled``; the paper's future work: "optimization can be paused after
-   converging on the currently stored keyframes"): an object not observed in a frame that
-   has taken ``pause.steps`` (B) steps on its current keyframe set (and ``pause.min_steps``
-   in all) is not stepped — no ray
-   pools, no stacking, no optimiser state touched — until it is observed again
-   (:mod:`online.mapping.pausing`: with n the steps since its keyframe set last changed,
-   pause ⇔ n ≥ B, or optionally a loss plateau). ``Track.steps`` / ``Track.frames_paused``
-   count what it cost.
+   forward / backward, :class:`StackedAdamW` with per-object step counts, split again — each
+   object drawing ``fit.rays`` rays (9600) from its current observation, its newest keyframe
+   and random older ones (``keyframes.per_step``, 6 views in all).
+   Sampling, losses and rates are the library fit's (:mod:`online.model.fitting`), an object
+   from scratch's rates times ``lr_decay``'s f(its step count) (:class:`~online.model.optim.LrDecay`).
+4. **pausing** (``pause.enabled``; the paper's future work): an object not observed in a frame
+   that has taken ``pause.steps`` (B) steps on its current keyframe set (and
+   ``pause.min_steps`` in all) is not stepped until observed again (:mod:`online.mapping.pausing`).
 
 Boxes: the paper updates boxes with a 10 % margin and interpolates its models into the new box
 (not detailed). Here a box is fixed while an object's observed points stay inside it; when more
@@ -59,8 +53,9 @@ model — its parameters, frame and box; observations are re-expressed in that f
 mixes views synthesized from it (:mod:`online.model.keyframes`) into every step: half the views
 and half the rays, sampled with 24 uniform points. :meth:`ObjectMapper.try_prior` registers a
 candidate (Open3D FPFH + RANSAC + ICP, the paper's fitness and reprojection tests) and starts
-the object from it when accepted; choosing the candidate (``online.retrieval.Retriever``) and
-when to try is the caller's (the paper suggests a separate thread).
+the object from it when accepted; choosing the candidate and when to try is the caller's
+(:mod:`online.mapping.priors`), as is :meth:`~ObjectMapper.move_prior` (a refined pose) and
+:meth:`~ObjectMapper.drop_prior` (a prior later views contradict).
 """
 
 from __future__ import annotations
@@ -167,11 +162,7 @@ class ObjectMapper:
         lo, hi = t.model.box_min, t.model.box_max
         outside = ((pts < lo) | (pts > hi)).any(1).mean()
         if outside > self.cfg.regrow_fraction:
-            kf = [
-                backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
-                for v, _ in t.keyframes
-            ]
-            allpts = np.concatenate([pts, *kf])
+            allpts = np.concatenate([pts, *_seen([v for v, _ in t.keyframes])])
             old, t.model = t.model, kind.new_model(self, allpts, iid)
             n_transfer = min(self.cfg.transfer_steps, t.steps)
             if n_transfer > 0:
@@ -253,37 +244,39 @@ class ObjectMapper:
         syn = replace(prior, model=model).synthesize(np.eye(4), size=size)
         lo, hi = model.box_min, model.box_max
         t = self.tracks.get(iid) or self.start(iid, model, self.kinds[0])
-        move = np.linalg.inv(T) @ np.linalg.inv(t.T_model_world)  # old model frame → the prior's
-        t.model, t.T_model_world = model, np.linalg.inv(T)
+        t.model = model
         t.reset_optimiser()
         t.pausing.new_keyframes()
-        views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
-        t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v in views]
+        views = self._reframe(t, np.linalg.inv(T))
         if self.cfg.prior_keeps_real and views:
-            seen = [
-                backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
-                for v in views
-            ]
-            t.carve_kept = rays.keep_real_surfaces(syn, np.concatenate(seen))
+            t.carve_kept = rays.keep_real_surfaces(syn, np.concatenate(_seen(views)))
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
+
+    def move_prior(self, iid: int, T_scene_lib: np.ndarray) -> None:
+        """Place object ``iid``'s prior at a refined pose (its model and synthesized views stay
+        in the prior's frame; the keyframes are re-expressed in it)."""
+        self._reframe(self.tracks[iid], np.linalg.inv(check_rigid(T_scene_lib)))
 
     def drop_prior(self, iid: int) -> None:
         """Map object ``iid`` from its real keyframes alone again (a prior that later views
         contradict): a new model on the box of their points, in the world frame, the
         synthesized views gone."""
         t = self.tracks[iid]
-        back = np.linalg.inv(t.T_model_world)  # the prior's frame → the world
-        views = [replace(v, T_world_cam=back @ v.T_world_cam) for v, _ in t.keyframes]
-        pts = [
-            backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
-            for v in views
-        ]
-        t.model, t.T_model_world = t.kind.new_model(self, np.concatenate(pts), iid), np.eye(4)
-        lo, hi = t.model.box_min, t.model.box_max
-        t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v in views]
+        views = self._reframe(t, np.eye(4))
+        t.model = t.kind.new_model(self, np.concatenate(_seen(views)), iid)
+        t.keyframes = [(v, self.ray_pool(v, t.model.box_min, t.model.box_max)) for v in views]
         t.synthetic, t.carve_kept = [], 0
         t.reset_optimiser()
         t.pausing.new_keyframes()
+
+    def _reframe(self, t: Track, M: np.ndarray) -> list[ViewSet]:
+        """Track ``t``'s keyframes re-expressed in the model frame M (4, 4: world → model), their
+        ray pools in its model's box. Returns the views."""
+        move = M @ np.linalg.inv(t.T_model_world)
+        t.T_model_world = M
+        views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
+        t.keyframes = [(v, self.ray_pool(v, t.model.box_min, t.model.box_max)) for v in views]
+        return views
 
     def try_prior(
         self, iid: int, prior: PriorCandidate, frame: Frame, reg=None, n_views: int = 8
@@ -497,3 +490,11 @@ class ObjectMapper:
         if t is None:
             return None
         return (np.asarray(t.model.box_min).tolist(), np.asarray(t.model.box_max).tolist())
+
+
+def _seen(views: list[ViewSet]) -> list[np.ndarray]:
+    """Each keyframe's object points (its mask's pixels with depth) in its views' frame."""
+    return [
+        backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
+        for v in views
+    ]

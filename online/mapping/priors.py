@@ -49,6 +49,8 @@ class PriorSearch:
         self.pool = ThreadPoolExecutor(1, thread_name_prefix="priors") if asynchronous else None
         self._pending: list[tuple[int, dict, Future]] = []
         self._won: set[int] = set()  # objects with an accepted try (written by the searcher)
+        self.moves: dict[int, list[dict]] = {}
+        """Per object the refinements of its accepted prior's pose at later keyframes."""
 
     @classmethod
     def from_library(cls, library, encoder, tries: int = 3, asynchronous: bool = False):
@@ -69,12 +71,21 @@ class PriorSearch:
     def attempt(self, mapper, iid: int, frame, tries: list, frame_index: int) -> None:
         """Try for object ``iid`` at this keyframe (appends its log entry to ``tries``)."""
         if mapper.has_prior(iid):
-            check = getattr(self.search, "contradicts", None)
-            why = None if check is None or iid in self._pending_ids() else check(iid, frame)
-            if why is not None:  # later views contradict it: map from the real ones
+            follow = getattr(self.search, "follow", None)
+            out = None if follow is None or iid in self._pending_ids() else follow(iid, frame)
+            if out is not None and "drop" in out:  # later views contradict it: the real ones
                 mapper.drop_prior(iid)
                 self._won.discard(iid)
-                tries.append({"frame": frame_index, "dropped": why, "accepted": False})
+                tries.append({"frame": frame_index, "dropped": out["drop"], "accepted": False})
+            elif out is not None:  # a refined pose from every view so far
+                mapper.move_prior(iid, out["move"])
+                self.moves.setdefault(iid, []).append(
+                    {
+                        "frame": frame_index,
+                        "moved_cm": out["moved_cm"],
+                        "turned_deg": out["turned_deg"],
+                    }
+                )
             return
         if len(tries) >= self.tries:
             return

@@ -390,6 +390,8 @@ def map_frames(
     if priors is not None:
         priors.close(mapper, n + 1)
         _tell_tries(observer, priors, log, told, n, mapper)
+        for iid, moves in getattr(priors, "moves", {}).items():  # refined prior poses
+            log[iid]["prior_moves"] = moves
     for iid, o in log.items():  # what each track cost (the TSDF has no steps)
         o.update(mapper.costs(iid))
     if assoc is not None:  # spurious and folded tracks leave the map, said in the summary

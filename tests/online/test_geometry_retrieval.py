@@ -258,3 +258,31 @@ def test_map_command_geometry_retrieval_reports_every_try(scene, library, tmp_pa
         argv[2] = str(tmp_path / "bad")
         assert main(argv + bad) == 2
         assert not (tmp_path / "bad").exists()
+
+
+@pytest.mark.slow
+def test_a_contradicted_prior_is_dropped_and_a_right_one_followed(scene, library):
+    """After the bunny's prior is accepted, its next real view follows it (not dropped: no
+    ``drop``; a refinement moves it less than 3 cm); a view that puts the bunny 30 cm away (its
+    camera pose shifted) contradicts it: ``follow`` says ``drop`` with little explained, and the
+    prior is no longer placed (a later view says nothing)."""
+    from dataclasses import replace
+
+    from online.library import Library
+
+    _, frames = scene
+    with Library(library) as L:
+        gs = GeometrySearch(L)
+        found = None
+        for f in frames[:3]:
+            found = gs(1, f, {})
+            if found is not None:
+                break
+        assert found is not None
+        out = gs.follow(1, frames[3])
+        assert out is None or ("move" in out and out["moved_cm"] < 3.0), out
+        T = np.array(frames[4].T_world_cam, np.float64)
+        T[0, 3] += 0.3
+        out = gs.follow(1, replace(frames[4], T_world_cam=T))
+        assert out is not None and "drop" in out and out["drop"]["explained"] < 0.6, out
+        assert gs.follow(1, frames[5]) is None  # nothing placed any more

@@ -93,3 +93,23 @@ def test_ambiguous_until_a_view_tells():
     two = search_pose(pts, grey, views, 0.01, [np.eye(4), _flip_x()])
     assert two["accepted"] and not two["ambiguous"], two
     assert surface_distance(prior_surface(pts, 0.01), two["T_scene_lib"], np.eye(4)) < 0.005
+
+
+def test_refine_pose_corrects_a_small_offset_and_refuses_a_jump():
+    """The red cube accepted 1.5 cm off along x and 2° turned: ICP on its view brings it back
+    (moved ≈ 1.5 cm, within 2 mm of the truth); 6 cm off is a jump, not a refinement."""
+    from online.posesearch import refine_pose
+
+    pts = _surface(0.01)
+    views = ObjectViews()
+    views.add(_frame(red=True), 3)
+    off = _turn(2.0)
+    off[0, 3] += 0.015
+    out = refine_pose(pts, views, off)
+    assert out is not None and abs(out["moved_cm"] - 1.5) < 0.3, out
+    T = out["T_scene_lib"]
+    assert np.linalg.norm(T[:3, 3]) < 0.002 and _angle(T) < 0.5
+    assert out["cost_after"] <= out["cost_before"]
+    far = np.eye(4)
+    far[0, 3] = 0.06
+    assert refine_pose(pts, views, far) is None
