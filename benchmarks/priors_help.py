@@ -10,7 +10,7 @@ then ``priorlib-map`` with ``make demo``'s settings (2048 rays, a keyframe every
 steps per frame) three times, and ``priorlib evaluate --protocol whole seen``. Runs already in
 ``--work`` are reused (``--fresh`` to run them again).
 
-    python benchmarks/priors_help.py                          # demo + make-scene seeds 3, 5
+    python benchmarks/priors_help.py                 # demo + make-scene seeds 3, 5, 7, 11
     python benchmarks/priors_help.py --scenes seed7 --work /tmp/ph
 
 Prints a table per scene and writes ``benchmarks/results/priors_help.json``.
@@ -84,7 +84,7 @@ def scene_result(name: str, maps: dict[str, Path]) -> dict:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--scenes", nargs="+", default=["demo", "seed3", "seed5"])
+    p.add_argument("--scenes", nargs="+", default=["demo", "seed3", "seed5", "seed7", "seed11"])
     p.add_argument("--objects", type=int, default=6, help="objects of a make-scene scene")
     p.add_argument("--work", type=Path, default=ROOT / "out" / "retrieval_geometry")
     p.add_argument("--fresh", action="store_true", help="run the maps again")

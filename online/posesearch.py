@@ -21,7 +21,8 @@ the camera saw. Here every keyframe of the object so far (:class:`ObjectViews`) 
    points hidden behind a surface, off the image or on pixels without depth say nothing).
    cost = (1 − explained) + violated.
 3. **decision**: the cheapest pose is accepted when explained ≥ ``explained_min`` and
-   violated ≤ ``violated_max``; but when another pose that places the surface elsewhere (mean
+   violated ≤ ``violated_max`` and its colours agree with the views' (mean absolute difference
+   ≤ ``colour_max``); but when another pose that places the surface elsewhere (mean
    surface distance > ``distinct``) costs within ``margin`` of it, colour decides
    (:func:`online.symmetry.colour_error` in every view, lower by ``colour_margin``), and when
    colour cannot either, nothing is accepted yet (``ambiguous``): the next keyframe tries again
@@ -81,6 +82,11 @@ class PoseSearchConfig:
     colour_margin: float = 0.1
     """Colour breaks a tie when a pose's mean colour error is lower than another's by this share
     of it."""
+    colour_max: float = 0.2
+    """Accept only when the placed prior's colours differ from the seen ones by at most this
+    (mean absolute difference, colours in [0, 1]; the demo's objects' own priors: 0.015-0.09).
+    The shortlist's colour histograms already keep most look-alikes of other colours out; this
+    is the test on the pose itself."""
     max_views: int = 8
     """The newest this many views of the object are kept and scored."""
     max_points: int = 4000
@@ -340,12 +346,16 @@ def search_pose(
         "alternatives_T": [T for _, T in near],
     }
     passed = out["explained"] >= cfg.explained_min and out["violated"] <= cfg.violated_max
-    out["accepted"] = bool(passed and not out["ambiguous"])
+    colour = colours[chosen]
+    looks = colour is None or colour <= cfg.colour_max
+    out["accepted"] = bool(passed and looks and not out["ambiguous"])
     if not passed:
         out["reason"] = (
             f"explained {out['explained']:.2f} (need {cfg.explained_min}), "
             f"violated {out['violated']:.2f} (at most {cfg.violated_max})"
         )
+    elif not looks:
+        out["reason"] = f"colour error {colour:.3f} (at most {cfg.colour_max}): another object"
     elif out["ambiguous"]:
         out["reason"] = f"ambiguous: {len(rivals)} other placement(s) as good, colour does not tell"
     return out

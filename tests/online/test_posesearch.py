@@ -113,3 +113,15 @@ def test_refine_pose_corrects_a_small_offset_and_refuses_a_jump():
     far = np.eye(4)
     far[0, 3] = 0.06
     assert refine_pose(pts, views, far) is None
+
+
+def test_a_prior_of_other_colours_is_refused():
+    """The cube's shape with every face green, against the red/green/blue cube seen: every
+    placement explains the points, none the colours (error ≈ 0.46 > 0.2): refused, said why."""
+    pts = _surface(0.01)
+    views = ObjectViews()
+    views.add(_frame(red=True), 3)
+    green = np.tile([0.0, 1.0, 0.0], (len(pts), 1))
+    out = search_pose(pts, green, views, 0.01, [np.eye(4)])
+    assert out["explained"] >= 0.9 and not out["accepted"], out
+    assert "colour error" in out["reason"]
