@@ -308,6 +308,12 @@ def _try_text(entry: dict) -> str:
         return f"{entry.get('match')} (oracle) {'accepted' if entry.get('accepted') else 'none'}"
     if entry.get("skipped"):
         return f"skipped: {entry['skipped']}"
+    if entry.get("dropped"):
+        d = entry["dropped"]
+        return (
+            f"prior dropped: this view explained {d.get('explained', float('nan')):.2f}, "
+            f"violated {d.get('violated', float('nan')):.2f}"
+        )
     match = entry.get("match")
     return f"no candidate registered{f' (best match {match})' if match else ''}"
 
