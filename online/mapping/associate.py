@@ -8,7 +8,9 @@ into the second, online, frame by frame, before the mapper sees the frame:
 1. each mask's pixels with depth become world points (the frame's pose), then cells of a
    ``voxel`` grid;
 2. every mask is scored against every track: the share of the mask's cells the track has seen
-   (a partial view of an object scores high, a neighbour scores low);
+   (a partial view of an object scores high, a neighbour scores low); with per-frame classes
+   (:attr:`online.sequences.Frame.classes`, a segmenter's ``<stem>.json``) a mask never matches
+   a track of another class (a track's class: the one most of its masks had);
 3. masks and tracks are matched one to one (Hungarian, ``scipy.optimize.linear_sum_assignment``)
    where the share is at least ``min_score``; a mask left over joins the track holding at
    least ``inside`` of its cells (a second piece of one object), else starts a new track;
@@ -84,6 +86,12 @@ class _Track:
     frames: list = field(default_factory=list)
     segments: list = field(default_factory=list)  # (frame, the segment's id in that frame)
     into: int | None = None  # the track it was folded into
+    classes: dict = field(default_factory=dict)  # class name → segments of it (per-frame classes)
+
+    @property
+    def label(self) -> str | None:
+        """The class most of its segments had (None: no class given)."""
+        return max(self.classes, key=self.classes.get) if self.classes else None
 
 
 def cell_keys(points: np.ndarray, voxel: float) -> np.ndarray:
@@ -139,6 +147,7 @@ class Associator:
         out = np.zeros(inst.shape, np.int64)
         ids = [int(i) for i in np.unique(inst) if i != 0]
         masks, cells, seg_ids = [], [], []
+        named = frame.classes or {}
         for i in ids:
             m = inst == i
             if i in self.cfg.ignore_ids:
@@ -156,6 +165,9 @@ class Associator:
         score = np.zeros((len(cells), len(live)))
         for a, c in enumerate(cells):
             for b, t in enumerate(live):
+                label = self.tracks[t].label
+                if label is not None and named.get(seg_ids[a], label) != label:
+                    continue  # another class: never the same object
                 score[a, b] = np.isin(c, self.tracks[t].cells, assume_unique=True).mean()
         owner = [None] * len(cells)
         if score.size:
@@ -177,11 +189,16 @@ class Associator:
                 tr.cells = np.union1d(tr.cells, c)
             self.tracks[t].frames.append(self.n_frames)
             self.tracks[t].segments.append((self.n_frames, seg_ids[a]))
+            if seg_ids[a] in named:
+                cl = self.tracks[t].classes
+                cl[named[seg_ids[a]]] = cl.get(named[seg_ids[a]], 0) + 1
             out[m] = t
         for t in {o for o in owner if o is not None}:
             self._fold(t)
         self.n_frames += 1
-        return replace(frame, instances=out)
+        labels = {int(t): self.tracks[t].label for t in np.unique(out) if t in self.tracks}
+        labels = {t: n for t, n in labels.items() if n is not None}
+        return replace(frame, instances=out, classes=labels or None)
 
     def _fold(self, t: int) -> None:
         """Fold track ``t`` and any live track that is mostly the same surface into the older."""
@@ -189,6 +206,8 @@ class Associator:
         for o, other in list(self.tracks.items()):
             if o == t or other.into is not None or tr.into is not None:
                 continue
+            if None not in (tr.label, other.label) and tr.label != other.label:
+                continue  # two classes are two objects, however they overlap
             small, big = (tr, other) if len(tr.cells) <= len(other.cells) else (other, tr)
             share = np.isin(small.cells, big.cells, assume_unique=True).mean()
             if share >= self.cfg.merge:
@@ -216,8 +235,9 @@ class Associator:
 
     def summary(self, frame_numbers=None) -> dict:
         """report.json's ``association``: frames, masks, masks too small, tracks, kept and
-        dropped (why), folds, and per kept track the (frame, segment id) pairs it took
-        (``frame_numbers``: the frames' file numbers, default their order)."""
+        dropped (why), folds, per kept track the (frame, segment id) pairs it took
+        (``frame_numbers``: the frames' file numbers, default their order) and, with per-frame
+        classes, its class (the one most of its segments had)."""
         from online.ids import object_name
 
         drop = self.dropped()
@@ -234,5 +254,10 @@ class Associator:
                 object_name(t): [[num(f), int(i)] for f, i in tr.segments]
                 for t, tr in sorted(self.tracks.items())
                 if t not in drop
+            },
+            "classes": {
+                object_name(t): tr.label
+                for t, tr in sorted(self.tracks.items())
+                if t not in drop and tr.label is not None
             },
         }

@@ -23,6 +23,9 @@ class Frame:
     """(3, 3) float64."""
     T_world_cam: np.ndarray
     """(4, 4) float64 camera-to-world."""
+    classes: dict | None = None
+    """Per instance id of this frame its class name, when the masks came with them (a
+    segmenter's per-frame ``<stem>.json``); None: not known."""
 
     @property
     def hw(self) -> tuple[int, int]:

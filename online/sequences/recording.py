@@ -239,7 +239,11 @@ class MaskDir:
     ``R + 256 G + 256² B`` as COCO panoptic writes them; 0 = none),
     named by the frame's stem (a TUM frame: its colour file's; a bag's frame: its number,
     zero-padded or not); optional ``classes.json`` (``{"id": "name"}`` or a list of ``{"id",
-    "name"}``) whose background class names (:data:`VMAP_BACKGROUND_CLASS_NAMES`) become 0."""
+    "name"}``) whose background class names (:data:`VMAP_BACKGROUND_CLASS_NAMES`) become 0;
+    optional per-frame ``<stem>.json`` beside a mask, as segmenters export them, for ids that
+    mean something only in that frame: ``{"id": "name"}``, ``{"id": {"class": name, "score":
+    s}}`` or a list of ``{"id", "class" (or "name"), "score"}`` — background names become 0,
+    the others are the frame's :attr:`~online.sequences.Frame.classes`."""
 
     def __init__(self, root: Path):
         self.root = Path(root)
@@ -257,20 +261,29 @@ class MaskDir:
         self.background = self._classes(self.root / "classes.json")
 
     @staticmethod
-    def _classes(path: Path) -> set[int]:
-        if not path.is_file():
-            return set()
+    def _table(path: Path) -> dict[int, str]:
+        """Instance id → class name (lower case) of a classes file (class docstring)."""
         try:
             doc = json.loads(path.read_text())
-            items = (
-                doc.items()
-                if isinstance(doc, dict)
-                else ((c["id"], c["name"]) for c in doc)  # a list of {"id", "name"}
-            )
-            table = {int(k): str(v).strip().lower() for k, v in items}
+            if isinstance(doc, dict):
+                items = [(k, v["class"] if isinstance(v, dict) else v) for k, v in doc.items()]
+            else:  # a list of {"id", "class" or "name", "score"}
+                items = [(c["id"], c["class"] if "class" in c else c["name"]) for c in doc]
+            return {int(k): str(v).strip().lower() for k, v in items}
         except (ValueError, KeyError, TypeError, AttributeError) as exc:
             raise InputError(path, f"needs instance id → class name ({exc})") from exc
-        return {i for i, n in table.items() if n in VMAP_BACKGROUND_CLASS_NAMES}
+
+    @classmethod
+    def _classes(cls, path: Path) -> set[int]:
+        if not path.is_file():
+            return set()
+        return {i for i, n in cls._table(path).items() if n in VMAP_BACKGROUND_CLASS_NAMES}
+
+    def frame_classes(self, key: str | int) -> dict[int, str] | None:
+        """The frame's own ``<stem>.json`` (id → class name), None without one."""
+        p = self.path(key)
+        j = None if p is None else p.with_suffix(".json")
+        return self._table(j) if j is not None and j.is_file() else None
 
     def path(self, key: str | int) -> Path | None:
         """The mask of a frame (stem or number), or None."""
@@ -289,8 +302,12 @@ class MaskDir:
                 f"mask is {inst.shape[1]}×{inst.shape[0]}, the frame's images are "
                 f"{shape[1]}×{shape[0]}",
             )
-        if self.background:
-            inst[np.isin(inst, list(self.background))] = 0
+        bg = set(self.background)
+        own = self.frame_classes(key)
+        if own:
+            bg |= {i for i, n in own.items() if n in VMAP_BACKGROUND_CLASS_NAMES}
+        if bg:
+            inst[np.isin(inst, list(bg))] = 0
         return inst
 
     def note_missing(self, keys: list) -> str | None:
@@ -340,8 +357,16 @@ class RecordingReader(SequenceReader):
             if self.masks is None
             else self.masks.read(self.mask_key(i), depth.shape)
         )
+        classes = None if self.masks is None else self.masks.frame_classes(self.mask_key(i))
+        if classes is not None:
+            classes = {k: v for k, v in classes.items() if v not in VMAP_BACKGROUND_CLASS_NAMES}
         return Frame(
-            color.astype(np.float32) / 255.0, depth, inst, self.K.copy(), self.poses[i].copy()
+            color.astype(np.float32) / 255.0,
+            depth,
+            inst,
+            self.K.copy(),
+            self.poses[i].copy(),
+            classes,
         )
 
     def depth_frame(self, i: int):
