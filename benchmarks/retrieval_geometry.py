@@ -149,8 +149,8 @@ def pose_error(
 
 def self_symmetries(points: np.ndarray, tol: float = 0.005, step_deg: float = 2.0) -> list:
     """Rotations S (4, 4) about the centre of the box of ``points`` (M, 3), the prior's surface
-    in its frame, that put that surface within ``tol`` metres of itself (point to plane,
-    :func:`online.posesearch.surface_distance`): the 24 quarter turns and flips of the box, and
+    in its frame, that put 90 % of that surface within ``tol`` metres of itself (point to plane,
+    :func:`online.posesearch.surface_distance`; a mean would let a turn of 2° pass): the 24 quarter turns and flips of the box, and
     turns of ``step_deg`` about each of its principal axes (a bin, a vase). The identity first."""
     from scipy.spatial.transform import Rotation
 
@@ -172,7 +172,7 @@ def self_symmetries(points: np.ndarray, tol: float = 0.005, step_deg: float = 2.
         S = np.eye(4)
         S[:3, :3], S[:3, 3] = R, c - R @ c
         dup = any(np.trace(R @ Q[:3, :3].T) > 1 + 2 * np.cos(np.radians(1.0)) for Q in out)
-        if not dup and surface_distance(surf, S, np.eye(4)) <= tol:
+        if not dup and surface_distance(surf, S, np.eye(4), quantile=0.9) <= tol:
             out.append(S)
     return out
 

@@ -148,10 +148,14 @@ def prior_surface(points: np.ndarray, voxel: float):
     return cKDTree(np.asarray(pc.points)), np.asarray(pc.normals)
 
 
-def surface_distance(surface, T_a: np.ndarray, T_b: np.ndarray, cap: float = 0.1) -> float:
+def surface_distance(
+    surface, T_a: np.ndarray, T_b: np.ndarray, cap: float = 0.1, quantile: float | None = None
+) -> float:
     """Mean distance (metres) of the prior's surface placed by T_a from the same surface placed
     by T_b (4, 4), point to tangent plane at the nearest point (so two samplings of one surface
-    are 0 apart), each distance capped at ``cap``; ``surface``: :func:`prior_surface`."""
+    are 0 apart), each distance capped at ``cap``; with ``quantile`` (0..1) that quantile of the
+    distances instead of their mean (a turn of a few degrees keeps the mean small but moves
+    the far corners off the surface); ``surface``: :func:`prior_surface`."""
     tree, normals = surface
     p = tree.data
     q = p @ (T_b[:3, :3].T @ T_a[:3, :3]).T + T_b[:3, :3].T @ (T_a[:3, 3] - T_b[:3, 3])
@@ -159,7 +163,7 @@ def surface_distance(surface, T_a: np.ndarray, T_b: np.ndarray, cap: float = 0.1
     out = np.full(len(q), cap)
     hit = np.isfinite(d)
     out[hit] = np.minimum(np.abs(np.sum((q[hit] - p[j[hit]]) * normals[j[hit]], axis=1)), cap)
-    return float(out.mean())
+    return float(out.mean() if quantile is None else np.quantile(out, quantile))
 
 
 def pose_cost(
