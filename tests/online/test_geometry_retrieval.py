@@ -176,8 +176,9 @@ def test_no_wrong_prior_and_none_without_the_object(scene, library):
     strict=True,
     reason="with this machine's packages (Open3D 0.20, pymeshlab 2025.7, scipy 1.17, ...) the "
     "cow's own prior fails the fitness test at frames 0-2 (0.75, 0.65 < 0.8); it passed on the "
-    "packages of earlier sessions, and fails the same way on the code before the mapping wing: "
-    "issue 25 (right poses) is where registration gets fixed; strict, so a pass is noticed",
+    "packages of earlier sessions, and fails the same way on the code before the mapping wing; "
+    "geometry retrieval now accepts by the multi-view pose search (GeometryConfig.pose_search), "
+    "this test still reads the paper's one-view numbers; strict, so a pass is noticed",
 )
 def test_the_right_object_is_accepted(scene, library):
     """The bunny's and the cow's own library objects pass the paper's tests (fitness ≥ 0.8,
