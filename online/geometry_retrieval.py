@@ -163,6 +163,7 @@ class GeometrySearch:
         self._desc: dict[str, ObjectDescriptor] = {}
         self._views: dict[int, object] = {}  # per object id its views (posesearch.ObjectViews)
         self._placed: dict[int, tuple[str, np.ndarray]] = {}  # per object its prior and pose
+        self._surfaces: dict[str, tuple] = {}  # per library object posesearch.prior_surface
 
     def prior_points(self, oid: str) -> np.ndarray:
         """(M, 3) points of library object ``oid`` in its frame, rendered once and cached."""
@@ -345,7 +346,9 @@ class GeometrySearch:
         if len(obs) < 10:
             return None
         pc = PoseSearchConfig()
-        surf = prior_surface(self._points[oid], pc.fine_voxel)
+        if oid not in self._surfaces:  # every later keyframe of every object uses it
+            self._surfaces[oid] = prior_surface(self._points[oid], pc.fine_voxel)
+        surf = self._surfaces[oid]
         cost = pose_cost(obs, surf, self._points[oid], T, one.views, pc)
         if cost["explained"] < self.cfg.drop_explained or cost["violated"] > self.cfg.drop_violated:
             del self._placed[iid]

@@ -15,6 +15,23 @@ T0 = 1305031102.175304
 RATE = 30.0
 
 
+def image_msg(types, header, arr: np.ndarray, enc: str):
+    """A ``sensor_msgs/msg/Image`` of the store ``types`` holding ``arr`` (H, W[, C]) as
+    ``enc``, rows packed (``step`` = bytes per row)."""
+    arr = np.ascontiguousarray(arr)
+    data = arr.view(np.uint8).reshape(-1)
+    h, w = arr.shape[:2]
+    return types["sensor_msgs/msg/Image"](
+        header=header,
+        height=h,
+        width=w,
+        encoding=enc,
+        is_bigendian=0,
+        step=data.size // h,
+        data=data,
+    )
+
+
 def color_stamps(n: int) -> np.ndarray:
     """Colour stamps, µs-rounded as TUM writes them."""
     return np.round(T0 + np.arange(n) / RATE, 6)
@@ -134,18 +151,7 @@ def write_bag(
         )
 
     def image(t, arr, enc):
-        arr = np.ascontiguousarray(arr)
-        h, w = arr.shape[:2]
-        data = arr.view(np.uint8).reshape(-1)
-        return T["sensor_msgs/msg/Image"](
-            header=header(t),
-            height=h,
-            width=w,
-            encoding=enc,
-            is_bigendian=0,
-            step=data.size // h,
-            data=data,
-        )
+        return image_msg(T, header(t), arr, enc)
 
     def info(t, K, h, w):
         roi = T["sensor_msgs/msg/RegionOfInterest"](
@@ -294,18 +300,7 @@ def write_viewer_bag(
         return T["std_msgs/msg/Header"](seq=0, stamp=stamp, frame_id="")
 
     def image(t, arr, enc):
-        arr = np.ascontiguousarray(arr)
-        data = arr.view(np.uint8).reshape(-1)
-        h, w = arr.shape[:2]
-        return T["sensor_msgs/msg/Image"](
-            header=header(t),
-            height=h,
-            width=w,
-            encoding=enc,
-            is_bigendian=0,
-            step=data.size // h,
-            data=data,
-        )
+        return image_msg(T, header(t), arr, enc)
 
     def info(K, h, w):
         K = np.asarray(K, float)
