@@ -5,9 +5,11 @@ camera info + PoseStamped, the RealSense wrapper's names), written message by me
 rosbags' own writers as a ROS 1 ``.bag`` and a ROS 2 mcap bag; then each is opened with
 :func:`online.sequences.open_sequence` (the index pass) and every frame read in order. Reports
 the open seconds, the median and 95th percentile milliseconds of ``seq[i]`` and the RSS after
-opening and every 50 frames (flat: a bag is streamed, never held).
+opening and every 50 frames (flat: a bag is streamed, never held). Targets (issue 23): the RSS
+grows by at most 200 MB over a 2000-frame 640×480 bag and a frame pair reads in at most 10 ms
+(median). Each bag is deleted once measured (a 2000-frame bag is 2.9 GB).
 
-    python benchmarks/recordings.py [--frames 200] [--size 640 480] [--kinds ros1 mcap]
+    python benchmarks/recordings.py [--frames 2000] [--size 640 480] [--kinds ros1 mcap]
 
 Prints a table and writes ``benchmarks/results/recordings.json``.
 """
@@ -16,7 +18,9 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import platform
+import shutil
 import sys
 import tempfile
 import time
@@ -26,6 +30,9 @@ import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+TARGETS = {"rss_growth_mb": 200.0, "read_ms_median": 10.0}
+"""Issue 23's bounds: RSS growth over the bag (MB), median milliseconds of one ``seq[i]``."""
 
 
 def rss_mb() -> float:
@@ -135,7 +142,7 @@ def measure(path: Path) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--frames", type=int, default=200)
+    ap.add_argument("--frames", type=int, default=2000)
     ap.add_argument("--size", type=int, nargs=2, default=(640, 480), metavar=("W", "H"))
     ap.add_argument("--kinds", nargs="+", default=["ros1", "mcap"], choices=["ros1", "mcap"])
     ap.add_argument("-o", type=Path, default=ROOT / "benchmarks" / "results" / "recordings.json")
@@ -146,6 +153,8 @@ def main() -> None:
         "frames": args.frames,
         "size": [W, H],
         "machine": platform.platform(),
+        "load": [round(x, 2) for x in os.getloadavg()],
+        "targets": TARGETS,
         "runs": {},
     }
     with tempfile.TemporaryDirectory() as tmp:
@@ -157,11 +166,17 @@ def main() -> None:
             r = measure(path)
             r["write_seconds"] = round(time.perf_counter() - t0, 2)
             r["bag_mb"] = round(size / 2**20, 1)
+            r["meets_targets"] = (
+                r["rss_growth_mb"] <= TARGETS["rss_growth_mb"]
+                and r["read_ms_median"] <= TARGETS["read_ms_median"]
+            )
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
             out["runs"][kind] = r
             print(
                 f"{kind:5s} {r['frames']} frames, {r['bag_mb']} MB: open {r['open_seconds']} s, "
                 f"read {r['read_ms_median']} ms (p95 {r['read_ms_p95']}), RSS "
-                f"{r['rss_mb_every_50_frames']} MB"
+                f"{r['rss_mb_every_50_frames'][:: max(1, len(r['rss_mb_every_50_frames']) // 8)]} MB, "
+                f"growth {r['rss_growth_mb']} MB; targets met: {r['meets_targets']}"
             )
     args.o.parent.mkdir(parents=True, exist_ok=True)
     args.o.write_text(json.dumps(out, indent=1) + "\n")
