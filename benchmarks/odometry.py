@@ -1,7 +1,8 @@
 """``priorlib-map --odometry`` against the true poses on a generated walk: ATE after rigid
 alignment (TUM's evaluate_ate.py definition) and the TSDF map's whole-object completion with
-tracked vs true poses (the tracked map moved into the scene by the first true pose, the frame
-``--odometry`` calls its world).
+tracked vs true poses: ``priorlib-map --odometry``, then ``priorlib evaluate --align-to`` the
+sequence's true poses (the map's world is its first camera; pipeline/evaluation/align.py).
+``seconds_per_frame``: tracking and TSDF fusion together.
 
     python benchmarks/odometry.py [--scene assets/demo_scene] [--frames 60] [--width 320]
         [--out benchmarks/results/odometry.json]
@@ -17,8 +18,6 @@ import sys
 import tempfile
 import time
 from pathlib import Path
-
-import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
@@ -38,36 +37,29 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "odometry.json")
     a = ap.parse_args()
 
-    from online.camera import invert_pose
-    from online.sequences import open_sequence, write_vmap_replica
-    from online.sequences.odometry import ate, odometry_poses
+    import json
 
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         seq_dir = tmp / "seq"
         _cli("pipeline.cli", "make-sequence", a.scene, "-o", seq_dir, "--frames", a.frames,
              "--width", a.width)  # fmt: skip
-        seq = open_sequence(seq_dir, say=False)
-        G = np.stack([seq.poses[i] for i in range(len(seq))])
-        t0 = time.perf_counter()
-        P = odometry_poses(((f.color, f.depth) for f in seq), np.asarray(seq.K))
-        track_s = time.perf_counter() - t0
-        rms, worst = ate(P, invert_pose(G[0]) @ G)
-        # the tracked trajectory in the scene's frame (its world is the first camera)
-        moved = tmp / "tracked"
-        write_vmap_replica(moved, [
-            type(f)(f.color, f.depth, f.instances, f.K, G[0] @ P[i]) for i, f in enumerate(seq)
-        ])  # fmt: skip
-        rows = {}
-        for name, src in (("true poses", seq_dir), ("odometry", moved)):
+        rows, track_s, aligned = {}, 0.0, {}
+        for name, flags in (("true poses", []), ("odometry", ["--odometry"])):
             out = tmp / name.replace(" ", "_")
-            _cli("online.mapping.cli", src, "-o", out, "--method", "tsdf", "--quiet")
+            t0 = time.perf_counter()
+            _cli("online.mapping.cli", seq_dir, "-o", out, "--method", "tsdf", "--quiet", *flags)
+            if flags:
+                track_s = time.perf_counter() - t0  # tracking and the TSDF fusion
+            # the odometry map's world is its first camera: moved onto the true poses first
+            align = ["--align-to", seq_dir / "traj_w_c.txt"] if flags else []
             _cli("pipeline.cli", "evaluate", out, "--scene", a.scene, "--protocol", "whole",
-                 "--quiet")  # fmt: skip
-            import json
-
-            m = json.loads((out / "eval" / "metrics.json").read_text())["whole"]["mean"]
+                 "--quiet", *align)  # fmt: skip
+            doc = json.loads((out / "eval" / "metrics.json").read_text())
+            m = doc["whole"]["mean"]
             rows[name] = {k: m[k] for k in ("accuracy_cm", "completion_cm", "cr_1cm")}
+            aligned = doc.get("aligned", aligned)
+    rms, worst = aligned["ate_rmse_cm"] / 100, aligned["ate_max_cm"] / 100
     ratio = rows["odometry"]["completion_cm"] / rows["true poses"]["completion_cm"]
     doc = {
         "scene": str(a.scene),
@@ -76,13 +68,14 @@ def main() -> None:
         "tracker": "Open3D coloured ICP, frame to frame (online/sequences/odometry.py)",
         "ate_rmse_cm": round(100 * rms, 3),
         "ate_max_cm": round(100 * worst, 3),
-        "seconds_per_frame": round(track_s / len(P), 3),
+        "seconds_per_frame": round(track_s / a.frames, 3),
+        "alignment": aligned["by"],
         "tsdf_whole": rows,
         "completion_ratio": round(ratio, 3),
         "targets": {"ate_rmse_cm": 2.0, "completion_ratio": 1.25},
         "meets_targets": bool(rms <= 0.02 and ratio <= 1.25),
     }
-    print(f"ATE {100 * rms:.2f} cm RMS ({100 * worst:.2f} max), {track_s / len(P):.2f} s/frame")
+    print(f"ATE {100 * rms:.2f} cm RMS ({100 * worst:.2f} max), {track_s / a.frames:.2f} s/frame")
     print(f"{'poses':<12} {'acc cm':>7} {'comp cm':>8} {'CR@1cm':>7}")
     for name, r in rows.items():
         print(f"{name:<12} {r['accuracy_cm']:7.2f} {r['completion_cm']:8.2f} {r['cr_1cm']:7.1f}")

@@ -254,7 +254,10 @@ def test_every_relative_link_resolves():
 def test_readme_demo_figures_are_the_benchmarks_page():
     ours = demo_rows(README.read_text())
     theirs = demo_rows((ROOT / "docs" / "benchmarks.md").read_text())
-    assert len(ours) == 5 and ours == theirs
+    make = (ROOT / "Makefile").read_text().replace("\\\n", " ")
+    compared = re.search(r"priorlib compare (.*?) -o demo_out/compare.md", make).group(1)
+    maps = {f"`{m}`" for m in re.findall(r"demo_out/(map\w*)", compared)}
+    assert set(ours) == maps and ours == theirs
 
 
 @pytest.mark.parametrize("cmd", [c for c in RUN if "--help" in c])

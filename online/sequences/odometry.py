@@ -10,12 +10,16 @@ where ``T_{i-1 ← i}`` maps frame i's camera points into frame i−1's. A frame
 registered (too few points, ICP fitness under ``min_fitness``) ends the run with an
 InputError naming it: a gap would break every later pose.
 
-Measured (``benchmarks/odometry.py``, the demo scene's 60-frame circle at 320 px): ATE 4.3 cm
-after rigid alignment — frame-to-frame tracking drifts, above the 2 cm a frame-to-model tracker
-should reach. Open3D's RGB-D odometry (photometric + geometric) lost track on the same frames
-(frame 13: a quarter of the pixels have depth, the rest is empty background), and its tensor
-SLAM pipeline (frame to model) took minutes per dozen frames on two CPU cores. The map is in
-the first camera's frame: ``priorlib evaluate`` against a scene needs the trajectory aligned.
+Measured (``benchmarks/odometry.py``, docs/recordings.md): ATE after rigid alignment 2.16 cm on
+the demo scene's 24 frames at 480 px, 4.19 cm on its 60-frame circle at 320 px (mostly floor in
+view) — frame-to-frame tracking drifts, above the 2 cm a frame-to-model tracker should reach.
+Tried on those 60 frames and worse: Open3D's RGB-D odometry (legacy, hybrid term: it moves
+away from the true motion even when started there), its tensor odometry (point-to-plane, frame
+to frame: 37 cm), its tensor SLAM model (frame to model: about a minute a frame on two CPU
+cores), a pose graph over each frame's three predecessors (5.1 cm), registration to the fused
+cloud of all earlier frames (slides along the floor), more ICP iterations or other voxel sizes
+and normal radii. The map is in the first camera's frame: ``priorlib evaluate --align-to``
+moves it onto true poses.
 """
 
 from __future__ import annotations
@@ -25,7 +29,7 @@ import numpy as np
 from online.errors import InputError
 from online.o3dlog import logged
 
-__all__ = ["OdometryConfig", "ate", "odometry_poses", "with_odometry"]
+__all__ = ["OdometryConfig", "align_rigid", "ate", "odometry_poses", "with_odometry"]
 
 
 class OdometryConfig:
@@ -119,13 +123,23 @@ def with_odometry(seq, cfg: OdometryConfig | None = None):
     )
 
 
-def ate(P: np.ndarray, G: np.ndarray) -> tuple[float, float]:
-    """(RMS, max) position error in metres of poses P (N, 4, 4) against G after the best rigid
-    alignment of P's positions onto G's (Horn / Umeyama: TUM's evaluate_ate.py)."""
-    a, b = P[:, :3, 3], G[:, :3, 3]
+def align_rigid(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The 4×4 rigid motion M minimising Σ ‖M·a_i − b_i‖² over points a, b (N, 3) (Horn /
+    Umeyama without scale, as TUM's evaluate_ate.py aligns a trajectory to the ground truth)."""
+    a, b = np.asarray(a, np.float64), np.asarray(b, np.float64)
     ma, mb = a.mean(0), b.mean(0)
     U, _, Vt = np.linalg.svd((b - mb).T @ (a - ma))
     D = np.diag([1.0, 1.0, np.sign(np.linalg.det(U @ Vt))])
-    R = U @ D @ Vt
-    e = np.linalg.norm(a @ R.T + (mb - R @ ma) - b, axis=1)
+    M = np.eye(4)
+    M[:3, :3] = U @ D @ Vt
+    M[:3, 3] = mb - M[:3, :3] @ ma
+    return M
+
+
+def ate(P: np.ndarray, G: np.ndarray) -> tuple[float, float]:
+    """(RMS, max) position error in metres of poses P (N, 4, 4) against G after the best rigid
+    alignment of P's positions onto G's (:func:`align_rigid`: TUM's evaluate_ate.py)."""
+    a, b = P[:, :3, 3], G[:, :3, 3]
+    M = align_rigid(a, b)
+    e = np.linalg.norm(a @ M[:3, :3].T + M[:3, 3] - b, axis=1)
     return float(np.sqrt((e**2).mean())), float(e.max())

@@ -107,7 +107,7 @@ class RosbagSequence(RecordingReader):
         self._camera(K)
         self._register = self._registration(types, opt)
         keep = np.ones(len(pairs), bool)
-        if opt.poses is None:
+        if opt.poses is None and not opt.odometry:  # else replaced by open_sequence
             keep, poses = self._poses(stamps)
         else:
             poses = np.tile(np.eye(4), (len(pairs), 1, 1))  # replaced by open_sequence

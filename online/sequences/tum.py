@@ -143,7 +143,7 @@ class TumSequence(RecordingReader):
         self.rgb = [self.root / rgb_f[i] for i, _ in pairs]
         self.depth = [self.root / dep_f[j] for _, j in pairs]
         keep = np.ones(len(pairs), bool)
-        if opt.poses is None:
+        if opt.poses is None and not opt.odometry:  # else replaced by open_sequence
             gt = self.root / "groundtruth.txt"
             if not gt.is_file():
                 raise InputError(

@@ -50,6 +50,7 @@ from online.configs import dump_yaml
 from online.errors import InputError
 from online.ids import instance_arg, object_name
 from online.raycast import render_mesh
+from pipeline.evaluation.align import alignment
 from pipeline.evaluation.compare import METRIC_COLUMNS, compare, load_run, print_table
 from pipeline.evaluation.groundtruth import ground_truth, load_reconstructions, scene_mesh
 from pipeline.evaluation.mapdoc import read_map_report
@@ -131,6 +132,14 @@ def register(subparsers) -> None:
         "else the sequence's camera.json, else Replica's 1200×680)",
     )
     p.add_argument(
+        "--align-to",
+        type=Path,
+        default=None,
+        metavar="FILE",
+        help="the true camera poses (TUM trajectory, or traj_w_c.txt): the map is moved onto "
+        "them first (a map made with --odometry, whose world is its first camera)",
+    )
+    p.add_argument(
         "--heat-max", type=float, default=0.02, metavar="M", help="red in the heat maps, metres"
     )
     p.add_argument("--quiet", action="store_true", help="no table")
@@ -152,6 +161,12 @@ def run(args: argparse.Namespace) -> int:
         return _run_seeds(args)
     check_out_dir(args.out or args.map / "eval", "metrics.json")
     pred = load_reconstructions(args.map)
+    aligned, M = None, None
+    if args.align_to is not None:
+        objs = [m for k, m in pred.items() if k not in ("background", "scene")]
+        focus = np.mean([m.bounds.mean(0) for m in objs], 0) if objs else None
+        M, aligned = alignment(args.map, args.align_to, focus)
+        pred = {k: m.copy().apply_transform(M) for k, m in pred.items()}
     report = _report(args)
     seq_path = _sequence_path(args, report)
     protocols = args.protocol or (["whole", "seen"] if seq_path else ["whole"])
@@ -162,9 +177,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = EvalConfig(n_points=args.points, tau=args.tau)
     # the paths' keys end in _path: "scene" is also a protocol's name
     doc, heat = {"map_path": str(args.map), "scene_path": str(args.scene)}, {}
+    if aligned is not None:
+        doc["aligned"] = aligned
     gts: dict = {}
     for proto in protocols:
         frames = _frames(seq, idx, args.quiet) if proto.endswith("seen") else None
+        if frames is not None and M is not None:  # the culling cameras in the scene too
+            frames = ((d, K, M @ T) for d, K, T in frames)
         res = _score(proto, pred, args, cfg, gts, frames, _by_geometry(args, report))
         meshes = res.pop("meshes")
         res["objects"] = {_name(k): v for k, v in res["objects"].items()}
@@ -184,6 +203,11 @@ def run(args: argparse.Namespace) -> int:
         _write_heatmaps(tmp, heat, args.heat_max, protocols[0])
     if not args.quiet:
         _print_table(doc, protocols)
+    if aligned is not None:
+        print(
+            f"aligned to {args.align_to} over {aligned['frames']} frames: "
+            f"ATE {aligned['ate_rmse_cm']:.2f} cm RMS, {aligned['ate_max_cm']:.2f} cm max"
+        )
     print(f"{out}: {', '.join(protocols)} over {doc[protocols[0]]['n_objects']} objects")
     return 0
 

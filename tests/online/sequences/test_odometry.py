@@ -60,3 +60,47 @@ def test_map_with_odometry_records_its_trajectory(walk, tmp_path):
     assert rows.shape == (len(walk), 8)
     np.testing.assert_allclose(rows[0, 1:], [0, 0, 0, 0, 0, 0, 1], atol=1e-9)
     assert main(map_argv(tmp_path / "seq", tmp_path / "o2", "--odometry", "--poses", "x")) == 2
+
+
+@pytest.mark.parametrize("kind", ["mcap", "ros1", "tum"])
+def test_a_recording_without_poses_maps_with_odometry_and_scores_aligned(walk, tmp_path, kind):
+    """A bag without a pose topic, or a TUM folder without groundtruth.txt, maps with
+    --odometry (no poses asked for), and ``priorlib evaluate --align-to`` its true poses scores
+    it as the map made with them."""
+    from online.mapping.cli import main
+    from online.sequences import write_vmap_replica
+    from pipeline.cli import main as pipeline
+    from tests.online.sequences.writers import write_recording, write_tum
+
+    pytest.importorskip("rosbags")
+    write_vmap_replica(tmp_path / "seq", walk)
+    rec = tmp_path / "rec"  # the bag, its masks and the true poses truth.txt
+    src = write_recording(tmp_path / "seq", rec, "mcap" if kind == "tum" else kind)
+    masks = rec / "masks"
+    if kind == "tum":
+        src = write_tum(tmp_path / "tum", walk, gt=False)
+        masks = src / "masks"  # named by the colour stamps
+    scene = tmp_path / "scene"
+    (scene / "meshes").mkdir(parents=True)
+    for k, m in enumerate(_meshes(), 1):  # mesh k is instance k + 1
+        m.export(scene / "meshes" / f"obj_{k}.ply")
+    flags = ("--method", "tsdf", "--masks", str(masks))
+    assert main(map_argv(src, tmp_path / "out", *flags, K=walk[0].K)) == 2  # no poses
+    assert not (tmp_path / "out").exists()
+    assert main(map_argv(src, tmp_path / "odo", *flags, "--odometry", K=walk[0].K)) == 0
+    assert main(map_argv(tmp_path / "seq", tmp_path / "true", "--method", "tsdf", K=walk[0].K)) == 0
+    means = {}
+    for name, extra in (("odo", ["--align-to", str(rec / "truth.txt")]), ("true", [])):
+        argv = ["evaluate", str(tmp_path / name), "--scene", str(scene), "--quiet"]
+        assert pipeline([*argv, "--protocol", "whole", "--points", "3000", *extra]) == 0
+        means[name] = json.loads((tmp_path / name / "eval" / "metrics.json").read_text())
+    aligned = means["odo"]["aligned"]
+    assert aligned["ate_rmse_cm"] < 1.0 and aligned["frames"] == len(walk)
+    # the world of --odometry is the first camera: the alignment is about its true pose
+    D = np.linalg.inv(walk[0].T_world_cam) @ np.array(aligned["T_scene_map"])
+    assert np.linalg.norm(D[:3, 3]) < 0.02 and np.trace(D[:3, :3]) > 1 + 2 * np.cos(np.radians(5))
+    a, b = means["odo"]["whole"]["mean"], means["true"]["whole"]["mean"]
+    # measured (mcap): completion 1.16 vs 1.12 cm, accuracy 0.28 vs 0.27 (aligned by camera
+    # positions alone, as TUM's ATE, the map was turned 7° off: completion 1.86 cm)
+    assert a["completion_cm"] < 1.25 * b["completion_cm"], (a, b)
+    assert a["accuracy_cm"] < 1.25 * b["accuracy_cm"], (a, b)

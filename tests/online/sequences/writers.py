@@ -368,3 +368,38 @@ def write_viewer_bag(
         for t, topic, ty, m in sorted(msgs, key=lambda x: x[0]):
             wr.write(conns[topic], t, ts.serialize_ros1(m, ty))
     return Path(path)
+
+
+def write_recording(sequence: Path, out: Path, kind: str = "mcap") -> Path:
+    """``sequence`` (any layout priorlib reads) as a user's recording would come: ``out/bag``
+    (a ROS 2 bag, ``kind`` its storage, or a ROS 1 ``out/bag.bag``) without poses,
+    ``out/masks/<frame>.png`` (8- or 16-bit instance ids, as a segmenter writes them) and the
+    true camera poses ``out/truth.txt`` (TUM format, the bag's colour stamps): what
+    ``make demo`` maps with ``--odometry`` and scores with ``priorlib evaluate --align-to``."""
+    from online.sequences import open_sequence
+
+    seq = open_sequence(Path(sequence), say=False)
+    frames = [seq[i] for i in range(len(seq))]
+    out = Path(out)
+    if out.exists():
+        raise SystemExit(f"{out}: exists; not overwritten")
+    (out / "masks").mkdir(parents=True)
+    for i, f in enumerate(frames):
+        ids = np.asarray(f.instances)
+        Image.fromarray(ids.astype(np.uint8 if ids.max() < 256 else np.uint16)).save(
+            out / "masks" / f"{i}.png"
+        )
+    write_tum_poses(out / "truth.txt", color_stamps(len(frames)), [f.T_world_cam for f in frames])
+    return write_bag(
+        out / ("bag.bag" if kind == "ros1" else "bag"), frames, kind=kind, with_poses=False
+    )
+
+
+if __name__ == "__main__":
+    import sys
+
+    if len(sys.argv) not in (3, 4):
+        raise SystemExit(
+            "usage: python -m tests.online.sequences.writers SEQUENCE OUT [mcap|sqlite3|ros1]"
+        )
+    print(write_recording(*sys.argv[1:]))
