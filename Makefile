@@ -65,10 +65,15 @@ demo: setup
 		--masks demo_out/recording/masks --rays 2048 --keyframe-every 4 --steps-per-frame 6 --format glb
 	$(BIN)/priorlib evaluate demo_out/map_recording --scene assets/demo_scene \
 		--align-to demo_out/recording/truth.txt --protocol whole seen
+	$(BIN)/priorlib-map demo_out/recording/bag -o demo_out/map_raw --odometry --segment geometric \
+		--rays 2048 --keyframe-every 4 --steps-per-frame 6 --format glb
+	$(BIN)/priorlib evaluate demo_out/map_raw --scene assets/demo_scene \
+		--align-to demo_out/recording/truth.txt --protocol whole seen
 	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_geometry demo_out/map_video \
-		demo_out/map_tsdf demo_out/map_recording -o demo_out/compare.md
+		demo_out/map_tsdf demo_out/map_recording demo_out/map_raw -o demo_out/compare.md
 	$(BIN)/priorlib report demo_out/library.h5 demo_out/map demo_out/map_priors demo_out/map_geometry \
-		demo_out/map_video demo_out/map_tsdf demo_out/map_recording -o demo_out/report.html
+		demo_out/map_video demo_out/map_tsdf demo_out/map_recording demo_out/map_raw \
+		-o demo_out/report.html
 
 test: setup test-deps
 	$(BIN)/python -m pytest -q --timeout 1800
