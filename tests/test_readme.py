@@ -255,8 +255,7 @@ def test_readme_demo_figures_are_the_benchmarks_page():
     ours = demo_rows(README.read_text())
     theirs = demo_rows((ROOT / "docs" / "benchmarks.md").read_text())
     make = (ROOT / "Makefile").read_text().replace("\\\n", " ")
-    compared = re.search(r"priorlib compare (.*?) -o demo_out/compare.md", make).group(1)
-    maps = {f"`{m}`" for m in re.findall(r"demo_out/(map\w*)", compared)}
+    maps = {f"`{m}`" for m in re.findall(r"priorlib evaluate demo_out/(map\w*)", make)}
     assert set(ours) == maps and ours == theirs
 
 

@@ -91,15 +91,20 @@ def _load_one(path: Path) -> tuple[str, dict]:
     return label, doc
 
 
+def protocol_keys(doc: dict) -> list[str]:
+    """The protocols' keys of a metrics.json: all but the paths (``*_path``) and ``aligned``
+    (``evaluate --align-to``'s record)."""
+    return [k for k in doc if not k.endswith("_path") and k != "aligned"]
+
+
 def _check_doc(path: Path, doc: dict) -> None:
     """metrics.json as ``priorlib evaluate`` writes it, else InputError naming it."""
     if not isinstance(doc.get("scene_path"), str):
         raise InputError(
             path, "metrics.json names no 'scene_path' (not written by this priorlib evaluate)"
         )
-    for proto, res in doc.items():
-        if proto.endswith("_path"):
-            continue
+    for proto in protocol_keys(doc):
+        res = doc[proto]
         if not (isinstance(res, dict) and "objects" in res):
             raise InputError(path, f"protocol {proto!r} is malformed: not a result with 'objects'")
         objs, missing = res["objects"], res.get("missing", [])
@@ -132,11 +137,7 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
     <metric>, <metric>_std}]}}`` (``n_objects`` / ``missing``: means over the documents).
     """
     docs = [d for _, ds in groups for d in ds]
-    shared = [
-        p
-        for p in docs[0]
-        if not p.endswith("_path") and all(isinstance(d.get(p), dict) for d in docs)
-    ]
+    shared = [p for p in protocol_keys(docs[0]) if all(isinstance(d.get(p), dict) for d in docs)]
     if protocols is not None:
         shared = [p for p in shared if p in protocols]
     out = {}

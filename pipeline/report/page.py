@@ -48,6 +48,7 @@ from pipeline.evaluation.compare import (
     _count,
     compare,
     load_run,
+    protocol_keys,
 )
 from pipeline.evaluation.metrics import mesh_metrics
 from pipeline.report.cells import e as _e
@@ -369,7 +370,7 @@ def eval_section(path: Path) -> str:
 
     doc = _read_json(path / "metrics.json")
     _check_doc(path / "metrics.json", doc)
-    protos = [k for k in doc if not k.endswith("_path")]
+    protos = protocol_keys(doc)
     out = [
         f'<section class="eval"><h2>Evaluation {_e(path)}</h2>',
         f"<p>{_e(doc.get('map_path'))} against {_e(doc['scene_path'])}: "

@@ -78,6 +78,9 @@ def test_a_moved_map_aligned_scores_as_the_truth(tmp_path, line):
     assert ("orientations" in doc["aligned"]["by"]) == line
     m = doc["whole"]["mean"]
     assert m["accuracy_cm"] < 0.05 and m["completion_cm"] < 0.05
+    # compare reads an aligned evaluation (its "aligned" record is not a protocol)
+    assert main(["compare", str(mapdir), str(mapdir / "eval"), "-o", str(tmp_path / "c.md")]) == 0
+    assert "whole: means over 1 common objects" in (tmp_path / "c.md").read_text()
     assert _eval(scene, mapdir, "-o", str(tmp_path / "raw")) == 0
     raw = json.loads((tmp_path / "raw" / "metrics.json").read_text())
     assert "aligned" not in raw and raw["whole"]["mean"]["accuracy_cm"] > 50
