@@ -17,7 +17,7 @@ from online.cliformat import add_intrinsics, add_objects, add_out
 from online.configs import replace
 from online.errors import InputError
 from online.ids import canonical_id
-from online.mapping.cliargs import add_recording_args
+from online.mapping.cliargs import add_association_args, add_recording_args
 from online.outcheck import check_writable
 from online.outfile import check_out_file
 from online.sequences import LAYOUTS
@@ -65,6 +65,7 @@ def _common(p: argparse.ArgumentParser, src: bool) -> None:
             help="instance ids that are not objects (default: 0)",
         )
         add_recording_args(p)
+        add_association_args(g)
     p.add_argument(
         "--workflow",
         type=Path,
@@ -123,6 +124,8 @@ def _workflow(args, workdir: Path | None):
                 erode=args.erode,
                 intrinsics=args.intrinsics,
                 ignore_ids=ign,
+                associate=getattr(args, "associate", False) or None,
+                segment=getattr(args, "segment", None),
             )
             seq = replace(seq, recording=_recording(args, seq.recording))
             wf.ingest = replace(wf.ingest, sequence=seq)

@@ -91,6 +91,14 @@ class SequenceIngestConfig:
     context: float = 0.5
     """Each crop covers the image of the object's box grown by this share of its half extent
     (+ 5 cm) on each side, every pixel with its depth (module docstring)."""
+    associate: bool = False
+    """The masks are a segmenter's, numbered anew in each frame: each frame goes through
+    ``priorlib-map --associate``'s association (:mod:`online.mapping.associate`) first, so an
+    object has one id over the recording; its spurious tracks (seen in fewer than
+    ``min_frames`` frames) and folded ones are dropped, with the reason."""
+    segment: str | None = None
+    """``"geometric"``: no masks; each frame's objects from its depth, as ``priorlib-map
+    --segment geometric`` (:mod:`online.mapping.segment`), then associated."""
     recording: RecordingOptions = field(default_factory=RecordingOptions)
     """A TUM folder's or a bag's reading (``--masks``, ``--poses``, ``--odometry``, ``--max-dt``,
     ``--depth-scale``, the topics, ``--world-frame``), as ``priorlib-map`` takes them."""
@@ -108,6 +116,8 @@ class SequenceIngestConfig:
                     f"got {self.intrinsics}"
                 )
         check_bounds("sequence", self, erode=(0, 1000), min_pixels=(1, 1 << 26))
+        if self.segment not in (None, "geometric"):
+            raise ValueError(f"sequence.segment must be geometric or null, got {self.segment!r}")
         for name, hi in (("outlier_distance", 10.0), ("context", 10.0)):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= hi:
@@ -268,6 +278,23 @@ def split_frame(
         )
 
 
+def _labellers(sc: SequenceIngestConfig, ignore: tuple):
+    """(segmenter or None, associator or None) of ``sc.segment`` / ``sc.associate``, set as
+    ``priorlib-map``'s flags set them (online/mapping/cliargs.py)."""
+    from online.mapping.associate import AssociateConfig, Associator
+
+    segment = None
+    if sc.segment is not None:
+        from online.mapping.segment import GeometricSegmenter, SegmentConfig
+
+        segment = GeometricSegmenter(SegmentConfig())
+    if not (sc.associate or segment is not None):
+        return None, None
+    if segment is not None:  # its masks follow the depth edges and leave the planes out
+        return segment, Associator(AssociateConfig(ignore_ids=ignore, planes=False, refine=0))
+    return None, Associator(AssociateConfig(ignore_ids=ignore))
+
+
 def read_sequence(src: Path, cfg):
     """Split a sequence per instance (module docstring: the body pass, then the crops).
     Yields (IngestedObject, arrays); an instance seen with depth but never with ``min_pixels``
@@ -284,9 +311,14 @@ def read_sequence(src: Path, cfg):
     best: dict[int, tuple[int, int]] = {}  # instance → (most pixels with depth, its frame)
     hw = None
 
+    tracks = {}  # the last pass's associator (its dropped tracks)
+
     def frames():
+        segment, assoc = _labellers(sc, ignore)  # anew each pass: the same ids each time
+        tracks["assoc"] = assoc
         for i in range(len(seq)):
-            f = seq[i]
+            f = seq[i] if segment is None else segment(seq[i])
+            f = f if assoc is None else assoc(f)
             measured = f.depth
             if sc.erode:
                 f.depth = erode_object_depth(f.depth, f.instances, sc.erode, ignore)
@@ -312,6 +344,9 @@ def read_sequence(src: Path, cfg):
                 voxels.setdefault(iid, []).append(frame_voxels(f, f.depth, iid, s))
                 z = f.depth[(f.instances == iid) & (f.depth > 0)]
                 footprints.setdefault(iid, []).append(float(np.median(z)) / float(f.K[0, 0]))
+    gone = tracks["assoc"].dropped() if tracks["assoc"] is not None else {}
+    for iid in gone:  # spurious and folded tracks are no objects
+        voxels.pop(iid, None)
     bodies = {
         iid: Body(
             np.unique(np.concatenate(v), axis=0),
@@ -358,7 +393,9 @@ def read_sequence(src: Path, cfg):
             "hw": np.asarray(hw, np.int64),
         }
         yield IngestedObject(_info(src, iid, len(arrays["frames"])), True), arrays
-    for iid in sorted(set(best) - set(per)):
+    for iid, why in sorted(gone.items()):
+        yield IngestedObject(_info(src, iid, 0), False, f"--associate: {why}"), None
+    for iid in sorted(set(best) - set(per) - set(gone)):
         n, frame_id = best[iid]
         reason = (
             f"too small: never {sc.min_pixels} pixels with depth "

@@ -125,3 +125,41 @@ def test_recording_flags_refused_where_they_do_not_apply(rec, tmp_path, capsys):
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "--masks: for the rosbag and tum layouts, not replica" in err[0], err
     assert not out.exists()
+
+
+def test_a_segmenters_masks_ingest_one_object_each_with_associate(rec, tmp_path):
+    """Masks numbered anew in every frame (a segmenter's): without --associate each frame's
+    ids are objects of their own; with it the two meshes are two objects, as with the
+    consistent masks, each from all 6 frames."""
+    rng = np.random.default_rng(3)
+    seg = tmp_path / "seg"
+    seg.mkdir()
+    for p in sorted((rec["root"] / "masks").iterdir()):
+        m = np.asarray(Image.open(p)).astype(np.int64)
+        new = rng.choice(np.arange(1, 500), size=m.max() + 1, replace=False)
+        new[0] = 0
+        Image.fromarray(new[m].astype(np.uint16)).save(seg / p.name)
+    flags = ["--masks", str(seg), "--poses", str(rec["traj"])]
+    assert _main(rec, "clean", rec["bag"], tmp_path / "w_raw", *flags) == 0
+    assert len(_digests(tmp_path / "w_raw")) > 2
+    assert _main(rec, "clean", rec["bag"], tmp_path / "w", *flags, "--associate") == 0
+    doc = json.loads((tmp_path / "w" / "ingest" / "manifest.json").read_text())
+    assert [o["id"] for o in doc["objects"] if o["keep"]] == ["obj_0001", "obj_0002"]
+    assert doc["config"]["sequence"]["associate"] is True
+
+
+def test_no_masks_segment_geometric_ingests_the_objects_on_a_floor(rec, tmp_path):
+    """``--segment geometric``: four objects above a floor, no masks (the ground truth's
+    ids zeroed): all but at most one found, at most two spurious."""
+    from online.sequences import write_vmap_replica
+    from tests.online.mapping.scenes import on_floor_scene
+
+    _, frames = on_floor_scene(0.55, 30)
+    write_vmap_replica(tmp_path / "seq", [replace(f, instances=np.zeros_like(f.instances))
+                                          for f in frames])  # fmt: skip
+    assert _main(rec, "clean", tmp_path / "seq", tmp_path / "w", "--segment", "geometric") == 0
+    doc = json.loads((tmp_path / "w" / "ingest" / "manifest.json").read_text())
+    kept = [o["id"] for o in doc["objects"] if o["keep"]]
+    assert 3 <= len(kept) <= 6, doc["objects"]
+    gone = [o for o in doc["objects"] if not o["keep"]]
+    assert all("reason" in o for o in gone), gone
