@@ -56,13 +56,15 @@ def write_output(
     cam=None,
     trajectory=None,
     observer=None,
+    files: dict[str, bytes] | None = None,
 ) -> None:
     """meshes/, report.json, config.yaml (and models/ with ``save_models``: ``cam`` = (image
     hw, K)) of run ``cfg`` (a :class:`~online.mapping.config.RunConfig`) into ``cfg.out``,
     atomically; ``frame_s``: the seconds of each frame's ``add_frame`` (frame reading, erosion
     and prior tries left out); ``trajectory`` (stamps, poses): the poses the run used, written
     to ``trajectory.txt`` in TUM's format. ``observer`` (:mod:`online.mapping.runlog`) is told
-    each mesh and, last, that the output is complete."""
+    each mesh and, last, that the output is complete. ``files``: more files to write, by their
+    path in the output folder (the association's mask strips)."""
     from online.sequences.recording import write_tum_trajectory
 
     observer = observer or RunObserver()
@@ -123,6 +125,9 @@ def write_output(
         (tmp / "config.yaml").write_text(dump_yaml(cfg.mapper))
         if trajectory is not None:
             write_tum_trajectory(tmp / "trajectory.txt", *trajectory)
+        for rel, data in (files or {}).items():
+            (tmp / rel).parent.mkdir(parents=True, exist_ok=True)
+            (tmp / rel).write_bytes(data)
         if cfg.save_models and cam is not None:
             from online.mapping.save import save_models
 

@@ -200,6 +200,7 @@ def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
     association: dict = {}
     log, frame_s, prior_kind = map_frames(cfg, seq, idx, mapper, observer, seen, association)
     t_map = time.perf_counter() - t0
+    files = strip_files(association.pop("_strips", None), log, association)
     run_info = {
         "camera": camera,
         "frame_numbers": [seq.number(i) for i in idx],
@@ -215,9 +216,36 @@ def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
         d0, K0, _ = seq.depth_frame(idx[0])
         cam = (d0.shape, K0)
     write_output(
-        cfg, mapper, log, len(idx), t_map, frame_s, run_info, prior_kind, cam, trajectory, observer
+        cfg,
+        mapper,
+        log,
+        len(idx),
+        t_map,
+        frame_s,
+        run_info,
+        prior_kind,
+        cam,
+        trajectory,
+        observer,
+        files,
     )
     return _summary(cfg, mapper, log, len(idx), run_info["not_mapped"])
+
+
+def strip_files(strips, log: dict, association: dict) -> dict[str, bytes]:
+    """``association/obj_<id>.png``: each mapped object's mask strip (:mod:`maskstrip`), named
+    in ``association["strips"]`` with the frames it shows; {} without ``--associate``."""
+    if strips is None:
+        return {}
+    files, named = {}, {}
+    for iid in sorted(k for k in log if isinstance(k, int)):
+        png = strips.png(iid)
+        if png is not None:
+            rel = f"association/{object_name(iid)}.png"
+            files[rel] = png
+            named[object_name(iid)] = {"file": rel, "frames": strips.frames(iid)}
+    association["strips"] = named
+    return files
 
 
 def open_observer(cfg) -> RunObserver:
@@ -358,8 +386,10 @@ def map_frames(
     assoc = None
     if cfg.associate is not None:
         from online.mapping.associate import Associator
+        from online.mapping.maskstrip import MaskStrips
 
         assoc = Associator(cfg.associate)
+        strips = MaskStrips(ignore=ignore)
     segment = None
     if cfg.segment is not None:
         from online.mapping.segment import GeometricSegmenter
@@ -369,6 +399,8 @@ def map_frames(
         n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
         frame = seq[i] if segment is None else segment(seq[i])
         frame = frame if assoc is None else assoc(frame)
+        if assoc is not None:
+            strips.add(n, frame)
         frame = eroded(frame, cfg.erode, ignore)
         if seen is not None:
             count_seen(frame, seen, getattr(cfg.mapper, "max_depth", None))
@@ -400,6 +432,7 @@ def map_frames(
         log_association(assoc)
         if association is not None:
             association.update(assoc.summary(frame_numbers=[seq.number(i) for i in idx]))
+            association["_strips"] = strips  # taken out before report.json: the PNGs
     return log, frame_s, getattr(priors, "kind", None)
 
 

@@ -1,11 +1,13 @@
 """The report's section of a ``priorlib-map`` output: its run, the time per frame, and per
-object its counts, priors and four turntable views of its mesh (the project's ray caster,
+object its counts, priors, four turntable views of its mesh and, for an associated run, the
+strip of the masks it took (the project's ray caster,
 :func:`online.raycast.render_mesh`). ``report.json`` is read through the one checked reader
 (:func:`pipeline.evaluation.mapdoc.read_map_report`: a damaged one is exit 2 naming it, as in
 ``priorlib evaluate``); every value from it is escaped (:mod:`pipeline.report.cells`)."""
 
 from __future__ import annotations
 
+import re
 from pathlib import Path
 
 from online.atomic import read_json
@@ -16,7 +18,7 @@ from pipeline.evaluation.mapdoc import read_map_report
 from pipeline.report.cells import e as _e
 from pipeline.report.cells import num
 from pipeline.report.cells import table as _table
-from pipeline.report.plots import img, line_plot, png_data_uri
+from pipeline.report.plots import file_data_uri, img, line_plot, png_data_uri
 from pipeline.report.priors import prior_mesh
 from pipeline.report.rerunlink import rerun_links
 from pipeline.report.turntable import turntable
@@ -94,9 +96,34 @@ def map_section(path: Path, size: int = 160, faces: int = 0) -> str:
                 rows,
             )
         )
+    out.append(mask_strips(path, rep))
     if faces > 0 and rows:
         out.append(object_viewers(path, rep, objs, meshes, faces))
     out.append("</section>")
+    return "\n".join(out)
+
+
+def mask_strips(path: Path, rep: dict) -> str:
+    """Per object of an associated run (``--associate`` / ``--segment``) the strip of the
+    masks it took over the run (``association/obj_<id>.png``, online/mapping/maskstrip.py);
+    "" for another run."""
+    strips = (rep.get("association") or {}).get("strips")
+    if not isinstance(strips, dict) or not strips:
+        return ""
+    out = ["<h3>Masks each object took (association)</h3>"]
+    for name, s in strips.items():
+        rel = s.get("file") if isinstance(s, dict) else None
+        f = path / str(rel)
+        if not (isinstance(rel, str) and re.fullmatch(r"association/obj_\d+\.png", rel)):
+            continue  # only the files the mapper writes, inside the map's folder
+        if not f.is_file():
+            out.append(f'<p class="bad">{_e(name)}: {_e(rel)} is missing</p>')
+            continue
+        frames = s.get("frames") or []
+        out.append(
+            f"<figure>{img(file_data_uri(f), f'{name} masks', 'strip')}<figcaption>{_e(name)}: "
+            f"frames {_e(', '.join(map(str, frames)))}</figcaption></figure>"
+        )
     return "\n".join(out)
 
 

@@ -210,6 +210,21 @@ def test_priorlib_map_associate_and_evaluate_match_by_geometry(four, tmp_path, c
         assert {f for f, _ in pairs} == set(rep["objects"][name]["frames"])
         f, sid = pairs[0]
         assert (noisy[f].instances == sid).sum() > 0
+    # each object's mask strip: a PNG of its masks over the run, named in report.json
+    from PIL import Image
+
+    assert sorted(a["strips"]) == sorted(rep["objects"])
+    for name, s in a["strips"].items():
+        png = Image.open(tmp_path / "m_seg" / s["file"])
+        assert png.height == 64 + 14 and set(s["frames"]) <= set(rep["objects"][name]["frames"])
+    from pipeline.report.mapview import mask_strips
+
+    html = mask_strips(tmp_path / "m_seg", rep)
+    assert html.count("<figure>") == 4 and "data:image/png;base64," in html
+    assert (
+        mask_strips(tmp_path / "m_gt", json.loads((tmp_path / "m_gt" / "report.json").read_text()))
+        == ""
+    )
     docs = {}
     for name in ("m_gt", "m_seg"):
         rc = cli_main(["evaluate", str(tmp_path / name), "--scene", str(gt_dir), "--quiet",
