@@ -260,7 +260,6 @@ def bench_scene(
         for part in (o, o.get("without_own", {}))
         for e in part.get("tries", [])
         for c in e.get("candidates", [])
-        if "seconds" in c  # not one skipped (dropped earlier)
     ]
     with_own = [o for o in objects.values() if o["own"] is not None]
     n_right = sum(o["outcome"] == "right" for o in with_own)

@@ -163,7 +163,6 @@ class GeometrySearch:
         self._desc: dict[str, ObjectDescriptor] = {}
         self._views: dict[int, object] = {}  # per object id its views (posesearch.ObjectViews)
         self._placed: dict[int, tuple[str, np.ndarray]] = {}  # per object its prior and pose
-        self._dropped: dict[int, set[str]] = {}  # per object the priors later views contradicted
         self._surfaces: dict[str, tuple] = {}  # per library object posesearch.prior_surface
 
     def prior_points(self, oid: str) -> np.ndarray:
@@ -251,9 +250,6 @@ class GeometrySearch:
         for rank, (oid, score) in enumerate(short):
             if score < self.cfg.min_score:
                 break  # ranked: the rest score lower still
-            if oid in self._dropped.get(iid, ()):  # contradicted once: the next candidate
-                tries.append({"candidate": oid, "rank": rank, "skipped": "dropped earlier"})
-                continue
             t1 = time.perf_counter()
             prior = library_prior(self.library, oid)
             res = check_prior(
@@ -356,7 +352,6 @@ class GeometrySearch:
         cost = pose_cost(obs, surf, self._points[oid], T, one.views, pc)
         if cost["explained"] < self.cfg.drop_explained or cost["violated"] > self.cfg.drop_violated:
             del self._placed[iid]
-            self._dropped.setdefault(iid, set()).add(oid)
             return {"drop": {k: round(v, 4) for k, v in cost.items()}}
         moved = refine_pose(self._points[oid], views, T, pc, surf)
         if moved is None:

@@ -300,9 +300,7 @@ def _try_text(entry: dict) -> str:
     cands = entry.get("candidates") or []
     if cands:
         return "; ".join(
-            f"{c.get('candidate')} skipped ({c['skipped']})"
-            if c.get("skipped")
-            else f"{c.get('candidate')} fitness {c.get('fitness', float('nan')):.2f} "
+            f"{c.get('candidate')} fitness {c.get('fitness', float('nan')):.2f} "
             f"{'accepted' if c.get('accepted') else 'rejected'}"
             for c in cands
         )

@@ -274,14 +274,12 @@ def test_a_contradicted_prior_is_dropped_and_a_right_one_followed(scene, library
     _, frames = scene
     with Library(library) as L:
         gs = GeometrySearch(L)
-        found, e = None, {}
+        found = None
         for f in frames[:3]:
-            e = {}
-            found = gs(1, f, e)
+            found = gs(1, f, {})
             if found is not None:
                 break
         assert found is not None
-        found_oid = e["match"]
         out = gs.follow(1, frames[3])
         assert out is None or ("move" in out and out["moved_cm"] < 3.0), out
         T = np.array(frames[4].T_world_cam, np.float64)
@@ -289,9 +287,3 @@ def test_a_contradicted_prior_is_dropped_and_a_right_one_followed(scene, library
         out = gs.follow(1, replace(frames[4], T_world_cam=T))
         assert out is not None and "drop" in out and out["drop"]["explained"] < 0.6, out
         assert gs.follow(1, frames[5]) is None  # nothing placed any more
-        # the next try passes over the dropped prior to the next candidate
-        entry = {}
-        gs(1, frames[5], entry)
-        first = entry["candidates"][0]
-        assert first["candidate"] == found_oid and first["skipped"] == "dropped earlier", entry
-        assert all(c["candidate"] != found_oid for c in entry["candidates"][1:])
