@@ -261,3 +261,18 @@ class Associator:
                 if t not in drop and tr.label is not None
             },
         }
+
+
+def association_configs(segment: bool, associate: bool, ignore_ids=()):
+    """(SegmentConfig or None, AssociateConfig or None) of ``--segment geometric`` /
+    ``--associate``, for ``priorlib-map`` and ``priorlib build REC`` alike. Masks from the
+    geometric segmenter already follow the depth edges and leave the planes out: they are
+    associated as they are (no ``planes``, no ``refine``)."""
+    if segment:
+        from online.mapping.segment import SegmentConfig
+
+        cfg = AssociateConfig(ignore_ids=tuple(ignore_ids), planes=False, refine=0)
+        return SegmentConfig(), cfg
+    if associate:
+        return None, AssociateConfig(ignore_ids=tuple(ignore_ids))
+    return None, None

@@ -122,22 +122,15 @@ def add_rerun_args(p: argparse.ArgumentParser) -> None:
 
 def segment_config(args: argparse.Namespace):
     """``--segment``'s settings, None without it."""
-    if args.segment is None:
-        return None
-    from online.mapping.segment import SegmentConfig
+    from online.mapping.associate import association_configs
 
-    return SegmentConfig()
+    return association_configs(bool(args.segment), False)[0]
 
 
 def associate_config(args: argparse.Namespace, mapper):
-    """``--associate``'s settings (the mapper's ignored ids pass through), None without it.
-    Masks from ``--segment geometric`` already follow the depth edges and leave the planes
-    out: they are associated as they are (no ``planes``, no ``refine``)."""
-    if not (args.associate or args.segment):
-        return None
-    from online.mapping.associate import AssociateConfig
+    """``--associate``'s settings (the mapper's ignored ids pass through), None without it
+    (:func:`online.mapping.associate.association_configs`)."""
+    from online.mapping.associate import association_configs
 
-    ignore = tuple(getattr(mapper, "ignore_ids", ()))
-    if args.segment:
-        return AssociateConfig(ignore_ids=ignore, planes=False, refine=0)
-    return AssociateConfig(ignore_ids=ignore)
+    ignore = getattr(mapper, "ignore_ids", ())
+    return association_configs(bool(args.segment), args.associate, ignore)[1]

@@ -280,19 +280,16 @@ def split_frame(
 
 def _labellers(sc: SequenceIngestConfig, ignore: tuple):
     """(segmenter or None, associator or None) of ``sc.segment`` / ``sc.associate``, set as
-    ``priorlib-map``'s flags set them (online/mapping/cliargs.py)."""
-    from online.mapping.associate import AssociateConfig, Associator
+    ``priorlib-map``'s flags set them (:func:`online.mapping.associate.association_configs`)."""
+    from online.mapping.associate import Associator, association_configs
 
+    seg_cfg, assoc_cfg = association_configs(sc.segment is not None, sc.associate, ignore)
     segment = None
-    if sc.segment is not None:
-        from online.mapping.segment import GeometricSegmenter, SegmentConfig
+    if seg_cfg is not None:
+        from online.mapping.segment import GeometricSegmenter
 
-        segment = GeometricSegmenter(SegmentConfig())
-    if not (sc.associate or segment is not None):
-        return None, None
-    if segment is not None:  # its masks follow the depth edges and leave the planes out
-        return segment, Associator(AssociateConfig(ignore_ids=ignore, planes=False, refine=0))
-    return None, Associator(AssociateConfig(ignore_ids=ignore))
+        segment = GeometricSegmenter(seg_cfg)
+    return segment, None if assoc_cfg is None else Associator(assoc_cfg)
 
 
 def read_sequence(src: Path, cfg):
