@@ -70,7 +70,7 @@ demo: setup
 	$(BIN)/priorlib evaluate demo_out/map_raw --scene assets/demo_scene \
 		--align-to demo_out/recording/truth.txt --protocol whole seen
 	$(BIN)/priorlib compare demo_out/map demo_out/map_priors demo_out/map_geometry demo_out/map_video \
-		demo_out/map_tsdf demo_out/map_recording -o demo_out/compare.md
+		demo_out/map_tsdf demo_out/map_recording demo_out/map_raw -o demo_out/compare.md
 	$(BIN)/priorlib report demo_out/library.h5 demo_out/map demo_out/map_priors demo_out/map_geometry \
 		demo_out/map_video demo_out/map_tsdf demo_out/map_recording demo_out/map_raw \
 		-o demo_out/report.html

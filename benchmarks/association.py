@@ -122,7 +122,7 @@ def score(frames, relabelled, kept, meshes, gt_map, c_gt) -> dict:
 def run(scene_seed: int, seeds: list[int], n_frames: int, width: int) -> list[dict]:
     from online.mapping.associate import AssociateConfig, Associator
     from online.mapping.segment import GeometricSegmenter
-    from tests.online.mapping.scenes import segmenter
+    from tests.online.mapping.scenes import merged, segmenter
 
     meshes, frames = scene(scene_seed, n_frames, width)
     from tests.online.mapping.scenes import fuse_tsdf
@@ -136,9 +136,11 @@ def run(scene_seed: int, seeds: list[int], n_frames: int, width: int) -> list[di
         assoc, t0 = Associator(), time.perf_counter()
         rel = [assoc(f) for f in noisy]
         ms = (time.perf_counter() - t0) / len(frames) * 1e3
+        rel = merged(rel, assoc.aliases())  # what the run's merges give a TSDF
         kept = [t for t in assoc.tracks if t not in assoc.dropped()]
         rows.append({"scene": scene_seed, "masks": "segmenter", "seed": seed,
                      "objects_in_view": in_view, "associate_ms": round(ms, 2),
+                     "merges": len(assoc.aliases()),
                      **score(frames, rel, kept, meshes, gt_map, c_gt)})  # fmt: skip
     seg, assoc = GeometricSegmenter(), Associator(AssociateConfig(planes=False, refine=0))
     t0 = time.perf_counter()
@@ -146,9 +148,10 @@ def run(scene_seed: int, seeds: list[int], n_frames: int, width: int) -> list[di
     t1 = time.perf_counter()
     rel = [assoc(f) for f in segd]
     t2 = time.perf_counter()
+    rel = merged(rel, assoc.aliases())
     kept = [t for t in assoc.tracks if t not in assoc.dropped()]
     rows.append({"scene": scene_seed, "masks": "none (--segment geometric)", "seed": None,
-                 "objects_in_view": in_view,
+                 "objects_in_view": in_view, "merges": len(assoc.aliases()),
                  "segment_ms": round((t1 - t0) / len(frames) * 1e3, 2),
                  "associate_ms": round((t2 - t1) / len(frames) * 1e3, 2),
                  **score(frames, rel, kept, meshes, gt_map, c_gt)})  # fmt: skip

@@ -15,10 +15,13 @@ into the second, online, frame by frame, before the mapper sees the frame:
    where the share is at least ``min_score``; a mask left over joins the track holding at
    least ``inside`` of its cells (a second piece of one object), else starts a new track;
 4. a track takes the cells of its masks; two tracks whose smaller cell set lies ``merge`` or
-   more inside the other are one object (the younger is folded into the older, its later masks
-   get the older id);
-5. at the end a track seen in fewer than ``min_frames`` frames (a spurious blob) and a folded
-   track are dropped from the map (:meth:`Associator.dropped`, with the reason).
+   more inside the other are one object: the younger is folded into the older — its masks,
+   this frame's too, get the older id, and :meth:`Associator.take_merges` tells the caller,
+   which merges the two objects' maps (``ObjectMapper.merge``, ``ObjectTSDF.merge``);
+5. a track is *confirmed* once seen in ``min_frames`` frames (:meth:`Associator.confirmed`:
+   priors are tried for confirmed tracks only); at the end a track seen in fewer (a spurious
+   blob) is dropped from the map and a folded one is said merged (:meth:`Associator.dropped`,
+   with the reason).
 
 Before all this, the frame's large planes are taken off the masks (``planes``) and the masks
 are fitted to the depth edges within ``refine`` pixels
@@ -33,6 +36,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from online.camera import backproject_depth
+from online.ids import object_name
 from online.sequences.frame import Frame
 
 
@@ -113,6 +117,7 @@ class Associator:
         self.n_frames = 0
         self.n_masks = 0
         self.small = 0
+        self._merges: list[tuple[int, int]] = []  # (kept, folded) since the last take_merges
 
     def _alias(self, tid: int) -> int:
         while self.tracks[tid].into is not None:
@@ -193,8 +198,14 @@ class Associator:
                 cl = self.tracks[t].classes
                 cl[named[seg_ids[a]]] = cl.get(named[seg_ids[a]], 0) + 1
             out[m] = t
-        for t in {o for o in owner if o is not None}:
+        for t in sorted({o for o in owner if o is not None}):
             self._fold(t)
+        if self._merges:  # this frame's masks of a folded track are the older's too
+            ids = np.unique(out)
+            alias = {int(t): self._alias(int(t)) for t in ids if int(t) in self.tracks}
+            for t, a in alias.items():
+                if a != t:
+                    out[out == t] = a
         self.n_frames += 1
         labels = {int(t): self.tracks[t].label for t in np.unique(out) if t in self.tracks}
         labels = {t: n for t, n in labels.items() if n is not None}
@@ -215,17 +226,37 @@ class Associator:
                 k, g = self.tracks[keep], self.tracks[gone]
                 k.cells = np.union1d(k.cells, g.cells)
                 k.frames = sorted(set(k.frames) | set(g.frames))
+                k.segments = sorted(k.segments + g.segments)
+                for name, n in g.classes.items():
+                    k.classes[name] = k.classes.get(name, 0) + n
                 g.into = keep
+                self._merges.append((keep, gone))
                 tr = self.tracks[keep] if keep == t else tr
                 if gone == t:
                     return
 
+    def take_merges(self) -> list[tuple[int, int]]:
+        """The (kept, folded) track pairs since the last call, in the order they were folded:
+        the caller merges the folded track's map into the kept one's."""
+        out, self._merges = self._merges, []
+        return out
+
+    def confirmed(self, t: int) -> bool:
+        """Whether track ``t`` is a live track seen in at least ``min_frames`` frames."""
+        tr = self.tracks.get(t)
+        return tr is not None and tr.into is None and len(set(tr.frames)) >= self.cfg.min_frames
+
+    def aliases(self) -> dict[int, int]:
+        """Folded track id → the live track it was folded into."""
+        return {t: self._alias(t) for t, tr in self.tracks.items() if tr.into is not None}
+
     def dropped(self) -> dict[int, str]:
-        """Track id → why its object leaves the map (folded into another, or too few frames)."""
+        """Track id → why it is not an object of the map on its own (merged into another, or
+        seen in too few frames)."""
         out = {}
         for t, tr in self.tracks.items():
             if tr.into is not None:
-                out[t] = f"the same surface as {self._alias(t)} (folded)"
+                out[t] = f"merged into {object_name(self._alias(t))} (the same surface)"
             elif len(set(tr.frames)) < self.cfg.min_frames:
                 n = len(set(tr.frames))
                 out[t] = (
@@ -238,8 +269,6 @@ class Associator:
         dropped (why), folds, per kept track the (frame, segment id) pairs it took
         (``frame_numbers``: the frames' file numbers, default their order) and, with per-frame
         classes, its class (the one most of its segments had)."""
-        from online.ids import object_name
-
         drop = self.dropped()
         num = (lambda k: k) if frame_numbers is None else (lambda k: int(frame_numbers[k]))
         return {

@@ -60,28 +60,24 @@ the object from it when accepted; choosing the candidate and when to try is the 
 
 from __future__ import annotations
 
-from dataclasses import replace
-
 import numpy as np
 import torch
 
-from online.camera import backproject_depth
 from online.ids import BACKGROUND
 from online.mapping import rays
 from online.mapping.config import MapperConfig
+from online.mapping.trackedits import TrackEdits, seen_points
 from online.mapping.tracks import Observation, Track, TrackKind, kinds_for
 from online.model.field import ObjectModel, box_from_points
-from online.model.keyframes import PriorCandidate, check_rigid
 from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayPool
-from online.register import check_prior
 from online.sequences.frame import Frame, check_frame
 from online.views import ViewSet
 
 __all__ = ["BACKGROUND", "MapperConfig", "ObjectMapper", "Track"]
 
 
-class ObjectMapper:
+class ObjectMapper(TrackEdits):
     """Maps every object of a posed RGB-D stream with instance masks (see the module docstring).
     The kinds of track it maps (objects, a background) are :mod:`online.mapping.tracks`'."""
 
@@ -160,34 +156,39 @@ class ObjectMapper:
         if t.synthetic:  # a prior keeps its box (registration placed it)
             return t
         lo, hi = t.model.box_min, t.model.box_max
-        outside = ((pts < lo) | (pts > hi)).any(1).mean()
-        if outside > self.cfg.regrow_fraction:
-            allpts = np.concatenate([pts, *_seen([v for v, _ in t.keyframes])])
-            old, t.model = t.model, kind.new_model(self, allpts, iid)
-            n_transfer = min(self.cfg.transfer_steps, t.steps)
-            if n_transfer > 0:
-                from online.model.transfer import transfer_model
-
-                fc = self.cfg.fit
-                transfer_model(
-                    old,
-                    t.model,
-                    allpts[:: max(1, len(allpts) // 50000)],
-                    n_transfer,
-                    sigma=fc.sigma,
-                    lr_grid=fc.lr_grid,
-                    lr_mlp=fc.lr_mlp,
-                    weight_decay=fc.weight_decay,
-                    seed=self.cfg.seed,
-                )
-                t.transfer_steps += n_transfer
-            t.reset_optimiser()
-            lo, hi = t.model.box_min, t.model.box_max
-            t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v, _ in t.keyframes]
-            t.restarts += 1
-            t.pausing.new_keyframes()
+        if ((pts < lo) | (pts > hi)).any(1).mean() > self.cfg.regrow_fraction:
+            self.regrow(t, pts)
             rep["restarts"].append(iid)
         return t
+
+    def regrow(self, t: Track, pts: np.ndarray) -> None:
+        """Give track ``t`` a box around all its keyframes' points and ``pts`` (N, 3, its
+        model's frame), and a new model there that first learns the old one's occupancy and
+        colour (``transfer_steps``); its keyframes' ray pools move to the new box."""
+        allpts = np.concatenate([pts, *seen_points([v for v, _ in t.keyframes])])
+        old, t.model = t.model, t.kind.new_model(self, allpts, t.id)
+        n_transfer = min(self.cfg.transfer_steps, t.steps)
+        if n_transfer > 0:
+            from online.model.transfer import transfer_model
+
+            fc = self.cfg.fit
+            transfer_model(
+                old,
+                t.model,
+                allpts[:: max(1, len(allpts) // 50000)],
+                n_transfer,
+                sigma=fc.sigma,
+                lr_grid=fc.lr_grid,
+                lr_mlp=fc.lr_mlp,
+                weight_decay=fc.weight_decay,
+                seed=self.cfg.seed,
+            )
+            t.transfer_steps += n_transfer
+        t.reset_optimiser()
+        lo, hi = t.model.box_min, t.model.box_max
+        t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v, _ in t.keyframes]
+        t.restarts += 1
+        t.pausing.new_keyframes()
 
     def grown_model(self, pts: np.ndarray, mc) -> ObjectModel:
         """A model of architecture ``mc`` on the points' box (with its margin) grown by
@@ -210,88 +211,11 @@ class ObjectMapper:
         else:
             del track.keyframes[1]  # the oldest but the first
 
-    # --- priors ------------------------------------------------------------------------------
-    def has_prior(self, iid: int) -> bool:
-        """Whether object ``iid`` is mapped from a prior (no more tries for it)."""
-        return bool(self.tracks[iid].synthetic)
-
+    # --- priors: :class:`~online.mapping.trackedits.TrackEdits`
     def takes_priors(self, iid: int) -> bool:
         """Whether object ``iid`` is of a kind priors are tried for (not the background)."""
         t = self.tracks.get(iid)
         return t is not None and t.kind.takes_priors
-
-    def add_prior(
-        self,
-        iid: int,
-        prior: PriorCandidate,
-        T_scene_lib: np.ndarray,
-        size: int | None = 64,
-    ) -> None:
-        """Map object ``iid`` from a registered library prior (paper §3.2).
-
-        The object's model becomes a copy of the prior's model (its frame and box;
-        ``T_scene_lib`` maps that frame into the scene), its observations are re-expressed in
-        that frame, and views synthesized from the prior at the poses it was fitted on
-        (:class:`~online.model.keyframes.PriorCandidate`, rendered at ``size``) join its
-        sampling: half of each step's views and rays (:mod:`online.model.keyframes`; 24 uniform
-        points per ray).
-        """
-
-        T = check_rigid(T_scene_lib)
-        if prior.model.K != 1:
-            raise ValueError(f"a prior is one object (K = 1), got K = {prior.model.K}")
-        model = ObjectModel.stack([prior.model]).to(self.device)  # a copy
-        syn = replace(prior, model=model).synthesize(np.eye(4), size=size)
-        lo, hi = model.box_min, model.box_max
-        t = self.tracks.get(iid) or self.start(iid, model, self.kinds[0])
-        t.model = model
-        t.reset_optimiser()
-        t.pausing.new_keyframes()
-        views = self._reframe(t, np.linalg.inv(T))
-        if self.cfg.prior_keeps_real and views:
-            t.carve_kept = rays.keep_real_surfaces(syn, np.concatenate(_seen(views)))
-        t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
-
-    def move_prior(self, iid: int, T_scene_lib: np.ndarray) -> None:
-        """Place object ``iid``'s prior at a refined pose (its model and synthesized views stay
-        in the prior's frame; the keyframes are re-expressed in it)."""
-        self._reframe(self.tracks[iid], np.linalg.inv(check_rigid(T_scene_lib)))
-
-    def drop_prior(self, iid: int) -> None:
-        """Map object ``iid`` from its real keyframes alone again (a prior that later views
-        contradict): a new model on the box of their points, in the world frame, the
-        synthesized views gone."""
-        t = self.tracks[iid]
-        views = self._reframe(t, np.eye(4))
-        t.model = t.kind.new_model(self, np.concatenate(_seen(views)), iid)
-        t.keyframes = [(v, self.ray_pool(v, t.model.box_min, t.model.box_max)) for v in views]
-        t.synthetic, t.carve_kept = [], 0
-        t.reset_optimiser()
-        t.pausing.new_keyframes()
-
-    def _reframe(self, t: Track, M: np.ndarray) -> list[ViewSet]:
-        """Track ``t``'s keyframes re-expressed in the model frame M (4, 4: world → model), their
-        ray pools in its model's box. Returns the views."""
-        move = M @ np.linalg.inv(t.T_model_world)
-        t.T_model_world = M
-        views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
-        t.keyframes = [(v, self.ray_pool(v, t.model.box_min, t.model.box_max)) for v in views]
-        return views
-
-    def try_prior(
-        self, iid: int, prior: PriorCandidate, frame: Frame, reg=None, n_views: int = 8
-    ) -> dict:
-        """Register a candidate prior (e.g. the retrieved library object) to object ``iid``'s
-        observation in ``frame`` (a :class:`~online.sequences.Frame`) with the paper's
-        tests (:func:`online.register.check_prior`) and start the object from it when they pass.
-
-        Returns: accepted, fitness, mask_ratio, T_scene_lib (4, 4).
-        """
-
-        res = check_prior(iid, prior, frame, reg, n_views)
-        if res["accepted"]:
-            self.add_prior(iid, prior, res["T_scene_lib"])
-        return res
 
     # --- fitting -----------------------------------------------------------------------------
     def _optimise(self, current: dict[int, RayPool], rep: dict) -> dict[int, float]:
@@ -474,6 +398,7 @@ class ObjectMapper:
             "frames_paused": t.frames_paused,
             "transfer_steps": t.transfer_steps,
             **({"prior_pixels_kept_out": t.carve_kept} if t.synthetic else {}),
+            **({"merged_steps": {str(g): n for g, n in t.merged.items()}} if t.merged else {}),
         }
 
     def box(self, iid: int):
@@ -490,11 +415,3 @@ class ObjectMapper:
         if t is None:
             return None
         return (np.asarray(t.model.box_min).tolist(), np.asarray(t.model.box_max).tolist())
-
-
-def _seen(views: list[ViewSet]) -> list[np.ndarray]:
-    """Each keyframe's object points (its mask's pixels with depth) in its views' frame."""
-    return [
-        backproject_depth(np.where(v.mask[0], v.depth[0], 0.0), v.K[0], v.T_world_cam[0])
-        for v in views
-    ]

@@ -46,6 +46,18 @@ class MaskStrips:
                 self._kept[t] = kept[::2]
                 self._stride[t] = 2 * stride
 
+    def merge(self, keep: int, gone: int) -> None:
+        """Track ``gone``'s thumbnails join ``keep``'s (the association folded it), in frame
+        order, spread thinner as :meth:`add` does when they are more than ``most``."""
+        kept = sorted(self._kept.get(keep, []) + self._kept.pop(gone, []), key=lambda x: x[0])
+        stride = max(self._stride.get(keep, 1), self._stride.pop(gone, 1))
+        while len(kept) > self.most:
+            kept, stride = kept[::2], 2 * stride
+        if kept:
+            self._kept[keep] = kept
+        self._stride[keep] = stride
+        self._seen[keep] = self._seen.get(keep, 0) + self._seen.pop(gone, 0)
+
     def _thumb(self, color: np.ndarray, mask: np.ndarray) -> np.ndarray:
         """(height, w, 3) uint8: the mask's grown box, the mask tinted, the rest dimmed."""
         from PIL import Image

@@ -130,7 +130,7 @@ class PriorSearch:
 
     @staticmethod
     def _apply(mapper, iid: int, found) -> None:
-        if found is not None:
+        if found is not None and iid in mapper.tracks:  # not merged into another meanwhile
             prior, T = found
             mapper.add_prior(iid, prior, T)
 

@@ -24,6 +24,7 @@ from online.configs import from_dict
 from online.errors import InputError
 from online.ids import BACKGROUND, object_name
 from online.mapping.config import MapperConfig, RunConfig
+from online.mapping.labelling import Labelling, strip_files
 from online.mapping.output import write_output
 from online.mapping.runlog import RunObserver
 from online.mapping.tsdf import SCENE, TSDFConfig
@@ -54,6 +55,9 @@ class Mapper(Protocol):
 
     def costs(self, iid: int) -> dict:
         """What track ``iid`` cost (steps ...), merged into its log."""
+
+    def merge(self, keep: int, gone: int) -> None:
+        """Track ``gone``'s map into track ``keep``'s (``--associate`` found them one object)."""
 
     def background_box(self):
         """The background's final box, or None."""
@@ -232,22 +236,6 @@ def _map_and_write(cfg: RunConfig, seq, idx, mapper, camera, observer) -> int:
     return _summary(cfg, mapper, log, len(idx), run_info["not_mapped"])
 
 
-def strip_files(strips, log: dict, association: dict) -> dict[str, bytes]:
-    """``association/obj_<id>.png``: each mapped object's mask strip (:mod:`maskstrip`), named
-    in ``association["strips"]`` with the frames it shows; {} without ``--associate``."""
-    if strips is None:
-        return {}
-    files, named = {}, {}
-    for iid in sorted(k for k in log if isinstance(k, int)):
-        png = strips.png(iid)
-        if png is not None:
-            rel = f"association/{object_name(iid)}.png"
-            files[rel] = png
-            named[object_name(iid)] = {"file": rel, "frames": strips.frames(iid)}
-    association["strips"] = named
-    return files
-
-
 def open_observer(cfg) -> RunObserver:
     """The observer run ``cfg`` asks for (``cfg.rerun``), the no-op one without a recording.
     MissingExtraError when rerun is asked for but not installed; InputError for a recording
@@ -383,24 +371,12 @@ def map_frames(
     frame_s: list[float] = []
     ignore = cfg.mapper.ignore_ids
     frames = idx if cfg.quiet else progress(idx, desc="mapping", unit="frame")
-    assoc = None
-    if cfg.associate is not None:
-        from online.mapping.associate import Associator
-        from online.mapping.maskstrip import MaskStrips
-
-        assoc = Associator(cfg.associate)
-        strips = MaskStrips(ignore=ignore)
-    segment = None
-    if cfg.segment is not None:
-        from online.mapping.segment import GeometricSegmenter
-
-        segment = GeometricSegmenter(cfg.segment)
+    labels = Labelling(cfg.segment, cfg.associate, ignore)
     for i in frames:
         n = seq.number(i)  # the log names frames by file number (ScanNet skips some)
-        frame = seq[i] if segment is None else segment(seq[i])
-        frame = frame if assoc is None else assoc(frame)
-        if assoc is not None:
-            strips.add(n, frame)
+        frame = labels(n, seq[i])
+        for keep, gone in labels.merge(mapper, log):  # tracks found to be one object
+            told[keep] = told.get(keep, 0) + told.pop(gone, 0)
         frame = eroded(frame, cfg.erode, ignore)
         if seen is not None:
             count_seen(frame, seen, getattr(cfg.mapper, "max_depth", None))
@@ -412,9 +388,11 @@ def map_frames(
         for iid in rep["observed"]:
             o = log.setdefault(iid, {"frames": [], "keyframes": [], "restarts": 0, "prior": []})
             o["frames"].append(n)
-            if iid in rep["keyframes"]:
+            key = iid in rep["keyframes"]
+            if key:
                 o["keyframes"].append(n)
-                if priors is not None and mapper.takes_priors(iid):
+            if (key or labels.just_confirmed(iid)) and priors is not None:
+                if mapper.takes_priors(iid) and labels.confirmed(iid):
                     priors.attempt(mapper, iid, frame, o["prior"], n)
             o["restarts"] += iid in rep["restarts"]
         observer.on_frame(n, frame, rep, mapper, frame_s[-1])
@@ -426,26 +404,8 @@ def map_frames(
             log[iid]["prior_moves"] = moves
     for iid, o in log.items():  # what each track cost (the TSDF has no steps)
         o.update(mapper.costs(iid))
-    if assoc is not None:  # spurious and folded tracks leave the map, said in the summary
-        for iid in assoc.dropped():
-            log.pop(iid, None)
-        log_association(assoc)
-        if association is not None:
-            association.update(assoc.summary(frame_numbers=[seq.number(i) for i in idx]))
-            association["_strips"] = strips  # taken out before report.json: the PNGs
+    labels.finish(log, association, [seq.number(i) for i in idx])
     return log, frame_s, getattr(priors, "kind", None)
-
-
-def log_association(assoc) -> None:
-    """One line per track that ``--associate`` left out of the map, and the counts."""
-    s = assoc.summary()
-    for t, why in s["dropped"].items():
-        print(f"priorlib-map: note: track {object_name(int(t))} left out: {why}", file=sys.stderr)
-    print(
-        f"priorlib-map: --associate: {s['masks']} masks in {s['frames']} frames "
-        f"({s['masks_too_small']} too small) -> {s['tracks']} tracks, {len(s['kept'])} kept",
-        file=sys.stderr,
-    )
 
 
 def _tell_tries(observer, priors, log: dict, told: dict, n: int, mapper) -> None:

@@ -92,6 +92,9 @@ class Track:
     read :meth:`optimiser_state`."""
     pausing: PauseState = field(default_factory=PauseState)
     """Its pause criterion's state (:mod:`online.mapping.pausing`)."""
+    merged: dict[int, int] = field(default_factory=dict)
+    """Tracks merged into it (``--associate`` found them the same object): id → the steps its
+    model had taken (:meth:`~online.mapping.trackedits.TrackEdits.merge`)."""
 
     def optimiser_state(self) -> ObjectOptState:
         """Its AdamW state (step count and moments), wherever it is kept."""

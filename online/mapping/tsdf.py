@@ -162,6 +162,42 @@ class ObjectTSDF:
         )
         vol.integrate(blocks, img_d, img_c, Kt, Kt, E, 1.0, zmax, mult)
 
+    def merge(self, keep: int, gone: int) -> None:
+        """Volume ``gone`` is the same object as ``keep`` (``--associate`` folded it): its
+        blocks join ``keep``'s, each voxel the weighted mean of the two — what fusing both
+        tracks' frames into one volume gives (weights count observations) — and ``gone``
+        leaves the map. When ``keep`` has no volume yet, ``gone``'s becomes it."""
+        import open3d.core as o3c
+
+        g = self.volumes.pop(gone, None)
+        if g is None:
+            return
+        n, box = self.frames.pop(gone, 0), self.bounds.pop(gone)
+        if keep not in self.volumes:
+            self.volumes[keep], self.frames[keep], self.bounds[keep] = g, n, box
+            return
+        k = self.volumes[keep]
+        hg, hk = g.hashmap(), k.hashmap()
+        src = hg.active_buf_indices().to(o3c.int64)
+        keys = hg.key_tensor()[src]
+        _, had = hk.find(keys)
+        hk.activate(keys)  # may grow (rehash) the table: its buffers are read after
+        dst, _ = hk.find(keys)
+        src, dst, had = src.numpy(), dst.to(o3c.int64).numpy(), had.numpy()
+        wk, wg = k.attribute("weight").numpy(), g.attribute("weight").numpy()
+        for name in ("tsdf", "color", "weight"):
+            a = k.attribute(name).numpy()
+            a[dst[~had]] = 0.0  # blocks new to keep hold nothing yet
+        w0, w1 = wk[dst], wg[src]
+        w = w0 + w1
+        for name in ("tsdf", "color"):
+            a, b = k.attribute(name).numpy(), g.attribute(name).numpy()
+            a[dst] = np.where(w > 0, (a[dst] * w0 + b[src] * w1) / np.maximum(w, 1e-12), 0.0)
+        wk[dst] = w
+        self.frames[keep] = self.frames.get(keep, 0) + n
+        lo, hi = self.bounds[keep]
+        self.bounds[keep] = (np.minimum(lo, box[0]), np.maximum(hi, box[1]))
+
     @property
     def ids(self) -> list[int]:
         """Ids with a volume, sorted."""

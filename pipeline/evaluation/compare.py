@@ -133,8 +133,10 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
     mean_s m_s and, over S > 1 documents, the spread ``<metric>_std`` = sqrt(Σ (m_s − m̄)² /
     (S − 1)) (sample standard deviation; 0 for one document).
 
-    Returns ``{protocol: {"common": [ids], "rows": [{"run", "runs", "n_objects", "missing",
-    <metric>, <metric>_std}]}}`` (``n_objects`` / ``missing``: means over the documents).
+    Returns ``{protocol: {"common": [ids], "left_out": {id: [runs without it]}, "rows":
+    [{"run", "runs", "n_objects", "missing", <metric>, <metric>_std}]}}`` (``n_objects`` /
+    ``missing``: means over the documents; ``left_out``: the objects some run scored that are
+    not in every run, so not in the means, and the runs that lack them).
     """
     docs = [d for _, ds in groups for d in ds]
     shared = [p for p in protocol_keys(docs[0]) if all(isinstance(d.get(p), dict) for d in docs)]
@@ -144,6 +146,11 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
     for proto in shared:
         common = set.intersection(*(set(d[proto]["objects"]) for d in docs))
         common = sorted(common, key=lambda k: (not k.lstrip("-").isdigit(), k.zfill(8)))
+        left_out = {}
+        for k in sorted({k for d in docs for k in d[proto]["objects"]} - set(common)):
+            left_out[k] = [
+                label for label, ds in groups if any(k not in d[proto]["objects"] for d in ds)
+            ]
         rows = []
         for label, ds in groups:
             row = {
@@ -162,7 +169,7 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
                 row[key] = float(np.mean(per))
                 row[f"{key}_std"] = float(np.std(per, ddof=1)) if len(per) > 1 else 0.0
             rows.append(row)
-        out[proto] = {"common": common, "rows": rows}
+        out[proto] = {"common": common, "left_out": left_out, "rows": rows}
     return out
 
 
@@ -194,8 +201,16 @@ def to_markdown(table: dict) -> str:
             )
         if any(r["runs"] > 1 for r in t["rows"]):
             lines += ["", "x N: mean ± sample standard deviation over N runs (seeds)."]
+        if t.get("left_out"):
+            lines += ["", left_out_line(t["left_out"])]
         lines.append("")
     return "\n".join(lines)
+
+
+def left_out_line(left_out: dict) -> str:
+    """The objects outside the means and the runs without them, in one line."""
+    parts = [f"{k} (not in {', '.join(runs)})" for k, runs in left_out.items()]
+    return "Not in the means, as not every run has them: " + "; ".join(parts) + "."
 
 
 def run(args: argparse.Namespace) -> int:
@@ -236,3 +251,5 @@ def print_table(table: dict) -> None:
         for r in t["rows"]:
             tab.add_row(r["run"], *_cells(r), _count(r["n_objects"]), _count(r["missing"]))
         console.print(tab)
+        if t.get("left_out"):
+            console.print(left_out_line(t["left_out"]))

@@ -47,6 +47,7 @@ from pipeline.evaluation.compare import (
     _check_doc,
     _count,
     compare,
+    left_out_line,
     load_run,
     protocol_keys,
 )
@@ -438,6 +439,8 @@ def compare_section(runs: list[Path]) -> str:
         ]
         out.append(f"<h3>{_e(proto)}: means over {len(t['common'])} common objects</h3>")
         out.append(_table(["run"] + header(METRIC_COLUMNS) + ["objects", "missing"], rows))
+        if t.get("left_out"):
+            out.append(f"<p>{_e(left_out_line(t['left_out']))}</p>")
         cm = [(c, k) for c, k in METRIC_COLUMNS if k.endswith("_cm")]
         svg = bar_chart(
             [c for c, _ in cm],

@@ -95,7 +95,8 @@ class SequenceIngestConfig:
     """The masks are a segmenter's, numbered anew in each frame: each frame goes through
     ``priorlib-map --associate``'s association (:mod:`online.mapping.associate`) first, so an
     object has one id over the recording; its spurious tracks (seen in fewer than
-    ``min_frames`` frames) and folded ones are dropped, with the reason."""
+    ``min_frames`` frames) are dropped, with the reason, and a track folded into another
+    gives its frames to that one (said in the manifest)."""
     segment: str | None = None
     """``"geometric"``: no masks; each frame's objects from its depth, as ``priorlib-map
     --segment geometric`` (:mod:`online.mapping.segment`), then associated."""
@@ -309,6 +310,7 @@ def read_sequence(src: Path, cfg):
     hw = None
 
     tracks = {}  # the last pass's associator (its dropped tracks)
+    merged: dict[int, int] = {}  # after pass 1: folded track → the track it was folded into
 
     def frames():
         segment, assoc = _labellers(sc, ignore)  # anew each pass: the same ids each time
@@ -316,6 +318,11 @@ def read_sequence(src: Path, cfg):
         for i in range(len(seq)):
             f = seq[i] if segment is None else segment(seq[i])
             f = f if assoc is None else assoc(f)
+            if merged:  # pass 2: a folded track's frames, before its fold too, are its keeper's
+                inst = f.instances.copy()
+                for gone, keep in merged.items():
+                    inst[f.instances == gone] = keep
+                f.instances = inst
             measured = f.depth
             if sc.erode:
                 f.depth = erode_object_depth(f.depth, f.instances, sc.erode, ignore)
@@ -342,8 +349,13 @@ def read_sequence(src: Path, cfg):
                 z = f.depth[(f.instances == iid) & (f.depth > 0)]
                 footprints.setdefault(iid, []).append(float(np.median(z)) / float(f.K[0, 0]))
     gone = tracks["assoc"].dropped() if tracks["assoc"] is not None else {}
-    for iid in gone:  # spurious and folded tracks are no objects
-        voxels.pop(iid, None)
+    if tracks["assoc"] is not None:
+        merged.update(tracks["assoc"].aliases())
+    for iid in gone:  # spurious tracks are no objects; folded ones are their keeper's
+        v, fp = voxels.pop(iid, []), footprints.pop(iid, [])
+        if iid in merged and merged[iid] not in gone:
+            voxels.setdefault(merged[iid], []).extend(v)
+            footprints.setdefault(merged[iid], []).extend(fp)
     bodies = {
         iid: Body(
             np.unique(np.concatenate(v), axis=0),

@@ -172,6 +172,19 @@ def only_tracks(frame, kept):
     return replace(frame, instances=np.where(np.isin(frame.instances, kept), frame.instances, 0))
 
 
+def merged(relabelled, aliases: dict[int, int]):
+    """The associated frames with each folded track's id replaced by the track it was folded
+    into (:meth:`Associator.aliases`): what a run's merges give a TSDF map
+    (tests/online/mapping/test_merge.py shows the two volumes equal)."""
+    out = []
+    for f in relabelled:
+        inst = f.instances.copy()
+        for gone, keep in aliases.items():
+            inst[f.instances == gone] = keep
+        out.append(replace(f, instances=inst))
+    return out
+
+
 def track_votes(frames, relabelled, kept) -> dict[int, dict[int, int]]:
     """Per kept track, the pixels it took of each true id (``frames``: the ground truth;
     ``relabelled``: the same frames with track ids) — its owner is the majority."""

@@ -15,6 +15,7 @@ from tests.online.mapping.scenes import (
     _sequence,
     four_meshes,
     fuse_tsdf,
+    merged,
     on_floor_scene,
     only_tracks,
     segmenter,
@@ -71,7 +72,7 @@ def test_a_segmenters_masks_map_each_object_once(four, seed):
     meshes, frames = four
     noisy, truth = segmenter(frames, seed)
     assoc = Associator(AssociateConfig())
-    relabelled = [assoc(f) for f in noisy]
+    relabelled = merged([assoc(f) for f in noisy], assoc.aliases())
     drop = assoc.dropped()
     kept = [t for t in assoc.tracks if t not in drop]
     # which true object each kept track is: the majority of the true ids under its pixels
