@@ -38,7 +38,8 @@ def test_means_over_common_objects(tmp_path, cli):
     assert "## seen: means over 1 common objects" in md
     assert "| a (neural) | 1.00 | 2.00 | 90.00 | 100.00 | 2 | 0 |" in md
     assert "| b (tsdf) | 2.00 | 1.00 | 80.00 | 99.00 | 1 | 1 |" in md
-    assert "a (neural)" in res.stdout
+    assert "Not in the means, as not every run has them: 4 (not in b (tsdf))." in md
+    assert "a (neural)" in res.stdout and "4 (not in b (tsdf))" in res.stdout
 
 
 def test_refuses_runs_it_cannot_compare(tmp_path, cli):
