@@ -4,8 +4,10 @@ tracked vs true poses: ``priorlib-map --odometry``, then ``priorlib evaluate --a
 sequence's true poses (the map's world is its first camera; pipeline/evaluation/align.py).
 ``seconds_per_frame``: tracking and TSDF fusion together.
 
-    python benchmarks/odometry.py [--scene assets/demo_scene] [--frames 60] [--width 320]
+    python benchmarks/odometry.py [--scenes demo,3,7] [--frames 60] [--width 320]
         [--out benchmarks/results/odometry.json]
+
+Scenes: ``demo`` (assets/demo_scene) and ``priorlib make-scene`` seeds (6 real meshes each).
 
 Prints a table and writes JSON (benchmarks/common.py).
 """
@@ -29,56 +31,81 @@ def _cli(*args) -> None:
     subprocess.run([sys.executable, "-m", *map(str, args)], check=True, cwd=ROOT)
 
 
+def one_scene(scene: Path, tmp: Path, frames: int, width: int) -> dict:
+    """Map a generated walk of ``scene`` with true poses and with ``--odometry``; the row."""
+    import json
+
+    seq_dir = tmp / "seq"
+    _cli("pipeline.cli", "make-sequence", scene, "-o", seq_dir, "--frames", frames,
+         "--width", width)  # fmt: skip
+    rows, track_s, aligned = {}, 0.0, {}
+    for name, flags in (("true poses", []), ("odometry", ["--odometry"])):
+        out = tmp / name.replace(" ", "_")
+        t0 = time.perf_counter()
+        _cli("online.mapping.cli", seq_dir, "-o", out, "--method", "tsdf", "--quiet", *flags)
+        if flags:
+            track_s = time.perf_counter() - t0  # tracking and the TSDF fusion
+        # the odometry map's world is its first camera: moved onto the true poses first
+        align = ["--align-to", seq_dir / "traj_w_c.txt"] if flags else []
+        _cli("pipeline.cli", "evaluate", out, "--scene", scene, "--protocol", "whole",
+             "--quiet", *align)  # fmt: skip
+        doc = json.loads((out / "eval" / "metrics.json").read_text())
+        m = doc["whole"]["mean"]
+        rows[name] = {k: m[k] for k in ("accuracy_cm", "completion_cm", "cr_1cm")}
+        aligned = doc.get("aligned", aligned)
+    rms, worst = aligned["ate_rmse_cm"] / 100, aligned["ate_max_cm"] / 100
+    ratio = rows["odometry"]["completion_cm"] / rows["true poses"]["completion_cm"]
+    return {
+        "ate_rmse_cm": round(100 * rms, 3),
+        "ate_max_cm": round(100 * worst, 3),
+        "seconds_per_frame": round(track_s / frames, 3),
+        "alignment": aligned["by"],
+        "tsdf_whole": rows,
+        "completion_ratio": round(ratio, 3),
+        "meets_targets": bool(rms <= 0.02 and ratio <= 1.25),
+    }
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scene", type=Path, default=ROOT / "assets" / "demo_scene")
+    ap.add_argument("--scenes", default="demo,3,7",
+                    help="demo (assets/demo_scene) and make-scene seeds (6 objects), or paths")  # fmt: skip
     ap.add_argument("--frames", type=int, default=60)
     ap.add_argument("--width", type=int, default=320)
     ap.add_argument("--out", type=Path, default=ROOT / "benchmarks" / "results" / "odometry.json")
     a = ap.parse_args()
 
-    import json
-
+    scenes = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        seq_dir = tmp / "seq"
-        _cli("pipeline.cli", "make-sequence", a.scene, "-o", seq_dir, "--frames", a.frames,
-             "--width", a.width)  # fmt: skip
-        rows, track_s, aligned = {}, 0.0, {}
-        for name, flags in (("true poses", []), ("odometry", ["--odometry"])):
-            out = tmp / name.replace(" ", "_")
-            t0 = time.perf_counter()
-            _cli("online.mapping.cli", seq_dir, "-o", out, "--method", "tsdf", "--quiet", *flags)
-            if flags:
-                track_s = time.perf_counter() - t0  # tracking and the TSDF fusion
-            # the odometry map's world is its first camera: moved onto the true poses first
-            align = ["--align-to", seq_dir / "traj_w_c.txt"] if flags else []
-            _cli("pipeline.cli", "evaluate", out, "--scene", a.scene, "--protocol", "whole",
-                 "--quiet", *align)  # fmt: skip
-            doc = json.loads((out / "eval" / "metrics.json").read_text())
-            m = doc["whole"]["mean"]
-            rows[name] = {k: m[k] for k in ("accuracy_cm", "completion_cm", "cr_1cm")}
-            aligned = doc.get("aligned", aligned)
-    rms, worst = aligned["ate_rmse_cm"] / 100, aligned["ate_max_cm"] / 100
-    ratio = rows["odometry"]["completion_cm"] / rows["true poses"]["completion_cm"]
+        for name in a.scenes.split(","):
+            d = tmp / f"scene_{len(scenes)}"
+            d.mkdir()
+            if name == "demo":
+                scene = ROOT / "assets" / "demo_scene"
+            elif name.isdigit():
+                scene = d / "scene"
+                _cli("pipeline.cli", "make-scene", "-o", scene, "--num-objects", 6, "--seed", name)
+            else:
+                scene = Path(name)
+            scenes[name] = one_scene(scene, d, a.frames, a.width)
     doc = {
-        "scene": str(a.scene),
         "frames": a.frames,
         "width": a.width,
-        "tracker": "Open3D coloured ICP, frame to frame (online/sequences/odometry.py)",
-        "ate_rmse_cm": round(100 * rms, 3),
-        "ate_max_cm": round(100 * worst, 3),
-        "seconds_per_frame": round(track_s / a.frames, 3),
-        "alignment": aligned["by"],
-        "tsdf_whole": rows,
-        "completion_ratio": round(ratio, 3),
+        "tracker": "Open3D ICP (coloured, point-to-plane, generalized) and the constant-velocity "
+        "prediction, the pose that best reprojects into the last frames kept "
+        "(online/sequences/odometry.py)",
+        "scenes": scenes,
         "targets": {"ate_rmse_cm": 2.0, "completion_ratio": 1.25},
-        "meets_targets": bool(rms <= 0.02 and ratio <= 1.25),
+        "meets_targets": all(r["meets_targets"] for r in scenes.values()),
     }
-    print(f"ATE {100 * rms:.2f} cm RMS ({100 * worst:.2f} max), {track_s / a.frames:.2f} s/frame")
-    print(f"{'poses':<12} {'acc cm':>7} {'comp cm':>8} {'CR@1cm':>7}")
-    for name, r in rows.items():
-        print(f"{name:<12} {r['accuracy_cm']:7.2f} {r['completion_cm']:8.2f} {r['cr_1cm']:7.1f}")
+    print(f"{'scene':<8} {'ATE cm':>7} {'max cm':>7} {'s/frame':>8} {'comp true':>10} "
+          f"{'comp odo':>9} {'ratio':>6}")  # fmt: skip
+    for name, r in scenes.items():
+        c = r["tsdf_whole"]
+        print(f"{name:<8} {r['ate_rmse_cm']:7.2f} {r['ate_max_cm']:7.2f} "
+              f"{r['seconds_per_frame']:8.2f} {c['true poses']['completion_cm']:10.2f} "
+              f"{c['odometry']['completion_cm']:9.2f} {r['completion_ratio']:6.2f}")  # fmt: skip
     write_result(a.out, doc)
 
 

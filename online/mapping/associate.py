@@ -11,9 +11,16 @@ into the second, online, frame by frame, before the mapper sees the frame:
    (a partial view of an object scores high, a neighbour scores low); with per-frame classes
    (:attr:`online.sequences.Frame.classes`, a segmenter's ``<stem>.json``) a mask never matches
    a track of another class (a track's class: the one most of its masks had);
-3. masks and tracks are matched one to one (Hungarian, ``scipy.optimize.linear_sum_assignment``)
-   where the share is at least ``min_score``; a mask left over joins the track holding at
-   least ``inside`` of its cells (a second piece of one object), else starts a new track;
+3. a mask whose cells lie at least ``split`` in each of two or more tracks that were seen in
+   one frame as masks of their own (so two objects: a segmenter's one mask over touching
+   objects) is split by them: each of its pixels goes to the track holding its cell, the
+   pixels in none are left out (0) for this frame — neither track takes the other's surface,
+   and they are not folded into one for it (tracks never seen together may be one object seen
+   piece by piece: those are matched and folded as below);
+   the other masks and the tracks are matched one to one (Hungarian,
+   ``scipy.optimize.linear_sum_assignment``) where the share is at least ``min_score``; a mask
+   left over joins the track holding at least ``inside`` of its cells (a second piece of one
+   object), else starts a new track;
 4. a track takes the cells of its masks; two tracks whose smaller cell set lies ``merge`` or
    more inside the other are one object: the younger is folded into the older — its masks,
    this frame's too, get the older id, and :meth:`Associator.take_merges` tells the caller,
@@ -57,6 +64,9 @@ class AssociateConfig:
     cells (a segmenter's second piece of the same object) instead of starting a track."""
     merge: float = 0.5
     """Two tracks are one object when the smaller's cells lie this much inside the other."""
+    split: float = 0.25
+    """A mask with at least this share of its cells in each of two or more tracks is split
+    between them by cell (module docstring); 1: never split."""
     max_points: int = 20000
     """Pixels of a mask back-projected at most (evenly subsampled; cost bound)."""
     refine: int = 2
@@ -74,7 +84,7 @@ class AssociateConfig:
     def __post_init__(self) -> None:
         if not self.voxel > 0:
             raise ValueError(f"associate.voxel must be > 0, got {self.voxel}")
-        for name in ("min_score", "merge", "inside"):
+        for name in ("min_score", "merge", "inside", "split"):
             v = getattr(self, name)
             if not 0.0 < v <= 1.0:
                 raise ValueError(f"associate.{name} must be in (0, 1], got {v}")
@@ -98,12 +108,17 @@ class _Track:
         return max(self.classes, key=self.classes.get) if self.classes else None
 
 
-def cell_keys(points: np.ndarray, voxel: float) -> np.ndarray:
-    """Sorted unique int64 keys of the ``voxel`` cells holding ``points`` (N, 3) metres
-    (21 bits per axis: ±10 km at 1 cm)."""
+def point_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """(N,) int64 key of the ``voxel`` cell holding each of ``points`` (N, 3) metres (21 bits
+    per axis: ±10 km at 1 cm)."""
     ijk = np.floor(np.asarray(points, np.float64) / voxel).astype(np.int64) + (1 << 20)
     ijk = np.clip(ijk, 0, (1 << 21) - 1)
-    return np.unique((ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2])
+    return (ijk[:, 0] << 42) | (ijk[:, 1] << 21) | ijk[:, 2]
+
+
+def cell_keys(points: np.ndarray, voxel: float) -> np.ndarray:
+    """Sorted unique keys of the cells holding ``points`` (:func:`point_keys`)."""
+    return np.unique(point_keys(points, voxel))
 
 
 class Associator:
@@ -117,6 +132,7 @@ class Associator:
         self.n_frames = 0
         self.n_masks = 0
         self.small = 0
+        self.n_split = 0  # masks split between tracks
         self._merges: list[tuple[int, int]] = []  # (kept, folded) since the last take_merges
 
     def _alias(self, tid: int) -> int:
@@ -175,6 +191,12 @@ class Associator:
                     continue  # another class: never the same object
                 score[a, b] = np.isin(c, self.tracks[t].cells, assume_unique=True).mean()
         owner = [None] * len(cells)
+        for a in range(len(cells)):  # one mask over two tracked objects: split by their cells
+            over = [live[b] for b in np.argsort(-score[a]) if score[a, b] >= self.cfg.split]
+            if len(over) >= 2 and self._apart(over):
+                self._split(frame, masks[a], seg_ids[a], over, out)
+                score[a] = -1.0  # out of the one-to-one match
+                owner[a] = -1
         if score.size:
             rows, cols = linear_sum_assignment(-score)
             for a, b in zip(rows, cols):
@@ -185,6 +207,8 @@ class Associator:
                 owner[a] = live[int(score[a].argmax())]
         for a, (m, c) in enumerate(zip(masks, cells)):
             t = owner[a]
+            if t == -1:  # split above
+                continue
             if t is None:
                 t = self._next
                 self._next += 1
@@ -198,7 +222,7 @@ class Associator:
                 cl = self.tracks[t].classes
                 cl[named[seg_ids[a]]] = cl.get(named[seg_ids[a]], 0) + 1
             out[m] = t
-        for t in sorted({o for o in owner if o is not None}):
+        for t in sorted({o for o in owner if o is not None and o != -1}):
             self._fold(t)
         if self._merges:  # this frame's masks of a folded track are the older's too
             ids = np.unique(out)
@@ -210,6 +234,31 @@ class Associator:
         labels = {int(t): self.tracks[t].label for t in np.unique(out) if t in self.tracks}
         labels = {t: n for t, n in labels.items() if n is not None}
         return replace(frame, instances=out, classes=labels or None)
+
+    def _apart(self, tracks: list) -> bool:
+        """Whether two of ``tracks`` were seen in one frame as masks of their own (then they are
+        two objects; tracks never seen together may be one object seen piece by piece)."""
+        seen = [set(self.tracks[t].frames) for t in tracks]
+        return any(seen[i] & seen[j] for i in range(len(seen)) for j in range(i + 1, len(seen)))
+
+    def _split(self, frame: Frame, m: np.ndarray, seg_id: int, tracks: list, out: np.ndarray):
+        """Mask ``m`` (segment ``seg_id``) split between ``tracks`` (best share first): each
+        pixel with depth to the first of them holding its cell, into ``out``; the rest 0."""
+        depth = np.where(m, frame.depth, 0.0).astype(np.float32)
+        ys, xs = np.nonzero(depth > 0)
+        pts = backproject_depth(depth, frame.K, frame.T_world_cam)
+        keys = point_keys(pts, self.cfg.voxel)
+        free = np.ones(len(keys), bool)
+        for t in tracks:
+            tr = self.tracks[t]
+            mine = free & np.isin(keys, tr.cells)
+            if not mine.any():
+                continue
+            out[ys[mine], xs[mine]] = t
+            free &= ~mine
+            tr.frames.append(self.n_frames)
+            tr.segments.append((self.n_frames, seg_id))
+        self.n_split += 1
 
     def _fold(self, t: int) -> None:
         """Fold track ``t`` and any live track that is mostly the same surface into the older."""
@@ -275,6 +324,7 @@ class Associator:
             "frames": self.n_frames,
             "masks": self.n_masks,
             "masks_too_small": self.small,
+            "masks_split": self.n_split,
             "tracks": len(self.tracks),
             "kept": sorted(t for t in self.tracks if t not in drop),
             "dropped": {str(t): why for t, why in sorted(drop.items())},

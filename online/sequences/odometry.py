@@ -1,24 +1,38 @@
 """Camera poses from the frames themselves (``priorlib-map --odometry``), for a recording
-without a trajectory: each frame's coloured point cloud registered to its predecessor's with
-Open3D's coloured ICP (Park et al. 2017: ``registration_colored_icp``, coarse to fine at 4, 2
-and 1 cm, the last motion as the first guess), chained from the first frame, whose camera is
-the world:
+without a trajectory: frame to frame, chained from the first frame, whose camera is the world:
 
     T_world_cam_0 = I,    T_world_cam_i = T_world_cam_{i-1} · T_{i-1 ← i}
 
-where ``T_{i-1 ← i}`` maps frame i's camera points into frame i−1's. A frame that cannot be
-registered (too few points, ICP fitness under ``min_fitness``) ends the run with an
+where ``T_{i-1 ← i}`` maps frame i's camera points into frame i−1's. Each motion is chosen
+among candidates:
+
+- the prediction: the last motion again (constant velocity);
+- Open3D's ICP variants (``candidates``), each coarse to fine at 4, 2 and 1 cm from the
+  prediction, frame i's coloured point cloud to frame i−1's: coloured ICP (Park et al. 2017,
+  ``registration_colored_icp``), point-to-plane ICP and generalized ICP (Segal et al. 2009);
+
+and the one kept is the one whose pose best explains the last ``judge_frames`` frames: frame
+i's pixels with depth, placed by the candidate pose and projected into each of those frames
+(at their poses), cost
+
+    c = mean over pixels of  ½ min(|D_j(π(x)) − z_j(x)| / (``depth_tolerance`` · z_j), 1)
+                           + ½ min(|C_j(π(x)) − C_i(p)|₁ / 3 / ``color_tolerance``, 1)
+
+(1 for a pixel that falls outside frame j or on a pixel without depth). Why not one ICP
+alone: on a room seen from afar (mostly floor) each ICP objective has minima a few centimetres
+away from the true motion along the floor — started at the true motion, coloured ICP settles
+up to 15 cm off — and which one is wrong changes from frame to frame; the reprojection cost over
+several frames tells them apart. A frame that cannot be registered (every ICP fails, or the
+kept pose has an ICP fitness under ``min_fitness`` at the finest level) ends the run with an
 InputError naming it: a gap would break every later pose.
 
-Measured (``benchmarks/odometry.py``, docs/recordings.md): ATE after rigid alignment 2.16 cm on
-the demo scene's 24 frames at 480 px, 4.19 cm on its 60-frame circle at 320 px (mostly floor in
-view) — frame-to-frame tracking drifts, above the 2 cm a frame-to-model tracker should reach.
-Tried on those 60 frames and worse: Open3D's RGB-D odometry (legacy, hybrid term: it moves
-away from the true motion even when started there), its tensor odometry (point-to-plane, frame
-to frame: 37 cm), its tensor SLAM model (frame to model: about a minute a frame on two CPU
-cores), a pose graph over each frame's three predecessors (5.1 cm), registration to the fused
-cloud of all earlier frames (slides along the floor), more ICP iterations or other voxel sizes
-and normal radii. The map is in the first camera's frame: ``priorlib evaluate --align-to``
+Measured (``benchmarks/odometry.py``, docs/recordings.md), ATE after rigid alignment: on the
+demo scene's 60-frame circle at 320 px 1.79 cm (coloured ICP alone: 4.19), on two generated
+scenes' 1.42 and 1.11 cm (coloured ICP alone: 440 cm — lost — and 5.56), on the demo's 24
+frames at 480 px 0.15 cm (2.16). Tried before and worse: Open3D's RGB-D odometry (legacy,
+hybrid term), its tensor odometry, its tensor SLAM model (about a minute a frame on two CPU
+cores), a pose graph over each frame's three predecessors, registration to the fused cloud of
+all earlier frames. The map is in the first camera's frame: ``priorlib evaluate --align-to``
 moves it onto true poses.
 """
 
@@ -29,7 +43,17 @@ import numpy as np
 from online.errors import InputError
 from online.o3dlog import logged
 
-__all__ = ["OdometryConfig", "align_rigid", "ate", "odometry_poses", "with_odometry"]
+__all__ = [
+    "OdometryConfig",
+    "align_rigid",
+    "ate",
+    "odometry_poses",
+    "reprojection_cost",
+    "with_odometry",
+]
+
+ICP_KINDS = ("coloured", "point_to_plane", "generalized")
+"""The ICP variants a candidate may come from (``OdometryConfig.candidates``)."""
 
 
 class OdometryConfig:
@@ -43,6 +67,16 @@ class OdometryConfig:
     """ICP iterations per level."""
     min_fitness: float = 0.3
     """Least fraction of a frame's points that must find a partner at the finest level."""
+    candidates: tuple[str, ...] = ICP_KINDS
+    """The ICP variants run for each frame (of :data:`ICP_KINDS`), beside the prediction."""
+    predict: bool = True
+    """Whether the prediction (the last motion again) is a candidate itself."""
+    judge_frames: int = 5
+    """How many of the frames before are the candidates' poses judged on (module docstring)."""
+    depth_tolerance: float = 0.03
+    """Depth difference, as a share of the depth, at which a pixel's depth cost is full."""
+    color_tolerance: float = 0.1
+    """Mean colour difference (colours in [0, 1]) at which a pixel's colour cost is full."""
 
 
 def _cloud(o3d, color, depth, K, cfg: OdometryConfig):
@@ -65,6 +99,61 @@ def _levels(o3d, pc, cfg: OdometryConfig):
     return out
 
 
+def _icp(reg, kind: str, src, tgt, T: np.ndarray, cfg: OdometryConfig) -> np.ndarray:
+    """Coarse to fine ICP of variant ``kind`` from ``T``; RuntimeError when it finds no pairs."""
+    for s, t, v, n in zip(src, tgt, cfg.voxels, cfg.iterations):
+        crit = reg.ICPConvergenceCriteria(max_iteration=n)
+        if kind == "coloured":
+            est = reg.TransformationEstimationForColoredICP()
+            r = reg.registration_colored_icp(s, t, 2.5 * v, T, est, crit)
+        elif kind == "point_to_plane":
+            est = reg.TransformationEstimationPointToPlane()
+            r = reg.registration_icp(s, t, 2.5 * v, T, est, crit)
+        else:
+            est = reg.TransformationEstimationForGeneralizedICP()
+            r = reg.registration_generalized_icp(s, t, 2.5 * v, T, est, crit)
+        T = np.asarray(r.transformation)
+    return T
+
+
+def reprojection_cost(
+    color: np.ndarray,
+    depth: np.ndarray,
+    T_other_cam: np.ndarray,
+    other_color: np.ndarray,
+    other_depth: np.ndarray,
+    K: np.ndarray,
+    cfg: OdometryConfig,
+) -> float:
+    """The module docstring's cost c of a frame (colour (H, W, 3) in [0, 1], z-depth (H, W))
+    placed by ``T_other_cam`` (4, 4: its camera → the other frame's camera) in the other frame
+    (its colour and depth; the same K (3, 3)): 0 when every pixel lands on its own depth and
+    colour, 1 when none lands on a pixel with depth."""
+    from online.camera import backproject_depth
+
+    d = np.asarray(depth, np.float64)
+    m = (d > 0) & (d <= cfg.max_depth)
+    if not m.any():
+        return 1.0
+    pts = backproject_depth(np.where(m, d, 0.0), K, T_other_cam)
+    uvw = pts @ np.asarray(K, np.float64).T
+    z = uvw[:, 2]
+    H, W = other_depth.shape
+    with np.errstate(divide="ignore", invalid="ignore"):
+        u = np.round(uvw[:, 0] / z)
+        v = np.round(uvw[:, 1] / z)
+    ok = (z > 0) & (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    ui, vi = np.where(ok, u, 0).astype(np.int64), np.where(ok, v, 0).astype(np.int64)
+    d_o = np.asarray(other_depth, np.float64)[vi, ui]
+    ok &= d_o > 0
+    rd = np.minimum(np.abs(d_o - z) / (cfg.depth_tolerance * np.where(ok, z, 1.0)), 1.0)
+    c_o = np.asarray(other_color, np.float64)[vi, ui]
+    rc = np.minimum(
+        np.abs(c_o - np.asarray(color, np.float64)[m]).mean(1) / cfg.color_tolerance, 1.0
+    )
+    return float(np.where(ok, 0.5 * rd + 0.5 * rc, 1.0).mean())
+
+
 @logged
 def odometry_poses(frames, K: np.ndarray, cfg: OdometryConfig | None = None, where=None):
     """(N, 4, 4) camera-to-world poses of ``frames`` (an iterable of (colour (H, W, 3) in
@@ -73,24 +162,17 @@ def odometry_poses(frames, K: np.ndarray, cfg: OdometryConfig | None = None, whe
 
     reg = o3d.pipelines.registration
     cfg = cfg or OdometryConfig()
-    poses, prev, step = [], None, np.eye(4)
+    K = np.asarray(K, np.float64)
+    poses, prev, step, recent = [], None, np.eye(4), []
     for i, (color, depth) in enumerate(frames):
+        color = np.asarray(color, np.float64)
+        color = color / 255.0 if color.max() > 1.0 else color
+        depth = np.asarray(depth, np.float64)
         cur = _levels(o3d, _cloud(o3d, color, depth, K, cfg), cfg)
         if prev is None:
             poses.append(np.eye(4))
         else:
-            T, fit = step, 0.0
-            if min(len(cur[-1].points), len(prev[-1].points)) >= 30:
-                for src, tgt, v, n in zip(cur, prev, cfg.voxels, cfg.iterations):
-                    r = reg.registration_colored_icp(
-                        src,
-                        tgt,
-                        2.5 * v,
-                        T,
-                        reg.TransformationEstimationForColoredICP(),
-                        reg.ICPConvergenceCriteria(max_iteration=n),
-                    )
-                    T, fit = np.asarray(r.transformation), r.fitness
+            T, fit = _choose(reg, cur, prev, step, poses, recent, color, depth, K, cfg)
             if fit < cfg.min_fitness or not np.isfinite(T).all():
                 raise InputError(
                     where,
@@ -98,10 +180,37 @@ def odometry_poses(frames, K: np.ndarray, cfg: OdometryConfig | None = None, whe
                     f"{i - 1} (fitness {fit:.2f}: too little overlap or depth); give the poses "
                     "with --poses",
                 )
-            step = T  # the last motion: the next frame's first guess
+            step = T  # the last motion: the next frame's prediction
             poses.append(poses[-1] @ T)
         prev = cur
+        recent = (recent + [(len(poses) - 1, color, depth)])[-max(1, cfg.judge_frames) :]
     return np.stack(poses) if poses else np.zeros((0, 4, 4))
+
+
+def _choose(reg, cur, prev, step, poses, recent, color, depth, K, cfg: OdometryConfig):
+    """(the kept motion T_{i-1 ← i}, its ICP fitness at the finest level) (module docstring)."""
+    cands = [step] if cfg.predict else []
+    if min(len(cur[-1].points), len(prev[-1].points)) >= 30:
+        for kind in cfg.candidates:
+            try:
+                cands.append(_icp(reg, kind, cur, prev, step, cfg))
+            except RuntimeError:  # no pairs within reach: this variant has no candidate
+                pass
+    cands = [T for T in cands if np.isfinite(T).all()]
+    if not cands or (cfg.predict and len(cands) == 1 and cfg.candidates):
+        return step, 0.0  # no ICP variant found pairs: the frame is not registered
+    from online.camera import invert_pose
+
+    def cost(T):
+        P = poses[-1] @ T
+        return sum(
+            reprojection_cost(color, depth, invert_pose(poses[k]) @ P, c, d, K, cfg)
+            for k, c, d in recent
+        )
+
+    best = min(cands, key=cost) if len(cands) > 1 else cands[0]
+    fit = reg.evaluate_registration(cur[-1], prev[-1], 2.5 * cfg.voxels[-1], best).fitness
+    return best, fit
 
 
 def with_odometry(seq, cfg: OdometryConfig | None = None):
@@ -119,7 +228,10 @@ def with_odometry(seq, cfg: OdometryConfig | None = None):
         seq,
         range(len(seq)),
         poses,
-        {"source": "odometry", "method": "Open3D coloured ICP, frame to frame"},
+        {
+            "source": "odometry",
+            "method": "Open3D ICP (coloured, point-to-plane, generalized) frame to frame, the pose that best reprojects into the last frames kept",
+        },
     )
 
 

@@ -317,3 +317,35 @@ def test_a_tum_recording_with_rgb_ids_past_16_bits_some_masks_missing(four, tmp_
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "note:" not in ln]
     assert len(err) == 1 and masks[0].name in err[0] and "10×10" in err[0], err
     assert not (tmp_path / "bad").exists()
+
+
+def test_one_mask_over_two_tracked_objects_is_split_between_them(four):
+    """Frames 0-4: objects 1 and 2 under masks of their own (two tracks, seen together).
+    Frames 5-6: a segmenter gives both one mask. Its cells lie half in each track, so it is
+    split by them: each object's pixels keep its own track, no fold, both objects kept, and
+    the pixels go where the ground truth says. With ``split: 1`` (never) the mask goes to one
+    track, which then holds the other's surface and folds it in: one object for two."""
+    _, frames = four
+
+    def run(cfg):
+        a, out = Associator(cfg), []
+        for k, f in enumerate(frames[:7]):
+            inst = np.where(np.isin(f.instances, (1, 2)), f.instances, 0)
+            if k >= 5:
+                inst = np.where(inst > 0, 50, 0)  # one mask over both
+            out.append(a(replace(f, instances=inst)))
+        return a, out
+
+    from dataclasses import replace
+
+    a, out = run(AssociateConfig(refine=0, planes=False))
+    s = a.summary()
+    assert s["kept"] == [1, 2] and s["folded"] == {} and s["masks_split"] == 2, s
+    for k in (5, 6):
+        gt, got = frames[k].instances, out[k].instances
+        for i in (1, 2):
+            m = gt == i
+            assert (got[m] == i).mean() > 0.9, (k, i, np.unique(got[m], return_counts=True))
+        assert not np.isin(got[gt == 1], 2).any() and not np.isin(got[gt == 2], 1).any()
+    never, _ = run(AssociateConfig(refine=0, planes=False, split=1.0))
+    assert len(never.summary()["kept"]) == 1 and never.summary()["folded"], never.summary()

@@ -104,3 +104,30 @@ def test_a_recording_without_poses_maps_with_odometry_and_scores_aligned(walk, t
     # positions alone, as TUM's ATE, the map was turned 7° off: completion 1.86 cm)
     assert a["completion_cm"] < 1.25 * b["completion_cm"], (a, b)
     assert a["accuracy_cm"] < 1.25 * b["accuracy_cm"], (a, b)
+
+
+def test_reprojection_cost_by_hand():
+    """A fronto-parallel plane at 1 m, 40 × 30 px, one colour. Placed on itself: cost 0. Moved
+    10 cm along the optical axis: every pixel lands 10 cm (9 % of its 1.1 m) behind the
+    other frame's depth, over the 3 % tolerance, so its depth cost is full and its colour's 0:
+    0.5. The other frame's colour 0.05 brighter (half the 0.1 tolerance) at the same pose:
+    0.25. Moved sideways so that its left half lands outside the other image: those pixels
+    cost 1, the rest 0: 0.5."""
+    from online.sequences.odometry import OdometryConfig, reprojection_cost
+
+    H, W, f = 30, 40, 40.0
+    K = np.array([[f, 0.0, (W - 1) / 2], [0.0, f, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    depth = np.ones((H, W))
+    color = np.full((H, W, 3), 0.5)
+    cfg = OdometryConfig()
+    assert reprojection_cost(color, depth, np.eye(4), color, depth, K, cfg) == 0.0
+    T = np.eye(4)
+    T[2, 3] = 0.1
+    assert reprojection_cost(color, depth, T, color, depth, K, cfg) == pytest.approx(0.5)
+    assert reprojection_cost(color, depth, np.eye(4), color + 0.05, depth, K, cfg) == (
+        pytest.approx(0.25)
+    )
+    T = np.eye(4)
+    T[0, 3] = -0.5 * W / f  # half the image width at 1 m: columns 0-19 land left of column 0
+    assert reprojection_cost(color, depth, T, color, depth, K, cfg) == pytest.approx(0.5)
+    assert reprojection_cost(color, np.zeros((H, W)), np.eye(4), color, depth, K, cfg) == 1.0
