@@ -78,6 +78,10 @@ class AssociateConfig:
     """Take the frame's large planes (floor, walls, table tops:
     :func:`online.mapping.segment.plane_pixels`) off the masks first: a border a segmenter bled
     onto the surface an object stands on has no depth edge to stop it (False: keep them)."""
+    plane_margin: float = 0.005
+    """With ``planes``: a mask's pixels within this distance (metres) of a plane are taken
+    off (the plane found by RANSAC at 1 cm, refitted to its inliers): an object's lowest
+    ``plane_margin`` goes with the floor it stands on."""
     ignore_ids: tuple = ()
     """Ids of the masks that pass through unchanged (not objects)."""
 
@@ -88,6 +92,8 @@ class AssociateConfig:
             v = getattr(self, name)
             if not 0.0 < v <= 1.0:
                 raise ValueError(f"associate.{name} must be in (0, 1], got {v}")
+        if not 0 < self.plane_margin <= 0.1:
+            raise ValueError(f"associate.plane_margin must be in (0, 0.1], got {self.plane_margin}")
         for name in ("min_frames", "min_pixels", "max_points"):
             if getattr(self, name) < 1:
                 raise ValueError(f"associate.{name} must be >= 1, got {getattr(self, name)}")
@@ -161,7 +167,9 @@ class Associator:
             keep = np.isin(inst, self.cfg.ignore_ids)
             blocked = None
             if self.cfg.planes and (inst > 0).any():
-                blocked = plane_pixels(np.asarray(frame.depth), frame.K, SegmentConfig(), inst)
+                blocked = plane_pixels(
+                    np.asarray(frame.depth), frame.K, SegmentConfig(), inst, self.cfg.plane_margin
+                )
             masks = np.where(keep, 0, inst)
             masks = refine_masks(masks, frame.depth, self.cfg.refine, self.cfg.jump, blocked)
             inst = np.where(keep, inst, masks)

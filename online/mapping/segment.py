@@ -60,12 +60,17 @@ class SegmentConfig:
 
 
 def plane_pixels(
-    depth: np.ndarray, K: np.ndarray, cfg: SegmentConfig, masks: np.ndarray | None = None
+    depth: np.ndarray,
+    K: np.ndarray,
+    cfg: SegmentConfig,
+    masks: np.ndarray | None = None,
+    within: float | None = None,
 ) -> np.ndarray:
     """(H, W) bool: the pixels on the frame's large planes (step 1). With ``masks`` (H, W)
     ids, a plane whose points lie mostly (> 50 %) in one mask is that object's face, not a
     surface it stands on, and is not returned (it is still taken off before the next plane
-    is searched)."""
+    is searched). ``within`` (metres, default ``cfg.plane_dist``): how close to a plane a
+    returned pixel is — the plane refitted (least squares) to its RANSAC inliers first."""
     import open3d as o3d
 
     o3d.utility.random.seed(cfg.seed)
@@ -90,7 +95,13 @@ def plane_pixels(
             ids = ids[ids > 0]
             face = len(ids) > 0 and np.bincount(ids).max() > 0.5 * len(inl)
         if not face:
-            on[left[inl]] = True
+            take = inl
+            if within is not None and within != cfg.plane_dist:
+                q = pts[left[inl[:: max(1, len(inl) // cfg.ransac_points)]]]  # a sample
+                c = q.mean(0)
+                n = np.linalg.svd(q - c, full_matrices=False)[2][-1]  # least-squares normal
+                take = np.flatnonzero(np.abs((pts[left] - c) @ n) < within)
+            on[left[take]] = True
         left = np.delete(left, inl)
     out = np.zeros(depth.shape, bool)
     out[ys[on], xs[on]] = True

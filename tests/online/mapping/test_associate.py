@@ -279,6 +279,21 @@ def test_a_border_bled_onto_the_floor_is_taken_off(on_floor):
     for i in (1, 2, 3, 4):  # each object keeps (nearly) all its own pixels
         m = f.instances == i
         assert (on.instances[m] > 0).mean() > 0.9
+    # the floor is taken off within plane_margin (5 mm) of it: an object's pixels 6-9 mm
+    # above the floor stay in its mask, and go at a 1 cm margin
+    from online.camera import backproject_depth
+
+    kept, gone, n = 0, 0, 0
+    for g in frames[::2]:
+        h = backproject_depth(g.depth, g.K, g.T_world_cam)[:, 2]  # row-major, pixels with depth
+        height = np.zeros(g.depth.shape)
+        height[g.depth > 0] = h - np.median(h[(g.instances == 0)[g.depth > 0]])
+        low = (g.instances > 0) & (height > 0.0055) & (height < 0.0095)
+        n += low.sum()
+        kept += (Associator(AssociateConfig(refine=0))(g).instances[low] > 0).sum()
+        wide = Associator(AssociateConfig(refine=0, plane_margin=0.01))(g)
+        gone += (wide.instances[low] == 0).sum()
+    assert n >= 10 and kept == n and gone > 0.8 * n, (n, kept, gone)
 
 
 def test_a_tum_recording_with_rgb_ids_past_16_bits_some_masks_missing(four, tmp_path, capsys):
