@@ -136,7 +136,9 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
     Returns ``{protocol: {"common": [ids], "left_out": {id: [runs without it]}, "rows":
     [{"run", "runs", "n_objects", "missing", <metric>, <metric>_std}]}}`` (``n_objects`` /
     ``missing``: means over the documents; ``left_out``: the objects some run scored that are
-    not in every run, so not in the means, and the runs that lack them).
+    not in every run, so not in the means, and the runs that lack them). When some runs lack
+    objects the others have, ``"<protocol>, runs with every object"`` comes first: the same
+    table of the runs that have them all, over all of them.
     """
     docs = [d for _, ds in groups for d in ds]
     shared = [p for p in protocol_keys(docs[0]) if all(isinstance(d.get(p), dict) for d in docs)]
@@ -144,33 +146,47 @@ def compare(groups: list[tuple[str, list[dict]]], protocols=None) -> dict:
         shared = [p for p in shared if p in protocols]
     out = {}
     for proto in shared:
-        common = set.intersection(*(set(d[proto]["objects"]) for d in docs))
-        common = sorted(common, key=lambda k: (not k.lstrip("-").isdigit(), k.zfill(8)))
-        left_out = {}
-        for k in sorted({k for d in docs for k in d[proto]["objects"]} - set(common)):
-            left_out[k] = [
-                label for label, ds in groups if any(k not in d[proto]["objects"] for d in ds)
-            ]
-        rows = []
-        for label, ds in groups:
-            row = {
-                "run": label,
-                "runs": len(ds),
-                "n_objects": float(np.mean([len(d[proto]["objects"]) for d in ds])),
-                "missing": float(np.mean([len(d[proto]["missing"]) for d in ds])),
-            }
-            for _, key in METRIC_COLUMNS:
-                per = [
-                    float(np.mean([d[proto]["objects"][k][key] for k in common]))
-                    if common
-                    else float("nan")
-                    for d in ds
-                ]
-                row[key] = float(np.mean(per))
-                row[f"{key}_std"] = float(np.std(per, ddof=1)) if len(per) > 1 else 0.0
-            rows.append(row)
-        out[proto] = {"common": common, "left_out": left_out, "rows": rows}
+        t = _table(groups, proto)
+        whole = [
+            (label, ds)
+            for label, ds in groups
+            if label not in {r for runs in t["left_out"].values() for r in runs}
+        ]
+        if t["left_out"] and whole:
+            out[f"{proto}, runs with every object"] = _table(whole, proto)
+        out[proto] = t
     return out
+
+
+def _table(groups: list[tuple[str, list[dict]]], proto: str) -> dict:
+    """:func:`compare`'s table of one protocol over ``groups``."""
+    docs = [d for _, ds in groups for d in ds]
+    common = set.intersection(*(set(d[proto]["objects"]) for d in docs))
+    common = sorted(common, key=lambda k: (not k.lstrip("-").isdigit(), k.zfill(8)))
+    left_out = {}
+    for k in sorted({k for d in docs for k in d[proto]["objects"]} - set(common)):
+        left_out[k] = [
+            label for label, ds in groups if any(k not in d[proto]["objects"] for d in ds)
+        ]
+    rows = []
+    for label, ds in groups:
+        row = {
+            "run": label,
+            "runs": len(ds),
+            "n_objects": float(np.mean([len(d[proto]["objects"]) for d in ds])),
+            "missing": float(np.mean([len(d[proto]["missing"]) for d in ds])),
+        }
+        for _, key in METRIC_COLUMNS:
+            per = [
+                float(np.mean([d[proto]["objects"][k][key] for k in common]))
+                if common
+                else float("nan")
+                for d in ds
+            ]
+            row[key] = float(np.mean(per))
+            row[f"{key}_std"] = float(np.std(per, ddof=1)) if len(per) > 1 else 0.0
+        rows.append(row)
+    return {"common": common, "left_out": left_out, "rows": rows}
 
 
 def _cells(r: dict) -> list[str]:

@@ -39,6 +39,10 @@ def test_means_over_common_objects(tmp_path, cli):
     assert "| a (neural) | 1.00 | 2.00 | 90.00 | 100.00 | 2 | 0 |" in md
     assert "| b (tsdf) | 2.00 | 1.00 | 80.00 | 99.00 | 1 | 1 |" in md
     assert "Not in the means, as not every run has them: 4 (not in b (tsdf))." in md
+    # first, the runs that have every object, over all of them: a's mean over 3 and 4
+    first = md.index("## seen, runs with every object: means over 2 common objects")
+    assert first < md.index("## seen: means over 1 common objects")
+    assert "| a (neural) | 2.00 | 3.00 | 70.00 | 90.00 | 2 | 0 |" in md[first:]
     assert "a (neural)" in res.stdout and "4 (not in b (tsdf))" in res.stdout
 
 
