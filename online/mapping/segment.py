@@ -46,7 +46,7 @@ class SegmentConfig:
     within this many pixels when their depth is its to within ``jump``."""
     seed: int = 0
     """RANSAC's seed (Open3D's own random engine)."""
-    ransac_points: int = 8000
+    ransac_points: int = 4000
     """RANSAC fits each plane on about this many of the frame's points (evenly taken); its
     inliers are then all points within ``plane_dist``."""
 
