@@ -230,9 +230,10 @@ class Associator:
                 cl = self.tracks[t].classes
                 cl[named[seg_ids[a]]] = cl.get(named[seg_ids[a]], 0) + 1
             out[m] = t
+        folds = len(self._merges)
         for t in sorted({o for o in owner if o is not None and o != -1}):
             self._fold(t)
-        if self._merges:  # this frame's masks of a folded track are the older's too
+        if len(self._merges) > folds:  # this frame's masks of a folded track are the older's
             ids = np.unique(out)
             alias = {int(t): self._alias(int(t)) for t in ids if int(t) in self.tracks}
             for t, a in alias.items():

@@ -129,14 +129,25 @@ def reprojection_cost(
     placed by ``T_other_cam`` (4, 4: its camera → the other frame's camera) in the other frame
     (its colour and depth; the same K (3, 3)): 0 when every pixel lands on its own depth and
     colour, 1 when none lands on a pixel with depth."""
+    return _cost(_pixels(color, depth, K, cfg), T_other_cam, other_color, other_depth, K, cfg)
+
+
+def _pixels(color, depth, K, cfg: OdometryConfig):
+    """(points (M, 3) in the camera, their colours (M, 3)) of a frame's pixels with depth."""
     from online.camera import backproject_depth
 
     d = np.asarray(depth, np.float64)
     m = (d > 0) & (d <= cfg.max_depth)
-    if not m.any():
+    pts = backproject_depth(np.where(m, d, 0.0), K, np.eye(4))
+    return pts, np.asarray(color, np.float64)[m]
+
+
+def _cost(pixels, T, other_color, other_depth, K, cfg: OdometryConfig) -> float:
+    """:func:`reprojection_cost` of a frame's :func:`_pixels` placed by T."""
+    pts, col = pixels
+    if not len(pts):
         return 1.0
-    pts = backproject_depth(np.where(m, d, 0.0), K, T_other_cam)
-    uvw = pts @ np.asarray(K, np.float64).T
+    uvw = (pts @ T[:3, :3].T + T[:3, 3]) @ np.asarray(K, np.float64).T
     z = uvw[:, 2]
     H, W = other_depth.shape
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -148,9 +159,7 @@ def reprojection_cost(
     ok &= d_o > 0
     rd = np.minimum(np.abs(d_o - z) / (cfg.depth_tolerance * np.where(ok, z, 1.0)), 1.0)
     c_o = np.asarray(other_color, np.float64)[vi, ui]
-    rc = np.minimum(
-        np.abs(c_o - np.asarray(color, np.float64)[m]).mean(1) / cfg.color_tolerance, 1.0
-    )
+    rc = np.minimum(np.abs(c_o - col).mean(1) / cfg.color_tolerance, 1.0)
     return float(np.where(ok, 0.5 * rd + 0.5 * rc, 1.0).mean())
 
 
@@ -189,26 +198,29 @@ def odometry_poses(frames, K: np.ndarray, cfg: OdometryConfig | None = None, whe
 
 def _choose(reg, cur, prev, step, poses, recent, color, depth, K, cfg: OdometryConfig):
     """(the kept motion T_{i-1 ← i}, its ICP fitness at the finest level) (module docstring)."""
-    cands = [step] if cfg.predict else []
+    found = []
     if min(len(cur[-1].points), len(prev[-1].points)) >= 30:
         for kind in cfg.candidates:
             try:
-                cands.append(_icp(reg, kind, cur, prev, step, cfg))
+                found.append(_icp(reg, kind, cur, prev, step, cfg))
             except RuntimeError:  # no pairs within reach: this variant has no candidate
                 pass
-    cands = [T for T in cands if np.isfinite(T).all()]
-    if not cands or (cfg.predict and len(cands) == 1 and cfg.candidates):
+    found = [T for T in found if np.isfinite(T).all()]
+    if cfg.candidates and not found:
         return step, 0.0  # no ICP variant found pairs: the frame is not registered
-    from online.camera import invert_pose
+    cands = ([step] if cfg.predict else []) + found
+    if len(cands) > 1:
+        from online.camera import invert_pose
 
-    def cost(T):
-        P = poses[-1] @ T
-        return sum(
-            reprojection_cost(color, depth, invert_pose(poses[k]) @ P, c, d, K, cfg)
-            for k, c, d in recent
-        )
+        pixels = _pixels(color, depth, K, cfg)  # once; each candidate only moves them
 
-    best = min(cands, key=cost) if len(cands) > 1 else cands[0]
+        def cost(T):
+            P = poses[-1] @ T
+            return sum(_cost(pixels, invert_pose(poses[k]) @ P, c, d, K, cfg) for k, c, d in recent)
+
+        best = min(cands, key=cost)
+    else:
+        best = cands[0]
     fit = reg.evaluate_registration(cur[-1], prev[-1], 2.5 * cfg.voxels[-1], best).fitness
     return best, fit
 
