@@ -20,9 +20,9 @@ __all__ = ["Labelling"]
 
 class Labelling:
     """Segmenter, associator and mask strips of a run (module docstring); ``segment`` /
-    ``associate``: their configs, or None."""
+    ``associate``: their configs, or None; ``strips``: whether to keep the mask strips."""
 
-    def __init__(self, segment=None, associate=None, ignore=()):
+    def __init__(self, segment=None, associate=None, ignore=(), strips: bool = True):
         self.segment = self.assoc = self.strips = None
         if segment is not None:
             from online.mapping.segment import GeometricSegmenter
@@ -33,14 +33,15 @@ class Labelling:
             from online.mapping.maskstrip import MaskStrips
 
             self.assoc = Associator(associate)
-            self.strips = MaskStrips(ignore=ignore)
+            self.strips = MaskStrips(ignore=ignore) if strips else None
 
     def __call__(self, number: int, frame):
         """Frame ``number`` (its file number) labelled: segmented, then associated."""
         frame = frame if self.segment is None else self.segment(frame)
         if self.assoc is not None:
             frame = self.assoc(frame)
-            self.strips.add(number, frame)
+            if self.strips is not None:
+                self.strips.add(number, frame)
         return frame
 
     def merge(self, mapper, log: dict) -> list[tuple[int, int]]:
@@ -52,7 +53,8 @@ class Labelling:
         pairs = self.assoc.take_merges()
         for keep, gone in pairs:
             mapper.merge(keep, gone)
-            self.strips.merge(keep, gone)
+            if self.strips is not None:
+                self.strips.merge(keep, gone)
             g = log.pop(gone, None)
             if g is None:
                 continue

@@ -279,18 +279,15 @@ def split_frame(
         )
 
 
-def _labellers(sc: SequenceIngestConfig, ignore: tuple):
-    """(segmenter or None, associator or None) of ``sc.segment`` / ``sc.associate``, set as
-    ``priorlib-map``'s flags set them (:func:`online.mapping.associate.association_configs`)."""
-    from online.mapping.associate import Associator, association_configs
+def _labelling(sc: SequenceIngestConfig, ignore: tuple):
+    """The :class:`~online.mapping.labelling.Labelling` of ``sc.segment`` / ``sc.associate``,
+    set as ``priorlib-map``'s flags set them
+    (:func:`online.mapping.associate.association_configs`), without mask strips."""
+    from online.mapping.associate import association_configs
+    from online.mapping.labelling import Labelling
 
     seg_cfg, assoc_cfg = association_configs(sc.segment is not None, sc.associate, ignore)
-    segment = None
-    if seg_cfg is not None:
-        from online.mapping.segment import GeometricSegmenter
-
-        segment = GeometricSegmenter(seg_cfg)
-    return segment, None if assoc_cfg is None else Associator(assoc_cfg)
+    return Labelling(seg_cfg, assoc_cfg, ignore, strips=False)
 
 
 def read_sequence(src: Path, cfg):
@@ -313,11 +310,10 @@ def read_sequence(src: Path, cfg):
     merged: dict[int, int] = {}  # after pass 1: folded track → the track it was folded into
 
     def frames():
-        segment, assoc = _labellers(sc, ignore)  # anew each pass: the same ids each time
-        tracks["assoc"] = assoc
+        labels = _labelling(sc, ignore)  # anew each pass: the same ids each time
+        tracks["assoc"] = labels.assoc
         for i in range(len(seq)):
-            f = seq[i] if segment is None else segment(seq[i])
-            f = f if assoc is None else assoc(f)
+            f = labels(i, seq[i])
             if merged:  # pass 2: a folded track's frames, before its fold too, are its keeper's
                 inst = f.instances.copy()
                 for gone, keep in merged.items():
