@@ -88,9 +88,11 @@ lint: setup
 format: setup
 	$(BIN)/ruff format pipeline online tests benchmarks
 
-# gpu_check.py needs a GPU (run it there: see its docstring)
+# gpu_check.py needs a GPU (run it there: see its docstring); vmap_peer.py a checkout of vMAP
+# (--vmap-src: see its docstring)
 bench: setup
-	for b in benchmarks/*.py; do [ $$b = benchmarks/gpu_check.py ] || $(BIN)/python $$b || exit 1; done
+	for b in benchmarks/*.py; do case $$b in benchmarks/gpu_check.py|benchmarks/vmap_peer.py) ;; \
+		*) $(BIN)/python $$b || exit 1 ;; esac; done
 
 clean-demo:
 	rm -rf demo_out

@@ -40,6 +40,7 @@ min_pixels: 100             # frames whose mask has >= 100 pixels
 fill_cavities: false        # "disable any mesh post-processing" (priorlib's default fills cavities)
 prior_keeps_real: false     # every synthesized pixel, as the paper (default: none that carves a seen surface)
 close_at_box: false         # ... nor cap surfaces at the mesh box (default: one empty layer closes them)
+unseen_inside: true         # space no view saw empty is inside, meshed over the object's box + 10 % (docs/reproduce.md; default: false)
 seed: 0                     # --seeds N maps with seeds 0 .. N-1 (the paper: 5 runs)
 model:
   box_margin: 0.1           # 10 % margin on box extents

@@ -194,8 +194,11 @@ class MapperConfig:
     post-processing (its profile ``workflows/paper-map.yaml`` sets false)."""
     close_at_box: bool = True
     """Pad the marching-cubes grid with one empty layer, so a surface the object's box cuts
-    is capped at the box (:mod:`online.model.extract`). False leaves it open, as marching
-    cubes gives it — the paper's "no mesh post-processing" (``workflows/paper-map.yaml``)."""
+    is capped at the box. False leaves it open (the paper's "no mesh post-processing")."""
+    unseen_inside: bool = False
+    """Mesh an object over its own box (observed points + 10 %), space that none of its
+    keyframes (nor a prior's synthesized views) saw empty taken as its inside: a hash grid
+    never fitted there (:mod:`online.mapping.unseen`). The paper profile sets true."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """The object model (the library's)."""
     fit: FitConfig = field(default_factory=lambda: FitConfig(holdout_views=0))

@@ -68,6 +68,7 @@ from online.mapping import rays
 from online.mapping.config import MapperConfig
 from online.mapping.trackedits import TrackEdits, seen_points
 from online.mapping.tracks import Observation, Track, TrackKind, kinds_for
+from online.mapping.unseen import SeenEmpty
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import ObjectOptState, StackedAdamW
 from online.model.sampling import RayPool
@@ -118,6 +119,10 @@ class ObjectMapper(TrackEdits):
         """A track's observation this frame: its ray pool (:meth:`TrackKind.pool`), and a
         keyframe on its first frame and every ``every``-th."""
         current[track.id] = track.kind.pool(self, track, view)
+        if self.cfg.unseen_inside and track.kind.fill_cavities:  # a kind with an inside
+            if track.seen_empty is None:
+                track.seen_empty = SeenEmpty(track.model.box_min, track.model.box_max)
+            track.seen_empty.add(view)
         track.frames_seen += 1
         track.pausing.observed()
         rep["observed"].append(track.id)
@@ -187,6 +192,7 @@ class ObjectMapper(TrackEdits):
         t.reset_optimiser()
         lo, hi = t.model.box_min, t.model.box_max
         t.keyframes = [(v, self.ray_pool(v, lo, hi)) for v, _ in t.keyframes]
+        self.rerecord(t, np.eye(4))
         t.restarts += 1
         t.pausing.new_keyframes()
 
@@ -346,19 +352,26 @@ class ObjectMapper(TrackEdits):
         max_side: int | None = None,
         fill_cavities: bool = True,
         close_at_box: bool = True,
+        unseen_inside: bool = False,
     ):
         """The object's surface, coloured, world frame: marching cubes of its model at
         ``voxel`` metres over its model's box (at most ``max_side`` points per axis), or on
         ``grid`` points per axis over its own box (:meth:`object_box`; RO-MAP's 64³ spans
         the object's box with the paper's 10 % margin). ``fill_cavities`` fills enclosed
         empty space first (:mod:`online.model.extract`); never for a kind that has none to
-        fill (the background: a room is one big cavity)."""
+        fill (the background: a room is one big cavity). ``unseen_inside``: over its own box
+        (within the model's), space its views never saw empty is inside
+        (:mod:`online.mapping.unseen`)."""
         from online.model.extract import extract_mesh
 
         if iid not in self.tracks:
             raise KeyError(f"object {iid} was never observed; known: {sorted(self.tracks)}")
         t = self.tracks[iid]
-        box = self.object_box(iid) if grid is not None else None
+        box = self.object_box(iid) if grid is not None or unseen_inside else None
+        known = t.seen_empty if unseen_inside else None
+        if known is not None:
+            lo, hi = box
+            box = (np.maximum(lo, t.model.box_min), np.minimum(hi, t.model.box_max))
         mesh = extract_mesh(
             t.model,
             voxel=voxel,
@@ -367,6 +380,7 @@ class ObjectMapper(TrackEdits):
             box=box,
             fill_cavities=fill_cavities and t.kind.fill_cavities,
             close_at_box=close_at_box,
+            known=known,
         )
         return mesh.apply_transform(np.linalg.inv(t.T_model_world)) if len(mesh.vertices) else mesh
 

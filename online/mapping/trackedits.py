@@ -64,6 +64,8 @@ class TrackEdits:
         if self.cfg.prior_keeps_real and views:
             t.carve_kept = rays.keep_real_surfaces(syn, np.concatenate(seen_points(views)))
         t.synthetic = [RayPool(syn, lo, hi, indices=[i]) for i in range(syn.n_views)]
+        if t.seen_empty is not None:
+            t.seen_empty.add(syn)
 
     def move_prior(self, iid: int, T_scene_lib: np.ndarray) -> None:
         """Place object ``iid``'s prior at a refined pose (its model and synthesized views stay
@@ -78,9 +80,17 @@ class TrackEdits:
         views = self._reframe(t, np.eye(4))
         t.model = t.kind.new_model(self, np.concatenate(seen_points(views)), iid)
         t.keyframes = [(v, self.ray_pool(v, t.model.box_min, t.model.box_max)) for v in views]
+        self.rerecord(t, np.eye(4))
         t.synthetic, t.carve_kept = [], 0
         t.reset_optimiser()
         t.pausing.new_keyframes()
+
+    def rerecord(self, t: Track, move: np.ndarray) -> None:
+        """Carry track ``t``'s record of what it saw empty into its model's frame and box now
+        (``move`` (4, 4): its old frame → the new one), its keyframes added again."""
+        if t.seen_empty is not None:
+            lo, hi, views = t.model.box_min, t.model.box_max, [v for v, _ in t.keyframes]
+            t.seen_empty = t.seen_empty.moved(move, lo, hi, views)
 
     def _reframe(self, t: Track, M: np.ndarray) -> list[ViewSet]:
         """Track ``t``'s keyframes re-expressed in the model frame M (4, 4: world → model), their
@@ -89,6 +99,7 @@ class TrackEdits:
         t.T_model_world = M
         views = [replace(v, T_world_cam=move @ v.T_world_cam) for v, _ in t.keyframes]
         t.keyframes = [(v, self.ray_pool(v, t.model.box_min, t.model.box_max)) for v in views]
+        self.rerecord(t, move)
         return views
 
     def try_prior(
@@ -129,6 +140,8 @@ class TrackEdits:
                 self.regrow(k, pts)
         for v in views:  # after its own: the keyframe pruning rule applies to the lot
             self._add_keyframe(k, v, self.ray_pool(v, k.model.box_min, k.model.box_max))
+            if k.seen_empty is not None:
+                k.seen_empty.add(v)
         if g.seen_box is not None:
             k.see(np.stack(g.seen_box))
         k.frames_seen += g.frames_seen

@@ -22,6 +22,7 @@ from online.camera import backproject_depth
 from online.ids import BACKGROUND
 from online.mapping import rays
 from online.mapping.pausing import PauseState
+from online.mapping.unseen import SeenEmpty
 from online.model.background_mlp import BackgroundMLP
 from online.model.field import ObjectModel, box_from_points
 from online.model.optim import LrDecay, ObjectOptState, StackedAdamW
@@ -73,6 +74,8 @@ class Track:
     """World → the model's frame: identity, or the inverse registration of a library prior."""
     synthetic: list[RayPool] = field(default_factory=list)
     """Ray pools of the views synthesized from the prior (its frame), empty without one."""
+    seen_empty: SeenEmpty | None = None
+    """What its views saw empty (``unseen_inside``; :mod:`online.mapping.unseen`)."""
     carve_kept: int = 0
     """Synthesized pixels left out because the object's keyframes saw a surface their rays
     would carve (``MapperConfig.prior_keeps_real``)."""
@@ -197,6 +200,7 @@ class Objects(TrackKind):
             "max_side": mc.max_side,
             "fill_cavities": self.cfg.fill_cavities,
             "close_at_box": self.cfg.close_at_box,
+            "unseen_inside": self.cfg.unseen_inside,
         }
 
     def own_box(self, track):

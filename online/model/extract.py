@@ -69,9 +69,12 @@ def occupancy_grid(
     max_side: int | None = None,
     box=None,
     step=None,
+    known=None,
 ):
     """Occupancy of a single-object model on a regular grid over its box (or ``box`` =
-    (lo (3,), hi (3,)) in the model's frame).
+    (lo (3,), hi (3,)) in the model's frame). ``known(points (M, 3)) -> (M,) int8``, if
+    given: 1 sets a point's occupancy to 1, 0 to 0, −1 keeps the model's
+    (:mod:`online.mapping.unseen`).
 
     Exactly one of ``voxel`` (metres) or ``grid`` (points per axis) must be given;
     ``max_side`` caps the points per axis in voxel mode (:func:`grid_layout`).
@@ -98,8 +101,11 @@ def occupancy_grid(
         pts = np.concatenate([np.column_stack([np.full(len(yz), x), yz]) for x in xs]).astype(
             np.float32
         )
-        o = model.occupancy(torch.as_tensor(pts, device=dev)[None])[0]
-        occ[a * len(yz) : a * len(yz) + len(pts)] = o.float().cpu().numpy()
+        o = model.occupancy(torch.as_tensor(pts, device=dev)[None])[0].float().cpu().numpy()
+        if known is not None:
+            k = known(pts)
+            o[k >= 0] = k[k >= 0]
+        occ[a * len(yz) : a * len(yz) + len(pts)] = o
         if step is not None:
             step(a // per + 1, -(-int(n[0]) // per))
     return occ.reshape(n), lo.copy(), spacing
@@ -117,6 +123,7 @@ def extract_mesh(
     box=None,
     close_at_box: bool = True,
     desc: str | None = None,
+    known=None,
 ):
     """Marching-cubes mesh of a single-object model, in world coordinates.
 
@@ -126,7 +133,8 @@ def extract_mesh(
     (lo, hi) to mesh instead of the model's box; close_at_box: pad the grid with one empty
     layer so a surface the box cuts is capped there (False: left open, no post-processing);
     desc: show a progress bar with this label
-    (the occupancy grid's x slabs, then marching cubes and colours).
+    (the occupancy grid's x slabs, then marching cubes and colours); known: see
+    :func:`occupancy_grid` (what the views saw overrides the model).
     Returns: ``trimesh.Trimesh`` (vertex colours uint8 RGBA when ``color``); empty when the
     occupancy never crosses ``level``.
     """
@@ -134,7 +142,7 @@ def extract_mesh(
         voxel = None
     with _Steps(desc) as bar:
         occ, origin, spacing = occupancy_grid(
-            model, voxel=voxel, grid=grid, max_side=max_side, box=box, step=bar.step
+            model, voxel=voxel, grid=grid, max_side=max_side, box=box, step=bar.step, known=known
         )
         pad = 1 if close_at_box else 0
         return _surface(model, occ, origin, spacing, level, color, fill_cavities, bar, pad)
