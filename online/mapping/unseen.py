@@ -63,7 +63,8 @@ class SeenEmpty:
     """A track's record of what its views saw, over a box of its model's frame in cells of
     about ``cell`` metres (at most ``max_cells`` per axis): whether a cell was seen empty
     (some part of it: its centre up to half its diagonal beyond ``tolerance``), and how many
-    views saw it behind the object, and behind something else (by its centre).
+    views saw it behind the object, and behind something else (by its centre; counts stop
+    at 255). Three bytes a cell: at most 2.7 MB an object.
 
     Every observation adds to it (:meth:`add`), not only the keyframes. Calling it on points
     (M, 3) of the model's frame gives (M,) int8: −1 the model decides (seen empty, covered by
@@ -77,7 +78,7 @@ class SeenEmpty:
         self.spacing = (hi - self.lo) / self.n
         self.cell, self.max_cells, self.tolerance = cell, max_cells, tolerance
         self.seen = np.zeros(tuple(self.n), bool)
-        self.own, self.other = (np.zeros(tuple(self.n), np.uint16) for _ in range(2))
+        self.own, self.other = (np.zeros(tuple(self.n), np.uint8) for _ in range(2))
 
     def centres(self, flat: np.ndarray) -> np.ndarray:
         """(M, 3) centres of the cells of flat indices ``flat`` (M,)."""
@@ -93,8 +94,8 @@ class SeenEmpty:
         _, own, other = classify([views], c[~seen], self.tolerance)
         self.seen.flat[idx[seen]] = True
         rest = idx[~seen]
-        self.own.flat[rest[own]] += 1
-        self.other.flat[rest[other]] += 1
+        for votes, hit in ((self.own, rest[own]), (self.other, rest[other])):
+            votes.flat[hit] = np.minimum(votes.flat[hit].astype(np.uint16) + 1, 255)
 
     def _cells(self, points: np.ndarray):
         ijk = np.floor((np.asarray(points, np.float64) - self.lo) / self.spacing).astype(int)

@@ -184,6 +184,7 @@ def test_the_paper_map_profile_holds_the_papers_values():
     assert (k.every, k.max, c.steps_per_frame, k.per_step) == (25, 20, 3, 6)
     assert (c.min_pixels, c.background.keyframe_every, c.model.box_margin) == (100, 50, 0.1)
     assert c.fill_cavities is False  # no mesh post-processing
+    assert c.unseen_inside is True  # priorlib's: space no view saw empty (docs/reproduce.md)
     assert (
         c.pause.enabled is False and c.lr_decay.constant
     )  # every object every frame, constant rates
