@@ -36,9 +36,8 @@ def test_the_copy_is_patched_and_the_checkout_untouched(tmp_path):
     before = {p.name: p.read_text() for p in src.iterdir()}
     patch_vmap(src, tmp_path / "copy")
     assert {p.name: p.read_text() for p in src.iterdir()} == before
-    for name, old, new in PATCHES:
-        text = (tmp_path / "copy" / name).read_text()
-        assert new in text
+    for name, _, new in PATCHES:
+        assert new in (tmp_path / "copy" / name).read_text()
     train = (tmp_path / "copy" / "train.py").read_text()
     # the helpers come before the script's body, after its imports
     assert train.index("class _NoWindow") < train.index("if __name__")

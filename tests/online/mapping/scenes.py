@@ -58,21 +58,25 @@ def _left_third(inst: np.ndarray) -> np.ndarray:
 def _floor_scene():
     """The two objects standing on a floor quad (instance 3, made background id 0): meshes,
     floor, the floor's height and 10 frames."""
-    import trimesh
 
     meshes = _meshes()
-    z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh(
-        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
-        [[0, 1, 2], [0, 2, 3]],
-        process=False,
-    )
+    floor, z0 = floor_under(meshes, 0.6)
     cols = [pattern_colors(m.vertices) for m in meshes] + [pattern_colors(floor.vertices)]
     frames = [
         replace(f, instances=np.where(f.instances == 3, 0, f.instances))
         for f in _sequence([*meshes, floor], 10, cols=cols)
     ]
     return meshes, floor, z0, frames
+
+
+def floor_under(meshes, half: float):
+    """A floor quad, 2 · ``half`` metres a side about the origin, at the lowest of the meshes'
+    bottoms: (trimesh, its height)."""
+    import trimesh
+
+    z0 = min(float(m.bounds[0, 2]) for m in meshes)
+    corners = [[-half, -half, z0], [half, -half, z0], [half, half, z0], [-half, half, z0]]
+    return trimesh.Trimesh(corners, [[0, 1, 2], [0, 2, 3]], process=False), z0
 
 
 def _hide(frame, iid: int):
@@ -138,17 +142,11 @@ def segmenter(frames, seed: int, miss=0.1, blobs=0.05):
 def on_floor_scene(radius: float = 0.55, n: int = 40):
     """:func:`four_meshes` above a floor quad (rendered as id 5, made 0), ``n`` frames on a
     circle of ``radius``: (meshes, frames)."""
-    import trimesh
 
     from online.raycast import pattern_colors
 
     meshes = four_meshes()
-    z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    floor = trimesh.Trimesh(
-        [[-0.8, -0.8, z0], [0.8, -0.8, z0], [0.8, 0.8, z0], [-0.8, 0.8, z0]],
-        [[0, 1, 2], [0, 2, 3]],
-        process=False,
-    )
+    floor, _ = floor_under(meshes, 0.8)
     cols = [pattern_colors(m.vertices) for m in [*meshes, floor]]
     frames = [
         replace(f, instances=np.where(f.instances == 5, 0, f.instances))

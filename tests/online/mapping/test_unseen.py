@@ -113,25 +113,19 @@ def test_objects_on_a_floor_mesh_without_inner_sheets():
     Where nothing but the object hid a space — its underside seen only from above, floating
     (the same scene without its floor) — the rule closes it along its shadow down to the
     mesh box: measured there, bunny accuracy 0.53 → 0.94 cm (docs/reproduce.md says so)."""
-    import trimesh
-
     from online.mapping.config import KeyframeConfig
     from online.mapping.mapper import MapperConfig, ObjectMapper
     from online.model.config import FitConfig
     from online.raycast import pattern_colors
     from pipeline.evaluation.metrics import mesh_metrics
-    from tests.online.mapping.scenes import _meshes, _sequence
+    from tests.online.mapping.scenes import _meshes, _sequence, floor_under
 
     torch.set_num_threads(2)
     meshes = _meshes()
     z0 = min(float(m.bounds[0, 2]) for m in meshes)
-    for m in meshes:
+    for m in meshes:  # both on the floor
         m.apply_translation([0.0, 0.0, z0 - m.bounds[0, 2]])
-    floor = trimesh.Trimesh(
-        [[-0.6, -0.6, z0], [0.6, -0.6, z0], [0.6, 0.6, z0], [-0.6, 0.6, z0]],
-        [[0, 1, 2], [0, 2, 3]],
-        process=False,
-    )
+    floor, _ = floor_under(meshes, 0.6)
     cols = [pattern_colors(m.vertices) for m in [*meshes, floor]]
     frames = [
         replace(f, instances=np.where(f.instances == 3, 0, f.instances))
