@@ -196,9 +196,9 @@ class MapperConfig:
     """Pad the marching-cubes grid with one empty layer, so a surface the object's box cuts
     is capped at the box. False leaves it open (the paper's "no mesh post-processing")."""
     unseen_inside: bool = False
-    """Mesh an object over its own box (observed points + 10 %), space that none of its
-    keyframes (nor a prior's synthesized views) saw empty taken as its inside: a hash grid
-    never fitted there (:mod:`online.mapping.unseen`). The paper profile sets true."""
+    """Mesh an object over its own box (observed points + 10 %); space none of its views saw
+    empty is inside where they saw it behind the object more than behind anything else, else
+    empty (a hash grid is never fitted there: :mod:`online.mapping.unseen`). Paper profile."""
     model: ModelConfig = field(default_factory=ModelConfig)
     """The object model (the library's)."""
     fit: FitConfig = field(default_factory=lambda: FitConfig(holdout_views=0))

@@ -12,10 +12,10 @@ A pixel without depth says nothing. Space no view saw empty was never fitted: ra
 the surface, and surface samples reach only ~3σ behind it, so a hash grid leaves there what
 its coarse levels carry over from the surface, which marching cubes meshes as stray inner
 sheets (vMAP's MLP fills it smoothly). With ``unseen_inside`` such space is the object's
-inside when every view behind which it lay was behind the object itself (the inside of a
-closed object, its far side) in more views than something else hid it, and empty otherwise
-(under the floor it stands on: no view said the object is there). Space seen empty, and
-space no view covered, keep the model's occupancy
+inside where more views saw it behind the object itself (the inside of a closed object, its
+far side) than behind something else, and empty otherwise (under the floor it stands on: no
+view said the object is there). Space seen empty, and space no view covered, keep the
+model's occupancy
 (:func:`online.model.extract.extract_mesh`'s ``known``).
 
 Each track keeps a :class:`SeenEmpty` grid (about 1 cm cells over its model's box) that every
@@ -106,13 +106,13 @@ class SeenEmpty:
         cells, inside = self._cells(points)
         out = np.full(len(inside), -1, np.int8)
         s, o, x = self.seen[cells], self.own[cells], self.other[cells]
-        out[inside] = np.where(s | (o + x == 0), -1, np.where(o > x, 1, 0))
+        out[inside] = np.where(s | ((o == 0) & (x == 0)), -1, np.where(o > x, 1, 0))
         return out
 
     def moved(self, M: np.ndarray, lo, hi, views: list[ViewSet]) -> SeenEmpty:
         """The record over a new box [lo, hi] of a new model frame (M (4, 4): old frame → new):
         what the old one knew (nothing where it had no cell), and ``views`` (the keyframes,
-        in the new frame) again."""
+        in the new frame) again: their votes count once more where the old record had them."""
         new = SeenEmpty(lo, hi, self.cell, self.max_cells, self.tolerance)
         back = np.linalg.inv(np.asarray(M, np.float64))
         c = new.centres(np.arange(new.seen.size))
