@@ -3,8 +3,11 @@ evaluate`` (the ``vmap`` protocol, which matches vMAP's eval_3D_obj.py, and ``wh
 CPU seconds per frame of each.
 
     python benchmarks/vmap_peer.py --vmap-src PATH [--scene assets/demo_scene] [--frames 200]
-        [--width 480] [--config workflows/paper-map.yaml] [--vmap-background]
-        [--vmap-python PY] [--out benchmarks/results/vmap_peer.json]
+        [--width 480] [--config workflows/paper-map.yaml] [--priorlib-args "--max-side 256"]
+        [--vmap-background] [--vmap-python PY] [--keep NEW_DIR]
+        [--out benchmarks/results/vmap_peer.json]
+
+About 6 minutes for the demo's 200 frames on 2 cores, 12 for six objects.
 
 ``PATH`` is a checkout of https://github.com/kxhit/vMAP, fetched by you; it is never vendored nor
 changed: the benchmark copies it to a temporary folder and makes six small changes there, none
