@@ -56,3 +56,14 @@ def ellipsoid_mesh(center, radii):
 
     m = trimesh.creation.icosphere(subdivisions=5)
     return trimesh.Trimesh(m.vertices * np.asarray(radii) + np.asarray(center), m.faces)
+
+
+def mesh_pieces(meshes: Path) -> dict[str, int]:
+    """Connected pieces of each ``obj_*.ply`` in the folder ``meshes`` (a map's
+    ``meshes/``), by object stem, in name order."""
+    import trimesh
+
+    return {
+        f.stem: len(trimesh.load(f, process=False).split(only_watertight=False))
+        for f in sorted(Path(meshes).glob("obj_*.ply"))
+    }

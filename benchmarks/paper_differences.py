@@ -29,7 +29,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import write_result  # noqa: E402
+from benchmarks.common import mesh_pieces, write_result  # noqa: E402
 
 BIN = Path(sys.executable).parent
 VARIANTS = {
@@ -60,15 +60,8 @@ def map_and_score(seq: Path, out: Path, extra: list[str], seed: int) -> dict:
         m = doc[p]["mean"]
         row[p] = {k: round(float(m[k]), 3) for k in ("accuracy_cm", "completion_cm", "cr_1cm")}
         row[p]["objects"] = sorted(doc[p]["objects"])
-    pieces = [len(_pieces(f)) for f in sorted((out / "meshes").glob("obj_*.ply"))]
-    row["mesh_pieces"] = pieces
+    row["mesh_pieces"] = list(mesh_pieces(out / "meshes").values())
     return row
-
-
-def _pieces(path: Path) -> list:
-    import trimesh
-
-    return trimesh.load(path, process=False).split(only_watertight=False)
 
 
 def main(argv=None) -> None:

@@ -53,7 +53,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.common import write_result  # noqa: E402
+from benchmarks.common import mesh_pieces, write_result  # noqa: E402
 
 _PREAMBLE = """\
 import time as _pl_time
@@ -171,21 +171,16 @@ def run_vmap(src: Path, seq: Path, tmp: Path, frames: int, python: str, backgrou
     mapdir.mkdir(parents=True)
     import trimesh
 
-    last = frames - 1
-    pieces = {}
-    for f in sorted((log / "scene_mesh").glob(f"frame_{last}_obj*.obj")):
+    for f in sorted((log / "scene_mesh").glob(f"frame_{frames - 1}_obj*.obj")):
         iid = int(f.stem.split("_obj")[1])
-        if iid == 0:
-            continue  # the background
-        mesh = trimesh.load(f, process=False)
-        mesh.export(mapdir / f"obj_{iid:04d}.ply")
-        pieces[f"obj_{iid:04d}"] = len(mesh.split(only_watertight=False))
+        if iid != 0:  # 0: the background
+            trimesh.load(f, process=False).export(mapdir / f"obj_{iid:04d}.ply")
     return {
         "cpu_s_per_frame": round(train_cpu / (len(clock) - 1), 3),
         "wall_s_per_frame": round(train_wall / (len(clock) - 1), 3),
         "process_cpu_s": round(cpu, 1),
         "process_wall_s": round(wall, 1),
-        "mesh_pieces": pieces,
+        "mesh_pieces": mesh_pieces(mapdir),
         "map": tmp / "vmap_map",
     }
 
@@ -199,19 +194,13 @@ def run_priorlib(seq: Path, tmp: Path, config: Path, extra: list[str]) -> dict:
     wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
     timing = json.loads((out / "report.json").read_text())["timing"]
     frame_s = timing["frame_seconds"]
-    import trimesh
-
-    pieces = {
-        f.stem: len(trimesh.load(f, process=False).split(only_watertight=False))
-        for f in sorted((out / "meshes").glob("obj_*.ply"))
-    }
     share = cpu / wall  # the process's cores busy over its life, applied to the frames' wall
     return {
         "cpu_s_per_frame": round(sum(frame_s[1:]) / (len(frame_s) - 1) * share, 3),
         "wall_s_per_frame": round(sum(frame_s[1:]) / (len(frame_s) - 1), 3),
         "process_cpu_s": round(cpu, 1),
         "process_wall_s": round(wall, 1),
-        "mesh_pieces": pieces,
+        "mesh_pieces": mesh_pieces(out / "meshes"),
         "map": out,
     }
 

@@ -35,10 +35,14 @@ from online.views import ViewSet
 __all__ = ["SeenEmpty", "classify"]
 
 
-def classify(views: Sequence[ViewSet], points: np.ndarray, tolerance: float = 0.005):
+def classify(
+    views: Sequence[ViewSet], points: np.ndarray, tolerance: float = 0.005, reach: float = 0.0
+):
     """Which ``points`` (N, 3), in the views' frame, some view saw empty, saw behind the
     object (its mask), saw behind something else (module docstring; the pixel is the nearest
-    to the projection). Returns three (N,) bool arrays: seen, behind_object, behind_other."""
+    to the projection). ``reach``: a point up to this far beyond ``D − tolerance`` still
+    counts as seen (a cell of that half diagonal, some part of which was seen). Returns
+    three (N,) bool arrays: seen, behind_object, behind_other."""
     pts = np.asarray(points, np.float64)
     seen, own, other = (np.zeros(len(pts), bool) for _ in range(3))
     for vs in views:
@@ -52,7 +56,7 @@ def classify(views: Sequence[ViewSet], points: np.ndarray, tolerance: float = 0.
             d, m = np.zeros(len(pts)), np.zeros(len(pts), bool)
             d[ok], m[ok] = vs.depth[i][v[ok], u[ok]], vs.mask[i][v[ok], u[ok]]
             ok &= d > 0
-            front = z < d - tolerance
+            front = z < d - tolerance + reach
             seen |= ok & front
             own |= ok & ~front & m
             other |= ok & ~front & ~m
@@ -88,13 +92,10 @@ class SeenEmpty:
     def add(self, views: ViewSet) -> None:
         """Record what ``views`` (the model's frame) saw."""
         idx = np.flatnonzero(~self.seen)
-        c = self.centres(idx)
         reach = 0.5 * float(np.linalg.norm(self.spacing))
-        seen = classify([views], c, self.tolerance - reach)[0]
-        _, own, other = classify([views], c[~seen], self.tolerance)
+        seen, own, other = classify([views], self.centres(idx), self.tolerance, reach)
         self.seen.flat[idx[seen]] = True
-        rest = idx[~seen]
-        for votes, hit in ((self.own, rest[own]), (self.other, rest[other])):
+        for votes, hit in ((self.own, idx[own & ~seen]), (self.other, idx[other & ~seen])):
             votes.flat[hit] = np.minimum(votes.flat[hit].astype(np.uint16) + 1, 255)
 
     def _cells(self, points: np.ndarray):
