@@ -23,9 +23,9 @@ entry's box centre lands from where the ground truth puts it) and ``corner_max_c
 worst of the box's 8 corners: what a slightly turned pose costs at the surface); per scene
 ``pose_within`` counts those within 5° and 1 cm (the issue's bar). A bin turned about its axis
 is as right as unturned: ``rotation_sym_deg`` / ``translation_sym_cm`` are the error to the
-nearest of the ground truth's poses under the prior's own symmetries (:func:`self_symmetries`:
-rotations that put its surface within 5 mm of itself), ``pose_within_sym`` counts those within
-5° and 1 cm.
+nearest of the true poses, those the true object's symmetries make equivalent (its mesh and
+colours in the scene; :mod:`benchmarks.pose_truth`), ``pose_within_sym`` counts those within
+5° and 1 cm at acceptance, ``pose_within_sym_final`` after the later keyframes refined them.
 
     python benchmarks/retrieval_geometry.py                     # demo scene + make-scene seed 3
     python benchmarks/retrieval_geometry.py --scenes demo --work /tmp/rg
@@ -47,6 +47,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.common import machine, write_result  # noqa: E402
+from benchmarks.pose_truth import object_symmetries, pose_error  # noqa: E402
 
 
 def _priorlib(*args) -> None:
@@ -107,100 +108,25 @@ def run_object(search, seq, iid: int, frames: list[int], tries: int) -> dict:
     return out
 
 
-def pose_error(
-    T_est: np.ndarray, T_gt: np.ndarray, box_world: np.ndarray, points: np.ndarray | None = None
-) -> dict:
-    """Rotation (degrees) and translation (cm) error of an accepted pose against the ground
-    truth, measured on the library entry's box (module docstring). ``box_world`` (2, 3): the
-    entry's world box under the ground truth (``Library.info(id).box``). With ``points`` (M, 3),
-    the entry's surface points in its own frame, also ``surface_cm``: the mean distance between
-    the surface placed by the two poses (both ways, averaged) — near 0 for a pose that a
-    symmetry of the object makes equivalent (a bin turned about its axis), large for one that
-    is not (a box tipped on its side)."""
-    T_est, T_gt = np.asarray(T_est, np.float64), np.asarray(T_gt, np.float64)
-    R = T_est[:3, :3] @ T_gt[:3, :3].T
-    angle = np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0)))
-    lo, hi = np.asarray(box_world, np.float64)
-    corners = np.array(np.meshgrid(*zip(lo, hi), indexing="ij")).reshape(3, -1).T
-    pts = np.vstack([(lo + hi) / 2.0, corners])
-    can = (pts - T_gt[:3, 3]) @ T_gt[:3, :3]  # T_gt⁻¹ · p: the points in the entry's own frame
-    moved = can @ T_est[:3, :3].T + T_est[:3, 3]
-    d = np.linalg.norm(moved - pts, axis=1) * 100.0
-    rot, trans = round(float(angle), 3), round(float(d[0]), 3)
-    out = {
-        "rotation_deg": rot,
-        "translation_cm": trans,
-        "corner_max_cm": round(float(d[1:].max()), 3),
-        "within_5deg_1cm": bool(rot <= 5.0 and trans <= 1.0),  # as reported (rounded)
-    }
-    if points is not None and len(points):
-        out.update(symmetric_error(T_est, T_gt, points))
-        from scipy.spatial import cKDTree
+def true_symmetries(scene: Path) -> dict[int, list]:
+    """Per instance id the symmetries of its true mesh (:func:`benchmarks.pose_truth.
+    object_symmetries`, with its colours), from the scene as ``priorlib evaluate`` reads it."""
+    from pipeline.evaluation.groundtruth import ground_truth
 
-        P = np.asarray(points, np.float64)
-        P = P[np.random.default_rng(0).permutation(len(P))[:20000]]
-        a = P @ T_est[:3, :3].T + T_est[:3, 3]
-        b = P @ T_gt[:3, :3].T + T_gt[:3, 3]
-        da, _ = cKDTree(b).query(a)
-        db, _ = cKDTree(a).query(b)
-        out["surface_cm"] = round(float(50.0 * (da.mean() + db.mean())), 3)
-    return out
-
-
-def self_symmetries(points: np.ndarray, tol: float = 0.005, step_deg: float = 2.0) -> list:
-    """Rotations S (4, 4) about the centre of the box of ``points`` (M, 3), the prior's surface
-    in its frame, that put 90 % of that surface within ``tol`` metres of itself (point to plane,
-    :func:`online.posesearch.surface_distance`; a mean would let a turn of 2° pass): the 24 quarter turns and flips of the box, and
-    turns of ``step_deg`` about each of its principal axes (a bin, a vase). The identity first."""
-    from scipy.spatial.transform import Rotation
-
-    from online.posesearch import prior_surface, surface_distance
-    from online.symmetry import cube_rotations
-
-    pts = np.asarray(points, np.float64)
-    surf = prior_surface(pts, 0.01)
-    lo, hi = pts.min(0), pts.max(0)
-    c = (lo + hi) / 2
-    x = pts - pts.mean(0)
-    _, axes = np.linalg.eigh(x.T @ x / len(x))
-    Rs = list(cube_rotations())
-    for k in range(3):
-        for a in np.arange(step_deg, 360.0, step_deg):
-            Rs.append(Rotation.from_rotvec(np.radians(a) * axes[:, k]).as_matrix())
-    out = []
-    for R in Rs:
-        S = np.eye(4)
-        S[:3, :3], S[:3, 3] = R, c - R @ c
-        dup = any(np.trace(R @ Q[:3, :3].T) > 1 + 2 * np.cos(np.radians(1.0)) for Q in out)
-        if not dup and surface_distance(surf, S, np.eye(4), quantile=0.9) <= tol:
-            out.append(S)
-    return out
-
-
-def symmetric_error(T_est: np.ndarray, T_gt: np.ndarray, points: np.ndarray) -> dict:
-    """The pose error up to the prior's own symmetries (:func:`self_symmetries`): of the poses
-    T_gt · S, the one nearest T_est; its rotation (degrees) and the box centre's distance (cm),
-    and whether both are within 5° and 1 cm (issue 25's bar)."""
-    pts = np.asarray(points, np.float64)
-    c = (pts.min(0) + pts.max(0)) / 2
-    best = None
-    for S in self_symmetries(pts):
-        G = T_gt @ S
-        R = T_est[:3, :3] @ G[:3, :3].T
-        ang = float(np.degrees(np.arccos(np.clip((np.trace(R) - 1.0) / 2.0, -1.0, 1.0))))
-        d = float(np.linalg.norm((T_est[:3, :3] - G[:3, :3]) @ c + T_est[:3, 3] - G[:3, 3]))
-        if best is None or ang + 100 * d < best[0] + 100 * best[1]:
-            best = (ang, d)
-    ang, d = best
+    gt, _ = ground_truth(scene)
     return {
-        "rotation_sym_deg": round(ang, 3),
-        "translation_sym_cm": round(100 * d, 3),
-        "within_sym_5deg_1cm": bool(ang <= 5.0 and 100 * d <= 1.0),
+        iid: object_symmetries(m.vertices, m.faces, m.visual.vertex_colors) for iid, m in gt.items()
     }
 
 
 def bench_scene(
-    name: str, lib_path: Path, seq_path: Path, every: int, tries: int, disambiguate=False
+    name: str,
+    lib_path: Path,
+    seq_path: Path,
+    every: int,
+    tries: int,
+    disambiguate=False,
+    scene: Path | None = None,
 ) -> dict:
     from online.geometry_retrieval import GeometrySearch
     from online.library import Library
@@ -218,6 +144,7 @@ def bench_scene(
     full = GeometrySearch(lib, gcfg)
     for o in lib.ids:
         full.descriptor(o)
+    syms = true_symmetries(scene) if scene is not None else {}
     t_prep = time.perf_counter() - t0
     objects = {}
     for iid, frames in sorted(kf.items()):
@@ -238,14 +165,17 @@ def bench_scene(
         T_final = res.pop("T_final", None)
         if res["outcome"] == "right":
             info = lib.info(right)
+            S = syms.get(iid)
+            res["symmetries"] = None if S is None else len(S)
             res["pose_error"] = pose_error(
-                T, info.T_world_canonical, info.box, full.prior_points(right)
+                T, info.T_world_canonical, info.box, full.prior_points(right), S
             )
             res["T_scene_lib"] = np.asarray(T).round(6).tolist()
             if T_final is not None:
                 res["pose_error_final"] = pose_error(
-                    T_final, info.T_world_canonical, info.box, full.prior_points(right)
+                    T_final, info.T_world_canonical, info.box, full.prior_points(right), S
                 )
+                res["T_final"] = np.asarray(T_final).round(6).tolist()
         if right is not None:
             loo = GeometrySearch(lib, gcfg, ids=[o for o in lib.ids if o != right])
             loo._points, loo._desc = full._points, full._desc  # the same renders
@@ -329,20 +259,25 @@ def main(argv=None) -> int:
     rows = []
     for name in a.scenes:
         seed = 0 if name == "demo" else int(name.removeprefix("seed"))
-        _, lib, seq = prepare(name, a.work, seed, a.objects, a.width)
-        rows.append(bench_scene(name, lib, seq, a.keyframe_every, a.tries, a.disambiguate))
+        scene, lib, seq = prepare(name, a.work, seed, a.objects, a.width)
+        rows.append(bench_scene(name, lib, seq, a.keyframe_every, a.tries, a.disambiguate, scene))
     head = (
         f"{'scene':8} {'lib':>4} {'seen':>5} {'in lib':>6} {'right':>6} {'wrong':>6} "
-        f"{'none':>5} {'LOO acc':>7} {'pose ok':>7} {'tries':>6} {'s/try':>7} {'median':>7}"
+        f"{'none':>5} {'LOO acc':>7} {'pose ok':>9} {'tries':>6} {'s/try':>7} {'median':>7}"
     )
     print(head)
     for r in rows:
         print(
             f"{r['scene']:8} {r['library_objects']:>4} {r['objects_seen']:>5} "
             f"{r['objects_in_library']:>6} {r['right']:>6} {r['wrong']:>6} {r['none']:>5} "
-            f"{r['loo_accepted']:>7} {r['pose_within']:>4}/{r['pose_within_sym']:<2} {r['tries']:>6} "
+            f"{r['loo_accepted']:>7} {r['pose_within']:>3}/{r['pose_within_sym']}/"
+            f"{r['pose_within_sym_final']:<3} {r['tries']:>6} "
             f"{r['seconds_per_try_mean']:>7.3f} {r['seconds_per_try_median']:>7.3f}"
         )
+    print(
+        "pose ok: within 5° and 1 cm of the ground truth / of a pose its symmetries make "
+        "equivalent / the same after the later keyframes' refinement"
+    )
     print(
         "accepted poses against the ground truth (rotation °, box centre cm, worst corner cm, "
         "surface cm):"

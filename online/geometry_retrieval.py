@@ -182,7 +182,7 @@ class GeometrySearch:
         prior = library_prior(self.library, oid)
         n = len(prior.K)
         pick = np.linspace(0, n - 1, min(self.cfg.views, n)).round().astype(int)
-        syn = prior.synthesize(np.eye(4), pick, size=self.cfg.render_size)
+        syn = prior.synthesize(np.eye(4), pick, size=self.cfg.render_size, depth="surface")
         pts = [
             backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])
             for i in range(syn.n_views)

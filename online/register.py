@@ -239,7 +239,7 @@ def check_prior(
     if points is None:
         n = len(prior.K)
         pick = np.linspace(0, n - 1, min(n_views, n)).round().astype(int)
-        syn = prior.synthesize(np.eye(4), pick, size=64)
+        syn = prior.synthesize(np.eye(4), pick, size=64, depth="surface")
         points = np.concatenate(
             [
                 backproject_depth(syn.depth[i], syn.K[i], syn.T_world_cam[i])

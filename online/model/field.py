@@ -236,16 +236,23 @@ class ObjectModel(nn.Module):
         n_samples: int = 24,
         generator: torch.Generator | None = None,
         chunk: int = 65536,
+        depth: str = "composite",
     ) -> dict[str, torch.Tensor]:
         """Render rays with ``n_samples`` points stratified uniformly over their box segment
-        (how library views are synthesized, paper §3.2; eqs. 1–3).
+        (how library views are synthesized, paper §3.2; eqs. 1–3). ``depth``: ``composite``
+        (eq. 2, D̂, M̂-weighted), or ``surface``: where the occupancy first crosses ½
+        (:func:`online.model.render.surface_depth`; D̂ / M̂ lies on average half a sample
+        spacing behind the surface), D̂ / M̂ on rays that never reach ½ (not M̂-weighted).
 
         Args: origins, dirs (K, R, 3) world (dirs with camera-frame z = 1, so t is z-depth).
         Returns: dict color (K, R, 3), depth (K, R), mask (K, R), var (K, R); rays that miss
         the box render 0.
         """
-        from online.model.render import composite
+        from online.model.render import composite, surface_depth
         from online.model.sampling import ray_box, uniform_t
+
+        if depth not in ("composite", "surface"):
+            raise ValueError(f"depth must be 'composite' or 'surface', got {depth!r}")
 
         check_shape(origins, (self.K, "R", 3), "origins")
         check_shape(dirs, tuple(origins.shape), "dirs")
@@ -257,7 +264,15 @@ class ObjectModel(nn.Module):
             pts = o[:, :, None, :] + d[:, :, None, :] * t[..., None]
             Kk, r, S = t.shape
             occ, col = self.query(pts.reshape(Kk, r * S, 3))
-            out = composite(occ.view(Kk, r, S) * hit[..., None], t, col.view(Kk, r, S, 3))
+            occ = occ.view(Kk, r, S) * hit[..., None]
+            out = composite(occ, t, col.view(Kk, r, S, 3))
+            if depth == "surface":
+
+                def field(p, hit=hit):
+                    return self.occupancy(p) * hit
+
+                fallback = out["depth"] / out["mask"].clamp_min(1e-6)  # D̂ / M̂
+                out["depth"] = surface_depth(field, o, d, occ, t, fallback)
             outs.append(out)
         return {
             k: torch.cat([o[k] for o in outs], dim=1) for k in ("color", "depth", "mask", "var")
@@ -265,10 +280,17 @@ class ObjectModel(nn.Module):
 
     @torch.no_grad()
     def render_view(
-        self, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int, n_samples: int = 24
+        self,
+        K: np.ndarray,
+        T_world_cam: np.ndarray,
+        width: int,
+        height: int,
+        n_samples: int = 24,
+        depth: str = "composite",
     ) -> dict[str, np.ndarray]:
         """Render one camera of a single-object model (K = 1): images color (H, W, 3), depth,
-        mask, var (H, W) float32, in the conventions of :mod:`online.camera`."""
+        mask, var (H, W) float32, in the conventions of :mod:`online.camera`; ``depth`` as
+        :meth:`render_rays`."""
 
         self._need_single("render_view")
         o, d = camera_rays(K, T_world_cam, width, height)
@@ -276,7 +298,7 @@ class ObjectModel(nn.Module):
         o_t = torch.as_tensor(o, dtype=torch.float32, device=dev)[None]
         d_t = torch.as_tensor(d, dtype=torch.float32, device=dev)[None]
         g = torch.Generator(device=dev).manual_seed(0)
-        out = self.render_rays(o_t, d_t, n_samples, generator=g)
+        out = self.render_rays(o_t, d_t, n_samples, generator=g, depth=depth)
         res = {k: v[0].float().cpu().numpy() for k, v in out.items()}
         res["color"] = res["color"].reshape(height, width, 3)
         for k in ("depth", "mask", "var"):

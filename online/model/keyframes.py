@@ -12,6 +12,13 @@ motion of camera and object together leaves every image unchanged, so only the p
 
 Targets per pixel, from the rendered colour Ĉ, depth D̂ and mask M̂ (Ĉ and D̂ are M̂-weighted
 sums): mask = [M̂ > 0.5]; depth = D̂ / M̂ and colour = clip(Ĉ / M̂, 0, 1) on the mask, 0 elsewhere.
+D̂ / M̂ is near the first sample inside the object, on average up to half a sample spacing
+behind its surface (0.5–1.5 cm for 24 samples over a 0.3–0.7 m box segment).
+Registration's prior points therefore take the depth where the occupancy first crosses ½
+(``depth="surface"``, :func:`online.model.render.surface_depth`): with D̂ / M̂ they put
+accepted priors 1–1.4 cm towards the camera (``benchmarks/retrieval_geometry.py``). The
+mapper's synthesized keyframes keep eq. 2, which mapped priors' objects as well or better
+(docs/benchmarks.md).
 Views can be rendered smaller than the library's (``size``): K is scaled with
 :func:`online.camera.scale_intrinsics`.
 """
@@ -52,11 +59,13 @@ class PriorCandidate:
     object_id: str | None = None
     """Its library id, when it came from a library."""
 
-    def synthesize(self, T_scene_lib: np.ndarray, views=None, size: int | None = 64):
+    def synthesize(
+        self, T_scene_lib: np.ndarray, views=None, size: int | None = 64, depth: str = "composite"
+    ):
         """:func:`synthesize_keyframes` at its fit poses (``views``: indices, None = all)."""
         sel = slice(None) if views is None else np.asarray(views, dtype=np.int64)
         return synthesize_keyframes(
-            self.model, self.K[sel], self.T_lib_cam[sel], self.hw, T_scene_lib, size
+            self.model, self.K[sel], self.T_lib_cam[sel], self.hw, T_scene_lib, size, depth=depth
         )
 
 
@@ -80,6 +89,7 @@ def synthesize_keyframes(
     T_scene_lib: np.ndarray,
     size: int | None = None,
     n_samples: int = 24,
+    depth: str = "composite",
 ) -> ViewSet:
     """Render a prior from its library poses, placed in the scene.
 
@@ -89,8 +99,11 @@ def synthesize_keyframes(
             (e.g. some of the views the prior was fitted on), images of size hw = (H, W).
         T_scene_lib: (4, 4) rigid transform of the library frame into the scene.
         size: render with the longer image side ``size`` (K scaled), None = hw.
+        depth: ``composite``, D̂ / M̂ as the paper, or ``surface``, where the occupancy
+            crosses ½ (module docstring; :meth:`~online.model.field.ObjectModel.render_rays`).
     Returns: a ViewSet in the scene frame; ``meta["synthetic"] = True``.
     """
+    mode = depth
     K = np.asarray(K, dtype=np.float64)
     T_lib_cam = np.asarray(T_lib_cam, dtype=np.float64)
     check_shape(K, ("V", 3, 3), "K")
@@ -105,11 +118,11 @@ def synthesize_keyframes(
     depth = np.zeros((n, h, w), np.float32)
     mask = np.zeros((n, h, w), bool)
     for i in range(n):
-        r = model.render_view(Ks[i], T_lib_cam[i], w, h, n_samples=n_samples)
+        r = model.render_view(Ks[i], T_lib_cam[i], w, h, n_samples=n_samples, depth=mode)
         m = r["mask"] > 0.5
         inv = 1.0 / np.maximum(r["mask"][m], 1e-6)
         mask[i] = m
-        depth[i][m] = r["depth"][m] * inv
+        depth[i][m] = r["depth"][m] * (inv if mode == "composite" else 1.0)
         color[i][m] = np.clip(r["color"][m] * inv[:, None], 0.0, 1.0)
     meta = {"backend": "prior", "synthetic": True, "T_scene_lib": T.tolist()}
     return ViewSet(color, depth, mask, Ks, T @ T_lib_cam, meta=meta)

@@ -287,3 +287,38 @@ def test_a_contradicted_prior_is_dropped_and_a_right_one_followed(scene, library
         out = gs.follow(1, replace(frames[4], T_world_cam=T))
         assert out is not None and "drop" in out and out["drop"]["explained"] < 0.6, out
         assert gs.follow(1, frames[5]) is None  # nothing placed any more
+
+
+def test_accepted_poses_of_real_meshes_are_right(scene, library):
+    """The bunny and the cow have no symmetry, so an accepted pose has one right answer: the
+    frame each was fitted in (turned 0.7 + k rad about z, centred on its bounds' centre:
+    T_scene_lib = [R | centre]). The multi-view search's pose at acceptance (within three
+    views) is within 5° and 1 cm of it (issue 25's bar), and stays so when the next view
+    refines it."""
+    from online.library import Library
+
+    meshes, frames = scene
+    with Library(library) as L:
+        gs = GeometrySearch(L)
+        for k, (iid, right) in enumerate(OWN.items()):
+            c, s = np.cos(0.7 + k), np.sin(0.7 + k)
+            T_gt = np.eye(4)
+            T_gt[:3, :3] = [[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]
+            T_gt[:3, 3] = meshes[k].bounds.mean(0)
+            found, used = None, 0
+            for f in frames[:3]:
+                used += 1
+                entry = {}
+                found = gs(iid, f, entry)
+                if found is not None:
+                    break
+            assert found is not None and found[0].object_id == right, entry
+            poses = [found[1]]
+            out = gs.follow(iid, frames[used])
+            assert out is None or "drop" not in out, out
+            poses.append(gs._placed[iid][1])
+            for T in poses:
+                R = np.asarray(T)[:3, :3] @ T_gt[:3, :3].T
+                deg = np.degrees(np.arccos(np.clip((np.trace(R) - 1) / 2, -1, 1)))
+                cm = 100 * np.linalg.norm(np.asarray(T)[:3, 3] - T_gt[:3, 3])
+                assert deg <= 5.0 and cm <= 1.0, (right, deg, cm)

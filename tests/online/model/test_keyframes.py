@@ -87,3 +87,33 @@ def test_bad_inputs_are_named(bunny_fit):
         check_rigid(mirror)
     with pytest.raises(ValueError, match=r"T_lib_cam must be \(2, 4, 4\), got \(1, 4, 4\)"):
         synthesize_keyframes(fit.model, fit.K[:2], fit.T_world_cam[:1], fit.hw, np.eye(4))
+
+
+def test_surface_depth_does_not_depend_on_the_sample_spacing(bunny_fit, bunny):
+    """Eq. 2's depth of a synthesized view is near the first sample inside the bunny, so it moves
+    behind the surface as the samples thin out: with 8 samples over the ~0.25 m box segment
+    (3 cm apart) it is over 3 mm further behind than with 24. The depth where the occupancy
+    crosses ½ (the default) stays where it was (within 1 mm) and within 2.5 mm of exact ray
+    casts on average (this reduced fit's occupancy is soft: measured −1.9 mm)."""
+    from online.raycast import pattern_colors, render_mesh
+
+    fit = bunny_fit
+    idx = [0, 7, 15, 22]
+    cols = pattern_colors(bunny.vertices)
+    bias = {}
+    for mode in ("composite", "surface"):
+        for n in (24, 8):
+            syn = synthesize_keyframes(
+                fit.model, fit.K[idx], fit.T_world_cam[idx], fit.hw, np.eye(4), 64, n, mode
+            )
+            errs = []
+            for i in range(syn.n_views):
+                gt = render_mesh(
+                    bunny.vertices, bunny.faces, cols, syn.K[i], syn.T_world_cam[i][None]
+                )
+                both = syn.mask[i] & gt.mask[0]
+                errs.append(syn.depth[i][both] - gt.depth[0][both])
+            bias[mode, n] = float(np.mean(np.concatenate(errs)))
+    assert bias["composite", 8] - bias["composite", 24] > 0.003, bias
+    assert abs(bias["surface", 8] - bias["surface", 24]) < 0.001, bias
+    assert abs(bias["surface", 24]) < 0.0025 and abs(bias["surface", 8]) < 0.0025, bias

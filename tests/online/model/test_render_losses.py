@@ -6,7 +6,7 @@ import pytest
 import torch
 
 from online.model.losses import ray_losses, total_loss
-from online.model.render import composite, termination_weights
+from online.model.render import composite, surface_bracket, surface_depth, termination_weights
 
 
 def test_termination_weights_eq1():
@@ -25,6 +25,40 @@ def test_composite_eq2_eq3():
     assert out["mask"].item() == pytest.approx(0.75)
     assert out["var"].item() == pytest.approx(0.25)
     torch.testing.assert_close(out["color"], torch.tensor([0.5, 0.25, 0.0]))
+
+
+def test_surface_depth_by_hand():
+    """One ray along +z, samples at t = 0, 1, 2, 3; the field's occupancy ramps from 0 at
+    t = 1.2 to 1 at 1.8 (crossing ½ at 1.5), so the samples read 0, 0, 1, 1. Eq. 2 puts the
+    depth at the first sample inside, 2 (half a spacing behind). The bracket is [1, 2]; the
+    first regula-falsi point, 1.5, reads exactly ½, so the depth is 1.5. A second ray never
+    reaches ½ (0.2 everywhere) and keeps its fallback."""
+
+    def ramp(p):
+        return ((p[..., 2] - 1.2) / 0.6).clamp(0.0, 1.0)
+
+    t = torch.tensor([[[0.0, 1.0, 2.0, 3.0], [0.0, 1.0, 2.0, 3.0]]])
+    occ = torch.tensor([[[0.0, 0.0, 1.0, 1.0], [0.2, 0.2, 0.2, 0.2]]])
+    assert float(composite(occ[:, :1], t[:, :1])["depth"]) == 2.0
+    has, ta, oa, tb, ob = surface_bracket(occ, t)
+    assert has.tolist() == [[True, False]]
+    assert (float(ta[0, 0]), float(oa[0, 0]), float(tb[0, 0]), float(ob[0, 0])) == (1, 0, 2, 1)
+    o = torch.zeros(1, 2, 3)
+    d = torch.tensor([[[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]]])
+    fallback = torch.tensor([[7.0, 7.0]])
+    for steps in (0, 1, 3):
+        z = surface_depth(ramp, o, d, occ, t, fallback, steps=steps)
+        assert torch.allclose(z, torch.tensor([[1.5, 7.0]])), (steps, z)
+
+    # a curved ramp (occupancy (t − 1)², crossing ½ at 1 + √½): linear interpolation alone
+    # says 1.5, three regula-falsi steps come within 1 mm of 1.7071
+    def curved(p):
+        return ((p[..., 2] - 1.0).clamp(0.0, 1.0)) ** 2
+
+    occ2 = curved(o[:, :1, None, :] + d[:, :1, None, :] * t[:, :1, :, None])
+    z0 = surface_depth(curved, o[:, :1], d[:, :1], occ2, t[:, :1], fallback[:, :1], steps=0)
+    z3 = surface_depth(curved, o[:, :1], d[:, :1], occ2, t[:, :1], fallback[:, :1], steps=3)
+    assert abs(float(z0) - 1.5) < 1e-6 and abs(float(z3) - (1 + 0.5**0.5)) < 1e-3
 
 
 def test_losses_eq4_to_eq6():
