@@ -25,7 +25,9 @@ worst of the box's 8 corners: what a slightly turned pose costs at the surface);
 is as right as unturned: ``rotation_sym_deg`` / ``translation_sym_cm`` are the error to the
 nearest of the true poses, those the true object's symmetries make equivalent (its mesh and
 colours in the scene; :mod:`benchmarks.pose_truth`), ``pose_within_sym`` counts those within
-5° and 1 cm at acceptance, ``pose_within_sym_final`` after the later keyframes refined them.
+5° and 1 cm at acceptance, ``pose_within_sym_final`` after the later keyframes refined them,
+``pose_within_sym_every_keyframe`` those within at every later keyframe (``pose_error_followed``:
+the pose after each).
 
     python benchmarks/retrieval_geometry.py                     # demo scene + make-scene seed 3
     python benchmarks/retrieval_geometry.py --scenes demo --work /tmp/rg
@@ -97,11 +99,14 @@ def run_object(search, seq, iid: int, frames: list[int], tries: int) -> dict:
     acc = next((e["match"] for e in log if e.get("accepted")), None)
     out = {"accepted": acc, "tries": log, "T_scene_lib": None if found is None else found[1]}
     if found is not None and hasattr(search, "follow"):
-        followed = []
+        followed, out["T_followed"] = [], []
         for i in frames[len(log) :]:
             f = search.follow(iid, seq[i])
             if f is not None:
                 followed.append({"frame": i, **{a: b for a, b in f.items() if a != "move"}})
+            placed = getattr(search, "_placed", {}).get(iid)
+            if placed is not None:
+                out["T_followed"].append((i, placed[1]))
         out["followed"] = followed
         placed = getattr(search, "_placed", {}).get(iid)
         out["T_final"] = None if placed is None else placed[1]
@@ -163,6 +168,7 @@ def bench_scene(
         res["own_rank"] = min(ranks) if ranks else None
         T = res.pop("T_scene_lib")
         T_final = res.pop("T_final", None)
+        T_followed = res.pop("T_followed", [])
         if res["outcome"] == "right":
             info = lib.info(right)
             S = syms.get(iid)
@@ -176,6 +182,13 @@ def bench_scene(
                     T_final, info.T_world_canonical, info.box, full.prior_points(right), S
                 )
                 res["T_final"] = np.asarray(T_final).round(6).tolist()
+            res["pose_error_followed"] = [
+                {
+                    "frame": i,
+                    **pose_error(Tf, info.T_world_canonical, info.box, None, S),
+                }
+                for i, Tf in T_followed
+            ]
         if right is not None:
             loo = GeometrySearch(lib, gcfg, ids=[o for o in lib.ids if o != right])
             loo._points, loo._desc = full._points, full._desc  # the same renders
@@ -217,6 +230,11 @@ def bench_scene(
         },
         "pose_within_sym_final": sum(
             o.get("pose_error_final", {}).get("within_sym_5deg_1cm", False) for o in with_own
+        ),
+        "pose_within_sym_every_keyframe": sum(
+            all(e["within_sym_5deg_1cm"] for e in o.get("pose_error_followed", []))
+            for o in with_own
+            if "pose_error" in o
         ),
         "dropped": sum(any("drop" in f for f in o.get("followed", [])) for o in objects.values()),
         "tries": len(secs),
@@ -263,7 +281,7 @@ def main(argv=None) -> int:
         rows.append(bench_scene(name, lib, seq, a.keyframe_every, a.tries, a.disambiguate, scene))
     head = (
         f"{'scene':8} {'lib':>4} {'seen':>5} {'in lib':>6} {'right':>6} {'wrong':>6} "
-        f"{'none':>5} {'LOO acc':>7} {'pose ok':>9} {'tries':>6} {'s/try':>7} {'median':>7}"
+        f"{'none':>5} {'LOO acc':>7} {'pose ok':>11} {'tries':>6} {'s/try':>7} {'median':>7}"
     )
     print(head)
     for r in rows:
@@ -271,12 +289,13 @@ def main(argv=None) -> int:
             f"{r['scene']:8} {r['library_objects']:>4} {r['objects_seen']:>5} "
             f"{r['objects_in_library']:>6} {r['right']:>6} {r['wrong']:>6} {r['none']:>5} "
             f"{r['loo_accepted']:>7} {r['pose_within']:>3}/{r['pose_within_sym']}/"
-            f"{r['pose_within_sym_final']:<3} {r['tries']:>6} "
+            f"{r['pose_within_sym_final']}/{r['pose_within_sym_every_keyframe']:<2}"
+            f"{r['tries']:>6} "
             f"{r['seconds_per_try_mean']:>7.3f} {r['seconds_per_try_median']:>7.3f}"
         )
     print(
         "pose ok: within 5° and 1 cm of the ground truth / of a pose its symmetries make "
-        "equivalent / the same after the later keyframes' refinement"
+        "equivalent / the same after the later keyframes' refinement / at every later keyframe"
     )
     print(
         "accepted poses against the ground truth (rotation °, box centre cm, worst corner cm, "
