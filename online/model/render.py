@@ -90,7 +90,7 @@ def surface_depth(
     :func:`surface_bracket`, narrowed by ``steps`` of regula falsi (the Illinois variant, which
     halves a kept end's value when the same end is kept twice, so a curved occupancy does not
     stall it), each one query of ``field(points (K, R, 3)) → occupancy (K, R)``; ``fallback``
-    (K, R) (e.g. D̂) on rays that never reach ``level``. origins, dirs (K, R, 3); occ, t
+    (K, R) (e.g. D̂ / M̂) on rays that never reach ``level``. origins, dirs (K, R, 3); occ, t
     (K, R, N)."""
     has, ta, oa, tb, ob = surface_bracket(occ, t, level)
     fa, fb = oa - level, ob - level  # fa < 0 <= fb
