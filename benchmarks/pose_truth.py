@@ -14,9 +14,9 @@ poses the object's symmetries make equivalent; the symmetries are those of the *
   S(object) = object: 95 % of surface samples land within ``tol`` (3 mm) of the surface (point
   to tangent plane; a feature smaller than 2.5 % of the surface, a small handle, is not seen)
   and no more than 1 % of them change colour by more than ``colour_tol`` (0.1 in a channel;
-  a camera's noise stays below it, a label turned a few degrees does not). Candidates: the 24 quarter turns of three frames (the world's
-  axes, the surface's principal axes, its oriented bounding box) and turns of 2° about each of
-  their nine axes. 3 mm: below an RGB-D camera's depth noise at a metre, a third of the 1 cm
+  a camera's noise stays below it, a label turned a few degrees does not). Candidates: the 24
+  quarter turns of three frames (the world's axes, the surface's principal axes, its oriented
+  bounding box) and turns of 2° about each of their nine axes. 3 mm: below an RGB-D camera's depth noise at a metre, a third of the 1 cm
   bar; a 2° turn of a 0.3 m box moves 90 % of its sides by more than 4 mm and is not one.
 """
 
@@ -144,20 +144,23 @@ def object_symmetries(
 
     tree = cKDTree(pts)
     far = max(3 * tol, 2.0 * np.sqrt(mesh.area / samples))  # beyond: off the surface
+
+    def off(R, n):
+        """Distance of the first n samples turned by R from the surface (point to tangent
+        plane; off the surface, the distance itself) and their nearest samples."""
+        q = (pts[:n] - c) @ R.T + c
+        d, j = tree.query(q)
+        plane = np.abs(np.sum((q - pts[j]) * nrm[j], axis=1))
+        return np.where(d > far, d, plane), j
+
     keep = []
     for R in Rs:
         same = np.einsum("ij,kij->k", R, np.asarray(keep)) if keep else np.zeros(0)
         if (same > 1 + 2 * np.cos(np.radians(1.0))).any():
             continue
-        q = (pts[:500] - c) @ R.T + c  # a first look: most candidates fail on a few points
-        d, j = tree.query(q)
-        plane = np.abs(np.sum((q - pts[j]) * nrm[j], axis=1))
-        if np.quantile(np.where(d > far, d, plane), 0.9) > tol:
+        if np.quantile(off(R, 500)[0], 0.9) > tol:  # a first look: most candidates fail here
             continue
-        q = (pts - c) @ R.T + c
-        d, j = tree.query(q)
-        plane = np.abs(np.sum((q - pts[j]) * nrm[j], axis=1))
-        dist = np.where(d > far, d, plane)  # off the surface: the distance itself
+        dist, j = off(R, len(pts))
         if np.quantile(dist, 0.95) > tol:
             continue
         if col is not None and (np.abs(col - col[j]).max(1) > colour_tol).mean() > 0.01:

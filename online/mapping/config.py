@@ -153,8 +153,9 @@ class MapperConfig:
     steps_per_frame: int = 3
     """Optimisation steps per frame, all objects at once (paper: 3)."""
     batch: int = 0
-    """Objects per stacked step; 0 = auto: all on a GPU, one at a time on the CPU (stacking
-    gains nothing there, ``benchmarks/mapper.py``). Results do not depend on it."""
+    """Objects per stacked step; 0 = auto: all of them on a GPU, one at a time on the CPU
+    (measured there: stacking gains nothing, ``benchmarks/mapper.py``). Results do not depend
+    on it (each object has its own samplers and optimiser state)."""
     min_pixels: int = 100
     """Pixels with depth an instance needs in a frame to count as observed (paper: 100)."""
     box_growth: float = 1.5
@@ -167,8 +168,9 @@ class MapperConfig:
     every synthesized pixel, as the paper."""
     transfer_steps: int = 100
     """Steps distilling the old model into the new box's (:mod:`online.model.transfer`) when a
-    box grows, at most as many as the old model has taken (a box outgrown in its first frames
-    costs a few steps); 0 restarts from scratch."""
+    box grows, at most as many as the old model has taken (a model k steps old holds what k
+    steps put in: a box outgrown in its first frames costs a few steps, not this many);
+    0 restarts from scratch."""
     ignore_ids: tuple[int, ...] = (0,)
     """Instance ids that are not objects (no label, background)."""
     background: BackgroundConfig = field(default_factory=BackgroundConfig)
